@@ -1,0 +1,73 @@
+"""The topic contract: default topic names, their QoS and the layouts of our messages.
+
+Every node, the replay tool, the simulator's bag writer and the tests take names and
+QoS from here.  All names are defaults and can be remapped with ``--ros-args -r``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Inputs ---------------------------------------------------------------------------
+CAMERA_POINTS = "/camera/points"   # sensor_msgs/PointCloud2, x y z + rgb|rgba, NaN invalid
+ODOM = "/odom"                     # nav_msgs/Odometry, base_link in odom
+IMU = "/imu/data"                  # sensor_msgs/Imu, orientation -> roll
+BATTERY = "/battery_state"         # sensor_msgs/BatteryState, power = |V * I|
+GOAL = "/goal_pose"                # geometry_msgs/PoseStamped
+
+# Outputs --------------------------------------------------------------------------
+FEATURES = "/terrain_som/features"      # sensor_msgs/PointCloud2, FEATURE_CLOUD_DTYPE
+GAIT_COSTS = "/terrain_som/gait_costs"  # geometry_msgs/Vector3Stamped: x=c1 W, y=c2 m/s, z=c3 rad^2
+MODEL = "/terrain_som/model"            # std_msgs/Float32MultiArray (rows, cols, dim)
+COSTMAP = "/terrain_som/costmap"        # nav_msgs/OccupancyGrid
+PATH = "/terrain_som/path"              # nav_msgs/Path
+DIAGNOSTICS = "/diagnostics"            # diagnostic_msgs/DiagnosticArray
+CLOCK = "/clock"                        # rosgraph_msgs/Clock (replay)
+
+#: Message type of every topic of the contract, as ROS type strings.
+TYPES: dict[str, str] = {
+    CAMERA_POINTS: "sensor_msgs/msg/PointCloud2",
+    ODOM: "nav_msgs/msg/Odometry",
+    IMU: "sensor_msgs/msg/Imu",
+    BATTERY: "sensor_msgs/msg/BatteryState",
+    GOAL: "geometry_msgs/msg/PoseStamped",
+    FEATURES: "sensor_msgs/msg/PointCloud2",
+    GAIT_COSTS: "geometry_msgs/msg/Vector3Stamped",
+    MODEL: "std_msgs/msg/Float32MultiArray",
+    COSTMAP: "nav_msgs/msg/OccupancyGrid",
+    PATH: "nav_msgs/msg/Path",
+    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
+    CLOCK: "rosgraph_msgs/msg/Clock",
+}
+
+#: Layout of one point of /terrain_som/features: cell centre x, y [m] in the map
+#: frame, mean height z [m], shape features s1..s3, CIELAB a*, b* means, point count.
+FEATURE_CLOUD_DTYPE = np.dtype([
+    ("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
+    ("s1", "<f4"), ("s2", "<f4"), ("s3", "<f4"),
+    ("a1", "<f4"), ("a2", "<f4"),
+    ("count", "<u4"),
+])
+
+#: Dimension labels of the /terrain_som/model Float32MultiArray layout.
+MODEL_DIM_LABELS: tuple[str, str, str] = ("rows", "cols", "dim")
+
+
+def sensor_qos():
+    """Sensor-data QoS (best effort, volatile, depth 5) as rclpy's preset."""
+    from rclpy.qos import qos_profile_sensor_data
+    return qos_profile_sensor_data
+
+
+def latched_qos():
+    """Transient-local, reliable, depth 1: late joiners get the last model/costmap."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def reliable_qos(depth: int = 10):
+    """Reliable, volatile QoS for streams that must not lose messages."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
