@@ -17,7 +17,7 @@ GOAL = "/goal_pose"                # geometry_msgs/PoseStamped
 
 # Outputs --------------------------------------------------------------------------
 FEATURES = "/terrain_som/features"      # sensor_msgs/PointCloud2, FEATURE_CLOUD_DTYPE
-GAIT_COSTS = "/terrain_som/gait_costs"  # geometry_msgs/Vector3Stamped: x=c1 W, y=c2 m/s, z=c3 rad^2
+GAIT_COSTS = "/terrain_som/gait_costs"  # geometry_msgs/Vector3Stamped: x=c1 W, y=c2 m/s, z=c3
 MODEL = "/terrain_som/model"            # std_msgs/Float32MultiArray (rows, cols, dim)
 COSTMAP = "/terrain_som/costmap"        # nav_msgs/OccupancyGrid
 PATH = "/terrain_som/path"              # nav_msgs/Path
