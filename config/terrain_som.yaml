@@ -1,0 +1,69 @@
+# terrain_som parameters (standard ROS 2 params file; one section per node).
+# Pass it with:  ros2 run terrain_som <node> --ros-args --params-file config/terrain_som.yaml
+# Types and allowed ranges are declared in terrain_som/params.py and checked at start.
+
+# Shared by every node (each node declares only those it uses): the frame and geometry
+# of the feature grid (the costmap has the same cells), the c1 scaling of the costmap and
+# the gait-cycle length.
+/**:
+  ros__parameters:
+    map_frame: odom          # frame of the feature grid, costmap and path
+    resolution: 0.1          # grid cell size [m]
+    grid_size_x: 40.0        # grid extent along map x [m]; points outside are refused
+    grid_size_y: 40.0        # grid extent along map y [m]
+    grid_origin_x: -20.0     # map x of the corner of cell (0, 0) [m]
+    grid_origin_y: -20.0     # map y of the corner of cell (0, 0) [m]
+    cost_min: 9.0            # planning cost mapped to OccupancyGrid value 0 [W]
+    cost_max: 15.0           # planning cost mapped to OccupancyGrid value 100 [W]
+    window_length: 10.0      # one gait cycle [s]
+
+feature_node:
+  ros__parameters:
+    min_points: 8            # points a cell needs before its features are published
+    max_range: 3.0           # points farther than this from the camera are ignored [m]
+    publish_rate: 1.0        # rate of /terrain_som/features [Hz]
+    odom_buffer: 5.0         # span of the odometry buffer used to place clouds [s]
+    # Static base_link -> camera optical frame extrinsic (REP-103 optical: z forward,
+    # x right, y down); matches the simulator's hexapod (terrain_som/sim/camera.py).
+    camera_x: 0.12           # [m]
+    camera_y: 0.0            # [m]
+    camera_z: 0.25           # [m]
+    camera_roll: -2.2689280275926285   # [rad] (fixed-axis roll, pitch, yaw)
+    camera_pitch: 0.0        # [rad]
+    camera_yaw: -1.5707963267948966    # [rad]
+
+proprioception_node:
+  ros__parameters:
+    max_gap: 1.0             # longest gap allowed in any stream inside a window [s]
+    min_distance: 0.02       # windows travelling less than this are dropped [m]
+    max_invalid_fraction: 0.05  # share of invalid samples tolerated in a window
+
+learner_node:
+  ros__parameters:
+    state_dir: ~/.ros/terrain_som   # trail and model are kept here
+    rows: 10                 # SOM lattice rows
+    cols: 10                 # SOM lattice columns
+    k: 3                     # prototypes averaged for a prediction
+    gain: 10.0               # initial neighbourhood gain G0
+    learning_rate: 0.99      # mu
+    gain_decay: 0.05         # alpha: G <- (1 - alpha) G after each epoch
+    epochs: 300              # epochs of a full refit
+    min_samples: 50          # descriptors needed before the first full refit
+    retrain_every: 100       # new descriptors between full refits
+    seed: 0                  # seed of every random choice of the learner
+    footprint_radius: 0.15   # radius of the robot footprint swept in a gait cycle [m]
+    max_cells_per_cycle: 20  # cap on descriptors formed from one gait cycle
+
+costmap_node:
+  ros__parameters:
+    k: 3                     # prototypes averaged for a prediction
+    weight_c1: 1.0           # planning cost = w1*c1 + w2*c2 + w3*c3 (c1 in W)
+    weight_c2: 0.0           # weight of c2 (m/s)
+    weight_c3: 0.0           # weight of c3 (rad^2)
+    novelty_threshold: 0.0   # d_sa distance to the nearest prototype beyond which a cell is novel; 0 = off
+    novelty_policy: unknown  # novel cells become: unknown (-1) or max (cost_max)
+    publish_rate: 1.0        # costmap re-prediction rate when features change [Hz]
+
+planner_node:
+  ros__parameters:
+    unknown_policy: impassable   # unknown cells (-1): impassable or max (cost_max)

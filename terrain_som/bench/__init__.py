@@ -1,0 +1,32 @@
+"""Benchmarks: ``terrain_som bench NAME`` prints a table to compare with the paper.
+
+Each benchmark is a module ``terrain_som.bench.NAME`` with ``main(argv) -> int``.
+Timings are medians of several runs; they are figures, never test thresholds.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+#: Benchmark name -> what it measures.
+BENCHMARKS: dict[str, str] = {
+    'som': 'SOM learning (paper: 1.1/3.9/8.6 s) and prediction vs MiniSom',
+    'features': 'point-cloud integration into the feature grid (target <= 16 ms/frame)',
+    'conversions': 'PointCloud2/OccupancyGrid <-> numpy (target < 5 ms for 640x480)',
+    'costmap': 'predicting and scaling a 1000x1000 costmap (target < 1 s)',
+    'planner': 'equation (4) planning on 1000x1000 and 380x30 grids (target < 1 s)',
+}
+
+
+def run(name: str, argv: list[str] | None = None) -> int:
+    """Run benchmark ``name`` (or every one for ``all``); return the exit code."""
+    names = list(BENCHMARKS) if name == 'all' else [name]
+    code = 0
+    for n in names:
+        if n not in BENCHMARKS:
+            raise SystemExit(f'unknown benchmark {n!r}; choose from: all, '
+                             + ', '.join(BENCHMARKS))
+        print(f'\n## bench {n}: {BENCHMARKS[n]}\n', flush=True)
+        module = importlib.import_module(f'terrain_som.bench.{n}')
+        code = max(code, int(module.main(argv or []) or 0))
+    return code

@@ -1,0 +1,125 @@
+"""What every terrain_som node shares: parameters, counters, throttled warnings, health.
+
+A node never dies on a message: callbacks are wrapped by :meth:`TerrainSomNode.guarded`,
+which counts and logs (throttled) any exception raised while handling one message.
+Every node publishes its status and counters on /diagnostics at about 1 Hz.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections import Counter
+from typing import Any, Callable
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+
+from terrain_som import topics
+from terrain_som.params import declare_parameters
+
+#: Seconds between two log lines of the same kind (warnings about bad input).
+THROTTLE_S = 5.0
+
+
+class TerrainSomNode(Node):
+    """rclpy Node with declared+validated parameters, counters and /diagnostics."""
+
+    #: Name of the node and of its section in config/terrain_som.yaml.
+    NODE_NAME = ''
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(self.NODE_NAME, **kwargs)
+        self.params = declare_parameters(self, self.NODE_NAME)
+        self.counters: Counter[str] = Counter()
+        self.timing: dict[str, list[float]] = {}   # callback -> [n, total s, max s]
+        self._last_log: dict[str, float] = {}
+        self._status = (DiagnosticStatus.OK, 'starting')
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+
+    # -- logging and counting -----------------------------------------------------
+    def warn_throttled(self, key: str, message: str) -> None:
+        """Count ``key`` and log ``message`` at most once per THROTTLE_S per key."""
+        self.counters[key] += 1
+        now = time.monotonic()
+        if now - self._last_log.get(key, -1e9) >= THROTTLE_S:
+            self._last_log[key] = now
+            n = self.counters[key]
+            self.get_logger().warning(f'{message} [{key}: {n} so far]')
+
+    def set_status(self, level: int, message: str) -> None:
+        """Status reported on /diagnostics (DiagnosticStatus.OK / WARN / ERROR)."""
+        self._status = (level, message)
+
+    def guarded(self, name: str) -> Callable:
+        """Decorate a callback: time it, count it, and never let an exception escape."""
+        def wrap(fn: Callable) -> Callable:
+            @functools.wraps(fn)
+            def inner(*args, **kwargs):
+                self.counters[f'{name}.received'] += 1
+                t0 = time.perf_counter()
+                try:
+                    return fn(*args, **kwargs)
+                except Exception as exc:  # noqa: BLE001 - a node never dies on a message
+                    self.warn_throttled(f'{name}.error',
+                                        f'{name}: dropped a message: {type(exc).__name__}: {exc}')
+                    return None
+                finally:
+                    dt = time.perf_counter() - t0
+                    st = self.timing.setdefault(name, [0, 0.0, 0.0])
+                    st[0] += 1
+                    st[1] += dt
+                    st[2] = max(st[2], dt)
+            return inner
+        return wrap
+
+    def diagnostic_values(self) -> dict[str, Any]:
+        """Extra key/values for /diagnostics; nodes override to add their own."""
+        return {}
+
+    def _publish_diagnostics(self) -> None:
+        level, message = self._status
+        values = {k: v for k, v in sorted(self.counters.items())}
+        for name, (n, total, worst) in sorted(self.timing.items()):
+            values[f'{name}.time_mean_ms'] = f'{1e3 * total / max(n, 1):.3f}'
+            values[f'{name}.time_max_ms'] = f'{1e3 * worst:.3f}'
+        values.update(self.diagnostic_values())
+        status = DiagnosticStatus(
+            level=level, name=f'terrain_som: {self.get_name()}', message=message,
+            hardware_id='terrain_som',
+            values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(msg)
+
+
+def run_node(node_cls: type[TerrainSomNode], args: list[str] | None = None) -> int:
+    """Entry point of a node executable: init, spin until Ctrl-C/SIGTERM, clean shutdown."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from terrain_som.params import ParameterValidationError
+
+    rclpy.init(args=args)
+    node = None
+    try:
+        try:
+            node = node_cls()
+        except ParameterValidationError as exc:
+            rclpy.logging.get_logger(node_cls.NODE_NAME).error(str(exc))
+            return 2
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close:
+                close()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
