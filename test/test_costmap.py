@@ -1,0 +1,266 @@
+"""Tests of terrain_som.costmap: occupancy scaling, per-cell SOM prediction, novelty."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from terrain_som.costmap import CostScale, predict_cost_grid
+
+
+# ---------------------------------------------------------------------------------------
+# Local reference k-NN prediction (test double of terrain_som.som.knn_predict): per row,
+# inverse-distance weights 1 / (d + 1e-12) over the k nearest prototypes in input space;
+# an exact match returns that prototype's outputs.  Deliberately a plain Python loop.
+# ---------------------------------------------------------------------------------------
+def reference_knn(prototypes, F, k=3, inputs=slice(0, 5), return_distance=False):
+    protos = np.asarray(prototypes, dtype=float)
+    X = protos[:, inputs]
+    out_cols = [j for j in range(protos.shape[1]) if j not in range(protos.shape[1])[inputs]]
+    Y = protos[:, out_cols]
+    pred = np.full((len(F), len(out_cols)), np.nan)
+    dist = np.full(len(F), np.nan)
+    for i, f in enumerate(np.asarray(F, dtype=float)):
+        if np.any(np.isnan(f)):
+            continue
+        d = np.sqrt(((X - f) ** 2).sum(axis=1))
+        order = np.argsort(d, kind="stable")[:k]
+        dist[i] = d[order[0]]
+        if d[order[0]] == 0.0:
+            pred[i] = Y[order[0]]
+            continue
+        wts = 1.0 / (d[order] + 1e-12)
+        pred[i] = (wts[:, None] * Y[order]).sum(axis=0) / wts.sum()
+    return (pred, dist) if return_distance else pred
+
+
+class SpyPredictor:
+    """Wraps reference_knn and records the rows it was asked to predict."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, prototypes, F, **kwargs):
+        self.calls.append(np.array(F))
+        return reference_knn(prototypes, F, **kwargs)
+
+
+def predictors():
+    """The local double always; the real som.knn_predict once it exists."""
+    out = [pytest.param(reference_knn, id="reference")]
+    try:
+        from terrain_som.som import knn_predict
+    except ImportError:
+        out.append(pytest.param(None, id="som", marks=pytest.mark.skip("no terrain_som.som")))
+    else:
+        out.append(pytest.param(knn_predict, id="som"))
+    return out
+
+
+def random_problem(rng, ny=7, nx=9, m=20, p_nan=0.2):
+    protos = rng.normal(size=(m, 8))
+    protos[:, 5] = rng.uniform(10.0, 14.0, m)   # c1 [W]
+    protos[:, 6] = rng.uniform(0.01, 0.03, m)   # c2 [m/s]
+    protos[:, 7] = rng.uniform(0.005, 0.03, m)  # c3 [rad^2]
+    image = rng.normal(size=(ny, nx, 5))
+    holes = rng.random((ny, nx)) < p_nan
+    dims = rng.integers(0, 5, (ny, nx))
+    image[holes, dims[holes]] = np.nan  # a NaN in any one feature = no features
+    return image, protos, holes
+
+
+# ---------------------------------------------------------------------------------------
+# CostScale
+# ---------------------------------------------------------------------------------------
+def test_to_occupancy_hand_values():
+    scale = CostScale(10.0, 14.0)
+    cost = np.array([10.0, 14.0, 12.0, 11.0, 9.0, 20.0, np.nan, np.inf, -np.inf, 10.02, 10.06])
+    # 11 W -> 25; 10.02 -> 0.5 rounds to even 0; 10.06 -> 1.5 -> 2.
+    expected = [0, 100, 50, 25, 0, 100, -1, 100, 0, 0, 2]
+    values = scale.to_occupancy(cost)
+    assert values.dtype == np.int8
+    assert values.tolist() == expected
+    assert scale.to_occupancy(np.full((2, 3), 12.0)).shape == (2, 3)
+
+
+def test_default_scale_brackets_table1_c1():
+    from terrain_som.terrains import reference_means
+
+    c1 = reference_means()[:, 0]
+    values = CostScale().to_occupancy(c1)
+    assert np.all((values > 0) & (values < 100))
+
+
+def test_from_occupancy_hand_values():
+    scale = CostScale(9.0, 15.0)
+    cost = scale.from_occupancy(np.array([0, 100, 50, -1], dtype=np.int8))
+    np.testing.assert_allclose(cost[:3], [9.0, 15.0, 12.0])
+    assert np.isnan(cost[3])
+    assert scale.from_occupancy(np.array([-1, 10]), unknown=15.0).tolist() == pytest.approx(
+        [15.0, 9.6])
+
+
+@pytest.mark.parametrize("values", [np.array([101]), np.array([-2]), np.array([0.5]),
+                                    np.array([np.nan])])
+def test_from_occupancy_rejects_bad_values(values):
+    with pytest.raises(ValueError, match="-1..100"):
+        CostScale().from_occupancy(values)
+
+
+@pytest.mark.parametrize(("lo", "hi"), [(15.0, 9.0), (3.0, 3.0), (np.nan, 1.0),
+                                        (0.0, np.inf)])
+def test_cost_scale_validates(lo, hi):
+    with pytest.raises(ValueError):
+        CostScale(lo, hi)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-1e3, 1e3), st.floats(1e-3, 1e3),
+       st.lists(st.floats(0.0, 1.0), min_size=1, max_size=30))
+def test_occupancy_round_trip_error_is_half_a_step(lo, span, fractions):
+    scale = CostScale(lo, lo + span)
+    cost = lo + np.array(fractions) * span
+    back = scale.from_occupancy(scale.to_occupancy(cost))
+    assert np.all(np.abs(back - cost) <= span / 200 * (1 + 1e-9) + 1e-9 * abs(lo))
+    # Monotone: a higher cost never gets a lower value.
+    order = np.argsort(cost)
+    assert np.all(np.diff(scale.to_occupancy(cost)[order].astype(int)) >= 0)
+
+
+# ---------------------------------------------------------------------------------------
+# predict_cost_grid
+# ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("predictor", predictors())
+@pytest.mark.parametrize("k", [1, 3, 5])
+def test_prediction_matches_reference_per_cell(predictor, k):
+    rng = np.random.default_rng(k)
+    image, protos, holes = random_problem(rng)
+    grid = predict_cost_grid(image, protos, k=k, predictor=predictor)
+    assert grid.costs.shape == (7, 9, 3) and grid.cost.shape == (7, 9)
+    for r in range(7):
+        for c in range(9):
+            if holes[r, c]:
+                assert np.all(np.isnan(grid.costs[r, c]))
+                assert np.isnan(grid.cost[r, c]) and np.isnan(grid.novelty[r, c])
+                continue
+            exp, dist = reference_knn(protos, image[r, c][None], k=k, return_distance=True)
+            np.testing.assert_allclose(grid.costs[r, c], exp[0], rtol=1e-9)
+            assert grid.novelty[r, c] == pytest.approx(dist[0], rel=1e-9)
+            # Default planning cost is c1.
+            assert grid.cost[r, c] == pytest.approx(exp[0, 0], rel=1e-9)
+    assert not grid.novel.any()
+
+
+@pytest.mark.parametrize("predictor", predictors())
+def test_exact_prototype_descriptor_returns_its_costs(predictor):
+    rng = np.random.default_rng(5)
+    _, protos, _ = random_problem(rng, m=9)
+    image = protos[:, :5].reshape(3, 3, 5)
+    grid = predict_cost_grid(image, protos, k=3, predictor=predictor)
+    np.testing.assert_allclose(grid.costs.reshape(9, 3), protos[:, 5:], rtol=1e-12)
+    np.testing.assert_allclose(grid.novelty, 0.0, atol=1e-12)
+
+
+def test_weighted_planning_cost():
+    rng = np.random.default_rng(11)
+    image, protos, holes = random_problem(rng)
+    weights = (0.5, -100.0, 40.0)
+    grid = predict_cost_grid(image, protos, weights=weights, predictor=reference_knn)
+    c = grid.costs
+    expected = 0.5 * c[..., 0] - 100.0 * c[..., 1] + 40.0 * c[..., 2]
+    np.testing.assert_allclose(grid.cost[~holes], expected[~holes], rtol=1e-12)
+    assert np.all(np.isnan(grid.cost[holes]))
+
+
+def test_only_valid_cells_are_predicted():
+    rng = np.random.default_rng(2)
+    image, protos, holes = random_problem(rng, p_nan=0.5)
+    spy = SpyPredictor()
+    predict_cost_grid(image, protos, predictor=spy)
+    assert len(spy.calls) == 1
+    rows = spy.calls[0]
+    assert rows.shape == (int((~holes).sum()), 5)
+    assert np.all(np.isfinite(rows))
+    np.testing.assert_array_equal(rows, image[~holes])
+    # A grid without any features does not call the predictor at all.
+    spy = SpyPredictor()
+    empty = predict_cost_grid(np.full((4, 4, 5), np.nan), protos, predictor=spy)
+    assert spy.calls == [] and np.all(np.isnan(empty.cost))
+    assert np.all(empty.occupancy() == -1)
+
+
+@pytest.mark.parametrize("policy", ["unknown", "max"])
+def test_novelty_threshold(policy):
+    # Prototypes at the origin and at (10, 0, 0, 0, 0); cells at distances 0, 1, 3, 6 and
+    # sqrt(3^2 + 4^2) = 5 from the nearest one.  Threshold 2.5: the last three are novel.
+    protos = np.zeros((2, 8))
+    protos[1, 0] = 10.0
+    protos[:, 5] = [11.0, 13.0]
+    feats = np.zeros((1, 5, 5))
+    feats[0, 1, 1] = 1.0
+    feats[0, 2, 0] = 13.0
+    feats[0, 3, 0] = -6.0
+    feats[0, 4, :2] = [3.0, 4.0]
+    scale = CostScale(10.0, 14.0)
+    grid = predict_cost_grid(feats, protos, k=1, novelty_threshold=2.5,
+                             novelty_policy=policy, scale=scale, predictor=reference_knn)
+    np.testing.assert_allclose(grid.novelty[0], [0.0, 1.0, 3.0, 6.0, 5.0])
+    assert grid.novel[0].tolist() == [False, False, True, True, True]
+    # The predicted costs stay available; only the planning cost changes.
+    np.testing.assert_allclose(grid.costs[0, :, 0], [11.0, 11.0, 13.0, 11.0, 11.0])
+    assert grid.cost[0, :2].tolist() == [11.0, 11.0]
+    if policy == "unknown":
+        assert np.all(np.isnan(grid.cost[0, 2:]))
+        assert grid.occupancy().tolist() == [[25, 25, -1, -1, -1]]
+    else:
+        assert grid.cost[0, 2:].tolist() == [14.0, 14.0, 14.0]
+        assert grid.occupancy().tolist() == [[25, 25, 100, 100, 100]]
+    # Without a threshold nothing is novel.
+    plain = predict_cost_grid(feats, protos, k=1, scale=scale, predictor=reference_knn)
+    assert not plain.novel.any()
+    assert plain.occupancy().tolist() == [[25, 25, 75, 25, 25]]
+
+
+def test_occupancy_of_grid_uses_scale():
+    protos = np.zeros((1, 8))
+    protos[0, 5] = 12.0
+    grid = predict_cost_grid(np.zeros((2, 2, 5)), protos, k=1, predictor=reference_knn)
+    assert grid.occupancy().tolist() == [[50, 50], [50, 50]]  # default 9..15 W
+    assert grid.occupancy(CostScale(12.0, 13.0)).tolist() == [[0, 0], [0, 0]]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [(dict(k=0), "k must"), (dict(k=21), "k must"), (dict(k=2.5), "k must"),
+     (dict(weights=(1.0, 0.0)), "weights"), (dict(weights=(1.0, np.nan, 0.0)), "weights"),
+     (dict(novelty_threshold=-1.0), "novelty_threshold"),
+     (dict(novelty_policy="ignore"), "novelty_policy")],
+)
+def test_bad_arguments_raise(kwargs, match):
+    image, protos, _ = random_problem(np.random.default_rng(0))
+    with pytest.raises(ValueError, match=match):
+        predict_cost_grid(image, protos, predictor=reference_knn, **kwargs)
+
+
+def test_bad_shapes_raise():
+    image, protos, _ = random_problem(np.random.default_rng(0))
+    with pytest.raises(ValueError, match="feature_image"):
+        predict_cost_grid(image[..., :4], protos, predictor=reference_knn)
+    with pytest.raises(ValueError, match="prototypes"):
+        predict_cost_grid(image, protos[:, :7], predictor=reference_knn)
+    bad = protos.copy()
+    bad[0, 6] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        predict_cost_grid(image, bad, predictor=reference_knn)
+
+
+def test_default_predictor_is_som_knn_predict():
+    som = pytest.importorskip("terrain_som.som")
+    rng = np.random.default_rng(8)
+    image, protos, _ = random_problem(rng)
+    default = predict_cost_grid(image, protos, k=3)
+    explicit = predict_cost_grid(image, protos, k=3, predictor=som.knn_predict)
+    np.testing.assert_array_equal(default.costs, explicit.costs)
+    np.testing.assert_array_equal(default.novelty, explicit.novelty)
