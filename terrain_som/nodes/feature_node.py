@@ -1,0 +1,115 @@
+"""feature_node: RGB-D clouds -> per-cell shape and CIELAB features in the map frame.
+
+Subscribes /camera/points (sensor-data QoS) and /odom; places each cloud with the
+odometry pose interpolated at the cloud's stamp and the static base_link -> camera
+extrinsic (parameters camera_*), or as it is when its frame_id equals map_frame; keeps
+the per-cell statistics in a :class:`terrain_som.features.FeatureGrid` and publishes
+/terrain_som/features (one point per complete cell, layout topics.FEATURE_CLOUD_DTYPE)
+at publish_rate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import PointCloud2
+
+from terrain_som import feature_cloud, topics
+from terrain_som.conversions import ConversionError, array_to_pointcloud2, cloud_xyz_rgb, \
+    stamp_to_seconds
+from terrain_som.features import FeatureGrid, rgb_to_ab
+from terrain_som.nodes.base import TerrainSomNode, run_node
+from terrain_som.poses import PoseBuffer, apply_transform, quaternion_from_rpy, \
+    transform_matrix
+
+
+def feature_grid_from_params(p: dict) -> FeatureGrid:
+    """Build the feature grid that the shared grid parameters describe."""
+    return FeatureGrid(resolution=p['resolution'], size=(p['grid_size_x'], p['grid_size_y']),
+                       origin=(p['grid_origin_x'], p['grid_origin_y']),
+                       min_points=p.get('min_points', 8))
+
+
+class FeatureNode(TerrainSomNode):
+    """Integrates RGB-D clouds into the feature grid and publishes the cell features."""
+
+    NODE_NAME = 'feature_node'
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        p = self.params
+        self.map_frame = p['map_frame']
+        self.grid = feature_grid_from_params(p)
+        self.poses = PoseBuffer(p['odom_buffer'])
+        self.T_base_cam = transform_matrix(
+            np.array([p['camera_x'], p['camera_y'], p['camera_z']]),
+            quaternion_from_rpy(p['camera_roll'], p['camera_pitch'], p['camera_yaw']))
+        self._dirty = False
+        self.pub = self.create_publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
+        self.create_subscription(PointCloud2, topics.CAMERA_POINTS,
+                                 self.guarded('cloud')(self.on_cloud), topics.sensor_qos())
+        self.create_subscription(Odometry, topics.ODOM, self.guarded('odom')(self.on_odom),
+                                 topics.reliable_qos(100))
+        self.create_timer(1.0 / p['publish_rate'], self.guarded('publish')(self.publish))
+        self.set_status(DiagnosticStatus.OK, 'waiting for clouds')
+
+    def on_odom(self, msg: Odometry) -> None:
+        pp, q = msg.pose.pose.position, msg.pose.pose.orientation
+        if not self.poses.add(stamp_to_seconds(msg.header.stamp), (pp.x, pp.y, pp.z),
+                              (q.x, q.y, q.z, q.w)):
+            self.warn_throttled('odom.invalid', 'odometry with NaN/inf pose or zero quaternion')
+
+    def place(self, msg: PointCloud2, xyz: np.ndarray) -> np.ndarray | None:
+        """Cloud points in the map frame, or None (with a reason counted) if not placeable."""
+        if msg.header.frame_id == self.map_frame:
+            return xyz
+        stamp = stamp_to_seconds(msg.header.stamp)
+        pose = self.poses.at(stamp)
+        if pose is None:
+            why = 'no odometry yet' if not len(self.poses) else 'stamp outside odometry buffer'
+            self.warn_throttled('cloud.unplaced', f'cloud at t={stamp:.3f} s dropped: {why}')
+            return None
+        return apply_transform(pose.matrix() @ self.T_base_cam, xyz)
+
+    def on_cloud(self, msg: PointCloud2) -> None:
+        try:
+            xyz, rgb = cloud_xyz_rgb(msg)
+        except ConversionError as exc:
+            self.warn_throttled('cloud.malformed', f'malformed cloud dropped: {exc}')
+            return
+        xyz = xyz.reshape(-1, 3)
+        if rgb is None:
+            self.warn_throttled('cloud.no_colour', 'cloud without rgb/rgba: shape features only')
+        ok = np.isfinite(xyz).all(axis=1)
+        if msg.header.frame_id != self.map_frame:
+            ok &= np.einsum('ij,ij->i', xyz, xyz) <= self.params['max_range'] ** 2
+        if not ok.any():
+            self.warn_throttled('cloud.empty', 'cloud with no valid point in range')
+            return
+        xyz = xyz[ok]
+        pts = self.place(msg, xyz)
+        if pts is None:
+            return
+        ab = rgb_to_ab(rgb.reshape(-1, 3)[ok]) if rgb is not None else None
+        self.grid.integrate(pts, ab)
+        self.counters['cloud.integrated'] += 1
+        self._dirty = True
+
+    def publish(self) -> None:
+        if not self._dirty:
+            return
+        self._dirty = False
+        arr = feature_cloud.to_array(self.grid.descriptors())
+        self.pub.publish(array_to_pointcloud2(arr, frame_id=self.map_frame,
+                                              stamp=self.get_clock().now().to_msg()))
+        self.counters['features.published'] += 1
+        self.set_status(DiagnosticStatus.OK, f'{len(arr)} cells with features')
+
+    def diagnostic_values(self) -> dict:
+        return {f'grid.{k}': v for k, v in getattr(self.grid, 'counters', {}).items()}
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run feature_node alone (``ros2 run terrain_som feature_node``)."""
+    return run_node(FeatureNode, args)

@@ -1,0 +1,138 @@
+"""learner_node: pairs gait-cycle costs with the features of the walked cells and learns the SOM.
+
+Subscribes /terrain_som/features (the latest features of every cell), /odom (the robot's
+footprint position in the map frame) and /terrain_som/gait_costs.  The pairing, the
+incremental and background learning and the durable state are the core's
+(:class:`terrain_som.learning.OnlineLearner`): this node converts messages and publishes
+/terrain_som/model (transient local) whenever the model changes.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import Vector3Stamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Float32MultiArray
+
+from terrain_som import feature_cloud, topics
+from terrain_som.conversions import ConversionError, array_to_multiarray, \
+    pointcloud2_to_array, stamp_to_seconds
+from terrain_som.learning import OnlineLearner
+from terrain_som.nodes.base import TerrainSomNode, run_node
+
+
+class _RosLogHandler(logging.Handler):
+    """Forward the core's Python logging records to the node's ROS logger."""
+
+    def __init__(self, ros_logger) -> None:
+        super().__init__()
+        self.ros_logger = ros_logger
+
+    def emit(self, record: logging.LogRecord) -> None:
+        msg = self.format(record)
+        if record.levelno >= logging.ERROR:
+            self.ros_logger.error(msg)
+        elif record.levelno >= logging.WARNING:
+            self.ros_logger.warning(msg)
+        else:
+            self.ros_logger.info(msg)
+
+
+def model_message(som) -> Float32MultiArray:
+    """Prototypes of a SOM as the /terrain_som/model array (rows, cols, dim)."""
+    protos = som.prototypes.reshape(som.rows, som.cols, som.dim)
+    return array_to_multiarray(protos.astype('float32'), labels=list(topics.MODEL_DIM_LABELS))
+
+
+class LearnerNode(TerrainSomNode):
+    """Online SOM learner with a durable trail and model under state_dir."""
+
+    NODE_NAME = 'learner_node'
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        p = self.params
+        self.geometry = feature_cloud.GridGeometry.from_params(p)
+        self._log_handler = _RosLogHandler(self.get_logger())
+        logging.getLogger('terrain_som.learning').addHandler(self._log_handler)
+        logging.getLogger('terrain_som.learning').setLevel(logging.INFO)
+        state_dir = os.path.expanduser(p['state_dir'])
+        self.get_logger().info(f'state directory: {state_dir} (first start compiles the '
+                               'SOM kernels with numba and caches them)')
+        self.learner = OnlineLearner(
+            state_dir, rows=p['rows'], cols=p['cols'], k=p['k'], gain=p['gain'],
+            learning_rate=p['learning_rate'], gain_decay=p['gain_decay'], epochs=p['epochs'],
+            min_samples=p['min_samples'], retrain_every=p['retrain_every'], seed=p['seed'],
+            footprint_radius=p['footprint_radius'],
+            max_cells_per_cycle=p['max_cells_per_cycle'],
+            resolution=self.geometry.resolution, origin=self.geometry.origin,
+            shape=self.geometry.shape)
+        self._published_version = -1
+        self.pub = self.create_publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
+        self.create_subscription(PointCloud2, topics.FEATURES,
+                                 self.guarded('features')(self.on_features),
+                                 topics.reliable_qos(5))
+        self.create_subscription(Odometry, topics.ODOM, self.guarded('odom')(self.on_odom),
+                                 topics.reliable_qos(200))
+        self.create_subscription(Vector3Stamped, topics.GAIT_COSTS,
+                                 self.guarded('gait_costs')(self.on_gait_costs),
+                                 topics.reliable_qos(100))
+        self.create_timer(0.5, self.guarded('publish')(self.publish_model))
+        self.publish_model()
+
+    def on_features(self, msg: PointCloud2) -> None:
+        try:
+            arr = pointcloud2_to_array(msg)
+            fs = feature_cloud.from_array(arr, self.geometry)
+        except (ConversionError, ValueError) as exc:
+            self.warn_throttled('features.malformed', f'features cloud dropped: {exc}')
+            return
+        self.learner.observe_features(fs)
+
+    def on_odom(self, msg: Odometry) -> None:
+        p = msg.pose.pose.position
+        t = stamp_to_seconds(msg.header.stamp)
+        if not all(map(lambda v: v == v and abs(v) < 1e9, (t, p.x, p.y))):
+            self.warn_throttled('odom.invalid', 'odometry with NaN/inf position dropped')
+            return
+        self.learner.observe_pose(t, float(p.x), float(p.y))
+
+    def on_gait_costs(self, msg: Vector3Stamped) -> None:
+        end = stamp_to_seconds(msg.header.stamp)
+        c = msg.vector
+        X = self.learner.add_gait_cycle(end - self.params['window_length'], end,
+                                        float(c.x), float(c.y), float(c.z))
+        self.counters['descriptors.stored'] += len(X)
+        self.get_logger().info(
+            f'gait cycle at t={end:.1f} s: stored {len(X)} descriptors, '
+            f'{self.learner.n_samples} in the trail')
+        self.publish_model()
+
+    def publish_model(self) -> None:
+        som = self.learner.model
+        if som is None or not getattr(som, 'is_fitted', False):
+            return
+        if self.learner.version == self._published_version:
+            return
+        self._published_version = self.learner.version
+        self.pub.publish(model_message(som))
+        self.counters['model.published'] += 1
+        self.set_status(DiagnosticStatus.OK, f'{self.learner.n_samples} samples learned')
+
+    def diagnostic_values(self) -> dict:
+        return {'learner.samples': self.learner.n_samples,
+                **{f'learner.{k}': v for k, v in getattr(self.learner, 'counters', {}).items()}}
+
+    def close(self) -> None:
+        """Join the background refit and save the model (called on shutdown)."""
+        self.learner.close()
+        logging.getLogger('terrain_som.learning').removeHandler(self._log_handler)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run learner_node alone (``ros2 run terrain_som learner_node``)."""
+    return run_node(LearnerNode, args)
