@@ -11,10 +11,13 @@ rclpy's generated messages store ``uint8[]``/``int8[]``/``float32[]`` sequences 
 ``deserialize_message``.  Readers therefore wrap ``msg.data`` with ``np.frombuffer``
 and return *views* (no copy, and writable: writing into the view writes into the
 message; copy the result if you keep it beyond the message or must not alias it).
-Writers build the bytes once and hand an ``array.array`` of the right type code to the
-``data`` setter, which stores it as is (with or without ``ROS_PYTHON_CHECK_FIELDS``).
-Assigning ``bytes`` costs an extra copy, and assigning a ``memoryview`` or a list goes
-element by element (about 0.6 s for a 9.8 MB cloud), so never do that.
+Writers copy the bytes once into an ``array.array`` of the right type code and build
+the message with ``check_fields=True``: the generated ``data`` setter then stores that
+array as is, whereas with the default (``ROS_PYTHON_CHECK_FIELDS`` unset) it always runs
+``array.array(code, value)``, a second full copy (0.9 ms for a 9.8 MB cloud).  Assigning
+``bytes`` costs that copy too, and a ``memoryview`` or a list goes element by element
+(0.6 s for 9.8 MB), so never do that.  Our messages therefore check field types on
+later assignments, which is cheap for everything except assigning lists to ``data``.
 
 Every malformed message raises :class:`ConversionError` (a ``ValueError``) whose text
 says what is wrong, with the numbers.
@@ -301,7 +304,7 @@ def array_to_pointcloud2(arr: np.ndarray, frame_id: str = "", stamp: Any = None,
         raise ConversionError(f"need a structured array of shape (N,) or (H, W), "
                               f"got shape {arr.shape}")
     fields, big = dtype_to_pointfields(arr.dtype)
-    msg = PointCloud2()
+    msg = PointCloud2(check_fields=True)     # data setter keeps our array (no copy)
     msg.header.frame_id = frame_id
     msg.header.stamp = _as_stamp(stamp)
     msg.height, msg.width = int(height), int(width)
@@ -335,19 +338,26 @@ def unpack_rgb_field(values: np.ndarray) -> np.ndarray:
     return out
 
 
+def _as_uint8_colours(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) uint8 of colours given as uint8 or integers in 0..255 (else refuse)."""
+    c = np.asarray(rgb)
+    if c.ndim == 0 or c.shape[-1] != 3:
+        raise ConversionError(f"colours must have shape (..., 3), got {c.shape}")
+    if c.dtype == np.uint8:
+        return c
+    if c.dtype.kind not in "iu":
+        raise ConversionError(f"colours must be integers 0..255 (uint8), got {c.dtype}")
+    if c.size and (c.min() < 0 or c.max() > 255):
+        raise ConversionError(f"colours must be in 0..255, got {c.min()}..{c.max()}")
+    return c.astype(np.uint8)
+
+
 def pack_rgb(rgb: np.ndarray, alpha: int = 0) -> np.ndarray:
     """uint32 0xAARRGGBB (alpha 0 by default) of (..., 3) R, G, B in 0..255.
 
     ``pack_rgb(rgb).view(np.float32)`` is the packed float32 ``rgb`` of PCL/ROS.
     """
-    c = np.asarray(rgb)
-    if c.ndim == 0 or c.shape[-1] != 3:
-        raise ConversionError(f"colours must have shape (..., 3), got {c.shape}")
-    if c.dtype != np.uint8:
-        if c.dtype.kind not in "iu":
-            raise ConversionError(f"colours must be integers 0..255 (uint8), got {c.dtype}")
-        if c.size and (c.min() < 0 or c.max() > 255):
-            raise ConversionError(f"colours must be in 0..255, got {c.min()}..{c.max()}")
+    c = _as_uint8_colours(rgb)
     if not 0 <= int(alpha) <= 255:
         raise ConversionError(f"alpha must be in 0..255, got {alpha}")
     c = c.astype(np.uint32)
@@ -459,6 +469,33 @@ def cloud_xyz_rgb(msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
     return xyz, rgb
 
 
+@njit(cache=True)
+def _fill_xyz(xyz, out_xyz):  # pragma: no cover - numba
+    """Copy (N, 3) xyz into the strided x y z view; return whether all are finite."""
+    finite = True
+    for k in range(xyz.shape[0]):
+        for c in range(3):
+            v = xyz[k, c]
+            out_xyz[k, c] = v
+            if not np.isfinite(v):
+                finite = False
+    return finite
+
+
+@njit(cache=True)
+def _fill_xyz_rgb(xyz, rgb, out_xyz, out_rgb):  # pragma: no cover - numba
+    """Copy xyz and R, G, B bytes into strided views of the cloud; return all-finite."""
+    finite = True
+    for k in range(xyz.shape[0]):
+        for c in range(3):
+            v = xyz[k, c]
+            out_xyz[k, c] = v
+            if not np.isfinite(v):
+                finite = False
+            out_rgb[k, c] = rgb[k, c]
+    return finite
+
+
 def make_xyz_rgb_dtype(point_step: int = 16, rgba: bool = False) -> np.dtype:
     """Little-endian x, y, z float32 [m] at 0, 4, 8 plus packed colour, itemsize point_step.
 
@@ -497,14 +534,30 @@ def xyz_rgb_to_pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None, frame_id: st
         rgb = np.asarray(rgb)
         if rgb.shape != lead + (3,):
             raise ConversionError(f"rgb shape {rgb.shape} does not match xyz shape {xyz.shape}")
+    xyz32 = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
     arr = np.zeros(lead, dtype)
-    arr["x"], arr["y"], arr["z"] = xyz[..., 0], xyz[..., 1], xyz[..., 2]
     if rgb is not None:
-        packed = pack_rgb(rgb)
-        if rgba:
-            arr["rgba"] = packed
-        else:
-            arr["rgb"] = packed.view(np.float32)
+        rgb = _as_uint8_colours(rgb)
+    if arr.size == 0 or _NATIVE_BIG:                  # plain numpy (byte-order safe)
+        for i, c in enumerate("xyz"):
+            arr[c] = xyz32[:, i].reshape(lead)
+        if rgb is not None:
+            packed = pack_rgb(rgb)
+            arr["rgba" if rgba else "rgb"] = packed if rgba else packed.view(np.float32)
+        return array_to_pointcloud2(arr, frame_id, stamp, is_dense)
+    flat = arr.reshape(-1)
+    u8 = flat.view(np.uint8)
+    n, step = flat.shape[0], dtype.itemsize
+    out_xyz = np.ndarray((n, 3), np.float32, buffer=u8, offset=0, strides=(step, 4))
+    if rgb is None:
+        finite = _fill_xyz(xyz32, out_xyz)
+    else:
+        off = dtype.fields["rgba" if rgba else "rgb"][1]
+        # little-endian 0x00RRGGBB = bytes B G R 0: channel c of the view is byte 2 - c.
+        out_rgb = np.ndarray((n, 3), np.uint8, buffer=u8, offset=off + 2, strides=(step, -1))
+        finite = _fill_xyz_rgb(xyz32, rgb.reshape(-1, 3), out_xyz, out_rgb)
+    if is_dense is None:
+        is_dense = bool(finite)
     return array_to_pointcloud2(arr, frame_id, stamp, is_dense)
 
 
@@ -576,7 +629,7 @@ def array_to_occupancy_grid(data: np.ndarray, resolution: float,
     res = float(resolution)
     if not (math.isfinite(res) and res > 0.0):
         raise ConversionError(f"resolution {res} m/cell must be finite and > 0")
-    msg = OccupancyGrid()
+    msg = OccupancyGrid(check_fields=True)
     t = _as_stamp(stamp)
     msg.header.frame_id = frame_id
     msg.header.stamp = t
@@ -653,7 +706,7 @@ def array_to_multiarray(arr: np.ndarray,
     if len(labels) != a.ndim:
         raise ConversionError(f"{len(labels)} labels for an array of {a.ndim} dimensions "
                               f"(shape {a.shape})")
-    msg = Float32MultiArray()
+    msg = Float32MultiArray(check_fields=True)
     msg.layout.dim = [MultiArrayDimension(label=str(lab), size=int(n),
                                           stride=int(np.prod(a.shape[i:])))
                       for i, (lab, n) in enumerate(zip(labels, a.shape))]
