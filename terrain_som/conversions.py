@@ -564,7 +564,10 @@ def xyz_rgb_to_pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None, frame_id: st
 # --------------------------------------------------------------------------- OccupancyGrid
 
 class GridInfo(NamedTuple):
-    """Geometry of an OccupancyGrid: cell (0, 0)'s corner is at origin, axes rotated by yaw."""
+    """Geometry of an OccupancyGrid: cell (0, 0)'s corner is at origin, axes rotated by yaw.
+
+    Read fields as attributes (``info.resolution``) or as keys (``info['resolution']``).
+    """
 
     resolution: float   # m per cell
     width: int          # cells along the grid x axis
@@ -573,6 +576,14 @@ class GridInfo(NamedTuple):
     origin_y: float     # m
     origin_z: float     # m
     origin_yaw: float   # rad; 0 for axis-aligned grids (all our grids)
+
+    def __getitem__(self, key):
+        """Field by name (``info['origin_x']``, as a dict) or by position (as a tuple)."""
+        if isinstance(key, str):
+            if key not in self._fields:
+                raise KeyError(f"GridInfo has no field '{key}' (fields: {self._fields})")
+            return getattr(self, key)
+        return tuple.__getitem__(self, key)
 
 
 def grid_info(msg: OccupancyGrid) -> GridInfo:
