@@ -1,0 +1,345 @@
+"""Proprioceptive traversal costs (c1, c2, c3) per gait cycle from stamped sensor streams.
+
+Three streams are cut into consecutive windows of ``window_length`` seconds (default
+10 s, one gait cycle of the hexapod) by their *header stamps*, never by arrival time,
+so a replay at any speed, in bursts, or with the streams interleaved in any order gives
+identical results.  Per complete window:
+
+- c1 [W]     sample mean of |voltage * current| (BatteryState)
+- c2 [m/s]   sample mean of twist.linear.x (Odometry, body frame forward velocity)
+- c3 [rad^2] population variance (ddof = 0) of the body roll (Imu orientation)
+
+c1 and c2 are plain sample means, not time-weighted; streams are assumed to be sampled
+at a roughly constant rate.
+
+Windows
+    Window k covers stamps [k * L, (k + 1) * L) (L = window_length), i.e. windows are
+    aligned to multiples of L in stamp time, so boundaries do not depend on which
+    stream's first message arrives first.  The first window considered is the one that
+    holds the earliest first stamp of the three streams, fixed once every stream has
+    delivered a sample.  A window is *complete* when every stream has delivered a
+    sample stamped at or after its end; it is then published or dropped.  If one stream
+    falls silent, a window is force-closed once another stream is ``max_lag`` seconds
+    past its end (it is then dropped for the gap), which keeps memory bounded.
+
+Drops (each with a counter, ``last_drop_reason`` and a log line)
+    - ``dropped_invalid``: in some stream more than ``max_invalid_fraction`` of the
+      samples are invalid (NaN/inf values, zero-norm quaternion, NaN current or
+      voltage).  Below the tolerance, invalid samples are simply left out.
+    - ``dropped_gap``: some stream has a gap longer than ``max_gap`` seconds between
+      consecutive valid samples, or between a window edge and its first/last valid
+      sample (so a stream that starts or ends inside a window drops it).
+    - ``dropped_still``: the straight-line distance between the first and last valid
+      odometry positions of the window is below ``min_distance`` (the robot stood
+      still).  Net displacement rather than path length, because odometry jitter of a
+      standing robot adds up along a path.  The paper's hexapod walks at only
+      0.016-0.023 m/s, i.e. about 0.2 m per 10 s cycle, hence the default 0.02 m.
+
+    The checks run in that order; the first failing one names the drop.
+
+Late samples and time jumps
+    A sample stamped before the start of the oldest open window belongs to a window
+    already closed: it is dropped and counted in ``late_samples``.  A sample stamped
+    more than ``time_jump`` seconds before the newest stamp of its own stream means the
+    time jumped backwards (a bag restarted): all buffers and windows are reset
+    (``time_resets``) and aggregation starts again from that sample.  Until another
+    stream also jumps back, its samples from the old time line are ignored as late.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+_LOG = logging.getLogger(__name__)
+
+#: Default gait-cycle window [s] (the paper: one 10 s gait cycle).
+DEFAULT_WINDOW_LENGTH = 10.0
+#: Default largest tolerated gap between samples of one stream [s].
+DEFAULT_MAX_GAP = 1.0
+#: Default minimum net displacement per window [m] (robot walks ~0.2 m per cycle).
+DEFAULT_MIN_DISTANCE = 0.02
+#: Default largest tolerated fraction of invalid samples per stream and window.
+DEFAULT_MAX_INVALID_FRACTION = 0.05
+#: Default backwards step of a stream's stamps treated as a time reset [s].
+DEFAULT_TIME_JUMP = 1.0
+#: Default lead of one stream past a window end that force-closes the window [s].
+DEFAULT_MAX_LAG = 30.0
+
+#: Stream names, also used in drop reasons.
+STREAMS: tuple[str, str, str] = ("power", "odometry", "imu")
+
+
+def roll_from_quaternion(x, y, z, w) -> np.ndarray | float:
+    """Roll [rad] of quaternion(s) (x, y, z, w); vectorised, NaN for zero-norm or non-finite.
+
+    ZYX (yaw-pitch-roll, R = Rz(yaw) Ry(pitch) Rx(roll)) convention, as ROS/tf2 getRPY:
+    roll = atan2(2 (w x + y z), w^2 - x^2 - y^2 + z^2), in (-pi, pi].  This form is
+    invariant to the quaternion's scale, so non-unit quaternions need no normalisation.
+    """
+    x, y, z, w = (np.asarray(v, dtype=np.float64) for v in (x, y, z, w))
+    n2 = x * x + y * y + z * z + w * w
+    with np.errstate(invalid="ignore"):
+        r = np.arctan2(2.0 * (w * x + y * z), w * w - x * x - y * y + z * z)
+        bad = ~(np.isfinite(n2) & (n2 > 1e-24))
+    r = np.where(bad, np.nan, r)
+    return float(r) if r.ndim == 0 else r
+
+
+@dataclass(frozen=True)
+class GaitCycle:
+    """Costs of one gait-cycle window [start, end) in stamp time [s].
+
+    c1 [W] mean power, c2 [m/s] mean forward velocity, c3 [rad^2] roll variance;
+    n_power, n_velocity, n_roll valid samples used; distance [m] net displacement.
+    """
+
+    start: float
+    end: float
+    c1: float
+    c2: float
+    c3: float
+    n_power: int
+    n_velocity: int
+    n_roll: int
+    distance: float
+
+    @property
+    def costs(self) -> np.ndarray:
+        """(c1, c2, c3) [W, m/s, rad^2]."""
+        return np.array([self.c1, self.c2, self.c3])
+
+
+class GaitCycleAggregator:
+    """Cut power, odometry and IMU streams into gait-cycle windows by stamp; see module doc.
+
+    Parameters [s, m, fraction]: ``window_length``, ``max_gap``, ``min_distance``,
+    ``max_invalid_fraction``, ``time_jump``, ``max_lag``; ``on_drop(reason, message)``
+    is called for each dropped window (reason: 'gap', 'still' or 'invalid').
+    """
+
+    def __init__(self, window_length: float = DEFAULT_WINDOW_LENGTH,
+                 max_gap: float = DEFAULT_MAX_GAP,
+                 min_distance: float = DEFAULT_MIN_DISTANCE,
+                 max_invalid_fraction: float = DEFAULT_MAX_INVALID_FRACTION,
+                 time_jump: float = DEFAULT_TIME_JUMP,
+                 max_lag: float = DEFAULT_MAX_LAG,
+                 on_drop: Callable[[str, str], None] | None = None) -> None:
+        checks = {"window_length": window_length, "max_gap": max_gap,
+                  "time_jump": time_jump, "max_lag": max_lag}
+        for name, v in checks.items():
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive number of seconds, got {v}")
+        if not (math.isfinite(min_distance) and min_distance >= 0):
+            raise ValueError(f"min_distance must be >= 0 m, got {min_distance}")
+        if not (0.0 <= max_invalid_fraction <= 1.0):
+            raise ValueError(f"max_invalid_fraction must be in [0, 1], got "
+                             f"{max_invalid_fraction}")
+        self.window_length = float(window_length)
+        self.max_gap = float(max_gap)
+        self.min_distance = float(min_distance)
+        self.max_invalid_fraction = float(max_invalid_fraction)
+        self.time_jump = float(time_jump)
+        self.max_lag = float(max_lag)
+        self.on_drop = on_drop
+        self.counters: dict[str, int] = {
+            "windows_published": 0, "windows_dropped": 0, "dropped_gap": 0,
+            "dropped_still": 0, "dropped_invalid": 0, "late_samples": 0,
+            "time_resets": 0, "invalid_stamps": 0, "forced_closures": 0,
+            "samples_power": 0, "samples_odometry": 0, "samples_imu": 0,
+        }
+        self.last_drop_reason: str | None = None
+        self._stale: dict[str, float] = {}
+        self.reset()
+
+    # -- state ------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget buffered samples and windows (counters are kept)."""
+        self._clear()
+        self._stale = {}
+
+    def _clear(self) -> None:
+        self._buf: dict[str, list[tuple]] = {s: [] for s in STREAMS}
+        self._first: dict[str, float | None] = {s: None for s in STREAMS}
+        self._last: dict[str, float | None] = {s: None for s in STREAMS}
+        self._k: int | None = None
+
+    @property
+    def open_window(self) -> tuple[float, float] | None:
+        """[start, end) [s] of the oldest window still open, or None before all streams start."""
+        if self._k is None:
+            return None
+        return (self._k * self.window_length, (self._k + 1) * self.window_length)
+
+    def buffered(self) -> dict[str, int]:
+        """Count the samples currently buffered, per stream."""
+        return {s: len(b) for s, b in self._buf.items()}
+
+    # -- inputs -----------------------------------------------------------------------
+    def add_power(self, stamp: float, voltage: float, current: float) -> list[GaitCycle]:
+        """BatteryState sample: voltage [V], current [A]; returns completed cycles."""
+        v, i = float(voltage), float(current)
+        return self._add("power", stamp, (abs(v * i),), math.isfinite(v * i))
+
+    def add_odometry(self, stamp: float, x: float, y: float, vx: float) -> list[GaitCycle]:
+        """Odometry sample: position x, y [m] (odom frame), twist.linear.x [m/s]."""
+        x, y, vx = float(x), float(y), float(vx)
+        ok = math.isfinite(x) and math.isfinite(y) and math.isfinite(vx)
+        return self._add("odometry", stamp, (x, y, vx), ok)
+
+    def add_imu(self, stamp: float, qx: float, qy: float, qz: float, qw: float
+                ) -> list[GaitCycle]:
+        """Imu orientation quaternion (x, y, z, w); zero-norm or non-finite is invalid."""
+        r = roll_from_quaternion(qx, qy, qz, qw)
+        return self._add("imu", stamp, (r,), math.isfinite(r))
+
+    def _add(self, stream: str, stamp: float, values: tuple, valid: bool) -> list[GaitCycle]:
+        stamp = float(stamp)
+        if not math.isfinite(stamp):
+            self.counters["invalid_stamps"] += 1
+            return []
+        self.counters["samples_" + stream] += 1
+        stale = self._stale.get(stream)
+        if stale is not None:
+            if stamp >= stale - self.time_jump:
+                self.counters["late_samples"] += 1  # old time line after a reset
+                return []
+            del self._stale[stream]
+        last = self._last[stream]
+        if last is not None and stamp < last - self.time_jump:
+            self._time_reset(stream, stamp, last)
+            last = None
+        if self._k is not None and stamp < self._k * self.window_length:
+            self.counters["late_samples"] += 1
+            return []
+        self._buf[stream].append((stamp, values, valid))
+        if last is None or stamp > last:
+            self._last[stream] = stamp
+        first = self._first[stream]
+        if first is None or stamp < first:
+            self._first[stream] = stamp
+        if self._k is None:
+            firsts = [f for f in self._first.values() if f is not None]
+            lasts = [t for t in self._last.values() if t is not None]
+            # Start when every stream has started, or (a stream is missing) once the
+            # others span max_lag, so that buffers stay bounded.
+            if len(firsts) < len(STREAMS) and max(lasts) - min(firsts) <= self.max_lag:
+                return []
+            self._k = math.floor(min(firsts) / self.window_length)
+        return self._advance(force_all=False)
+
+    def _time_reset(self, stream: str, stamp: float, last: float) -> None:
+        self.counters["time_resets"] += 1
+        _LOG.info("time jumped back on %s from %.3f to %.3f s: windows reset",
+                  stream, last, stamp)
+        stale = {s: t for s, t in self._last.items() if t is not None and s != stream}
+        self._clear()
+        self._stale = stale
+
+    # -- windows ----------------------------------------------------------------------
+    def flush(self) -> list[GaitCycle]:
+        """Evaluate all windows holding data (a truncated last window drops), then reset."""
+        out: list[GaitCycle] = []
+        if self._k is not None:
+            out = self._advance(force_all=True)
+        self.reset()
+        return out
+
+    def _lasts(self) -> list[float]:
+        return [-math.inf if t is None else t for t in self._last.values()]
+
+    def _ready(self, end: float) -> bool:
+        lasts = self._lasts()
+        if min(lasts) >= end:
+            return True
+        if max(lasts) >= end + self.max_lag:
+            self.counters["forced_closures"] += 1
+            return True
+        return False
+
+    def _ready_until(self) -> int:
+        """Index one past the last window that is ready (complete or force-closed)."""
+        lasts = self._lasts()
+        L = self.window_length
+        k = math.floor((max(lasts) - self.max_lag) / L)
+        if math.isfinite(min(lasts)):
+            k = max(k, math.floor(min(lasts) / L))
+        return k
+
+    def _advance(self, force_all: bool) -> list[GaitCycle]:
+        out: list[GaitCycle] = []
+        L = self.window_length
+        while True:
+            end = (self._k + 1) * L
+            nxt = min((b[0][0] for b in self._buf.values() if b), default=math.inf)
+            if force_all:
+                if not math.isfinite(nxt):
+                    break
+            elif not self._ready(end):
+                break
+            if nxt >= end:
+                # Skip a run of windows without any sample in one step.
+                k_to = math.floor(nxt / L) if force_all else self._ready_until()
+                if math.isfinite(nxt):
+                    k_to = min(k_to, math.floor(nxt / L))
+                n = max(k_to - self._k, 1)
+                self._drop("gap", f"no samples in {n} window(s) from {self._k * L:.3f} s", n)
+                self._k += n
+                continue
+            cycle = self._evaluate(self._k * L, end)
+            if cycle is not None:
+                out.append(cycle)
+            self._k += 1
+        return out
+
+    def _take(self, stream: str, end: float) -> list[tuple]:
+        buf = self._buf[stream]
+        inside = [s for s in buf if s[0] < end]
+        self._buf[stream] = [s for s in buf if s[0] >= end]
+        inside.sort(key=lambda s: (s[0], s[1]))
+        return inside
+
+    def _evaluate(self, start: float, end: float) -> GaitCycle | None:
+        samples = {s: self._take(s, end) for s in STREAMS}
+        where = f"window [{start:.3f}, {end:.3f}) s"
+        for s, smp in samples.items():
+            n_bad = sum(1 for _, _, ok in smp if not ok)
+            if smp and n_bad / len(smp) > self.max_invalid_fraction:
+                self._drop("invalid", f"{where}: {n_bad}/{len(smp)} invalid {s} samples "
+                           f"> {self.max_invalid_fraction:.0%}")
+                return None
+        valid = {s: [(t, v) for t, v, ok in smp if ok] for s, smp in samples.items()}
+        for s, smp in valid.items():
+            if not smp:
+                self._drop("gap", f"{where}: no valid {s} samples")
+                return None
+            stamps = [start] + [t for t, _ in smp] + [end]
+            gap = max(b - a for a, b in zip(stamps[:-1], stamps[1:]))
+            if gap > self.max_gap:
+                self._drop("gap", f"{where}: {s} gap {gap:.3f} s > max_gap {self.max_gap:.3f} s")
+                return None
+        odo = np.array([v for _, v in valid["odometry"]], dtype=np.float64)
+        distance = float(math.hypot(odo[-1, 0] - odo[0, 0], odo[-1, 1] - odo[0, 1]))
+        if distance < self.min_distance:
+            self._drop("still", f"{where}: travelled {distance:.4f} m < min_distance "
+                       f"{self.min_distance:.4f} m")
+            return None
+        power = np.array([v[0] for _, v in valid["power"]], dtype=np.float64)
+        roll = np.array([v[0] for _, v in valid["imu"]], dtype=np.float64)
+        self.counters["windows_published"] += 1
+        return GaitCycle(start=start, end=end, c1=float(np.mean(power)),
+                         c2=float(np.mean(odo[:, 2])), c3=float(np.var(roll)),
+                         n_power=int(power.size), n_velocity=int(odo.shape[0]),
+                         n_roll=int(roll.size), distance=distance)
+
+    def _drop(self, reason: str, message: str, n: int = 1) -> None:
+        self.counters["dropped_" + reason] += n
+        self.counters["windows_dropped"] += n
+        self.last_drop_reason = f"{reason}: {message}"
+        _LOG.info("gait cycle dropped (%s)", self.last_drop_reason)
+        if self.on_drop is not None:
+            self.on_drop(reason, message)
