@@ -22,14 +22,68 @@ from terrain_som.params import declare_parameters
 THROTTLE_S = 5.0
 
 
+class LocalBus:
+    """In-process delivery of messages between nodes, for deterministic replay.
+
+    When nodes share a bus, a message published by one is handed synchronously to the
+    callbacks of the others that subscribe to the same topic (and still goes out over
+    DDS for inspection); their DDS subscriptions and timers are not created: the replay
+    driver delivers bag messages with :meth:`dispatch` and fires the periodic callbacks
+    by bag time with :meth:`tick`.  Result: the same output for the same bag, at any speed.
+    """
+
+    def __init__(self) -> None:
+        self.callbacks: dict[str, list[Callable]] = {}
+        self.periodic: list[list] = []   # [period s, callback, next due bag time]
+
+    def subscribe(self, topic: str, callback: Callable) -> None:
+        self.callbacks.setdefault(topic, []).append(callback)
+
+    def dispatch(self, topic: str, msg: Any) -> None:
+        for cb in self.callbacks.get(topic, ()):
+            cb(msg)
+
+    def add_periodic(self, period: float, callback: Callable) -> None:
+        self.periodic.append([period, callback, None])
+
+    def tick(self, now: float) -> None:
+        """Fire every periodic callback that is due at bag time ``now`` [s]."""
+        for entry in self.periodic:
+            period, cb, due = entry
+            if due is None or now >= due or now < due - 2 * period:
+                entry[2] = now + period
+                if due is not None:
+                    cb()
+
+    def flush(self) -> None:
+        """Fire every periodic callback once (end of a replay)."""
+        for _, cb, _ in self.periodic:
+            cb()
+
+
+class _BusPublisher:
+    """A DDS publisher that also hands each message to the local bus."""
+
+    def __init__(self, publisher, bus: LocalBus, topic: str) -> None:
+        self.publisher, self.bus, self.topic = publisher, bus, topic
+
+    def publish(self, msg: Any) -> None:
+        self.publisher.publish(msg)
+        self.bus.dispatch(self.topic, msg)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.publisher, name)
+
+
 class TerrainSomNode(Node):
     """rclpy Node with declared+validated parameters, counters and /diagnostics."""
 
     #: Name of the node and of its section in config/terrain_som.yaml.
     NODE_NAME = ''
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, bus: LocalBus | None = None, **kwargs: Any) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
+        self.bus = bus
         self.params = declare_parameters(self, self.NODE_NAME)
         self.counters: Counter[str] = Counter()
         self.timing: dict[str, list[float]] = {}   # callback -> [n, total s, max s]
@@ -37,6 +91,29 @@ class TerrainSomNode(Node):
         self._status = (DiagnosticStatus.OK, 'starting')
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+
+    # -- wiring: DDS, or DDS plus the local bus ---------------------------------------
+    def subscribe(self, msg_type: type, topic: str, callback: Callable, qos,
+                  name: str | None = None) -> None:
+        """Subscribe a guarded ``callback``, counted as ``name`` (default: its name)."""
+        cb = self.guarded(name or callback.__name__.removeprefix('on_'))(callback)
+        if self.bus is not None:
+            self.bus.subscribe(topic, cb)
+        else:
+            self.create_subscription(msg_type, topic, cb, qos)
+
+    def publisher(self, msg_type: type, topic: str, qos):
+        """Create a publisher (that also feeds the local bus when there is one)."""
+        pub = self.create_publisher(msg_type, topic, qos)
+        return pub if self.bus is None else _BusPublisher(pub, self.bus, topic)
+
+    def periodic(self, period: float, callback: Callable) -> None:
+        """Call ``callback`` every ``period`` seconds (of bag time under a local bus)."""
+        cb = self.guarded(callback.__name__)(callback)
+        if self.bus is not None:
+            self.bus.add_periodic(period, cb)
+        else:
+            self.create_timer(period, cb)
 
     # -- logging and counting -----------------------------------------------------
     def warn_throttled(self, key: str, message: str) -> None:

@@ -34,13 +34,10 @@ class CostmapNode(TerrainSomNode):
         self.prototypes: np.ndarray | None = None
         self._dirty = False
         self.last_grid = None
-        self.pub = self.create_publisher(OccupancyGrid, topics.COSTMAP, topics.latched_qos())
-        self.create_subscription(PointCloud2, topics.FEATURES,
-                                 self.guarded('features')(self.on_features),
-                                 topics.reliable_qos(5))
-        self.create_subscription(Float32MultiArray, topics.MODEL,
-                                 self.guarded('model')(self.on_model), topics.latched_qos())
-        self.create_timer(1.0 / self.params['publish_rate'], self.guarded('publish')(self.update))
+        self.pub = self.publisher(OccupancyGrid, topics.COSTMAP, topics.latched_qos())
+        self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
+        self.subscribe(Float32MultiArray, topics.MODEL, self.on_model, topics.latched_qos())
+        self.periodic(1.0 / self.params['publish_rate'], self.update)
         self.set_status(DiagnosticStatus.WARN, 'waiting for features and a model')
 
     def on_features(self, msg: PointCloud2) -> None:

@@ -46,12 +46,10 @@ class FeatureNode(TerrainSomNode):
             np.array([p['camera_x'], p['camera_y'], p['camera_z']]),
             quaternion_from_rpy(p['camera_roll'], p['camera_pitch'], p['camera_yaw']))
         self._dirty = False
-        self.pub = self.create_publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
-        self.create_subscription(PointCloud2, topics.CAMERA_POINTS,
-                                 self.guarded('cloud')(self.on_cloud), topics.sensor_qos())
-        self.create_subscription(Odometry, topics.ODOM, self.guarded('odom')(self.on_odom),
-                                 topics.reliable_qos(100))
-        self.create_timer(1.0 / p['publish_rate'], self.guarded('publish')(self.publish))
+        self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
+        self.subscribe(PointCloud2, topics.CAMERA_POINTS, self.on_cloud, topics.sensor_qos())
+        self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.reliable_qos(100))
+        self.periodic(1.0 / p['publish_rate'], self.publish)
         self.set_status(DiagnosticStatus.OK, 'waiting for clouds')
 
     def on_odom(self, msg: Odometry) -> None:

@@ -72,16 +72,12 @@ class LearnerNode(TerrainSomNode):
             resolution=self.geometry.resolution, origin=self.geometry.origin,
             shape=self.geometry.shape)
         self._published_version = -1
-        self.pub = self.create_publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
-        self.create_subscription(PointCloud2, topics.FEATURES,
-                                 self.guarded('features')(self.on_features),
-                                 topics.reliable_qos(5))
-        self.create_subscription(Odometry, topics.ODOM, self.guarded('odom')(self.on_odom),
-                                 topics.reliable_qos(200))
-        self.create_subscription(Vector3Stamped, topics.GAIT_COSTS,
-                                 self.guarded('gait_costs')(self.on_gait_costs),
-                                 topics.reliable_qos(100))
-        self.create_timer(0.5, self.guarded('publish')(self.publish_model))
+        self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
+        self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
+        self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.reliable_qos(200))
+        self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs,
+                       topics.reliable_qos(100))
+        self.periodic(0.5, self.publish_model)
         self.publish_model()
 
     def on_features(self, msg: PointCloud2) -> None:

@@ -35,13 +35,10 @@ class PlannerNode(TerrainSomNode):
         self.start_xy: tuple[float, float] | None = None
         self.goal: PoseStamped | None = None
         self.last_result = None
-        self.pub = self.create_publisher(Path, topics.PATH, topics.latched_qos())
-        self.create_subscription(OccupancyGrid, topics.COSTMAP,
-                                 self.guarded('costmap')(self.on_costmap), topics.latched_qos())
-        self.create_subscription(Odometry, topics.ODOM, self.guarded('odom')(self.on_odom),
-                                 topics.reliable_qos(10))
-        self.create_subscription(PoseStamped, topics.GOAL, self.guarded('goal')(self.on_goal),
-                                 topics.reliable_qos(10))
+        self.pub = self.publisher(Path, topics.PATH, topics.latched_qos())
+        self.subscribe(OccupancyGrid, topics.COSTMAP, self.on_costmap, topics.latched_qos())
+        self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.reliable_qos(10))
+        self.subscribe(PoseStamped, topics.GOAL, self.on_goal, topics.reliable_qos(10))
         self.set_status(DiagnosticStatus.WARN, 'waiting for a costmap, odometry and a goal')
 
     def on_costmap(self, msg: OccupancyGrid) -> None:

@@ -32,13 +32,12 @@ class ProprioceptionNode(TerrainSomNode):
         self.agg = GaitCycleAggregator(
             window_length=p['window_length'], max_gap=p['max_gap'],
             min_distance=p['min_distance'], max_invalid_fraction=p['max_invalid_fraction'])
-        self.pub = self.create_publisher(Vector3Stamped, topics.GAIT_COSTS,
+        self.pub = self.publisher(Vector3Stamped, topics.GAIT_COSTS,
                                          topics.reliable_qos(100))
         q = topics.reliable_qos(200)
-        self.create_subscription(BatteryState, topics.BATTERY,
-                                 self.guarded('battery')(self.on_battery), q)
-        self.create_subscription(Odometry, topics.ODOM, self.guarded('odom')(self.on_odom), q)
-        self.create_subscription(Imu, topics.IMU, self.guarded('imu')(self.on_imu), q)
+        self.subscribe(BatteryState, topics.BATTERY, self.on_battery, q)
+        self.subscribe(Odometry, topics.ODOM, self.on_odom, q)
+        self.subscribe(Imu, topics.IMU, self.on_imu, q)
         self._drops_seen = 0
 
     def on_battery(self, msg: BatteryState) -> None:
