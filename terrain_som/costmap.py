@@ -29,6 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 #: Number of d_sa features per cell (s1, s2, s3, a1, a2).
 N_FEATURES = 5
@@ -158,20 +159,68 @@ def predict_cost_grid(feature_image: np.ndarray, prototypes: np.ndarray, k: int 
 
     ny, nx, _ = image.shape
     flat = image.reshape(-1, N_FEATURES)
-    valid = np.flatnonzero(np.isfinite(flat).all(axis=1))
-    costs = np.full((ny * nx, 3), np.nan)
-    novelty = np.full(ny * nx, np.nan)
+    valid = _valid_rows(flat)
+    rows = flat if valid.size == flat.shape[0] else _gather(flat, valid)
     if valid.size:
-        pred, dist = knn(protos, flat[valid], k=int(k), inputs=slice(0, N_FEATURES),
+        pred, dist = knn(protos, rows, k=int(k), inputs=slice(0, N_FEATURES),
                          return_distance=True)
-        costs[valid] = pred
-        novelty[valid] = dist
-    cost = costs @ w
-    if novelty_threshold is None:
-        novel = np.zeros(ny * nx, dtype=bool)
+        pred = np.asarray(pred, dtype=np.float64).reshape(valid.size, 3)
+        dist = np.asarray(dist, dtype=np.float64).reshape(valid.size)
     else:
-        with np.errstate(invalid="ignore"):
-            novel = novelty > threshold
-        cost[novel] = np.nan if novelty_policy == "unknown" else scale.cost_max
+        pred, dist = np.empty((0, 3)), np.empty(0)
+    threshold = np.inf if novelty_threshold is None else float(novelty_threshold)
+    novel_cost = np.nan if novelty_policy == "unknown" else float(scale.cost_max)
+    costs, cost, novelty, novel = _scatter(pred, dist, valid, ny * nx, w, threshold,
+                                           novel_cost)
     return CostGrid(costs.reshape(ny, nx, 3), cost.reshape(ny, nx), novelty.reshape(ny, nx),
                     novel.reshape(ny, nx), scale)
+
+
+@njit(cache=True)
+def _valid_rows(flat: np.ndarray) -> np.ndarray:
+    """Return the indices of rows of (n, 5) ``flat`` whose features are all finite."""
+    out = np.empty(flat.shape[0], dtype=np.int64)
+    m = 0
+    for i in range(flat.shape[0]):
+        ok = True
+        for j in range(flat.shape[1]):
+            if not np.isfinite(flat[i, j]):
+                ok = False
+                break
+        if ok:
+            out[m] = i
+            m += 1
+    return out[:m]
+
+
+@njit(cache=True)
+def _gather(flat: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Contiguous copy of rows ``idx`` of ``flat``."""
+    out = np.empty((idx.size, flat.shape[1]))
+    for r in range(idx.size):
+        for j in range(flat.shape[1]):
+            out[r, j] = flat[idx[r], j]
+    return out
+
+
+@njit(cache=True)
+def _scatter(pred: np.ndarray, dist: np.ndarray, idx: np.ndarray, n: int, w: np.ndarray,
+             threshold: float, novel_cost: float):
+    """Full-grid costs, planning cost, novelty and novel mask from predictions of rows idx."""
+    costs = np.full((n, 3), np.nan)
+    cost = np.full(n, np.nan)
+    novelty = np.full(n, np.nan)
+    novel = np.zeros(n, dtype=np.bool_)
+    for r in range(idx.size):
+        i = idx[r]
+        c1, c2, c3 = pred[r, 0], pred[r, 1], pred[r, 2]
+        costs[i, 0] = c1
+        costs[i, 1] = c2
+        costs[i, 2] = c3
+        novelty[i] = dist[r]
+        if dist[r] > threshold:
+            novel[i] = True
+            cost[i] = novel_cost
+        else:
+            cost[i] = w[0] * c1 + w[1] * c2 + w[2] * c3
+    return costs, cost, novelty, novel
