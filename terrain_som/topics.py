@@ -24,6 +24,13 @@ PATH = "/terrain_som/path"              # nav_msgs/Path
 DIAGNOSTICS = "/diagnostics"            # diagnostic_msgs/DiagnosticArray
 CLOCK = "/clock"                        # rosgraph_msgs/Clock (replay)
 
+#: Topics the five nodes subscribe to from outside (what a replay delivers).
+INPUT_TOPICS: tuple[str, ...] = (CAMERA_POINTS, ODOM, IMU, BATTERY, GOAL)
+#: Topics the nodes publish (what ``--record`` writes).
+OUTPUT_TOPICS: tuple[str, ...] = (FEATURES, GAIT_COSTS, MODEL, COSTMAP, PATH)
+#: Outputs published transient-local (latched) so late joiners get the last one.
+LATCHED_TOPICS: tuple[str, ...] = (MODEL, COSTMAP, PATH)
+
 #: Message type of every topic of the contract, as ROS type strings.
 TYPES: dict[str, str] = {
     CAMERA_POINTS: "sensor_msgs/msg/PointCloud2",
