@@ -1,0 +1,724 @@
+"""Online Kohonen Self-Organizing Map for traversal-cost learning (paper section 4).
+
+The map holds ``rows * cols`` prototypes of the full 8-D descriptor
+``d = (s1, s2, s3, a1, a2, c1 [W], c2 [m/s], c3 [rad^2])`` on a rectangular lattice.
+Training is the standard online Kohonen rule exactly as Faigl and Prágr run it:
+
+* one epoch is one pass over all descriptors in a fresh random order;
+* the winner ``s`` is the prototype nearest to the sample in all ``dim`` dimensions
+  (squared Euclidean distance; ties go to the lowest prototype index);
+* every prototype moves by ``w_i += mu * f(G, l_i) * (x - w_i)`` with
+  ``f(G, l) = exp(-l^2 / G^2)``, ``l`` the Euclidean distance between the lattice
+  positions (row, col) of ``i`` and ``s`` (so the 4 direct neighbours have ``l = 1``,
+  the diagonal ones ``l = sqrt(2)``), ``mu = learning_rate``;
+* factors ``f < 1e-5`` (:data:`SKIP_FACTOR`) are skipped, so only the lattice window of
+  radius ``floor(G * sqrt(ln 1e5))`` around the winner is touched;
+* after each epoch ``G <- (1 - gain_decay) * G``; the descriptors are not normalised.
+
+Initialisation (:meth:`SelfOrganizingMap.fit`): the prototypes start as ``rows * cols``
+descriptors drawn at random from ``X`` without replacement (with replacement when
+``len(X) < rows * cols``).  All randomness comes from ``numpy.random.default_rng(seed)``;
+``fit`` draws, in this order, the initial indices (``rng.choice``) and then one
+``rng.permutation(len(X))`` per epoch, so a run is reproducible from ``seed``.
+
+Incremental schedule (:meth:`SelfOrganizingMap.partial_fit`) - the paper leaves on-line
+learning as future work, so this is our documented choice:
+
+* samples are used in the order given (no shuffling) with the current ``G`` and ``mu``;
+* ``G`` keeps decaying by ``(1 - gain_decay)`` every ``epoch_size_`` samples (the size of
+  the data set of the last ``fit``; ``rows * cols`` for a map that was never fitted), so
+  ``partial_fit`` continues the schedule and never restarts it; feeding the same sample
+  sequence therefore reproduces ``fit`` exactly while ``G > gain_floor``;
+* once the schedule has decayed to ``G <= gain_floor`` (the *converged* regime, e.g.
+  after the paper's 300 epochs, where ``G ~ 2e-6``), updates use ``G = gain_floor`` and
+  ``mu = converged_learning_rate`` instead: new experience still pulls the winner
+  (by 10 % with the default) and, weakly, its lattice neighbours, instead of
+  overwriting the winner with 99 % of each new sample.  ``gain_floor = 0`` disables
+  the converged regime (pure paper rule forever).
+* an unfitted model initialises every prototype to the first sample plus seeded
+  Gaussian jitter of standard deviation ``1e-3 * |x_d| + 1e-6`` per dimension, then
+  trains on that sample and the rest; it is fitted (can predict) after one sample.
+
+Prediction (:func:`knn_predict`): the ``k`` prototypes nearest in the input dimensions
+only, inverse-distance weighted with ``w_j = 1 / (d_j + eps)``, ``eps = 1e-12``; when
+the nearest distance ``d_0 <= eps`` the nearest prototype is returned exactly.
+
+NaN/inf rows passed to ``fit``/``partial_fit`` raise ``ValueError`` (nothing is
+learned from that call); NaN/inf rows passed to ``predict`` give NaN outputs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+from numba import njit, prange
+
+#: Neighbourhood factors below this value are skipped (the issue allows 1e-5).
+SKIP_FACTOR = 1e-5
+#: Lattice radius per unit gain beyond which ``exp(-l^2/G^2) < SKIP_FACTOR``.
+_RADIUS_PER_GAIN = math.sqrt(math.log(1.0 / SKIP_FACTOR))
+#: Distance below which a prediction is an exact match (input units).
+IDW_EPS = 1e-12
+#: Version of the .npz model format written by :meth:`SelfOrganizingMap.save`.
+FORMAT_VERSION = 1
+#: Number of strided lanes used by the blocked nearest-neighbour search.
+_LANES = 8
+_CHUNK = 2048
+
+
+# ----------------------------------------------------------------------------- kernels
+
+
+@njit(cache=True)
+def _dist5(wt, x, dist):
+    """Fused squared distances for 5-D columns (one pass, all dimensions in registers)."""
+    w0, w1, w2, w3, w4 = wt[0], wt[1], wt[2], wt[3], wt[4]
+    x0, x1, x2, x3, x4 = x[0], x[1], x[2], x[3], x[4]
+    for j in range(wt.shape[1]):
+        a = w0[j] - x0
+        b = w1[j] - x1
+        c = w2[j] - x2
+        d = w3[j] - x3
+        e = w4[j] - x4
+        dist[j] = a * a + b * b + c * c + d * d + e * e
+
+
+@njit(cache=True)
+def _dist8(wt, x, dist):
+    """Fused squared distances for 8-D columns (the full descriptor)."""
+    w0, w1, w2, w3, w4, w5, w6, w7 = wt[0], wt[1], wt[2], wt[3], wt[4], wt[5], wt[6], wt[7]
+    x0, x1, x2, x3, x4, x5, x6, x7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    for j in range(wt.shape[1]):
+        a = w0[j] - x0
+        b = w1[j] - x1
+        c = w2[j] - x2
+        d = w3[j] - x3
+        e = w4[j] - x4
+        f = w5[j] - x5
+        g = w6[j] - x6
+        h = w7[j] - x7
+        dist[j] = (a * a + b * b + c * c + d * d) + (e * e + f * f + g * g + h * h)
+
+
+@njit(cache=True)
+def _dist_and_blockmin(wt, x, dist, bmin):
+    """Squared distances of x to all (padded) columns of wt and per-block minima.
+
+    Column ``j = l * nb + b`` belongs to block ``b``; padding columns hold +inf.
+    """
+    dim, mp = wt.shape
+    nb = bmin.shape[0]
+    if dim == 8:
+        _dist8(wt, x, dist)
+    elif dim == 5:
+        _dist5(wt, x, dist)
+    else:
+        x0 = x[0]
+        for j in range(mp):
+            u = wt[0, j] - x0
+            dist[j] = u * u
+        for d in range(1, dim):
+            xd = x[d]
+            for j in range(mp):
+                u = wt[d, j] - xd
+                dist[j] += u * u
+    for b in range(nb):
+        bmin[b] = dist[b]
+    for lane in range(1, _LANES):
+        off = lane * nb
+        for b in range(nb):
+            v = dist[off + b]
+            bmin[b] = v if v < bmin[b] else bmin[b]
+
+
+@njit(cache=True)
+def _argmin_blocked(dist, bmin):
+    """Index of the smallest entry of dist (lowest index on ties) using block minima."""
+    nb = bmin.shape[0]
+    best = bmin[0]
+    for b in range(1, nb):
+        if bmin[b] < best:
+            best = bmin[b]
+    win = dist.shape[0]
+    for b in range(nb):
+        if bmin[b] == best:
+            for lane in range(_LANES):
+                j = lane * nb + b
+                if dist[j] == best and j < win:
+                    win = j
+    return win
+
+
+@njit(cache=True)
+def _train_sequence(wt, xs, rows, cols, table):
+    """Online Kohonen updates of wt (dim, padded M) for the samples xs, in order.
+
+    ``table[dr, dc]`` holds ``mu * f(G, sqrt(dr^2 + dc^2))`` (0 where skipped); its size
+    fixes the update window radius.
+    """
+    dim, mp = wt.shape
+    nb = mp // _LANES
+    dist = np.empty(mp)
+    bmin = np.empty(nb)
+    radius = table.shape[0] - 1
+    frow = np.empty(2 * radius + 1)
+    for s in range(xs.shape[0]):
+        x = xs[s]
+        _dist_and_blockmin(wt, x, dist, bmin)
+        win = _argmin_blocked(dist, bmin)
+        wr = win // cols
+        wc = win - wr * cols
+        r0 = max(0, wr - radius)
+        r1 = min(rows - 1, wr + radius)
+        c0 = max(0, wc - radius)
+        c1 = min(cols - 1, wc + radius)
+        width = c1 - c0 + 1
+        for r in range(r0, r1 + 1):
+            trow = table[abs(r - wr)]
+            if trow[0] == 0.0:
+                continue
+            for c in range(width):
+                frow[c] = trow[abs(c0 + c - wc)]
+            base = r * cols + c0
+            # Skipped factors are exact zeros: w + 0 * (x - w) == w for finite data.
+            for d in range(dim):
+                xd = x[d]
+                wrow = wt[d]
+                for c in range(width):
+                    wrow[base + c] += frow[c] * (xd - wrow[base + c])
+
+
+@njit(cache=True, parallel=True)
+def _knn_kernel(wt_in, out_t, feats, k, eps):
+    """Find the k nearest columns of wt_in (n_in, padded M) for each row of feats, IDW of out_t.
+
+    Returns (predictions (m, n_out), nearest distance (m,)).  Rows with a non-finite
+    feature give NaN.  Ties go to the lowest prototype index.
+    """
+    n_in, mp = wt_in.shape
+    n_out = out_t.shape[0]
+    nb = mp // _LANES
+    m = feats.shape[0]
+    pred = np.empty((m, n_out))
+    near = np.empty(m)
+    n_chunks = (m + _CHUNK - 1) // _CHUNK
+    for ch in prange(n_chunks):
+        dist = np.empty(mp)
+        bmin = np.empty(nb)
+        bd = np.empty(k)
+        bi = np.empty(k, np.int64)
+        cand = np.empty(nb, np.int64)
+        for q in range(ch * _CHUNK, min(m, (ch + 1) * _CHUNK)):
+            f = feats[q]
+            ok = True
+            for d in range(n_in):
+                if not np.isfinite(f[d]):
+                    ok = False
+            if not ok:
+                near[q] = np.nan
+                for o in range(n_out):
+                    pred[q, o] = np.nan
+                continue
+            _dist_and_blockmin(wt_in, f, dist, bmin)
+            # tau = k-th smallest block minimum >= k-th smallest distance.
+            for t in range(k):
+                bd[t] = np.inf
+            for b in range(nb):
+                v = bmin[b]
+                if v < bd[k - 1]:
+                    t = k - 1
+                    while t > 0 and bd[t - 1] > v:
+                        bd[t] = bd[t - 1]
+                        t -= 1
+                    bd[t] = v
+            tau = bd[k - 1]
+            nc = 0
+            for b in range(nb):
+                if bmin[b] <= tau:
+                    cand[nc] = b
+                    nc += 1
+            for t in range(k):
+                bd[t] = np.inf
+                bi[t] = mp
+            for ci in range(nc):
+                b = cand[ci]
+                for lane in range(_LANES):
+                    j = lane * nb + b
+                    v = dist[j]
+                    if v < bd[k - 1] or (v == bd[k - 1] and j < bi[k - 1]):
+                        t = k - 1
+                        while t > 0 and (bd[t - 1] > v or (bd[t - 1] == v and bi[t - 1] > j)):
+                            bd[t] = bd[t - 1]
+                            bi[t] = bi[t - 1]
+                            t -= 1
+                        bd[t] = v
+                        bi[t] = j
+            d0 = math.sqrt(bd[0])
+            near[q] = d0
+            if d0 <= eps:
+                for o in range(n_out):
+                    pred[q, o] = out_t[o, bi[0]]
+                continue
+            wsum = 0.0
+            for o in range(n_out):
+                pred[q, o] = 0.0
+            for t in range(k):
+                w = 1.0 / (math.sqrt(bd[t]) + eps)
+                wsum += w
+                j = bi[t]
+                for o in range(n_out):
+                    pred[q, o] += w * out_t[o, j]
+            for o in range(n_out):
+                pred[q, o] /= wsum
+    return pred, near
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _padded_columns(values: np.ndarray, fill: float) -> np.ndarray:
+    """(M, n) -> (n, 8 * ceil(M / 8)) C-contiguous float64, padding columns = fill."""
+    m, n = values.shape
+    mp = _LANES * max(1, -(-m // _LANES))
+    out = np.full((n, mp), fill, dtype=np.float64)
+    out[:, :m] = values.T
+    return out
+
+
+def _resolve_inputs(dim: int, inputs: slice) -> tuple[np.ndarray, np.ndarray]:
+    """Return the input and output dimension indices selected by the slice ``inputs``."""
+    if not isinstance(inputs, slice):
+        raise ValueError(f"inputs must be a slice, got {type(inputs).__name__}")
+    idx_in = np.arange(dim)[inputs]
+    if idx_in.size == 0 or idx_in.size >= dim:
+        raise ValueError(
+            f"inputs={inputs} selects {idx_in.size} of {dim} dimensions; "
+            "it must leave at least one input and one output dimension")
+    idx_out = np.setdiff1d(np.arange(dim), idx_in)
+    return idx_in, idx_out
+
+
+def knn_predict(prototypes: np.ndarray, F: np.ndarray, k: int = 3,
+                inputs: slice = slice(0, 5),
+                return_distance: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Predict the non-input dimensions of F from the k nearest prototypes.
+
+    prototypes: (M, dim) array; F: (m, n_in) features in the ``inputs`` dimensions of the
+    prototypes (for descriptors, d_sa = s1 s2 s3 a1 a2).  The k prototypes nearest in
+    input space (Euclidean, ties to the lowest index; k is capped at M) are averaged with
+    weights ``1 / (d + IDW_EPS)``; when the nearest distance is ``<= IDW_EPS`` that
+    prototype's outputs are returned exactly.  Returns (m, dim - n_in) predictions (for
+    descriptors: c1 [W], c2 [m/s], c3 [rad^2]) and, with ``return_distance``, the (m,)
+    distance to the nearest prototype in input space (a novelty measure).  Rows of F with
+    NaN/inf give NaN predictions and NaN distance.
+    """
+    protos = np.asarray(prototypes, dtype=np.float64)
+    if protos.ndim != 2 or protos.shape[0] < 1:
+        raise ValueError(f"prototypes must be a non-empty (M, dim) array, got {protos.shape}")
+    if not np.all(np.isfinite(protos)):
+        raise ValueError("prototypes contain NaN or inf")
+    dim = protos.shape[1]
+    idx_in, idx_out = _resolve_inputs(dim, inputs)
+    feats = np.asarray(F, dtype=np.float64)
+    if feats.ndim == 1:
+        feats = feats[None, :]
+    if feats.ndim != 2 or feats.shape[1] != idx_in.size:
+        raise ValueError(
+            f"F must have shape (m, {idx_in.size}) for inputs={inputs}, got {feats.shape}")
+    if isinstance(k, bool) or int(k) != k or k < 1:
+        raise ValueError(f"k must be a positive integer, got {k!r}")
+    k = min(int(k), protos.shape[0])
+    wt_in = _padded_columns(protos[:, idx_in], np.inf)
+    out_t = _padded_columns(protos[:, idx_out], 0.0)
+    pred, near = _knn_kernel(wt_in, out_t, np.ascontiguousarray(feats), k, IDW_EPS)
+    if return_distance:
+        return pred, near
+    return pred
+
+
+def neighbourhood_table(gain: float, learning_rate: float, rows: int, cols: int) -> np.ndarray:
+    """``mu * exp(-(dr^2 + dc^2) / G^2)`` for lattice offsets within the update window.
+
+    The window radius is ``min(max(rows, cols) - 1, floor(G * sqrt(ln 1e5)))``; factors
+    below :data:`SKIP_FACTOR` are set to 0 (skipped).  ``G = 0`` updates the winner only.
+    """
+    if gain <= 0.0:
+        return np.array([[learning_rate]], dtype=np.float64)
+    radius = int(min(max(rows, cols) - 1, math.floor(gain * _RADIUS_PER_GAIN)))
+    off = np.arange(radius + 1, dtype=np.float64)
+    l2 = off[:, None] ** 2 + off[None, :] ** 2
+    f = np.exp(-l2 / (gain * gain))
+    f[f < SKIP_FACTOR] = 0.0
+    return np.ascontiguousarray(learning_rate * f)
+
+
+def _check_samples(X: np.ndarray, dim: int, what: str) -> np.ndarray:
+    arr = np.asarray(X, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != dim:
+        raise ValueError(f"{what}: expected samples of shape (n, {dim}) or ({dim},), "
+                         f"got {np.shape(X)}")
+    if arr.shape[0] == 0:
+        raise ValueError(f"{what}: no samples given")
+    bad = ~np.all(np.isfinite(arr), axis=1)
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        raise ValueError(f"{what}: {rows.size} sample row(s) contain NaN or inf "
+                         f"(first at row {rows[0]}); remove them before training")
+    return np.ascontiguousarray(arr)
+
+
+class ModelFileError(ValueError):
+    """A saved SOM file is missing, truncated, corrupted, of another version or shape."""
+
+
+_HYPER_FLOAT = ("gain", "learning_rate", "gain_decay", "gain_floor", "converged_learning_rate")
+
+
+class SelfOrganizingMap:
+    """Online Kohonen SOM on a rows x cols lattice of dim-D prototypes (see module doc)."""
+
+    def __init__(self, rows: int = 10, cols: int = 10, dim: int = 8, gain: float = 10.0,
+                 learning_rate: float = 0.99, gain_decay: float = 0.05,
+                 seed: int | None = 0, gain_floor: float = 0.5,
+                 converged_learning_rate: float = 0.1) -> None:
+        for name, val in (("rows", rows), ("cols", cols), ("dim", dim)):
+            if isinstance(val, bool) or int(val) != val or val < 1:
+                raise ValueError(f"{name} must be a positive integer, got {val!r}")
+        if not (gain > 0.0 and math.isfinite(gain)):
+            raise ValueError(f"gain must be > 0, got {gain!r}")
+        if not 0.0 < learning_rate <= 1.0:
+            raise ValueError(f"learning_rate must be in (0, 1], got {learning_rate!r}")
+        if not 0.0 <= gain_decay < 1.0:
+            raise ValueError(f"gain_decay must be in [0, 1), got {gain_decay!r}")
+        if not (gain_floor >= 0.0 and math.isfinite(gain_floor)):
+            raise ValueError(f"gain_floor must be >= 0, got {gain_floor!r}")
+        if not 0.0 < converged_learning_rate <= 1.0:
+            raise ValueError("converged_learning_rate must be in (0, 1], "
+                             f"got {converged_learning_rate!r}")
+        if seed is not None and (isinstance(seed, bool) or int(seed) != seed or seed < 0):
+            raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
+        self.rows = int(rows)
+        self.cols = int(cols)
+        self.dim = int(dim)
+        self.gain = float(gain)
+        self.learning_rate = float(learning_rate)
+        self.gain_decay = float(gain_decay)
+        self.seed = None if seed is None else int(seed)
+        self.gain_floor = float(gain_floor)
+        self.converged_learning_rate = float(converged_learning_rate)
+        self._wt: np.ndarray | None = None
+        self._rng = np.random.default_rng(self.seed)
+        self.gain_ = self.gain
+        self.n_epochs_ = 0
+        self.n_samples_seen_ = 0
+        self.epoch_size_ = self.rows * self.cols
+        self.epoch_pos_ = 0
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def n_prototypes(self) -> int:
+        """Number of lattice nodes, rows * cols."""
+        return self.rows * self.cols
+
+    @property
+    def is_fitted(self) -> bool:
+        """True once the prototypes exist (after fit, partial_fit, from_prototypes, load)."""
+        return self._wt is not None
+
+    @property
+    def prototypes(self) -> np.ndarray:
+        """(rows*cols, dim) copy of the prototypes, row-major lattice order."""
+        self._require_fitted("prototypes")
+        return self._wt[:, :self.n_prototypes].T.copy()
+
+    @property
+    def prototype_grid(self) -> np.ndarray:
+        """(rows, cols, dim) copy of the prototypes (the shape sent over ROS)."""
+        return self.prototypes.reshape(self.rows, self.cols, self.dim)
+
+    def _require_fitted(self, what: str) -> None:
+        if self._wt is None:
+            raise ValueError(f"{what}: the SOM is not fitted yet; call fit or partial_fit")
+
+    def _set_prototypes(self, protos: np.ndarray) -> None:
+        self._wt = _padded_columns(np.asarray(protos, dtype=np.float64), np.inf)
+
+    # ------------------------------------------------------------------ training
+    def fit(self, X: np.ndarray, epochs: int = 300) -> SelfOrganizingMap:
+        """Train from scratch on X (n, dim) for ``epochs`` epochs of the paper schedule.
+
+        Re-seeds the generator from ``seed``, initialises the prototypes from random
+        samples, and leaves ``gain_ = gain * (1 - gain_decay)**epochs``.
+        """
+        if isinstance(epochs, bool) or int(epochs) != epochs or epochs < 0:
+            raise ValueError(f"epochs must be a non-negative integer, got {epochs!r}")
+        X = _check_samples(X, self.dim, "fit")
+        n = X.shape[0]
+        self._rng = np.random.default_rng(self.seed)
+        init = self._rng.choice(n, size=self.n_prototypes, replace=n < self.n_prototypes)
+        self._set_prototypes(X[init])
+        gain = self.gain
+        for _ in range(int(epochs)):
+            order = self._rng.permutation(n)
+            table = neighbourhood_table(gain, self.learning_rate, self.rows, self.cols)
+            _train_sequence(self._wt, X[order], self.rows, self.cols, table)
+            gain *= 1.0 - self.gain_decay
+        self.gain_ = gain
+        self.n_epochs_ = int(epochs)
+        self.n_samples_seen_ = n * int(epochs)
+        self.epoch_size_ = n
+        self.epoch_pos_ = 0
+        return self
+
+    def partial_fit(self, X: np.ndarray) -> SelfOrganizingMap:
+        """Continue training with one (dim,) sample or an (n, dim) sequence, in order.
+
+        See the module docstring for the incremental schedule and the initialisation of
+        an unfitted model.
+        """
+        X = _check_samples(X, self.dim, "partial_fit")
+        if self._wt is None:
+            x0 = X[0]
+            jitter = self._rng.normal(size=(self.n_prototypes, self.dim))
+            self._set_prototypes(x0 + jitter * (1e-3 * np.abs(x0) + 1e-6))
+        pos = 0
+        n = X.shape[0]
+        while pos < n:
+            take = min(n - pos, self.epoch_size_ - self.epoch_pos_)
+            converged = self.gain_ <= self.gain_floor
+            if converged:
+                table = neighbourhood_table(self.gain_floor, self.converged_learning_rate,
+                                            self.rows, self.cols)
+            else:
+                table = neighbourhood_table(self.gain_, self.learning_rate,
+                                            self.rows, self.cols)
+            _train_sequence(self._wt, X[pos:pos + take], self.rows, self.cols, table)
+            pos += take
+            self.epoch_pos_ += take
+            self.n_samples_seen_ += take
+            if self.epoch_pos_ >= self.epoch_size_:
+                self.epoch_pos_ = 0
+                self.n_epochs_ += 1
+                self.gain_ *= 1.0 - self.gain_decay
+        return self
+
+    # ------------------------------------------------------------------ prediction
+    def predict(self, F: np.ndarray, k: int = 3, inputs: slice = slice(0, 5),
+                return_distance: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Predict the non-input dimensions (costs) for features F (m, n_in); see knn_predict."""
+        self._require_fitted("predict")
+        return knn_predict(self.prototypes, F, k=k, inputs=inputs,
+                           return_distance=return_distance)
+
+    def winners(self, X: np.ndarray) -> np.ndarray:
+        """(n,) index of the best matching prototype of each sample (all dimensions)."""
+        self._require_fitted("winners")
+        return self._two_nearest(X, "winners")[0]
+
+    def _two_nearest(self, X: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray,
+                                                                np.ndarray]:
+        X = _check_samples(X, self.dim, what)
+        P = self.prototypes
+        out = np.empty((X.shape[0], 2), dtype=np.int64)
+        dmin = np.empty(X.shape[0])
+        for start in range(0, X.shape[0], 4096):
+            xs = X[start:start + 4096]
+            d2 = (np.sum(xs * xs, axis=1)[:, None] - 2.0 * xs @ P.T
+                  + np.sum(P * P, axis=1)[None, :])
+            d2 = np.maximum(d2, 0.0)
+            if P.shape[0] > 1:
+                part = np.argsort(d2, axis=1, kind="stable")[:, :2]
+            else:
+                part = np.zeros((xs.shape[0], 2), dtype=np.int64)
+            out[start:start + xs.shape[0]] = part
+            dmin[start:start + xs.shape[0]] = np.sqrt(
+                np.sum((xs - P[part[:, 0]]) ** 2, axis=1))
+        return out[:, 0], out[:, 1], dmin
+
+    def quantization_error(self, X: np.ndarray) -> float:
+        """Mean Euclidean distance from each sample to its best matching prototype."""
+        self._require_fitted("quantization_error")
+        return float(np.mean(self._two_nearest(X, "quantization_error")[2]))
+
+    def topographic_error(self, X: np.ndarray) -> float:
+        """Fraction of samples whose two nearest prototypes are not 8-neighbours on the lattice."""
+        self._require_fitted("topographic_error")
+        if self.n_prototypes < 2:
+            return 0.0
+        first, second, _ = self._two_nearest(X, "topographic_error")
+        dr = np.abs(first // self.cols - second // self.cols)
+        dc = np.abs(first % self.cols - second % self.cols)
+        return float(np.mean(np.maximum(dr, dc) > 1))
+
+    def umatrix(self) -> np.ndarray:
+        """(rows, cols) U-matrix: mean distance of each prototype to its 4-neighbours.
+
+        Ultsch's U-matrix, compact variant: the height of node (r, c) is the mean
+        Euclidean distance (all dim dimensions) between its prototype and those of its
+        up/down/left/right lattice neighbours (2 or 3 at the border and corners).
+        """
+        self._require_fitted("umatrix")
+        g = self.prototype_grid
+        total = np.zeros((self.rows, self.cols))
+        count = np.zeros((self.rows, self.cols))
+        dv = np.linalg.norm(g[1:] - g[:-1], axis=2)
+        dh = np.linalg.norm(g[:, 1:] - g[:, :-1], axis=2)
+        total[1:] += dv
+        total[:-1] += dv
+        count[1:] += 1
+        count[:-1] += 1
+        total[:, 1:] += dh
+        total[:, :-1] += dh
+        count[:, 1:] += 1
+        count[:, :-1] += 1
+        return np.divide(total, count, out=np.zeros_like(total), where=count > 0)
+
+    # ------------------------------------------------------------------ construction
+    def _hyper(self) -> dict:
+        return {"rows": self.rows, "cols": self.cols, "dim": self.dim, "gain": self.gain,
+                "learning_rate": self.learning_rate, "gain_decay": self.gain_decay,
+                "seed": self.seed, "gain_floor": self.gain_floor,
+                "converged_learning_rate": self.converged_learning_rate}
+
+    @classmethod
+    def from_prototypes(cls, prototypes: np.ndarray, current_gain: float | None = None,
+                        **hyper) -> SelfOrganizingMap:
+        """Build a fitted model from (rows, cols, dim) prototypes (e.g. received over ROS).
+
+        ``hyper`` are constructor arguments (rows/cols/dim come from the shape).  The
+        schedule is taken as converged (``gain_ = 0``) unless ``current_gain`` is given,
+        so a later partial_fit uses the converged regime instead of restarting at G0.
+        """
+        protos = np.asarray(prototypes, dtype=np.float64)
+        if protos.ndim != 3 or min(protos.shape) < 1:
+            raise ValueError(f"prototypes must be a (rows, cols, dim) array, got {protos.shape}")
+        if not np.all(np.isfinite(protos)):
+            raise ValueError("prototypes contain NaN or inf")
+        rows, cols, dim = protos.shape
+        for key, val in (("rows", rows), ("cols", cols), ("dim", dim)):
+            if key in hyper and hyper.pop(key) != val:
+                raise ValueError(f"{key} argument disagrees with prototypes shape {protos.shape}")
+        som = cls(rows=rows, cols=cols, dim=dim, **hyper)
+        som._set_prototypes(protos.reshape(rows * cols, dim))
+        som.gain_ = 0.0 if current_gain is None else float(current_gain)
+        return som
+
+    # ------------------------------------------------------------------ persistence
+    def _state_arrays(self) -> dict[str, np.ndarray]:
+        self._require_fitted("save")
+        st = self._rng.bit_generator.state
+        if st["bit_generator"] != "PCG64":
+            raise ValueError("only the default PCG64 generator can be saved")
+        mask = (1 << 64) - 1
+        s, inc = st["state"]["state"], st["state"]["inc"]
+        rng_words = np.array([s >> 64, s & mask, inc >> 64, inc & mask,
+                              st["has_uint32"], st["uinteger"]], dtype=np.uint64)
+        arrays = {
+            "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
+            "prototypes": self.prototype_grid,
+            "lattice": np.array([self.rows, self.cols, self.dim], dtype=np.int64),
+            "seed": np.array(-1 if self.seed is None else self.seed, dtype=np.int64),
+            "gain_state": np.array(self.gain_, dtype=np.float64),
+            "counters": np.array([self.n_epochs_, self.n_samples_seen_, self.epoch_size_,
+                                  self.epoch_pos_], dtype=np.int64),
+            "rng_state": rng_words,
+        }
+        for name in _HYPER_FLOAT:
+            arrays[name] = np.array(getattr(self, name), dtype=np.float64)
+        return arrays
+
+    @staticmethod
+    def _checksum(arrays: dict[str, np.ndarray]) -> np.ndarray:
+        h = hashlib.sha256()
+        for key in sorted(arrays):
+            if key == "checksum":
+                continue
+            a = np.ascontiguousarray(arrays[key])
+            h.update(key.encode())
+            h.update(str(a.dtype.str).encode())
+            h.update(str(a.shape).encode())
+            h.update(a.tobytes())
+        return np.frombuffer(h.digest(), dtype=np.uint8).copy()
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the model to one .npz atomically (temp file + fsync + rename); return path."""
+        path = Path(path)
+        arrays = self._state_arrays()
+        arrays["checksum"] = self._checksum(arrays)
+        directory = path.parent if str(path.parent) else Path(".")
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, **arrays)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        try:
+            dfd = os.open(directory, os.O_RDONLY)
+        except OSError:
+            return path
+        try:
+            os.fsync(dfd)
+        except OSError:
+            pass
+        finally:
+            os.close(dfd)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> SelfOrganizingMap:
+        """Read a model written by save; raise ModelFileError naming the file on any defect."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                arrays = {key: data[key] for key in data.files}
+        except FileNotFoundError:
+            raise ModelFileError(f"{path}: SOM model file not found") from None
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+            raise ModelFileError(f"{path}: not a readable SOM model file "
+                                 f"(truncated or corrupted?): {exc}") from exc
+        required = ("format_version", "prototypes", "lattice", "seed", "gain_state",
+                    "counters", "rng_state", "checksum") + _HYPER_FLOAT
+        missing = [key for key in required if key not in arrays]
+        if missing:
+            raise ModelFileError(f"{path}: not a SOM model file (missing {', '.join(missing)})")
+        version = int(arrays["format_version"])
+        if version != FORMAT_VERSION:
+            raise ModelFileError(f"{path}: model format version {version}, this code reads "
+                                 f"version {FORMAT_VERSION}")
+        if not np.array_equal(arrays["checksum"], cls._checksum(arrays)):
+            raise ModelFileError(f"{path}: checksum mismatch, the file is corrupted")
+        lattice = arrays["lattice"]
+        protos = arrays["prototypes"]
+        if lattice.shape != (3,) or protos.ndim != 3 or tuple(protos.shape) != tuple(lattice):
+            raise ModelFileError(f"{path}: prototypes shape {protos.shape} does not match "
+                                 f"lattice {tuple(lattice)}")
+        if arrays["counters"].shape != (4,) or arrays["rng_state"].shape != (6,):
+            raise ModelFileError(f"{path}: schedule state has the wrong shape")
+        seed = int(arrays["seed"])
+        hyper = {name: float(arrays[name]) for name in _HYPER_FLOAT}
+        try:
+            som = cls.from_prototypes(protos, current_gain=float(arrays["gain_state"]),
+                                      seed=None if seed < 0 else seed, **hyper)
+        except ValueError as exc:
+            raise ModelFileError(f"{path}: invalid model contents: {exc}") from exc
+        som.n_epochs_, som.n_samples_seen_, som.epoch_size_, som.epoch_pos_ = (
+            int(v) for v in arrays["counters"])
+        w = [int(v) for v in arrays["rng_state"]]
+        som._rng.bit_generator.state = {
+            "bit_generator": "PCG64",
+            "state": {"state": (w[0] << 64) | w[1], "inc": (w[2] << 64) | w[3]},
+            "has_uint32": w[4], "uinteger": w[5]}
+        return som
