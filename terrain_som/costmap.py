@@ -117,6 +117,74 @@ def _default_predictor() -> Predictor:
     return knn_predict
 
 
+@dataclass(frozen=True)
+class _Settings:
+    """Validated prediction parameters shared by predict_cost_grid and CostGridPredictor."""
+
+    k: int
+    weights: np.ndarray
+    threshold: float  # inf = novelty off
+    novel_cost: float  # NaN ('unknown') or cost_max ('max')
+    scale: CostScale
+    knn: Predictor
+
+
+def _settings(k: int, weights: tuple[float, float, float], novelty_threshold: float | None,
+              novelty_policy: str, scale: CostScale | None,
+              predictor: Predictor | None) -> _Settings:
+    if isinstance(k, bool) or int(k) != k or int(k) < 1:
+        raise ValueError(f"k must be a positive integer, got {k!r}")
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (3,) or not np.all(np.isfinite(w)):
+        raise ValueError(f"weights must be three finite numbers (w1, w2, w3), got {weights!r}")
+    threshold = math.inf
+    if novelty_threshold is not None:
+        threshold = float(novelty_threshold)
+        if not (math.isfinite(threshold) and threshold >= 0.0):
+            raise ValueError(f"novelty_threshold must be None or finite >= 0, "
+                             f"got {novelty_threshold!r}")
+    if novelty_policy not in NOVELTY_POLICIES:
+        raise ValueError(f"novelty_policy must be one of {NOVELTY_POLICIES}, "
+                         f"got {novelty_policy!r}")
+    scale = scale or CostScale()
+    novel_cost = math.nan if novelty_policy == "unknown" else float(scale.cost_max)
+    return _Settings(int(k), w, threshold, novel_cost, scale,
+                     predictor or _default_predictor())
+
+
+def _check_inputs(feature_image: np.ndarray, prototypes: np.ndarray,
+                  k: int) -> tuple[np.ndarray, np.ndarray]:
+    image = np.asarray(feature_image, dtype=np.float64)
+    if image.ndim != 3 or image.shape[2] != N_FEATURES:
+        raise ValueError(f"feature_image must be (ny, nx, {N_FEATURES}), got {image.shape}")
+    protos = np.asarray(prototypes, dtype=np.float64)
+    if protos.ndim != 2 or protos.shape[1] != N_DESCRIPTOR or protos.shape[0] == 0:
+        raise ValueError(f"prototypes must be (M, {N_DESCRIPTOR}) with M >= 1, "
+                         f"got {protos.shape}")
+    if not np.all(np.isfinite(protos)):
+        raise ValueError("prototypes must be finite")
+    if k > protos.shape[0]:
+        raise ValueError(f"k must be an integer in 1..{protos.shape[0]} (M), got {k!r}")
+    return image, protos
+
+
+def _predict_rows(cfg: _Settings, protos: np.ndarray, flat: np.ndarray,
+                  idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """k-NN (predictions (n, 3), nearest distances (n,)) of rows ``idx`` of ``flat``."""
+    if idx.size == 0:
+        return np.empty((0, 3)), np.empty(0)
+    rows = flat if idx.size == flat.shape[0] else _gather(flat, idx)
+    pred, dist = cfg.knn(protos, rows, k=cfg.k, inputs=slice(0, N_FEATURES),
+                         return_distance=True)
+    return (np.asarray(pred, dtype=np.float64).reshape(idx.size, 3),
+            np.asarray(dist, dtype=np.float64).reshape(idx.size))
+
+
+def _new_flat_grid(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    return (np.full((n, 3), np.nan), np.full(n, np.nan), np.full(n, np.nan),
+            np.zeros(n, dtype=np.bool_))
+
+
 def predict_cost_grid(feature_image: np.ndarray, prototypes: np.ndarray, k: int = 3,
                       weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
                       novelty_threshold: float | None = None,
@@ -132,48 +200,67 @@ def predict_cost_grid(feature_image: np.ndarray, prototypes: np.ndarray, k: int 
     ``scale`` defaults to CostScale().  ``predictor`` replaces
     :func:`terrain_som.som.knn_predict` (same signature) and is only given valid rows.
     """
-    image = np.asarray(feature_image, dtype=np.float64)
-    if image.ndim != 3 or image.shape[2] != N_FEATURES:
-        raise ValueError(f"feature_image must be (ny, nx, {N_FEATURES}), got {image.shape}")
-    protos = np.asarray(prototypes, dtype=np.float64)
-    if protos.ndim != 2 or protos.shape[1] != N_DESCRIPTOR or protos.shape[0] == 0:
-        raise ValueError(f"prototypes must be (M, {N_DESCRIPTOR}) with M >= 1, "
-                         f"got {protos.shape}")
-    if not np.all(np.isfinite(protos)):
-        raise ValueError("prototypes must be finite")
-    if isinstance(k, bool) or int(k) != k or not 1 <= int(k) <= protos.shape[0]:
-        raise ValueError(f"k must be an integer in 1..{protos.shape[0]} (M), got {k!r}")
-    w = np.asarray(weights, dtype=np.float64)
-    if w.shape != (3,) or not np.all(np.isfinite(w)):
-        raise ValueError(f"weights must be three finite numbers (w1, w2, w3), got {weights!r}")
-    if novelty_threshold is not None:
-        threshold = float(novelty_threshold)
-        if not (math.isfinite(threshold) and threshold >= 0.0):
-            raise ValueError(f"novelty_threshold must be None or finite >= 0, "
-                             f"got {novelty_threshold!r}")
-    if novelty_policy not in NOVELTY_POLICIES:
-        raise ValueError(f"novelty_policy must be one of {NOVELTY_POLICIES}, "
-                         f"got {novelty_policy!r}")
-    scale = scale or CostScale()
-    knn = predictor or _default_predictor()
-
+    cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale, predictor)
+    image, protos = _check_inputs(feature_image, prototypes, cfg.k)
     ny, nx, _ = image.shape
     flat = image.reshape(-1, N_FEATURES)
     valid = _valid_rows(flat)
-    rows = flat if valid.size == flat.shape[0] else _gather(flat, valid)
-    if valid.size:
-        pred, dist = knn(protos, rows, k=int(k), inputs=slice(0, N_FEATURES),
-                         return_distance=True)
-        pred = np.asarray(pred, dtype=np.float64).reshape(valid.size, 3)
-        dist = np.asarray(dist, dtype=np.float64).reshape(valid.size)
-    else:
-        pred, dist = np.empty((0, 3)), np.empty(0)
-    threshold = np.inf if novelty_threshold is None else float(novelty_threshold)
-    novel_cost = np.nan if novelty_policy == "unknown" else float(scale.cost_max)
-    costs, cost, novelty, novel = _scatter(pred, dist, valid, ny * nx, w, threshold,
-                                           novel_cost)
+    pred, dist = _predict_rows(cfg, protos, flat, valid)
+    costs, cost, novelty, novel = _new_flat_grid(ny * nx)
+    _apply(pred, dist, valid, costs, cost, novelty, novel, cfg.weights, cfg.threshold,
+           cfg.novel_cost)
     return CostGrid(costs.reshape(ny, nx, 3), cost.reshape(ny, nx), novelty.reshape(ny, nx),
-                    novel.reshape(ny, nx), scale)
+                    novel.reshape(ny, nx), cfg.scale)
+
+
+class CostGridPredictor:
+    """Incremental :func:`predict_cost_grid`: re-predicts only cells whose features changed.
+
+    Same parameters as :func:`predict_cost_grid`, fixed at construction (make a new
+    predictor when a parameter changes).  :meth:`predict` gives exactly the result of
+    :func:`predict_cost_grid` on its arguments; when the prototypes and the grid shape are
+    those of the previous call, only cells whose descriptor differs (bitwise, NaN equal
+    to NaN) are sent to the k-NN, which makes re-publishing between SOM updates cheap.
+    """
+
+    def __init__(self, k: int = 3, weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
+                 novelty_threshold: float | None = None, novelty_policy: str = "unknown",
+                 scale: CostScale | None = None, predictor: Predictor | None = None) -> None:
+        """Validate and store the parameters (see :func:`predict_cost_grid`)."""
+        self._cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale,
+                              predictor)
+        self._image: np.ndarray | None = None
+        self._protos: np.ndarray | None = None
+        self._flat_grid: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: Number of cells sent to the k-NN by the last :meth:`predict` call.
+        self.last_predicted = 0
+
+    def predict(self, feature_image: np.ndarray, prototypes: np.ndarray) -> CostGrid:
+        """Cost grid of ``feature_image`` (ny, nx, 5) under ``prototypes`` (M, 8)."""
+        cfg = self._cfg
+        image, protos = _check_inputs(feature_image, prototypes, cfg.k)
+        ny, nx, _ = image.shape
+        flat = image.reshape(-1, N_FEATURES)
+        reuse = (self._image is not None and self._image.shape == image.shape
+                 and self._protos is not None and self._protos.shape == protos.shape
+                 and np.array_equal(self._protos, protos))
+        if reuse:
+            grid = self._flat_grid
+            changed = _changed_rows(flat, self._image.reshape(-1, N_FEATURES))
+            _clear(changed, *grid)
+            todo = changed[_valid_mask(flat, changed)]
+        else:
+            grid = _new_flat_grid(ny * nx)
+            todo = _valid_rows(flat)
+        pred, dist = _predict_rows(cfg, protos, flat, todo)
+        _apply(pred, dist, todo, *grid, cfg.weights, cfg.threshold, cfg.novel_cost)
+        self._image = image.copy()
+        self._protos = protos.copy()
+        self._flat_grid = grid
+        self.last_predicted = int(todo.size)
+        costs, cost, novelty, novel = (a.copy() for a in grid)
+        return CostGrid(costs.reshape(ny, nx, 3), cost.reshape(ny, nx),
+                        novelty.reshape(ny, nx), novel.reshape(ny, nx), cfg.scale)
 
 
 @njit(cache=True)
@@ -204,13 +291,8 @@ def _gather(flat: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _scatter(pred: np.ndarray, dist: np.ndarray, idx: np.ndarray, n: int, w: np.ndarray,
-             threshold: float, novel_cost: float):
-    """Full-grid costs, planning cost, novelty and novel mask from predictions of rows idx."""
-    costs = np.full((n, 3), np.nan)
-    cost = np.full(n, np.nan)
-    novelty = np.full(n, np.nan)
-    novel = np.zeros(n, dtype=np.bool_)
+def _apply(pred, dist, idx, costs, cost, novelty, novel, w, threshold, novel_cost):
+    """Write predictions of flat cells ``idx`` and their planning cost into the grid."""
     for r in range(idx.size):
         i = idx[r]
         c1, c2, c3 = pred[r, 0], pred[r, 1], pred[r, 2]
@@ -218,9 +300,46 @@ def _scatter(pred: np.ndarray, dist: np.ndarray, idx: np.ndarray, n: int, w: np.
         costs[i, 1] = c2
         costs[i, 2] = c3
         novelty[i] = dist[r]
-        if dist[r] > threshold:
-            novel[i] = True
-            cost[i] = novel_cost
-        else:
-            cost[i] = w[0] * c1 + w[1] * c2 + w[2] * c3
-    return costs, cost, novelty, novel
+        novel[i] = dist[r] > threshold
+        cost[i] = novel_cost if novel[i] else w[0] * c1 + w[1] * c2 + w[2] * c3
+
+
+@njit(cache=True)
+def _clear(idx, costs, cost, novelty, novel):
+    """Reset flat cells ``idx`` to 'no features'."""
+    for r in range(idx.size):
+        i = idx[r]
+        costs[i, 0] = np.nan
+        costs[i, 1] = np.nan
+        costs[i, 2] = np.nan
+        cost[i] = np.nan
+        novelty[i] = np.nan
+        novel[i] = False
+
+
+@njit(cache=True)
+def _changed_rows(flat, old):
+    """Return the indices of rows that differ bitwise (NaN equals NaN) between two grids."""
+    out = np.empty(flat.shape[0], dtype=np.int64)
+    m = 0
+    for i in range(flat.shape[0]):
+        for j in range(flat.shape[1]):
+            a = flat[i, j]
+            b = old[i, j]
+            if a != b and not (np.isnan(a) and np.isnan(b)):
+                out[m] = i
+                m += 1
+                break
+    return out[:m]
+
+
+@njit(cache=True)
+def _valid_mask(flat, idx):
+    """Return, for each row in ``idx``, whether all its features are finite."""
+    out = np.ones(idx.size, dtype=np.bool_)
+    for r in range(idx.size):
+        for j in range(flat.shape[1]):
+            if not np.isfinite(flat[idx[r], j]):
+                out[r] = False
+                break
+    return out

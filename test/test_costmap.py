@@ -264,3 +264,71 @@ def test_default_predictor_is_som_knn_predict():
     explicit = predict_cost_grid(image, protos, k=3, predictor=som.knn_predict)
     np.testing.assert_array_equal(default.costs, explicit.costs)
     np.testing.assert_array_equal(default.novelty, explicit.novelty)
+
+
+def assert_same_grid(a, b):
+    np.testing.assert_array_equal(a.costs, b.costs)
+    np.testing.assert_array_equal(a.cost, b.cost)
+    np.testing.assert_array_equal(a.novelty, b.novelty)
+    np.testing.assert_array_equal(a.novel, b.novel)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([None, 0.8]),
+       st.sampled_from(["unknown", "max"]))
+def test_incremental_predictor_equals_full_prediction(seed, threshold, policy):
+    from terrain_som.costmap import CostGridPredictor
+
+    rng = np.random.default_rng(seed)
+    image, protos, _ = random_problem(rng, ny=6, nx=8, m=12)
+    kwargs = dict(k=3, weights=(1.0, -50.0, 10.0), novelty_threshold=threshold,
+                  novelty_policy=policy)
+    spy = SpyPredictor()
+    inc = CostGridPredictor(predictor=spy, **kwargs)
+    for step in range(6):
+        if step:
+            image = image.copy()
+            n_new = int(rng.integers(0, 10))
+            cells = rng.choice(48, n_new, replace=False)
+            r, c = np.divmod(cells, 8)
+            image[r, c] = rng.normal(size=(n_new, 5))
+            holes = rng.random(n_new) < 0.3  # some changed cells lose their features
+            image[r[holes], c[holes], 0] = np.nan
+            if step == 4:
+                protos = protos + rng.normal(0, 0.1, protos.shape)
+        n_calls = len(spy.calls)
+        grid = inc.predict(image, protos)
+        assert_same_grid(grid, predict_cost_grid(image, protos, predictor=reference_knn,
+                                                 **kwargs))
+        n_valid = int(np.isfinite(image).all(axis=2).sum())
+        if step in (0, 4):  # first call or new prototypes: every valid cell
+            assert inc.last_predicted == n_valid
+        else:  # only cells that now hold (new) features
+            assert inc.last_predicted == int((~holes).sum())
+        if inc.last_predicted:
+            assert len(spy.calls) == n_calls + 1 and len(spy.calls[-1]) == inc.last_predicted
+        else:
+            assert len(spy.calls) == n_calls
+
+
+def test_incremental_predictor_returns_independent_copies():
+    from terrain_som.costmap import CostGridPredictor
+
+    rng = np.random.default_rng(4)
+    image, protos, _ = random_problem(rng)
+    inc = CostGridPredictor(predictor=reference_knn)
+    first = inc.predict(image, protos)
+    saved = first.cost.copy()
+    image2 = image.copy()
+    image2[0, 0] = protos[0, :5]
+    second = inc.predict(image2, protos)
+    np.testing.assert_array_equal(first.cost, saved)  # earlier result untouched
+    assert second.cost[0, 0] == pytest.approx(protos[0, 5])
+    # Mutating the caller's array afterwards must not fool the change detection.
+    image2[1, 1] = protos[1, :5]
+    third = inc.predict(image2, protos)
+    assert inc.last_predicted == 1
+    assert third.cost[1, 1] == pytest.approx(protos[1, 5])
+    # A different grid shape is a full prediction.
+    inc.predict(image[:3], protos)
+    assert inc.last_predicted == int(np.isfinite(image[:3]).all(axis=2).sum())
