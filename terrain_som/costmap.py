@@ -19,7 +19,10 @@ unknown.  ``cost_min`` / ``cost_max`` are shared with the planner, which de-scal
 :meth:`CostScale.from_occupancy`.  Grids are (row, col) = (y index, x index), the
 row-major order of OccupancyGrid.data (``values.ravel()``).
 
-ROS-free (numpy only); the k-NN engine is :func:`terrain_som.som.knn_predict`.
+:class:`CostGridPredictor` gives the same result incrementally: with unchanged prototypes
+only cells whose features changed since the previous call are re-predicted.
+
+ROS-free (numpy and numba); the k-NN engine is :func:`terrain_som.som.knn_predict`.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from terrain_som.costmap import CostScale, predict_cost_grid
+from terrain_som.costmap import CostGridPredictor, CostScale, predict_cost_grid
 
 
 def random_prototypes(rng: np.random.Generator, m: int) -> np.ndarray:
@@ -70,6 +70,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {name} | {args.k} | {statistics.median(t_pred):.1f} | "
               f"{statistics.median(t_occ):.1f} | {statistics.median(t_all):.1f} | "
               f"{min(t_all):.1f} |")
+
+    # Incremental re-prediction between SOM updates: a 100 x 100 window of new features.
+    protos = random_prototypes(rng, 900)
+    image = random_features(rng, 1000, 1000, 0.0)
+    inc = CostGridPredictor(k=args.k, scale=scale)
+    inc.predict(image, protos)
+    times = []
+    for _ in range(args.runs):
+        r0, c0 = rng.integers(0, 900, 2)
+        image[r0:r0 + 100, c0:c0 + 100] = rng.random((100, 100, 5))
+        t0 = time.perf_counter()
+        inc.predict(image, protos).occupancy()
+        times.append((time.perf_counter() - t0) * 1e3)
+    print(f"| 1000x1000, SOM 30x30, incremental: 100x100 cells changed "
+          f"({inc.last_predicted} predicted) | {args.k} | | | "
+          f"{statistics.median(times):.1f} | {min(times):.1f} |")
     return 0
 
 
