@@ -1,0 +1,481 @@
+"""Tests of the learner core: footprint sweep, pairing, durability, refits, kill-restart."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from terrain_som.learning import (
+    FootprintSweep,
+    OnlineLearner,
+    last_refit_point,
+    reconstruct,
+)
+from terrain_som.som import SelfOrganizingMap
+from terrain_som.trail import TrailStore
+
+REPO = Path(__file__).resolve().parents[1]
+FAST = dict(epochs=20, min_samples=30, retrain_every=40, seed=3)
+
+
+@dataclass
+class FS:
+    """Minimal FeatureSet: indices (K, 2) (row, col), d_sa (K, 5), complete (K,)."""
+
+    indices: np.ndarray
+    d_sa: np.ndarray
+    complete: np.ndarray
+
+
+def _grid_features(shape, value_of, cells=None, complete=True):
+    ny, nx = shape
+    if cells is None:
+        cells = [(r, c) for r in range(ny) for c in range(nx)]
+    idx = np.array(cells, dtype=np.int64).reshape(-1, 2)
+    dsa = np.array([value_of(r, c) for r, c in cells], dtype=np.float64).reshape(-1, 5)
+    return FS(idx, dsa, np.full(len(idx), complete))
+
+
+def _pre(r, c):
+    return [r, c, 0.5, 1.0, 2.0]
+
+
+def _stream(n0, n1):
+    return np.array([np.random.default_rng([7, i]).normal(size=8) * [1, 1, 1, 5, 5, 3, .1, .1]
+                     for i in range(n0, n1)])
+
+
+def _assert_same_model(a, b):
+    np.testing.assert_array_equal(a.prototypes, b.prototypes)
+    assert a.n_samples_seen_ == b.n_samples_seen_
+    assert a.gain_ == b.gain_
+
+
+# ------------------------------------------------------------------ footprint sweep
+
+def test_straight_walk_sweeps_the_exact_cells_in_contact_order():
+    sweep = FootprintSweep(0.15, resolution=0.1, origin=(0.0, 0.0), shape=(10, 10))
+    cells, seg = sweep.path(np.array([[0.25, 0.55], [0.5, 0.55], [0.75, 0.55]]))
+    # centres within 0.15 m of the segment y = 0.55, x in [0.25, 0.75]: rows 4-6, cols 1-8
+    expected = {(r, c) for r in (4, 5, 6) for c in range(1, 9)}
+    assert set(map(tuple, cells.tolist())) == expected
+    assert len(cells) == len(expected)
+    # first-contact order: the 9 cells of the start disc, then column by column, the centre
+    # row first (it is touched 0.15 m ahead of its centre, rows 4/6 only 0.112 m ahead)
+    assert {tuple(c) for c in cells[:9].tolist()} == {(r, c) for r in (4, 5, 6)
+                                                      for c in (1, 2, 3)}
+    later = [tuple(c) for c in cells[9:].tolist()]
+    assert [c for _, c in later] == sorted(c for _, c in later)
+    assert [r for r, _ in later[:3]] == [5, 4, 6]
+    assert set(seg[cells[:, 1] <= 4].tolist()) == {0}
+    assert set(seg[cells[:, 1] >= 7].tolist()) == {1}  # (5, 6) is 0.15 m from (0.5, 0.55)
+
+
+def test_disc_and_grid_bounds():
+    sweep = FootprintSweep(0.15, resolution=0.1, origin=(0.0, 0.0), shape=(10, 10))
+    assert set(map(tuple, sweep.disc(0.55, 0.55).tolist())) == {
+        (r, c) for r in (4, 5, 6) for c in (4, 5, 6)}
+    # at the grid corner only the cells inside the shape are returned
+    assert set(map(tuple, sweep.disc(0.0, 0.0).tolist())) == {(0, 0)}
+    assert len(sweep.disc(-5.0, -5.0)) == 0
+    with pytest.raises(ValueError, match="radius"):
+        FootprintSweep(0.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(pts=st.lists(st.tuples(st.floats(-0.3, 1.3), st.floats(-0.3, 1.3)), min_size=1,
+                    max_size=5),
+       radius=st.floats(0.03, 0.3))
+def test_sweep_equals_dense_sampling_of_the_path(pts, radius):
+    """No cell is skipped however sparse the poses: compare with 1 mm dense sampling."""
+    sweep = FootprintSweep(radius, resolution=0.1, origin=(0.0, 0.0), shape=(10, 10))
+    xy = np.array(pts)
+    cells, _ = sweep.path(xy)
+    got = set(map(tuple, cells.tolist()))
+    assert len(got) == len(cells)
+    dense = [xy[:1]]
+    for a, b in zip(xy[:-1], xy[1:]):
+        n = max(2, int(np.ceil(np.hypot(*(b - a)) / 1e-3)) + 1)
+        dense.append(a + np.linspace(0, 1, n)[:, None] * (b - a))
+    dense = np.concatenate(dense)
+    iy, ix = np.mgrid[0:10, 0:10]
+    centres = np.stack([(ix.ravel() + 0.5) * 0.1, (iy.ravel() + 0.5) * 0.1], axis=1)
+    d = np.min(np.linalg.norm(centres[:, None, :] - dense[None, :, :], axis=2), axis=1)
+    inner = {(int(r), int(c)) for r, c, dd in zip(iy.ravel(), ix.ravel(), d)
+             if dd <= radius - 1e-3}
+    outer = {(int(r), int(c)) for r, c, dd in zip(iy.ravel(), ix.ravel(), d)
+             if dd <= radius + 1e-3}
+    assert inner <= got <= outer
+
+
+# ------------------------------------------------------------------ pairing
+
+def _walk(learner, shape, t0, t1, x0, x1, y, rate=50.0, occlude=True):
+    """Walk in a straight line; cells under the footprint get 'occluded' features (999)."""
+    for t in np.arange(t0, t1, 1.0 / rate):
+        x = x0 + (x1 - x0) * (t - t0) / (t1 - t0)
+        learner.observe_pose(t, x, y)
+        if occlude:
+            under = [tuple(c) for c in learner.sweep.disc(x, y).tolist()]
+            learner.observe_features(_grid_features(shape, lambda r, c: [999.0] * 5, under))
+
+
+def _learner(tmp_path, shape, **kw):
+    args = dict(FAST, background=False, resolution=0.1, origin=(0.0, 0.0), shape=shape,
+                max_cells_per_cycle=1000)
+    args.update(kw)
+    return OnlineLearner(tmp_path / "state", **args)
+
+
+def test_pairing_uses_features_from_before_contact(tmp_path):
+    shape = (10, 20)
+    with _learner(tmp_path, shape) as learner:
+        learner.observe_features(_grid_features(shape, _pre))
+        _walk(learner, shape, 0.0, 10.0, 0.25, 1.25, 0.55)
+        X = learner.add_gait_cycle(0.0, 10.0, 12.5, 0.02, 0.01)
+        sweep = FootprintSweep(0.15, 0.1, (0.0, 0.0), shape)
+        xs = 0.25 + (1.25 - 0.25) * np.arange(0.0, 10.0, 0.02) / 10.0
+        expected = set()
+        for x in xs:
+            expected |= set(map(tuple, sweep.disc(x, 0.55).tolist()))
+        got = {(int(r), int(c)) for r, c in X[:, :2]}
+        assert got == expected and len(X) == len(expected)
+        # every descriptor holds the pre-contact d_sa, not the occluded 999s
+        for row in X:
+            np.testing.assert_array_equal(row[:5], _pre(int(row[0]), int(row[1])))
+        np.testing.assert_array_equal(X[:, 5:], np.tile([12.5, 0.02, 0.01], (len(X), 1)))
+        stamps, T = learner.trail()
+        np.testing.assert_array_equal(T, X)
+        np.testing.assert_array_equal(stamps, np.full(len(X), 10.0))
+        assert learner.n_samples == len(X)
+
+
+def test_cycle_window_and_reuse_of_cells(tmp_path):
+    shape = (10, 30)
+    with _learner(tmp_path, shape) as learner:
+        learner.observe_features(_grid_features(shape, _pre))
+        _walk(learner, shape, 0.0, 10.0, 0.25, 1.25, 0.55, occlude=False)
+        _walk(learner, shape, 10.0, 20.0, 1.25, 2.25, 0.55, occlude=False)
+        first = learner.add_gait_cycle(0.0, 10.0, 1.0, 2.0, 3.0)
+        second = learner.add_gait_cycle(10.0, 20.0, 4.0, 5.0, 6.0)
+        c1 = {int(c) for c in first[:, 1]}
+        c2 = {int(c) for c in second[:, 1]}
+        assert min(c1) == 1 and max(c1) == 13   # centres within 0.15 m of x in [0.25, 1.25]
+        assert min(c2) == 11 and max(c2) == 23  # window [10, 20): x in [1.25, 2.25)
+        assert c1 & c2 == {11, 12, 13}          # cells swept in both cycles are reused
+        # walking back over the same cells gives them to the new cycle too
+        _walk(learner, shape, 20.0, 30.0, 2.25, 1.25, 0.55, occlude=False)
+        back = learner.add_gait_cycle(20.0, 30.0, 7.0, 8.0, 9.0)
+        assert {int(c) for c in back[:, 1]} == {11, *range(12, 24)}
+        assert learner.n_samples == len(first) + len(second) + len(back)
+
+
+def test_sparse_poses_give_the_same_cells_as_dense(tmp_path):
+    shape = (10, 20)
+    with _learner(tmp_path / "a", shape) as dense, _learner(tmp_path / "b", shape) as sparse:
+        for lrn in (dense, sparse):
+            lrn.observe_features(_grid_features(shape, _pre))
+        _walk(dense, shape, 0.0, 10.0, 0.25, 1.25, 0.55, occlude=False)
+        # three poses only, the window borders fall between them (interpolated)
+        for t, x in ((-2.0, 0.05), (5.0, 0.75), (12.0, 1.45)):
+            sparse.observe_pose(t, x, 0.55)
+        a = dense.add_gait_cycle(0.0, 10.0, 1.0, 1.0, 1.0)
+        b = sparse.add_gait_cycle(0.0, 10.0, 1.0, 1.0, 1.0)
+        key = lambda X: {(int(r), int(c)) for r, c in X[:, :2]}  # noqa: E731
+        assert key(b) == key(a) | {(r, 13) for r in (4, 5, 6)}  # b reaches x = 1.25 exactly
+        assert {(r, c) for r, c in key(b) if c < 13} == key(a) - {(r, 13) for r in (4, 5, 6)}
+
+
+def test_incomplete_features_fall_back_or_are_skipped(tmp_path):
+    shape = (10, 20)
+    with _learner(tmp_path, shape) as learner:
+        # only rows 4 and 5 have features before the walk; row 6 gets them afterwards;
+        # row 4 gets them only as incomplete
+        learner.observe_features(_grid_features(shape, _pre, [(5, c) for c in range(20)]))
+        learner.observe_features(_grid_features(shape, _pre, [(4, c) for c in range(20)],
+                                                complete=False))
+        _walk(learner, shape, 0.0, 10.0, 0.25, 1.25, 0.55, occlude=False)
+        learner.observe_features(_grid_features(shape, lambda r, c: [7.0] * 5,
+                                                [(6, c) for c in range(20)]))
+        X = learner.add_gait_cycle(0.0, 10.0, 1.0, 1.0, 1.0)
+        rows = X[:, 0]
+        assert set(rows[X[:, 2] == 0.5].tolist()) == {5.0}   # pre-contact snapshots
+        assert np.all(X[X[:, 2] != 0.5, :5] == 7.0)          # post-contact fallback (row 6)
+        assert learner.counters["post_contact_cells"] == int(np.sum(X[:, 0] == 7.0))
+        assert np.sum(X[:, 0] == 7.0) == 13 and np.sum(rows == 5.0) == 13
+    with _learner(tmp_path / "strict", shape, allow_post_contact=False) as strict:
+        strict.observe_features(_grid_features(shape, _pre, [(5, c) for c in range(20)]))
+        _walk(strict, shape, 0.0, 10.0, 0.25, 1.25, 0.55, occlude=False)
+        strict.observe_features(_grid_features(shape, _pre))
+        X = strict.add_gait_cycle(0.0, 10.0, 1.0, 1.0, 1.0)
+        assert set(X[:, 0].tolist()) == {5.0}
+
+
+def test_descriptor_cap_is_an_even_seeded_subsample(tmp_path):
+    shape = (10, 20)
+    runs = []
+    for name in ("a", "b"):
+        with _learner(tmp_path / name, shape, max_cells_per_cycle=5) as learner:
+            learner.observe_features(_grid_features(shape, _pre))
+            _walk(learner, shape, 0.0, 10.0, 0.25, 1.25, 0.55, occlude=False)
+            runs.append(learner.add_gait_cycle(0.0, 10.0, 1.0, 1.0, 1.0))
+            assert learner.n_samples == 5
+    a, b = runs
+    np.testing.assert_array_equal(a, b)          # deterministic given seed and stamp
+    cells = [(int(r), int(c)) for r, c in a[:, :2]]
+    assert len(set(cells)) == 5                   # distinct swept cells
+    cols = sorted(c for _, c in cells)            # spread along the walk (39 cells, stride 7.8)
+    assert cols[0] <= 3 and cols[-1] >= 10 and len(a) == 5
+
+
+def test_empty_cycle_and_bad_input(tmp_path):
+    with _learner(tmp_path, (10, 10)) as learner:
+        assert learner.add_gait_cycle(0.0, 10.0, 1.0, 1.0, 1.0).shape == (0, 8)
+        assert learner.counters["cycles_without_cells"] == 1
+        with pytest.raises(ValueError, match="start < end"):
+            learner.add_gait_cycle(5.0, 5.0, 1.0, 1.0, 1.0)
+        with pytest.raises(ValueError, match="finite"):
+            learner.add_gait_cycle(0.0, 1.0, np.nan, 1.0, 1.0)
+        with pytest.raises(ValueError, match="finite"):
+            learner.observe_pose(0.0, np.inf, 0.0)
+        learner.observe_pose(1.0, 0.0, 0.0)
+        learner.observe_pose(1.0, 0.5, 0.0)  # not newer: ignored
+        assert learner.counters["poses_ignored"] == 1
+        assert learner.n_samples == 0
+
+
+# ------------------------------------------------------------------ schedule and durability
+
+def test_engine_partial_fit_is_batching_invariant():
+    X = _stream(0, 250)
+    a = SelfOrganizingMap(seed=5)
+    a.partial_fit(X)
+    b = SelfOrganizingMap(seed=5)
+    for x in X:
+        b.partial_fit(x)
+    _assert_same_model(a, b)
+
+
+def test_refit_points():
+    assert [last_refit_point(n, 50, 100) for n in (0, 49, 50, 149, 150, 351)] == \
+        [0, 0, 50, 50, 150, 350]
+
+
+def test_learner_equals_reconstruction_and_reload_continues(tmp_path):
+    X = _stream(0, 170)
+    stamps = np.arange(170.0)
+    ref = OnlineLearner(tmp_path / "ref", **FAST, background=False)
+    for i in range(0, 170, 7):
+        ref.add_descriptors(stamps[i:i + 7], X[i:i + 7])
+    assert ref.n_samples == 170 and ref.base == 150
+    _assert_same_model(ref.model, reconstruct(X, **FAST))
+    ref.close()
+
+    state = tmp_path / "state"
+    with OnlineLearner(state, **FAST) as learner:
+        for i in range(0, 100, 10):
+            learner.add_descriptors(stamps[i:i + 10], X[i:i + 10])
+        learner.wait_for_refit()
+        before = learner.model
+    with OnlineLearner(state, **FAST) as learner:
+        assert learner.n_samples == 100
+        assert learner.counters["rebuilds"] == 0
+        _assert_same_model(learner.model, before)
+        learner.add_descriptors(stamps[100:], X[100:])
+        learner.wait_for_refit()
+        assert learner.n_samples == 170 and learner.base == 150
+        _assert_same_model(learner.model, reconstruct(X, **FAST))
+        qe = learner.quantization_error()
+        assert np.isfinite(qe) and qe == pytest.approx(learner.model.quantization_error(X))
+
+
+def test_model_behind_trail_is_caught_up(tmp_path):
+    """Crash between the trail append and the model save: the model is behind the trail."""
+    state = tmp_path / "state"
+    X = _stream(0, 45)
+    with OnlineLearner(state, **FAST) as learner:
+        learner.add_descriptors(np.arange(25.0), X[:25])
+    with TrailStore(state / "trail.bin") as trail:
+        trail.append(np.arange(25.0, 45.0), X[25:])
+    with OnlineLearner(state, **FAST) as learner:
+        assert learner.n_samples == 45
+        assert learner.counters["rebuilds"] == 0
+        learner.wait_for_refit()  # 30 is a refit point that was never run
+        assert learner.base == 30
+        _assert_same_model(learner.model, reconstruct(X, **FAST))
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncated", "meta_missing", "hyper_changed"])
+def test_unusable_model_is_rebuilt_from_the_trail(tmp_path, damage):
+    state = tmp_path / "state"
+    X = _stream(0, 80)
+    with OnlineLearner(state, **FAST) as learner:
+        learner.add_descriptors(np.arange(80.0), X)
+    model = state / "model.npz"
+    kw = dict(FAST)
+    if damage == "garbage":
+        model.write_bytes(b"not a model" * 50)
+    elif damage == "truncated":
+        model.write_bytes(model.read_bytes()[:200])
+    elif damage == "meta_missing":
+        (state / "learner.json").unlink()
+    else:
+        kw["retrain_every"] = 20
+    events = []
+    with OnlineLearner(state, **kw, on_event=lambda n, i: events.append(n)) as learner:
+        assert learner.n_samples == 80
+        assert learner.counters["rebuilds"] == 1
+        assert "rebuilt" in events
+        learner.wait_for_refit()
+        _assert_same_model(learner.model, reconstruct(X, **kw))
+    aside = list(state.glob("model.npz.corrupt-*"))
+    if damage in ("garbage", "truncated"):
+        assert len(aside) == 1 and "model_corrupt" in events
+    else:
+        assert not aside
+    SelfOrganizingMap.load(model)  # the rebuilt model was saved and loads
+    meta = json.loads((state / "learner.json").read_text())
+    assert meta["n_applied"] == 80
+
+
+def test_torn_trail_tail_keeps_acknowledged_records(tmp_path):
+    state = tmp_path / "state"
+    X = _stream(0, 60)
+    with OnlineLearner(state, **FAST) as learner:
+        for i in range(0, 60, 6):
+            learner.add_descriptors(np.arange(i, i + 6.0), X[i:i + 6])
+    trail = state / "trail.bin"
+    raw = trail.read_bytes()
+    trail.write_bytes(raw[:-30])  # a crash tore the last record
+    with OnlineLearner(state, **FAST) as learner:
+        assert learner.n_samples == 59
+        assert learner.counters["rebuilds"] == 1  # the model held a lost record
+        learner.wait_for_refit()
+        _assert_same_model(learner.model, reconstruct(X[:59], **FAST))
+        np.testing.assert_array_equal(learner.trail()[1], X[:59])
+
+
+class _GatedSOM(SelfOrganizingMap):
+    """A SOM whose fit waits for a gate, to hold a background refit open."""
+
+    gate = threading.Event()
+    fits_entered = 0
+
+    def fit(self, X, epochs=300):
+        type(self).fits_entered += 1
+        assert type(self).gate.wait(30.0)
+        return super().fit(X, epochs=epochs)
+
+
+def test_background_refit_does_not_block_and_swaps_atomically(tmp_path):
+    _GatedSOM.gate.clear()
+    _GatedSOM.fits_entered = 0
+    X = _stream(0, 75)
+    kw = dict(epochs=20, min_samples=20, retrain_every=10, seed=1)
+    events = []
+    learner = OnlineLearner(tmp_path / "s", **kw, som_class=_GatedSOM,
+                            on_event=lambda n, i: events.append((n, i.get("target"))))
+    learner.add_descriptors(np.arange(20.0), X[:20])
+    assert learner.refit_running and learner.base == 0
+    v0 = learner.version
+    old = learner.model
+    old_protos = old.prototypes
+    for i in range(20, 45, 5):  # callbacks keep working while the refit is held open
+        learner.add_descriptors(np.arange(i, i + 5.0), X[i:i + 5])
+    assert learner.version == v0 + 5
+    assert learner.base == 0 and learner.refit_running
+    assert learner.model.n_samples_seen_ == 45
+    np.testing.assert_array_equal(old.prototypes, old_protos)  # handed-out model unchanged
+    assert events.count(("refit_started", 20)) == 1
+    assert not any(n == "refit_done" for n, _ in events)
+    _GatedSOM.gate.set()
+    assert learner.wait_for_refit(60.0)
+    # refit 20 swapped in (+25 pending applied), then the latest due point (40) ran
+    done = [t for n, t in events if n == "refit_done"]
+    assert done == [20, 40]
+    assert learner.base == 40 and learner.counters["refits_done"] == 2
+    assert learner.version == v0 + 5 + 2
+    ref = reconstruct(X[:45], **kw)
+    _assert_same_model(learner.model, ref)
+    learner.add_descriptors(np.arange(45.0, 75.0), X[45:])
+    learner.close()
+    with OnlineLearner(tmp_path / "s", **kw) as again:
+        again.wait_for_refit()
+        _assert_same_model(again.model, reconstruct(X, **kw))
+
+
+# ------------------------------------------------------------------ kill and restart
+
+CHILD = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from terrain_som.learning import OnlineLearner
+
+    def stream(i):
+        return np.random.default_rng([7, i]).normal(size=8) * [1, 1, 1, 5, 5, 3, .1, .1]
+
+    learner = OnlineLearner(sys.argv[1], epochs=300, min_samples=30, retrain_every=40, seed=3)
+    n = learner.n_samples
+    print("START", n, flush=True)
+    while True:
+        X = np.array([stream(i) for i in range(n, n + 3)])
+        n = learner.add_descriptors(np.arange(n, n + 3.0), X)
+        print("ACK", n, flush=True)
+""")
+
+
+def _run_and_kill(state: Path, script: Path, n_acks: int) -> tuple[int, int]:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, str(script), str(state)], stdout=subprocess.PIPE,
+                            text=True, env=env, cwd=REPO)
+    start, acked, seen = None, 0, 0
+    try:
+        for line in proc.stdout:
+            word, value = line.split()
+            if word == "START":
+                start = int(value)
+            else:
+                acked, seen = int(value), seen + 1
+                if seen >= n_acks:
+                    proc.send_signal(signal.SIGKILL)
+                    break
+    finally:
+        proc.kill()
+        proc.wait(30)
+    assert proc.returncode == -signal.SIGKILL
+    return start, acked
+
+
+def test_kill_and_restart_loses_nothing_acknowledged(tmp_path):
+    state = tmp_path / "state"
+    script = tmp_path / "child.py"
+    script.write_text(CHILD)
+    kw = dict(epochs=300, min_samples=30, retrain_every=40, seed=3)
+    start1, acked1 = _run_and_kill(state, script, 40)
+    assert start1 == 0 and acked1 >= 120
+    SelfOrganizingMap.load(state / "model.npz")  # the model file always loads
+    start2, acked2 = _run_and_kill(state, script, 25)
+    assert start2 >= acked1       # nothing acknowledged was lost across the first kill
+    assert acked2 >= start2 + 75
+    SelfOrganizingMap.load(state / "model.npz")
+    with OnlineLearner(state, **kw) as learner:
+        n = learner.n_samples
+        assert acked2 <= n <= acked2 + 3  # at most the batch being written when killed
+        stamps, T = learner.trail()
+        np.testing.assert_array_equal(T, _stream(0, n))
+        np.testing.assert_array_equal(stamps, np.arange(n, dtype=float))
+        learner.wait_for_refit()
+        assert learner.base == last_refit_point(n, 30, 40)
+        _assert_same_model(learner.model, reconstruct(T, **kw))
