@@ -462,8 +462,9 @@ def cloud_xyz_rgb(msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
     if fast:
         _gather_xyz(xyzv, xyz)
     else:                                        # any type, order or alignment
-        for i, name in enumerate(("x", "y", "z")):
-            xyz[:, i].reshape(height, width)[...] = arr[name]
+        with np.errstate(over="ignore", invalid="ignore"):   # float64 beyond f4 -> +-inf
+            for i, name in enumerate(("x", "y", "z")):
+                xyz[:, i].reshape(height, width)[...] = arr[name]
     if rgbv is not None:
         rgb.reshape(height, width, 3)[...] = rgbv
     return xyz, rgb
@@ -705,12 +706,12 @@ def array_to_multiarray(arr: np.ndarray,
     """Float32MultiArray of an n-D array: dense C order, dim[i].stride = prod(shape[i:]).
 
     ``labels`` name the dimensions (default 'dim0', 'dim1', ...).  A 0-d array gives an
-    empty layout and one element.
+    empty layout and one element (read back as shape (1,)).
     """
     a = np.asarray(arr)
     if a.dtype.kind not in "fiub":
         raise ConversionError(f"cannot convert dtype {a.dtype} to float32")
-    a = np.ascontiguousarray(a, dtype=np.float32)
+    a = np.asarray(a, dtype=np.float32, order="C")    # keeps 0-d (ascontiguousarray won't)
     if labels is None:
         labels = [f"dim{i}" for i in range(a.ndim)]
     labels = list(labels)
