@@ -19,6 +19,12 @@ array as is, whereas with the default (``ROS_PYTHON_CHECK_FIELDS`` unset) it alw
 (0.6 s for 9.8 MB), so never do that.  Our messages therefore check field types on
 later assignments, which is cheap for everything except assigning lists to ``data``.
 
+Measured (``terrain_som bench conversions``, 640x480 point_step-32 cloud after
+deserialize_message, shared 2-core box): pointcloud2_to_array 0.015 ms (view),
+cloud_xyz_rgb 0.9 ms (one numba pass), array_to_pointcloud2 1.2 ms,
+xyz_rgb_to_pointcloud2 2.5 ms, OccupancyGrid 1000x1000 read 0.002 ms / write 0.1 ms;
+rclpy's own deserialize_message of that 9.8 MB cloud takes about 10 ms.
+
 Every malformed message raises :class:`ConversionError` (a ``ValueError``) whose text
 says what is wrong, with the numbers.
 """
@@ -439,7 +445,10 @@ def cloud_xyz_rgb(msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
     N = height * width in row-major order; NaN points are kept (the caller filters).
     Colour comes from a packed float32 ``rgb`` or uint32 ``rgba`` field (0x00RRGGBB,
     alpha ignored), else from uint8 ``r``, ``g``, ``b`` fields, else is None.  Both
-    outputs are fresh C-contiguous arrays.  Raises ConversionError without x, y or z.
+    outputs are fresh C-contiguous arrays.  x, y, z of another type are cast to float32
+    (float64 beyond the float32 range gives +-inf).  The common layout (float32 x y z
+    consecutive, little-endian, aligned) takes one numba pass; anything else numpy.
+    Raises ConversionError without x, y or z, or with a colour field that is not 4 bytes.
     """
     height, width, point_step, row_step, buf = _check_cloud_geometry(msg)
     arr = pointcloud2_to_array(msg)
