@@ -1,0 +1,75 @@
+"""ROS-free, message-like records that the simulator streams (one class per topic type).
+
+``terrain_som.sim.ros_messages`` turns each record into its ROS message; everything
+here is plain numpy so the simulator runs without ROS.  Stamps are int nanoseconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CloudRecord:
+    """Organized RGB-D cloud: xyz (H, W, 3) float32 [m] in ``frame_id``, rgb (H, W, 3) uint8."""
+
+    stamp_ns: int
+    frame_id: str
+    xyz: np.ndarray
+    rgb: np.ndarray
+
+
+@dataclass(frozen=True)
+class ImuRecord:
+    """Body attitude quaternion (x, y, z, w) w.r.t. odom, gyro [rad/s], accel [m/s^2]."""
+
+    stamp_ns: int
+    frame_id: str
+    orientation: tuple[float, float, float, float]
+    angular_velocity: tuple[float, float, float]
+    linear_acceleration: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class OdomRecord:
+    """base_link pose in odom (position [m], quaternion) and body twist (vx [m/s], wz [rad/s])."""
+
+    stamp_ns: int
+    frame_id: str
+    child_frame_id: str
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+    linear_x: float
+    angular_z: float
+
+
+@dataclass(frozen=True)
+class BatteryRecord:
+    """Battery voltage [V], current [A] (negative = discharging) and charge percentage [0-1]."""
+
+    stamp_ns: int
+    frame_id: str
+    voltage: float
+    current: float
+    percentage: float
+    capacity_ah: float
+
+
+def rpy_to_quaternion(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions (x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = np.cos(np.asarray(roll) / 2), np.sin(np.asarray(roll) / 2)
+    cp, sp = np.cos(np.asarray(pitch) / 2), np.sin(np.asarray(pitch) / 2)
+    cy, sy = np.cos(np.asarray(yaw) / 2), np.sin(np.asarray(yaw) / 2)
+    return np.stack([sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy,
+                     cr * cp * cy + sr * sp * sy], -1)
+
+
+def quaternion_to_roll(q: np.ndarray) -> np.ndarray:
+    """Roll [rad] (ZYX convention) of (..., 4) quaternions (x, y, z, w)."""
+    q = np.asarray(q, dtype=np.float64)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))

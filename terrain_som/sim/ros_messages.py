@@ -1,0 +1,99 @@
+"""ROS messages of the simulator's records: one builder per message type (needs rclpy).
+
+This is the only simulator module that imports ROS message packages; the rest of
+``terrain_som.sim`` stays numpy-only.
+"""
+
+from __future__ import annotations
+
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import BatteryState, Imu, PointCloud2
+
+from terrain_som.conversions import ns_to_stamp, xyz_rgb_to_pointcloud2
+from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord
+
+#: Diagonal covariances published with the simulated sensors.
+ORIENTATION_VAR = 1e-6    # [rad^2]
+GYRO_VAR = 4e-6           # [(rad/s)^2]
+ACCEL_VAR = 9e-4          # [(m/s^2)^2]
+POSE_VAR = 1e-4           # [m^2], [rad^2]
+TWIST_VAR = 1e-5          # [(m/s)^2], [(rad/s)^2]
+
+
+def _diag3(v: float) -> list[float]:
+    return [v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, v]
+
+
+def _diag6(v: float) -> list[float]:
+    out = [0.0] * 36
+    for i in range(6):
+        out[7 * i] = v
+    return out
+
+
+def cloud_message(rec: CloudRecord) -> PointCloud2:
+    """Organized PointCloud2 (x, y, z float32 + packed rgb, point_step 16, NaN = no return)."""
+    return xyz_rgb_to_pointcloud2(rec.xyz, rec.rgb, rec.frame_id, ns_to_stamp(rec.stamp_ns),
+                                  point_step=16)
+
+
+def imu_message(rec: ImuRecord) -> Imu:
+    """sensor_msgs/Imu with orientation, angular velocity, linear acceleration."""
+    msg = Imu()
+    msg.header.stamp = ns_to_stamp(rec.stamp_ns)
+    msg.header.frame_id = rec.frame_id
+    o, w, a = rec.orientation, rec.angular_velocity, rec.linear_acceleration
+    msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = o
+    msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = w
+    msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = a
+    msg.orientation_covariance = _diag3(ORIENTATION_VAR)
+    msg.angular_velocity_covariance = _diag3(GYRO_VAR)
+    msg.linear_acceleration_covariance = _diag3(ACCEL_VAR)
+    return msg
+
+
+def odometry_message(rec: OdomRecord) -> Odometry:
+    """nav_msgs/Odometry of base_link in odom (twist in base_link)."""
+    msg = Odometry()
+    msg.header.stamp = ns_to_stamp(rec.stamp_ns)
+    msg.header.frame_id = rec.frame_id
+    msg.child_frame_id = rec.child_frame_id
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    p.x, p.y, p.z = rec.position
+    q.x, q.y, q.z, q.w = rec.orientation
+    msg.twist.twist.linear.x = rec.linear_x
+    msg.twist.twist.angular.z = rec.angular_z
+    msg.pose.covariance = _diag6(POSE_VAR)
+    msg.twist.covariance = _diag6(TWIST_VAR)
+    return msg
+
+
+def battery_message(rec: BatteryRecord) -> BatteryState:
+    """sensor_msgs/BatteryState; |voltage * current| is the instantaneous power [W]."""
+    msg = BatteryState()
+    msg.header.stamp = ns_to_stamp(rec.stamp_ns)
+    msg.header.frame_id = rec.frame_id
+    msg.voltage = rec.voltage
+    msg.current = rec.current
+    msg.percentage = rec.percentage
+    msg.capacity = rec.capacity_ah
+    msg.design_capacity = rec.capacity_ah
+    msg.charge = rec.capacity_ah * rec.percentage
+    msg.temperature = float("nan")
+    msg.power_supply_status = BatteryState.POWER_SUPPLY_STATUS_DISCHARGING
+    msg.power_supply_health = BatteryState.POWER_SUPPLY_HEALTH_GOOD
+    msg.power_supply_technology = BatteryState.POWER_SUPPLY_TECHNOLOGY_LIPO
+    msg.present = True
+    return msg
+
+
+_BUILDERS = {CloudRecord: cloud_message, ImuRecord: imu_message,
+             OdomRecord: odometry_message, BatteryRecord: battery_message}
+
+
+def to_message(rec):
+    """Build the ROS message of any simulator record."""
+    try:
+        return _BUILDERS[type(rec)](rec)
+    except KeyError:
+        raise ValueError(f"no ROS message builder for {type(rec).__name__}") from None
