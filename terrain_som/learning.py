@@ -308,7 +308,7 @@ class OnlineLearner:
                  epochs: int = 300, min_samples: int = 50, retrain_every: int = 100,
                  seed: int = 0, footprint_radius: float = 0.15, max_cells_per_cycle: int = 20,
                  background: bool = True, resolution: float = 0.1,
-                 origin: tuple[float, float] = (-25.0, -25.0), shape: tuple[int, int] = (500, 500),
+                 origin: tuple[float, float] = (-20.0, -20.0), shape: tuple[int, int] = (400, 400),
                  allow_post_contact: bool = True, history_s: float = 60.0,
                  on_event: Callable[[str, dict], None] | None = None,
                  som_class: Any = None) -> None:
@@ -351,7 +351,7 @@ class OnlineLearner:
         }
 
         # pairing state
-        self._features: dict[tuple[int, int], np.ndarray] = {}  # latest complete d_sa
+        self._dsa = np.full((*self.sweep.shape, 5), np.nan)  # latest complete d_sa per cell
         self._entries: dict[tuple[int, int], list[tuple[float, np.ndarray | None]]] = {}
         self._covered: set[tuple[int, int]] = set()
         self._poses: list[tuple[float, float, float]] = []  # (stamp [s], x [m], y [m])
@@ -528,7 +528,7 @@ class OnlineLearner:
         """Change the feature grid geometry; forgets features, snapshots and poses."""
         with self._lock:
             self.sweep.set_grid_geometry(resolution, origin, shape)
-            self._features.clear()
+            self._dsa = np.full((*self.sweep.shape, 5), np.nan)
             self._entries.clear()
             self._covered.clear()
             self._poses.clear()
@@ -545,10 +545,15 @@ class OnlineLearner:
         if not (len(idx) == len(dsa) == len(complete)):
             raise ValueError(f"feature set fields disagree: {len(idx)} indices, {len(dsa)} "
                              f"d_sa rows, {len(complete)} complete flags")
-        ok = complete & np.all(np.isfinite(dsa), axis=1)
+        ny, nx = self.sweep.shape
+        ok = (complete & np.all(np.isfinite(dsa), axis=1) & (idx[:, 0] >= 0)
+              & (idx[:, 0] < ny) & (idx[:, 1] >= 0) & (idx[:, 1] < nx))
         with self._lock:
-            for (row, col), d in zip(idx[ok].tolist(), dsa[ok]):
-                self._features[(row, col)] = d.copy()
+            self._dsa[idx[ok, 0], idx[ok, 1]] = dsa[ok]
+
+    def _feature(self, cell: tuple[int, int]) -> np.ndarray | None:
+        d = self._dsa[cell]
+        return d.copy() if np.isfinite(d[0]) else None
 
     def observe_pose(self, stamp: float, x: float, y: float) -> None:
         """Take a base_link pose (stamp [s], x, y [m] in the map frame).
@@ -570,9 +575,9 @@ class OnlineLearner:
                 touched = self.sweep.disc(x, y)
             for cell in map(tuple, touched.tolist()):
                 if cell not in self._covered:
-                    snap = self._features.get(cell)
+                    snap = self._feature(cell)
                     self._entries.setdefault(cell, []).append(
-                        (stamp, None if snap is None else snap.copy()))
+                        (stamp, snap))
             self._covered = set(map(tuple, self.sweep.disc(x, y).tolist()))
             self._poses.append((stamp, x, y))
             self._prune(stamp - self.history_s)
@@ -639,7 +644,7 @@ class OnlineLearner:
             for (row, col), k in zip(cells.tolist(), seg.tolist()):
                 snap = self._snapshot((row, col), float(seg_end[k]))
                 if snap is None and self.allow_post_contact:
-                    snap = self._features.get((row, col))
+                    snap = self._feature((row, col))
                     if snap is not None:
                         self.counters["post_contact_cells"] += 1
                 if snap is not None:

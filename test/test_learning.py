@@ -160,6 +160,15 @@ def test_pairing_uses_features_from_before_contact(tmp_path):
         np.testing.assert_array_equal(T, X)
         np.testing.assert_array_equal(stamps, np.full(len(X), 10.0))
         assert learner.n_samples == len(X)
+        # the next cycle starts with the robot standing on occluded cells: those keep the
+        # snapshot taken when they entered the footprint in the previous cycle
+        _walk(learner, shape, 10.0, 20.0, 1.25, 1.75, 0.55)
+        Y = learner.add_gait_cycle(10.0, 20.0, 11.0, 0.01, 0.02)
+        assert {(r, c) for r in (4, 5, 6) for c in (11, 12, 13)} <= {
+            (int(r), int(c)) for r, c in Y[:, :2]}
+        assert len(Y) == 3 * 8  # cols 11..18: the last pose of the window is x = 1.749
+        for row in Y:
+            np.testing.assert_array_equal(row[:5], _pre(int(row[0]), int(row[1])))
 
 
 def test_cycle_window_and_reuse_of_cells(tmp_path):
@@ -420,13 +429,25 @@ def test_background_refit_does_not_block_and_swaps_atomically(tmp_path):
 
 CHILD = textwrap.dedent("""
     import sys
+    import time
     import numpy as np
     from terrain_som.learning import OnlineLearner
+    from terrain_som.som import SelfOrganizingMap
+
+    class SlowSOM(SelfOrganizingMap):
+        def fit(self, X, epochs=300):
+            time.sleep(0.3)  # hold the background refit open so that the kill lands in it
+            return super().fit(X, epochs=epochs)
 
     def stream(i):
         return np.random.default_rng([7, i]).normal(size=8) * [1, 1, 1, 5, 5, 3, .1, .1]
 
-    learner = OnlineLearner(sys.argv[1], epochs=300, min_samples=30, retrain_every=40, seed=3)
+    def event(name, info):
+        if name in ("refit_started", "refit_done"):
+            print(name, info["target"], flush=True)
+
+    learner = OnlineLearner(sys.argv[1], epochs=300, min_samples=30, retrain_every=40, seed=3,
+                            som_class=SlowSOM, on_event=event)
     n = learner.n_samples
     print("START", n, flush=True)
     while True:
@@ -436,26 +457,35 @@ CHILD = textwrap.dedent("""
 """)
 
 
-def _run_and_kill(state: Path, script: Path, n_acks: int) -> tuple[int, int]:
+def _run_and_kill(state: Path, script: Path, min_acks: int) -> tuple[int, int, int]:
+    """Run the child; SIGKILL it 5 acks into a background refit (after min_acks acks).
+
+    Returns (trail length at start, last acknowledged count, refit target interrupted).
+    """
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.Popen([sys.executable, str(script), str(state)], stdout=subprocess.PIPE,
                             text=True, env=env, cwd=REPO)
-    start, acked, seen = None, 0, 0
+    start, acked, seen, running, since, interrupted = None, 0, 0, None, 0, 0
     try:
         for line in proc.stdout:
             word, value = line.split()
             if word == "START":
                 start = int(value)
+            elif word == "refit_started":
+                running, since = int(value), 0
+            elif word == "refit_done":
+                running = None
             else:
-                acked, seen = int(value), seen + 1
-                if seen >= n_acks:
+                acked, seen, since = int(value), seen + 1, since + 1
+                if (running is not None and since >= 5 and seen >= min_acks) or seen > 3000:
+                    interrupted = running or 0
                     proc.send_signal(signal.SIGKILL)
                     break
     finally:
         proc.kill()
         proc.wait(30)
     assert proc.returncode == -signal.SIGKILL
-    return start, acked
+    return start, acked, interrupted
 
 
 def test_kill_and_restart_loses_nothing_acknowledged(tmp_path):
@@ -463,16 +493,19 @@ def test_kill_and_restart_loses_nothing_acknowledged(tmp_path):
     script = tmp_path / "child.py"
     script.write_text(CHILD)
     kw = dict(epochs=300, min_samples=30, retrain_every=40, seed=3)
-    start1, acked1 = _run_and_kill(state, script, 40)
-    assert start1 == 0 and acked1 >= 120
+    start1, acked1, refit1 = _run_and_kill(state, script, 10)
+    assert start1 == 0 and acked1 >= 30
+    assert refit1 >= 30  # the kill interrupted a background refit
     SelfOrganizingMap.load(state / "model.npz")  # the model file always loads
-    start2, acked2 = _run_and_kill(state, script, 25)
+    start2, acked2, refit2 = _run_and_kill(state, script, 10)
     assert start2 >= acked1       # nothing acknowledged was lost across the first kill
-    assert acked2 >= start2 + 75
+    assert acked2 >= start2 + 30
+    assert refit2 >= refit1       # the restart re-ran the interrupted refit (or a later one)
     SelfOrganizingMap.load(state / "model.npz")
     with OnlineLearner(state, **kw) as learner:
         n = learner.n_samples
         assert acked2 <= n <= acked2 + 3  # at most the batch being written when killed
+        assert learner.model.n_samples_seen_ >= n  # the model holds the whole trail
         stamps, T = learner.trail()
         np.testing.assert_array_equal(T, _stream(0, n))
         np.testing.assert_array_equal(stamps, np.arange(n, dtype=float))
