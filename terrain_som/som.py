@@ -75,7 +75,7 @@ _CHUNK = 2048
 # ----------------------------------------------------------------------------- kernels
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dist5(wt, x, dist):
     """Fused squared distances for 5-D columns (one pass, all dimensions in registers)."""
     w0, w1, w2, w3, w4 = wt[0], wt[1], wt[2], wt[3], wt[4]
@@ -89,7 +89,7 @@ def _dist5(wt, x, dist):
         dist[j] = a * a + b * b + c * c + d * d + e * e
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dist8(wt, x, dist):
     """Fused squared distances for 8-D columns (the full descriptor)."""
     w0, w1, w2, w3, w4, w5, w6, w7 = wt[0], wt[1], wt[2], wt[3], wt[4], wt[5], wt[6], wt[7]
@@ -106,7 +106,7 @@ def _dist8(wt, x, dist):
         dist[j] = (a * a + b * b + c * c + d * d) + (e * e + f * f + g * g + h * h)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dist_and_blockmin(wt, x, dist, bmin):
     """Squared distances of x to all (padded) columns of wt and per-block minima.
 
@@ -137,7 +137,7 @@ def _dist_and_blockmin(wt, x, dist, bmin):
             bmin[b] = v if v < bmin[b] else bmin[b]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _argmin_blocked(dist, bmin):
     """Index of the smallest entry of dist (lowest index on ties) using block minima."""
     nb = bmin.shape[0]
