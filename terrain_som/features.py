@@ -138,6 +138,11 @@ def rgb_to_ab(rgb: np.ndarray) -> np.ndarray:
 
     True CIELAB units (a*, b* roughly in [-128, 127]); NaN colour gives NaN.
     """
+    rgb = np.asarray(rgb)
+    if rgb.dtype == np.uint8 and rgb.ndim == 2 and rgb.shape[1] == 3:
+        out = np.empty((rgb.shape[0], 2), dtype=np.float32)
+        _rgb8_to_ab(rgb, _LINEAR_LUT, _CBRT_LUT, _M_LAB, out)
+        return out
     lin = _linear_rgb(rgb)
     f = _lab_f(lin @ _M_LAB.T)
     out = np.empty((lin.shape[0], 2), dtype=np.float32)
@@ -244,8 +249,23 @@ def transform_points(xyz: np.ndarray, translation, quaternion) -> np.ndarray:
     """
     p = _as_points(xyz)
     R = quaternion_to_matrix(quaternion)
-    t = np.asarray(translation, dtype=np.float64).reshape(3)
-    return p.astype(np.float64, copy=False) @ R.T + t
+    t = np.asarray(translation, dtype=np.float64).reshape(-1)
+    if t.shape != (3,):
+        raise ValueError(f"translation must be 3 numbers, got {translation}")
+    out = np.empty((p.shape[0], 3), dtype=np.float64)
+    _transform(p, R, t, out)
+    return out
+
+
+@njit(cache=True)
+def _transform(p, R, t, out):
+    """Write p R^T + t into out, row by row (BLAS is slow on strided/NaN inputs)."""
+    for i in range(p.shape[0]):
+        x = np.float64(p[i, 0])
+        y = np.float64(p[i, 1])
+        z = np.float64(p[i, 2])
+        for r in range(3):
+            out[i, r] = R[r, 0] * x + R[r, 1] * y + R[r, 2] * z + t[r]
 
 
 # --------------------------------------------------------------------------------------
@@ -457,13 +477,37 @@ def _integrate_map_points(xyz, ab, has_ab, stats, x0, y0, res, nx, ny):
     return acc, bad, out
 
 
-@njit(cache=True)
-def _integrate_cloud(xyz, packed, has_rgb, R, t, lut, cbrt_lut, m_lab, stats, x0, y0, res, nx, ny):
-    """Fuse transform, packed RGB -> CIELAB, accumulation; return (accepted, invalid, outside)."""
-    inv_res = 1.0 / res
+@njit(cache=True, inline="always")
+def _lab_ab(lr, lg, lb, cbrt_lut, m_lab):
+    """Linear RGB -> (a*, b*)."""
     eps = (6.0 / 29.0) ** 3
     k = 1.0 / (3.0 * (6.0 / 29.0) ** 2)
     c0 = 4.0 / 29.0
+    fx = m_lab[0, 0] * lr + m_lab[0, 1] * lg + m_lab[0, 2] * lb
+    fy = m_lab[1, 0] * lr + m_lab[1, 1] * lg + m_lab[1, 2] * lb
+    fz = m_lab[2, 0] * lr + m_lab[2, 1] * lg + m_lab[2, 2] * lb
+    fx = _fast_cbrt(fx, cbrt_lut) if fx > eps else fx * k + c0
+    fy = _fast_cbrt(fy, cbrt_lut) if fy > eps else fy * k + c0
+    fz = _fast_cbrt(fz, cbrt_lut) if fz > eps else fz * k + c0
+    return 500.0 * (fx - fy), 200.0 * (fy - fz)
+
+
+@njit(cache=True)
+def _rgb8_to_ab(rgb, lut, cbrt_lut, m_lab, out):
+    for i in range(rgb.shape[0]):
+        a, b = _lab_ab(lut[rgb[i, 0]], lut[rgb[i, 1]], lut[rgb[i, 2]], cbrt_lut, m_lab)
+        out[i, 0] = a
+        out[i, 1] = b
+
+
+@njit(cache=True)
+def _integrate_cloud(xyz, mode, packed, rgb8, R, t, lut, cbrt_lut, m_lab, stats,
+                     x0, y0, res, nx, ny):
+    """Fuse transform, colour -> CIELAB, accumulation; return (accepted, invalid, outside).
+
+    mode 0: no colour, 1: packed uint32 0x??RRGGBB, 2: (N, 3) uint8 RGB.
+    """
+    inv_res = 1.0 / res
     acc = 0
     bad = 0
     out = 0
@@ -483,20 +527,13 @@ def _integrate_cloud(xyz, packed, has_rgb, R, t, lut, cbrt_lut, m_lab, stats, x0
             continue
         a = 0.0
         b = 0.0
-        if has_rgb:
+        if mode == 1:
             u = packed[i]
-            lr = lut[(u >> 16) & 0xFF]
-            lg = lut[(u >> 8) & 0xFF]
-            lb = lut[u & 0xFF]
-            fx = m_lab[0, 0] * lr + m_lab[0, 1] * lg + m_lab[0, 2] * lb
-            fy = m_lab[1, 0] * lr + m_lab[1, 1] * lg + m_lab[1, 2] * lb
-            fz = m_lab[2, 0] * lr + m_lab[2, 1] * lg + m_lab[2, 2] * lb
-            fx = _fast_cbrt(fx, cbrt_lut) if fx > eps else fx * k + c0
-            fy = _fast_cbrt(fy, cbrt_lut) if fy > eps else fy * k + c0
-            fz = _fast_cbrt(fz, cbrt_lut) if fz > eps else fz * k + c0
-            a = 500.0 * (fx - fy)
-            b = 200.0 * (fy - fz)
-        _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, has_rgb)
+            a, b = _lab_ab(lut[(u >> 16) & 0xFF], lut[(u >> 8) & 0xFF], lut[u & 0xFF],
+                           cbrt_lut, m_lab)
+        elif mode == 2:
+            a, b = _lab_ab(lut[rgb8[i, 0]], lut[rgb8[i, 1]], lut[rgb8[i, 2]], cbrt_lut, m_lab)
+        _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, mode != 0)
         acc += 1
     return acc, bad, out
 
@@ -605,16 +642,17 @@ class FeatureGrid:
                                               self._res, self._nx, self._ny)
         return self._count(p.shape[0], acc, bad, out)
 
-    def integrate_cloud(self, xyz: np.ndarray, packed_rgb: np.ndarray | None = None,
+    def integrate_cloud(self, xyz: np.ndarray, rgb: np.ndarray | None = None,
                         translation=(0.0, 0.0, 0.0), quaternion=(0.0, 0.0, 0.0, 1.0),
                         transform: np.ndarray | None = None) -> int:
-        """Fast path: sensor-frame points + packed colour + pose of the sensor in the map.
+        """Fast path: sensor-frame points + colour + pose of the sensor in the map frame.
 
         ``xyz`` (..., 3) float (may be a strided view into a PointCloud2 buffer);
-        ``packed_rgb`` (...,) float32 ``rgb`` or uint32 ``rgba`` (0x00RRGGBB/0xAARRGGBB)
-        or None; the pose is ``translation`` [m] + ``quaternion`` (x, y, z, w) or a 4x4
-        ``transform`` (map_T_sensor).  Transform, colour conversion and accumulation are
-        one fused pass.  Returns the number of points accepted.
+        ``rgb`` is the packed float32 ``rgb`` / uint32 ``rgba`` field (...,)
+        (0x00RRGGBB / 0xAARRGGBB), or (..., 3) uint8 R, G, B, or None; the pose is
+        ``translation`` [m] + ``quaternion`` (x, y, z, w), or a 4x4 ``transform``
+        (map_T_sensor).  Transform, colour conversion and accumulation are one fused
+        pass without per-point temporaries.  Returns the number of points accepted.
         """
         p = _as_points(xyz)
         if transform is not None:
@@ -627,19 +665,25 @@ class FeatureGrid:
             t = np.asarray(translation, dtype=np.float64).reshape(3)
             if not np.all(np.isfinite(t)):
                 raise ValueError(f"translation must be finite, got {translation}")
-        if packed_rgb is None:
-            u = np.zeros(1, dtype=np.uint32)
-        else:
-            pr = np.asarray(packed_rgb)
-            if pr.dtype not in (np.float32, np.uint32, np.int32):
-                raise ValueError(f"packed colour must be float32 (rgb) or uint32 (rgba), "
-                                 f"got {pr.dtype}")
-            u = pr.view(np.uint32).reshape(-1)
-            if u.shape[0] != p.shape[0]:
-                raise ValueError(f"packed_rgb has {u.shape[0]} values for {p.shape[0]} points")
+        u = np.zeros(1, dtype=np.uint32)
+        rgb8 = np.zeros((1, 3), dtype=np.uint8)
+        mode = 0
+        if rgb is not None:
+            c = np.asarray(rgb)
+            if c.dtype == np.uint8 and c.shape[-1:] == (3,):
+                rgb8, mode = c.reshape(-1, 3), 2
+                n_col = rgb8.shape[0]
+            elif c.dtype in (np.float32, np.uint32, np.int32):
+                u, mode = c.view(np.uint32).reshape(-1), 1
+                n_col = u.shape[0]
+            else:
+                raise ValueError(f"colour must be packed float32 rgb / uint32 rgba or "
+                                 f"(N, 3) uint8, got {c.dtype} {c.shape}")
+            if n_col != p.shape[0]:
+                raise ValueError(f"colour has {n_col} values for {p.shape[0]} points")
         x0, y0 = self._origin
-        acc, bad, out = _integrate_cloud(p, u, packed_rgb is not None, R, t, _LINEAR_LUT,
-                                         _CBRT_LUT, _M_LAB, self._stats, x0, y0, self._res,
+        acc, bad, out = _integrate_cloud(p, mode, u, rgb8, R, t, _LINEAR_LUT, _CBRT_LUT,
+                                         _M_LAB, self._stats, x0, y0, self._res,
                                          self._nx, self._ny)
         return self._count(p.shape[0], acc, bad, out)
 

@@ -287,6 +287,13 @@ def test_fused_cloud_matches_generic_path():
     g3 = FeatureGrid(min_points=3)
     g3.integrate_cloud(xyz, packed, transform=ft.pose_matrix(t, q))
     np.testing.assert_allclose(g3.descriptors().d_sa, a.d_sa, rtol=1e-12, atol=1e-12)
+    g4 = FeatureGrid(min_points=3)  # (N, 3) uint8 colour, as conversions.cloud_xyz_rgb gives
+    g4.integrate_cloud(xyz, rgb, t, q)
+    np.testing.assert_allclose(g4.descriptors().d_sa, a.d_sa, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError):
+        g4.integrate_cloud(xyz, rgb[:10])
+    with pytest.raises(ValueError):
+        g4.integrate_cloud(xyz, rgb.astype(np.float64))
 
 
 def test_grid_colour_means_and_missing_colour():
