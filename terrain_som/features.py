@@ -54,12 +54,12 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-#: Default cell size [m]: about a third of the hexapod's footprint, the paper's
-#: 0.1 m test grid (380 x 30 cells for 38 m x 3 m).
+#: Default cell size [m]: the paper's test grid has 380 x 30 cells over 38 m x 3 m.
 DEFAULT_RESOLUTION = 0.1
 #: Default grid extent (width x, height y) [m] around the grid centre.
 DEFAULT_SIZE = (40.0, 40.0)
-#: Minimum number of points for a cell to have features (and coloured points for a1, a2).
+#: Minimum number of points for a cell to have features (and coloured points for a1, a2);
+#: an RGB-D camera 0.3 m above ground puts hundreds of points in a 0.1 m cell.
 DEFAULT_MIN_POINTS = 10
 #: Largest allowed grid (cells); 16 float64 statistics per cell -> about 1.3 GB at the cap.
 MAX_CELLS = 10_000_000
