@@ -1,0 +1,187 @@
+"""feature_node and proprioception_node over real DDS: outputs and survival of bad input."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Vector3Stamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import BatteryState, Imu, PointCloud2, PointField
+
+from rosgraph import RosGraph
+from terrain_som import feature_cloud, topics
+from terrain_som.conversions import pointcloud2_to_array, seconds_to_stamp, \
+    xyz_rgb_to_pointcloud2
+from terrain_som.features import rgb_to_ab
+from terrain_som.nodes.feature_node import FeatureNode
+from terrain_som.nodes.proprioception_node import ProprioceptionNode
+
+pytestmark = pytest.mark.ros
+
+
+def plane_cloud(colour=(0, 200, 0), n_side=40, frame='odom', t=100.0):
+    """A 0.4 m x 0.4 m horizontal plane at z = 0.05 m in the map frame (16 cells)."""
+    g = (np.arange(n_side) + 0.5) / n_side * 0.4
+    x, y = np.meshgrid(g + 1.0, g + 1.0)
+    xyz = np.stack([x, y, np.full_like(x, 0.05)], axis=-1).astype(np.float32)
+    rgb = np.broadcast_to(np.array(colour, np.uint8), xyz.shape).copy()
+    return xyz_rgb_to_pointcloud2(xyz, rgb, frame_id=frame, stamp=seconds_to_stamp(t))
+
+
+def malformed_clouds():
+    good = plane_cloud()
+    short = plane_cloud()
+    short.data = bytes(good.data)[:-7]
+    small_step = plane_cloud()
+    small_step.point_step = 8
+    no_xyz = plane_cloud()
+    no_xyz.fields = [f for f in no_xyz.fields if f.name != 'z']
+    empty = PointCloud2(height=1, width=0, point_step=16, row_step=0,
+                        fields=good.fields, header=good.header)
+    nan = xyz_rgb_to_pointcloud2(np.full((10, 3), np.nan, np.float32),
+                                 np.zeros((10, 3), np.uint8), frame_id='odom',
+                                 stamp=seconds_to_stamp(100.0))
+    huge = xyz_rgb_to_pointcloud2(
+        np.random.default_rng(0).uniform(-30, 30, (2_000_000, 3)).astype(np.float32),
+        np.zeros((2_000_000, 3), np.uint8), frame_id='odom', stamp=seconds_to_stamp(100.0))
+    no_colour = plane_cloud()
+    no_colour.fields = [f for f in no_colour.fields if f.name in ('x', 'y', 'z')]
+    unplaced = plane_cloud(frame='camera_color_optical_frame')
+    overlap = plane_cloud()
+    overlap.fields = list(overlap.fields) + [PointField(name='q', offset=2, datatype=7, count=1)]
+    return [short, small_step, no_xyz, empty, nan, huge, no_colour, unplaced, overlap]
+
+
+def test_feature_node_survives_bad_clouds_and_publishes_valid_features():
+    with RosGraph({FeatureNode: {'publish_rate': 20.0, 'min_points': 8}}) as g:
+        node = g.node(FeatureNode)
+        out = g.collect(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
+        g.wait_matched_publishers(topics.FEATURES)
+        pub = g.publisher(PointCloud2, topics.CAMERA_POINTS, topics.reliable_qos(10))
+        odom = g.publisher(Odometry, topics.ODOM, topics.reliable_qos(10))
+        bad_odom = Odometry()
+        bad_odom.pose.pose.position.x = math.nan
+        odom.publish(bad_odom)
+        for i, msg in enumerate(malformed_clouds()):   # one at a time: the queue is depth 5
+            pub.publish(msg)
+            g.wait_for(lambda i=i: node.counters['cloud.received'] >= i + 1, 60, f'cloud {i}')
+        c = node.counters
+        assert c['cloud.malformed'] >= 4            # short, small step, no z, overlap
+        assert c['cloud.empty'] >= 2                # empty, all-NaN
+        assert c['cloud.no_colour'] == 1
+        assert c['cloud.unplaced'] == 1             # camera frame, no odometry yet
+        assert c['odom.invalid'] == 1
+        assert c.get('cloud.error', 0) == 0         # nothing escaped as an exception
+        # the 2-million-point cloud over 60 m: the part outside the 40 m grid is refused
+        gc = node.grid.counters
+        assert gc['outside'] > 0 and gc['accepted'] > 0
+        assert gc['outside'] == pytest.approx(2e6 * (1 - (40 / 60) ** 2), rel=0.01)
+        node.grid.reset()
+        time.sleep(0.5)          # let any publication of the old grid arrive first
+        out.clear()
+        pub.publish(plane_cloud(colour=(0, 200, 0)))
+        g.wait_for(lambda: len(out) > 0, 20, 'features after valid cloud')
+        arr = pointcloud2_to_array(out[-1]).reshape(-1)
+        assert arr.dtype.names == topics.FEATURE_CLOUD_DTYPE.names
+        assert len(arr) == 16                        # 4 x 4 cells of 0.1 m, 100 points each
+        assert np.all(arr['count'] == 100)
+        np.testing.assert_allclose(arr['z'], 0.05, atol=1e-6)
+        s2 = arr['s2']
+        assert np.all(s2 > 0.9) and np.all(arr['s3'] < 1e-3)      # a plane
+        ab = rgb_to_ab(np.array([[0, 200, 0]], np.uint8))[0]
+        np.testing.assert_allclose(arr['a1'], ab[0], atol=0.05)
+        np.testing.assert_allclose(arr['a2'], ab[1], atol=0.05)
+        geometry = feature_cloud.GridGeometry.from_params(node.params)
+        cells = feature_cloud.from_array(arr, geometry)
+        assert {tuple(i) for i in cells.indices} == {(210 + r, 210 + q) for r in range(4)
+                                                      for q in range(4)}
+
+
+def test_feature_node_places_camera_clouds_with_odometry():
+    with RosGraph({FeatureNode: {'publish_rate': 20.0, 'camera_x': 0.0, 'camera_y': 0.0,
+                                 'camera_z': 0.0, 'camera_roll': 0.0, 'camera_pitch': 0.0,
+                                 'camera_yaw': 0.0, 'max_range': 10.0}}) as g:
+        node = g.node(FeatureNode)
+        out = g.collect(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
+        g.wait_matched_publishers(topics.FEATURES)
+        odom = g.publisher(Odometry, topics.ODOM, topics.reliable_qos(50))
+        pub = g.publisher(PointCloud2, topics.CAMERA_POINTS, topics.reliable_qos(10))
+        for k in range(11):              # robot moving along x from 2 m to 3 m, t = 99..101 s
+            m = Odometry()
+            m.header.stamp = seconds_to_stamp(99.0 + 0.2 * k)
+            m.pose.pose.position.x = 2.0 + 0.1 * k
+            m.pose.pose.orientation.w = 1.0
+            odom.publish(m)
+        g.wait_for(lambda: len(node.poses) == 11, 20, 'odometry buffered')
+        cloud = plane_cloud(frame='base_link', t=100.0)   # plane at x in 1..1.4 of base_link
+        pub.publish(cloud)
+        g.wait_for(lambda: len(out) > 0, 20, 'features')
+        arr = pointcloud2_to_array(out[-1]).reshape(-1)
+        # base_link was at x = 2.5 m at t = 100 s: the plane lands at x in 3.5..3.9 m
+        assert arr['x'].min() == pytest.approx(3.55, abs=1e-4)
+        assert arr['x'].max() == pytest.approx(3.85, abs=1e-4)
+        assert arr['y'].min() == pytest.approx(1.05, abs=1e-4)
+
+
+def stream_messages(t0, seconds, power, speed, roll_amp, nan_every=0):
+    """Battery (10 Hz), odometry (50 Hz) and IMU (100 Hz) messages in stamp order."""
+    msgs = []
+    for k in range(int(seconds * 10)):
+        t = t0 + k / 10
+        b = BatteryState(voltage=12.0, current=float(power / 12.0))
+        if nan_every and k % nan_every == 3:
+            b.current = math.nan
+        b.header.stamp = seconds_to_stamp(t)
+        msgs.append((t, topics.BATTERY, b))
+    for k in range(int(seconds * 50)):
+        t = t0 + k / 50
+        o = Odometry()
+        o.header.stamp = seconds_to_stamp(t)
+        o.pose.pose.position.x = speed * (t - t0)
+        o.pose.pose.orientation.w = 1.0
+        o.twist.twist.linear.x = speed
+        msgs.append((t, topics.ODOM, o))
+    for k in range(int(seconds * 100)):
+        t = t0 + k / 100
+        r = roll_amp * math.sin(2 * math.pi * 1.3 * t)
+        i = Imu()
+        i.header.stamp = seconds_to_stamp(t)
+        i.orientation.x, i.orientation.w = math.sin(r / 2), math.cos(r / 2)
+        msgs.append((t, topics.IMU, i))
+    msgs.sort(key=lambda m: m[0])
+    return msgs
+
+
+def test_proprioception_node_publishes_gait_costs_and_survives_bad_samples():
+    with RosGraph({ProprioceptionNode: {}}) as g:
+        node = g.node(ProprioceptionNode)
+        out = g.collect(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
+        g.wait_matched_publishers(topics.GAIT_COSTS)
+        pubs = {t: g.publisher(c, t, topics.reliable_qos(1000))
+                for t, c in ((topics.BATTERY, BatteryState), (topics.ODOM, Odometry),
+                             (topics.IMU, Imu))}
+        msgs = stream_messages(1000.0, 31.0, power=11.5, speed=0.02, roll_amp=0.1)
+        bad = Imu()                                    # zero quaternion: invalid sample
+        bad_odom = Odometry()
+        bad_odom.twist.twist.linear.x = math.inf
+        def handled():
+            return sum(node.counters[f'{k}.received'] for k in ('battery', 'odom', 'imu'))
+        for i, (t, topic, m) in enumerate(msgs):
+            pubs[topic].publish(m)
+            if i == 100:
+                bad.header.stamp = bad_odom.header.stamp = seconds_to_stamp(t)
+                pubs[topics.IMU].publish(bad)
+                pubs[topics.ODOM].publish(bad_odom)
+            if i % 50 == 49:   # keep within the subscriptions' queue depth
+                g.wait_for(lambda i=i: handled() >= i + 1, 30, 'node to catch up')
+        g.wait_for(lambda: len(out) >= 2, 60, 'two gait cycles')
+        assert node.agg.counters['dropped_invalid'] == 0      # 2 bad samples are tolerated
+        assert node.counters.get('battery.error', 0) == 0
+        c1 = [m.vector.x for m in out]
+        np.testing.assert_allclose(c1, 11.5, rtol=1e-6)
+        np.testing.assert_allclose([m.vector.y for m in out], 0.02, rtol=1e-6)
+        # variance of a 0.1 rad sine sampled over whole periods-ish: about 0.1^2 / 2
+        np.testing.assert_allclose([m.vector.z for m in out], 0.005, rtol=0.05)
+        ends = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in out]
+        assert ends[:2] == [1010.0, 1020.0]
