@@ -8,6 +8,11 @@ hash from the ``rosbags`` typestore and records the *offered* QoS profile:
 - ``reliable`` reliable, volatile, keep last 10,
 - ``latched``  reliable, transient local, keep last 1.
 
+rclpy's serializer leaves CDR alignment padding (after strings) uninitialised, so the
+same message can give different bytes; the writer therefore canonicalises every payload
+(:func:`canonical_cdr`: a ``rosbags`` deserialize/serialize round trip that zeroes the
+padding) unless ``canonical=False``.  Same messages -> byte-identical payloads.
+
 MCAP (the Jazzy default) is written with zstd chunk compression (MCAP's own storage
 level compression, read natively by ``ros2 bag play``); sqlite3 is uncompressed.
 
@@ -67,11 +72,17 @@ def _typestore():
     return _TYPESTORE
 
 
+def canonical_cdr(msgtype: str, data: bytes) -> bytes:
+    """Re-encode CDR bytes of ``msgtype`` with zeroed alignment padding (deterministic)."""
+    ts = _typestore()
+    return bytes(ts.serialize_cdr(ts.deserialize_cdr(data, msgtype), msgtype))
+
+
 class BagWriter:
     """Write a new rosbag2 directory ``path`` (must not exist); use as a context manager."""
 
     def __init__(self, path: str | Path, storage: str = "mcap",
-                 compress: bool | None = None) -> None:
+                 compress: bool | None = None, canonical: bool = True) -> None:
         if storage not in STORAGES:
             raise ValueError(f"storage must be one of {STORAGES}, got {storage!r}")
         self.path = Path(path)
@@ -81,6 +92,7 @@ class BagWriter:
         self.compress = (storage == "mcap") if compress is None else bool(compress)
         if self.compress and storage != "mcap":
             raise ValueError("compression is only offered for MCAP (chunk compression)")
+        self.canonical = bool(canonical)
         self._writer = None
         self._conns: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
@@ -131,6 +143,8 @@ class BagWriter:
         else:
             from rclpy.serialization import serialize_message
             data = serialize_message(msg_or_bytes)
+        if self.canonical:
+            data = canonical_cdr(conn.msgtype, data)
         self._writer.write(conn, int(stamp_ns), data)
         self.counts[topic] += 1
 

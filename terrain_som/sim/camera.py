@@ -191,7 +191,8 @@ def render(world: World, base_xyz: np.ndarray, base_rpy: np.ndarray, camera: Cam
     rays_c = camera.rays().reshape(-1, 3)
     rays_w = rays_c @ r_wc.T
     t = march_rays(origin, np.ascontiguousarray(rays_w), world.height, world.x0, world.y0,
-                   world.res, camera.min_range * 0.5, camera.max_range * 1.2, camera.march_step)
+                   world.res, camera.min_range * 0.5,
+                   camera.max_range * 1.1 / float(rays_c[:, 2].min()), camera.march_step)
     hit = np.isfinite(t)
     depth = t * rays_c[:, 2]
     p_w = origin + np.where(hit, t, 0.0)[:, None] * rays_w

@@ -136,18 +136,23 @@ def plan_cycles(world: World, route: Route, seed: int, cost_model: CostModel,
     return plans
 
 
-class YardSimulation:
-    """The yard scenario: iterate for ``(topic, stamp_ns, record)`` in stamp order."""
+class WalkSimulation:
+    """A scripted walk along ``route`` over ``world``: iterate for ``(topic, stamp_ns, record)``.
 
-    def __init__(self, seed: int = 0, duration_s: float | None = None,
+    ``camera=None`` leaves out /camera/points (proprioception only).
+    """
+
+    scenario = "walk"
+
+    def __init__(self, seed: int, world: World, route: Route, duration_s: float | None = None,
                  camera: CameraModel | None = None, robot: RobotModel | None = None,
                  cost_model: CostModel | None = None) -> None:
         self.seed = int(seed)
-        self.camera = camera or CameraModel()
+        self.camera = camera
         self.robot = robot or RobotModel()
         self.cost_model = cost_model or CostModel()
-        self.world = yard_world(self.seed)
-        self.route = yard_route()
+        self.world = world
+        self.route = route
         self.cycles = plan_cycles(self.world, self.route, self.seed, self.cost_model,
                                   duration_s)
         self.on_cycle: Callable[[int], None] | None = None
@@ -160,7 +165,7 @@ class YardSimulation:
     def __iter__(self) -> Iterator[tuple[str, int, object]]:
         """Yield every message record of the run in stamp order."""
         drift: dict = {}
-        period = 1.0 / self.camera.rate
+        period = 1.0 / self.camera.rate if self.camera is not None else float("inf")
         charge_used = 0.0
         for plan in self.cycles:
             t_start = plan.index * GAIT_CYCLE_S
@@ -189,8 +194,8 @@ class YardSimulation:
                 out.append((ns, 3, topics.BATTERY, BatteryRecord(
                     ns, BATTERY_FRAME, float(sig.voltage[i]), float(sig.current[i]), pct,
                     self.robot.capacity_ah)))
-            j0 = int(np.ceil(t_start / period - 0.5 - 1e-9))
-            while (j0 + 0.5) * period < t_start + GAIT_CYCLE_S - 1e-9:
+            j0 = int(np.ceil(t_start / period - 0.5 - 1e-9)) if self.camera else 0
+            while self.camera is not None and (j0 + 0.5) * period < t_start + GAIT_CYCLE_S - 1e-9:
                 t = (j0 + 0.5) * period
                 # True pose (the camera sees the world, odometry may drift).
                 s_t = float(np.interp(t, sig.t_odom, sig.s_odom))
@@ -215,7 +220,7 @@ class YardSimulation:
         layout = self.world.layout(LAYOUT_RES)
         return {
             "format": "terrain_som ground truth v1",
-            "scenario": "yard",
+            "scenario": self.scenario,
             "sim_version": SIM_VERSION,
             "seed": self.seed,
             "stamp_origin_ns": STAMP_ORIGIN_NS,
@@ -223,26 +228,43 @@ class YardSimulation:
             "frames": {"odom": ODOM_FRAME, "base_link": BASE_FRAME, "camera": CAMERA_FRAME,
                        "imu": IMU_FRAME, "note": "world frame == odom (no drift by default)"},
             "terrains": list(TERRAINS),
-            "layout": {"origin": [YARD_EXTENT[0], YARD_EXTENT[1]], "resolution": LAYOUT_RES,
+            "layout": {"origin": [self.world.x0, self.world.y0], "resolution": LAYOUT_RES,
                        "shape": list(layout.shape),
                        "indexing": "labels[row][col], row = floor((y - y0)/res), "
                                    "col = floor((x - x0)/res); values index 'terrains'",
                        "labels": layout.tolist()},
             "patches": [asdict(p) for p in self.world.patches],
-            "route": {"waypoints": YARD_ROUTE.tolist(), "length_m": self.route.length},
-            "demo": {"start": list(YARD_DEMO_START), "goal": list(YARD_DEMO_GOAL),
-                     "frame": ODOM_FRAME},
+            "route": {"waypoints": self.route.waypoints.tolist(), "length_m": self.route.length},
             "cost_model": self.cost_model.describe(),
             "cycles": [{"index": c.index, "terrain": c.terrain,
                         "start_ns": STAMP_ORIGIN_NS + int(c.index * GAIT_CYCLE_S * 1e9),
                         "end_ns": STAMP_ORIGIN_NS + int((c.index + 1) * GAIT_CYCLE_S * 1e9),
                         "targets": list(c.targets), "fractions": c.fractions,
                         "pure": max(c.fractions.values()) == 1.0} for c in self.cycles],
-            "camera": self.camera.describe(),
+            "camera": None if self.camera is None else self.camera.describe(),
             "robot": asdict(self.robot),
             "topics": {"points": topics.CAMERA_POINTS, "imu": topics.IMU,
                        "odom": topics.ODOM, "battery": topics.BATTERY},
         }
+
+
+class YardSimulation(WalkSimulation):
+    """The yard scenario: the yard world, the serpentine route, the RGB-D camera."""
+
+    scenario = "yard"
+
+    def __init__(self, seed: int = 0, duration_s: float | None = None,
+                 camera: CameraModel | None = None, robot: RobotModel | None = None,
+                 cost_model: CostModel | None = None) -> None:
+        super().__init__(seed, yard_world(seed), yard_route(), duration_s,
+                         camera or CameraModel(), robot, cost_model)
+
+    def ground_truth(self) -> dict:
+        """Return the sidecar, with the demo start/goal pair."""
+        out = super().ground_truth()
+        out["demo"] = {"start": list(YARD_DEMO_START), "goal": list(YARD_DEMO_GOAL),
+                       "frame": ODOM_FRAME}
+        return out
 
 
 def generate_yard(seed: int = 0, duration_s: float | None = None,
@@ -250,6 +272,20 @@ def generate_yard(seed: int = 0, duration_s: float | None = None,
                   robot: RobotModel | None = None) -> YardSimulation:
     """Create the yard scenario for ``seed``; ``duration_s`` [s] cuts the route short."""
     return YardSimulation(seed, duration_s, camera, robot)
+
+
+def generate_terrain_walk(terrain: str, n_cycles: int, seed: int = 0,
+                          robot: RobotModel | None = None,
+                          camera: CameraModel | None = None) -> WalkSimulation:
+    """Simulate a straight walk of ``n_cycles`` gait cycles on one terrain (no camera)."""
+    if n_cycles < 1:
+        raise ValueError(f"n_cycles must be >= 1, got {n_cycles}")
+    row = TABLE1[terrain]
+    length = 1.0 + n_cycles * GAIT_CYCLE_S * (row.c2 + 6 * row.sd_c2)
+    world = build_world([PatchSpec(terrain, 0.0, 0.0, length, 1.0)], (0.0, 0.0, length, 1.0),
+                        np.random.default_rng([seed, 0]))
+    route = Route(np.array([(0.5, 0.5), (length - 0.5, 0.5)]), smoothing=0)
+    return WalkSimulation(seed, world, route, n_cycles * GAIT_CYCLE_S, camera, robot)
 
 
 def write_ground_truth(path: str | Path, truth: dict) -> Path:
