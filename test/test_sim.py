@@ -427,3 +427,16 @@ def test_zigzag_grid():
         assert tuple(d[r, c]) in pool[int(terr[r, c])]
     assert not np.array_equal(zz["descriptors"][0], zz["descriptors"][1])
     assert np.array_equal(zigzag_terrain(), terr)
+
+
+def test_odometry_drift_is_optional():
+    from terrain_som.sim.robot import RobotModel
+    clean = [r for _t, _n, r in generate_terrain_walk("flat_floor", 6, seed=2)
+             if isinstance(r, OdomRecord)]
+    drift = [r for _t, _n, r in generate_terrain_walk(
+        "flat_floor", 6, seed=2, robot=RobotModel(odom_drift=True, drift_heading_rate=0.01))
+        if isinstance(r, OdomRecord)]
+    assert len(clean) == len(drift)
+    assert all(abs(r.position[1] - 0.5) < 1e-9 for r in clean)     # straight route at y=0.5
+    assert max(abs(r.position[1] - 0.5) for r in drift) > 1e-3
+    assert [r.linear_x for r in clean] == [r.linear_x for r in drift]  # twist is not drifted
