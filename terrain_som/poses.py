@@ -14,8 +14,24 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def quaternion_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+def quaternion_to_matrix(quaternion) -> np.ndarray:
+    """Unit-normalised quaternion (x, y, z, w) -> 3x3 rotation matrix."""
+    q = np.asarray(quaternion, dtype=np.float64).reshape(-1)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise ValueError(f"quaternion must be 4 finite numbers (x, y, z, w), got {quaternion}")
+    n = np.linalg.norm(q)
+    if n < 1e-12:
+        raise ValueError("quaternion has zero norm")
+    x, y, z, w = q / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rpy_to_quaternion(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Roll, pitch, yaw [rad] (ZYX: R = Rz(yaw) Ry(pitch) Rx(roll), as in URDF) -> (x, y, z, w)."""
     cr, sr = np.cos(roll / 2), np.sin(roll / 2)
     cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
     cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
@@ -25,28 +41,76 @@ def quaternion_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
                      cr * cp * cy + sr * sp * sy])
 
 
-def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
-    """3x3 rotation matrix of a (x, y, z, w) quaternion (normalised first)."""
-    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def transform_matrix(translation: np.ndarray, quaternion: np.ndarray) -> np.ndarray:
-    """4x4 homogeneous transform from a translation [m] and a (x, y, z, w) quaternion."""
+def pose_matrix(translation, quaternion) -> np.ndarray:
+    """4x4 homogeneous transform child -> parent from translation (3,) [m] and (x, y, z, w)."""
+    t = np.asarray(translation, dtype=np.float64).reshape(-1)
+    if t.shape != (3,) or not np.all(np.isfinite(t)):
+        raise ValueError(f"translation must be 3 finite numbers, got {translation}")
     T = np.eye(4)
     T[:3, :3] = quaternion_to_matrix(quaternion)
-    T[:3, 3] = translation
+    T[:3, 3] = t
     return T
 
 
-def apply_transform(T: np.ndarray, xyz: np.ndarray) -> np.ndarray:
-    """Points (N, 3) [m] expressed in the parent frame of the 4x4 transform T (float32)."""
-    R = T[:3, :3].astype(np.float32)
-    return (xyz @ R.T + T[:3, 3].astype(np.float32)).astype(np.float32, copy=False)
+def pose_matrix_xyz_rpy(xyz, rpy) -> np.ndarray:
+    """4x4 transform from xyz [m] + roll/pitch/yaw [rad] (URDF/static-extrinsic style)."""
+    return pose_matrix(xyz, rpy_to_quaternion(*np.asarray(rpy, dtype=np.float64)))
+
+
+def compose(*transforms: np.ndarray) -> np.ndarray:
+    """Multiply 4x4 transforms left to right (map_T_base, base_T_cam -> map_T_cam)."""
+    out = np.eye(4)
+    for T in transforms:
+        T = np.asarray(T, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise ValueError(f"transforms must be 4x4, got {T.shape}")
+        out = out @ T
+    return out
+
+
+def matrix_to_translation_quaternion(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """4x4 transform -> (translation (3,), quaternion (x, y, z, w) with w >= 0)."""
+    T = np.asarray(T, dtype=np.float64)
+    R = T[:3, :3]
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = [(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, s / 4]
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+        q = [0.0, 0.0, 0.0, (R[k, j] - R[j, k]) / s]
+        q[i] = s / 4
+        q[j] = (R[j, i] + R[i, j]) / s
+        q[k] = (R[k, i] + R[i, k]) / s
+    q = np.asarray(q)
+    q /= np.linalg.norm(q)
+    if q[3] < 0:
+        q = -q
+    return T[:3, 3].copy(), q
+
+
+
+
+def apply_transform(T: np.ndarray, xyz: np.ndarray, dtype=np.float32) -> np.ndarray:
+    """Points (N, 3) [m] of the child frame of the 4x4 transform T, in its parent frame."""
+    R = T[:3, :3].astype(dtype)
+    return (xyz.astype(dtype, copy=False) @ R.T + T[:3, 3].astype(dtype)).astype(dtype,
+                                                                                 copy=False)
+
+
+def transform_points(xyz: np.ndarray, translation, quaternion) -> np.ndarray:
+    """Points (..., 3) in a child frame -> (N, 3) float64 in the parent frame.
+
+    ``translation`` (3,) [m] and ``quaternion`` (x, y, z, w) are the pose of the child
+    frame in the parent frame (as in a TransformStamped or an Odometry pose).
+    """
+    p = np.asarray(xyz)
+    if p.shape[-1:] != (3,):
+        raise ValueError(f"points must have shape (..., 3), got {p.shape}")
+    return apply_transform(pose_matrix(translation, quaternion), p.reshape(-1, 3),
+                           dtype=np.float64)
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
@@ -65,7 +129,7 @@ class Pose:
     orientation: np.ndarray
 
     def matrix(self) -> np.ndarray:
-        return transform_matrix(self.position, self.orientation)
+        return pose_matrix(self.position, self.orientation)
 
 
 class PoseBuffer:

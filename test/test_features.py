@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from skimage.color import rgb2lab
 
 from terrain_som import features as ft
+from terrain_som import poses
 from terrain_som.features import CellStats, FeatureGrid
 
 RNG = np.random.default_rng(12345)
@@ -17,7 +18,7 @@ RNG = np.random.default_rng(12345)
 
 def random_rotation(rng):
     q = rng.normal(size=4)
-    return ft.quaternion_to_matrix(q / np.linalg.norm(q))
+    return poses.quaternion_to_matrix(q / np.linalg.norm(q))
 
 
 def plane_points(n, rng, size=0.1, noise=0.0):
@@ -145,21 +146,21 @@ def test_rpy_quaternion_matrix_and_compose():
     Rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
     Ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
     Rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
-    q = ft.rpy_to_quaternion(r, p, y)
-    np.testing.assert_allclose(ft.quaternion_to_matrix(q), Rz @ Ry @ Rx, atol=1e-12)
-    np.testing.assert_allclose(ft.quaternion_to_matrix(3 * q), Rz @ Ry @ Rx, atol=1e-12)
-    A = ft.pose_matrix_xyz_rpy([1, 2, 3], [r, p, y])
-    B = ft.pose_matrix([0.5, 0, -1], ft.rpy_to_quaternion(0, 0.4, 0))
-    C = ft.compose(A, B)
-    t, qc = ft.matrix_to_translation_quaternion(C)
-    np.testing.assert_allclose(ft.pose_matrix(t, qc), C, atol=1e-12)
+    q = poses.rpy_to_quaternion(r, p, y)
+    np.testing.assert_allclose(poses.quaternion_to_matrix(q), Rz @ Ry @ Rx, atol=1e-12)
+    np.testing.assert_allclose(poses.quaternion_to_matrix(3 * q), Rz @ Ry @ Rx, atol=1e-12)
+    A = poses.pose_matrix_xyz_rpy([1, 2, 3], [r, p, y])
+    B = poses.pose_matrix([0.5, 0, -1], poses.rpy_to_quaternion(0, 0.4, 0))
+    C = poses.compose(A, B)
+    t, qc = poses.matrix_to_translation_quaternion(C)
+    np.testing.assert_allclose(poses.pose_matrix(t, qc), C, atol=1e-12)
     pts = RNG.normal(size=(50, 3))
-    via_c = ft.transform_points(pts, t, qc)
-    inner = ft.transform_points(pts, [0.5, 0, -1], ft.rpy_to_quaternion(0, 0.4, 0))
-    via_ab = ft.transform_points(inner, [1, 2, 3], q)
+    via_c = poses.transform_points(pts, t, qc)
+    inner = poses.transform_points(pts, [0.5, 0, -1], poses.rpy_to_quaternion(0, 0.4, 0))
+    via_ab = poses.transform_points(inner, [1, 2, 3], q)
     np.testing.assert_allclose(via_c, via_ab, atol=1e-12)
     with pytest.raises(ValueError):
-        ft.quaternion_to_matrix([0, 0, 0, 0])
+        poses.quaternion_to_matrix([0, 0, 0, 0])
 
 
 @settings(max_examples=60, deadline=None)
@@ -168,9 +169,9 @@ def test_matrix_quaternion_roundtrip(q):
     q = np.array(q)
     if np.linalg.norm(q) < 1e-3:
         return
-    T = ft.pose_matrix([0, 0, 0], q)
-    _, q2 = ft.matrix_to_translation_quaternion(T)
-    np.testing.assert_allclose(ft.quaternion_to_matrix(q2), T[:3, :3], atol=1e-9)
+    T = poses.pose_matrix([0, 0, 0], q)
+    _, q2 = poses.matrix_to_translation_quaternion(T)
+    np.testing.assert_allclose(poses.quaternion_to_matrix(q2), T[:3, :3], atol=1e-9)
 
 
 # -- grid ---------------------------------------------------------------------------------
@@ -275,17 +276,17 @@ def test_fused_cloud_matches_generic_path():
     xyz[::97] = np.nan
     rgb = RNG.integers(0, 256, (n, 3)).astype(np.uint8)
     packed = pack_rgb(rgb).view(np.float32)
-    t, q = np.array([1.0, -2.0, 0.4]), ft.rpy_to_quaternion(0.05, 0.6, -0.3)
+    t, q = np.array([1.0, -2.0, 0.4]), poses.rpy_to_quaternion(0.05, 0.6, -0.3)
     g1, g2 = FeatureGrid(min_points=3), FeatureGrid(min_points=3)
     n1 = g1.integrate_cloud(xyz, packed, t, q)
-    n2 = g2.integrate(ft.transform_points(xyz, t, q), ft.rgb_to_ab(ft.unpack_rgb(packed)))
+    n2 = g2.integrate(poses.transform_points(xyz, t, q), ft.rgb_to_ab(ft.unpack_rgb(packed)))
     assert n1 == n2 == n - len(xyz[::97])
     assert g1.counters["invalid"] == g2.counters["invalid"] == len(xyz[::97])
     a, b = g1.descriptors(), g2.descriptors()
     np.testing.assert_array_equal(a.indices, b.indices)
     np.testing.assert_allclose(a.d_sa, b.d_sa, rtol=1e-5, atol=1e-5)
     g3 = FeatureGrid(min_points=3)
-    g3.integrate_cloud(xyz, packed, transform=ft.pose_matrix(t, q))
+    g3.integrate_cloud(xyz, packed, transform=poses.pose_matrix(t, q))
     np.testing.assert_allclose(g3.descriptors().d_sa, a.d_sa, rtol=1e-12, atol=1e-12)
     g4 = FeatureGrid(min_points=3)  # (N, 3) uint8 colour, as conversions.cloud_xyz_rgb gives
     g4.integrate_cloud(xyz, rgb, t, q)

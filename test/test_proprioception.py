@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.features import rpy_to_quaternion
+from terrain_som.poses import rpy_to_quaternion
 from terrain_som.proprioception import GaitCycle, GaitCycleAggregator, roll_from_quaternion
 
 L = 10.0
@@ -160,9 +160,10 @@ def test_first_stream_order_does_not_matter():
 
 
 @settings(max_examples=25, deadline=None)
-@given(st.integers(1, 20), st.integers(5, 50), st.integers(10, 120), st.floats(0, 0.99),
+@given(st.integers(2, 20), st.integers(5, 50), st.integers(10, 120), st.floats(0, 0.99),
        st.floats(-100.0, 100.0), st.integers(0, 2**31))
 def test_property_interleaving_invariance(p_hz, o_hz, i_hz, ph, t0, seed):
+    # power >= 2 Hz: at 1 Hz the sample spacing equals max_gap (1 s) and rounding decides
     s = make_streams(duration=33.0, t0=t0, power_hz=p_hz, odom_hz=o_hz, imu_hz=i_hz,
                      phase=(ph / p_hz, ph / o_hz, ph / i_hz))
     a1, a2 = GaitCycleAggregator(), GaitCycleAggregator()

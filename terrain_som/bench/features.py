@@ -22,6 +22,7 @@ import numpy as np
 from numpy.lib.recfunctions import structured_to_unstructured
 
 from terrain_som import features as ft
+from terrain_som import poses
 
 TARGET_MS = 16.0
 
@@ -59,10 +60,10 @@ def synthetic_cloud(width: int, height: int, organized: bool = True, seed: int =
 
 def camera_pose() -> np.ndarray:
     """map_T_camera_optical: robot at (3, -2) yaw 0.4, camera 0.3 m up, optical axes."""
-    map_t_base = ft.pose_matrix_xyz_rpy([3.0, -2.0, 0.0], [0.0, 0.0, 0.4])
-    base_t_cam = ft.pose_matrix_xyz_rpy([0.1, 0.0, 0.3], [0.0, 0.6, 0.0])
-    cam_t_optical = ft.pose_matrix_xyz_rpy([0, 0, 0], [-np.pi / 2, 0.0, -np.pi / 2])
-    return ft.compose(map_t_base, base_t_cam, cam_t_optical)
+    map_t_base = poses.pose_matrix_xyz_rpy([3.0, -2.0, 0.0], [0.0, 0.0, 0.4])
+    base_t_cam = poses.pose_matrix_xyz_rpy([0.1, 0.0, 0.3], [0.0, 0.6, 0.0])
+    cam_t_optical = poses.pose_matrix_xyz_rpy([0, 0, 0], [-np.pi / 2, 0.0, -np.pi / 2])
+    return poses.compose(map_t_base, base_t_cam, cam_t_optical)
 
 
 def _median_ms(fn: Callable[[], object], runs: int) -> float:
@@ -92,13 +93,13 @@ def main(argv: list[str] | None = None) -> int:
         return run
 
     def generic(data: bytes) -> Callable[[], int]:
-        t, q = ft.matrix_to_translation_quaternion(T)
+        t, q = poses.matrix_to_translation_quaternion(T)
 
         def run() -> int:
             arr = np.frombuffer(data, dtype=CLOUD_DTYPE)
             xyz = structured_to_unstructured(arr[["x", "y", "z"]], copy=False)
             ab = ft.rgb_to_ab(ft.unpack_rgb(arr["rgb"]))
-            return grid.integrate(ft.transform_points(xyz, t, q), ab)
+            return grid.integrate(poses.transform_points(xyz, t, q), ab)
         return run
 
     clouds = [("640x480 organized", synthetic_cloud(640, 480), fused),

@@ -20,8 +20,7 @@ from terrain_som.conversions import ConversionError, array_to_pointcloud2, cloud
     stamp_to_seconds
 from terrain_som.features import FeatureGrid, rgb_to_ab
 from terrain_som.nodes.base import TerrainSomNode, run_node
-from terrain_som.poses import PoseBuffer, apply_transform, quaternion_from_rpy, \
-    transform_matrix
+from terrain_som.poses import PoseBuffer, apply_transform, pose_matrix_xyz_rpy
 
 
 def feature_grid_from_params(p: dict) -> FeatureGrid:
@@ -42,9 +41,9 @@ class FeatureNode(TerrainSomNode):
         self.map_frame = p['map_frame']
         self.grid = feature_grid_from_params(p)
         self.poses = PoseBuffer(p['odom_buffer'])
-        self.T_base_cam = transform_matrix(
-            np.array([p['camera_x'], p['camera_y'], p['camera_z']]),
-            quaternion_from_rpy(p['camera_roll'], p['camera_pitch'], p['camera_yaw']))
+        self.T_base_cam = pose_matrix_xyz_rpy(
+            (p['camera_x'], p['camera_y'], p['camera_z']),
+            (p['camera_roll'], p['camera_pitch'], p['camera_yaw']))
         self._dirty = False
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         self.subscribe(PointCloud2, topics.CAMERA_POINTS, self.on_cloud, topics.sensor_qos())
