@@ -70,195 +70,352 @@ FORMAT_VERSION = 1
 #: Number of strided lanes used by the blocked nearest-neighbour search.
 _LANES = 8
 _CHUNK = 2048
+#: Unit roundoff of float32 (the candidate search).
+_U32 = 2.0 ** -24
+#: Largest squared norm for which the float32 candidate search is used (no overflow).
+_F32_SAFE = 1e30
 
 
 # ----------------------------------------------------------------------------- kernels
+#
+# Exactness: every winner / nearest-neighbour decision is taken on the float64 squared
+# distance computed in one fixed order (_exact_sq), so results are bit-identical to a
+# plain float64 scan.  For speed, a float32 copy of the prototypes is scanned first
+# (half the memory traffic, twice the SIMD width); that only selects *candidates*:
+# with B >= |x|^2, |w_j|^2 (float64 values), the float32 value d~_j satisfies
+#   sqrt(d_j) >= sqrt(d~_j / (1 + g)) - E,   E = 8 u sqrt(B),  g = (2 dim + 2) u,
+# u = 2^-24 (rounding of x, w and x - w to float32, then dim squares and sums), so every
+# prototype whose float64 distance can be <= a known float64 distance D has
+# d~_j <= _candidate_bound(D).  When B is too large for float32 (> 1e30) the kernels
+# fall back to the plain float64 scan.
 
+@njit(cache=True, nogil=True, inline="always")
+def _exact_sq(wt, j, x):
+    """Squared float64 distance between column j of wt (dim, padded M) and x, fixed order.
 
-@njit(cache=True, inline="always")
-def _dist5(wt, x, dist):
-    """Fused squared distances for 5-D columns (one pass, all dimensions in registers)."""
-    w0, w1, w2, w3, w4 = wt[0], wt[1], wt[2], wt[3], wt[4]
-    x0, x1, x2, x3, x4 = x[0], x[1], x[2], x[3], x[4]
-    for j in range(wt.shape[1]):
-        a = w0[j] - x0
-        b = w1[j] - x1
-        c = w2[j] - x2
-        d = w3[j] - x3
-        e = w4[j] - x4
-        dist[j] = a * a + b * b + c * c + d * d + e * e
-
-
-@njit(cache=True, inline="always")
-def _dist8(wt, x, dist):
-    """Fused squared distances for 8-D columns (the full descriptor)."""
-    w0, w1, w2, w3, w4, w5, w6, w7 = wt[0], wt[1], wt[2], wt[3], wt[4], wt[5], wt[6], wt[7]
-    x0, x1, x2, x3, x4, x5, x6, x7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
-    for j in range(wt.shape[1]):
-        a = w0[j] - x0
-        b = w1[j] - x1
-        c = w2[j] - x2
-        d = w3[j] - x3
-        e = w4[j] - x4
-        f = w5[j] - x5
-        g = w6[j] - x6
-        h = w7[j] - x7
-        dist[j] = (a * a + b * b + c * c + d * d) + (e * e + f * f + g * g + h * h)
-
-
-@njit(cache=True, inline="always")
-def _dist_and_blockmin(wt, x, dist, bmin):
-    """Squared distances of x to all (padded) columns of wt and per-block minima.
-
-    Column ``j = l * nb + b`` belongs to block ``b``; padding columns hold +inf.
+    dim == 8 sums the two halves separately, every other dim sums left to right (the
+    order of the original kernels, kept for bit-identical results).
     """
-    dim, mp = wt.shape
-    nb = bmin.shape[0]
+    dim = wt.shape[0]
     if dim == 8:
-        _dist8(wt, x, dist)
-    elif dim == 5:
-        _dist5(wt, x, dist)
-    else:
-        x0 = x[0]
+        u0 = wt[0, j] - x[0]
+        u1 = wt[1, j] - x[1]
+        u2 = wt[2, j] - x[2]
+        u3 = wt[3, j] - x[3]
+        u4 = wt[4, j] - x[4]
+        u5 = wt[5, j] - x[5]
+        u6 = wt[6, j] - x[6]
+        u7 = wt[7, j] - x[7]
+        return (u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3) + (u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7)
+    u = wt[0, j] - x[0]
+    acc = u * u
+    for i in range(1, dim):
+        u = wt[i, j] - x[i]
+        acc += u * u
+    return acc
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _candidate_bound(d_exact, sqrt_b, dim):
+    """Largest float32 distance a prototype with float64 distance <= d_exact can have."""
+    err = 8.0 * _U32 * sqrt_b + 1e-38
+    r = math.sqrt(d_exact * (1.0 + 1e-14)) + err
+    return (1.0 + (2.0 * dim + 2.0) * _U32) * (r * r) * (1.0 + 1e-14) + 1e-37
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _approx_and_blockmin(w32, x32, dd, ddi, bmi):
+    """float32 squared distances dd of x32 to all columns of w32 (dim, padded M), block minima.
+
+    Column ``j = lane * nb + blk`` belongs to block ``blk``; padding columns hold +inf.
+    ``ddi`` and ``bmi`` are int32 views of dd and of the block minima: the values are
+    non-negative floats, whose bit patterns order like the floats, and the integer
+    minimum vectorises (the float one does not without fastmath).  Variable names are
+    not reused with other types (numba would unify them to float64).
+    """
+    dim, mp = w32.shape
+    nb = bmi.shape[0]
+    if dim == 8:
+        w0, w1, w2, w3 = w32[0], w32[1], w32[2], w32[3]
+        w4, w5, w6, w7 = w32[4], w32[5], w32[6], w32[7]
+        x0, x1, x2, x3 = x32[0], x32[1], x32[2], x32[3]
+        x4, x5, x6, x7 = x32[4], x32[5], x32[6], x32[7]
         for j in range(mp):
-            u = wt[0, j] - x0
-            dist[j] = u * u
-        for d in range(1, dim):
-            xd = x[d]
+            u0 = w0[j] - x0
+            u1 = w1[j] - x1
+            u2 = w2[j] - x2
+            u3 = w3[j] - x3
+            u4 = w4[j] - x4
+            u5 = w5[j] - x5
+            u6 = w6[j] - x6
+            u7 = w7[j] - x7
+            dd[j] = ((u0 * u0 + u1 * u1) + (u2 * u2 + u3 * u3)
+                     + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7)))
+    elif dim == 5:
+        w0, w1, w2, w3, w4 = w32[0], w32[1], w32[2], w32[3], w32[4]
+        x0, x1, x2, x3, x4 = x32[0], x32[1], x32[2], x32[3], x32[4]
+        for j in range(mp):
+            u0 = w0[j] - x0
+            u1 = w1[j] - x1
+            u2 = w2[j] - x2
+            u3 = w3[j] - x3
+            u4 = w4[j] - x4
+            dd[j] = (u0 * u0 + u1 * u1) + (u2 * u2 + u3 * u3) + u4 * u4
+    else:
+        xi = x32[0]
+        for j in range(mp):
+            u = w32[0, j] - xi
+            dd[j] = u * u
+        for i in range(1, dim):
+            xi = x32[i]
             for j in range(mp):
-                u = wt[d, j] - xd
-                dist[j] += u * u
-    for b in range(nb):
-        bmin[b] = dist[b]
+                u = w32[i, j] - xi
+                dd[j] += u * u
+    for blk in range(nb):
+        bmi[blk] = ddi[blk]
     for lane in range(1, _LANES):
         off = lane * nb
-        for b in range(nb):
-            v = dist[off + b]
-            bmin[b] = v if v < bmin[b] else bmin[b]
+        for blk in range(nb):
+            v = ddi[off + blk]
+            cur = bmi[blk]
+            bmi[blk] = v if v < cur else cur
 
 
-@njit(cache=True, inline="always")
-def _argmin_blocked(dist, bmin):
-    """Index of the smallest entry of dist (lowest index on ties) using block minima."""
+@njit(cache=True, nogil=True, inline="always")
+def _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b):
+    """Index of the prototype nearest to x in float64 (lowest index on ties).
+
+    ``sqrt_b`` bounds |x| and every |w_j|; a negative value forces the plain scan.
+    """
+    dim = wt.shape[0]
+    if sqrt_b < 0.0:
+        best = _exact_sq(wt, 0, x)
+        win = 0
+        for j in range(1, m):
+            v = _exact_sq(wt, j, x)
+            if v < best:
+                best = v
+                win = j
+        return win
+    for d in range(dim):
+        x32[d] = x[d]
+    _approx_and_blockmin(w32, x32, dd, ddi, bmi)
     nb = bmin.shape[0]
-    best = bmin[0]
+    lo = bmin[0]
+    blo = 0
     for b in range(1, nb):
-        if bmin[b] < best:
-            best = bmin[b]
-    win = dist.shape[0]
+        if bmin[b] < lo:
+            lo = bmin[b]
+            blo = b
+    win = m
+    for lane in range(_LANES):
+        j = lane * nb + blo
+        if j < m and dd[j] == lo:
+            win = j
+            break
+    best = _exact_sq(wt, win, x)
+    thr = _candidate_bound(best, sqrt_b, dim)
     for b in range(nb):
-        if bmin[b] == best:
+        if bmin[b] <= thr:
             for lane in range(_LANES):
                 j = lane * nb + b
-                if dist[j] == best and j < win:
-                    win = j
+                if j < m and dd[j] <= thr and j != win:
+                    v = _exact_sq(wt, j, x)
+                    if v < best or (v == best and j < win):
+                        best = v
+                        win = j
     return win
 
 
-@njit(cache=True)
-def _train_sequence(wt, xs, rows, cols, table):
-    """Online Kohonen updates of wt (dim, padded M) for the samples xs, in order.
+@njit(cache=True, nogil=True, inline="always")
+def _row_spans(table, span):
+    """span[dr] = largest dc with table[dr, dc] != 0, or -1 when the whole row is skipped."""
+    n = table.shape[0]
+    for dr in range(n):
+        span[dr] = -1
+        for dc in range(table.shape[1]):
+            if table[dr, dc] != 0.0:
+                span[dr] = dc
+    return n
 
-    ``table[dr, dc]`` holds ``mu * f(G, sqrt(dr^2 + dc^2))`` (0 where skipped); its size
-    fixes the update window radius.
+
+@njit(cache=True, nogil=True, inline="always")
+def _update(wt, w32, x, win, table, span, radius, rows, cols, frow):
+    """Kohonen update of the window around ``win``: w += table[|dr|, |dc|] * (x - w).
+
+    Only the lattice nodes with a non-zero factor are touched (skipped factors are exact
+    zeros, ``w + 0 * (x - w) == w``, so this equals updating the whole window).  The
+    float32 copy w32 follows the updated float64 values.
     """
-    dim, mp = wt.shape
-    nb = mp // _LANES
-    dist = np.empty(mp)
-    bmin = np.empty(nb)
-    radius = table.shape[0] - 1
-    frow = np.empty(2 * radius + 1)
-    for s in range(xs.shape[0]):
-        x = xs[s]
-        _dist_and_blockmin(wt, x, dist, bmin)
-        win = _argmin_blocked(dist, bmin)
-        wr = win // cols
-        wc = win - wr * cols
-        r0 = max(0, wr - radius)
-        r1 = min(rows - 1, wr + radius)
-        c0 = max(0, wc - radius)
-        c1 = min(cols - 1, wc + radius)
+    dim = wt.shape[0]
+    wr = win // cols
+    wc = win - wr * cols
+    r0 = max(0, wr - radius)
+    r1 = min(rows - 1, wr + radius)
+    for r in range(r0, r1 + 1):
+        dr = abs(r - wr)
+        sp = span[dr]
+        if sp < 0:
+            continue
+        trow = table[dr]
+        c0 = max(0, wc - sp)
+        c1 = min(cols - 1, wc + sp)
         width = c1 - c0 + 1
-        for r in range(r0, r1 + 1):
-            trow = table[abs(r - wr)]
-            if trow[0] == 0.0:
-                continue
+        for c in range(width):
+            frow[c] = trow[abs(c0 + c - wc)]
+        base = r * cols + c0
+        for d in range(dim):
+            xd = x[d]
+            wrow = wt[d]
+            crow = w32[d]
             for c in range(width):
-                frow[c] = trow[abs(c0 + c - wc)]
-            base = r * cols + c0
-            # Skipped factors are exact zeros: w + 0 * (x - w) == w for finite data.
-            for d in range(dim):
-                xd = x[d]
-                wrow = wt[d]
-                for c in range(width):
-                    wrow[base + c] += frow[c] * (xd - wrow[base + c])
+                v = wrow[base + c] + frow[c] * (xd - wrow[base + c])
+                wrow[base + c] = v
+                crow[base + c] = v
 
 
-@njit(cache=True, parallel=True)
-def _knn_kernel(wt_in, out_t, feats, k, eps):
+@njit(cache=True, nogil=True)
+def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
+    """Whole online training in one call: epoch e visits X[orders[e]] with tables[tidx[e]].
+
+    wt (dim, padded M) float64 and its float32 copy w32 are updated in place.
+    ``tables[t, dr, dc]`` holds ``mu * f(G, sqrt(dr^2 + dc^2))`` (0 where skipped).
+    """
+    dim = wt.shape[0]
+    mp = wt.shape[1]
+    nb = mp // _LANES
+    dd = np.empty(mp, np.float32)
+    bmin = np.empty(nb, np.float32)
+    ddi = dd.view(np.int32)
+    bmi = bmin.view(np.int32)
+    x32 = np.empty(dim, np.float32)
+    nt = tables.shape[1]
+    span = np.empty(nt, np.int64)
+    frow = np.empty(2 * nt + 1)
+    cur = -1
+    radius = 0
+    for e in range(orders.shape[0]):
+        t = tidx[e]
+        table = tables[t]
+        if t != cur:
+            cur = t
+            _row_spans(table, span)
+            radius = -1
+            for dr in range(nt):
+                if span[dr] >= 0:
+                    radius = dr
+        if radius < 0:
+            continue
+        order = orders[e]
+        for s in range(order.shape[0]):
+            x = X[order[s]]
+            win = _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b)
+            _update(wt, w32, x, win, table, span, radius, rows, cols, frow)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _knn_kernel(wt_in, w32, m, out_t, feats, k, eps, b_protos):
     """Find the k nearest columns of wt_in (n_in, padded M) for each row of feats, IDW of out_t.
 
-    Returns (predictions (m, n_out), nearest distance (m,)).  Rows with a non-finite
-    feature give NaN.  Ties go to the lowest prototype index.
+    w32 is the float32 copy of wt_in (candidate search), ``b_protos`` the largest squared
+    norm of a prototype.  Returns (predictions (m_f, n_out), nearest distance (m_f,)).
+    Rows with a non-finite feature give NaN.  Ties go to the lowest prototype index.
     """
     n_in, mp = wt_in.shape
     n_out = out_t.shape[0]
     nb = mp // _LANES
-    m = feats.shape[0]
-    pred = np.empty((m, n_out))
-    near = np.empty(m)
-    n_chunks = (m + _CHUNK - 1) // _CHUNK
+    nf = feats.shape[0]
+    pred = np.empty((nf, n_out))
+    near = np.empty(nf)
+    n_chunks = (nf + _CHUNK - 1) // _CHUNK
     for ch in prange(n_chunks):
-        dist = np.empty(mp)
-        bmin = np.empty(nb)
+        dd = np.empty(mp, np.float32)
+        bmin = np.empty(nb, np.float32)
+        ddi = dd.view(np.int32)
+        bmi = bmin.view(np.int32)
+        x32 = np.empty(n_in, np.float32)
+        ad = np.empty(k)
+        ai = np.empty(k, np.int64)
         bd = np.empty(k)
         bi = np.empty(k, np.int64)
-        cand = np.empty(nb, np.int64)
-        for q in range(ch * _CHUNK, min(m, (ch + 1) * _CHUNK)):
+        for q in range(ch * _CHUNK, min(nf, (ch + 1) * _CHUNK)):
             f = feats[q]
             ok = True
+            ff = 0.0
             for d in range(n_in):
                 if not np.isfinite(f[d]):
                     ok = False
+                ff += f[d] * f[d]
             if not ok:
                 near[q] = np.nan
                 for o in range(n_out):
                     pred[q, o] = np.nan
                 continue
-            _dist_and_blockmin(wt_in, f, dist, bmin)
-            # tau = k-th smallest block minimum >= k-th smallest distance.
-            for t in range(k):
-                bd[t] = np.inf
-            for b in range(nb):
-                v = bmin[b]
-                if v < bd[k - 1]:
-                    t = k - 1
-                    while t > 0 and bd[t - 1] > v:
-                        bd[t] = bd[t - 1]
-                        t -= 1
-                    bd[t] = v
-            tau = bd[k - 1]
-            nc = 0
-            for b in range(nb):
-                if bmin[b] <= tau:
-                    cand[nc] = b
-                    nc += 1
             for t in range(k):
                 bd[t] = np.inf
                 bi[t] = mp
-            for ci in range(nc):
-                b = cand[ci]
-                for lane in range(_LANES):
-                    j = lane * nb + b
-                    v = dist[j]
-                    if v < bd[k - 1] or (v == bd[k - 1] and j < bi[k - 1]):
-                        t = k - 1
-                        while t > 0 and (bd[t - 1] > v or (bd[t - 1] == v and bi[t - 1] > j)):
-                            bd[t] = bd[t - 1]
-                            bi[t] = bi[t - 1]
-                            t -= 1
-                        bd[t] = v
-                        bi[t] = j
+            bb = max(ff, b_protos)
+            if not bb <= _F32_SAFE:
+                thr = np.inf  # float32 would overflow: plain float64 scan of all columns
+            else:
+                sqrt_b = math.sqrt(bb)
+                for d in range(n_in):
+                    x32[d] = f[d]
+                _approx_and_blockmin(w32, x32, dd, ddi, bmi)
+                # k provisional neighbours from the float32 values (k-th block minimum
+                # >= k-th smallest value), then their exact distances bound the search.
+                for t in range(k):
+                    ad[t] = np.inf
+                    ai[t] = mp
+                tau = np.inf
+                if nb >= k:
+                    for b in range(nb):
+                        v = bmin[b]
+                        if v < ad[k - 1]:
+                            t = k - 1
+                            while t > 0 and ad[t - 1] > v:
+                                ad[t] = ad[t - 1]
+                                t -= 1
+                            ad[t] = v
+                    tau = ad[k - 1]
+                    for t in range(k):
+                        ad[t] = np.inf
+                for b in range(nb):
+                    if bmin[b] <= tau:
+                        for lane in range(_LANES):
+                            j = lane * nb + b
+                            v = dd[j]
+                            if j < m and v < ad[k - 1]:
+                                t = k - 1
+                                while t > 0 and ad[t - 1] > v:
+                                    ad[t] = ad[t - 1]
+                                    ai[t] = ai[t - 1]
+                                    t -= 1
+                                ad[t] = v
+                                ai[t] = j
+                dk = 0.0
+                for t in range(k):
+                    if ai[t] < m:
+                        v = _exact_sq(wt_in, ai[t], f)
+                        dk = v if v > dk else dk
+                    else:
+                        dk = np.inf
+                thr = _candidate_bound(dk, sqrt_b, n_in)
+            for b in range(nb):
+                if thr == np.inf or bmin[b] <= thr:
+                    for lane in range(_LANES):
+                        j = lane * nb + b
+                        if j >= m or (thr != np.inf and dd[j] > thr):
+                            continue
+                        v = _exact_sq(wt_in, j, f)
+                        if v < bd[k - 1] or (v == bd[k - 1] and j < bi[k - 1]):
+                            t = k - 1
+                            while t > 0 and (bd[t - 1] > v or (bd[t - 1] == v and bi[t - 1] > j)):
+                                bd[t] = bd[t - 1]
+                                bi[t] = bi[t - 1]
+                                t -= 1
+                            bd[t] = v
+                            bi[t] = j
             d0 = math.sqrt(bd[0])
             near[q] = d0
             if d0 <= eps:
@@ -278,7 +435,6 @@ def _knn_kernel(wt_in, out_t, feats, k, eps):
                 pred[q, o] /= wsum
     return pred, near
 
-
 # ----------------------------------------------------------------------------- helpers
 
 
@@ -289,6 +445,15 @@ def _padded_columns(values: np.ndarray, fill: float) -> np.ndarray:
     out = np.full((n, mp), fill, dtype=np.float64)
     out[:, :m] = values.T
     return out
+
+
+def _norm_bound(*arrays: np.ndarray) -> float:
+    """Square root of the largest squared row norm of the (n, d) arrays (-1: float32 overflow).
+
+    -1 makes the kernels skip the float32 candidate search (plain float64 scan).
+    """
+    b = max(float(np.max(np.einsum("ij,ij->i", a, a))) for a in arrays)
+    return math.sqrt(b) if b <= _F32_SAFE else -1.0
 
 
 def _resolve_inputs(dim: int, inputs: slice) -> tuple[np.ndarray, np.ndarray]:
@@ -333,10 +498,14 @@ def knn_predict(prototypes: np.ndarray, F: np.ndarray, k: int = 3,
             f"F must have shape (m, {idx_in.size}) for inputs={inputs}, got {feats.shape}")
     if isinstance(k, bool) or int(k) != k or k < 1:
         raise ValueError(f"k must be a positive integer, got {k!r}")
-    k = min(int(k), protos.shape[0])
-    wt_in = _padded_columns(protos[:, idx_in], np.inf)
+    m_protos = protos.shape[0]
+    k = min(int(k), m_protos)
+    p_in = protos[:, idx_in]
+    wt_in = _padded_columns(p_in, np.inf)
     out_t = _padded_columns(protos[:, idx_out], 0.0)
-    pred, near = _knn_kernel(wt_in, out_t, np.ascontiguousarray(feats), k, IDW_EPS)
+    b_protos = float(np.max(np.einsum("ij,ij->i", p_in, p_in)))
+    pred, near = _knn_kernel(wt_in, wt_in.astype(np.float32), m_protos, out_t,
+                             np.ascontiguousarray(feats), k, IDW_EPS, b_protos)
     if return_distance:
         return pred, near
     return pred
@@ -465,18 +634,38 @@ class SelfOrganizingMap:
         self._rng = np.random.default_rng(self.seed)
         init = self._rng.choice(n, size=self.n_prototypes, replace=n < self.n_prototypes)
         self._set_prototypes(X[init])
+        epochs = int(epochs)
+        orders = np.empty((epochs, n), dtype=np.int64)
+        for e in range(epochs):
+            orders[e] = self._rng.permutation(n)
         gain = self.gain
-        for _ in range(int(epochs)):
-            order = self._rng.permutation(n)
-            table = neighbourhood_table(gain, self.learning_rate, self.rows, self.cols)
-            _train_sequence(self._wt, X[order], self.rows, self.cols, table)
+        tables = [np.array([[self.learning_rate]])]  # winner-only (radius 0) epochs
+        tidx = np.zeros(epochs, dtype=np.int64)
+        for e in range(epochs):
+            if min(max(self.rows, self.cols) - 1, math.floor(gain * _RADIUS_PER_GAIN)) > 0:
+                tidx[e] = len(tables)
+                tables.append(neighbourhood_table(gain, self.learning_rate, self.rows,
+                                                  self.cols))
             gain *= 1.0 - self.gain_decay
+        if epochs:
+            self._train(X, orders, tables, tidx, _norm_bound(X, X[init]))
         self.gain_ = gain
         self.n_epochs_ = int(epochs)
         self.n_samples_seen_ = n * int(epochs)
         self.epoch_size_ = n
         self.epoch_pos_ = 0
         return self
+
+    def _train(self, X: np.ndarray, orders: np.ndarray, tables: list[np.ndarray],
+               tidx: np.ndarray, sqrt_b: float) -> None:
+        """Run the training kernel: epoch e visits X[orders[e]] with tables[tidx[e]]."""
+        size = max(t.shape[0] for t in tables)
+        packed = np.zeros((len(tables), size, size))
+        for i, t in enumerate(tables):
+            packed[i, :t.shape[0], :t.shape[1]] = t
+        w32 = self._wt.astype(np.float32)
+        _train_epochs(self._wt, w32, self.n_prototypes, X, orders, packed, tidx,
+                      self.rows, self.cols, sqrt_b)
 
     def partial_fit(self, X: np.ndarray) -> SelfOrganizingMap:
         """Continue training with one (dim,) sample or an (n, dim) sequence, in order.
@@ -491,6 +680,7 @@ class SelfOrganizingMap:
             self._set_prototypes(x0 + jitter * (1e-3 * np.abs(x0) + 1e-6))
         pos = 0
         n = X.shape[0]
+        sqrt_b = _norm_bound(X, self.prototypes)
         while pos < n:
             take = min(n - pos, self.epoch_size_ - self.epoch_pos_)
             converged = self.gain_ <= self.gain_floor
@@ -500,7 +690,8 @@ class SelfOrganizingMap:
             else:
                 table = neighbourhood_table(self.gain_, self.learning_rate,
                                             self.rows, self.cols)
-            _train_sequence(self._wt, X[pos:pos + take], self.rows, self.cols, table)
+            self._train(X[pos:pos + take], np.arange(take, dtype=np.int64)[None, :],
+                        [table], np.zeros(1, dtype=np.int64), sqrt_b)
             pos += take
             self.epoch_pos_ += take
             self.n_samples_seen_ += take
