@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from terrain_som.gp import GPCostModel, TerrainGPModel
+from terrain_som.gp import SELECT_RULES, GPCostModel, TerrainGPModel
 from terrain_som.metrics import correctness_ratio, mean_std, reference_model, table_is_consistent
 from terrain_som.paper_results import PAPER
 from terrain_som.planner import PAPER_GOAL, PAPER_GRID_SHAPE, PAPER_START, evaluate_on_reference
@@ -84,6 +84,8 @@ class EvalConfig:
     gp_subset: int | None = 1000       # M_GP training descriptors (of T_all)
     gp_tt_subset: int | None = None    # per-terrain M_GP^tt training descriptors (None: all)
     gp_kernel: str = "rbf"
+    gp_max_iter: int = 200             # L-BFGS-B iterations per GP hyper-parameter fit
+    gp_tt_select: str = "relative"     # M_GP^tt "lowest variance" reading (gp.SELECT_RULES)
     n_grids: int = 20
     cluster_n_init: int = 10
     minisom_epochs: int = 5
@@ -97,9 +99,9 @@ class EvalConfig:
 
 
 def quick_config(**overrides) -> EvalConfig:
-    """Return the --quick protocol: 3 trials, 5 grids, GP subsets 300 / 150, 3 k-means restarts."""
-    cfg = EvalConfig(quick=True, trials=3, n_grids=5, gp_subset=300, gp_tt_subset=150,
-                     cluster_n_init=3, minisom_epochs=1)
+    """Return the --quick protocol: 3 trials, 5 grids, GP subsets 300 / 100, 3 k-means restarts."""
+    cfg = EvalConfig(quick=True, trials=3, n_grids=5, gp_subset=300, gp_tt_subset=100,
+                     gp_max_iter=30, cluster_n_init=3, minisom_epochs=1)
     for key, val in overrides.items():
         setattr(cfg, key, val)
     return cfg
@@ -288,9 +290,9 @@ def run_evaluation(ds: Dataset, zz: dict, cfg: EvalConfig) -> tuple[dict, dict]:
     # --- Gaussian processes
     n_terr = int(np.unique(lab_T[lab_T >= 0]).size)
     bar = _progress(cfg, n_terr + 1, "GP fitting")
-    gptt = TerrainGPModel(cfg.gp_kernel, cfg.gp_tt_subset, cfg.seed).fit(
-        F_T, C_T, lab_T, progress=lambda: bar.update(1))
-    gp = GPCostModel(cfg.gp_kernel, cfg.gp_subset, cfg.seed).fit(F_T, C_T)
+    gptt = TerrainGPModel(cfg.gp_kernel, cfg.gp_tt_subset, cfg.seed, cfg.gp_max_iter,
+                          cfg.gp_tt_select).fit(F_T, C_T, lab_T, progress=lambda: bar.update(1))
+    gp = GPCostModel(cfg.gp_kernel, cfg.gp_subset, cfg.seed, cfg.gp_max_iter).fit(F_T, C_T)
     bar.update(1)
     bar.close()
     tt_mean, tt_std, tt_pick = gptt.predict(F_G)
@@ -597,7 +599,10 @@ def render_markdown(res: dict) -> str:
          f"{cfg['trials']} trials (paper 20). GP ({cfg['gp_kernel']} ARD + white noise, "
          f"scikit-learn; paper GPy): M_GP on {res['gp']['gp_train_size']} descriptors of "
          f"T_all, M_GP^tt per terrain on "
-         f"{', '.join(str(v) for v in res['gp']['gp_tt_train_sizes'].values())}.", "",
+         f"{', '.join(str(v) for v in res['gp']['gp_tt_train_sizes'].values())}; at most "
+         f"{cfg['gp_max_iter']} L-BFGS-B iterations per GP "
+         f"({res['gp']['convergence_warnings']} fits stopped early or at a bound); M_GP^tt "
+         f"picks the terrain GP of lowest {cfg['gp_tt_select']} variance.", "",
          "Costs are in SI units: c1 [W], c2 [m/s], c3 [rad^2] (the paper prints c2 and c3 "
          "times 100). Correctness ratios R [%] (eq. 2) do not depend on that scale. "
          "Ours: mean ± standard deviation over the trials (GP and clustering models are "
@@ -712,7 +717,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "on the simulator's data sets or on a data set in the documented layout.")
     ap.add_argument("--out", required=True, type=Path, help="output directory")
     ap.add_argument("--quick", action="store_true",
-                    help="CI mode: 3 trials, 5 grids, GP subsets 300/150 (< 2 min)")
+                    help="CI mode: 3 trials, 5 grids, GP subsets 300/100 (< 2 min)")
     ap.add_argument("--trails", type=Path, default=None,
                     help="external data set: trails.npz, or a directory with T_all.csv + G.csv")
     ap.add_argument("--zigzag", type=Path, default=None,
@@ -724,8 +729,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--epochs", type=_positive, help="SOM epochs (300)")
     ap.add_argument("--gp-subset", type=_positive, help="M_GP training size (1000 / 300)")
     ap.add_argument("--gp-tt-subset", type=_positive,
-                    help="per-terrain M_GP^tt training size (all / 150)")
+                    help="per-terrain M_GP^tt training size (all / 100)")
     ap.add_argument("--kernel", choices=("rbf", "matern"), help="GP kernel (rbf)")
+    ap.add_argument("--gp-max-iter", type=_positive, help="L-BFGS-B iterations per GP (200 / 30)")
+    ap.add_argument("--gp-tt-select", choices=SELECT_RULES,
+                    help="M_GP^tt rule: lowest relative (default), latent or predictive variance")
     ap.add_argument("--cluster-n-init", type=_positive, help="k-means restarts (10 / 3)")
     ap.add_argument("--minisom-epochs", type=_positive, help="MiniSom epochs run (5 / 1)")
     ap.add_argument("--seed", type=int, default=0, help="simulator and model seed")
@@ -744,6 +752,7 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
                       ("lattices", tuple(args.lattices) if args.lattices else None),
                       ("epochs", args.epochs), ("gp_subset", args.gp_subset),
                       ("gp_tt_subset", args.gp_tt_subset), ("gp_kernel", args.kernel),
+                      ("gp_max_iter", args.gp_max_iter), ("gp_tt_select", args.gp_tt_select),
                       ("cluster_n_init", args.cluster_n_init),
                       ("minisom_epochs", args.minisom_epochs), ("n_trail", args.n_trail),
                       ("n_test", args.n_test), ("n_test_labelled", args.n_test_labelled)):
