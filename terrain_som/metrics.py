@@ -40,7 +40,7 @@ def correctness_ratio(pred: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
         raise ValueError("sigma must be >= 0")
     with np.errstate(invalid="ignore"):
         ok = np.abs(p - m) <= n_sigma * s
-    ratio = 100.0 * ok.mean(axis=0)
+    ratio = 100.0 * ok.sum(axis=0) / ok.shape[0]
     return float(ratio) if p.ndim == 1 else ratio
 
 
