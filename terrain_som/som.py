@@ -115,6 +115,37 @@ def _exact_sq(wt, j, x):
     return acc
 
 
+@njit(cache=True, nogil=True)
+def _exact_all(wt, x, dist):
+    """dist[j] = _exact_sq(wt, j, x) for every column j (same order, vectorised over j)."""
+    dim, mp = wt.shape
+    if dim == 8:
+        w0, w1, w2, w3 = wt[0], wt[1], wt[2], wt[3]
+        w4, w5, w6, w7 = wt[4], wt[5], wt[6], wt[7]
+        x0, x1, x2, x3, x4, x5, x6, x7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+        for j in range(mp):
+            u0 = w0[j] - x0
+            u1 = w1[j] - x1
+            u2 = w2[j] - x2
+            u3 = w3[j] - x3
+            u4 = w4[j] - x4
+            u5 = w5[j] - x5
+            u6 = w6[j] - x6
+            u7 = w7[j] - x7
+            dist[j] = ((u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3)
+                       + (u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7))
+    else:
+        xi = x[0]
+        for j in range(mp):
+            u = wt[0, j] - xi
+            dist[j] = u * u
+        for i in range(1, dim):
+            xi = x[i]
+            for j in range(mp):
+                u = wt[i, j] - xi
+                dist[j] += u * u
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _candidate_bound(d_exact, sqrt_b, dim):
     """Largest float32 distance a prototype with float64 distance <= d_exact can have."""
@@ -123,7 +154,7 @@ def _candidate_bound(d_exact, sqrt_b, dim):
     return (1.0 + (2.0 * dim + 2.0) * _U32) * (r * r) * (1.0 + 1e-14) + 1e-37
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _approx_and_blockmin(w32, x32, dd, ddi, bmi):
     """float32 squared distances dd of x32 to all columns of w32 (dim, padded M), block minima.
 
@@ -182,17 +213,19 @@ def _approx_and_blockmin(w32, x32, dd, ddi, bmi):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b):
+def _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist):
     """Index of the prototype nearest to x in float64 (lowest index on ties).
 
-    ``sqrt_b`` bounds |x| and every |w_j|; a negative value forces the plain scan.
+    ``sqrt_b`` bounds |x| and every |w_j|; a negative value selects the plain float64
+    scan (faster for small maps, needed when float32 would overflow).
     """
     dim = wt.shape[0]
     if sqrt_b < 0.0:
-        best = _exact_sq(wt, 0, x)
+        _exact_all(wt, x, dist)
+        best = dist[0]
         win = 0
         for j in range(1, m):
-            v = _exact_sq(wt, j, x)
+            v = dist[j]
             if v < best:
                 best = v
                 win = j
@@ -200,26 +233,37 @@ def _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b):
     for d in range(dim):
         x32[d] = x[d]
     _approx_and_blockmin(w32, x32, dd, ddi, bmi)
-    nb = bmin.shape[0]
-    lo = bmin[0]
+    nb = bmi.shape[0]
+    # Integer min / select reductions over the block minima vectorise.
+    lo = bmi[0]
+    for blk in range(1, nb):
+        iv = bmi[blk]
+        lo = iv if iv < lo else lo
     blo = 0
-    for b in range(1, nb):
-        if bmin[b] < lo:
-            lo = bmin[b]
-            blo = b
+    for blk in range(nb):
+        cand = blk if bmi[blk] == lo else 0
+        blo = cand if cand > blo else blo
     win = m
     for lane in range(_LANES):
         j = lane * nb + blo
-        if j < m and dd[j] == lo:
+        if j < m and ddi[j] == lo:
             win = j
             break
     best = _exact_sq(wt, win, x)
-    thr = _candidate_bound(best, sqrt_b, dim)
-    for b in range(nb):
-        if bmin[b] <= thr:
+    # float32 threshold rounded up (relative float32 rounding <= 2^-24; bound >= 1e-37).
+    t32 = np.float32(_candidate_bound(best, sqrt_b, dim) * (1.0 + 4.0 * _U32))
+    hits = 0
+    for blk in range(nb):
+        hits += 1 if bmin[blk] <= t32 else 0
+    if hits == 1:
+        b0, b1 = blo, blo + 1  # only the block of the float32 minimum
+    else:
+        b0, b1 = 0, nb
+    for blk in range(b0, b1):
+        if bmin[blk] <= t32:
             for lane in range(_LANES):
-                j = lane * nb + b
-                if j < m and dd[j] <= thr and j != win:
+                j = lane * nb + blk
+                if j < m and dd[j] <= t32 and j != win:
                     v = _exact_sq(wt, j, x)
                     if v < best or (v == best and j < win):
                         best = v
@@ -288,6 +332,7 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
     bmin = np.empty(nb, np.float32)
     ddi = dd.view(np.int32)
     bmi = bmin.view(np.int32)
+    dist = np.empty(mp)
     x32 = np.empty(dim, np.float32)
     nt = tables.shape[1]
     span = np.empty(nt, np.int64)
@@ -309,7 +354,7 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
         order = orders[e]
         for s in range(order.shape[0]):
             x = X[order[s]]
-            win = _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b)
+            win = _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist)
             _update(wt, w32, x, win, table, span, radius, rows, cols, frow)
 
 
