@@ -387,3 +387,90 @@ def test_crash_during_save_keeps_previous_model(tmp_path, monkeypatch):
     assert np.array_equal(SelfOrganizingMap.load(path).prototypes, old.prototypes)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.npz"]
     assert zipfile.is_zipfile(path)
+
+
+# ------------------------------------------------------------------ speed-ups keep results
+
+# sha256 (first 16 hex digits) of the float64 prototypes, computed with the implementation
+# before the float32 candidate search / one-call training kernel (commit 277a377).
+PINNED_FITS = [
+    ((10, 10, 8, 0), (2177, 2, 8), 300, "e47cad4267eaeafc"),
+    ((7, 5, 8, 3), (500, 4, 8), 60, "1d725736cd46e4a9"),
+    ((30, 30, 8, 1), (800, 5, 8), 20, "f8a96773d332bffe"),
+    ((4, 6, 3, 2), (300, 6, 3), 40, "4f81ed65d539d776"),
+    ((6, 6, 5, 2), (300, 7, 5), 40, "d7bbb3ba2a36a827"),
+    ((1, 9, 8, 2), (100, 8, 8), 30, "91c3173ae1683f46"),
+    ((20, 3, 8, 2), (40, 9, 8), 30, "f3eefce325480e49"),
+]
+
+
+def _digest(a):
+    import hashlib
+    return hashlib.sha256(np.ascontiguousarray(a, dtype=np.float64).tobytes()).hexdigest()[:16]
+
+
+@pytest.mark.parametrize("lattice, data, epochs, digest", PINNED_FITS)
+def test_fit_is_bit_identical_to_pinned_fingerprint(lattice, data, epochs, digest):
+    rows, cols, dim, seed = lattice
+    n, data_seed, data_dim = data
+    som = SelfOrganizingMap(rows, cols, dim, seed=seed).fit(blobs(n, seed=data_seed,
+                                                                  dim=data_dim), epochs)
+    assert _digest(som.prototypes) == digest
+
+
+def test_partial_fit_is_bit_identical_to_pinned_fingerprint():
+    som = SelfOrganizingMap(5, 5, 8, seed=4)
+    for chunk in np.array_split(blobs(700, seed=10), 13):
+        som.partial_fit(chunk)
+    assert _digest(som.prototypes) == "bd7426c4a0e55eea"
+
+
+@pytest.mark.parametrize("offset, spread", [(0.0, 1e-7), (1e3, 1e-6), (1e16, 1e14)])
+def test_fit_matches_reference_when_float32_cannot_separate(offset, spread):
+    # near ties far below float32 resolution (and norms beyond float32 for 1e16): the
+    # float32 candidate search must still pick the exact float64 winner.
+    rng = np.random.default_rng(3)
+    X = offset + spread * rng.normal(size=(50, 3))
+    som = SelfOrganizingMap(3, 3, 3, gain=2.0, learning_rate=0.6, gain_decay=0.2, seed=2)
+    som.fit(X, epochs=12)
+    ref = reference_fit(X, 3, 3, 12, 2.0, 0.6, 0.2, 2)
+    np.testing.assert_allclose(som.prototypes, ref, rtol=1e-13, atol=0)
+
+
+@pytest.mark.parametrize("side, n_in, scale", [(30, 5, 1.0), (10, 5, 1e3), (7, 3, 1e-3),
+                                               (30, 5, 1e17)])
+def test_knn_predict_exact_against_float64_brute_force(side, n_in, scale):
+    rng = np.random.default_rng(side + n_in)
+    m = side * side
+    P = rng.normal(size=(m, n_in + 1)) * scale
+    P[:, n_in] = np.arange(m)  # output = index: identifies the chosen prototype
+    F = rng.normal(size=(3000, n_in)) * scale
+    d2 = np.zeros((F.shape[0], m))
+    for d in range(n_in):  # the kernel's summation order (left to right)
+        d2 += (F[:, None, d] - P[None, :, d]) ** 2
+    nearest = np.argmin(d2, axis=1)
+    pred, near = knn_predict(P, F, k=1, inputs=slice(0, n_in), return_distance=True)
+    np.testing.assert_array_equal(near, np.sqrt(d2[np.arange(F.shape[0]), nearest]))
+    np.testing.assert_allclose(pred[:, 0], nearest, rtol=1e-15, atol=0)
+    ref, ref_near = brute_idw(P, F, 3, slice(0, n_in))
+    pred3 = knn_predict(P, F, k=3, inputs=slice(0, n_in))
+    np.testing.assert_allclose(pred3, ref, rtol=1e-12)
+
+
+def test_knn_predict_near_ties_below_float32_resolution():
+    rng = np.random.default_rng(8)
+    base = rng.normal(size=5) * 10.0
+    P = np.column_stack([base + 1e-9 * rng.normal(size=(400, 5)), np.arange(400.0)])
+    F = base + 1e-9 * rng.normal(size=(500, 5))
+    pred, near = knn_predict(P, F, k=2, return_distance=True)
+    ref, ref_near = brute_idw(P, F, 2)
+    np.testing.assert_allclose(pred, ref, rtol=1e-12)
+    np.testing.assert_allclose(near, ref_near, rtol=1e-12)
+
+
+def test_long_running_kernels_release_the_gil():
+    from terrain_som import som as som_module
+    for name in ("_train_epochs", "_knn_kernel"):
+        kernel = getattr(som_module, name)
+        assert kernel.targetoptions.get("nogil") is True, name
+        assert type(kernel._cache).__name__ != "NullCache", name  # cache=True kept
