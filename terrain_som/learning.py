@@ -89,6 +89,10 @@ TRAIL_FILE = "trail.bin"
 MODEL_FILE = "model.npz"
 META_FILE = "learner.json"
 META_VERSION = 1
+#: Poses closer than this share of a cell to the last kept pose are skipped ...
+POSE_STEP = 0.25
+#: ... unless they are this much later [s] (so a standing robot's pose stays fresh).
+POSE_STEP_S = 1.0
 _EPS = 1e-9  # [m] tolerance of the "centre within the radius" test
 
 
@@ -345,7 +349,7 @@ class OnlineLearner:
         self._version = 0
         self.counters: dict[str, float] = {
             "samples_stored": 0, "cycles": 0, "cycles_without_cells": 0,
-            "post_contact_cells": 0, "poses_ignored": 0, "refits_started": 0,
+            "post_contact_cells": 0, "poses_ignored": 0, "poses_decimated": 0, "refits_started": 0,
             "refits_done": 0, "refits_failed": 0, "rebuilds": 0, "saves": 0,
             "last_save_time": float("nan"), "last_refit_duration": float("nan"),
         }
@@ -356,6 +360,9 @@ class OnlineLearner:
         self._covered: set[tuple[int, int]] = set()
         self._poses: list[tuple[float, float, float]] = []  # (stamp [s], x [m], y [m])
         self._n_poses = 0
+        self._features_seen = 0      # observe_features calls so far
+        self._features_at_pose = -1  # ... at the last kept pose
+        self._pending = (-math.inf, 0.0, 0.0)  # newest pose skipped by decimation
 
         self._trail = TrailStore(self.state_dir / TRAIL_FILE)
         if self._trail.recovered is not None:
@@ -549,7 +556,9 @@ class OnlineLearner:
         ok = (complete & np.all(np.isfinite(dsa), axis=1) & (idx[:, 0] >= 0)
               & (idx[:, 0] < ny) & (idx[:, 1] >= 0) & (idx[:, 1] < nx))
         with self._lock:
+            self._flush_pending()       # cells touched so far see the features before this
             self._dsa[idx[ok, 0], idx[ok, 1]] = dsa[ok]
+            self._features_seen += 1
 
     def _feature(self, cell: tuple[int, int]) -> np.ndarray | None:
         d = self._dsa[cell]
@@ -565,22 +574,47 @@ class OnlineLearner:
         if not (math.isfinite(stamp) and math.isfinite(x) and math.isfinite(y)):
             raise ValueError(f"pose must be finite, got stamp={stamp}, x={x}, y={y}")
         with self._lock:
-            if self._poses and stamp <= self._poses[-1][0]:
+            if self._poses and stamp <= max(self._poses[-1][0], self._pending[0]):
                 self.counters["poses_ignored"] += 1
                 return
-            if self._poses:
-                _, px, py = self._poses[-1]
-                touched, _ = self.sweep.segment((px, py), (x, y))
-            else:
-                touched = self.sweep.disc(x, y)
-            for cell in map(tuple, touched.tolist()):
-                if cell not in self._covered:
-                    snap = self._feature(cell)
-                    self._entries.setdefault(cell, []).append(
-                        (stamp, snap))
-            self._covered = set(map(tuple, self.sweep.disc(x, y).tolist()))
-            self._poses.append((stamp, x, y))
-            self._prune(stamp - self.history_s)
+            self._keep_pose(stamp, x, y, decimate=True)
+
+    def _flush_pending(self) -> None:
+        """Sweep up to the newest pose if decimation skipped it (lock held)."""
+        if self._pending[0] > -math.inf:
+            self._keep_pose(*self._pending, decimate=False)
+
+    def _keep_pose(self, stamp: float, x: float, y: float, decimate: bool) -> None:
+        """Sweep from the last kept pose to (x, y) (lock held); see observe_pose."""
+        if self._poses:
+            pt, px, py = self._poses[-1]
+            # The hexapod moves ~0.4 mm between 50 Hz odometry poses: sweeping every
+            # one is wasted work.  A pose closer than POSE_STEP of the cell size to
+            # the last kept one (and less than POSE_STEP_S later) is skipped unless
+            # features changed since that pose, so every snapshot holds exactly the
+            # features a per-pose sweep would have taken (new features first sweep up
+            # to the skipped pose); only the entry stamps of cells touched in between
+            # are those of the next kept pose.
+            step = POSE_STEP * self.sweep.resolution
+            if decimate and self._features_seen == self._features_at_pose \
+                    and (x - px) ** 2 + (y - py) ** 2 < step * step \
+                    and stamp - pt < POSE_STEP_S:
+                self.counters["poses_decimated"] += 1
+                self._pending = (stamp, x, y)
+                return
+            touched, _ = self.sweep.segment((px, py), (x, y))
+        else:
+            touched = self.sweep.disc(x, y)
+        for cell in map(tuple, touched.tolist()):
+            if cell not in self._covered:
+                snap = self._feature(cell)
+                self._entries.setdefault(cell, []).append(
+                    (stamp, snap))
+        self._covered = set(map(tuple, self.sweep.disc(x, y).tolist()))
+        self._poses.append((stamp, x, y))
+        self._pending = (-math.inf, 0.0, 0.0)
+        self._features_at_pose = self._features_seen
+        self._prune(stamp - self.history_s)
 
     def _prune(self, cutoff: float) -> None:
         """Forget poses and superseded snapshots older than ``cutoff`` [s]."""
@@ -638,6 +672,7 @@ class OnlineLearner:
         if not np.all(np.isfinite(costs)):
             raise ValueError(f"gait cycle costs must be finite, got {costs}")
         with self._lock:
+            self._flush_pending()
             xy, seg_end = self._window(start, end)
             cells, seg = self.sweep.path(xy)
             rows: list[np.ndarray] = []

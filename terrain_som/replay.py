@@ -93,7 +93,8 @@ def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
         from tqdm import tqdm
         info = bag_info(bag_path)
         bar = tqdm(total=round(float(info.get('duration', 0.0)), 1), unit='s bag',
-                   desc='replay', dynamic_ncols=True, file=sys.stderr)
+                   desc='replay', dynamic_ncols=True, file=sys.stderr, mininterval=0.5,
+                   bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]')
     t0 = time.perf_counter()
     try:
         for m in iter_bag(bag_path, remap=remap):
@@ -109,8 +110,7 @@ def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
             if on_message:
                 on_message(m.topic, msg, t)
             if bar is not None:
-                bar.n = round(stats.bag_time, 1)
-                bar.refresh() if stats.messages[m.topic] % 200 == 0 else None
+                bar.update(round(stats.bag_time, 1) - bar.n)
         bus.flush()
     finally:
         stats.wall_time = time.perf_counter() - t0

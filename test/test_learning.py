@@ -512,3 +512,30 @@ def test_kill_and_restart_loses_nothing_acknowledged(tmp_path):
         learner.wait_for_refit()
         assert learner.base == last_refit_point(n, 30, 40)
         _assert_same_model(learner.model, reconstruct(T, **kw))
+
+
+def test_pose_decimation_gives_the_same_descriptors(tmp_path, monkeypatch):
+    """Skipping sub-step poses changes nothing when features arrive between poses."""
+    import terrain_som.learning as learning_module
+    shape = (10, 20)
+
+    def run(step, sub):
+        monkeypatch.setattr(learning_module, 'POSE_STEP', step)
+        rng = np.random.default_rng(3)
+        with _learner(tmp_path / sub, shape) as learner:
+            learner.observe_features(_grid_features(shape, _pre))
+            out = []
+            for k in range(3):
+                for i, t in enumerate(np.arange(10.0 * k, 10.0 * k + 10.0, 0.02)):
+                    learner.observe_pose(t, 0.2 + 0.0015 * (t * 50), 0.45 + 0.05 * np.sin(t))
+                    if i % 97 == 0:   # features change now and then, also under the robot
+                        val = float(rng.uniform(0, 1))
+                        learner.observe_features(_grid_features(
+                            shape, lambda r, c, v=val: [v] * 5, [(4, c) for c in range(20)]))
+                out.append(learner.add_gait_cycle(10.0 * k, 10.0 * k + 10.0, 1.0, 2.0, 3.0))
+            return np.concatenate(out), learner.counters['poses_decimated']
+
+    exact, skipped_exact = run(0.0, 'exact')
+    fast, skipped_fast = run(0.25, 'fast')
+    assert skipped_exact == 0 and skipped_fast > 1000
+    np.testing.assert_array_equal(fast, exact)

@@ -10,6 +10,7 @@ incremental and background learning and the durable state are the core's
 from __future__ import annotations
 
 import logging
+import math
 import os
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -92,7 +93,7 @@ class LearnerNode(TerrainSomNode):
     def on_odom(self, msg: Odometry) -> None:
         p = msg.pose.pose.position
         t = stamp_to_seconds(msg.header.stamp)
-        if not all(map(lambda v: v == v and abs(v) < 1e9, (t, p.x, p.y))):
+        if not all(map(math.isfinite, (t, p.x, p.y))):
             self.warn_throttled('odom.invalid', 'odometry with NaN/inf position dropped')
             return
         self.learner.observe_pose(t, float(p.x), float(p.y))
