@@ -33,9 +33,9 @@ Outputs under ``--out``: ``report.md`` (tables beside the paper's values), ``rep
 (every number), ``fig2_predicted_c2.png``, ``fig4_paths.png``, ``fig5_umatrix.png``.
 Exit status: 0 when the sanity checks pass, 1 when one fails.
 
-Runtime on the 2-core development machine: ``--quick`` about 1 minute, the full
-protocol (20 trials, GP subsets 1000 / all) about 6-8 minutes (see the report's
-``runtime`` line for the measured value).
+Runtime on the 2-core development machine (measured, including data generation):
+``--quick`` 49 s, the full protocol (20 trials, GP subsets 1000 / all, 20 grids) 170 s;
+the report's ``runtime`` line gives the value of each run.
 """
 
 from __future__ import annotations
