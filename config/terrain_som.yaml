@@ -20,6 +20,7 @@
 feature_node:
   ros__parameters:
     min_points: 8            # points a cell needs before its features are published
+    support_radius: 0        # >0: a cell's features are those of the (2r+1)^2 cells around it
     max_range: 3.0           # points farther than this from the camera are ignored [m]
     publish_rate: 1.0        # rate of /terrain_som/features [Hz]
     odom_buffer: 5.0         # span of the odometry buffer used to place clouds [s]

@@ -674,13 +674,62 @@ class FeatureGrid:
     def _flat_to_cells(self, flat: np.ndarray) -> np.ndarray:
         return np.stack([flat // self._nx, flat % self._nx], axis=1).astype(np.int64)
 
-    def descriptors(self, cells=None) -> FeatureSet:
-        """Features of the given cells (K, 2) (iy, ix), or of all valid cells if None."""
+    def neighbourhood_stats(self, cells, radius: int) -> CellStats:
+        """Statistics of the union of the (2 radius + 1)^2 cells centred on each cell.
+
+        Exact (the parallel-variance combination of the cells' sums, all taken relative
+        to the centre cell's reference point so that no precision is lost); cells outside
+        the grid contribute nothing.  ``radius`` 0 gives :meth:`snapshot_stats`.
+        """
+        c = self._check_cells(cells)
+        r = int(radius)
+        if r < 0:
+            raise ValueError(f"radius must be >= 0 cells, got {radius}")
+        S = self._stats.reshape(self._ny, self._nx, _NSTAT)
+        rows, cols = c[:, 0], c[:, 1]
+        k = len(c)
+        n, nab = np.zeros(k), np.zeros(k)
+        sums, sab = np.zeros((k, 3)), np.zeros((k, 2))
+        S2 = np.zeros((k, 3, 3))
+        zc = S[rows, cols, _ZREF]
+        second = [_SXX, _SXY, _SXZ, _SXY, _SYY, _SYZ, _SXZ, _SYZ, _SZZ]
+        for dr in range(-r, r + 1):
+            for dc in range(-r, r + 1):
+                rr, cc = rows + dr, cols + dc
+                ok = (rr >= 0) & (rr < self._ny) & (cc >= 0) & (cc < self._nx)
+                s = S[rr[ok], cc[ok]]
+                ni = s[:, _N]
+                off = np.stack([np.full(len(s), dc * self._res), np.full(len(s), dr * self._res),
+                                np.where(ni > 0, s[:, _ZREF] - zc[ok], 0.0)], axis=1)
+                si = s[:, [_SX, _SY, _SZ]]
+                n[ok] += ni
+                sums[ok] += si + ni[:, None] * off
+                S2[ok] += (s[:, second].reshape(-1, 3, 3) + off[:, :, None] * si[:, None, :]
+                           + si[:, :, None] * off[:, None, :]
+                           + ni[:, None, None] * off[:, :, None] * off[:, None, :])
+                nab[ok] += s[:, _NAB]
+                sab[ok] += s[:, [_SA, _SB]]
+        ref = np.column_stack([self.cell_centres(c) if k else np.zeros((0, 2)), zc])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d = sums / n[:, None]
+        d[n == 0] = 0.0
+        scatter = S2 - n[:, None, None] * d[:, :, None] * d[:, None, :]
+        mean = ref + d
+        mean[n == 0] = np.nan
+        return CellStats(n, mean, scatter, nab, sab)
+
+    def descriptors(self, cells=None, radius: int = 0) -> FeatureSet:
+        """Features of the given cells (K, 2) (iy, ix), or of all valid cells if None.
+
+        ``radius`` > 0: each cell's features are those of the union of the points of the
+        (2 radius + 1)^2 cells centred on it (a larger support at the same cell spacing);
+        the cells listed are still those with min_points points of their own.
+        """
         if cells is None:
             c = self._flat_to_cells(self._candidates())
         else:
             c = self._check_cells(cells)
-        st = self.snapshot_stats(c)
+        st = self.neighbourhood_stats(c, radius) if radius else self.snapshot_stats(c)
         d = st.descriptors(self.min_points)
         if cells is None:
             keep = np.all(np.isfinite(d[:, :3]), axis=1)

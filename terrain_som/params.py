@@ -95,6 +95,7 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _MAP_FRAME,
         *_GRID,
         _i('min_points', 'points a cell needs before its features are published', 3, 1000000),
+        _i('support_radius', "a cell's features use the (2r+1)^2 cells around it", 0, 10),
         _f('max_range', 'points farther than this from the camera are ignored [m]', 0.0, 100.0,
            exclusive_low=True),
         _f('publish_rate', 'rate of /terrain_som/features [Hz]', 0.0, 100.0, exclusive_low=True),

@@ -423,3 +423,21 @@ def test_organized_cloud_shape_and_strided_view():
     st_all = g.snapshot_stats(g.descriptors().indices).combined()
     np.testing.assert_allclose(st_all.sum_ab[0] / st_all.count_ab[0], [-86.1827, 83.1793],
                                atol=0.01)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2), st.floats(-19.0, 18.5), st.floats(-19.0, 18.5), st.integers(0, 2**31))
+def test_neighbourhood_descriptors_equal_the_union_of_the_cells(radius, x, y, seed):
+    rng = np.random.default_rng(seed)
+    g = FeatureGrid(min_points=3)
+    n = 3000
+    xyz = np.column_stack([rng.uniform(x, x + 0.5, n), rng.uniform(y, y + 0.5, n),
+                           0.01 * rng.standard_normal(n) + 0.05 * (rng.uniform(size=n) > 0.7)])
+    g.integrate(xyz, rng.normal(size=(n, 2)).astype(np.float32))
+    fs = g.descriptors(radius=radius)
+    assert len(fs) > 0
+    for (r, c), d, count in zip(fs.indices[:5], fs.d_sa[:5], fs.count[:5]):
+        cells = [(r + a, c + b) for a in range(-radius, radius + 1)
+                 for b in range(-radius, radius + 1)]
+        np.testing.assert_allclose(d, g.combined_descriptor(cells), rtol=1e-9, atol=1e-12)
+        assert count == g.snapshot_stats(cells).count.sum()

@@ -97,7 +97,8 @@ class FeatureNode(TerrainSomNode):
         if not self._dirty:
             return
         self._dirty = False
-        arr = feature_cloud.to_array(self.grid.descriptors())
+        arr = feature_cloud.to_array(
+            self.grid.descriptors(radius=self.params['support_radius']))
         self.pub.publish(array_to_pointcloud2(arr, frame_id=self.map_frame,
                                               stamp=self.get_clock().now().to_msg()))
         self.counters['features.published'] += 1
