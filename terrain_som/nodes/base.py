@@ -88,6 +88,7 @@ class TerrainSomNode(Node):
         self.counters: Counter[str] = Counter()
         self.timing: dict[str, list[float]] = {}   # callback -> [n, total s, max s]
         self._last_log: dict[str, float] = {}
+        self._last_input: dict[str, float] = {}   # input name -> monotonic time accepted
         self._status = (DiagnosticStatus.OK, 'starting')
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
@@ -125,6 +126,16 @@ class TerrainSomNode(Node):
             n = self.counters[key]
             self.get_logger().warning(f'{message} [{key}: {n} so far]')
 
+    def accept(self, name: str) -> None:
+        """Count an input message ``name`` as accepted (``<name>.accepted``) and note its age.
+
+        Every received message ends as exactly one of ``<name>.accepted``, a reason counter
+        (``<name>.malformed``, ``<name>.invalid``, ...) or ``<name>.error``; /diagnostics
+        reports ``<name>.age_s``, the wall time [s] since the last accepted one.
+        """
+        self.counters[f'{name}.accepted'] += 1
+        self._last_input[name] = time.monotonic()
+
     def set_status(self, level: int, message: str) -> None:
         """Status reported on /diagnostics (DiagnosticStatus.OK / WARN / ERROR)."""
         self._status = (level, message)
@@ -161,6 +172,9 @@ class TerrainSomNode(Node):
         for name, (n, total, worst) in sorted(self.timing.items()):
             values[f'{name}.time_mean_ms'] = f'{1e3 * total / max(n, 1):.3f}'
             values[f'{name}.time_max_ms'] = f'{1e3 * worst:.3f}'
+        now = time.monotonic()
+        for name, t in sorted(self._last_input.items()):
+            values[f'{name}.age_s'] = f'{now - t:.3f}'
         values.update(self.diagnostic_values())
         status = DiagnosticStatus(
             level=level, name=f'terrain_som: {self.get_name()}', message=message,

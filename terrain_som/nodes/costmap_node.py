@@ -46,6 +46,7 @@ class CostmapNode(TerrainSomNode):
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('features.malformed', f'features cloud dropped: {exc}')
             return
+        self.accept('features')
         self._dirty = True
 
     def on_model(self, msg: Float32MultiArray) -> None:
@@ -62,6 +63,7 @@ class CostmapNode(TerrainSomNode):
                                 f'got shape {arr.shape}')
             return
         self.prototypes = arr.reshape(-1, dim).astype(np.float64)
+        self.accept('model')
         self._dirty = True
 
     def update(self) -> None:

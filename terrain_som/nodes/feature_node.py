@@ -56,6 +56,8 @@ class FeatureNode(TerrainSomNode):
         if not self.poses.add(stamp_to_seconds(msg.header.stamp), (pp.x, pp.y, pp.z),
                               (q.x, q.y, q.z, q.w)):
             self.warn_throttled('odom.invalid', 'odometry with NaN/inf pose or zero quaternion')
+            return
+        self.accept('odom')
 
     def place(self, msg: PointCloud2, xyz: np.ndarray) -> np.ndarray | None:
         """Cloud points in the map frame, or None (with a reason counted) if not placeable."""
@@ -91,6 +93,7 @@ class FeatureNode(TerrainSomNode):
         ab = rgb_to_ab(rgb.reshape(-1, 3)[ok]) if rgb is not None else None
         self.grid.integrate(pts, ab)
         self.counters['cloud.integrated'] += 1
+        self.accept('cloud')
         self._dirty = True
 
     def publish(self) -> None:

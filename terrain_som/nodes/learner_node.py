@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
@@ -24,6 +25,10 @@ from terrain_som.conversions import ConversionError, array_to_multiarray, \
     pointcloud2_to_array, stamp_to_seconds
 from terrain_som.learning import OnlineLearner
 from terrain_som.nodes.base import TerrainSomNode, run_node
+
+
+#: A pose stamp this much older than the last one [s] is a jump back in time.
+TIME_JUMP_S = 1.0
 
 
 class _RosLogHandler(logging.Handler):
@@ -73,6 +78,7 @@ class LearnerNode(TerrainSomNode):
             resolution=self.geometry.resolution, origin=self.geometry.origin,
             shape=self.geometry.shape)
         self._published_version = -1
+        self._last_pose_stamp: float | None = None
         self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.reliable_qos(200))
@@ -89,6 +95,7 @@ class LearnerNode(TerrainSomNode):
             self.warn_throttled('features.malformed', f'features cloud dropped: {exc}')
             return
         self.learner.observe_features(fs)
+        self.accept('features')
 
     def on_odom(self, msg: Odometry) -> None:
         p = msg.pose.pose.position
@@ -96,13 +103,31 @@ class LearnerNode(TerrainSomNode):
         if not all(map(math.isfinite, (t, p.x, p.y))):
             self.warn_throttled('odom.invalid', 'odometry with NaN/inf position dropped')
             return
+        last = self._last_pose_stamp
+        if last is not None and t < last - TIME_JUMP_S:
+            # The core ignores poses not newer than its last one: after a jump back in
+            # time (bag restarted, or one absurd stamp) it would never pair again.
+            self.learner.set_grid_geometry(self.geometry.resolution, self.geometry.origin,
+                                           self.geometry.shape)
+            self.warn_throttled('odom.time_reset', f'odometry time jumped back from '
+                                f'{last:.3f} s to {t:.3f} s: pairing state reset')
+        ignored = self.learner.counters['poses_ignored']
         self.learner.observe_pose(t, float(p.x), float(p.y))
+        self._last_pose_stamp = t
+        if self.learner.counters['poses_ignored'] > ignored:
+            self.counters['odom.not_newer'] += 1     # stamp not after the last pose
+        else:
+            self.accept('odom')
 
     def on_gait_costs(self, msg: Vector3Stamped) -> None:
         end = stamp_to_seconds(msg.header.stamp)
         c = msg.vector
-        X = self.learner.add_gait_cycle(end - self.params['window_length'], end,
-                                        float(c.x), float(c.y), float(c.z))
+        costs = (float(c.x), float(c.y), float(c.z))
+        if not all(map(math.isfinite, costs)):
+            self.warn_throttled('gait_costs.invalid', f'gait costs {costs} not finite: dropped')
+            return
+        X = self.learner.add_gait_cycle(end - self.params['window_length'], end, *costs)
+        self.accept('gait_costs')
         self.counters['descriptors.stored'] += len(X)
         self.get_logger().info(
             f'gait cycle at t={end:.1f} s: stored {len(X)} descriptors, '
@@ -121,7 +146,9 @@ class LearnerNode(TerrainSomNode):
         self.set_status(DiagnosticStatus.OK, f'{self.learner.n_samples} samples learned')
 
     def diagnostic_values(self) -> dict:
+        saved = self.learner.counters.get('last_save_time', math.nan)
         return {'learner.samples': self.learner.n_samples,
+                'learner.last_save_age_s': f'{time.time() - saved:.3f}',
                 **{f'learner.{k}': v for k, v in getattr(self.learner, 'counters', {}).items()}}
 
     def close(self) -> None:

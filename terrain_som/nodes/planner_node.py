@@ -48,6 +48,7 @@ class PlannerNode(TerrainSomNode):
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('costmap.malformed', f'costmap dropped: {exc}')
             return
+        self.accept('costmap')
         p = self.params
         self.cost = CostScale(p['cost_min'], p['cost_max']).from_occupancy(values)
         self.replan()
@@ -56,6 +57,7 @@ class PlannerNode(TerrainSomNode):
         pp = msg.pose.pose.position
         if math.isfinite(pp.x) and math.isfinite(pp.y):
             self.start_xy = (pp.x, pp.y)
+            self.accept('odom')
         else:
             self.warn_throttled('odom.invalid', 'odometry with NaN/inf position dropped')
 
@@ -69,6 +71,7 @@ class PlannerNode(TerrainSomNode):
             self.warn_throttled('goal.invalid', 'goal with NaN/inf position ignored')
             return
         self.goal = msg
+        self.accept('goal')
         self.replan()
 
     def replan(self) -> None:

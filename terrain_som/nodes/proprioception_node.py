@@ -10,6 +10,8 @@ x = c1 [W], y = c2 [m/s], z = c3 [rad^2], stamp = end of the window).
 
 from __future__ import annotations
 
+import math
+
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
@@ -18,7 +20,7 @@ from sensor_msgs.msg import BatteryState, Imu
 from terrain_som import topics
 from terrain_som.conversions import seconds_to_stamp, stamp_to_seconds
 from terrain_som.nodes.base import TerrainSomNode, run_node
-from terrain_som.proprioception import GaitCycleAggregator
+from terrain_som.proprioception import GaitCycleAggregator, roll_from_quaternion
 
 
 class ProprioceptionNode(TerrainSomNode):
@@ -41,18 +43,40 @@ class ProprioceptionNode(TerrainSomNode):
         self._drops_seen = 0
 
     def on_battery(self, msg: BatteryState) -> None:
-        self.emit(self.agg.add_power(stamp_to_seconds(msg.header.stamp),
-                                     float(msg.voltage), float(msg.current)))
+        v, i = float(msg.voltage), float(msg.current)
+        self.feed('battery', math.isfinite(v * i), self.agg.add_power,
+                  stamp_to_seconds(msg.header.stamp), v, i)
 
     def on_odom(self, msg: Odometry) -> None:
         p = msg.pose.pose.position
-        self.emit(self.agg.add_odometry(stamp_to_seconds(msg.header.stamp), float(p.x),
-                                        float(p.y), float(msg.twist.twist.linear.x)))
+        values = (float(p.x), float(p.y), float(msg.twist.twist.linear.x))
+        self.feed('odom', all(map(math.isfinite, values)), self.agg.add_odometry,
+                  stamp_to_seconds(msg.header.stamp), *values)
 
     def on_imu(self, msg: Imu) -> None:
         q = msg.orientation
-        self.emit(self.agg.add_imu(stamp_to_seconds(msg.header.stamp), float(q.x), float(q.y),
-                                   float(q.z), float(q.w)))
+        values = (float(q.x), float(q.y), float(q.z), float(q.w))
+        valid = math.isfinite(float(roll_from_quaternion(*values)))
+        self.feed('imu', valid, self.agg.add_imu, stamp_to_seconds(msg.header.stamp), *values)
+
+    def feed(self, name: str, valid: bool, add, stamp: float, *values: float) -> None:
+        """Hand one sample to the aggregator and count it exactly once.
+
+        ``<name>.accepted`` (buffered, valid), ``<name>.invalid`` (buffered as an invalid
+        sample: NaN/inf values or a zero quaternion; it counts against
+        max_invalid_fraction) or ``<name>.late`` (older than the open window or from the
+        old time line after a time jump: not used).
+        """
+        c = self.agg.counters
+        before = c['late_samples'] + c['invalid_stamps']
+        cycles = add(stamp, *values)
+        if c['late_samples'] + c['invalid_stamps'] > before:
+            self.counters[f'{name}.late'] += 1
+        elif not valid:
+            self.counters[f'{name}.invalid'] += 1
+        else:
+            self.accept(name)
+        self.emit(cycles)
 
     def emit(self, cycles) -> None:
         for c in cycles:
