@@ -4,9 +4,15 @@ Two ways to replay:
 
 - over DDS (default): every message is published with its recorded QoS on its (possibly
   remapped) topic, /clock (rosgraph_msgs/Clock) follows bag time so nodes with
-  ``use_sim_time`` follow it; ``--rate R`` scales time, ``--max-speed`` waits for
-  subscribers to match and then publishes as fast as the readers acknowledge (reliable
-  QoS, ``wait_for_all_acked`` after each message, bounded queues);
+  ``use_sim_time`` follow it; ``--rate R`` scales time, ``--max-speed`` publishes as fast
+  as the readers acknowledge: reliable QoS and ``wait_for_all_acked`` on every publisher
+  after each batch of ``ack_every`` messages, so that no reader falls more than a batch
+  behind.  Fast DDS acknowledges only on its writer heartbeat (3 s by default), so the
+  command line gives the replay's writers a 1 ms heartbeat (an XML profile, unless
+  ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set already).  Acknowledged is not processed:
+  a subscriber whose callbacks are slower than this (KEEP_LAST queues) still loses
+  messages, so ``--max-speed`` is lossless only for bags short enough, or graphs fast
+  enough; ``--into-graph`` is the lossless fast replay;
 - ``--into-graph``: the five nodes run in this process on a :class:`LocalBus` and each
   message is handed straight to their callbacks in bag order, with their periodic work
   fired by bag time: deterministic (same bag, same result) and as fast as the CPU allows.
@@ -49,6 +55,28 @@ def message_class(msgtype: str):
     return getattr(importlib.import_module(f'{parts[0]}.{parts[1]}'), parts[2])
 
 
+def scan_topics(bag_path: str) -> tuple[dict[str, tuple[str, str]], float]:
+    """Topics of a bag ({name: (type, recorded QoS)}) and its span [s], damage-tolerant.
+
+    Unlike :func:`terrain_som.bag.bag_info` this does not raise on a truncated or
+    corrupted bag: it returns what was readable, so that a replay can still play the
+    messages before the damage and then report it.
+    """
+    from terrain_som.bag import BagError, iter_bag
+
+    found: dict[str, tuple[str, str]] = {}
+    first = last = None
+    try:
+        for m in iter_bag(bag_path):
+            if m.topic not in found:
+                found[m.topic] = (m.msgtype, m.qos)
+            first = m.stamp_ns if first is None else min(first, m.stamp_ns)
+            last = m.stamp_ns if last is None else max(last, m.stamp_ns)
+    except BagError:
+        pass
+    return found, 0.0 if first is None else (last - first) * 1e-9
+
+
 @dataclass
 class ReplayStats:
     """What a replay did: messages per topic, bag span [s], wall time [s]."""
@@ -83,7 +111,7 @@ def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
     """
     from rclpy.serialization import deserialize_message
 
-    from terrain_som.bag import bag_info, iter_bag
+    from terrain_som.bag import iter_bag
 
     wanted = set(topics) if topics else set(contract.INPUT_TOPICS)
     stats = ReplayStats()
@@ -91,8 +119,7 @@ def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
     bar = None
     if progress:
         from tqdm import tqdm
-        info = bag_info(bag_path)
-        bar = tqdm(total=round(float(info.get('duration', 0.0)), 1), unit='s bag',
+        bar = tqdm(total=round(scan_topics(bag_path)[1], 1), unit='s bag',
                    desc='replay', dynamic_ncols=True, file=sys.stderr, mininterval=0.5,
                    bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]')
     t0 = time.perf_counter()
@@ -121,50 +148,52 @@ def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
 
 
 def _qos_for(recorded, max_speed: bool):
-    """QoS to publish a recorded topic with: the recorded one, reliable under --max-speed."""
+    """QoS to publish a recorded topic with: reliable, with the recorded durability.
+
+    Always reliable, even when the recorder saw a best-effort publisher: a reliable
+    publisher matches best-effort *and* reliable subscriptions (the nodes subscribe
+    /odom, /imu/data and /battery_state reliably; a best-effort replay would reach none).
+    """
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     durability = DurabilityPolicy.VOLATILE
-    reliability = ReliabilityPolicy.RELIABLE
-    text = str(recorded or '').lower()
-    if 'transient' in text:
+    if 'transient' in str(recorded or '').lower():
         durability = DurabilityPolicy.TRANSIENT_LOCAL
-    if 'best_effort' in text or 'best effort' in text:
-        reliability = ReliabilityPolicy.BEST_EFFORT
-    if max_speed:
-        reliability = ReliabilityPolicy.RELIABLE
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000 if max_speed else 100,
-                      reliability=reliability, durability=durability)
+                      reliability=ReliabilityPolicy.RELIABLE, durability=durability)
 
 
 def replay_dds(bag_path: str, rate: float = 1.0, max_speed: bool = False,
                topics: Iterable[str] | None = None, remap: dict[str, str] | None = None,
                publish_clock: bool = True, wait_subscribers: float = 10.0,
-               node=None) -> ReplayStats:
-    """Publish a bag over DDS (rclpy must be initialised). See the module docstring."""
+               node=None, ack_every: int = 20) -> ReplayStats:
+    """Publish a bag over DDS (rclpy must be initialised). See the module docstring.
+
+    Waits up to ``wait_subscribers`` [s] for every publisher to match a subscription
+    before the first message (discovery), and at the end for the readers to acknowledge
+    what was published (also when the bag turns out damaged).
+    """
     import rclpy
     from rosgraph_msgs.msg import Clock
 
-    from terrain_som.bag import bag_info, iter_bag
+    from terrain_som.bag import iter_bag
     from terrain_som.conversions import seconds_to_stamp
 
     own_node = node is None
     node = node or rclpy.create_node('terrain_som_replay')
-    info = bag_info(bag_path)
     wanted = set(topics) if topics else None
     pubs = {}
-    qos_of = info.get('qos', {})
-    for topic, msgtype in info['topics'].items():
+    for topic, (msgtype, qos) in scan_topics(bag_path)[0].items():
         out = (remap or {}).get(topic, topic)
         if wanted is not None and out not in wanted and topic not in wanted:
             continue
         pubs[out] = node.create_publisher(message_class(msgtype), out,
-                                          _qos_for(qos_of.get(topic), max_speed))
+                                          _qos_for(qos, max_speed))
     clock_pub = node.create_publisher(Clock, contract.CLOCK, 10) if publish_clock else None
-    if max_speed:
-        deadline = time.monotonic() + wait_subscribers
-        while time.monotonic() < deadline and \
-                not all(p.get_subscription_count() > 0 for p in pubs.values()):
-            time.sleep(0.05)
+    # discovery takes a moment: without this the first messages go to nobody
+    deadline = time.monotonic() + wait_subscribers
+    while time.monotonic() < deadline and \
+            not all(p.get_subscription_count() > 0 for p in pubs.values()):
+        time.sleep(0.05)
     stats = ReplayStats()
     t_wall0 = time.perf_counter()
     bag_t0 = None
@@ -183,10 +212,15 @@ def replay_dds(bag_path: str, rate: float = 1.0, max_speed: bool = False,
             if clock_pub is not None:
                 clock_pub.publish(Clock(clock=seconds_to_stamp(t)))
             pub.publish(bytes(m.rawdata))
-            if max_speed:
-                pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
             stats.count(m.topic, t)
+            if max_speed and sum(stats.messages.values()) % ack_every == 0:
+                for p in pubs.values():
+                    p.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
     finally:
+        # what was published (also before a damaged part of the bag) reaches the readers
+        if node.context.ok():
+            for pub in pubs.values():
+                pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
         stats.wall_time = time.perf_counter() - t_wall0
         if own_node:
             node.destroy_node()
@@ -194,7 +228,14 @@ def replay_dds(bag_path: str, rate: float = 1.0, max_speed: bool = False,
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command line of ``terrain_som replay``."""
+    """Command line of ``terrain_som replay``; ``--ros-args ...`` at the end go to rclpy.
+
+    With ``--into-graph`` those set the in-process nodes' parameters, e.g.
+    ``--ros-args -p learner_node:state_dir:=/tmp/state``.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
+    argv = argv[:len(argv) - len(ros_args)]
     parser = argparse.ArgumentParser(prog='terrain_som replay', description=__doc__.split('\n')[0])
     parser.add_argument('bag', help='bag directory (or .mcap / .db3 file)')
     speed = parser.add_mutually_exclusive_group()
@@ -222,7 +263,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from terrain_som.bag import BagError
 
-    rclpy.init(args=['terrain_som_replay'])
+    if args.max_speed and not args.into_graph:
+        _fast_acknowledgements()
+    rclpy.init(args=['terrain_som_replay', *ros_args])
     try:
         while True:
             if args.into_graph:
@@ -247,6 +290,29 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+_FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com"><profiles>
+  <data_writer profile_name="terrain_som_replay_writer" is_default_profile="true">
+    <times><heartbeatPeriod><sec>0</sec><nanosec>1000000</nanosec></heartbeatPeriod></times>
+  </data_writer>
+</profiles></dds>
+"""
+
+
+def _fast_acknowledgements() -> None:
+    """Give this process's Fast DDS writers a 1 ms heartbeat (acks within ms, not 3 s)."""
+    import os
+    import tempfile
+    if os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp' or \
+            'FASTRTPS_DEFAULT_PROFILES_FILE' in os.environ or \
+            'FASTDDS_DEFAULT_PROFILES_FILE' in os.environ:
+        return
+    fd, path = tempfile.mkstemp(prefix='terrain_som_replay_', suffix='.xml')
+    with os.fdopen(fd, 'w') as f:
+        f.write(_FASTDDS_PROFILE)
+    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
+
+
 def _run_into_graph(args, remap) -> ReplayStats:
     from terrain_som.compose import destroy_nodes, node_classes
     from terrain_som.nodes.base import LocalBus
@@ -268,8 +334,14 @@ def _run_into_graph(args, remap) -> ReplayStats:
 
             def track(topic, msg, t):
                 clock['t'] = t
-        return replay_into_graph(args.bag, bus, topics=args.topics, remap=remap,
-                                 on_message=track if args.record else None, progress=True)
+        stats = replay_into_graph(args.bag, bus, topics=args.topics, remap=remap,
+                                  on_message=track if args.record else None, progress=True)
+        for node in nodes:
+            # a refit due at the end must run, or the final model would depend on timing
+            wait = getattr(getattr(node, 'learner', None), 'wait_for_refit', None)
+            if wait:
+                wait()
+        return stats
     finally:
         if writer is not None:
             writer.__exit__(None, None, None)
