@@ -1,0 +1,146 @@
+"""Tests of ``terrain_som run``: the five nodes in one process, seen from another one.
+
+The graph runs as a subprocess (this test's ROS domain, localhost discovery, learner
+state in a tmp dir); the test looks at it through rclpy's graph API, feeds it one gait
+cycle's worth of input, and stops it with SIGTERM.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from terrain_som import topics
+from terrain_som.compose import NODE_NAMES
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def start_run(state_dir: Path, *extra: str) -> subprocess.Popen:
+    """``python -m terrain_som run`` with the learner's state in ``state_dir``."""
+    return subprocess.Popen(
+        [sys.executable, '-m', 'terrain_som', 'run', *extra, '--ros-args', '-p',
+         f'learner_node:state_dir:={state_dir}'],
+        cwd=REPO, env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+
+
+def stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 10.0) -> tuple:
+    proc.send_signal(sig)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f'terrain_som run did not stop within {timeout} s: {err[-2000:]}')
+    return proc.returncode, out, err
+
+
+def wait_for(predicate, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(0.1)
+    raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+
+
+@pytest.mark.ros
+def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
+    import rclpy
+    from geometry_msgs.msg import Vector3Stamped
+
+    from terrain_som.conversions import seconds_to_stamp
+    state = tmp_path / 'state'
+    proc = start_run(state)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('compose_probe', context=context)
+    try:
+        def names():
+            return {n for n, _ in node.get_node_names_and_namespaces()}
+        wait_for(lambda: set(NODE_NAMES) <= names() or proc.poll() is not None, 30,
+                 'the five nodes')
+        assert proc.poll() is None, proc.stderr.read()[-2000:]
+        assert set(NODE_NAMES) <= names()
+
+        expected = {t: topics.TYPES[t] for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS,
+                                                 topics.DIAGNOSTICS)}
+
+        def graph():
+            return dict(node.get_topic_names_and_types())
+        wait_for(lambda: all(t in graph() for t in expected), 10, 'the contract topics')
+        g = graph()
+        for t, ty in expected.items():
+            assert g[t] == [ty], t
+        assert node.count_publishers(topics.GAIT_COSTS) == 1
+        assert node.count_subscribers(topics.ODOM) == 4    # feature, proprio, learner, planner
+        assert node.count_subscribers(topics.CAMERA_POINTS) == 1
+        for t in topics.OUTPUT_TOPICS:
+            assert node.count_publishers(t) == 1, t
+        by_node = {n: {t for t, _ in node.get_publisher_names_and_types_by_node(n, '/')}
+                   for n in NODE_NAMES}
+        assert topics.GAIT_COSTS in by_node['proprioception_node']
+        assert topics.MODEL in by_node['learner_node']
+        assert topics.COSTMAP in by_node['costmap_node']
+        assert topics.PATH in by_node['planner_node']
+        assert topics.FEATURES in by_node['feature_node']
+
+        # the learner stores what it gets: one gait cycle (no cell features: no descriptor)
+        pub = node.create_publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos())
+        wait_for(lambda: pub.get_subscription_count() >= 1, 10, 'the learner to match')
+        m = Vector3Stamped()
+        m.header.stamp = seconds_to_stamp(1.7e9)
+        m.vector.x, m.vector.y, m.vector.z = 10.0, 0.02, 0.001
+        pub.publish(m)
+        pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
+        time.sleep(0.5)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    t0 = time.monotonic()
+    rc, out, err = stop(proc)
+    took = time.monotonic() - t0
+    print(f'\n[compose] SIGTERM to exit: {took:.2f} s')
+    assert rc == 0, err[-3000:]
+    assert (state / 'trail.bin').is_file()
+    assert 'Traceback' not in err
+    assert 'gait cycle at t=1700000000.0 s' in err + out
+
+
+@pytest.mark.ros
+def test_run_subset_and_sigint(tmp_path) -> None:
+    """--nodes runs only those; Ctrl-C (SIGINT) also stops with exit code 0."""
+    import rclpy
+    proc = start_run(tmp_path / 'state', '--nodes', 'proprioception_node', 'learner_node')
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('compose_probe2', context=context)
+    try:
+        def names():
+            return {n for n, _ in node.get_node_names_and_namespaces()}
+        wait_for(lambda: {'proprioception_node', 'learner_node'} <= names()
+                 or proc.poll() is not None, 30, 'two nodes')
+        time.sleep(0.5)
+        assert not {'feature_node', 'costmap_node', 'planner_node'} & names()
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    rc, _, err = stop(proc, signal.SIGINT)
+    assert rc == 0, err[-3000:]
+    assert (tmp_path / 'state' / 'trail.bin').is_file()
+
+
+def test_run_rejects_a_bad_parameter(tmp_path) -> None:
+    proc = subprocess.run(
+        [sys.executable, '-m', 'terrain_som', 'run', '--ros-args', '-p',
+         f'learner_node:state_dir:={tmp_path}', '-p', 'learner_node:rows:=0'],
+        cwd=REPO, env=dict(os.environ), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert 'rows' in proc.stderr
