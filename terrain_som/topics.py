@@ -74,6 +74,18 @@ def latched_qos():
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def stream_qos():
+    """Subscriptions to streams whose every sample counts (odometry, IMU, battery, costs).
+
+    Reliable and KEEP_ALL: a reader that is momentarily slower than its publisher (a
+    replay at full speed, a CPU spike) queues samples instead of overwriting them; with
+    a reliable KEEP_LAST reader, rclpy loses most of a fast stream.  The queue is bounded
+    by the DDS resource limits.
+    """
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+
+
 def reliable_qos(depth: int = 10):
     """Reliable, volatile QoS for streams that must not lose messages."""
     from rclpy.qos import QoSProfile, ReliabilityPolicy

@@ -1,0 +1,188 @@
+"""The mission end to end on simulator data.
+
+- feature_node + proprioception_node in one process with an executor, fed a simulated
+  yard bag over DDS: gait costs equal the simulator's per-cycle truth, cell features
+  match each terrain's appearance and shape (issue 5);
+- all five nodes learning the whole yard (the demo pipeline, in-process): the costmap
+  ranks the hard terrains first, the path detours around them and costs within 2 % of the
+  true optimum (issue 6); stopping and restarting the learner loses nothing.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Vector3Stamped
+from sensor_msgs.msg import PointCloud2
+
+from rosgraph import RosGraph
+from terrain_som import feature_cloud, topics
+from terrain_som.conversions import pointcloud2_to_array
+from terrain_som.nodes.feature_node import FeatureNode
+from terrain_som.nodes.proprioception_node import ProprioceptionNode
+from terrain_som.sim.world import MATERIALS, TERRAIN_MODELS
+from terrain_som.terrains import HARD_TERRAINS, TERRAINS
+
+ROOT = Path(__file__).resolve().parent.parent
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope='session')
+def short_yard(tmp_path_factory):
+    from terrain_som.sim.cli import write_yard_bag
+    bag = tmp_path_factory.mktemp('bags') / 'yard_short'
+    write_yard_bag(bag, seed=0, duration_s=150.0)
+    return bag
+
+
+def interior_cells(truth, geometry, margin=0.15):
+    """Map (row, col) of cells at least ``margin`` inside a patch -> terrain name."""
+    out = {}
+    for p in truth['patches']:
+        x0, y0, x1, y1 = (p[k] for k in ('x0', 'y0', 'x1', 'y1'))
+        xs = np.arange(x0 + margin, x1 - margin, geometry.resolution / 2)
+        ys = np.arange(y0 + margin, y1 - margin, geometry.resolution / 2)
+        X, Y = np.meshgrid(xs, ys)
+        r, c, ok = geometry.cell_of(X.ravel(), Y.ravel())
+        for rr, cc in zip(r[ok], c[ok]):
+            out[(int(rr), int(cc))] = p['terrain']
+    return out
+
+
+def feed_bag(g, bag, counters):
+    """Publish a bag's input messages in bag order, paced by the nodes' receive counters.
+
+    ``counters`` maps topic -> (node, counter name).  The camera topic is best effort, so
+    each cloud waits until the feature node has taken it.
+    """
+    from rclpy.serialization import deserialize_message
+
+    from terrain_som.bag import iter_bag
+    from terrain_som.replay import message_class
+    pubs, sent = {}, {}
+    for m in iter_bag(str(bag)):
+        if m.topic not in counters:
+            continue
+        if m.topic not in pubs:
+            qos = topics.reliable_qos(10) if m.topic == topics.CAMERA_POINTS \
+                else topics.reliable_qos(1000)
+            pubs[m.topic] = g.publisher(message_class(m.msgtype), m.topic, qos)
+        pubs[m.topic].publish(deserialize_message(m.rawdata, message_class(m.msgtype)))
+        sent[m.topic] = sent.get(m.topic, 0) + 1
+        node, key = counters[m.topic]
+        if m.topic == topics.CAMERA_POINTS or sent[m.topic] % 100 == 0:
+            g.wait_for(lambda n=sent[m.topic], node=node, key=key: node.counters[key] >= n,
+                       30, f'{m.topic} to be taken')
+    return sent
+
+
+def test_perception_nodes_turn_simulator_streams_into_true_costs_and_features(short_yard):
+    truth = json.loads((short_yard / 'ground_truth.json').read_text())
+    with RosGraph({FeatureNode: {'publish_rate': 5.0}, ProprioceptionNode: {}}) as g:
+        fnode, pnode = g.node(FeatureNode), g.node(ProprioceptionNode)
+        costs = g.collect(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
+        feats = g.collect(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
+        g.wait_matched_publishers(topics.GAIT_COSTS)
+        g.wait_matched_publishers(topics.FEATURES)
+        sent = feed_bag(g, short_yard, {topics.CAMERA_POINTS: (fnode, 'cloud.received'),
+                                        topics.ODOM: (pnode, 'odom.received'),
+                                        topics.IMU: (pnode, 'imu.received'),
+                                        topics.BATTERY: (pnode, 'battery.received')})
+        assert sent[topics.CAMERA_POINTS] >= 25
+        end_ns = truth['stamp_origin_ns'] + int(truth['duration_s'] * 1e9)
+        complete = [c for c in truth['cycles'] if c['end_ns'] < end_ns]
+        g.wait_for(lambda: len(costs) >= len(complete), 60, f'{len(complete)} gait cycles')
+        g.wait_for(lambda: fnode.counters['cloud.integrated'] >= sent[topics.CAMERA_POINTS]
+                   - fnode.counters['cloud.unplaced'], 30, 'clouds integrated')
+        g.wait_for(lambda: not fnode._dirty, 30, 'the last cloud published')
+        n_cells = int(np.sum(fnode.grid.descriptors().complete))
+        g.wait_for(lambda: feats and feats[-1].width * feats[-1].height == n_cells, 30,
+                   f'a features cloud with all {n_cells} cells')
+        got = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec:
+               (m.vector.x, m.vector.y, m.vector.z) for m in costs}
+        assert len(got) == len(complete) >= 12
+        for c in complete:
+            np.testing.assert_allclose(got[c['end_ns']], c['targets'], rtol=1e-6)
+        geometry = feature_cloud.GridGeometry.from_params(fnode.params)
+        cells = feature_cloud.from_array(pointcloud2_to_array(feats[-1]), geometry)
+    where = interior_cells(truth, geometry)
+    by_terrain: dict[str, list] = {}
+    for (r, c), d in zip(map(tuple, cells.indices), cells.d_sa):
+        by_terrain.setdefault(where.get((int(r), int(c)), None), []).append(d)
+    seen = {t: np.array(v) for t, v in by_terrain.items() if t is not None and len(v) >= 20}
+    assert len(seen) >= 2, f'terrains seen: {sorted(seen)}'
+    for t, d in seen.items():
+        lab = MATERIALS[TERRAIN_MODELS[t][2]].lab
+        med = np.median(d[:, 3:], axis=0)
+        assert abs(med[0] - lab[1]) < 3.0 and abs(med[1] - lab[2]) < 3.0, (t, med, lab)
+
+
+@pytest.fixture(scope='session')
+def yard_demo(tmp_path_factory):
+    """The demo pipeline on the full yard bag (cached under data/ like `make demo`)."""
+    from terrain_som.demo import run_demo, yard_bag
+    bag = yard_bag(ROOT / 'data')
+    out = tmp_path_factory.mktemp('demo')
+    return run_demo(out, bag, progress=False), out
+
+
+def test_costmap_ranks_the_hard_terrains_first(yard_demo):
+    result, _ = yard_demo
+    predicted = {t: v for t, (v, n) in result.per_terrain.items() if n > 50}
+    assert set(predicted) == set(TERRAINS)           # every terrain was seen and predicted
+    ranked = sorted(predicted, key=predicted.get, reverse=True)
+    assert set(ranked[:2]) == set(HARD_TERRAINS), ranked
+    # and well above the floor's (Table 1: +2.6 W and +2.7 W)
+    for t in HARD_TERRAINS:
+        assert predicted[t] - predicted['flat_floor'] > 0.5, (t, predicted)
+
+
+def test_path_detours_and_costs_within_two_percent_of_the_optimum(yard_demo):
+    result, out = yard_demo
+    assert result.samples > 1000 and result.cycles >= 150
+    assert result.hard_cells_on_straight > 100     # the straight line crosses hard ground
+    assert result.hard_cells_on_path == 0          # the planned path goes around it
+    assert 0.0 <= result.delta_percent < 2.0, result.delta_percent
+    for name in ('costmap.png', 'umatrix.png', 'learning.png'):
+        assert (out / name).stat().st_size > 10_000
+
+
+def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):
+    """Stop the learner (and the graph) mid-bag, start again on the same state dir."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from terrain_som.bag import iter_bag
+    from terrain_som.compose import destroy_nodes, node_classes
+    from terrain_som.nodes.base import LocalBus
+    from terrain_som.replay import message_class
+    from rclpy.serialization import deserialize_message
+
+    state = tmp_path / 'state'
+    messages = [m for m in iter_bag(str(short_yard)) if m.topic in topics.INPUT_TOPICS]
+    half = len(messages) // 2
+
+    def run(part):
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        bus = LocalBus()
+        nodes = {name: cls(bus=bus, context=context, parameter_overrides=[
+            Parameter('state_dir', value=str(state))] if name == 'learner_node' else [])
+            for name, cls in node_classes().items()}
+        learner = nodes['learner_node'].learner
+        before = (learner.n_samples, learner.model.n_samples_seen_ if learner.model else 0)
+        for m in part:
+            bus.tick(m.stamp_ns * 1e-9)
+            bus.dispatch(m.topic, deserialize_message(m.rawdata, message_class(m.msgtype)))
+        learner.wait_for_refit()
+        after = (learner.n_samples, learner.model.n_samples_seen_)
+        destroy_nodes(list(nodes.values()))
+        rclpy.shutdown(context=context)
+        return before, after
+
+    (_, stopped) = run(messages[:half])
+    (restarted, final) = run(messages[half:])
+    assert stopped[0] > 0
+    assert restarted == stopped          # every stored descriptor is back, model continues
+    assert final[0] > stopped[0] and final[1] > stopped[1]   # and learning went on
