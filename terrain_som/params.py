@@ -197,7 +197,8 @@ def declare_parameters(node, node_name: str) -> dict[str, Any]:
     """Declare ``node_name``'s parameters on ``node``, validate them and return their values.
 
     Raises ParameterValidationError naming the parameter and its range; installs a
-    set-parameters callback that refuses bad run-time changes with the same messages.
+    set-parameters callback that refuses bad run-time changes with the same messages and
+    applies accepted ones to the returned dict (the node's ``params``).
     """
     from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                     SetParametersResult)
@@ -234,6 +235,8 @@ def declare_parameters(node, node_name: str) -> dict[str, Any]:
         proposed = {s.name: node.get_parameter(s.name).value for s in specs}
         proposed.update({p.name: p.value for p in params})
         errs = validate(node_name, proposed)
+        if not errs:    # the node reads its parameters from this dict: keep it current
+            values.update((p.name, p.value) for p in params if p.name in values)
         return SetParametersResult(successful=not errs, reason='; '.join(errs))
 
     node.add_on_set_parameters_callback(on_set)
