@@ -10,6 +10,9 @@ at publish_rate.
 
 from __future__ import annotations
 
+import math
+from collections import deque
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import Odometry
@@ -30,6 +33,10 @@ def feature_grid_from_params(p: dict) -> FeatureGrid:
                        min_points=p.get('min_points', 8))
 
 
+#: Clouds held while odometry catches up with their stamp.
+WAITING_CLOUDS = 2
+
+
 class FeatureNode(TerrainSomNode):
     """Integrates RGB-D clouds into the feature grid and publishes the cell features."""
 
@@ -45,19 +52,27 @@ class FeatureNode(TerrainSomNode):
             (p['camera_x'], p['camera_y'], p['camera_z']),
             (p['camera_roll'], p['camera_pitch'], p['camera_yaw']))
         self._dirty = False
+        self._waiting: deque = deque()   # (stamp, cloud) newer than the newest odometry
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         self.subscribe(PointCloud2, topics.CAMERA_POINTS, self.on_cloud, topics.sensor_qos())
-        self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.reliable_qos(100))
+        self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.stream_qos())
         self.periodic(1.0 / p['publish_rate'], self.publish)
         self.set_status(DiagnosticStatus.OK, 'waiting for clouds')
 
     def on_odom(self, msg: Odometry) -> None:
         pp, q = msg.pose.pose.position, msg.pose.pose.orientation
-        if not self.poses.add(stamp_to_seconds(msg.header.stamp), (pp.x, pp.y, pp.z),
-                              (q.x, q.y, q.z, q.w)):
+        # Normalise here with an overflow-safe norm: PoseBuffer's norm overflows for huge
+        # components (1e300) and would store a zero quaternion.
+        n = math.hypot(q.x, q.y, q.z, q.w)
+        quat = (q.x / n, q.y / n, q.z / n, q.w / n) if math.isfinite(n) and n > 1e-9 \
+            else (0.0, 0.0, 0.0, 0.0)
+        if not self.poses.add(stamp_to_seconds(msg.header.stamp), (pp.x, pp.y, pp.z), quat):
             self.warn_throttled('odom.invalid', 'odometry with NaN/inf pose or zero quaternion')
             return
         self.accept('odom')
+        latest = self.poses.latest().stamp
+        while self._waiting and self._waiting[0][0] <= latest:
+            self.integrate(self._waiting.popleft()[1])
 
     def place(self, msg: PointCloud2, xyz: np.ndarray) -> np.ndarray | None:
         """Cloud points in the map frame, or None (with a reason counted) if not placeable."""
@@ -71,7 +86,31 @@ class FeatureNode(TerrainSomNode):
             return None
         return apply_transform(pose.matrix() @ self.T_base_cam, xyz)
 
+    def _waits_for_odometry(self, msg: PointCloud2) -> bool:
+        """Hold a cloud newer than the newest odometry (as tf2's message filter would).
+
+        Only the newest WAITING_CLOUDS are held (older ones are dropped as stale and
+        counted); they are integrated as soon as odometry reaches their stamp.
+        """
+        latest = self.poses.latest()
+        if msg.header.frame_id == self.map_frame or latest is None:
+            return False
+        stamp = stamp_to_seconds(msg.header.stamp)
+        if not latest.stamp < stamp <= latest.stamp + self.params['odom_buffer']:
+            return False
+        if len(self._waiting) == WAITING_CLOUDS:
+            self._waiting.popleft()
+            self.warn_throttled('cloud.stale', 'cloud dropped: a newer one waits for odometry')
+        self._waiting.append((stamp, msg))
+        return True
+
     def on_cloud(self, msg: PointCloud2) -> None:
+        if self._waits_for_odometry(msg):
+            return
+        self.integrate(msg)
+
+    def integrate(self, msg: PointCloud2) -> None:
+        """Convert, place and integrate one cloud (every outcome is counted)."""
         try:
             xyz, rgb = cloud_xyz_rgb(msg)
         except ConversionError as exc:
