@@ -23,6 +23,14 @@ from terrain_som.nodes.base import TerrainSomNode, run_node
 from terrain_som.planner import cell_to_world, plan, world_to_cell
 
 
+def _cell(x: float, y: float, origin: tuple[float, float], res: float,
+          shape: tuple[int, int]) -> tuple[int, int] | None:
+    """world_to_cell, with None also where the cell index overflows (absurd coordinates)."""
+    if not (math.isfinite((x - origin[0]) / res) and math.isfinite((y - origin[1]) / res)):
+        return None
+    return world_to_cell(x, y, origin, res, shape)
+
+
 class PlannerNode(TerrainSomNode):
     """Plans on the latest costmap from the latest odometry pose to the latest goal."""
 
@@ -42,15 +50,19 @@ class PlannerNode(TerrainSomNode):
         self.set_status(DiagnosticStatus.WARN, 'waiting for a costmap, odometry and a goal')
 
     def on_costmap(self, msg: OccupancyGrid) -> None:
+        p = self.params
         try:
             values = occupancy_grid_to_array(msg)
-            self.info = grid_info(msg)
+            info = grid_info(msg)
+            if not (math.isfinite(info['origin_x']) and math.isfinite(info['origin_y'])):
+                raise ConversionError(f"origin ({info['origin_x']}, {info['origin_y']}) m "
+                                      'must be finite')
+            cost = CostScale(p['cost_min'], p['cost_max']).from_occupancy(values)
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('costmap.malformed', f'costmap dropped: {exc}')
             return
         self.accept('costmap')
-        p = self.params
-        self.cost = CostScale(p['cost_min'], p['cost_max']).from_occupancy(values)
+        self.info, self.cost = info, cost
         self.replan()
 
     def on_odom(self, msg: Odometry) -> None:
@@ -80,9 +92,8 @@ class PlannerNode(TerrainSomNode):
         info, shape = self.info, self.cost.shape
         origin = (info['origin_x'], info['origin_y'])
         res = info['resolution']
-        start = world_to_cell(*self.start_xy, origin, res, shape)
-        goal = world_to_cell(self.goal.pose.position.x, self.goal.pose.position.y,
-                             origin, res, shape)
+        start = _cell(*self.start_xy, origin, res, shape)
+        goal = _cell(self.goal.pose.position.x, self.goal.pose.position.y, origin, res, shape)
         path = Path()
         path.header.frame_id = self.params['map_frame']
         path.header.stamp = self.get_clock().now().to_msg()
