@@ -27,6 +27,12 @@ from terrain_som.learning import OnlineLearner
 from terrain_som.nodes.base import TerrainSomNode, run_node
 
 
+#: Python loggers of the cores whose records go to the node's ROS log (the trail reports
+#: damage it repaired at start-up).
+CORE_LOGGERS = ('terrain_som.learning', 'terrain_som.trail')
+#: Positions farther than this from the map origin [m] are refused (the footprint sweep
+#: overflows on absurd coordinates such as 1e300 m).
+MAX_POSITION_M = 1e7
 #: A pose stamp this much older than the last one [s] is a jump back in time.
 TIME_JUMP_S = 1.0
 
@@ -64,8 +70,9 @@ class LearnerNode(TerrainSomNode):
         p = self.params
         self.geometry = feature_cloud.GridGeometry.from_params(p)
         self._log_handler = _RosLogHandler(self.get_logger())
-        logging.getLogger('terrain_som.learning').addHandler(self._log_handler)
-        logging.getLogger('terrain_som.learning').setLevel(logging.INFO)
+        for name in CORE_LOGGERS:
+            logging.getLogger(name).addHandler(self._log_handler)
+            logging.getLogger(name).setLevel(logging.INFO)
         state_dir = os.path.expanduser(p['state_dir'])
         self.get_logger().info(f'state directory: {state_dir} (first start compiles the '
                                'SOM kernels with numba and caches them)')
@@ -81,9 +88,9 @@ class LearnerNode(TerrainSomNode):
         self._last_pose_stamp: float | None = None
         self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
-        self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.reliable_qos(200))
+        self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.stream_qos())
         self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs,
-                       topics.reliable_qos(100))
+                       topics.stream_qos())
         self.periodic(0.5, self.publish_model)
         self.publish_model()
 
@@ -100,8 +107,10 @@ class LearnerNode(TerrainSomNode):
     def on_odom(self, msg: Odometry) -> None:
         p = msg.pose.pose.position
         t = stamp_to_seconds(msg.header.stamp)
-        if not all(map(math.isfinite, (t, p.x, p.y))):
-            self.warn_throttled('odom.invalid', 'odometry with NaN/inf position dropped')
+        if not all(map(math.isfinite, (t, p.x, p.y))) \
+                or max(abs(p.x), abs(p.y)) > MAX_POSITION_M:
+            self.warn_throttled('odom.invalid', 'odometry with NaN/inf position or beyond '
+                                f'{MAX_POSITION_M:g} m dropped')
             return
         last = self._last_pose_stamp
         if last is not None and t < last - TIME_JUMP_S:
@@ -154,7 +163,8 @@ class LearnerNode(TerrainSomNode):
     def close(self) -> None:
         """Join the background refit and save the model (called on shutdown)."""
         self.learner.close()
-        logging.getLogger('terrain_som.learning').removeHandler(self._log_handler)
+        for name in CORE_LOGGERS:
+            logging.getLogger(name).removeHandler(self._log_handler)
 
 
 def main(args: list[str] | None = None) -> int:
