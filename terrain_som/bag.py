@@ -360,10 +360,12 @@ _CLASSES: dict[str, type] = {}
 
 
 def message_class(msgtype: str) -> type:
-    """Import the rclpy message class of 'pkg/msg/Name' (imported with importlib)."""
+    """Import the rclpy message class of 'pkg/msg/Name' (or 'pkg/Name'), cached."""
     cls = _CLASSES.get(msgtype)
     if cls is None:
         parts = msgtype.split("/")
+        if len(parts) == 2:                       # ROS 1 style 'pkg/Name'
+            parts = [parts[0], "msg", parts[1]]
         if len(parts) != 3 or not all(parts):
             raise ValueError(f"message type must look like 'pkg/msg/Name', got {msgtype!r}")
         try:

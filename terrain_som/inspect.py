@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from terrain_som.conversions import grid_info, multiarray_to_array, \
         occupancy_grid_to_array
-    from terrain_som.replay import message_class
+    from terrain_som.bag import message_class
 
     rclpy.init(args=['terrain_som_inspect'])
     node = rclpy.create_node('terrain_som_inspect')

@@ -30,15 +30,36 @@ def quaternion_to_matrix(quaternion) -> np.ndarray:
     ])
 
 
-def rpy_to_quaternion(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Roll, pitch, yaw [rad] (ZYX: R = Rz(yaw) Ry(pitch) Rx(roll), as in URDF) -> (x, y, z, w)."""
+def rpy_to_quaternion(roll, pitch, yaw) -> np.ndarray:
+    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll) [rad]; arrays give (..., 4)."""
+    roll, pitch, yaw = (np.asarray(a, dtype=np.float64) for a in (roll, pitch, yaw))
     cr, sr = np.cos(roll / 2), np.sin(roll / 2)
     cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
     cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.array([sr * cp * cy - cr * sp * sy,
+    return np.stack([sr * cp * cy - cr * sp * sy,
                      cr * sp * cy + sr * cp * sy,
                      cr * cp * sy - sr * sp * cy,
-                     cr * cp * cy + sr * sp * sy])
+                     cr * cp * cy + sr * sp * sy], -1)
+
+
+def rpy_to_matrix(roll, pitch, yaw) -> np.ndarray:
+    """Rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll) [rad]: (3, 3), or (..., 3, 3)."""
+    roll, pitch, yaw = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64)
+                                             for a in (roll, pitch, yaw)))
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    r = np.empty(roll.shape + (3, 3))
+    r[..., 0, 0] = cy * cp
+    r[..., 0, 1] = cy * sp * sr - sy * cr
+    r[..., 0, 2] = cy * sp * cr + sy * sr
+    r[..., 1, 0] = sy * cp
+    r[..., 1, 1] = sy * sp * sr + cy * cr
+    r[..., 1, 2] = sy * sp * cr - cy * sr
+    r[..., 2, 0] = -sp
+    r[..., 2, 1] = cp * sr
+    r[..., 2, 2] = cp * cr
+    return r
 
 
 def pose_matrix(translation, quaternion) -> np.ndarray:

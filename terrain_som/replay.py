@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Iterable
 
 from terrain_som import topics as contract
+from terrain_som.bag import message_class
 
 
 
@@ -42,17 +43,6 @@ def parse_remaps(items: Iterable[str]) -> dict[str, str]:
             raise ValueError(f'--remap takes FROM:=TO, got {item!r}')
         out[src] = dst
     return out
-
-
-def message_class(msgtype: str):
-    """Import the rclpy message class of a type string like ``sensor_msgs/msg/Imu``."""
-    import importlib
-    parts = msgtype.split('/')
-    if len(parts) == 2:
-        parts = [parts[0], 'msg', parts[1]]
-    if len(parts) != 3:
-        raise ValueError(f'not a message type: {msgtype!r}')
-    return getattr(importlib.import_module(f'{parts[0]}.{parts[1]}'), parts[2])
 
 
 def scan_topics(bag_path: str) -> tuple[dict[str, tuple[str, str]], float]:

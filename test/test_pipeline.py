@@ -59,7 +59,7 @@ def feed_bag(g, bag, counters):
     from rclpy.serialization import deserialize_message
 
     from terrain_som.bag import iter_bag
-    from terrain_som.replay import message_class
+    from terrain_som.bag import message_class
     pubs, sent = {}, {}
     for m in iter_bag(str(bag)):
         if m.topic not in counters:
@@ -156,7 +156,7 @@ def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):
     from terrain_som.bag import iter_bag
     from terrain_som.compose import destroy_nodes, node_classes
     from terrain_som.nodes.base import LocalBus
-    from terrain_som.replay import message_class
+    from terrain_som.bag import message_class
     from rclpy.serialization import deserialize_message
 
     state = tmp_path / 'state'

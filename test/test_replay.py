@@ -135,10 +135,10 @@ def test_parse_remaps() -> None:
 def test_message_class_and_bad_types() -> None:
     from sensor_msgs.msg import Imu
 
-    from terrain_som.replay import message_class
+    from terrain_som.bag import message_class
     assert message_class('sensor_msgs/msg/Imu') is Imu
     assert message_class('sensor_msgs/Imu') is Imu
-    with pytest.raises(ValueError, match='not a message type'):
+    with pytest.raises(ValueError, match="must look like 'pkg/msg/Name'"):
         message_class('Imu')
 
 
@@ -319,7 +319,8 @@ def test_dds_max_speed_gives_the_reference_gait_costs(dds_bags, tmp_path) -> Non
 @pytest.mark.ros
 def test_dds_truncated_bag_publishes_then_fails(bags) -> None:
     """Every message before the damage reaches a subscriber; then exit 1 with the place."""
-    from terrain_som.replay import message_class, scan_topics
+    from terrain_som.bag import message_class
+    from terrain_som.replay import scan_topics
     from rosgraph import RosGraph
     with RosGraph({}) as g:
         got = []

@@ -13,8 +13,10 @@ from hypothesis import strategies as st
 from terrain_som import topics
 from terrain_som.sim import SIM_VERSION
 from terrain_som.sim.camera import (CAMERA_EXTRINSIC, CameraModel, camera_pose, march_rays,
-                                    render, rpy_matrix)
-from terrain_som.sim.records import ImuRecord, OdomRecord, quaternion_to_roll
+                                    render)
+from terrain_som.poses import rpy_to_matrix
+from terrain_som.proprioception import roll_from_quaternion
+from terrain_som.sim.records import ImuRecord, OdomRecord
 from terrain_som.sim.robot import GAIT_CYCLE_S, CostModel
 from terrain_som.sim.scenarios import (DATASET_COLUMNS, STAMP_ORIGIN_NS, YARD_DEMO_GOAL,
                                        YARD_DEMO_START, ZIGZAG_SHAPE, generate_terrain_walk,
@@ -89,7 +91,7 @@ def test_signals_are_not_constant_inside_a_cycle():
     sim = generate_terrain_walk("flat_floor", 2, seed=3)
     recs = [r for _t, _ns, r in sim]
     vx = np.array([r.linear_x for r in recs if isinstance(r, OdomRecord)])
-    roll = np.array([quaternion_to_roll(np.array(r.orientation)) for r in recs
+    roll = np.array([roll_from_quaternion(*r.orientation) for r in recs
                      if isinstance(r, ImuRecord)])
     power = np.array([abs(r.voltage * r.current) for r in recs if hasattr(r, "voltage")])
     n_o = int(GAIT_CYCLE_S * sim.robot.odom_rate)
@@ -184,7 +186,7 @@ def test_extrinsic_matches_feature_node_defaults():
     assert (vals["camera_roll"], vals["camera_pitch"], vals["camera_yaw"]) == pytest.approx(
         CAMERA_EXTRINSIC["rpy"])
     # REP-103 optical: z forward and 40 deg down, x right (-y of base_link), y down-ish.
-    r = rpy_matrix(*CAMERA_EXTRINSIC["rpy"])
+    r = rpy_to_matrix(*CAMERA_EXTRINSIC["rpy"])
     assert r[:, 2] == pytest.approx([math.cos(math.radians(40)), 0, -math.sin(math.radians(40))])
     assert r[:, 0] == pytest.approx([0, -1, 0], abs=1e-12)
     assert r[2, 1] < 0

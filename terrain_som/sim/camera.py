@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from terrain_som.poses import rpy_to_matrix
 from terrain_som.sim.world import World, lab_to_rgb
 
 CAMERA_FRAME = "camera_color_optical_frame"
@@ -33,26 +34,6 @@ CAMERA_EXTRINSIC: dict[str, tuple[float, float, float]] = {
     "xyz": (0.12, 0.0, 0.25),
     "rpy": (-math.radians(130.0), 0.0, -math.pi / 2),
 }
-
-
-def rpy_matrix(roll, pitch, yaw) -> np.ndarray:
-    """Rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll) (shape (3, 3) or (..., 3, 3))."""
-    roll, pitch, yaw = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64)
-                                             for a in (roll, pitch, yaw)))
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    r = np.empty(roll.shape + (3, 3))
-    r[..., 0, 0] = cy * cp
-    r[..., 0, 1] = cy * sp * sr - sy * cr
-    r[..., 0, 2] = cy * sp * cr + sy * sr
-    r[..., 1, 0] = sy * cp
-    r[..., 1, 1] = sy * sp * sr + cy * cr
-    r[..., 1, 2] = sy * sp * cr - cy * sr
-    r[..., 2, 0] = -sp
-    r[..., 2, 1] = cp * sr
-    r[..., 2, 2] = cp * cr
-    return r
 
 
 @dataclass(frozen=True)
@@ -175,8 +156,8 @@ def march_rays(origin, dirs, grid, x0, y0, res, t_min, t_max, step):  # pragma: 
 
 def camera_pose(base_xyz: np.ndarray, base_rpy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World position (3,) and rotation (3, 3) of the optical frame for a base_link pose."""
-    r_wb = rpy_matrix(*base_rpy)
-    r_bc = rpy_matrix(*CAMERA_EXTRINSIC["rpy"])
+    r_wb = rpy_to_matrix(*base_rpy)
+    r_bc = rpy_to_matrix(*CAMERA_EXTRINSIC["rpy"])
     return (np.asarray(base_xyz, float) + r_wb @ np.asarray(CAMERA_EXTRINSIC["xyz"]),
             r_wb @ r_bc)
 

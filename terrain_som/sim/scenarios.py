@@ -46,8 +46,8 @@ import numpy as np
 from terrain_som import topics
 from terrain_som.sim import SIM_VERSION
 from terrain_som.sim.camera import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, CameraModel, render)
-from terrain_som.sim.records import (BatteryRecord, CloudRecord, ImuRecord, OdomRecord,
-                                     rpy_to_quaternion)
+from terrain_som.poses import rpy_to_quaternion
+from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord
 from terrain_som.sim.robot import GAIT_CYCLE_S, CostModel, RobotModel, Route, cycle_signals
 from terrain_som.sim.world import (MATERIALS, TERRAIN_MODELS, PatchSpec, World, build_world,
                                    lab_to_rgb, make_terrain_patch)
