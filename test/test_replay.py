@@ -302,11 +302,8 @@ def test_dds_rate_with_remap_gives_the_reference_gait_costs(dds_bags, tmp_path) 
 
 
 @pytest.mark.ros
-@pytest.mark.xfail(strict=False, reason=(
-    'known limitation: acknowledged is not processed. The nodes subscribe KEEP_LAST '
-    '(depth 100-200) and rclpy executors take one message per subscription per pass, so '
-    'at max speed /imu/data falls behind /odom, its reader queue overflows and the '
-    'proprioception aggregator force-closes windows (late samples); see the report'))
+# Lossless because the nodes subscribe the streams KEEP_ALL (topics.stream_qos): an
+# acknowledged sample stays queued until the node takes it.
 def test_dds_max_speed_gives_the_reference_gait_costs(dds_bags, tmp_path) -> None:
     ref = dds_bags['reference']['costs']
     costs, wall, out = dds_replay(dds_bags['mcap'], tmp_path / 'state', len(ref),
