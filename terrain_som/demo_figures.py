@@ -92,7 +92,8 @@ def umatrix_figure(path: Path, som, seed: int = 0) -> int:
     ax.set_title(f'U-matrix of the {som.rows}x{som.cols} SOM, {res.n_clusters} terrain types')
     ax.set_xlabel('lattice column')
     ax.set_ylabel('lattice row')
-    ax.legend(loc='upper left', bbox_to_anchor=(1.25, 1.0), fontsize=8, frameon=False)
+    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.12), fontsize=8, frameon=False,
+              ncol=min(res.n_clusters, 5))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return int(res.n_clusters)
@@ -106,8 +107,10 @@ def learning_figure(path: Path, curve) -> None:
         t = c[:, 0] - c[0, 0]
         ax.plot(t, c[:, 1], color='tab:blue')
         ax2 = ax.twinx()
-        ax2.plot(t, c[:, 2], color='tab:red')
-        ax2.set_ylabel('quantization error (last 500 descriptors)', color='tab:red')
+        qe = np.where(c[:, 2] > 0, c[:, 2], np.nan)
+        ax2.plot(t, qe, color='tab:red')
+        ax2.set_yscale('log')
+        ax2.set_ylabel('quantization error, last 500 descriptors (log)', color='tab:red')
     ax.set_xlabel('bag time [s]')
     ax.set_ylabel('training descriptors learned', color='tab:blue')
     ax.set_title('online learning over the yard walk')
