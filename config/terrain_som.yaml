@@ -16,6 +16,8 @@
     cost_min: 9.0            # planning cost mapped to OccupancyGrid value 0 [W]
     cost_max: 15.0           # planning cost mapped to OccupancyGrid value 100 [W]
     window_length: 10.0      # one gait cycle [s]
+    input_reliability: reliable  # odometry/IMU/battery subscriptions: reliable (KEEP_ALL,
+                                 # lossless) or best_effort (for sensor-data QoS drivers)
 
 feature_node:
   ros__parameters:

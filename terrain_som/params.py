@@ -86,12 +86,15 @@ _GRID = (
     _f('grid_origin_x', 'map x of the corner of cell (0, 0) [m]', -1e6, 1e6, read_only=True),
     _f('grid_origin_y', 'map y of the corner of cell (0, 0) [m]', -1e6, 1e6, read_only=True),
 )
+_INPUT_QOS = _s('input_reliability', 'QoS reliability of the odometry/IMU/battery subscriptions',
+                choices=('reliable', 'best_effort'), read_only=True)
 _WINDOW = _f('window_length', 'one gait cycle [s]', 0.0, 3600.0, exclusive_low=True,
              read_only=True)
 
 #: Parameter specs per node name.
 SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'feature_node': (
+        _INPUT_QOS,
         _MAP_FRAME,
         *_GRID,
         _i('min_points', 'points a cell needs before its features are published', 3, 1000000),
@@ -109,6 +112,7 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _f('camera_yaw', 'base_link -> camera yaw [rad]', -2 * math.pi, 2 * math.pi),
     ),
     'proprioception_node': (
+        _INPUT_QOS,
         _WINDOW,
         _f('max_gap', 'longest gap allowed in any stream inside a window [s]', 0.0, 3600.0,
            exclusive_low=True),
@@ -116,6 +120,7 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _f('max_invalid_fraction', 'share of invalid samples tolerated in a window', 0.0, 1.0),
     ),
     'learner_node': (
+        _INPUT_QOS,
         _MAP_FRAME, *_GRID, _WINDOW,
         _s('state_dir', 'directory of the trail and the model', read_only=True),
         _i('rows', 'SOM lattice rows', 1, 1000, read_only=True),

@@ -74,15 +74,20 @@ def latched_qos():
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def stream_qos():
+def stream_qos(reliability: str = 'reliable'):
     """Subscriptions to streams whose every sample counts (odometry, IMU, battery, costs).
 
-    Reliable and KEEP_ALL: a reader that is momentarily slower than its publisher (a
-    replay at full speed, a CPU spike) queues samples instead of overwriting them; with
-    a reliable KEEP_LAST reader, rclpy loses most of a fast stream.  The queue is bounded
-    by the DDS resource limits.
+    'reliable' (default): reliable and KEEP_ALL: a reader that is momentarily slower than
+    its publisher (a replay at full speed, a CPU spike) queues samples instead of
+    overwriting them; with a reliable KEEP_LAST reader rclpy loses most of a fast stream.
+    The queue is bounded by the DDS resource limits.  A reliable subscription does not
+    match a best-effort publisher: for drivers that publish with sensor-data QoS use
+    'best_effort' (parameter input_reliability), which matches both, KEEP_LAST 1000.
     """
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    if reliability == 'best_effort':
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                          reliability=ReliabilityPolicy.BEST_EFFORT)
     return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
 

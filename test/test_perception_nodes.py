@@ -185,3 +185,20 @@ def test_proprioception_node_publishes_gait_costs_and_survives_bad_samples():
         np.testing.assert_allclose([m.vector.z for m in out], 0.005, rtol=0.05)
         ends = [m.header.stamp.sec + m.header.stamp.nanosec * 1e-9 for m in out]
         assert ends[:2] == [1010.0, 1020.0]
+
+
+@pytest.mark.parametrize('reliability,matches', [('best_effort', True), ('reliable', False)])
+def test_input_reliability_matches_sensor_data_publishers(reliability, matches):
+    """A best-effort (sensor-data QoS) IMU driver reaches the node only with best_effort."""
+    with RosGraph({ProprioceptionNode: {'input_reliability': reliability}}) as g:
+        pub = g.publisher(Imu, topics.IMU, topics.sensor_qos(), wait=False)
+        if matches:
+            g.wait_for(lambda: pub.get_subscription_count() == 1, 20, 'match')
+            m = Imu()
+            m.orientation.w = 1.0
+            pub.publish(m)
+            node = g.node(ProprioceptionNode)
+            g.wait_for(lambda: node.counters['imu.received'] == 1, 20, 'imu received')
+        else:
+            time.sleep(2.0)   # discovery has long happened; the QoS are incompatible
+            assert pub.get_subscription_count() == 0

@@ -55,7 +55,8 @@ class FeatureNode(TerrainSomNode):
         self._waiting: deque = deque()   # (stamp, cloud) newer than the newest odometry
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         self.subscribe(PointCloud2, topics.CAMERA_POINTS, self.on_cloud, topics.sensor_qos())
-        self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.stream_qos())
+        self.subscribe(Odometry, topics.ODOM, self.on_odom,
+                       topics.stream_qos(p['input_reliability']))
         self.periodic(1.0 / p['publish_rate'], self.publish)
         self.set_status(DiagnosticStatus.OK, 'waiting for clouds')
 

@@ -88,7 +88,8 @@ class LearnerNode(TerrainSomNode):
         self._last_pose_stamp: float | None = None
         self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
-        self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.stream_qos())
+        self.subscribe(Odometry, topics.ODOM, self.on_odom,
+                       topics.stream_qos(p['input_reliability']))
         self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs,
                        topics.stream_qos())
         self.periodic(0.5, self.publish_model)

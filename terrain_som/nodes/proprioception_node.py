@@ -36,7 +36,7 @@ class ProprioceptionNode(TerrainSomNode):
             min_distance=p['min_distance'], max_invalid_fraction=p['max_invalid_fraction'])
         self.pub = self.publisher(Vector3Stamped, topics.GAIT_COSTS,
                                          topics.reliable_qos(100))
-        q = topics.stream_qos()
+        q = topics.stream_qos(p['input_reliability'])
         self.subscribe(BatteryState, topics.BATTERY, self.on_battery, q)
         self.subscribe(Odometry, topics.ODOM, self.on_odom, q)
         self.subscribe(Imu, topics.IMU, self.on_imu, q)
