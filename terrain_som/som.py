@@ -272,6 +272,77 @@ def _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
+    """_winner for dim == 8 and ``sqrt_b >= 0``: flat float32 scan, same exact result.
+
+    The float32 distances dd are computed inline (about twice as fast as the generic
+    :func:`_approx_and_blockmin` loop), then the block minima and the candidate logic
+    of :func:`_winner` follow unchanged, so the result is the same float64 argmin with
+    ties to the lowest index.
+    """
+    mp = wt.shape[1]
+    w0, w1, w2, w3 = w32[0], w32[1], w32[2], w32[3]
+    w4, w5, w6, w7 = w32[4], w32[5], w32[6], w32[7]
+    x0, x1, x2, x3 = np.float32(x[0]), np.float32(x[1]), np.float32(x[2]), np.float32(x[3])
+    x4, x5, x6, x7 = np.float32(x[4]), np.float32(x[5]), np.float32(x[6]), np.float32(x[7])
+    for j in range(mp):
+        u0 = w0[j] - x0
+        u1 = w1[j] - x1
+        u2 = w2[j] - x2
+        u3 = w3[j] - x3
+        u4 = w4[j] - x4
+        u5 = w5[j] - x5
+        u6 = w6[j] - x6
+        u7 = w7[j] - x7
+        dd[j] = ((u0 * u0 + u1 * u1) + (u2 * u2 + u3 * u3)
+                 + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7)))
+    nb = bmi.shape[0]
+    for blk in range(nb):
+        bmi[blk] = ddi[blk]
+    for lane in range(1, _LANES):
+        off = lane * nb
+        for blk in range(nb):
+            iv = ddi[off + blk]
+            cur = bmi[blk]
+            bmi[blk] = iv if iv < cur else cur
+    # From here on as in _winner: integer min / select reductions over the nb block
+    # minima vectorise, the exact re-check visits only blocks that can hold a candidate.
+    lo = bmi[0]
+    for blk in range(1, nb):
+        iv = bmi[blk]
+        lo = iv if iv < lo else lo
+    blo = 0
+    for blk in range(nb):
+        cand = blk if bmi[blk] == lo else 0
+        blo = cand if cand > blo else blo
+    win = m
+    for lane in range(_LANES):
+        j = lane * nb + blo
+        if j < m and ddi[j] == lo:
+            win = j
+            break
+    best = _exact_sq(wt, win, x)
+    t32 = np.float32(_candidate_bound(best, sqrt_b, 8) * (1.0 + 4.0 * _U32))
+    hits = 0
+    for blk in range(nb):
+        hits += 1 if bmin[blk] <= t32 else 0
+    if hits == 1:
+        b0, b1 = blo, blo + 1  # only the block of the float32 minimum
+    else:
+        b0, b1 = 0, nb
+    for blk in range(b0, b1):
+        if bmin[blk] <= t32:
+            for lane in range(_LANES):
+                j = lane * nb + blk
+                if j < m and dd[j] <= t32 and j != win:
+                    v = _exact_sq(wt, j, x)
+                    if v < best or (v == best and j < win):
+                        best = v
+                        win = j
+    return win
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _row_spans(table, span):
     """span[dr] = largest dc with table[dr, dc] != 0, or -1 when the whole row is skipped."""
     n = table.shape[0]
@@ -352,10 +423,28 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
         if radius < 0:
             continue
         order = orders[e]
-        for s in range(order.shape[0]):
-            x = X[order[s]]
-            win = _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist)
-            _update(wt, w32, x, win, table, span, radius, rows, cols, frow)
+        fast8 = dim == 8 and sqrt_b >= 0.0
+        if radius == 0 and fast8:
+            # Winner-only epoch (the late ~230 of the paper's 300): the update is one
+            # column, w += mu * (x - w), the same expression _update evaluates.
+            mu = table[0, 0]
+            for s in range(order.shape[0]):
+                x = X[order[s]]
+                win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
+                for d in range(8):
+                    v = wt[d, win] + mu * (x[d] - wt[d, win])
+                    wt[d, win] = v
+                    w32[d, win] = v
+        elif fast8:
+            for s in range(order.shape[0]):
+                x = X[order[s]]
+                win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
+                _update(wt, w32, x, win, table, span, radius, rows, cols, frow)
+        else:
+            for s in range(order.shape[0]):
+                x = X[order[s]]
+                win = _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist)
+                _update(wt, w32, x, win, table, span, radius, rows, cols, frow)
 
 
 @njit(cache=True, nogil=True, parallel=True)
