@@ -389,6 +389,59 @@ def _update(wt, w32, x, win, table, span, radius, rows, cols, frow):
                 crow[base + c] = v
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _update8(wt, w32, x, win, table, span, radius, rows, cols):
+    """_update for dim == 8: one pass over each window row updates all 8 dimensions.
+
+    Same nodes, same expression ``w + f * (x - w)`` per element, so the same bits;
+    the factor ``table[|dr|, |dc|]`` is read directly instead of through a row buffer.
+    """
+    wr = win // cols
+    wc = win - wr * cols
+    r0 = max(0, wr - radius)
+    r1 = min(rows - 1, wr + radius)
+    x0, x1, x2, x3, x4, x5, x6, x7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    a0, a1, a2, a3, a4, a5, a6, a7 = wt[0], wt[1], wt[2], wt[3], wt[4], wt[5], wt[6], wt[7]
+    b0, b1, b2, b3 = w32[0], w32[1], w32[2], w32[3]
+    b4, b5, b6, b7 = w32[4], w32[5], w32[6], w32[7]
+    for r in range(r0, r1 + 1):
+        dr = abs(r - wr)
+        sp = span[dr]
+        if sp < 0:
+            continue
+        trow = table[dr]
+        c0 = max(0, wc - sp)
+        c1 = min(cols - 1, wc + sp)
+        base = r * cols
+        for c in range(c0, c1 + 1):
+            f = trow[abs(c - wc)]
+            j = base + c
+            v = a0[j] + f * (x0 - a0[j])
+            a0[j] = v
+            b0[j] = v
+            v = a1[j] + f * (x1 - a1[j])
+            a1[j] = v
+            b1[j] = v
+            v = a2[j] + f * (x2 - a2[j])
+            a2[j] = v
+            b2[j] = v
+            v = a3[j] + f * (x3 - a3[j])
+            a3[j] = v
+            b3[j] = v
+            v = a4[j] + f * (x4 - a4[j])
+            a4[j] = v
+            b4[j] = v
+            v = a5[j] + f * (x5 - a5[j])
+            a5[j] = v
+            b5[j] = v
+            v = a6[j] + f * (x6 - a6[j])
+            a6[j] = v
+            b6[j] = v
+            v = a7[j] + f * (x7 - a7[j])
+            a7[j] = v
+            b7[j] = v
+
+
 @njit(cache=True, nogil=True)
 def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
     """Whole online training in one call: epoch e visits X[orders[e]] with tables[tidx[e]].
@@ -439,7 +492,7 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
             for s in range(order.shape[0]):
                 x = X[order[s]]
                 win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
-                _update(wt, w32, x, win, table, span, radius, rows, cols, frow)
+                _update8(wt, w32, x, win, table, span, radius, rows, cols)
         else:
             for s in range(order.shape[0]):
                 x = X[order[s]]
