@@ -70,6 +70,9 @@ FORMAT_VERSION = 1
 #: Number of strided lanes used by the blocked nearest-neighbour search.
 _LANES = 8
 _CHUNK = 2048
+#: Padded map sizes up to which the dim-8 training search scans float64 directly
+#: (measured faster than the float32 candidate search below about 14 x 14 nodes).
+_F64_SCAN_MAX = 192
 #: Unit roundoff of float32 (the candidate search).
 _U32 = 2.0 ** -24
 #: Largest squared norm for which the float32 candidate search is used (no overflow).
@@ -343,6 +346,42 @@ def _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _winner8_f64(wt, x, dist):
+    """_winner for dim == 8 by a plain float64 scan (faster on small maps), same argmin.
+
+    The sums follow _exact_sq's order, so the values are the same.  The squared
+    distances are non-negative (never -0.0), so their int64 bit patterns order like the
+    values and the integer minimum vectorises; the first column holding it is the
+    lowest-index winner.
+    """
+    mp = wt.shape[1]
+    w0, w1, w2, w3 = wt[0], wt[1], wt[2], wt[3]
+    w4, w5, w6, w7 = wt[4], wt[5], wt[6], wt[7]
+    x0, x1, x2, x3, x4, x5, x6, x7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    for j in range(mp):
+        u0 = w0[j] - x0
+        u1 = w1[j] - x1
+        u2 = w2[j] - x2
+        u3 = w3[j] - x3
+        u4 = w4[j] - x4
+        u5 = w5[j] - x5
+        u6 = w6[j] - x6
+        u7 = w7[j] - x7
+        dist[j] = ((u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3)
+                   + (u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7))
+    di = dist.view(np.int64)
+    lo = di[0]
+    for j in range(1, mp):
+        iv = di[j]
+        lo = iv if iv < lo else lo
+    win = mp
+    for j in range(mp):
+        cand = j if di[j] == lo else mp
+        win = cand if cand < win else win
+    return win
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _row_spans(table, span):
     """span[dr] = largest dc with table[dr, dc] != 0, or -1 when the whole row is skipped."""
     n = table.shape[0]
@@ -477,13 +516,17 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
             continue
         order = orders[e]
         fast8 = dim == 8 and sqrt_b >= 0.0
+        small = mp <= _F64_SCAN_MAX
         if radius == 0 and fast8:
             # Winner-only epoch (the late ~230 of the paper's 300): the update is one
             # column, w += mu * (x - w), the same expression _update evaluates.
             mu = table[0, 0]
             for s in range(order.shape[0]):
                 x = X[order[s]]
-                win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
+                if small:
+                    win = _winner8_f64(wt, x, dist)
+                else:
+                    win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
                 for d in range(8):
                     v = wt[d, win] + mu * (x[d] - wt[d, win])
                     wt[d, win] = v
@@ -491,7 +534,10 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
         elif fast8:
             for s in range(order.shape[0]):
                 x = X[order[s]]
-                win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
+                if small:
+                    win = _winner8_f64(wt, x, dist)
+                else:
+                    win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
                 _update8(wt, w32, x, win, table, span, radius, rows, cols)
         else:
             for s in range(order.shape[0]):

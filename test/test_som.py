@@ -437,6 +437,22 @@ def test_fit_matches_reference_when_float32_cannot_separate(offset, spread):
     np.testing.assert_allclose(som.prototypes, ref, rtol=1e-13, atol=0)
 
 
+@pytest.mark.parametrize("rows, cols", [(4, 4), (12, 16), (15, 15)])
+@pytest.mark.parametrize("offset, spread", [(0.0, 1e-7), (1e3, 1e-6), (1e16, 1e14)])
+def test_dim8_fit_matches_reference_near_ties(rows, cols, offset, spread):
+    # the dim-8 training paths: float64 scan (<= 192 padded nodes: 4x4, 12x16), float32
+    # candidate search (15x15), plain float64 fallback (1e16); 12 epochs of G = 2 decaying
+    # by 20 % end with 3 winner-only epochs (G < 1 / sqrt(ln 1e5)).
+    rng = np.random.default_rng(rows * cols)
+    X = offset + spread * rng.normal(size=(240, 8))
+    som = SelfOrganizingMap(rows, cols, 8, gain=2.0, learning_rate=0.6, gain_decay=0.2,
+                            seed=4)
+    som.fit(X, epochs=12)
+    assert som.gain_ * math.sqrt(math.log(1e5)) < 1.0
+    ref = reference_fit(X, rows, cols, 12, 2.0, 0.6, 0.2, 4)
+    np.testing.assert_allclose(som.prototypes, ref, rtol=1e-13, atol=0)
+
+
 @pytest.mark.parametrize("side, n_in, scale", [(30, 5, 1.0), (10, 5, 1e3), (7, 3, 1e-3),
                                                (30, 5, 1e17)])
 def test_knn_predict_exact_against_float64_brute_force(side, n_in, scale):
