@@ -277,7 +277,7 @@ FUZZED = {
 #: topic -> receivers: (node class, counter prefix, outcome counters)
 RECEIVERS = {
     topics.CAMERA_POINTS: [(FeatureNode, 'cloud', ('accepted', 'malformed', 'empty',
-                                                   'unplaced'))],
+                                                   'unplaced', 'stale'))],
     topics.ODOM: [(FeatureNode, 'odom', ('accepted', 'invalid')),
                   (ProprioceptionNode, 'odom', ('accepted', 'invalid', 'late')),
                   (LearnerNode, 'odom', ('accepted', 'invalid', 'not_newer')),
@@ -380,6 +380,8 @@ def _publish_batch(g, topic, msgs):
         c = g.node(cls).counters
         assert c[f'{name}.error'] == 0, (cls.__name__, name, 'raised')
         filed = sum(c[f'{name}.{o}'] for o in outcomes)
+        if cls is FeatureNode and name == 'cloud':     # held until odometry reaches them
+            filed += len(g.node(FeatureNode)._waiting)
         assert filed == c[f'{name}.received'], (cls.__name__, name, dict(c))
 
 
@@ -694,3 +696,19 @@ def test_replay_of_a_damaged_bag_fails_naming_the_file(tmp_path, damage):
         for _ in iter_bag(tmp_path / 'bag'):
             n += 1
     assert 0 < n <= 400    # what lies before the damage was still read
+
+
+# ------------------------------------------------------------------ sustained load (short)
+def test_short_soak_loses_no_gait_costs_and_keeps_memory_bounded():
+    """CI version of ``terrain_som bench soak``: behaviour only, timings are figures."""
+    from terrain_som.bench.soak import run
+    from terrain_som.nodes.feature_node import WAITING_CLOUDS
+    r = run(15.0, warmup=5.0)
+    assert r['cloud_errors'] == 0
+    assert r['clouds_integrated'] > 0
+    assert r['gait_costs_published'] == r['gait_costs_received']      # none lost
+    assert r['max_waiting_clouds'] <= WAITING_CLOUDS                 # frames are not queued
+    assert r['clouds_received'] <= r['published']['cloud']
+    lo, hi = r['rss_after_warmup']
+    assert hi < lo + 300.0      # MB: 15 s of 147 MB/s of clouds would be far more if queued
+    assert r['imu_received'] == r['published']['imu']

@@ -167,8 +167,12 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0) -> d
                         cn.counters['costmap.published'], len(getattr(fn, '_waiting', ()))))
         time.sleep(sample_s)
     counts = json.loads(child.stdout.read().strip().splitlines()[-1])
-    time.sleep(0.5)
     pn, ln = by_name['proprioception_node'], by_name['learner_node']
+    end = time.monotonic() + 20.0    # reliable streams still queued are delivered late
+    while time.monotonic() < end and any(pn.counters[f'{k}.received'] < counts[k]
+                                         for k in ('imu', 'odom', 'battery')):
+        time.sleep(0.1)
+    time.sleep(0.5)
     result = {
         'seconds': seconds, 'published': counts,
         'clouds_received': fn.counters['cloud.received'],
