@@ -207,5 +207,8 @@ def test_sigkill_during_learning_loses_nothing_acknowledged(tmp_path, bag):
     np.testing.assert_array_equal(model.prototypes, expected.prototypes)
     assert model.n_samples_seen_ == expected.n_samples_seen_
     np.testing.assert_array_equal(model.prototypes, ref_model.prototypes)
+    from test_reliability import record_figure
+    record_figure('kills', {'kills': kills, 'runs': runs, 'during_refit': interrupted_refits,
+                            'descriptors': len(T), 'lost': 0})
     print(f'\n{kills} kills in {runs} runs, {interrupted_refits} during a refit, '
           f'{len(T)} descriptors')

@@ -398,6 +398,17 @@ def test_fuzzed_messages_on_every_topic_are_counted_and_survived(graph, data):
     STATS['batches'] += 1
 
 
+def record_figure(name: str, value) -> None:
+    """Add a figure to $TERRAIN_SOM_FIGURES (JSON) if set (python -m terrain_som.reliability)."""
+    import json
+    import os
+    path = os.environ.get('TERRAIN_SOM_FIGURES')
+    if path:
+        figures = json.loads(Path(path).read_text()) if Path(path).exists() else {}
+        figures[name] = value
+        Path(path).write_text(json.dumps(figures, indent=1))
+
+
 def test_after_fuzzing_every_reason_was_exercised_and_no_node_stopped(graph):
     assert STATS['published'] >= 2000
     c = {cls: graph.node(cls).counters for cls in NODES}
@@ -439,6 +450,11 @@ def test_after_fuzzing_every_reason_was_exercised_and_no_node_stopped(graph):
     assert float(status['terrain_som: planner_node']['goal.age_s']) >= 0.0
     assert int(status['terrain_som: feature_node']['cloud.received']) \
         == c[FeatureNode]['cloud.received']
+    rejected = sum(v for node in c.values() for k, v in node.items()
+                   if k.rsplit('.', 1)[-1] in ('malformed', 'invalid', 'empty', 'unplaced',
+                                                'stale', 'late', 'frame', 'not_newer'))
+    record_figure('fuzz', {'messages': STATS['published'], 'rejected': rejected,
+                           'topics': len(FUZZED), 'errors': 0})
 
 
 def test_valid_data_after_fuzzing_gives_correct_outputs(graph):
