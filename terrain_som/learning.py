@@ -81,7 +81,7 @@ from typing import Any
 import numpy as np
 
 from terrain_som.terrains import COSTS, FEATURES
-from terrain_som.trail import TrailStore
+from terrain_som.trail import TrailStore, unique_backup_path
 
 logger = logging.getLogger("terrain_som.learning")
 
@@ -284,12 +284,7 @@ def _sha256(path: Path) -> str:
 
 
 def _set_aside(path: Path) -> Path:
-    stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
-    target = path.with_name(f"{path.name}.corrupt-{stamp}")
-    i = 1
-    while target.exists():
-        target = path.with_name(f"{path.name}.corrupt-{stamp}-{i}")
-        i += 1
+    target = unique_backup_path(path)
     os.replace(path, target)
     return target
 

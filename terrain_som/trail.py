@@ -92,7 +92,8 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _unique_backup_path(path: Path) -> Path:
+def unique_backup_path(path: Path) -> Path:
+    """Where a damaged file is set aside: ``<path>.corrupt-<UTC time>[-i]``, never reused."""
     stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
     candidate = path.with_name(f"{path.name}.corrupt-{stamp}")
     i = 1
@@ -219,7 +220,7 @@ class TrailStore:
     def _recover(self, data: bytes, offset: int, n_valid: int, reason: str) -> None:
         assert self._fd is not None
         dropped = data[offset:]
-        backup = _unique_backup_path(self.path)
+        backup = unique_backup_path(self.path)
         with open(backup, "wb") as fh:
             fh.write(dropped)
             fh.flush()

@@ -7,6 +7,10 @@ Timings are medians of several runs; they are figures, never test thresholds.
 from __future__ import annotations
 
 import importlib
+import time
+from typing import Callable
+
+import numpy as np
 
 #: Benchmark name -> what it measures.
 BENCHMARKS: dict[str, str] = {
@@ -16,6 +20,17 @@ BENCHMARKS: dict[str, str] = {
     'costmap': 'predicting and scaling a 1000x1000 costmap (target < 1 s)',
     'planner': 'equation (4) planning on 1000x1000 and 380x30 grids (target < 1 s)',
 }
+
+
+def median_ms(fn: Callable[[], object], runs: int) -> float:
+    """Median wall time [ms] of ``runs`` calls of ``fn`` after one warm-up call."""
+    fn()  # warm-up: numba compilation, caches
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
 
 
 def run(name: str, argv: list[str] | None = None) -> int:

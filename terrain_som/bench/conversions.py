@@ -10,23 +10,12 @@ The rclpy (de)serialization itself is listed for comparison: it is not ours to s
 from __future__ import annotations
 
 import argparse
-import time
-from collections.abc import Callable
 
 import numpy as np
 
+from terrain_som.bench import median_ms
+
 TARGET_MS = 5.0
-
-
-def _median_ms(fn: Callable[[], object], runs: int) -> float:
-    """Median wall time [ms] of ``runs`` calls of ``fn`` after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -63,26 +52,26 @@ def main(argv: list[str] | None = None) -> int:
     mb = len(raw) / 1e6
     rows: list[tuple[str, float, bool]] = [
         (f"pointcloud2_to_array {w}x{h} ps32 (view)",
-         _median_ms(lambda: cv.pointcloud2_to_array(received), runs), True),
+         median_ms(lambda: cv.pointcloud2_to_array(received), runs), True),
         (f"cloud_xyz_rgb {w}x{h} ps32 -> (N,3) f4 + (N,3) u8",
-         _median_ms(lambda: cv.cloud_xyz_rgb(received), runs), True),
+         median_ms(lambda: cv.cloud_xyz_rgb(received), runs), True),
         (f"array_to_pointcloud2 {w}x{h} ps32",
-         _median_ms(lambda: cv.array_to_pointcloud2(structured, "camera", 1.0), runs), True),
+         median_ms(lambda: cv.array_to_pointcloud2(structured, "camera", 1.0), runs), True),
         (f"xyz_rgb_to_pointcloud2 {w}x{h} ps32",
-         _median_ms(lambda: cv.xyz_rgb_to_pointcloud2(xyz, rgb, "camera", 1.0, point_step=32),
+         median_ms(lambda: cv.xyz_rgb_to_pointcloud2(xyz, rgb, "camera", 1.0, point_step=32),
                     runs), True),
         ("occupancy_grid_to_array 1000x1000 (view)",
-         _median_ms(lambda: cv.occupancy_grid_to_array(grid_msg), runs), True),
+         median_ms(lambda: cv.occupancy_grid_to_array(grid_msg), runs), True),
         ("array_to_occupancy_grid 1000x1000",
-         _median_ms(lambda: cv.array_to_occupancy_grid(grid, 0.05, (0.0, 0.0)), runs), True),
+         median_ms(lambda: cv.array_to_occupancy_grid(grid, 0.05, (0.0, 0.0)), runs), True),
         ("multiarray_to_array 20x20x5 (view)",
-         _median_ms(lambda: cv.multiarray_to_array(model_msg), runs), True),
+         median_ms(lambda: cv.multiarray_to_array(model_msg), runs), True),
         ("array_to_multiarray 20x20x5",
-         _median_ms(lambda: cv.array_to_multiarray(model, ("rows", "cols", "dim")), runs), True),
+         median_ms(lambda: cv.array_to_multiarray(model, ("rows", "cols", "dim")), runs), True),
         (f"(rclpy) deserialize_message cloud {mb:.1f} MB",
-         _median_ms(lambda: deserialize_message(raw, PointCloud2), runs), False),
+         median_ms(lambda: deserialize_message(raw, PointCloud2), runs), False),
         (f"(rclpy) serialize_message cloud {mb:.1f} MB",
-         _median_ms(lambda: serialize_message(cloud), max(3, runs // 4)), False),
+         median_ms(lambda: serialize_message(cloud), max(3, runs // 4)), False),
     ]
     print(f"conversions benchmark: median of {runs} runs, target < {TARGET_MS:.0f} ms\n")
     print("| case | median ms | vs 5 ms target |")

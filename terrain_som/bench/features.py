@@ -15,13 +15,13 @@ points, shuffled, no NaN), the generic path (unpack_rgb + rgb_to_ab + transform_
 from __future__ import annotations
 
 import argparse
-import time
 from collections.abc import Callable
 
 import numpy as np
 from numpy.lib.recfunctions import structured_to_unstructured
 
 from terrain_som import features as ft
+from terrain_som.bench import median_ms
 from terrain_som import poses
 
 TARGET_MS = 16.0
@@ -66,16 +66,6 @@ def camera_pose() -> np.ndarray:
     return poses.compose(map_t_base, base_t_cam, cam_t_optical)
 
 
-def _median_ms(fn: Callable[[], object], runs: int) -> float:
-    fn()  # warm-up (numba compilation, caches)
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
-
-
 def main(argv: list[str] | None = None) -> int:
     """Print the benchmark table; return 0."""
     ap = argparse.ArgumentParser(prog="terrain_som bench features", description=__doc__)
@@ -113,12 +103,12 @@ def main(argv: list[str] | None = None) -> int:
     main_ms = None
     for name, data, path in clouds:
         n = len(data) // CLOUD_DTYPE.itemsize
-        ms = _median_ms(path(data), runs)
+        ms = median_ms(path(data), runs)
         if main_ms is None:
             main_ms = ms
         print(f"| {name} | {n} | {ms:.2f} | {1e3 / ms:.0f} |")
-    ms_desc = _median_ms(grid.descriptors, runs)
-    ms_img = _median_ms(grid.feature_image, runs)
+    ms_desc = median_ms(grid.descriptors, runs)
+    ms_img = median_ms(grid.feature_image, runs)
     n_valid = len(grid.descriptors())
     print(f"| descriptors() of {n_valid} valid cells | - | {ms_desc:.2f} | - |")
     print(f"| feature_image() | - | {ms_img:.2f} | - |")
