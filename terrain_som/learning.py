@@ -534,6 +534,7 @@ class OnlineLearner:
             self._entries.clear()
             self._covered.clear()
             self._poses.clear()
+            self._pending = (-math.inf, 0.0, 0.0)
 
     def observe_features(self, feature_set: Any) -> None:
         """Take the latest feature grid (indices (K, 2) (row, col), d_sa (K, 5), complete (K,)).

@@ -7,6 +7,7 @@ Quaternions are (x, y, z, w) as in geometry_msgs.  Roll, pitch, yaw are fixed-ax
 
 from __future__ import annotations
 
+import math
 from bisect import bisect_left
 from collections import deque
 from dataclasses import dataclass
@@ -174,7 +175,7 @@ class PoseBuffer:
         """Add a pose; returns False (and stores nothing) for a non-finite one."""
         p = np.asarray(position, dtype=float)
         q = np.asarray(orientation, dtype=float)
-        n = np.linalg.norm(q) if np.all(np.isfinite(q)) else 0.0
+        n = math.hypot(*q) if np.all(np.isfinite(q)) else 0.0   # hypot: no overflow
         if not (np.isfinite(stamp) and np.all(np.isfinite(p)) and n > 1e-9):
             return False
         if self._stamps and stamp < self._stamps[-1] - self.span:

@@ -19,7 +19,12 @@ BENCHMARKS: dict[str, str] = {
     'conversions': 'PointCloud2/OccupancyGrid <-> numpy (target < 5 ms for 640x480)',
     'costmap': 'predicting and scaling a 1000x1000 costmap (target < 1 s)',
     'planner': 'equation (4) planning on 1000x1000 and 380x30 grids (target < 1 s)',
+    'soak': 'sustained load: 640x480 clouds at 30 Hz + IMU 200 Hz, odometry 50 Hz, battery '
+            '10 Hz into the composed nodes (default 10 min)',
+    'reliability': 'the README reliability figures: fuzzing, 20 SIGKILLs, soak (default 10 min)',
 }
+#: Long runs that ``bench all`` leaves out (run them by name).
+LONG = ('soak', 'reliability')
 
 
 def median_ms(fn: Callable[[], object], runs: int) -> float:
@@ -35,13 +40,14 @@ def median_ms(fn: Callable[[], object], runs: int) -> float:
 
 def run(name: str, argv: list[str] | None = None) -> int:
     """Run benchmark ``name`` (or every one for ``all``); return the exit code."""
-    names = list(BENCHMARKS) if name == 'all' else [name]
+    names = [n for n in BENCHMARKS if n not in LONG] if name == 'all' else [name]
     code = 0
     for n in names:
         if n not in BENCHMARKS:
             raise SystemExit(f'unknown benchmark {n!r}; choose from: all, '
                              + ', '.join(BENCHMARKS))
         print(f'\n## bench {n}: {BENCHMARKS[n]}\n', flush=True)
-        module = importlib.import_module(f'terrain_som.bench.{n}')
+        module = importlib.import_module('terrain_som.reliability' if n == 'reliability'
+                                         else f'terrain_som.bench.{n}')
         code = max(code, int(module.main(argv or []) or 0))
     return code
