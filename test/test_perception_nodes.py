@@ -161,7 +161,7 @@ def test_proprioception_node_publishes_gait_costs_and_survives_bad_samples():
         pubs = {t: g.publisher(c, t, topics.reliable_qos(1000))
                 for t, c in ((topics.BATTERY, BatteryState), (topics.ODOM, Odometry),
                              (topics.IMU, Imu))}
-        msgs = stream_messages(1000.0, 31.0, power=11.5, speed=0.02, roll_amp=0.1)
+        msgs = stream_messages(1000.0, 21.0, power=11.5, speed=0.02, roll_amp=0.1)
         bad = Imu()                                    # zero quaternion: invalid sample
         bad_odom = Odometry()
         bad_odom.twist.twist.linear.x = math.inf
@@ -173,7 +173,7 @@ def test_proprioception_node_publishes_gait_costs_and_survives_bad_samples():
                 bad.header.stamp = bad_odom.header.stamp = seconds_to_stamp(t)
                 pubs[topics.IMU].publish(bad)
                 pubs[topics.ODOM].publish(bad_odom)
-            if i % 50 == 49:   # keep within the subscriptions' queue depth
+            if i % 500 == 499:   # the streams are queued (KEEP_ALL): pace only loosely
                 g.wait_for(lambda i=i: handled() >= i + 1, 30, 'node to catch up')
         g.wait_for(lambda: len(out) >= 2, 60, 'two gait cycles')
         assert node.agg.counters['dropped_invalid'] == 0      # 2 bad samples are tolerated

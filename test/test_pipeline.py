@@ -71,7 +71,7 @@ def feed_bag(g, bag, counters):
         pubs[m.topic].publish(deserialize_message(m.rawdata, message_class(m.msgtype)))
         sent[m.topic] = sent.get(m.topic, 0) + 1
         node, key = counters[m.topic]
-        if m.topic == topics.CAMERA_POINTS or sent[m.topic] % 100 == 0:
+        if m.topic == topics.CAMERA_POINTS or sent[m.topic] % 1000 == 0:
             g.wait_for(lambda n=sent[m.topic], node=node, key=key: node.counters[key] >= n,
                        30, f'{m.topic} to be taken')
     return sent

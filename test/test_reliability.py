@@ -655,8 +655,9 @@ def test_learner_node_rebuilds_a_corrupted_model_and_says_which_file(tmp_path, c
         assert node.learner.n_samples == len(X)
         assert node.learner.counters['rebuilds'] == 1
         out = g.collect(Float32MultiArray, topics.MODEL, topics.latched_qos())
-        g.wait_for(lambda: len(out) > 0, 20, 'the rebuilt model')
-        assert len(out[-1].data) == 10 * 10 * 8
+        # (the fuzzing graph of this module may still hold latched fuzzed models)
+        g.wait_for(lambda: any(len(m.data) == 10 * 10 * 8 for m in out), 20,
+                   'the rebuilt model')
     err = capfd.readouterr().err
     assert f'model file {model} does not load' in err
     assert list(state.glob('model.npz.corrupt-*'))

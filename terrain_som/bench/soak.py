@@ -172,7 +172,10 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0) -> d
     while time.monotonic() < end and any(pn.counters[f'{k}.received'] < counts[k]
                                          for k in ('imu', 'odom', 'battery')):
         time.sleep(0.1)
-    time.sleep(0.5)
+    end = time.monotonic() + 10.0    # ... and so is the last gait cost to the learner
+    while time.monotonic() < end and \
+            ln.counters['gait_costs.received'] < pn.counters['gait_costs.published']:
+        time.sleep(0.1)
     result = {
         'seconds': seconds, 'published': counts,
         'clouds_received': fn.counters['cloud.received'],
