@@ -71,10 +71,11 @@ def publisher_main(seconds: float) -> int:
     cloud = xyz_rgb_to_pointcloud2(xyz, rgb, frame_id='camera_color_optical_frame')
     pubs = {'cloud': node.create_publisher(type(cloud), topics.CAMERA_POINTS,
                                            topics.sensor_qos()),
-            'imu': node.create_publisher(Imu, topics.IMU, topics.reliable_qos(200)),
-            'odom': node.create_publisher(Odometry, topics.ODOM, topics.reliable_qos(200)),
+            # keep-all writers: what is lost is then lost by the nodes, not by this driver
+            'imu': node.create_publisher(Imu, topics.IMU, topics.stream_qos()),
+            'odom': node.create_publisher(Odometry, topics.ODOM, topics.stream_qos()),
             'battery': node.create_publisher(BatteryState, topics.BATTERY,
-                                             topics.reliable_qos(200))}
+                                             topics.stream_qos())}
     end = time.monotonic() + 30.0
     while time.monotonic() < end and any(p.get_subscription_count() == 0
                                          for p in pubs.values()):
@@ -113,6 +114,9 @@ def publisher_main(seconds: float) -> int:
         due[kind] += 1.0 / RATES[kind]
         if due[kind] < time.monotonic() - 1.0:    # fell behind by a second: do not burst
             due[kind] = time.monotonic()
+    for kind, pub in pubs.items():    # a reliable sample still unacknowledged dies with us
+        if kind != 'cloud':
+            pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
     time.sleep(1.0)
     print(json.dumps(counts), flush=True)
     node.destroy_node()
@@ -156,6 +160,12 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0) -> d
         executor.add_node(n)
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
+    # the nodes must have discovered each other before the streams start, or the first
+    # gait cost goes to no one (a start-up race, not a loss under load)
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and \
+            by_name['proprioception_node'].pub.get_subscription_count() < 1:
+        time.sleep(0.05)
     child = subprocess.Popen([sys.executable, '-m', 'terrain_som.bench.soak', '--publisher',
                               '--seconds', str(seconds)], stdout=subprocess.PIPE, text=True,
                              env=dict(os.environ))
