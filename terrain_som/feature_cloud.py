@@ -32,9 +32,13 @@ class GridGeometry:
 
     def cell_of(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(row, col, inside) of map points: row = y index, col = x index."""
-        col = np.floor((np.asarray(x, float) - self.origin[0]) / self.resolution).astype(np.int64)
-        row = np.floor((np.asarray(y, float) - self.origin[1]) / self.resolution).astype(np.int64)
-        inside = (row >= 0) & (row < self.shape[0]) & (col >= 0) & (col < self.shape[1])
+        with np.errstate(invalid='ignore'):   # NaN/inf land outside (checked below)
+            col = np.floor((np.asarray(x, float) - self.origin[0])
+                           / self.resolution).astype(np.int64)
+            row = np.floor((np.asarray(y, float) - self.origin[1])
+                           / self.resolution).astype(np.int64)
+        finite = np.isfinite(np.asarray(x, float)) & np.isfinite(np.asarray(y, float))
+        inside = finite & (row >= 0) & (row < self.shape[0]) & (col >= 0) & (col < self.shape[1])
         return row, col, inside
 
 
