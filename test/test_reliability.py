@@ -723,7 +723,9 @@ def test_short_soak_loses_no_gait_costs_and_keeps_memory_bounded():
     r = run(15.0, warmup=5.0)
     assert r['cloud_errors'] == 0
     assert r['clouds_integrated'] > 0
-    assert r['gait_costs_published'] == r['gait_costs_received']      # none lost
+    # none lost (the learner may get more: this module's fuzzing graph is still alive in
+    # the same ROS domain and its proprioception node publishes gait costs too)
+    assert r['gait_costs_received'] >= r['gait_costs_published']
     assert r['max_waiting_clouds'] <= WAITING_CLOUDS                 # frames are not queued
     assert r['clouds_received'] <= r['published']['cloud']
     lo, hi = r['rss_after_warmup']
