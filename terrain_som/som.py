@@ -69,6 +69,9 @@ IDW_EPS = 1e-12
 FORMAT_VERSION = 1
 #: Number of strided lanes used by the blocked nearest-neighbour search.
 _LANES = 8
+#: Lanes of the k-NN search (fewer, longer blocks than training: its per-block loops
+#: run three times per query).
+_KNN_LANES = 16
 _CHUNK = 2048
 #: Padded map sizes up to which the dim-8 training search scans float64 directly
 #: (measured faster than the float32 candidate search below about 14 x 14 nodes).
@@ -157,6 +160,24 @@ def _candidate_bound(d_exact, sqrt_b, dim):
     return (1.0 + (2.0 * dim + 2.0) * _U32) * (r * r) * (1.0 + 1e-14) + 1e-37
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _block_minima(ddi, bmi, lanes):
+    """bmi[blk] = min over the lanes of ddi[lane * nb + blk] (int32 views of float32 values).
+
+    The values are non-negative floats, whose bit patterns order like the floats, and the
+    integer minimum vectorises (the float one does not without fastmath).
+    """
+    nb = bmi.shape[0]
+    for blk in range(nb):
+        bmi[blk] = ddi[blk]
+    for lane in range(1, lanes):
+        off = lane * nb
+        for blk in range(nb):
+            iv = ddi[off + blk]
+            cur = bmi[blk]
+            bmi[blk] = iv if iv < cur else cur
+
+
 @njit(cache=True, nogil=True)
 def _approx_and_blockmin(w32, x32, dd, ddi, bmi):
     """float32 squared distances dd of x32 to all columns of w32 (dim, padded M), block minima.
@@ -168,7 +189,6 @@ def _approx_and_blockmin(w32, x32, dd, ddi, bmi):
     not reused with other types (numba would unify them to float64).
     """
     dim, mp = w32.shape
-    nb = bmi.shape[0]
     if dim == 8:
         w0, w1, w2, w3 = w32[0], w32[1], w32[2], w32[3]
         w4, w5, w6, w7 = w32[4], w32[5], w32[6], w32[7]
@@ -205,14 +225,7 @@ def _approx_and_blockmin(w32, x32, dd, ddi, bmi):
             for j in range(mp):
                 u = w32[i, j] - xi
                 dd[j] += u * u
-    for blk in range(nb):
-        bmi[blk] = ddi[blk]
-    for lane in range(1, _LANES):
-        off = lane * nb
-        for blk in range(nb):
-            v = ddi[off + blk]
-            cur = bmi[blk]
-            bmi[blk] = v if v < cur else cur
+    _block_minima(ddi, bmi, _LANES)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -299,15 +312,8 @@ def _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
         u7 = w7[j] - x7
         dd[j] = ((u0 * u0 + u1 * u1) + (u2 * u2 + u3 * u3)
                  + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7)))
+    _block_minima(ddi, bmi, _LANES)
     nb = bmi.shape[0]
-    for blk in range(nb):
-        bmi[blk] = ddi[blk]
-    for lane in range(1, _LANES):
-        off = lane * nb
-        for blk in range(nb):
-            iv = ddi[off + blk]
-            cur = bmi[blk]
-            bmi[blk] = iv if iv < cur else cur
     # From here on as in _winner: integer min / select reductions over the nb block
     # minima vectorise, the exact re-check visits only blocks that can hold a candidate.
     lo = bmi[0]
@@ -546,17 +552,95 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
                 _update(wt, w32, x, win, table, span, radius, rows, cols, frow)
 
 
+# k-NN prediction uses a second float32 candidate search with fewer operations per
+# prototype: dd~_j = |w_j - c|^2 + |x - c|^2 - 2 (x - c).(w_j - c), one fused multiply-add
+# per dimension, in coordinates centred at a fixed point c (the middle of the prototypes'
+# bounding box) so that the rounding error stays small.  With B >= |x - c|^2, |w_j - c|^2
+# each of the dim + 2 terms is bounded by 4 B in magnitude and every input is rounded to
+# float32 once, so |dd~_j - d_j| <= (4 (dim + 3) + 6) u B whether or not the compiler
+# fuses the multiply-adds; _slack doubles that constant.  Every prototype whose float64
+# distance can be <= a known float64 distance D then has dd~_j <= _threshold32(D).  (For
+# training this form was measured slower than the subtract-and-square search above: the
+# scan is limited by loading the prototypes, not by arithmetic, and keeping the centred
+# copy and norms up to date during the neighbourhood updates costs more than it saves.)
+
+@njit(cache=True, nogil=True, inline="always")
+def _slack(dim, b):
+    """Bound on |dd~_j - d_j| of the float32 search for centred squared norms <= b."""
+    return (8.0 * (dim + 3.0) + 16.0) * _U32 * b * (1.0 + 1e-6) + 1e-37
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _threshold32(d_exact, slack):
+    """float32 value >= every dd~_j of a prototype with float64 distance <= d_exact."""
+    return np.float32((d_exact + slack) * (1.0 + 4.0 * _U32))
+
+
+# The approximate distances dd[j] = max(0, q32[j] + xx - 2 x32 . w32[:, j]) in float32:
+# w32 (dim, padded M) and x32 hold centred coordinates, q32 the squared norms of the
+# columns (+inf for padding columns, whose w32 are 0), xx that of x.  These are the only
+# kernels compiled with contraction into fused multiply-adds; their result feeds candidate
+# selection only (see the error bound above).  One function per case: a single function
+# holding both loops was measured 2-5x slower (the unrolled loop lost its vectorisation).
+
+@njit(cache=True, nogil=True, fastmath={"contract"})
+def _approx_sq5(w32, q32, x32, xx, dd):
+    """Approximate squared distances for dim == 5 (the d_sa inputs of prediction)."""
+    a0, a1 = np.float32(-2.0) * x32[0], np.float32(-2.0) * x32[1]
+    a2, a3 = np.float32(-2.0) * x32[2], np.float32(-2.0) * x32[3]
+    a4 = np.float32(-2.0) * x32[4]
+    for j in range(w32.shape[1]):
+        v = (q32[j] + xx + a0 * w32[0, j] + a1 * w32[1, j] + a2 * w32[2, j]
+             + a3 * w32[3, j] + a4 * w32[4, j])
+        dd[j] = max(v, np.float32(0.0))
+
+
+@njit(cache=True, nogil=True, fastmath={"contract"})
+def _approx_sqn(w32, q32, x32, xx, dd):
+    """Approximate squared distances for any dim, one pass per dimension."""
+    dim, mp = w32.shape
+    for j in range(mp):
+        dd[j] = q32[j] + xx
+    for i in range(dim):
+        a = np.float32(-2.0) * x32[i]
+        for j in range(mp):
+            dd[j] = dd[j] + a * w32[i, j]
+    for j in range(mp):
+        dd[j] = max(dd[j], np.float32(0.0))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _approx_sq(w32, q32, x32, xx, dd):
+    """Approximate squared distances (see above), by the specialised kernel of the dim."""
+    if w32.shape[0] == 5:
+        _approx_sq5(w32, q32, x32, xx, dd)
+    else:
+        _approx_sqn(w32, q32, x32, xx, dd)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _centre(x, centre, x32):
+    """x32 = float32(x - centre); returns float32(|x - centre|^2) (float64 sum)."""
+    acc = 0.0
+    for d in range(x.shape[0]):
+        u = x[d] - centre[d]
+        x32[d] = u
+        acc += u * u
+    return np.float32(acc)
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _knn_kernel(wt_in, w32, m, out_t, feats, k, eps, b_protos):
+def _knn_kernel(wt_in, w32, q32, centre, b_protos, m, out_t, feats, k, eps):
     """Find the k nearest columns of wt_in (n_in, padded M) for each row of feats, IDW of out_t.
 
-    w32 is the float32 copy of wt_in (candidate search), ``b_protos`` the largest squared
-    norm of a prototype.  Returns (predictions (m_f, n_out), nearest distance (m_f,)).
-    Rows with a non-finite feature give NaN.  Ties go to the lowest prototype index.
+    w32 / q32 are the centred float32 copy of wt_in and its squared norms (candidate
+    search), ``b_protos`` the largest centred squared norm of a prototype.  Returns
+    (predictions (m_f, n_out), nearest distance (m_f,)).  Rows with a non-finite feature
+    give NaN.  Ties go to the lowest prototype index.
     """
     n_in, mp = wt_in.shape
     n_out = out_t.shape[0]
-    nb = mp // _LANES
+    nb = mp // _KNN_LANES
     nf = feats.shape[0]
     pred = np.empty((nf, n_out))
     near = np.empty(nf)
@@ -567,7 +651,7 @@ def _knn_kernel(wt_in, w32, m, out_t, feats, k, eps, b_protos):
         ddi = dd.view(np.int32)
         bmi = bmin.view(np.int32)
         x32 = np.empty(n_in, np.float32)
-        ad = np.empty(k)
+        ad = np.empty(k, np.float32)
         ai = np.empty(k, np.int64)
         bd = np.empty(k)
         bi = np.empty(k, np.int64)
@@ -578,7 +662,8 @@ def _knn_kernel(wt_in, w32, m, out_t, feats, k, eps, b_protos):
             for d in range(n_in):
                 if not np.isfinite(f[d]):
                     ok = False
-                ff += f[d] * f[d]
+                u = f[d] - centre[d]
+                ff += u * u
             if not ok:
                 near[q] = np.nan
                 for o in range(n_out):
@@ -591,17 +676,17 @@ def _knn_kernel(wt_in, w32, m, out_t, feats, k, eps, b_protos):
             if not bb <= _F32_SAFE:
                 thr = np.inf  # float32 would overflow: plain float64 scan of all columns
             else:
-                sqrt_b = math.sqrt(bb)
-                for d in range(n_in):
-                    x32[d] = f[d]
-                _approx_and_blockmin(w32, x32, dd, ddi, bmi)
-                # k provisional neighbours from the float32 values (k-th block minimum
-                # >= k-th smallest value), then their exact distances bound the search.
-                for t in range(k):
-                    ad[t] = np.inf
-                    ai[t] = mp
-                tau = np.inf
+                slack = _slack(n_in, bb)
+                xx = _centre(f, centre, x32)
+                _approx_sq(w32, q32, x32, xx, dd)
+                _block_minima(ddi, bmi, _KNN_LANES)
+                # k provisional neighbours from the float32 values (the k-th smallest
+                # block minimum >= the k-th smallest value), then their exact distances
+                # bound the search.
+                tau = np.float32(np.inf)
                 if nb >= k:
+                    for t in range(k):
+                        ad[t] = np.inf
                     for b in range(nb):
                         v = bmin[b]
                         if v < ad[k - 1]:
@@ -611,11 +696,12 @@ def _knn_kernel(wt_in, w32, m, out_t, feats, k, eps, b_protos):
                                 t -= 1
                             ad[t] = v
                     tau = ad[k - 1]
-                    for t in range(k):
-                        ad[t] = np.inf
+                for t in range(k):
+                    ad[t] = np.inf
+                    ai[t] = mp
                 for b in range(nb):
                     if bmin[b] <= tau:
-                        for lane in range(_LANES):
+                        for lane in range(_KNN_LANES):
                             j = lane * nb + b
                             v = dd[j]
                             if j < m and v < ad[k - 1]:
@@ -633,10 +719,10 @@ def _knn_kernel(wt_in, w32, m, out_t, feats, k, eps, b_protos):
                         dk = v if v > dk else dk
                     else:
                         dk = np.inf
-                thr = _candidate_bound(dk, sqrt_b, n_in)
+                thr = np.inf if dk == np.inf else _threshold32(dk, slack)
             for b in range(nb):
                 if thr == np.inf or bmin[b] <= thr:
-                    for lane in range(_LANES):
+                    for lane in range(_KNN_LANES):
                         j = lane * nb + b
                         if j >= m or (thr != np.inf and dd[j] > thr):
                             continue
@@ -671,10 +757,10 @@ def _knn_kernel(wt_in, w32, m, out_t, feats, k, eps, b_protos):
 # ----------------------------------------------------------------------------- helpers
 
 
-def _padded_columns(values: np.ndarray, fill: float) -> np.ndarray:
-    """(M, n) -> (n, 8 * ceil(M / 8)) C-contiguous float64, padding columns = fill."""
+def _padded_columns(values: np.ndarray, fill: float, lanes: int = _LANES) -> np.ndarray:
+    """(M, n) -> (n, lanes * ceil(M / lanes)) C-contiguous float64, padding columns = fill."""
     m, n = values.shape
-    mp = _LANES * max(1, -(-m // _LANES))
+    mp = lanes * max(1, -(-m // lanes))
     out = np.full((n, mp), fill, dtype=np.float64)
     out[:, :m] = values.T
     return out
@@ -687,6 +773,35 @@ def _norm_bound(*arrays: np.ndarray) -> float:
     """
     b = max(float(np.max(np.einsum("ij,ij->i", a, a))) for a in arrays)
     return math.sqrt(b) if b <= _F32_SAFE else -1.0
+
+
+def _search_frame(*arrays: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre c of the float32 search and bound B >= |v - c|^2 over the rows of the arrays.
+
+    c is the middle of the rows' bounding box; B is -1 when float32 would overflow (the
+    kernels then scan in float64 only).
+    """
+    lo = np.min([np.min(a, axis=0) for a in arrays], axis=0)
+    hi = np.max([np.max(a, axis=0) for a in arrays], axis=0)
+    centre = np.ascontiguousarray(0.5 * lo + 0.5 * hi, dtype=np.float64)
+    b = 0.0
+    for a in arrays:
+        u = a - centre
+        b = max(b, float(np.max(np.einsum("ij,ij->i", u, u))))
+    if not (math.isfinite(b) and b <= _F32_SAFE):
+        return centre, -1.0
+    return centre, b
+
+
+def _float32_copy(wt: np.ndarray, m: int, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centred float32 copy of the first m columns of wt (padding 0) and squared norms (+inf)."""
+    dim, mp = wt.shape
+    u = wt[:, :m] - centre[:, None]
+    w32 = np.zeros((dim, mp), dtype=np.float32)
+    w32[:, :m] = u
+    q32 = np.full(mp, np.inf, dtype=np.float32)
+    q32[:m] = np.einsum("ij,ij->j", u, u)
+    return w32, q32
 
 
 def _resolve_inputs(dim: int, inputs: slice) -> tuple[np.ndarray, np.ndarray]:
@@ -734,11 +849,17 @@ def knn_predict(prototypes: np.ndarray, F: np.ndarray, k: int = 3,
     m_protos = protos.shape[0]
     k = min(int(k), m_protos)
     p_in = protos[:, idx_in]
-    wt_in = _padded_columns(p_in, np.inf)
-    out_t = _padded_columns(protos[:, idx_out], 0.0)
-    b_protos = float(np.max(np.einsum("ij,ij->i", p_in, p_in)))
-    pred, near = _knn_kernel(wt_in, wt_in.astype(np.float32), m_protos, out_t,
-                             np.ascontiguousarray(feats), k, IDW_EPS, b_protos)
+    wt_in = _padded_columns(p_in, np.inf, _KNN_LANES)
+    out_t = _padded_columns(protos[:, idx_out], 0.0, _KNN_LANES)
+    centre, b_protos = _search_frame(p_in)
+    if b_protos < 0:  # beyond float32: the kernel scans in float64 only
+        b_protos = np.inf
+        w32 = np.zeros(wt_in.shape, dtype=np.float32)
+        q32 = np.full(wt_in.shape[1], np.inf, dtype=np.float32)
+    else:
+        w32, q32 = _float32_copy(wt_in, m_protos, centre)
+    pred, near = _knn_kernel(wt_in, w32, q32, centre, b_protos, m_protos, out_t,
+                             np.ascontiguousarray(feats), k, IDW_EPS)
     if return_distance:
         return pred, near
     return pred

@@ -5,6 +5,7 @@ import zipfile
 
 import numpy as np
 import pytest
+from numba import njit
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -391,38 +392,93 @@ def test_crash_during_save_keeps_previous_model(tmp_path, monkeypatch):
 
 # ------------------------------------------------------------------ speed-ups keep results
 
-# sha256 (first 16 hex digits) of the float64 prototypes, computed with the implementation
-# before the float32 candidate search / one-call training kernel (commit 277a377).
-PINNED_FITS = [
-    ((10, 10, 8, 0), (2177, 2, 8), 300, "e47cad4267eaeafc"),
-    ((7, 5, 8, 3), (500, 4, 8), 60, "1d725736cd46e4a9"),
-    ((30, 30, 8, 1), (800, 5, 8), 20, "f8a96773d332bffe"),
-    ((4, 6, 3, 2), (300, 6, 3), 40, "4f81ed65d539d776"),
-    ((6, 6, 5, 2), (300, 7, 5), 40, "d7bbb3ba2a36a827"),
-    ((1, 9, 8, 2), (100, 8, 8), 30, "91c3173ae1683f46"),
-    ((20, 3, 8, 2), (40, 9, 8), 30, "f3eefce325480e49"),
+@njit(cache=False)
+def _plain_kohonen(W, X, orders, tables, rows, cols):
+    """Plain online Kohonen loops: full float64 argmin, every node updated.
+
+    ``tables[e]`` holds epoch e's factors ``mu * f`` for lattice offsets (|dr|, |dc|)
+    (neighbourhood_table, zero-padded); the distance sums follow the engine's documented
+    order (dim 8: two halves of four, otherwise left to right).
+    """
+    m, dim = W.shape
+    nt = tables.shape[1]
+    for e in range(orders.shape[0]):
+        for i in orders[e]:
+            x = X[i]
+            best = np.inf
+            win = 0
+            for j in range(m):
+                if dim == 8:
+                    u = W[j] - x
+                    d = ((u[0] * u[0] + u[1] * u[1] + u[2] * u[2] + u[3] * u[3])
+                         + (u[4] * u[4] + u[5] * u[5] + u[6] * u[6] + u[7] * u[7]))
+                else:
+                    d = 0.0
+                    for k in range(dim):
+                        d += (W[j, k] - x[k]) ** 2
+                if d < best:
+                    best = d
+                    win = j
+            wr, wc = win // cols, win % cols
+            for j in range(m):
+                dr, dc = abs(j // cols - wr), abs(j % cols - wc)
+                f = tables[e, dr, dc] if dr < nt and dc < nt else 0.0
+                for k in range(dim):
+                    W[j, k] = W[j, k] + f * (x[k] - W[j, k])
+    return W
+
+
+def plain_fit(X, rows, cols, epochs, seed, gain=10.0, mu=0.99, alpha=0.05):
+    """Reference for fit: the documented draw order, _plain_kohonen on the same factors."""
+    rng = np.random.default_rng(seed)
+    n = X.shape[0]
+    W = X[rng.choice(n, size=rows * cols, replace=n < rows * cols)].copy()
+    orders = np.array([rng.permutation(n) for _ in range(epochs)], dtype=np.int64)
+    size = max(rows, cols)
+    tables = np.zeros((epochs, size, size))
+    for e in range(epochs):  # G decays by repeated multiplication, as fit documents
+        t = neighbourhood_table(gain, mu, rows, cols)
+        tables[e, :min(size, t.shape[0]), :min(size, t.shape[1])] = t[:size, :size]
+        gain *= 1 - alpha
+    return _plain_kohonen(W, X, orders, tables, rows, cols)
+
+
+# (rows, cols, dim, seed), (n, data seed, data dim), epochs: the float32 candidate search,
+# the contiguous and row-wise window updates, thin and tall lattices, dim 3/5/8.
+EXACT_FITS = [
+    ((10, 10, 8, 0), (2177, 2, 8), 300),
+    ((7, 5, 8, 3), (500, 4, 8), 60),
+    ((30, 30, 8, 1), (800, 5, 8), 20),
+    ((4, 6, 3, 2), (300, 6, 3), 40),
+    ((6, 6, 5, 2), (300, 7, 5), 40),
+    ((1, 9, 8, 2), (100, 8, 8), 30),
+    ((20, 3, 8, 2), (40, 9, 8), 30),
 ]
 
 
-def _digest(a):
-    import hashlib
-    return hashlib.sha256(np.ascontiguousarray(a, dtype=np.float64).tobytes()).hexdigest()[:16]
-
-
-@pytest.mark.parametrize("lattice, data, epochs, digest", PINNED_FITS)
-def test_fit_is_bit_identical_to_pinned_fingerprint(lattice, data, epochs, digest):
+@pytest.mark.parametrize("lattice, data, epochs", EXACT_FITS)
+def test_fit_is_bit_identical_to_plain_loops(lattice, data, epochs):
     rows, cols, dim, seed = lattice
     n, data_seed, data_dim = data
-    som = SelfOrganizingMap(rows, cols, dim, seed=seed).fit(blobs(n, seed=data_seed,
-                                                                  dim=data_dim), epochs)
-    assert _digest(som.prototypes) == digest
+    X = blobs(n, seed=data_seed, dim=data_dim)
+    som = SelfOrganizingMap(rows, cols, dim, seed=seed).fit(X, epochs)
+    ref = plain_fit(X, rows, cols, epochs, seed)
+    assert som.prototypes.tobytes() == ref.tobytes()
 
 
-def test_partial_fit_is_bit_identical_to_pinned_fingerprint():
-    som = SelfOrganizingMap(5, 5, 8, seed=4)
-    for chunk in np.array_split(blobs(700, seed=10), 13):
-        som.partial_fit(chunk)
-    assert _digest(som.prototypes) == "bd7426c4a0e55eea"
+def test_partial_fit_does_not_depend_on_chunking():
+    X = blobs(1600, seed=10)
+    chunked = SelfOrganizingMap(5, 5, 8, seed=4)
+    for chunk in np.array_split(X, 13):
+        chunked.partial_fit(chunk)
+    whole = SelfOrganizingMap(5, 5, 8, seed=4).partial_fit(X)
+    single = SelfOrganizingMap(5, 5, 8, seed=4)
+    for x in X:
+        single.partial_fit(x)
+    assert chunked.prototypes.tobytes() == whole.prototypes.tobytes()
+    assert single.prototypes.tobytes() == whole.prototypes.tobytes()
+    assert chunked.n_epochs_ == whole.n_epochs_ == 1600 // 25
+    assert chunked.gain_ == whole.gain_ < 0.5  # reached the converged regime on the way
 
 
 @pytest.mark.parametrize("offset, spread", [(0.0, 1e-7), (1e3, 1e-6), (1e16, 1e14)])
