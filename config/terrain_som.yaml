@@ -25,6 +25,7 @@ feature_node:
     support_radius: 0        # >0: a cell's features are those of the (2r+1)^2 cells around it
     max_range: 3.0           # points farther than this from the camera are ignored [m]
     publish_rate: 1.0        # rate of /terrain_som/features [Hz]
+    cloud_queue_depth: 1     # clouds waiting for the callback; 1 = always the newest frame
     odom_buffer: 5.0         # span of the odometry buffer used to place clouds [s]
     # Static base_link -> camera optical frame extrinsic (REP-103 optical: z forward,
     # x right, y down); matches the simulator's hexapod (terrain_som/sim/camera.py).

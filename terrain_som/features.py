@@ -49,6 +49,7 @@ Validity
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -396,21 +397,27 @@ def _rgb8_to_ab(rgb, lut, cbrt_lut, m_lab, out):
 
 @njit(cache=True)
 def _integrate_cloud(xyz, mode, packed, rgb8, R, t, lut, cbrt_lut, m_lab, stats,
-                     x0, y0, res, nx, ny):
-    """Fuse transform, colour -> CIELAB, accumulation; return (accepted, invalid, outside).
+                     x0, y0, res, nx, ny, range2):
+    """Fuse range filter, transform, colour -> CIELAB, accumulation.
 
-    mode 0: no colour, 1: packed uint32 0x??RRGGBB, 2: (N, 3) uint8 RGB.
+    mode 0: no colour, 1: packed uint32 0x??RRGGBB, 2: (N, 3) uint8 RGB; ``range2`` is the
+    largest squared sensor-frame range [m^2] kept.  Returns (accepted, invalid, outside,
+    beyond range).
     """
     inv_res = 1.0 / res
     acc = 0
     bad = 0
     out = 0
+    far = 0
     for i in range(xyz.shape[0]):
         px = np.float64(xyz[i, 0])
         py = np.float64(xyz[i, 1])
         pz = np.float64(xyz[i, 2])
         if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)):
             bad += 1
+            continue
+        if px * px + py * py + pz * pz > range2:
+            far += 1
             continue
         x = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
         y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
@@ -429,7 +436,7 @@ def _integrate_cloud(xyz, mode, packed, rgb8, R, t, lut, cbrt_lut, m_lab, stats,
             a, b = _lab_ab(lut[rgb8[i, 0]], lut[rgb8[i, 1]], lut[rgb8[i, 2]], cbrt_lut, m_lab)
         _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, mode != 0)
         acc += 1
-    return acc, bad, out
+    return acc, bad, out, far
 
 
 # --------------------------------------------------------------------------------------
@@ -504,15 +511,17 @@ class FeatureGrid:
     def reset(self) -> None:
         """Forget all points and zero the counters."""
         self._stats[:] = 0.0
-        self.counters = {"frames": 0, "points": 0, "accepted": 0, "invalid": 0, "outside": 0}
+        self.counters = {"frames": 0, "points": 0, "accepted": 0, "invalid": 0, "outside": 0,
+                         "beyond_range": 0}
 
-    def _count(self, n: int, acc: int, bad: int, out: int) -> int:
+    def _count(self, n: int, acc: int, bad: int, out: int, far: int = 0) -> int:
         c = self.counters
         c["frames"] += 1
         c["points"] += n
         c["accepted"] += int(acc)
         c["invalid"] += int(bad)
         c["outside"] += int(out)
+        c["beyond_range"] += int(far)
         return int(acc)
 
     # -- integration ------------------------------------------------------------------
@@ -538,16 +547,22 @@ class FeatureGrid:
 
     def integrate_cloud(self, xyz: np.ndarray, rgb: np.ndarray | None = None,
                         translation=(0.0, 0.0, 0.0), quaternion=(0.0, 0.0, 0.0, 1.0),
-                        transform: np.ndarray | None = None) -> int:
+                        transform: np.ndarray | None = None,
+                        max_range: float = math.inf) -> int:
         """Fast path: sensor-frame points + colour + pose of the sensor in the map frame.
 
         ``xyz`` (..., 3) float (may be a strided view into a PointCloud2 buffer);
         ``rgb`` is the packed float32 ``rgb`` / uint32 ``rgba`` field (...,)
         (0x00RRGGBB / 0xAARRGGBB), or (..., 3) uint8 R, G, B, or None; the pose is
         ``translation`` [m] + ``quaternion`` (x, y, z, w), or a 4x4 ``transform``
-        (map_T_sensor).  Transform, colour conversion and accumulation are one fused
-        pass without per-point temporaries.  Returns the number of points accepted.
+        (map_T_sensor).  Points farther than ``max_range`` [m] from the sensor are
+        ignored (counted in ``counters['beyond_range']``).  Range filter, transform,
+        colour conversion and accumulation are one fused pass without per-point
+        temporaries.  Returns the number of points accepted.
         """
+        max_range = float(max_range)
+        if not max_range > 0.0:
+            raise ValueError(f"max_range must be > 0 [m], got {max_range}")
         p = _as_points(xyz)
         if transform is not None:
             T = np.asarray(transform, dtype=np.float64)
@@ -576,10 +591,10 @@ class FeatureGrid:
             if n_col != p.shape[0]:
                 raise ValueError(f"colour has {n_col} values for {p.shape[0]} points")
         x0, y0 = self._origin
-        acc, bad, out = _integrate_cloud(p, mode, u, rgb8, R, t, _LINEAR_LUT, _CBRT_LUT,
-                                         _M_LAB, self._stats, x0, y0, self._res,
-                                         self._nx, self._ny)
-        return self._count(p.shape[0], acc, bad, out)
+        acc, bad, out, far = _integrate_cloud(p, mode, u, rgb8, R, t, _LINEAR_LUT, _CBRT_LUT,
+                                              _M_LAB, self._stats, x0, y0, self._res,
+                                              self._nx, self._ny, max_range * max_range)
+        return self._count(p.shape[0], acc, bad, out, far)
 
     # -- cell selection -------------------------------------------------------------
     def cell_of(self, x: float, y: float) -> tuple[int, int] | None:

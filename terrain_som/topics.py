@@ -60,10 +60,16 @@ FEATURE_CLOUD_DTYPE = np.dtype([
 MODEL_DIM_LABELS: tuple[str, str, str] = ("rows", "cols", "dim")
 
 
-def sensor_qos():
-    """Sensor-data QoS (best effort, volatile, depth 5) as rclpy's preset."""
-    from rclpy.qos import qos_profile_sensor_data
-    return qos_profile_sensor_data
+def sensor_qos(depth: int = 5):
+    """Sensor-data QoS: best effort, volatile, keep last ``depth`` (rclpy's preset: 5).
+
+    A subscription with depth 1 always takes the newest sample: a slow callback never
+    works through a backlog of stale frames (DDS replaces them, memory stays bounded).
+    """
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(depth=int(depth), history=HistoryPolicy.KEEP_LAST,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
 
 
 def latched_qos():

@@ -297,6 +297,27 @@ def test_fused_cloud_matches_generic_path():
         g4.integrate_cloud(xyz, rgb.astype(np.float64))
 
 
+def test_fused_cloud_range_filter_is_in_the_sensor_frame():
+    n = 20000
+    xyz = np.column_stack([RNG.uniform(0.2, 4, n), RNG.uniform(-1, 1, n),
+                           RNG.normal(0, 0.02, n)]).astype(np.float32)
+    xyz[::50] = np.nan
+    rgb = RNG.integers(0, 256, (n, 3)).astype(np.uint8)
+    T = poses.pose_matrix_xyz_rpy([2.0, 1.0, 0.3], [0.0, 0.2, 1.1])
+    r = np.linalg.norm(xyz.astype(np.float64), axis=1)
+    near = r <= 2.5                      # NaN compares False: NaN rows are not 'near'
+    g1, g2 = FeatureGrid(min_points=3), FeatureGrid(min_points=3)
+    n1 = g1.integrate_cloud(xyz, rgb, transform=T, max_range=2.5)
+    n2 = g2.integrate_cloud(xyz[near], rgb[near], transform=T)
+    assert n1 == n2 == int(near.sum())
+    c = g1.counters
+    assert c["invalid"] == n // 50 and c["beyond_range"] == n - n // 50 - int(near.sum()) > 0
+    assert c["accepted"] + c["invalid"] + c["outside"] + c["beyond_range"] == n
+    np.testing.assert_array_equal(g1.descriptors().d_sa, g2.descriptors().d_sa)
+    with pytest.raises(ValueError, match="max_range"):
+        g1.integrate_cloud(xyz, rgb, max_range=0.0)
+
+
 def test_grid_colour_means_and_missing_colour():
     g = FeatureGrid(size=(1.0, 1.0), min_points=10)
     pts = plane_points(400, RNG, size=0.09) + [0.05, 0.05, 0]

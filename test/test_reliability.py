@@ -303,7 +303,9 @@ STATS = {'published': 0, 'valid': 0, 'batches': 0}
 @pytest.fixture(scope='module')
 def graph(tmp_path_factory):
     state = tmp_path_factory.mktemp('learner_state')
-    params = {FeatureNode: {'publish_rate': 10.0},
+    # clouds come in bursts of 4 that must all reach the callback (depth 1, the default,
+    # keeps only the newest: DDS would drop the others before the node can count them)
+    params = {FeatureNode: {'publish_rate': 10.0, 'cloud_queue_depth': 10},
               ProprioceptionNode: {},
               LearnerNode: {'state_dir': str(state), 'min_samples': 10**9},
               CostmapNode: {'publish_rate': 10.0},

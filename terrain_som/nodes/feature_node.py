@@ -21,9 +21,9 @@ from sensor_msgs.msg import PointCloud2
 from terrain_som import feature_cloud, topics
 from terrain_som.conversions import ConversionError, array_to_pointcloud2, cloud_xyz_rgb, \
     stamp_to_seconds
-from terrain_som.features import FeatureGrid, rgb_to_ab
+from terrain_som.features import FeatureGrid
 from terrain_som.nodes.base import TerrainSomNode, run_node
-from terrain_som.poses import PoseBuffer, apply_transform, pose_matrix_xyz_rpy
+from terrain_som.poses import PoseBuffer, pose_matrix_xyz_rpy
 
 
 def feature_grid_from_params(p: dict) -> FeatureGrid:
@@ -54,7 +54,8 @@ class FeatureNode(TerrainSomNode):
         self._dirty = False
         self._waiting: deque = deque()   # (stamp, cloud) newer than the newest odometry
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
-        self.subscribe(PointCloud2, topics.CAMERA_POINTS, self.on_cloud, topics.sensor_qos())
+        self.subscribe(PointCloud2, topics.CAMERA_POINTS, self.on_cloud,
+                       topics.sensor_qos(p['cloud_queue_depth']))
         self.subscribe(Odometry, topics.ODOM, self.on_odom,
                        topics.stream_qos(p['input_reliability']))
         self.periodic(1.0 / p['publish_rate'], self.publish)
@@ -75,17 +76,21 @@ class FeatureNode(TerrainSomNode):
         while self._waiting and self._waiting[0][0] <= latest:
             self.integrate(self._waiting.popleft()[1])
 
-    def place(self, msg: PointCloud2, xyz: np.ndarray) -> np.ndarray | None:
-        """Cloud points in the map frame, or None (with a reason counted) if not placeable."""
+    def sensor_pose(self, msg: PointCloud2) -> np.ndarray | None:
+        """map_T_sensor (4x4) of a cloud, or None (with a reason counted) if not placeable.
+
+        Identity when the cloud's frame_id is map_frame; otherwise the odometry pose
+        interpolated at the cloud's stamp composed with the camera extrinsic.
+        """
         if msg.header.frame_id == self.map_frame:
-            return xyz
+            return np.eye(4)
         stamp = stamp_to_seconds(msg.header.stamp)
         pose = self.poses.at(stamp)
         if pose is None:
             why = 'no odometry yet' if not len(self.poses) else 'stamp outside odometry buffer'
             self.warn_throttled('cloud.unplaced', f'cloud at t={stamp:.3f} s dropped: {why}')
             return None
-        return apply_transform(pose.matrix() @ self.T_base_cam, xyz)
+        return pose.matrix() @ self.T_base_cam
 
     def _waits_for_odometry(self, msg: PointCloud2) -> bool:
         """Hold a cloud newer than the newest odometry (as tf2's message filter would).
@@ -111,27 +116,31 @@ class FeatureNode(TerrainSomNode):
         self.integrate(msg)
 
     def integrate(self, msg: PointCloud2) -> None:
-        """Convert, place and integrate one cloud (every outcome is counted)."""
+        """Convert, place and integrate one cloud (every outcome is counted).
+
+        One fused pass (FeatureGrid.integrate_cloud) filters NaN points and points beyond
+        max_range from the camera, transforms into the map frame and accumulates shape and
+        CIELAB statistics.
+        """
         try:
             xyz, rgb = cloud_xyz_rgb(msg)
         except ConversionError as exc:
             self.warn_throttled('cloud.malformed', f'malformed cloud dropped: {exc}')
             return
-        xyz = xyz.reshape(-1, 3)
         if rgb is None:
             self.warn_throttled('cloud.no_colour', 'cloud without rgb/rgba: shape features only')
-        ok = np.isfinite(xyz).all(axis=1)
-        if msg.header.frame_id != self.map_frame:
-            ok &= np.einsum('ij,ij->i', xyz, xyz) <= self.params['max_range'] ** 2
-        if not ok.any():
+        if xyz.shape[0] == 0:
             self.warn_throttled('cloud.empty', 'cloud with no valid point in range')
             return
-        xyz = xyz[ok]
-        pts = self.place(msg, xyz)
-        if pts is None:
+        T = self.sensor_pose(msg)
+        if T is None:
             return
-        ab = rgb_to_ab(rgb.reshape(-1, 3)[ok]) if rgb is not None else None
-        self.grid.integrate(pts, ab)
+        in_map = msg.header.frame_id == self.map_frame
+        accepted = self.grid.integrate_cloud(
+            xyz, rgb, transform=T, max_range=math.inf if in_map else self.params['max_range'])
+        if accepted == 0:
+            self.warn_throttled('cloud.empty', 'cloud with no valid point in range')
+            return
         self.counters['cloud.integrated'] += 1
         self.accept('cloud')
         self._dirty = True
