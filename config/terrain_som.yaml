@@ -26,6 +26,8 @@ feature_node:
     max_range: 3.0           # points farther than this from the camera are ignored [m]
     publish_rate: 1.0        # rate of /terrain_som/features [Hz]
     cloud_queue_depth: 1     # clouds waiting for the callback; 1 = always the newest frame
+    cloud_reliability: best_effort  # best_effort matches every camera driver; reliable
+                             # avoids fragment loss of large frames but needs a reliable one
     odom_buffer: 5.0         # span of the odometry buffer used to place clouds [s]
     # Static base_link -> camera optical frame extrinsic (REP-103 optical: z forward,
     # x right, y down); matches the simulator's hexapod (terrain_som/sim/camera.py).

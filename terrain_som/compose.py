@@ -31,6 +31,24 @@ def create_nodes(names=NODE_NAMES, context=None) -> list:
     return [classes[n](context=context) for n in names]
 
 
+def executor_for(threads: int = 1, context=None):
+    """Executor of the composed graph: single-threaded for 1 thread, else multi-threaded.
+
+    rclpy's MultiThreadedExecutor rebuilds its wait set in Python for every callback; on
+    the 2-core machine it spent about half of the process's time there under the soak
+    load (py-spy), and the stamp-to-grid latency of clouds was 180-250 ms at the median
+    against 26 ms with the SingleThreadedExecutor (terrain_som bench soak, 1 min each).
+    The numba kernels release the GIL, but the callbacks themselves are short; the
+    learner's full refit runs in its own thread either way.
+    """
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+    if threads < 1:
+        raise ValueError(f'threads must be >= 1, got {threads}')
+    if threads == 1:
+        return SingleThreadedExecutor(context=context)
+    return MultiThreadedExecutor(num_threads=threads, context=context)
+
+
 def destroy_nodes(nodes) -> None:
     """Close (learner: save) and destroy nodes, last created first."""
     for node in reversed(nodes):
@@ -48,11 +66,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='terrain_som run', description=__doc__.split('\n')[0])
     parser.add_argument('--nodes', nargs='+', choices=NODE_NAMES, default=list(NODE_NAMES),
                         help='run only these nodes (default: all five)')
-    parser.add_argument('--threads', type=int, default=2, help='executor threads')
+    parser.add_argument('--threads', type=int, default=1,
+                        help='executor threads (1: SingleThreadedExecutor, the default; '
+                             'more: MultiThreadedExecutor)')
     args = parser.parse_args(own)
 
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
 
     from terrain_som.params import ParameterValidationError
 
@@ -64,7 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         except ParameterValidationError as exc:
             rclpy.logging.get_logger('terrain_som').error(str(exc))
             return 2
-        executor = MultiThreadedExecutor(num_threads=args.threads)
+        if args.threads < 1:
+            parser.error('--threads must be >= 1')
+        executor = executor_for(args.threads)
         for n in nodes:
             executor.add_node(n)
         rclpy.logging.get_logger('terrain_som').info(

@@ -104,6 +104,8 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _f('publish_rate', 'rate of /terrain_som/features [Hz]', 0.0, 100.0, exclusive_low=True),
         _i('cloud_queue_depth', 'clouds kept waiting for the callback (1: newest only)', 1, 100,
            read_only=True),
+        _s('cloud_reliability', 'QoS reliability of the cloud subscription',
+           choices=('best_effort', 'reliable'), read_only=True),
         _f('odom_buffer', 'span of the odometry buffer used to place clouds [s]', 0.0, 60.0,
            exclusive_low=True),
         _f('camera_x', 'base_link -> camera x [m]', -10.0, 10.0),

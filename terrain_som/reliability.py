@@ -31,7 +31,8 @@ def markdown(figures: dict, soak: dict) -> str:
         ('SIGKILLs survived by the learner', f"{k.get('kills', '?')} in {k.get('runs', '?')} "
          f"runs ({k.get('during_refit', '?')} during a refit); 0 acknowledged descriptors "
          f"lost; final trail and model equal to the uninterrupted run's"),
-        ('load held', f"{soak['seconds'] / 60:.1f} min of 640x480 clouds at 30 Hz + IMU "
+        ('load held', f"{soak['seconds'] / 60:.1f} min of 640x480 clouds at 30 Hz "
+         f"({soak.get('cloud_reliability', '?')}) + IMU "
          f"200 Hz + odometry 50 Hz + battery 10 Hz: {soak.get('cloud_rate_hz', 0):.1f} "
          f"clouds/s integrated ({100 * soak['cloud_drop_share']:.0f} % dropped, not queued), "
          f"latency p50/p95 {lat[0]:.0f}/{lat[1]:.0f} ms, "
@@ -52,6 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--out', default='out/reliability', help='output directory')
     parser.add_argument('--soak-minutes', type=float, default=10.0,
                         help='duration of the sustained-load run (default 10)')
+    parser.add_argument('--cloud-reliability', choices=('best_effort', 'reliable'),
+                        default='reliable', help='QoS of the soak\'s cloud stream (default '
+                        'reliable: best-effort 4.9 MB frames are mostly lost by DDS itself)')
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -67,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     figures = json.loads(figures_path.read_text()) if figures_path.exists() else {}
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')   # no cross-talk
     from terrain_som.bench.soak import run
-    soak = run(60.0 * args.soak_minutes)
+    soak = run(60.0 * args.soak_minutes, cloud_reliability=args.cloud_reliability)
     (out / 'soak.json').write_text(json.dumps(soak, indent=1))
     table = markdown(figures, soak)
     (out / 'reliability.md').write_text(table + '\n')

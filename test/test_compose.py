@@ -144,3 +144,26 @@ def test_run_rejects_a_bad_parameter(tmp_path) -> None:
         cwd=REPO, env=dict(os.environ), capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert 'rows' in proc.stderr
+
+
+def test_executor_choice_and_cloud_qos():
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+    from rclpy.qos import ReliabilityPolicy
+
+    import rclpy
+
+    from terrain_som.compose import executor_for
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        assert type(executor_for(1, context=ctx)) is SingleThreadedExecutor
+        assert type(executor_for(3, context=ctx)) is MultiThreadedExecutor
+        with pytest.raises(ValueError, match='threads'):
+            executor_for(0, context=ctx)
+    finally:
+        rclpy.shutdown(context=ctx)
+    newest = topics.sensor_qos(1)
+    assert newest.depth == 1 and newest.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert topics.sensor_qos(2, 'reliable').reliability == ReliabilityPolicy.RELIABLE
+    with pytest.raises(KeyError):
+        topics.sensor_qos(1, 'sometimes')

@@ -124,6 +124,31 @@ def test_feature_node_places_camera_clouds_with_odometry():
         assert arr['y'].min() == pytest.approx(1.05, abs=1e-4)
 
 
+def test_clouds_ahead_of_odometry_wait_oldest_and_newest_kept():
+    from terrain_som.nodes.feature_node import WAITING_CLOUDS
+    with RosGraph({FeatureNode: {'publish_rate': 20.0, 'max_range': 10.0}}) as g:
+        node = g.node(FeatureNode)
+
+        def odom(t):
+            m = Odometry()
+            m.header.stamp = seconds_to_stamp(t)
+            m.pose.pose.orientation.w = 1.0
+            node.on_odom(m)          # callbacks called directly: the order is the test's
+
+        odom(100.0)
+        stamps = [100.1, 100.2, 100.3, 100.4]
+        for t in stamps:
+            node.on_cloud(plane_cloud(frame='base_link', t=t))
+        assert WAITING_CLOUDS == 2
+        assert [w[0] for w in node._waiting] == pytest.approx([100.1, 100.4])
+        assert node.counters['cloud.stale'] == 2 and node.counters['cloud.integrated'] == 0
+        odom(100.15)                 # the oldest becomes placeable and is integrated
+        assert node.counters['cloud.integrated'] == 1
+        assert [w[0] for w in node._waiting] == pytest.approx([100.4])
+        odom(100.5)
+        assert node.counters['cloud.integrated'] == 2 and not node._waiting
+
+
 def stream_messages(t0, seconds, power, speed, roll_amp, nan_every=0):
     """Battery (10 Hz), odometry (50 Hz) and IMU (100 Hz) messages in stamp order."""
     msgs = []

@@ -56,7 +56,7 @@ def ground_cloud_xyz_rgb() -> tuple[np.ndarray, np.ndarray]:
     return cam.astype(np.float32), rgb
 
 
-def publisher_main(seconds: float) -> int:
+def publisher_main(seconds: float, cloud_reliability: str = 'best_effort') -> int:
     """Child process: publish the four streams for ``seconds``; print counts as JSON."""
     import rclpy
     from nav_msgs.msg import Odometry
@@ -69,8 +69,9 @@ def publisher_main(seconds: float) -> int:
     node = rclpy.create_node('soak_publisher')
     xyz, rgb = ground_cloud_xyz_rgb()
     cloud = xyz_rgb_to_pointcloud2(xyz, rgb, frame_id='camera_color_optical_frame')
-    pubs = {'cloud': node.create_publisher(type(cloud), topics.CAMERA_POINTS,
-                                           topics.sensor_qos()),
+    cloud_qos = topics.sensor_qos() if cloud_reliability == 'best_effort' \
+        else topics.reliable_qos(2)
+    pubs = {'cloud': node.create_publisher(type(cloud), topics.CAMERA_POINTS, cloud_qos),
             # keep-all writers: what is lost is then lost by the nodes, not by this driver
             'imu': node.create_publisher(Imu, topics.IMU, topics.stream_qos()),
             'odom': node.create_publisher(Odometry, topics.ODOM, topics.stream_qos()),
@@ -124,13 +125,18 @@ def publisher_main(seconds: float) -> int:
     return 0
 
 
-def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0) -> dict:
-    """Run the soak for ``seconds``; return the figures (see the module docstring)."""
+def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0,
+        threads: int = 1, cloud_reliability: str = 'best_effort') -> dict:
+    """Run the soak for ``seconds``; return the figures (see the module docstring).
+
+    ``threads`` selects the executor as ``terrain_som run --threads`` does;
+    ``cloud_reliability`` is the QoS of the cloud stream (publisher and feature_node's
+    subscription): 'best_effort' as camera drivers publish, or 'reliable'.
+    """
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from terrain_som.compose import destroy_nodes, node_classes
+    from terrain_som.compose import destroy_nodes, executor_for, node_classes
     from terrain_som.conversions import stamp_to_seconds
 
     warmup = min(30.0, seconds / 3) if warmup is None else warmup
@@ -152,10 +158,12 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0) -> d
     nodes = []
     for name, cls in classes.items():
         over = [Parameter('state_dir', value=state)] if name == 'learner_node' else []
+        if name == 'feature_node':
+            over = [Parameter('cloud_reliability', value=cloud_reliability)]
         nodes.append(cls(context=context, parameter_overrides=over))
     nodes[0].integrate = timed_integrate.__get__(nodes[0])   # this instance only
     by_name = {n.get_name(): n for n in nodes}
-    executor = MultiThreadedExecutor(num_threads=2, context=context)
+    executor = executor_for(threads, context=context)
     for n in nodes:
         executor.add_node(n)
     spin = threading.Thread(target=executor.spin, daemon=True)
@@ -167,7 +175,8 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0) -> d
             by_name['proprioception_node'].pub.get_subscription_count() < 1:
         time.sleep(0.05)
     child = subprocess.Popen([sys.executable, '-m', 'terrain_som.bench.soak', '--publisher',
-                              '--seconds', str(seconds)], stdout=subprocess.PIPE, text=True,
+                              '--seconds', str(seconds), '--cloud-reliability',
+                              cloud_reliability], stdout=subprocess.PIPE, text=True,
                              env=dict(os.environ))
     samples = []   # (t [s], rss [MB], clouds accepted, costmaps published, waiting clouds)
     fn, cn = by_name['feature_node'], by_name['costmap_node']
@@ -188,6 +197,7 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0) -> d
         time.sleep(0.1)
     result = {
         'seconds': seconds, 'published': counts,
+        'executor': type(executor).__name__, 'cloud_reliability': cloud_reliability,
         'clouds_received': fn.counters['cloud.received'],
         'clouds_integrated': fn.counters['cloud.accepted'],
         'cloud_errors': fn.counters['cloud.error'],
@@ -225,6 +235,7 @@ def table(r: dict) -> str:
     lat = r['latency_ms']
     rows = [
         ('duration', f"{r['seconds'] / 60:.1f} min (warm-up {r['warmup']:.0f} s excluded)"),
+        ('executor / cloud QoS', f"{r['executor']} / {r['cloud_reliability']}"),
         ('clouds published (640 x 480, 30 Hz)', f"{r['published']['cloud']}"),
         ('clouds integrated / share dropped',
          f"{r['clouds_integrated']} / {100 * r['cloud_drop_share']:.1f} %"),
@@ -257,14 +268,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--minutes', type=float, default=10.0, help='duration (default 10)')
     parser.add_argument('--seconds', type=float, help='duration in seconds (overrides)')
     parser.add_argument('--json', help='also write the figures to this JSON file')
+    parser.add_argument('--threads', type=int, default=1,
+                        help='executor threads, as terrain_som run --threads (default 1)')
+    parser.add_argument('--cloud-reliability', choices=('best_effort', 'reliable'),
+                        default='best_effort', help='QoS of the cloud stream (default: '
+                        'best_effort, as camera drivers publish)')
     parser.add_argument('--publisher', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else 60.0 * args.minutes
     if not seconds > 0:
         parser.error('the duration must be > 0')
     if args.publisher:
-        return publisher_main(seconds)
-    result = run(seconds)
+        return publisher_main(seconds, args.cloud_reliability)
+    if args.threads < 1:
+        parser.error('--threads must be >= 1')
+    result = run(seconds, threads=args.threads, cloud_reliability=args.cloud_reliability)
     print(table(result))
     if args.json:
         with open(args.json, 'w') as f:

@@ -55,7 +55,7 @@ class FeatureNode(TerrainSomNode):
         self._waiting: deque = deque()   # (stamp, cloud) newer than the newest odometry
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         self.subscribe(PointCloud2, topics.CAMERA_POINTS, self.on_cloud,
-                       topics.sensor_qos(p['cloud_queue_depth']))
+                       topics.sensor_qos(p['cloud_queue_depth'], p['cloud_reliability']))
         self.subscribe(Odometry, topics.ODOM, self.on_odom,
                        topics.stream_qos(p['input_reliability']))
         self.periodic(1.0 / p['publish_rate'], self.publish)
@@ -95,8 +95,12 @@ class FeatureNode(TerrainSomNode):
     def _waits_for_odometry(self, msg: PointCloud2) -> bool:
         """Hold a cloud newer than the newest odometry (as tf2's message filter would).
 
-        Only the newest WAITING_CLOUDS are held (older ones are dropped as stale and
-        counted); they are integrated as soon as odometry reaches their stamp.
+        At most WAITING_CLOUDS are held, integrated as soon as odometry reaches their
+        stamp.  When full, the newest held cloud makes room for the incoming one (counted
+        as stale): the oldest is the next to become placeable and the incoming one is the
+        freshest.  Under load the odometry (a keep-all stream) lags the newest cloud, so
+        dropping the oldest instead would drop the frames about to be integrated (measured
+        in the 10-minute soak: 45 % of received clouds dropped that way).
         """
         latest = self.poses.latest()
         if msg.header.frame_id == self.map_frame or latest is None:
@@ -105,8 +109,8 @@ class FeatureNode(TerrainSomNode):
         if not latest.stamp < stamp <= latest.stamp + self.params['odom_buffer']:
             return False
         if len(self._waiting) == WAITING_CLOUDS:
-            self._waiting.popleft()
-            self.warn_throttled('cloud.stale', 'cloud dropped: a newer one waits for odometry')
+            self._waiting.pop()
+            self.warn_throttled('cloud.stale', 'cloud dropped: newer ones wait for odometry')
         self._waiting.append((stamp, msg))
         return True
 
