@@ -33,7 +33,8 @@ class RosGraph:
             self.executor.add_node(n)
         self.received: dict[str, list] = {}
         self._lock = threading.Lock()
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
 
     def node(self, cls):
@@ -68,9 +69,17 @@ class RosGraph:
             time.sleep(0.02)
         raise AssertionError(f'timed out after {timeout} s waiting for {what}')
 
+    def _spin(self) -> None:
+        # spin_once with a timeout and our own stop flag: Executor.shutdown() while spin()
+        # is about to wait can leave the thread waiting forever on the destroyed guard
+        # condition (seen here), and destroy_node() then hangs on the node it still holds.
+        while not self._stop.is_set() and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
     def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10.0)
         self.executor.shutdown(timeout_sec=5.0)
-        self._thread.join(timeout=5.0)
         for n in self.nodes:
             close = getattr(n, 'close', None)
             if close:

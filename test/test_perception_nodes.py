@@ -149,6 +149,19 @@ def test_clouds_ahead_of_odometry_wait_oldest_and_newest_kept():
         assert node.counters['cloud.integrated'] == 2 and not node._waiting
 
 
+def test_run_time_publish_rate_change_retimes_the_timer():
+    from rclpy.parameter import Parameter
+    with RosGraph({FeatureNode: {'publish_rate': 5.0}}) as g:
+        node = g.node(FeatureNode)
+        (name, timer), = node._rated
+        assert name == 'publish_rate' and timer.timer_period_ns == 200_000_000
+        ok = node.set_parameters([Parameter('publish_rate', value=20.0)])[0]
+        assert ok.successful and timer.timer_period_ns == 50_000_000
+        bad = node.set_parameters([Parameter('publish_rate', value=-1.0)])[0]
+        assert not bad.successful and 'publish_rate' in bad.reason
+        assert timer.timer_period_ns == 50_000_000 and node.params['publish_rate'] == 20.0
+
+
 def stream_messages(t0, seconds, power, speed, roll_amp, nan_every=0):
     """Battery (10 Hz), odometry (50 Hz) and IMU (100 Hz) messages in stamp order."""
     msgs = []

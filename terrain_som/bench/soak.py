@@ -166,7 +166,15 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0,
     executor = executor_for(threads, context=context)
     for n in nodes:
         executor.add_node(n)
-    spin = threading.Thread(target=executor.spin, daemon=True)
+    stop = threading.Event()
+
+    def spin_until_stopped() -> None:
+        # a stop flag and short spins: Executor.shutdown() racing spin() can leave the
+        # spinning thread waiting forever (and destroy_node hanging on its node)
+        while not stop.is_set() and context.ok():
+            executor.spin_once(timeout_sec=0.05)
+
+    spin = threading.Thread(target=spin_until_stopped, daemon=True)
     spin.start()
     # the nodes must have discovered each other before the streams start, or the first
     # gait cost goes to no one (a start-up race, not a loss under load)
@@ -213,8 +221,9 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0,
         'max_waiting_clouds': max((s[4] for s in samples), default=0),
         'samples': samples, 'warmup': warmup,
     }
+    stop.set()
+    spin.join(timeout=10.0)
     executor.shutdown(timeout_sec=5.0)
-    spin.join(timeout=5.0)
     destroy_nodes(nodes)
     rclpy.shutdown(context=context)
     after = [s for s in samples if s[0] >= warmup]

@@ -43,8 +43,10 @@ class LocalBus:
         for cb in self.callbacks.get(topic, ()):
             cb(msg)
 
-    def add_periodic(self, period: float, callback: Callable) -> None:
-        self.periodic.append([period, callback, None])
+    def add_periodic(self, period: float, callback: Callable) -> list:
+        entry = [period, callback, None]
+        self.periodic.append(entry)
+        return entry
 
     def tick(self, now: float) -> None:
         """Fire every periodic callback that is due at bag time ``now`` [s]."""
@@ -92,6 +94,8 @@ class TerrainSomNode(Node):
         self._status = (DiagnosticStatus.OK, 'starting')
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self._rated: list[tuple[str, Any]] = []   # (rate parameter, timer or bus entry)
+        self.add_post_set_parameters_callback(self._retime)
 
     # -- wiring: DDS, or DDS plus the local bus ---------------------------------------
     def subscribe(self, msg_type: type, topic: str, callback: Callable, qos,
@@ -108,13 +112,30 @@ class TerrainSomNode(Node):
         pub = self.create_publisher(msg_type, topic, qos)
         return pub if self.bus is None else _BusPublisher(pub, self.bus, topic)
 
-    def periodic(self, period: float, callback: Callable) -> None:
-        """Call ``callback`` every ``period`` seconds (of bag time under a local bus)."""
+    def periodic(self, period: float, callback: Callable, rate_param: str | None = None) -> None:
+        """Call ``callback`` every ``period`` seconds (of bag time under a local bus).
+
+        With ``rate_param`` the period follows ``1 / params[rate_param]`` [Hz] when that
+        parameter is changed at run time (validated like every parameter).
+        """
         cb = self.guarded(callback.__name__)(callback)
         if self.bus is not None:
-            self.bus.add_periodic(period, cb)
+            handle = self.bus.add_periodic(period, cb)
         else:
-            self.create_timer(period, cb)
+            handle = self.create_timer(period, cb)
+        if rate_param is not None:
+            self._rated.append((rate_param, handle))
+
+    def _retime(self, changed: list) -> None:
+        """Post-set-parameters callback: apply accepted rate changes to their timers."""
+        for p in changed:
+            for name, handle in self._rated:
+                if p.name == name:
+                    period = 1.0 / float(p.value)
+                    if isinstance(handle, list):      # local bus entry: [period, cb, due]
+                        handle[0] = period
+                    else:
+                        handle.timer_period_ns = int(round(period * 1e9))
 
     # -- logging and counting -----------------------------------------------------
     def warn_throttled(self, key: str, message: str) -> None:

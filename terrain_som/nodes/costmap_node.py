@@ -37,7 +37,7 @@ class CostmapNode(TerrainSomNode):
         self.pub = self.publisher(OccupancyGrid, topics.COSTMAP, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe(Float32MultiArray, topics.MODEL, self.on_model, topics.latched_qos())
-        self.periodic(1.0 / self.params['publish_rate'], self.update)
+        self.periodic(1.0 / self.params['publish_rate'], self.update, rate_param='publish_rate')
         self.set_status(DiagnosticStatus.WARN, 'waiting for features and a model')
 
     def on_features(self, msg: PointCloud2) -> None:

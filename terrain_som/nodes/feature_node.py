@@ -58,7 +58,7 @@ class FeatureNode(TerrainSomNode):
                        topics.sensor_qos(p['cloud_queue_depth'], p['cloud_reliability']))
         self.subscribe(Odometry, topics.ODOM, self.on_odom,
                        topics.stream_qos(p['input_reliability']))
-        self.periodic(1.0 / p['publish_rate'], self.publish)
+        self.periodic(1.0 / p['publish_rate'], self.publish, rate_param='publish_rate')
         self.set_status(DiagnosticStatus.OK, 'waiting for clouds')
 
     def on_odom(self, msg: Odometry) -> None:
