@@ -124,7 +124,7 @@ def test_feature_node_places_camera_clouds_with_odometry():
         assert arr['y'].min() == pytest.approx(1.05, abs=1e-4)
 
 
-def test_clouds_ahead_of_odometry_wait_oldest_and_newest_kept():
+def test_clouds_ahead_of_odometry_wait_and_only_the_newest_are_kept():
     from terrain_som.nodes.feature_node import WAITING_CLOUDS
     with RosGraph({FeatureNode: {'publish_rate': 20.0, 'max_range': 10.0}}) as g:
         node = g.node(FeatureNode)
@@ -140,9 +140,9 @@ def test_clouds_ahead_of_odometry_wait_oldest_and_newest_kept():
         for t in stamps:
             node.on_cloud(plane_cloud(frame='base_link', t=t))
         assert WAITING_CLOUDS == 2
-        assert [w[0] for w in node._waiting] == pytest.approx([100.1, 100.4])
+        assert [w[0] for w in node._waiting] == pytest.approx([100.3, 100.4])
         assert node.counters['cloud.stale'] == 2 and node.counters['cloud.integrated'] == 0
-        odom(100.15)                 # the oldest becomes placeable and is integrated
+        odom(100.35)                 # the older held cloud becomes placeable: integrated
         assert node.counters['cloud.integrated'] == 1
         assert [w[0] for w in node._waiting] == pytest.approx([100.4])
         odom(100.5)
