@@ -70,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
                         help='executor threads (1: SingleThreadedExecutor, the default; '
                              'more: MultiThreadedExecutor)')
     args = parser.parse_args(own)
+    if args.threads < 1:
+        parser.error('--threads must be >= 1')
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -84,8 +86,6 @@ def main(argv: list[str] | None = None) -> int:
         except ParameterValidationError as exc:
             rclpy.logging.get_logger('terrain_som').error(str(exc))
             return 2
-        if args.threads < 1:
-            parser.error('--threads must be >= 1')
         executor = executor_for(args.threads)
         for n in nodes:
             executor.add_node(n)

@@ -618,17 +618,6 @@ def _approx_sq(w32, q32, x32, xx, dd):
         _approx_sqn(w32, q32, x32, xx, dd)
 
 
-@njit(cache=True, nogil=True, inline="always")
-def _centre(x, centre, x32):
-    """x32 = float32(x - centre); returns float32(|x - centre|^2) (float64 sum)."""
-    acc = 0.0
-    for d in range(x.shape[0]):
-        u = x[d] - centre[d]
-        x32[d] = u
-        acc += u * u
-    return np.float32(acc)
-
-
 @njit(cache=True, nogil=True, parallel=True)
 def _knn_kernel(wt_in, w32, q32, centre, b_protos, m, out_t, feats, k, eps):
     """Find the k nearest columns of wt_in (n_in, padded M) for each row of feats, IDW of out_t.
@@ -659,10 +648,11 @@ def _knn_kernel(wt_in, w32, q32, centre, b_protos, m, out_t, feats, k, eps):
             f = feats[q]
             ok = True
             ff = 0.0
-            for d in range(n_in):
+            for d in range(n_in):      # validity, centred float32 copy and its norm
                 if not np.isfinite(f[d]):
                     ok = False
                 u = f[d] - centre[d]
+                x32[d] = u
                 ff += u * u
             if not ok:
                 near[q] = np.nan
@@ -677,8 +667,7 @@ def _knn_kernel(wt_in, w32, q32, centre, b_protos, m, out_t, feats, k, eps):
                 thr = np.inf  # float32 would overflow: plain float64 scan of all columns
             else:
                 slack = _slack(n_in, bb)
-                xx = _centre(f, centre, x32)
-                _approx_sq(w32, q32, x32, xx, dd)
+                _approx_sq(w32, q32, x32, np.float32(ff), dd)
                 _block_minima(ddi, bmi, _KNN_LANES)
                 # k provisional neighbours from the float32 values (the k-th smallest
                 # block minimum >= the k-th smallest value), then their exact distances
@@ -775,22 +764,16 @@ def _norm_bound(*arrays: np.ndarray) -> float:
     return math.sqrt(b) if b <= _F32_SAFE else -1.0
 
 
-def _search_frame(*arrays: np.ndarray) -> tuple[np.ndarray, float]:
-    """Centre c of the float32 search and bound B >= |v - c|^2 over the rows of the arrays.
+def _search_frame(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre c of the float32 search and bound B >= |p - c|^2 over the rows of points.
 
-    c is the middle of the rows' bounding box; B is -1 when float32 would overflow (the
-    kernels then scan in float64 only).
+    c is the middle of the rows' bounding box; B is inf when float32 would overflow (the
+    kernel then scans in float64 only).
     """
-    lo = np.min([np.min(a, axis=0) for a in arrays], axis=0)
-    hi = np.max([np.max(a, axis=0) for a in arrays], axis=0)
-    centre = np.ascontiguousarray(0.5 * lo + 0.5 * hi, dtype=np.float64)
-    b = 0.0
-    for a in arrays:
-        u = a - centre
-        b = max(b, float(np.max(np.einsum("ij,ij->i", u, u))))
-    if not (math.isfinite(b) and b <= _F32_SAFE):
-        return centre, -1.0
-    return centre, b
+    centre = np.ascontiguousarray(0.5 * points.min(axis=0) + 0.5 * points.max(axis=0))
+    u = points - centre
+    b = float(np.max(np.einsum("ij,ij->i", u, u)))
+    return centre, b if b <= _F32_SAFE else math.inf
 
 
 def _float32_copy(wt: np.ndarray, m: int, centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -852,8 +835,7 @@ def knn_predict(prototypes: np.ndarray, F: np.ndarray, k: int = 3,
     wt_in = _padded_columns(p_in, np.inf, _KNN_LANES)
     out_t = _padded_columns(protos[:, idx_out], 0.0, _KNN_LANES)
     centre, b_protos = _search_frame(p_in)
-    if b_protos < 0:  # beyond float32: the kernel scans in float64 only
-        b_protos = np.inf
+    if b_protos == math.inf:  # beyond float32: the kernel scans in float64 only
         w32 = np.zeros(wt_in.shape, dtype=np.float32)
         q32 = np.full(wt_in.shape[1], np.inf, dtype=np.float32)
     else:
