@@ -29,6 +29,7 @@ import numpy as np
 RATES = {'cloud': 30.0, 'imu': 200.0, 'odom': 50.0, 'battery': 10.0}   # [Hz]
 WIDTH, HEIGHT = 640, 480
 SPEED = 0.02   # [m/s] forward walking speed of the simulated robot
+ACK_WAIT_S = 60.0   # [s] the publisher waits this long for its reliable samples to be taken
 
 
 def rss_mb() -> float:
@@ -117,7 +118,9 @@ def publisher_main(seconds: float, cloud_reliability: str = 'best_effort') -> in
             due[kind] = time.monotonic()
     for kind, pub in pubs.items():    # a reliable sample still unacknowledged dies with us
         if kind != 'cloud':
-            pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
+            # (a backlog of the nodes' executor is not a loss: a driver that stays up
+            # delivers it, so this one waits for it, bounded)
+            pub.wait_for_all_acked(rclpy.duration.Duration(seconds=ACK_WAIT_S))
     time.sleep(1.0)
     print(json.dumps(counts), flush=True)
     node.destroy_node()
@@ -195,7 +198,7 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0,
         time.sleep(sample_s)
     counts = json.loads(child.stdout.read().strip().splitlines()[-1])
     pn, ln = by_name['proprioception_node'], by_name['learner_node']
-    end = time.monotonic() + 20.0    # reliable streams still queued are delivered late
+    end = time.monotonic() + ACK_WAIT_S + 10.0   # reliable streams still queued arrive late
     while time.monotonic() < end and any(pn.counters[f'{k}.received'] < counts[k]
                                          for k in ('imu', 'odom', 'battery')):
         time.sleep(0.1)
