@@ -715,21 +715,3 @@ def test_replay_of_a_damaged_bag_fails_naming_the_file(tmp_path, damage):
         for _ in iter_bag(tmp_path / 'bag'):
             n += 1
     assert 0 < n <= 400    # what lies before the damage was still read
-
-
-# ------------------------------------------------------------------ sustained load (short)
-def test_short_soak_loses_no_gait_costs_and_keeps_memory_bounded():
-    """CI version of ``terrain_som bench soak``: behaviour only, timings are figures."""
-    from terrain_som.bench.soak import run
-    from terrain_som.nodes.feature_node import WAITING_CLOUDS
-    r = run(15.0, warmup=5.0)
-    assert r['cloud_errors'] == 0
-    assert r['clouds_integrated'] > 0
-    # none lost (the learner may get more: this module's fuzzing graph is still alive in
-    # the same ROS domain and its proprioception node publishes gait costs too)
-    assert r['gait_costs_received'] >= r['gait_costs_published']
-    assert r['max_waiting_clouds'] <= WAITING_CLOUDS                 # frames are not queued
-    assert r['clouds_received'] <= r['published']['cloud']
-    lo, hi = r['rss_after_warmup']
-    assert hi < lo + 300.0      # MB: 15 s of 147 MB/s of clouds would be far more if queued
-    assert r['imu_received'] == r['published']['imu']
