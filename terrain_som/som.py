@@ -256,9 +256,8 @@ def _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist):
         iv = bmi[blk]
         lo = iv if iv < lo else lo
     blo = 0
-    for blk in range(nb):
-        cand = blk if bmi[blk] == lo else 0
-        blo = cand if cand > blo else blo
+    while bmi[blo] != lo:  # a block holding the minimum (early exit: see _argmin_nonneg)
+        blo += 1
     win = m
     for lane in range(_LANES):
         j = lane * nb + blo
@@ -321,9 +320,8 @@ def _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
         iv = bmi[blk]
         lo = iv if iv < lo else lo
     blo = 0
-    for blk in range(nb):
-        cand = blk if bmi[blk] == lo else 0
-        blo = cand if cand > blo else blo
+    while bmi[blo] != lo:  # a block holding the minimum (early exit: see _argmin_nonneg)
+        blo += 1
     win = m
     for lane in range(_LANES):
         j = lane * nb + blo
@@ -352,19 +350,12 @@ def _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _winner8_f64(wt, x, dist):
-    """_winner for dim == 8 by a plain float64 scan (faster on small maps), same argmin.
-
-    The sums follow _exact_sq's order, so the values are the same.  The squared
-    distances are non-negative (never -0.0), so their int64 bit patterns order like the
-    values and the integer minimum vectorises; the first column holding it is the
-    lowest-index winner.
-    """
-    mp = wt.shape[1]
+def _distances8(wt, x, dist, j0, j1):
+    """dist[j] = _exact_sq(wt, j, x) for j0 <= j < j1, dim == 8 (same order, same values)."""
     w0, w1, w2, w3 = wt[0], wt[1], wt[2], wt[3]
     w4, w5, w6, w7 = wt[4], wt[5], wt[6], wt[7]
     x0, x1, x2, x3, x4, x5, x6, x7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
-    for j in range(mp):
+    for j in range(j0, j1):
         u0 = w0[j] - x0
         u1 = w1[j] - x1
         u2 = w2[j] - x2
@@ -375,16 +366,33 @@ def _winner8_f64(wt, x, dist):
         u7 = w7[j] - x7
         dist[j] = ((u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3)
                    + (u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _argmin_nonneg(dist):
+    """First index of the smallest value of dist (non-negative, never -0.0, no NaN).
+
+    Such floats' int64 bit patterns order like the values, and the integer minimum
+    vectorises (the float one does not without fastmath); the first index holding it is
+    then found by an early-exit loop (measured twice as fast as a vectorised select).
+    """
+    mp = dist.shape[0]
     di = dist.view(np.int64)
     lo = di[0]
     for j in range(1, mp):
         iv = di[j]
         lo = iv if iv < lo else lo
-    win = mp
     for j in range(mp):
-        cand = j if di[j] == lo else mp
-        win = cand if cand < win else win
-    return win
+        if di[j] == lo:
+            return j
+    return mp
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _winner8_f64(wt, x, dist):
+    """_winner for dim == 8 by a plain float64 scan (faster on small maps), same argmin."""
+    _distances8(wt, x, dist, 0, wt.shape[1])
+    return _argmin_nonneg(dist)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -400,99 +408,205 @@ def _row_spans(table, span):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _update(wt, w32, x, win, table, span, radius, rows, cols, frow):
-    """Kohonen update of the window around ``win``: w += table[|dr|, |dc|] * (x - w).
+def _row_factors(table, cols, rf):
+    """rf[dr, cols - 1 + dc] = table[|dr|, |dc|] (0 beyond the table), dc in -cols+1..cols-1.
 
-    Only the lattice nodes with a non-zero factor are touched (skipped factors are exact
-    zeros, ``w + 0 * (x - w) == w``, so this equals updating the whole window).  The
-    float32 copy w32 follows the updated float64 values.
+    The factors of lattice row ``wr + dr`` around a winner in column ``wc`` are then the
+    contiguous slice ``rf[|dr|, cols - 1 - wc : 2 cols - 1 - wc]``.
+    """
+    nt, tw = table.shape
+    for dr in range(nt):
+        for k in range(2 * cols - 1):
+            dc = abs(k - (cols - 1))
+            rf[dr, k] = table[dr, dc] if dc < tw else 0.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _update_band(wt, w32, keep32, x, win, rf, radius, rows, cols, ff):
+    """Kohonen update of the rows ``wr - radius .. wr + radius`` as one flat run of columns.
+
+    ``w += f * (x - w)`` for every node of the band, with ``f = 0`` outside the
+    neighbourhood: that leaves ``w`` as the reference (which updates every node) leaves
+    it, and the long contiguous loops vectorise.  ``keep32``: the float32 copy follows.
     """
     dim = wt.shape[0]
     wr = win // cols
     wc = win - wr * cols
     r0 = max(0, wr - radius)
     r1 = min(rows - 1, wr + radius)
+    off = cols - 1 - wc
+    n = 0
     for r in range(r0, r1 + 1):
-        dr = abs(r - wr)
-        sp = span[dr]
-        if sp < 0:
-            continue
-        trow = table[dr]
-        c0 = max(0, wc - sp)
-        c1 = min(cols - 1, wc + sp)
-        width = c1 - c0 + 1
-        for c in range(width):
-            frow[c] = trow[abs(c0 + c - wc)]
-        base = r * cols + c0
-        for d in range(dim):
-            xd = x[d]
-            wrow = wt[d]
-            crow = w32[d]
-            for c in range(width):
-                v = wrow[base + c] + frow[c] * (xd - wrow[base + c])
-                wrow[base + c] = v
-                crow[base + c] = v
+        frow = rf[abs(r - wr)]
+        for c in range(cols):
+            ff[n + c] = frow[off + c]
+        n += cols
+    j0 = r0 * cols
+    for d in range(dim):
+        xd = x[d]
+        wrow = wt[d, j0:j0 + n]
+        if keep32:
+            crow = w32[d, j0:j0 + n]
+            for k in range(n):
+                v = wrow[k] + ff[k] * (xd - wrow[k])
+                wrow[k] = v
+                crow[k] = v
+        else:
+            for k in range(n):
+                wrow[k] = wrow[k] + ff[k] * (xd - wrow[k])
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _update8(wt, w32, x, win, table, span, radius, rows, cols):
-    """_update for dim == 8: one pass over each window row updates all 8 dimensions.
+def _update_band_next(wt, x, xn, win, rf, radius, rows, cols, ff, dist, half):
+    """_update_band for dim == 8 without the float32 copy, fused with the next scan.
 
-    Same nodes, same expression ``w + f * (x - w)`` per element, so the same bits;
-    the factor ``table[|dr|, |dc|]`` is read directly instead of through a row buffer.
+    While the band's prototypes are in registers, their squared distances to the next
+    sample ``xn`` are accumulated dimension by dimension in _exact_sq's order (halves
+    of four summed left to right, then added), so ``dist`` ends up exactly as
+    _distances8(wt, xn) would leave it, for one pass over the band instead of two.
     """
     wr = win // cols
     wc = win - wr * cols
     r0 = max(0, wr - radius)
     r1 = min(rows - 1, wr + radius)
-    x0, x1, x2, x3, x4, x5, x6, x7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
-    a0, a1, a2, a3, a4, a5, a6, a7 = wt[0], wt[1], wt[2], wt[3], wt[4], wt[5], wt[6], wt[7]
-    b0, b1, b2, b3 = w32[0], w32[1], w32[2], w32[3]
-    b4, b5, b6, b7 = w32[4], w32[5], w32[6], w32[7]
+    off = cols - 1 - wc
+    n = 0
+    for r in range(r0, r1 + 1):
+        frow = rf[abs(r - wr)]
+        for c in range(cols):
+            ff[n + c] = frow[off + c]
+        n += cols
+    j0 = r0 * cols
+    _distances8(wt, xn, dist, 0, j0)
+    _distances8(wt, xn, dist, j0 + n, wt.shape[1])
+    band = dist[j0:j0 + n]
+    hb = half[:n]
+    for d in range(8):
+        xd = x[d]
+        xnd = xn[d]
+        wrow = wt[d, j0:j0 + n]
+        acc = band if d < 4 else hb
+        if d == 0 or d == 4:
+            for k in range(n):
+                v = wrow[k] + ff[k] * (xd - wrow[k])
+                wrow[k] = v
+                u = v - xnd
+                acc[k] = u * u
+        else:
+            for k in range(n):
+                v = wrow[k] + ff[k] * (xd - wrow[k])
+                wrow[k] = v
+                u = v - xnd
+                acc[k] = acc[k] + u * u
+    for k in range(n):
+        band[k] = band[k] + hb[k]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _update_window(wt, w32, keep32, x, win, rf, span, radius, rows, cols):
+    """Kohonen update of the non-zero factors around ``win`` only, row by row.
+
+    Same nodes' results as :func:`_update_band` (skipped factors are exact zeros), for
+    windows much narrower than the lattice.
+    """
+    dim = wt.shape[0]
+    wr = win // cols
+    wc = win - wr * cols
+    r0 = max(0, wr - radius)
+    r1 = min(rows - 1, wr + radius)
+    off = cols - 1 - wc
     for r in range(r0, r1 + 1):
         dr = abs(r - wr)
         sp = span[dr]
         if sp < 0:
             continue
-        trow = table[dr]
         c0 = max(0, wc - sp)
         c1 = min(cols - 1, wc + sp)
-        base = r * cols
-        for c in range(c0, c1 + 1):
-            f = trow[abs(c - wc)]
-            j = base + c
-            v = a0[j] + f * (x0 - a0[j])
-            a0[j] = v
-            b0[j] = v
-            v = a1[j] + f * (x1 - a1[j])
-            a1[j] = v
-            b1[j] = v
-            v = a2[j] + f * (x2 - a2[j])
-            a2[j] = v
-            b2[j] = v
-            v = a3[j] + f * (x3 - a3[j])
-            a3[j] = v
-            b3[j] = v
-            v = a4[j] + f * (x4 - a4[j])
-            a4[j] = v
-            b4[j] = v
-            v = a5[j] + f * (x5 - a5[j])
-            a5[j] = v
-            b5[j] = v
-            v = a6[j] + f * (x6 - a6[j])
-            a6[j] = v
-            b6[j] = v
-            v = a7[j] + f * (x7 - a7[j])
-            a7[j] = v
-            b7[j] = v
+        frow = rf[dr, off + c0:off + c1 + 1]
+        j0 = r * cols + c0
+        width = c1 - c0 + 1
+        for d in range(dim):
+            xd = x[d]
+            wrow = wt[d, j0:j0 + width]
+            if keep32:
+                crow = w32[d, j0:j0 + width]
+                for k in range(width):
+                    v = wrow[k] + frow[k] * (xd - wrow[k])
+                    wrow[k] = v
+                    crow[k] = v
+            else:
+                for k in range(width):
+                    wrow[k] = wrow[k] + frow[k] * (xd - wrow[k])
+
+
+#: The band update is used while its flat length (2 radius + 1) * cols is at most this
+#: many times the window's node count (measured: short row loops cost more per node).
+_BAND_RATIO = 3.0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _epoch_winner_only(wt, w32, m, X, order, mu, small, dd, ddi, bmin, bmi, sqrt_b, dist):
+    """Winner-only epoch of a dim-8 map (the late ~230 of the paper's 300).
+
+    The update is w_win += mu * (x - w_win), the window update's expression for its only
+    non-zero factor.
+    """
+    for s in range(order.shape[0]):
+        x = X[order[s]]
+        if small:
+            win = _winner8_f64(wt, x, dist)
+        else:
+            win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
+        for d in range(8):
+            v = wt[d, win] + mu * (x[d] - wt[d, win])
+            wt[d, win] = v
+            w32[d, win] = v
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _epoch_small8(wt, w32, X, order, rf, radius, rows, cols, ff, dist, half):
+    """Neighbourhood epoch of a small dim-8 map: band updates fused with the next scan."""
+    n = order.shape[0]
+    x = X[order[0]]
+    _distances8(wt, x, dist, 0, wt.shape[1])
+    for s in range(n):
+        win = _argmin_nonneg(dist)
+        if s + 1 < n:
+            xn = X[order[s + 1]]
+            _update_band_next(wt, x, xn, win, rf, radius, rows, cols, ff, dist, half)
+            x = xn
+        else:
+            _update_band(wt, w32, False, x, win, rf, radius, rows, cols, ff)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _epoch_neighbourhood(wt, w32, m, X, order, rf, span, radius, rows, cols, band,
+                         keep32, sqrt_b, dd, ddi, bmin, bmi, x32, dist, ff):
+    """Epoch with a neighbourhood: winner search, then the band or window update."""
+    dim = wt.shape[0]
+    fast8 = dim == 8 and sqrt_b >= 0.0
+    small = wt.shape[1] <= _F64_SCAN_MAX
+    for s in range(order.shape[0]):
+        x = X[order[s]]
+        if fast8 and small:
+            win = _winner8_f64(wt, x, dist)
+        elif fast8:
+            win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
+        else:
+            win = _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist)
+        if band:
+            _update_band(wt, w32, keep32, x, win, rf, radius, rows, cols, ff)
+        else:
+            _update_window(wt, w32, keep32, x, win, rf, span, radius, rows, cols)
 
 
 @njit(cache=True, nogil=True)
 def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
     """Whole online training in one call: epoch e visits X[orders[e]] with tables[tidx[e]].
 
-    wt (dim, padded M) float64 and its float32 copy w32 are updated in place.
-    ``tables[t, dr, dc]`` holds ``mu * f(G, sqrt(dr^2 + dc^2))`` (0 where skipped).
+    wt (dim, padded M) float64 and its float32 copy w32 are updated in place (w32 only
+    while a search reads it).  ``tables[t, dr, dc]`` holds ``mu * f(G, sqrt(dr^2 +
+    dc^2))`` (0 where skipped).  ``sqrt_b`` bounds |x| and |w_j| (-1: beyond float32).
     """
     dim = wt.shape[0]
     mp = wt.shape[1]
@@ -503,53 +617,44 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
     bmi = bmin.view(np.int32)
     dist = np.empty(mp)
     x32 = np.empty(dim, np.float32)
+    small = mp <= _F64_SCAN_MAX
+    fast8 = dim == 8 and sqrt_b >= 0.0
     nt = tables.shape[1]
     span = np.empty(nt, np.int64)
-    frow = np.empty(2 * nt + 1)
+    rf = np.zeros((nt, 2 * cols - 1))
+    ff = np.empty(rows * cols)
+    half = np.empty(rows * cols)
+    # the float32 copy is read by the candidate searches only
+    keep32 = sqrt_b >= 0.0 and not (dim == 8 and small)
     cur = -1
     radius = 0
+    band = False
     for e in range(orders.shape[0]):
         t = tidx[e]
         table = tables[t]
         if t != cur:
             cur = t
             _row_spans(table, span)
+            _row_factors(table, cols, rf)
             radius = -1
+            area = 0
             for dr in range(nt):
                 if span[dr] >= 0:
                     radius = dr
+                    area += (1 if dr == 0 else 2) * (2 * min(span[dr], cols - 1) + 1)
+            if radius >= 0:
+                band = min(rows, 2 * radius + 1) * cols <= _BAND_RATIO * area
         if radius < 0:
             continue
         order = orders[e]
-        fast8 = dim == 8 and sqrt_b >= 0.0
-        small = mp <= _F64_SCAN_MAX
         if radius == 0 and fast8:
-            # Winner-only epoch (the late ~230 of the paper's 300): the update is one
-            # column, w += mu * (x - w), the same expression _update evaluates.
-            mu = table[0, 0]
-            for s in range(order.shape[0]):
-                x = X[order[s]]
-                if small:
-                    win = _winner8_f64(wt, x, dist)
-                else:
-                    win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
-                for d in range(8):
-                    v = wt[d, win] + mu * (x[d] - wt[d, win])
-                    wt[d, win] = v
-                    w32[d, win] = v
-        elif fast8:
-            for s in range(order.shape[0]):
-                x = X[order[s]]
-                if small:
-                    win = _winner8_f64(wt, x, dist)
-                else:
-                    win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
-                _update8(wt, w32, x, win, table, span, radius, rows, cols)
+            _epoch_winner_only(wt, w32, m, X, order, table[0, 0], small, dd, ddi, bmin, bmi,
+                               sqrt_b, dist)
+        elif fast8 and small and band:
+            _epoch_small8(wt, w32, X, order, rf, radius, rows, cols, ff, dist, half)
         else:
-            for s in range(order.shape[0]):
-                x = X[order[s]]
-                win = _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist)
-                _update(wt, w32, x, win, table, span, radius, rows, cols, frow)
+            _epoch_neighbourhood(wt, w32, m, X, order, rf, span, radius, rows, cols, band,
+                                 keep32, sqrt_b, dd, ddi, bmin, bmi, x32, dist, ff)
 
 
 # k-NN prediction uses a second float32 candidate search with fewer operations per

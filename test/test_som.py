@@ -444,9 +444,11 @@ def plain_fit(X, rows, cols, epochs, seed, gain=10.0, mu=0.99, alpha=0.05):
 
 
 # (rows, cols, dim, seed), (n, data seed, data dim), epochs: the float32 candidate search,
-# the contiguous and row-wise window updates, thin and tall lattices, dim 3/5/8.
+# the band and row-wise window updates, the small-map band update fused with the next
+# scan, winner-only epochs on both searches, thin and tall lattices, dim 3/5/8.
 EXACT_FITS = [
     ((10, 10, 8, 0), (2177, 2, 8), 300),
+    ((16, 16, 8, 5), (600, 11, 8), 80),
     ((7, 5, 8, 3), (500, 4, 8), 60),
     ((30, 30, 8, 1), (800, 5, 8), 20),
     ((4, 6, 3, 2), (300, 6, 3), 40),
