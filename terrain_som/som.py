@@ -369,6 +369,38 @@ def _distances8(wt, x, dist, j0, j1):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _distances8x2(wt, x, xb, dist, distb):
+    """_distances8 of all columns for two samples in one pass (each column loaded once)."""
+    w0, w1, w2, w3 = wt[0], wt[1], wt[2], wt[3]
+    w4, w5, w6, w7 = wt[4], wt[5], wt[6], wt[7]
+    x0, x1, x2, x3, x4, x5, x6, x7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    y0, y1, y2, y3, y4, y5, y6, y7 = xb[0], xb[1], xb[2], xb[3], xb[4], xb[5], xb[6], xb[7]
+    for j in range(wt.shape[1]):
+        a0, a1, a2, a3 = w0[j], w1[j], w2[j], w3[j]
+        a4, a5, a6, a7 = w4[j], w5[j], w6[j], w7[j]
+        u0 = a0 - x0
+        u1 = a1 - x1
+        u2 = a2 - x2
+        u3 = a3 - x3
+        u4 = a4 - x4
+        u5 = a5 - x5
+        u6 = a6 - x6
+        u7 = a7 - x7
+        dist[j] = ((u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3)
+                   + (u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7))
+        v0 = a0 - y0
+        v1 = a1 - y1
+        v2 = a2 - y2
+        v3 = a3 - y3
+        v4 = a4 - y4
+        v5 = a5 - y5
+        v6 = a6 - y6
+        v7 = a7 - y7
+        distb[j] = ((v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3)
+                    + (v4 * v4 + v5 * v5 + v6 * v6 + v7 * v7))
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _argmin_nonneg(dist):
     """First index of the smallest value of dist (non-negative, never -0.0, no NaN).
 
@@ -545,13 +577,31 @@ _BAND_RATIO = 3.0
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _epoch_winner_only(wt, w32, m, X, order, mu, small, dd, ddi, bmin, bmi, sqrt_b, dist):
+def _epoch_winner_only(wt, w32, m, X, order, mu, small, dd, ddi, bmin, bmi, sqrt_b, dist,
+                       distb):
     """Winner-only epoch of a dim-8 map (the late ~230 of the paper's 300).
 
     The update is w_win += mu * (x - w_win), the window update's expression for its only
-    non-zero factor.
+    non-zero factor.  On small maps two samples share one scan: only the first sample's
+    winner moves before the second's search, so the second sample's distances stay valid
+    except that one column, which is recomputed (same expression, same value).
     """
-    for s in range(order.shape[0]):
+    n = order.shape[0]
+    s = 0
+    if small:
+        while s + 1 < n:
+            x = X[order[s]]
+            xb = X[order[s + 1]]
+            _distances8x2(wt, x, xb, dist, distb)
+            win = _argmin_nonneg(dist)
+            for d in range(8):
+                wt[d, win] = wt[d, win] + mu * (x[d] - wt[d, win])
+            distb[win] = _exact_sq(wt, win, xb)
+            win = _argmin_nonneg(distb)
+            for d in range(8):
+                wt[d, win] = wt[d, win] + mu * (xb[d] - wt[d, win])
+            s += 2
+    for s in range(s, n):
         x = X[order[s]]
         if small:
             win = _winner8_f64(wt, x, dist)
@@ -623,7 +673,7 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
     span = np.empty(nt, np.int64)
     rf = np.zeros((nt, 2 * cols - 1))
     ff = np.empty(rows * cols)
-    half = np.empty(rows * cols)
+    half = np.empty(mp)
     # the float32 copy is read by the candidate searches only
     keep32 = sqrt_b >= 0.0 and not (dim == 8 and small)
     cur = -1
@@ -649,7 +699,7 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
         order = orders[e]
         if radius == 0 and fast8:
             _epoch_winner_only(wt, w32, m, X, order, table[0, 0], small, dd, ddi, bmin, bmi,
-                               sqrt_b, dist)
+                               sqrt_b, dist, half)
         elif fast8 and small and band:
             _epoch_small8(wt, w32, X, order, rf, radius, rows, cols, ff, dist, half)
         else:
