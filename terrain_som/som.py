@@ -287,20 +287,13 @@ def _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
-    """_winner for dim == 8 and ``sqrt_b >= 0``: flat float32 scan, same exact result.
-
-    The float32 distances dd are computed inline (about twice as fast as the generic
-    :func:`_approx_and_blockmin` loop), then the block minima and the candidate logic
-    of :func:`_winner` follow unchanged, so the result is the same float64 argmin with
-    ties to the lowest index.
-    """
-    mp = wt.shape[1]
+def _approx8(w32, x, dd, j0, j1):
+    """float32 squared distances dd[j] of x to the columns j0 <= j < j1 of w32 (dim 8)."""
     w0, w1, w2, w3 = w32[0], w32[1], w32[2], w32[3]
     w4, w5, w6, w7 = w32[4], w32[5], w32[6], w32[7]
     x0, x1, x2, x3 = np.float32(x[0]), np.float32(x[1]), np.float32(x[2]), np.float32(x[3])
     x4, x5, x6, x7 = np.float32(x[4]), np.float32(x[5]), np.float32(x[6]), np.float32(x[7])
-    for j in range(mp):
+    for j in range(j0, j1):
         u0 = w0[j] - x0
         u1 = w1[j] - x1
         u2 = w2[j] - x2
@@ -311,6 +304,45 @@ def _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
         u7 = w7[j] - x7
         dd[j] = ((u0 * u0 + u1 * u1) + (u2 * u2 + u3 * u3)
                  + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7)))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _approx8x2(w32, x, xb, dd, ddb):
+    """_approx8 of all columns for two samples in one pass (each column loaded once)."""
+    w0, w1, w2, w3 = w32[0], w32[1], w32[2], w32[3]
+    w4, w5, w6, w7 = w32[4], w32[5], w32[6], w32[7]
+    x0, x1, x2, x3 = np.float32(x[0]), np.float32(x[1]), np.float32(x[2]), np.float32(x[3])
+    x4, x5, x6, x7 = np.float32(x[4]), np.float32(x[5]), np.float32(x[6]), np.float32(x[7])
+    y0, y1, y2, y3 = np.float32(xb[0]), np.float32(xb[1]), np.float32(xb[2]), np.float32(xb[3])
+    y4, y5, y6, y7 = np.float32(xb[4]), np.float32(xb[5]), np.float32(xb[6]), np.float32(xb[7])
+    for j in range(w32.shape[1]):
+        a0, a1, a2, a3 = w0[j], w1[j], w2[j], w3[j]
+        a4, a5, a6, a7 = w4[j], w5[j], w6[j], w7[j]
+        u0 = a0 - x0
+        u1 = a1 - x1
+        u2 = a2 - x2
+        u3 = a3 - x3
+        u4 = a4 - x4
+        u5 = a5 - x5
+        u6 = a6 - x6
+        u7 = a7 - x7
+        dd[j] = ((u0 * u0 + u1 * u1) + (u2 * u2 + u3 * u3)
+                 + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7)))
+        v0 = a0 - y0
+        v1 = a1 - y1
+        v2 = a2 - y2
+        v3 = a3 - y3
+        v4 = a4 - y4
+        v5 = a5 - y5
+        v6 = a6 - y6
+        v7 = a7 - y7
+        ddb[j] = ((v0 * v0 + v1 * v1) + (v2 * v2 + v3 * v3)
+                  + ((v4 * v4 + v5 * v5) + (v6 * v6 + v7 * v7)))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _select8(wt, m, x, dd, ddi, bmin, bmi, sqrt_b):
+    """Exact float64 winner from the float32 distances dd of x (candidate logic of _winner)."""
     _block_minima(ddi, bmi, _LANES)
     nb = bmi.shape[0]
     # From here on as in _winner: integer min / select reductions over the nb block
@@ -347,6 +379,19 @@ def _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
                         best = v
                         win = j
     return win
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
+    """_winner for dim == 8 and ``sqrt_b >= 0``: flat float32 scan, same exact result.
+
+    The float32 distances dd are computed inline (about twice as fast as the generic
+    :func:`_approx_and_blockmin` loop), then the block minima and the candidate logic
+    of :func:`_winner` follow unchanged, so the result is the same float64 argmin with
+    ties to the lowest index.
+    """
+    _approx8(w32, x, dd, 0, wt.shape[1])
+    return _select8(wt, m, x, dd, ddi, bmin, bmi, sqrt_b)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -577,40 +622,61 @@ _BAND_RATIO = 3.0
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _epoch_winner_only(wt, w32, m, X, order, mu, small, dd, ddi, bmin, bmi, sqrt_b, dist,
-                       distb):
+def _epoch_winner_only(wt, w32, m, X, order, mu, dd, ddi, ddb, ddbi, bmin, bmi, sqrt_b):
     """Winner-only epoch of a dim-8 map (the late ~230 of the paper's 300).
 
     The update is w_win += mu * (x - w_win), the window update's expression for its only
-    non-zero factor.  On small maps two samples share one scan: only the first sample's
-    winner moves before the second's search, so the second sample's distances stay valid
-    except that one column, which is recomputed (same expression, same value).
+    non-zero factor.  Two samples share one scan: only the first sample's winner moves
+    before the second's search, so the second sample's distances stay valid except in
+    that one column, which is recomputed (same expression, same value).
     """
     n = order.shape[0]
-    s = 0
-    if small:
-        while s + 1 < n:
-            x = X[order[s]]
-            xb = X[order[s + 1]]
-            _distances8x2(wt, x, xb, dist, distb)
-            win = _argmin_nonneg(dist)
-            for d in range(8):
-                wt[d, win] = wt[d, win] + mu * (x[d] - wt[d, win])
-            distb[win] = _exact_sq(wt, win, xb)
-            win = _argmin_nonneg(distb)
-            for d in range(8):
-                wt[d, win] = wt[d, win] + mu * (xb[d] - wt[d, win])
-            s += 2
-    for s in range(s, n):
+    for s in range(0, n - 1, 2):
         x = X[order[s]]
-        if small:
-            win = _winner8_f64(wt, x, dist)
-        else:
-            win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
+        xb = X[order[s + 1]]
+        _approx8x2(w32, x, xb, dd, ddb)
+        win = _select8(wt, m, x, dd, ddi, bmin, bmi, sqrt_b)
         for d in range(8):
             v = wt[d, win] + mu * (x[d] - wt[d, win])
             wt[d, win] = v
             w32[d, win] = v
+        _approx8(w32, xb, ddb, win, win + 1)
+        win = _select8(wt, m, xb, ddb, ddbi, bmin, bmi, sqrt_b)
+        for d in range(8):
+            v = wt[d, win] + mu * (xb[d] - wt[d, win])
+            wt[d, win] = v
+            w32[d, win] = v
+    if n % 2:
+        x = X[order[n - 1]]
+        win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
+        for d in range(8):
+            v = wt[d, win] + mu * (x[d] - wt[d, win])
+            wt[d, win] = v
+            w32[d, win] = v
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _epoch_winner_only_small(wt, X, order, mu, dist, distb):
+    """_epoch_winner_only for small maps: float64 scans, no float32 copy."""
+    n = order.shape[0]
+    s = 0
+    while s + 1 < n:
+        x = X[order[s]]
+        xb = X[order[s + 1]]
+        _distances8x2(wt, x, xb, dist, distb)
+        win = _argmin_nonneg(dist)
+        for d in range(8):
+            wt[d, win] = wt[d, win] + mu * (x[d] - wt[d, win])
+        distb[win] = _exact_sq(wt, win, xb)
+        win = _argmin_nonneg(distb)
+        for d in range(8):
+            wt[d, win] = wt[d, win] + mu * (xb[d] - wt[d, win])
+        s += 2
+    if s < n:
+        x = X[order[s]]
+        win = _winner8_f64(wt, x, dist)
+        for d in range(8):
+            wt[d, win] = wt[d, win] + mu * (x[d] - wt[d, win])
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -662,8 +728,10 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
     mp = wt.shape[1]
     nb = mp // _LANES
     dd = np.empty(mp, np.float32)
+    ddb = np.empty(mp, np.float32)
     bmin = np.empty(nb, np.float32)
     ddi = dd.view(np.int32)
+    ddbi = ddb.view(np.int32)
     bmi = bmin.view(np.int32)
     dist = np.empty(mp)
     x32 = np.empty(dim, np.float32)
@@ -697,9 +765,11 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
         if radius < 0:
             continue
         order = orders[e]
-        if radius == 0 and fast8:
-            _epoch_winner_only(wt, w32, m, X, order, table[0, 0], small, dd, ddi, bmin, bmi,
-                               sqrt_b, dist, half)
+        if radius == 0 and fast8 and small:
+            _epoch_winner_only_small(wt, X, order, table[0, 0], dist, half)
+        elif radius == 0 and fast8:
+            _epoch_winner_only(wt, w32, m, X, order, table[0, 0], dd, ddi, ddb, ddbi, bmin,
+                               bmi, sqrt_b)
         elif fast8 and small and band:
             _epoch_small8(wt, w32, X, order, rf, radius, rows, cols, ff, dist, half)
         else:
