@@ -616,6 +616,10 @@ def _update_window(wt, w32, keep32, x, win, rf, span, radius, rows, cols):
                     wrow[k] = wrow[k] + frow[k] * (xd - wrow[k])
 
 
+#: Fraction of the lattice rows from which a band update on a large map is fused with a
+#: float64 scan (as on small maps) instead of keeping the float32 copy for its search.
+_FUSED_ROWS = 0.6
+
 #: The band update is used while its flat length (2 radius + 1) * cols is at most this
 #: many times the window's node count (measured: short row loops cost more per node).
 _BAND_RATIO = 3.0
@@ -747,6 +751,7 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
     cur = -1
     radius = 0
     band = False
+    stale32 = False
     for e in range(orders.shape[0]):
         t = tidx[e]
         table = tables[t]
@@ -765,13 +770,19 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
         if radius < 0:
             continue
         order = orders[e]
+        if stale32:
+            for d in range(dim):
+                for j in range(mp):
+                    w32[d, j] = wt[d, j]
+            stale32 = False
         if radius == 0 and fast8 and small:
             _epoch_winner_only_small(wt, X, order, table[0, 0], dist, half)
         elif radius == 0 and fast8:
             _epoch_winner_only(wt, w32, m, X, order, table[0, 0], dd, ddi, ddb, ddbi, bmin,
                                bmi, sqrt_b)
-        elif fast8 and small and band:
+        elif fast8 and band and (small or min(rows, 2 * radius + 1) >= _FUSED_ROWS * rows):
             _epoch_small8(wt, w32, X, order, rf, radius, rows, cols, ff, dist, half)
+            stale32 = not small
         else:
             _epoch_neighbourhood(wt, w32, m, X, order, rf, span, radius, rows, cols, band,
                                  keep32, sqrt_b, dd, ddi, bmin, bmi, x32, dist, ff)
