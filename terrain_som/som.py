@@ -228,7 +228,7 @@ def _approx_and_blockmin(w32, x32, dd, ddi, bmi):
     _block_minima(ddi, bmi, _LANES)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist):
     """Index of the prototype nearest to x in float64 (lowest index on ties).
 
@@ -472,7 +472,7 @@ def _winner8_f64(wt, x, dist):
     return _argmin_nonneg(dist)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _row_spans(table, span):
     """span[dr] = largest dc with table[dr, dc] != 0, or -1 when the whole row is skipped."""
     n = table.shape[0]
@@ -484,7 +484,7 @@ def _row_spans(table, span):
     return n
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _row_factors(table, cols, rf):
     """rf[dr, cols - 1 + dc] = table[|dr|, |dc|] (0 beyond the table), dc in -cols+1..cols-1.
 
