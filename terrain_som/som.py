@@ -616,6 +616,20 @@ def _update_window(wt, w32, keep32, x, win, rf, span, radius, rows, cols):
                     wrow[k] = wrow[k] + frow[k] * (xd - wrow[k])
 
 
+# Training loop structure (each choice measured A/B on the paper's workload, same bits):
+# * neighbourhood epochs update whole lattice rows (the band) with a contiguous factor
+#   row per row offset, f = 0 outside the neighbourhood, so the inner loops are long and
+#   vectorise; narrow windows on large maps update only their non-zero factors;
+# * on small maps (and wide bands of large ones) the band update also accumulates the
+#   next sample's float64 distances, so one pass over the band serves both;
+# * winner-only epochs move one column per sample, so two samples share one scan.
+# Tried and dropped (slower on a 2-core Zen 2 VM): pruning winner-only epochs by sorted
+# principal-axis projections (2x), a centred float64 dot-product scan for small maps
+# (+10 %), partial-distance lower bounds seeded by each sample's last winner (+33 %),
+# four samples per scan (register spills), non-inlined epoch functions (+12-20 %:
+# arguments may alias, so the loops lose their vectorisation; inlining costs compile
+# time instead: about 30 s on first use, then cached).
+
 #: Fraction of the lattice rows from which a band update on a large map is fused with a
 #: float64 scan (as on small maps) instead of keeping the float32 copy for its search.
 _FUSED_ROWS = 0.6
