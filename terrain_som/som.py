@@ -499,6 +499,22 @@ def _row_factors(table, cols, rf):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _band_factors(rf, win, radius, rows, cols, ff):
+    """ff[k] = factor of node j0 + k of the band around ``win``; returns (j0, band length)."""
+    wr = win // cols
+    off = cols - 1 - (win - wr * cols)
+    r0 = max(0, wr - radius)
+    r1 = min(rows - 1, wr + radius)
+    n = 0
+    for r in range(r0, r1 + 1):
+        frow = rf[abs(r - wr)]
+        for c in range(cols):
+            ff[n + c] = frow[off + c]
+        n += cols
+    return r0 * cols, n
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _update_band(wt, w32, keep32, x, win, rf, radius, rows, cols, ff):
     """Kohonen update of the rows ``wr - radius .. wr + radius`` as one flat run of columns.
 
@@ -507,18 +523,7 @@ def _update_band(wt, w32, keep32, x, win, rf, radius, rows, cols, ff):
     it, and the long contiguous loops vectorise.  ``keep32``: the float32 copy follows.
     """
     dim = wt.shape[0]
-    wr = win // cols
-    wc = win - wr * cols
-    r0 = max(0, wr - radius)
-    r1 = min(rows - 1, wr + radius)
-    off = cols - 1 - wc
-    n = 0
-    for r in range(r0, r1 + 1):
-        frow = rf[abs(r - wr)]
-        for c in range(cols):
-            ff[n + c] = frow[off + c]
-        n += cols
-    j0 = r0 * cols
+    j0, n = _band_factors(rf, win, radius, rows, cols, ff)
     for d in range(dim):
         xd = x[d]
         wrow = wt[d, j0:j0 + n]
@@ -542,18 +547,7 @@ def _update_band_next(wt, x, xn, win, rf, radius, rows, cols, ff, dist, half):
     of four summed left to right, then added), so ``dist`` ends up exactly as
     _distances8(wt, xn) would leave it, for one pass over the band instead of two.
     """
-    wr = win // cols
-    wc = win - wr * cols
-    r0 = max(0, wr - radius)
-    r1 = min(rows - 1, wr + radius)
-    off = cols - 1 - wc
-    n = 0
-    for r in range(r0, r1 + 1):
-        frow = rf[abs(r - wr)]
-        for c in range(cols):
-            ff[n + c] = frow[off + c]
-        n += cols
-    j0 = r0 * cols
+    j0, n = _band_factors(rf, win, radius, rows, cols, ff)
     _distances8(wt, xn, dist, 0, j0)
     _distances8(wt, xn, dist, j0 + n, wt.shape[1])
     band = dist[j0:j0 + n]
