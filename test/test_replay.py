@@ -315,14 +315,45 @@ def test_dds_max_speed_gives_the_reference_gait_costs(dds_bags, tmp_path) -> Non
 
 @pytest.mark.ros
 def test_dds_truncated_bag_fails_naming_the_file_and_offset(bags) -> None:
-    """`terrain_som replay` over DDS on a cut bag plays up to the damage, then exits 1.
-
-    (Delivery of every message before the damage is asserted in process by
-    test_into_graph_truncated_bag_delivers_then_fails; over DDS with a subscriber attached
-    this replay currently stalls on acknowledgements, see the session notes.)
-    """
+    """`terrain_som replay` over DDS on a cut bag plays up to the damage, then exits 1."""
     res = cli('replay', str(bags['truncated']), '--max-speed')
     (mcap,) = bags['truncated'].glob('*.mcap')
     assert res.returncode == 1
     assert str(mcap) in res.stderr and 'byte offset' in res.stderr, res.stderr[-2000:]
     assert int(re.search(r'after (\d+) messages', res.stderr)[1]) > 1000
+
+
+@pytest.mark.ros
+def test_dds_truncated_bag_feeds_the_nodes_up_to_the_damage(dds_bags, tmp_path) -> None:
+    """With the five nodes attached, a cut bag still delivers everything before the damage.
+
+    The cut bag is a prefix of the reference bag, so the gait costs the nodes compute
+    from it over DDS are the reference's first ones, and the replay exits 1.
+    """
+    from geometry_msgs.msg import Vector3Stamped
+
+    from rosgraph import RosGraph
+    from terrain_som.compose import node_classes
+    cut = tmp_path / 'cut'
+    shutil.copytree(dds_bags['mcap'], cut)
+    (mcap,) = cut.glob('*.mcap')
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:len(data) * 3 // 4])
+    ref = dds_bags['reference']['costs']
+    params = {'learner_node': {'state_dir': str(tmp_path / 'state'), **LEARNER}}
+    with RosGraph({cls: params.get(name, {}) for name, cls in node_classes().items()}) as g:
+        got = g.collect(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(1000))
+        g.wait_matched_publishers(topics.GAIT_COSTS)
+        res = cli('replay', str(cut), '--max-speed', timeout=60.0)
+        assert res.returncode == 1, res.stderr[-2000:]
+        assert str(mcap) in res.stderr and 'byte offset' in res.stderr, res.stderr[-2000:]
+        # the nodes may still be working through their queues: wait until the costs stop
+        end, last = time.monotonic() + 15.0, -1
+        while time.monotonic() < end and (len(got) != last or not got):
+            last = len(got)
+            time.sleep(1.0)
+        costs = cost_rows(list(got))
+    print(f'[replay] DDS cut bag: {len(costs)} of {len(ref)} gait costs; '
+          f'{res.stderr.strip().splitlines()[-1]}')
+    assert 1 <= len(costs) < len(ref)
+    assert np.array_equal(costs, ref[:len(costs)])
