@@ -630,7 +630,7 @@ _FUSED_ROWS = 0.6
 
 #: The band update is used while its flat length (2 radius + 1) * cols is at most this
 #: many times the window's node count (measured: short row loops cost more per node).
-_BAND_RATIO = 3.0
+_BAND_RATIO = 1.5
 
 
 @njit(cache=True, nogil=True, inline="always")
