@@ -43,9 +43,17 @@ def main(argv: list[str] | None = None) -> int:
     rest = argv[1:]
     if args.command == 'bench':
         from terrain_som import bench
-        sub = argparse.ArgumentParser(prog='terrain_som bench')
+        sub = argparse.ArgumentParser(
+            prog='terrain_som bench', epilog='Run "terrain_som bench NAME --help" for the '
+            'options of a benchmark.',
+            description='\n'.join(f'{n}: {what}' for n, what in bench.BENCHMARKS.items()),
+            formatter_class=argparse.RawDescriptionHelpFormatter)
         sub.add_argument('name', choices=['all', *bench.BENCHMARKS])
-        known, extra = sub.parse_known_args(rest)
+        if rest and not rest[0].startswith('-'):
+            # the benchmark's own options (--help included) go to the benchmark
+            known, extra = sub.parse_args(rest[:1]), rest[1:]
+        else:
+            known, extra = sub.parse_known_args(rest)
         return bench.run(known.name, extra)
     try:
         module = importlib.import_module(module_name)

@@ -41,3 +41,15 @@ def test_small_benchmarks_run(name, args, capsys) -> None:
     assert bench.run(name, args) == 0
     out = capsys.readouterr().out
     assert re.search(r'^\|.*\d', out, re.M), out
+
+
+def test_bench_name_help_shows_the_benchmarks_options(capsys) -> None:
+    from terrain_som.cli import main
+    with pytest.raises(SystemExit) as done:
+        main(['bench', 'som', '--help'])
+    assert done.value.code == 0
+    assert '--repeat' in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(['bench', '--help'])
+    out = capsys.readouterr().out
+    assert 'planner: equation (4)' in out and 'bench NAME --help' in out
