@@ -515,6 +515,34 @@ def _band_factors(rf, win, radius, rows, cols, ff):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _update_run(wt, w32, keep32, x, j0, f):
+    """Kohonen update w += f[k] * (x - w) of the columns j0 + k (``keep32``: w32 follows)."""
+    n = f.shape[0]
+    for d in range(wt.shape[0]):
+        xd = x[d]
+        wrow = wt[d, j0:j0 + n]
+        if keep32:
+            crow = w32[d, j0:j0 + n]
+            for k in range(n):
+                v = wrow[k] + f[k] * (xd - wrow[k])
+                wrow[k] = v
+                crow[k] = v
+        else:
+            for k in range(n):
+                wrow[k] = wrow[k] + f[k] * (xd - wrow[k])
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _move_winner(wt, w32, keep32, x, win, mu):
+    """Move the winner: w_win += mu * (x - w_win), a window update with one non-zero factor."""
+    for d in range(wt.shape[0]):
+        v = wt[d, win] + mu * (x[d] - wt[d, win])
+        wt[d, win] = v
+        if keep32:
+            w32[d, win] = v
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _update_band(wt, w32, keep32, x, win, rf, radius, rows, cols, ff):
     """Kohonen update of the rows ``wr - radius .. wr + radius`` as one flat run of columns.
 
@@ -522,20 +550,8 @@ def _update_band(wt, w32, keep32, x, win, rf, radius, rows, cols, ff):
     neighbourhood: that leaves ``w`` as the reference (which updates every node) leaves
     it, and the long contiguous loops vectorise.  ``keep32``: the float32 copy follows.
     """
-    dim = wt.shape[0]
     j0, n = _band_factors(rf, win, radius, rows, cols, ff)
-    for d in range(dim):
-        xd = x[d]
-        wrow = wt[d, j0:j0 + n]
-        if keep32:
-            crow = w32[d, j0:j0 + n]
-            for k in range(n):
-                v = wrow[k] + ff[k] * (xd - wrow[k])
-                wrow[k] = v
-                crow[k] = v
-        else:
-            for k in range(n):
-                wrow[k] = wrow[k] + ff[k] * (xd - wrow[k])
+    _update_run(wt, w32, keep32, x, j0, ff[:n])
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -580,7 +596,6 @@ def _update_window(wt, w32, keep32, x, win, rf, span, radius, rows, cols):
     Same nodes' results as :func:`_update_band` (skipped factors are exact zeros), for
     windows much narrower than the lattice.
     """
-    dim = wt.shape[0]
     wr = win // cols
     wc = win - wr * cols
     r0 = max(0, wr - radius)
@@ -593,21 +608,7 @@ def _update_window(wt, w32, keep32, x, win, rf, span, radius, rows, cols):
             continue
         c0 = max(0, wc - sp)
         c1 = min(cols - 1, wc + sp)
-        frow = rf[dr, off + c0:off + c1 + 1]
-        j0 = r * cols + c0
-        width = c1 - c0 + 1
-        for d in range(dim):
-            xd = x[d]
-            wrow = wt[d, j0:j0 + width]
-            if keep32:
-                crow = w32[d, j0:j0 + width]
-                for k in range(width):
-                    v = wrow[k] + frow[k] * (xd - wrow[k])
-                    wrow[k] = v
-                    crow[k] = v
-            else:
-                for k in range(width):
-                    wrow[k] = wrow[k] + frow[k] * (xd - wrow[k])
+        _update_run(wt, w32, keep32, x, r * cols + c0, rf[dr, off + c0:off + c1 + 1])
 
 
 # Training loop structure (each choice measured A/B on the paper's workload, same bits):
@@ -648,27 +649,18 @@ def _epoch_winner_only(wt, w32, m, X, order, mu, dd, ddi, ddb, ddbi, bmin, bmi, 
         xb = X[order[s + 1]]
         _approx8x2(w32, x, xb, dd, ddb)
         win = _select8(wt, m, x, dd, ddi, bmin, bmi, sqrt_b)
-        for d in range(8):
-            v = wt[d, win] + mu * (x[d] - wt[d, win])
-            wt[d, win] = v
-            w32[d, win] = v
+        _move_winner(wt, w32, True, x, win, mu)
         _approx8(w32, xb, ddb, win, win + 1)
         win = _select8(wt, m, xb, ddb, ddbi, bmin, bmi, sqrt_b)
-        for d in range(8):
-            v = wt[d, win] + mu * (xb[d] - wt[d, win])
-            wt[d, win] = v
-            w32[d, win] = v
+        _move_winner(wt, w32, True, xb, win, mu)
     if n % 2:
         x = X[order[n - 1]]
         win = _winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b)
-        for d in range(8):
-            v = wt[d, win] + mu * (x[d] - wt[d, win])
-            wt[d, win] = v
-            w32[d, win] = v
+        _move_winner(wt, w32, True, x, win, mu)
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _epoch_winner_only_small(wt, X, order, mu, dist, distb):
+def _epoch_winner_only_small(wt, w32, X, order, mu, dist, distb):
     """_epoch_winner_only for small maps: float64 scans, no float32 copy."""
     n = order.shape[0]
     s = 0
@@ -677,18 +669,15 @@ def _epoch_winner_only_small(wt, X, order, mu, dist, distb):
         xb = X[order[s + 1]]
         _distances8x2(wt, x, xb, dist, distb)
         win = _argmin_nonneg(dist)
-        for d in range(8):
-            wt[d, win] = wt[d, win] + mu * (x[d] - wt[d, win])
+        _move_winner(wt, w32, False, x, win, mu)
         distb[win] = _exact_sq(wt, win, xb)
         win = _argmin_nonneg(distb)
-        for d in range(8):
-            wt[d, win] = wt[d, win] + mu * (xb[d] - wt[d, win])
+        _move_winner(wt, w32, False, xb, win, mu)
         s += 2
     if s < n:
         x = X[order[s]]
         win = _winner8_f64(wt, x, dist)
-        for d in range(8):
-            wt[d, win] = wt[d, win] + mu * (x[d] - wt[d, win])
+        _move_winner(wt, w32, False, x, win, mu)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -784,7 +773,7 @@ def _train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
                     w32[d, j] = wt[d, j]
             stale32 = False
         if radius == 0 and fast8 and small:
-            _epoch_winner_only_small(wt, X, order, table[0, 0], dist, half)
+            _epoch_winner_only_small(wt, w32, X, order, table[0, 0], dist, half)
         elif radius == 0 and fast8:
             _epoch_winner_only(wt, w32, m, X, order, table[0, 0], dd, ddi, ddb, ddbi, bmin,
                                bmi, sqrt_b)
