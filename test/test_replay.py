@@ -238,12 +238,13 @@ def test_into_graph_truncated_bag_delivers_then_fails(bags, reference, tmp_path)
 
 # -------------------------------------------------------------------- DDS replay
 
-def dds_replay(bag: Path, state_dir: Path, expected: int,
-               *speed: str) -> tuple[np.ndarray, float, str]:
+def dds_replay(bag: Path, state_dir: Path, expected: int | None, *speed: str,
+               returncode: int = 0) -> tuple[np.ndarray, float, subprocess.CompletedProcess]:
     """Composed nodes here, ``terrain_som replay`` in a subprocess; gait costs received.
 
     Waits (up to 15 s after the replay ended) for ``expected`` gait costs, then 0.3 s more
-    so that extra ones would be seen too.
+    so that extra ones would be seen too; ``expected=None``: until no new cost came for
+    3 s.  The replay must exit with ``returncode``.
     """
     from geometry_msgs.msg import Vector3Stamped
 
@@ -256,12 +257,18 @@ def dds_replay(bag: Path, state_dir: Path, expected: int,
         t0 = time.perf_counter()
         res = cli('replay', str(bag), *speed)
         wall = time.perf_counter() - t0
-        assert res.returncode == 0, res.stderr[-3000:]
+        assert res.returncode == returncode, res.stderr[-3000:]
         end = time.monotonic() + 15.0
-        while len(got) < expected and time.monotonic() < end:
-            time.sleep(0.05)
-        time.sleep(0.3)
-        return cost_rows(list(got)), wall, res.stdout
+        if expected is None:
+            last = -1
+            while time.monotonic() < end and (len(got) != last or not got):
+                last = len(got)
+                time.sleep(3.0)
+        else:
+            while len(got) < expected and time.monotonic() < end:
+                time.sleep(0.05)
+            time.sleep(0.3)
+        return cost_rows(list(got)), wall, res
 
 
 DDS_SECONDS = 40.0   # DDS replays are paced by the nodes' throughput: a shorter bag
@@ -293,10 +300,10 @@ def test_dds_rate_with_remap_gives_the_reference_gait_costs(dds_bags, tmp_path) 
     """
     ref = dds_bags['reference']['costs']
     remaps = [f'{new}:={old}' for old, new in REMAP.items()]
-    costs, wall, out = dds_replay(dds_bags['renamed'], tmp_path / 'state', len(ref),
+    costs, wall, res = dds_replay(dds_bags['renamed'], tmp_path / 'state', len(ref),
                                   '--rate', '3', '--remap', *remaps)
     print(f'[replay] DDS --rate 3: {DDS_SECONDS:.0f} s of bag time in {wall:.1f} s '
-          f'(process included); {out.strip()}')
+          f'(process included); {res.stdout.strip()}')
     assert wall >= DDS_SECONDS / 3
     assert np.array_equal(costs, ref)
 
@@ -306,10 +313,10 @@ def test_dds_rate_with_remap_gives_the_reference_gait_costs(dds_bags, tmp_path) 
 # acknowledged sample stays queued until the node takes it.
 def test_dds_max_speed_gives_the_reference_gait_costs(dds_bags, tmp_path) -> None:
     ref = dds_bags['reference']['costs']
-    costs, wall, out = dds_replay(dds_bags['mcap'], tmp_path / 'state', len(ref),
+    costs, wall, res = dds_replay(dds_bags['mcap'], tmp_path / 'state', len(ref),
                                   '--max-speed')
     print(f'[replay] DDS --max-speed: {DDS_SECONDS:.0f} s of bag time in {wall:.1f} s '
-          f'(process included); {out.strip()}')
+          f'(process included); {res.stdout.strip()}')
     assert np.array_equal(costs, ref)
 
 
@@ -330,29 +337,14 @@ def test_dds_truncated_bag_feeds_the_nodes_up_to_the_damage(dds_bags, tmp_path) 
     The cut bag is a prefix of the reference bag, so the gait costs the nodes compute
     from it over DDS are the reference's first ones, and the replay exits 1.
     """
-    from geometry_msgs.msg import Vector3Stamped
-
-    from rosgraph import RosGraph
-    from terrain_som.compose import node_classes
     cut = tmp_path / 'cut'
     shutil.copytree(dds_bags['mcap'], cut)
     (mcap,) = cut.glob('*.mcap')
     data = mcap.read_bytes()
     mcap.write_bytes(data[:len(data) * 3 // 4])
     ref = dds_bags['reference']['costs']
-    params = {'learner_node': {'state_dir': str(tmp_path / 'state'), **LEARNER}}
-    with RosGraph({cls: params.get(name, {}) for name, cls in node_classes().items()}) as g:
-        got = g.collect(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(1000))
-        g.wait_matched_publishers(topics.GAIT_COSTS)
-        res = cli('replay', str(cut), '--max-speed', timeout=60.0)
-        assert res.returncode == 1, res.stderr[-2000:]
-        assert str(mcap) in res.stderr and 'byte offset' in res.stderr, res.stderr[-2000:]
-        # the nodes may still be working through their queues: wait until the costs stop
-        end, last = time.monotonic() + 15.0, -1
-        while time.monotonic() < end and (len(got) != last or not got):
-            last = len(got)
-            time.sleep(1.0)
-        costs = cost_rows(list(got))
+    costs, _, res = dds_replay(cut, tmp_path / 'state', None, '--max-speed', returncode=1)
+    assert str(mcap) in res.stderr and 'byte offset' in res.stderr, res.stderr[-2000:]
     print(f'[replay] DDS cut bag: {len(costs)} of {len(ref)} gait costs; '
           f'{res.stderr.strip().splitlines()[-1]}')
     assert 1 <= len(costs) < len(ref)
