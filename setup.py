@@ -35,11 +35,11 @@ setup(
     python_requires='>=3.10',
     entry_points={
         'console_scripts': [
-            'feature_node = terrain_som.nodes.feature_node:main',
-            'proprioception_node = terrain_som.nodes.proprioception_node:main',
-            'learner_node = terrain_som.nodes.learner_node:main',
-            'costmap_node = terrain_som.nodes.costmap_node:main',
-            'planner_node = terrain_som.nodes.planner_node:main',
+            'feature_node = terrain_som.ros.nodes.feature_node:main',
+            'proprioception_node = terrain_som.ros.nodes.proprioception_node:main',
+            'learner_node = terrain_som.ros.nodes.learner_node:main',
+            'costmap_node = terrain_som.ros.nodes.costmap_node:main',
+            'planner_node = terrain_som.ros.nodes.planner_node:main',
             'terrain_som = terrain_som.cli:main',
         ],
     },

@@ -12,13 +12,13 @@ import sys
 
 #: Subcommand -> (module with ``main(argv) -> int``, one-line help).
 COMMANDS: dict[str, tuple[str, str]] = {
-    'run': ('terrain_som.compose', 'run all five nodes in one process'),
+    'run': ('terrain_som.ros.compose', 'run all five nodes in one process'),
     'simulate': ('terrain_som.sim.cli', 'generate simulated data: yard bag, trails, zigzag'),
-    'replay': ('terrain_som.replay', 'replay a rosbag2 bag (MCAP or sqlite3) with /clock'),
-    'demo': ('terrain_som.demo', 'learn from the simulated yard bag and draw the results'),
-    'evaluate': ('terrain_som.evaluate', "reproduce the paper's evaluation (Tables 2-6)"),
-    'bench': ('terrain_som.bench', 'benchmarks that print tables to compare with the paper'),
-    'inspect': ('terrain_som.inspect', 'list topics, rates and the latest model/costmap'),
+    'replay': ('terrain_som.ros.replay', 'replay a rosbag2 bag (MCAP or sqlite3) with /clock'),
+    'demo': ('terrain_som.apps.demo', 'learn from the simulated yard bag and draw the results'),
+    'evaluate': ('terrain_som.eval.protocol', "reproduce the paper's evaluation (Tables 2-6)"),
+    'bench': ('terrain_som.apps.bench', 'benchmarks that print tables to compare with the paper'),
+    'inspect': ('terrain_som.ros.introspect', 'list topics, rates and the latest model/costmap'),
 }
 
 
@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     module_name, _ = COMMANDS[args.command]
     rest = argv[1:]
     if args.command == 'bench':
-        from terrain_som import bench
+        from terrain_som.apps import bench
         sub = argparse.ArgumentParser(
             prog='terrain_som bench', epilog='Run "terrain_som bench NAME --help" for the '
             'options of a benchmark.',

@@ -1,4 +1,4 @@
-"""Tests of the rosbag2 writer/reader layer (terrain_som.bag)."""
+"""Tests of the rosbag2 writer/reader layer (terrain_som.ros.bag)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ pytest.importorskip("rclpy")
 from rclpy.serialization import serialize_message  # noqa: E402
 from sensor_msgs.msg import Imu, PointCloud2  # noqa: E402
 
-from terrain_som.bag import (BagError, BagWriter, bag_info, canonical_cdr,  # noqa: E402
+from terrain_som.ros.bag import (BagError, BagWriter, bag_info, canonical_cdr,  # noqa: E402
                              deserialize, iter_bag, message_class)
 
 

@@ -18,7 +18,7 @@ def table_rows(text: str, first_cell: str) -> list[list[str]]:
 
 
 def test_bench_som_prints_training_and_prediction_rows(capsys) -> None:
-    from terrain_som.bench.som import main
+    from terrain_som.apps.bench.som import main
     assert main(['--repeat', '1', '--epochs', '3', '--lattices', '4', '6',
                  '--predict-n', '5000', '--no-minisom']) == 0
     out = capsys.readouterr().out
@@ -37,7 +37,7 @@ def test_bench_som_prints_training_and_prediction_rows(capsys) -> None:
                                         ('costmap', ['--runs', '1']),
                                         ('features', ['--runs', '1'])])
 def test_small_benchmarks_run(name, args, capsys) -> None:
-    from terrain_som import bench
+    from terrain_som.apps import bench
     assert bench.run(name, args) == 0
     out = capsys.readouterr().out
     assert re.search(r'^\|.*\d', out, re.M), out

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from terrain_som import topics
-from terrain_som.compose import NODE_NAMES
+from terrain_som.ros import topics
+from terrain_som.ros.compose import NODE_NAMES
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -56,7 +56,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
     import rclpy
     from geometry_msgs.msg import Vector3Stamped
 
-    from terrain_som.conversions import seconds_to_stamp
+    from terrain_som.ros.conversions import seconds_to_stamp
     state = tmp_path / 'state'
     proc = start_run(state)
     context = rclpy.Context()
@@ -152,7 +152,7 @@ def test_executor_choice_and_cloud_qos():
 
     import rclpy
 
-    from terrain_som.compose import executor_for
+    from terrain_som.ros.compose import executor_for
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:

@@ -1,4 +1,4 @@
-"""Tests of terrain_som.conversions: ROS messages <-> numpy, checked against struct oracles."""
+"""Tests of terrain_som.ros.conversions: ROS messages <-> numpy, checked against struct oracles."""
 
 import math
 import struct
@@ -14,8 +14,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
-from terrain_som import conversions as cv
-from terrain_som.conversions import ConversionError
+from terrain_som.ros import conversions as cv
+from terrain_som.ros.conversions import ConversionError
 
 SETTINGS = settings(max_examples=60, deadline=None)
 

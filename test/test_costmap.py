@@ -1,4 +1,4 @@
-"""Tests of terrain_som.costmap: occupancy scaling, per-cell SOM prediction, novelty."""
+"""Tests of terrain_som.core.costmap: occupancy scaling, per-cell SOM prediction, novelty."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.costmap import CostScale, predict_cost_grid
+from terrain_som.core.costmap import CostScale, predict_cost_grid
 
 
 # ---------------------------------------------------------------------------------------
-# Local reference k-NN prediction (test double of terrain_som.som.knn_predict): per row,
+# Local reference k-NN prediction (test double of terrain_som.core.som.estimator.knn_predict): per row,
 # inverse-distance weights 1 / (d + 1e-12) over the k nearest prototypes in input space;
 # an exact match returns that prototype's outputs.  Deliberately a plain Python loop.
 # ---------------------------------------------------------------------------------------
@@ -51,9 +51,9 @@ def predictors():
     """The local double always; the real som.knn_predict once it exists."""
     out = [pytest.param(reference_knn, id="reference")]
     try:
-        from terrain_som.som import knn_predict
+        from terrain_som.core.som.estimator import knn_predict
     except ImportError:
-        out.append(pytest.param(None, id="som", marks=pytest.mark.skip("no terrain_som.som")))
+        out.append(pytest.param(None, id="som", marks=pytest.mark.skip("no terrain_som.core.som.estimator")))
     else:
         out.append(pytest.param(knn_predict, id="som"))
     return out
@@ -86,7 +86,7 @@ def test_to_occupancy_hand_values():
 
 
 def test_default_scale_brackets_table1_c1():
-    from terrain_som.terrains import reference_means
+    from terrain_som.core.terrains import reference_means
 
     c1 = reference_means()[:, 0]
     values = CostScale().to_occupancy(c1)
@@ -257,7 +257,7 @@ def test_bad_shapes_raise():
 
 
 def test_default_predictor_is_som_knn_predict():
-    som = pytest.importorskip("terrain_som.som")
+    som = pytest.importorskip("terrain_som.core.som.estimator")
     rng = np.random.default_rng(8)
     image, protos, _ = random_problem(rng)
     default = predict_cost_grid(image, protos, k=3)
@@ -277,7 +277,7 @@ def assert_same_grid(a, b):
 @given(st.integers(0, 2**32 - 1), st.sampled_from([None, 0.8]),
        st.sampled_from(["unknown", "max"]))
 def test_incremental_predictor_equals_full_prediction(seed, threshold, policy):
-    from terrain_som.costmap import CostGridPredictor
+    from terrain_som.core.costmap import CostGridPredictor
 
     rng = np.random.default_rng(seed)
     image, protos, _ = random_problem(rng, ny=6, nx=8, m=12)
@@ -312,7 +312,7 @@ def test_incremental_predictor_equals_full_prediction(seed, threshold, policy):
 
 
 def test_incremental_predictor_returns_independent_copies():
-    from terrain_som.costmap import CostGridPredictor
+    from terrain_som.core.costmap import CostGridPredictor
 
     rng = np.random.default_rng(4)
     image, protos, _ = random_problem(rng)

@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from terrain_som.learning import reconstruct
-from terrain_som.som import SelfOrganizingMap
-from terrain_som.trail import TrailStore
+from terrain_som.core.learning.learner import reconstruct
+from terrain_som.core.som.estimator import SelfOrganizingMap
+from terrain_som.core.learning.trail import TrailStore
 
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parent.parent
@@ -42,13 +42,13 @@ CHILD = textwrap.dedent("""
     import rclpy
     from rclpy.parameter import Parameter
 
-    from terrain_som import topics
-    from terrain_som.conversions import stamp_to_seconds
-    from terrain_som.nodes.base import LocalBus
-    from terrain_som.nodes.feature_node import FeatureNode
-    from terrain_som.nodes.learner_node import LearnerNode
-    from terrain_som.nodes.proprioception_node import ProprioceptionNode
-    from terrain_som.replay import replay_into_graph
+    from terrain_som.ros import topics
+    from terrain_som.ros.conversions import stamp_to_seconds
+    from terrain_som.ros.nodes.base import LocalBus
+    from terrain_som.ros.nodes.feature_node import FeatureNode
+    from terrain_som.ros.nodes.learner_node import LearnerNode
+    from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
+    from terrain_som.ros.replay import replay_into_graph
 
     bag, state = sys.argv[1], sys.argv[2]
     params = [Parameter('state_dir', value=state), Parameter('min_samples', value=10),

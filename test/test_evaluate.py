@@ -1,4 +1,4 @@
-"""Tests of terrain_som.evaluate / gp: the quick protocol end to end, M_GP^tt, paths, CSV data."""
+"""Tests of terrain_som.eval.protocol / gp: the quick protocol end to end, M_GP^tt, paths, CSV data."""
 
 import csv
 import json
@@ -7,11 +7,11 @@ import re
 import numpy as np
 import pytest
 
-from terrain_som import evaluate
-from terrain_som.gp import GPCostModel, TerrainGPModel, select_lowest_variance
-from terrain_som.metrics import table_is_consistent
-from terrain_som.planner import PAPER_GRID_SHAPE
-from terrain_som.terrains import TERRAINS, reference_means, reference_stds
+from terrain_som.eval import protocol as evaluate
+from terrain_som.eval.gp import GPCostModel, TerrainGPModel, select_lowest_variance
+from terrain_som.eval.metrics import table_is_consistent
+from terrain_som.core.planner import PAPER_GRID_SHAPE
+from terrain_som.core.terrains import TERRAINS, reference_means, reference_stds
 
 COLUMNS = ("s1", "s2", "s3", "a1", "a2", "c1", "c2", "c3", "label", "true_label")
 

@@ -1,4 +1,4 @@
-"""Tests of terrain_som.features: shape features, CIELAB, the statistics grid, poses."""
+"""Tests of terrain_som.core.features.cells: shape features, CIELAB, the statistics grid, poses."""
 
 import tracemalloc
 
@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from skimage.color import rgb2lab
 
-from terrain_som import features as ft
-from terrain_som import poses
-from terrain_som.features import CellStats, FeatureGrid
+from terrain_som.core.features import cells as ft
+from terrain_som.core import geometry as poses
+from terrain_som.core.features.cells import CellStats, FeatureGrid
 
 RNG = np.random.default_rng(12345)
 

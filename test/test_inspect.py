@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from terrain_som import topics
-from terrain_som.compose import NODE_NAMES
-from terrain_som.inspect import summarise_costmap, summarise_model
+from terrain_som.ros import topics
+from terrain_som.ros.compose import NODE_NAMES
+from terrain_som.ros.introspect import summarise_costmap, summarise_model
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -17,14 +17,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.learning import (
+from terrain_som.core.learning.learner import (
     FootprintSweep,
     OnlineLearner,
     last_refit_point,
     reconstruct,
 )
-from terrain_som.som import SelfOrganizingMap
-from terrain_som.trail import TrailStore
+from terrain_som.core.som.estimator import SelfOrganizingMap
+from terrain_som.core.learning.trail import TrailStore
 
 REPO = Path(__file__).resolve().parents[1]
 FAST = dict(epochs=20, min_samples=30, retrain_every=40, seed=3)
@@ -431,8 +431,8 @@ CHILD = textwrap.dedent("""
     import sys
     import time
     import numpy as np
-    from terrain_som.learning import OnlineLearner
-    from terrain_som.som import SelfOrganizingMap
+    from terrain_som.core.learning.learner import OnlineLearner
+    from terrain_som.core.som.estimator import SelfOrganizingMap
 
     class SlowSOM(SelfOrganizingMap):
         def fit(self, X, epochs=300):
@@ -516,7 +516,7 @@ def test_kill_and_restart_loses_nothing_acknowledged(tmp_path):
 
 def test_pose_decimation_gives_the_same_descriptors(tmp_path, monkeypatch):
     """Skipping sub-step poses changes nothing when features arrive between poses."""
-    import terrain_som.learning as learning_module
+    import terrain_som.core.learning.learner as learning_module
     shape = (10, 20)
 
     def run(step, sub):

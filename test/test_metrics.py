@@ -1,4 +1,4 @@
-"""Tests of terrain_som.metrics: correctness ratio (eq. 2), M_ref, table consistency."""
+"""Tests of terrain_som.eval.metrics: correctness ratio (eq. 2), M_ref, table consistency."""
 
 import math
 
@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from terrain_som.metrics import correctness_ratio, mean_std, reference_model, table_is_consistent
+from terrain_som.eval.metrics import correctness_ratio, mean_std, reference_model, table_is_consistent
 
 
 def test_ratio_hand_made_example():

@@ -9,7 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from terrain_som import cli, params
+from terrain_som import cli
+from terrain_som.ros import params
 
 ROOT = Path(__file__).resolve().parent.parent
 

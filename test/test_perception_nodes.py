@@ -10,12 +10,13 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2, PointField
 
 from rosgraph import RosGraph
-from terrain_som import feature_cloud, topics
-from terrain_som.conversions import pointcloud2_to_array, seconds_to_stamp, \
+from terrain_som.core.features import cloud as feature_cloud
+from terrain_som.ros import topics
+from terrain_som.ros.conversions import pointcloud2_to_array, seconds_to_stamp, \
     xyz_rgb_to_pointcloud2
-from terrain_som.features import rgb_to_ab
-from terrain_som.nodes.feature_node import FeatureNode
-from terrain_som.nodes.proprioception_node import ProprioceptionNode
+from terrain_som.core.features.cells import rgb_to_ab
+from terrain_som.ros.nodes.feature_node import FeatureNode
+from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
 
 pytestmark = pytest.mark.ros
 
@@ -125,7 +126,7 @@ def test_feature_node_places_camera_clouds_with_odometry():
 
 
 def test_clouds_ahead_of_odometry_wait_and_only_the_newest_are_kept():
-    from terrain_som.nodes.feature_node import WAITING_CLOUDS
+    from terrain_som.ros.nodes.feature_node import WAITING_CLOUDS
     with RosGraph({FeatureNode: {'publish_rate': 20.0, 'max_range': 10.0}}) as g:
         node = g.node(FeatureNode)
 

@@ -17,12 +17,13 @@ from geometry_msgs.msg import Vector3Stamped
 from sensor_msgs.msg import PointCloud2
 
 from rosgraph import RosGraph
-from terrain_som import feature_cloud, topics
-from terrain_som.conversions import pointcloud2_to_array
-from terrain_som.nodes.feature_node import FeatureNode
-from terrain_som.nodes.proprioception_node import ProprioceptionNode
+from terrain_som.core.features import cloud as feature_cloud
+from terrain_som.ros import topics
+from terrain_som.ros.conversions import pointcloud2_to_array
+from terrain_som.ros.nodes.feature_node import FeatureNode
+from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
 from terrain_som.sim.world import MATERIALS, TERRAIN_MODELS
-from terrain_som.terrains import HARD_TERRAINS, TERRAINS
+from terrain_som.core.terrains import HARD_TERRAINS, TERRAINS
 
 ROOT = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.ros
@@ -58,8 +59,8 @@ def feed_bag(g, bag, counters):
     """
     from rclpy.serialization import deserialize_message
 
-    from terrain_som.bag import iter_bag
-    from terrain_som.bag import message_class
+    from terrain_som.ros.bag import iter_bag
+    from terrain_som.ros.bag import message_class
     pubs, sent = {}, {}
     for m in iter_bag(str(bag)):
         if m.topic not in counters:
@@ -121,7 +122,7 @@ def test_perception_nodes_turn_simulator_streams_into_true_costs_and_features(sh
 @pytest.fixture(scope='session')
 def yard_demo(tmp_path_factory):
     """The demo pipeline on the full yard bag (cached under data/ like `make demo`)."""
-    from terrain_som.demo import run_demo, yard_bag
+    from terrain_som.apps.demo import run_demo, yard_bag
     bag = yard_bag(ROOT / 'data')
     out = tmp_path_factory.mktemp('demo')
     return run_demo(out, bag, progress=False), out
@@ -154,10 +155,10 @@ def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):
     import rclpy
     from rclpy.parameter import Parameter
 
-    from terrain_som.bag import iter_bag
-    from terrain_som.compose import destroy_nodes, node_classes
-    from terrain_som.nodes.base import LocalBus
-    from terrain_som.bag import message_class
+    from terrain_som.ros.bag import iter_bag
+    from terrain_som.ros.compose import destroy_nodes, node_classes
+    from terrain_som.ros.nodes.base import LocalBus
+    from terrain_som.ros.bag import message_class
     from rclpy.serialization import deserialize_message
 
     state = tmp_path / 'state'

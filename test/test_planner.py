@@ -1,4 +1,4 @@
-"""Tests of terrain_som.planner against an independent pure-Python Dijkstra and hand cases."""
+"""Tests of terrain_som.core.planner against an independent pure-Python Dijkstra and hand cases."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.planner import (
+from terrain_som.core.planner import (
     PAPER_GOAL,
     PAPER_GRID_SHAPE,
     PAPER_START,

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.poses import PoseBuffer, apply_transform, pose_matrix, pose_matrix_xyz_rpy, \
+from terrain_som.core.geometry import PoseBuffer, apply_transform, pose_matrix, pose_matrix_xyz_rpy, \
     quaternion_to_matrix, rpy_to_matrix, rpy_to_quaternion, transform_points
 
 

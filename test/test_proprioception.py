@@ -1,4 +1,4 @@
-"""Tests of terrain_som.proprioception: roll and stamp-based gait-cycle aggregation."""
+"""Tests of terrain_som.core.proprioception: roll and stamp-based gait-cycle aggregation."""
 
 import math
 
@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.poses import rpy_to_quaternion
-from terrain_som.proprioception import GaitCycle, GaitCycleAggregator, roll_from_quaternion
+from terrain_som.core.geometry import rpy_to_quaternion
+from terrain_som.core.proprioception import GaitCycle, GaitCycleAggregator, roll_from_quaternion
 
 L = 10.0
 

@@ -25,14 +25,14 @@ from sensor_msgs.msg import BatteryState, Imu, PointCloud2, PointField
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
 from rosgraph import RosGraph
-from terrain_som import topics
-from terrain_som.conversions import array_to_multiarray, array_to_occupancy_grid, \
+from terrain_som.ros import topics
+from terrain_som.ros.conversions import array_to_multiarray, array_to_occupancy_grid, \
     array_to_pointcloud2, pointcloud2_to_array, seconds_to_stamp, xyz_rgb_to_pointcloud2
-from terrain_som.nodes.costmap_node import CostmapNode
-from terrain_som.nodes.feature_node import FeatureNode
-from terrain_som.nodes.learner_node import LearnerNode
-from terrain_som.nodes.planner_node import PlannerNode
-from terrain_som.nodes.proprioception_node import ProprioceptionNode
+from terrain_som.ros.nodes.costmap_node import CostmapNode
+from terrain_som.ros.nodes.feature_node import FeatureNode
+from terrain_som.ros.nodes.learner_node import LearnerNode
+from terrain_som.ros.nodes.planner_node import PlannerNode
+from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
 
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parent.parent
@@ -401,7 +401,7 @@ def test_fuzzed_messages_on_every_topic_are_counted_and_survived(graph, data):
 
 
 def record_figure(name: str, value) -> None:
-    """Add a figure to $TERRAIN_SOM_FIGURES (JSON) if set (python -m terrain_som.reliability)."""
+    """Add a figure to $TERRAIN_SOM_FIGURES (JSON) if set (python -m terrain_som.apps.reliability)."""
     import json
     import os
     path = os.environ.get('TERRAIN_SOM_FIGURES')
@@ -573,7 +573,7 @@ BAD_PARAMS = [
 @pytest.mark.parametrize('cls, values, text', BAD_PARAMS,
                          ids=[f'{c.NODE_NAME}-{"-".join(v)}' for c, v, _ in BAD_PARAMS])
 def test_bad_parameters_are_refused_at_start(tmp_path, cls, values, text):
-    from terrain_som.params import ParameterValidationError
+    from terrain_som.ros.params import ParameterValidationError
     if cls is LearnerNode:
         values = {**values, 'state_dir': str(tmp_path)}
     import rclpy
@@ -629,7 +629,7 @@ def test_runtime_parameter_changes_are_validated(tmp_path):
 
 # ------------------------------------------------------------------ corrupted files
 def _make_state(state: Path, n: int = 60) -> np.ndarray:
-    from terrain_som.learning import OnlineLearner
+    from terrain_som.core.learning.learner import OnlineLearner
     rng = np.random.default_rng(5)
     X = rng.normal(size=(n, 8))
     with OnlineLearner(state, min_samples=10**9, background=False) as learner:
@@ -663,12 +663,12 @@ def test_learner_node_rebuilds_a_corrupted_model_and_says_which_file(tmp_path, c
     err = capfd.readouterr().err
     assert f'model file {model} does not load' in err
     assert list(state.glob('model.npz.corrupt-*'))
-    from terrain_som.som import SelfOrganizingMap
+    from terrain_som.core.som.estimator import SelfOrganizingMap
     SelfOrganizingMap.load(model)      # the rebuilt model was saved and loads
 
 
 def test_learner_node_keeps_trail_records_before_the_damage(tmp_path, capfd):
-    from terrain_som.trail import HEADER_SIZE, RECORD_SIZE
+    from terrain_som.core.learning.trail import HEADER_SIZE, RECORD_SIZE
     state = tmp_path / 'state'
     X = _make_state(state, 60)
     trail = state / 'trail.bin'
@@ -687,7 +687,7 @@ def test_learner_node_keeps_trail_records_before_the_damage(tmp_path, capfd):
 def _small_bag(path: Path) -> Path:
     from rclpy.serialization import serialize_message
 
-    from terrain_som.bag import BagWriter
+    from terrain_som.ros.bag import BagWriter
     with BagWriter(path, 'mcap') as bag:
         bag.add_topic(topics.ODOM, topics.TYPES[topics.ODOM], qos='sensor')
         for k in range(400):
@@ -709,7 +709,7 @@ def test_replay_of_a_damaged_bag_fails_naming_the_file(tmp_path, damage):
         capture_output=True, text=True, timeout=120, cwd=REPO)
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert f'terrain_som replay: {mcap}' in proc.stderr
-    from terrain_som.bag import BagError, iter_bag
+    from terrain_som.ros.bag import BagError, iter_bag
     n = 0
     with pytest.raises(BagError):
         for _ in iter_bag(tmp_path / 'bag'):

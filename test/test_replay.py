@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from terrain_som import topics
-from terrain_som.bag import BagError, BagWriter, iter_bag
+from terrain_som.ros import topics
+from terrain_som.ros.bag import BagError, BagWriter, iter_bag
 
 REPO = Path(__file__).resolve().parents[1]
 BAG_SECONDS = 120.0
@@ -58,7 +58,7 @@ def bags(tmp_path_factory) -> dict[str, Path]:
 
 def make_nodes(context, state_dir: Path, bus=None) -> dict:
     """The five nodes (learner state in ``state_dir``), on ``bus`` if given."""
-    from terrain_som.compose import node_classes
+    from terrain_som.ros.compose import node_classes
     from rosgraph import overrides
     params = {'learner_node': {'state_dir': str(state_dir), **LEARNER}}
     return {name: cls(bus=bus, context=context,
@@ -76,9 +76,9 @@ def into_graph(bag: Path, state_dir: Path, remap: dict | None = None) -> dict:
     """Replay ``bag`` into fresh in-process nodes; gait costs, final prototypes, stats."""
     import rclpy
 
-    from terrain_som.compose import destroy_nodes
-    from terrain_som.nodes.base import LocalBus
-    from terrain_som.replay import replay_into_graph
+    from terrain_som.ros.compose import destroy_nodes
+    from terrain_som.ros.nodes.base import LocalBus
+    from terrain_som.ros.replay import replay_into_graph
     context = rclpy.Context()
     rclpy.init(context=context)
     bus = LocalBus()
@@ -124,7 +124,7 @@ def saved_prototypes(state_dir: Path) -> np.ndarray:
 # ----------------------------------------------------------------- small pieces
 
 def test_parse_remaps() -> None:
-    from terrain_som.replay import parse_remaps
+    from terrain_som.ros.replay import parse_remaps
     assert parse_remaps(['/a:=/b', '/c:=/d/e']) == {'/a': '/b', '/c': '/d/e'}
     assert parse_remaps([]) == {}
     for bad in ('/a', ':=/b', '/a:=', '/a=/b'):
@@ -135,7 +135,7 @@ def test_parse_remaps() -> None:
 def test_message_class_and_bad_types() -> None:
     from sensor_msgs.msg import Imu
 
-    from terrain_som.bag import message_class
+    from terrain_som.ros.bag import message_class
     assert message_class('sensor_msgs/msg/Imu') is Imu
     assert message_class('sensor_msgs/Imu') is Imu
     with pytest.raises(ValueError, match="must look like 'pkg/msg/Name'"):
@@ -143,7 +143,7 @@ def test_message_class_and_bad_types() -> None:
 
 
 def test_scan_topics_tolerates_damage(bags) -> None:
-    from terrain_som.replay import scan_topics
+    from terrain_som.ros.replay import scan_topics
     full, span = scan_topics(str(bags['mcap']))
     assert {k: v[0] for k, v in full.items()} == {
         t: topics.TYPES[t] for t in (topics.CAMERA_POINTS, topics.IMU, topics.ODOM,
@@ -206,7 +206,7 @@ def test_cli_into_graph_with_remap_and_params(bags, reference, tmp_path) -> None
     assert float(m[2]) == pytest.approx(BAG_SECONDS, abs=0.1)
     assert np.array_equal(saved_prototypes(state), reference['protos'])
     recorded = [x for x in iter_bag(record) if x.topic == topics.GAIT_COSTS]
-    from terrain_som.bag import deserialize
+    from terrain_som.ros.bag import deserialize
     rows = cost_rows([deserialize(x.msgtype, x.rawdata) for x in recorded])
     assert np.array_equal(rows, reference['costs'])
 
@@ -215,9 +215,9 @@ def test_into_graph_truncated_bag_delivers_then_fails(bags, reference, tmp_path)
     delivered = []
     import rclpy
 
-    from terrain_som.compose import destroy_nodes
-    from terrain_som.nodes.base import LocalBus
-    from terrain_som.replay import replay_into_graph
+    from terrain_som.ros.compose import destroy_nodes
+    from terrain_som.ros.nodes.base import LocalBus
+    from terrain_som.ros.replay import replay_into_graph
     context = rclpy.Context()
     rclpy.init(context=context)
     bus = LocalBus()
@@ -249,7 +249,7 @@ def dds_replay(bag: Path, state_dir: Path, expected: int | None, *speed: str,
     from geometry_msgs.msg import Vector3Stamped
 
     from rosgraph import RosGraph
-    from terrain_som.compose import node_classes
+    from terrain_som.ros.compose import node_classes
     params = {'learner_node': {'state_dir': str(state_dir), **LEARNER}}
     with RosGraph({cls: params.get(name, {}) for name, cls in node_classes().items()}) as g:
         got = g.collect(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(1000))

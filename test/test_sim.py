@@ -10,12 +10,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som import topics
+from terrain_som.ros import topics
 from terrain_som.sim import SIM_VERSION
 from terrain_som.sim.camera import (CAMERA_EXTRINSIC, CameraModel, camera_pose, march_rays,
                                     render)
-from terrain_som.poses import rpy_to_matrix
-from terrain_som.proprioception import roll_from_quaternion
+from terrain_som.core.geometry import rpy_to_matrix
+from terrain_som.core.proprioception import roll_from_quaternion
 from terrain_som.sim.records import ImuRecord, OdomRecord
 from terrain_som.sim.robot import GAIT_CYCLE_S, CostModel
 from terrain_som.sim.scenarios import (DATASET_COLUMNS, STAMP_ORIGIN_NS, YARD_DEMO_GOAL,
@@ -25,7 +25,7 @@ from terrain_som.sim.scenarios import (DATASET_COLUMNS, STAMP_ORIGIN_NS, YARD_DE
                                        zigzag_terrain)
 from terrain_som.sim.world import (MATERIALS, TERRAIN_MODELS, PatchSpec, build_world,
                                    lab_to_rgb, make_terrain_patch)
-from terrain_som.terrains import HARD_TERRAINS, TABLE1, TERRAINS, terrain_index
+from terrain_som.core.terrains import HARD_TERRAINS, TABLE1, TERRAINS, terrain_index
 
 
 # --------------------------------------------------------------------------- cost model
@@ -50,7 +50,7 @@ def test_cost_model_rejects_unknown_terrain():
 
 def _aggregate(sim):
     """Aggregate a simulation's streams with the project's GaitCycleAggregator."""
-    from terrain_som.proprioception import GaitCycleAggregator
+    from terrain_som.core.proprioception import GaitCycleAggregator
     agg = GaitCycleAggregator()
     cycles = []
     for _topic, ns, rec in sim:
@@ -143,7 +143,7 @@ def test_terrain_geometry_models(terrain):
 @settings(max_examples=60, deadline=None)
 @given(st.floats(20, 80), st.floats(-20, 20), st.floats(-20, 30))
 def test_lab_to_rgb_inverts_features_rgb_to_ab(L, a, b):
-    from terrain_som.features import rgb_to_ab
+    from terrain_som.core.features.cells import rgb_to_ab
     rgb = lab_to_rgb(np.array([L, a, b]))
     if rgb.min() == 0 or rgb.max() == 255:            # clipped: out of gamut
         return
@@ -252,7 +252,7 @@ def test_march_rays_hits_a_known_step():
 
 
 def test_cloud_colours_follow_materials():
-    from terrain_som.features import rgb_to_ab
+    from terrain_som.core.features.cells import rgb_to_ab
     w = build_world([PatchSpec("turf_floor", 0.0, -2.0, 4.0, 2.0)], (-1.0, -2.0, 4.0, 2.0),
                     np.random.default_rng(0))
     xyz, rgb = render(w, np.array([0.0, 0.0, 0.03]), np.zeros(3), CameraModel(),
@@ -297,7 +297,7 @@ def test_yard_route_covers_all_terrains():
 
 
 def test_yard_demo_detour_is_clearly_cheaper():
-    from terrain_som.planner import path_cost, plan
+    from terrain_som.core.planner import path_cost, plan
     lay = yard_world(0).layout(0.1)
     c1 = np.array([TABLE1[t].c1 for t in TERRAINS])[lay]
     s = (int(YARD_DEMO_START[1] / 0.1), int(YARD_DEMO_START[0] / 0.1))
@@ -316,7 +316,7 @@ def test_yard_demo_detour_is_clearly_cheaper():
 def _serialized(sim):
     from rclpy.serialization import serialize_message
 
-    from terrain_som.bag import canonical_cdr
+    from terrain_som.ros.bag import canonical_cdr
     from terrain_som.sim.ros_messages import to_message
     return [(t, ns, canonical_cdr(topics.TYPES[t], serialize_message(to_message(r))))
             for t, ns, r in sim]
@@ -339,7 +339,7 @@ def test_yard_short_bag_roundtrip(tmp_path):
 
     from rosbags.highlevel import AnyReader
 
-    from terrain_som.bag import bag_info, deserialize
+    from terrain_som.ros.bag import bag_info, deserialize
     from terrain_som.sim.cli import main
     out = tmp_path / "yard"
     assert main(["yard", "--out", str(out), "--seed", "2", "--duration", "60",

@@ -1,4 +1,4 @@
-"""Tests of terrain_som.som: Kohonen rule, schedule, prediction, persistence, bad input."""
+"""Tests of terrain_som.core.som.estimator: Kohonen rule, schedule, prediction, persistence, bad input."""
 
 import math
 import zipfile
@@ -9,7 +9,7 @@ from numba import njit
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.som import (FORMAT_VERSION, ModelFileError, SelfOrganizingMap, knn_predict,
+from terrain_som.core.som.estimator import (FORMAT_VERSION, ModelFileError, SelfOrganizingMap, knn_predict,
                              neighbourhood_table)
 
 
@@ -543,7 +543,7 @@ def test_knn_predict_near_ties_below_float32_resolution():
 
 
 def test_long_running_kernels_release_the_gil():
-    from terrain_som import som as som_module
+    from terrain_som.core.som import estimator as som_module
     for name in ("_train_epochs", "_knn_kernel"):
         kernel = getattr(som_module, name)
         assert kernel.targetoptions.get("nogil") is True, name

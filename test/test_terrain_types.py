@@ -1,12 +1,12 @@
-"""Tests of terrain_som.terrain_types: DB-selected k-means, prototype labels, equation (3)."""
+"""Tests of terrain_som.core.terrain_types: DB-selected k-means, prototype labels, equation (3)."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.som import SelfOrganizingMap
-from terrain_som.terrain_types import label_prototypes, select_clusters, terrain_ratio_table
+from terrain_som.core.som.estimator import SelfOrganizingMap
+from terrain_som.core.terrain_types import label_prototypes, select_clusters, terrain_ratio_table
 
 
 def make_blobs(n_blobs, n_per=40, dim=5, spread=0.2, seed=0):

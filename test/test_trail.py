@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.trail import (
+from terrain_som.core.learning.trail import (
     HEADER_SIZE,
     RECORD_SIZE,
     TrailError,

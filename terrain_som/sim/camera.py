@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from terrain_som.poses import rpy_to_matrix
+from terrain_som.core.geometry import rpy_to_matrix
 from terrain_som.sim.world import World, lab_to_rgb
 
 CAMERA_FRAME = "camera_color_optical_frame"
@@ -205,6 +205,6 @@ def render(world: World, base_xyz: np.ndarray, base_rpy: np.ndarray, camera: Cam
 
 def _point_sd(world: World, p_w: np.ndarray) -> np.ndarray:
     from terrain_som.sim.world import MATERIALS, TERRAIN_MODELS
-    from terrain_som.terrains import TERRAINS
+    from terrain_som.core.terrains import TERRAINS
     table = np.array([MATERIALS[TERRAIN_MODELS[t][2]].point_sd for t in TERRAINS])
     return table[world.terrain_at(p_w[:, 0], p_w[:, 1])]

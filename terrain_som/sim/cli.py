@@ -18,7 +18,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from terrain_som import topics
+from terrain_som.ros import topics
 
 
 def write_yard_bag(out: str | Path, seed: int = 0, storage: str = "mcap",
@@ -29,7 +29,7 @@ def write_yard_bag(out: str | Path, seed: int = 0, storage: str = "mcap",
     Summary keys: path, size_bytes, messages (per topic), cycles (per terrain),
     pure_cycles (per terrain), duration_s, seconds (wall time).
     """
-    from terrain_som.bag import BagWriter
+    from terrain_som.ros.bag import BagWriter
     from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord
     from terrain_som.sim.ros_messages import (battery_message, cloud_message, imu_message,
                                               odometry_message)

@@ -9,7 +9,7 @@ from __future__ import annotations
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2
 
-from terrain_som.conversions import ns_to_stamp, xyz_rgb_to_pointcloud2
+from terrain_som.ros.conversions import ns_to_stamp, xyz_rgb_to_pointcloud2
 from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord
 
 #: Diagonal covariances published with the simulated sensors.

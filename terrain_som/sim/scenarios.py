@@ -15,12 +15,12 @@ yard
 trails
     Descriptor-level labelled trails: T_all (2177 descriptors, the seven terrains in
     Table 1 order) and the test set G (4355 descriptors, 1153 labelled).  Each descriptor
-    d = (s1, s2, s3, a1, a2, c1, c2, c3): d_sa from ``terrain_som.features.points_descriptor``
+    d = (s1, s2, s3, a1, a2, c1, c2, c3): d_sa from ``terrain_som.core.features.cells.points_descriptor``
     on simulated camera points of one ``patch_size`` cell of a terrain strip built with
     the world's geometry/appearance models; costs drawn from the per-cycle cost model.
     Files (see :func:`save_trails`): ``trails.npz`` and ``T_all.csv`` / ``G.csv`` with
     columns ``s1,s2,s3,a1,a2,c1,c2,c3,label,true_label`` (label = terrain index in
-    ``terrain_som.terrains.TERRAINS`` or -1 when unlabelled; true_label = the simulated
+    ``terrain_som.core.terrains.TERRAINS`` or -1 when unlabelled; true_label = the simulated
     terrain, -1 if unknown for external data).  Any external dataset in this layout can
     be loaded with :func:`load_trails`.
 
@@ -28,7 +28,7 @@ zigzag
     The 30 x 380 cell grid of the paper's Fig. 3 (rows, cols; start (10, 0), goal
     (15, 379) as (row, col)): flat floor with two 200 x 20 hard areas (black-fabric floor
     and wooden slope, overlapping into a zig-zag) and patches of wooden blocks and
-    black-fabric blocks - the same rectangles as ``terrain_som.bench.planner``.  Each of
+    black-fabric blocks - the same rectangles as ``terrain_som.apps.bench.planner``.  Each of
     ``n_grids`` (20) grids is filled with descriptors drawn at random from T_all of the
     cell's true terrain.
 """
@@ -43,15 +43,15 @@ from pathlib import Path
 
 import numpy as np
 
-from terrain_som import topics
+from terrain_som.ros import topics
 from terrain_som.sim import SIM_VERSION
 from terrain_som.sim.camera import (BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, CameraModel, render)
-from terrain_som.poses import rpy_to_quaternion
+from terrain_som.core.geometry import rpy_to_quaternion
 from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord
 from terrain_som.sim.robot import GAIT_CYCLE_S, CostModel, RobotModel, Route, cycle_signals
 from terrain_som.sim.world import (MATERIALS, TERRAIN_MODELS, PatchSpec, World, build_world,
                                    lab_to_rgb, make_terrain_patch)
-from terrain_som.terrains import TABLE1, TERRAINS, terrain_index
+from terrain_som.core.terrains import TABLE1, TERRAINS, terrain_index
 
 #: Stamp of the bag start [ns]; a multiple of the 10 s gait window.
 STAMP_ORIGIN_NS = 1_700_000_000 * 1_000_000_000
@@ -337,7 +337,7 @@ def terrain_descriptors(terrain: str, n: int, rng: np.random.Generator,
                         patch_size: float = 0.1, cost_model: CostModel | None = None,
                         range_m: tuple[float, float] = (0.5, 1.5)) -> np.ndarray:
     """(n, 8) descriptors of consecutive cells along one simulated trail of ``terrain``."""
-    from terrain_som.features import points_descriptor
+    from terrain_som.core.features.cells import points_descriptor
     if n < 0 or patch_size <= 0:
         raise ValueError(f"need n >= 0 and patch_size > 0, got {n}, {patch_size}")
     cost_model = cost_model or CostModel()

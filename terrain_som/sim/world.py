@@ -30,7 +30,7 @@ Geometry (height field h(x, y) [m] on a fine grid, default 0.01 m):
 Appearance: a CIELAB colour per material (D65), spatially correlated texture (per fine
 cell), a per-block tint for wood, per-point noise and a per-frame lighting gain on L*;
 converted to sRGB uint8 by :func:`lab_to_rgb` (the inverse of the CIELAB conversion
-that ``terrain_som.features.rgb_to_ab`` uses).
+that ``terrain_som.core.features.cells.rgb_to_ab`` uses).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
-from terrain_som.terrains import TERRAINS, terrain_index
+from terrain_som.core.terrains import TERRAINS, terrain_index
 
 #: (base, cover, material) of every terrain.
 TERRAIN_MODELS: dict[str, tuple[str, str | None, str]] = {

@@ -1,0 +1,232 @@
+"""``terrain_som demo`` (``make demo``): the whole mission on the simulated yard, with pictures.
+
+1. generates the simulator's ``yard`` bag once (cached under ``data/``, keyed by
+   SIM_VERSION and the seed);
+2. replays it into the five composed nodes in this process (``LocalBus``: deterministic,
+   as fast as the CPU allows), with a goal across the yard;
+3. writes to the output directory: ``costmap.png`` (predicted c1 with the planned and the
+   true-optimal path over the true terrain layout), ``umatrix.png`` (the learned SOM's
+   U-matrix with the identified terrain clusters, the paper's Fig. 5), ``learning.png``
+   (samples learned and quantization error over bag time) and ``summary.md`` (also
+   printed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from terrain_som.ros import topics as contract
+from terrain_som.core.terrains import TABLE1, TERRAINS
+
+DATA_DIR = Path('data')
+
+
+def yard_bag(data_dir: Path, seed: int = 0, duration_s: float | None = None) -> Path:
+    """Path of the cached yard bag for ``seed``; generated when missing or outdated."""
+    from terrain_som.sim import SIM_VERSION
+    from terrain_som.sim.cli import write_yard_bag
+    tag = f'yard-v{SIM_VERSION}-seed{seed}' + (f'-{duration_s:g}s' if duration_s else '')
+    bag = data_dir / tag
+    if (bag / 'ground_truth.json').is_file() and (bag / 'metadata.yaml').is_file():
+        return bag
+    if bag.exists():
+        shutil.rmtree(bag)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    print(f'generating the simulated yard bag {bag} (once) ...', flush=True)
+    tmp = data_dir / (tag + '.partial')
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    summary = write_yard_bag(tmp, seed=seed, duration_s=duration_s, progress=True)
+    tmp.rename(bag)
+    print(f'  {summary["size_bytes"] / 1e6:.0f} MB, {summary["duration_s"]:.0f} s of bag time, '
+          f'generated in {summary["seconds"]:.0f} s', flush=True)
+    return bag
+
+
+@dataclass
+class DemoResult:
+    """Everything the demo measured (numbers in SI units)."""
+
+    samples: int = 0
+    cycles: int = 0
+    bag_time: float = 0.0
+    wall_time: float = 0.0
+    curve: list = field(default_factory=list)   # (bag t [s], samples, quantization error)
+    per_terrain: dict = field(default_factory=dict)
+    path_cost_true: float = float('nan')
+    optimum_cost_true: float = float('nan')
+    path_cells: int = 0
+    hard_cells_on_path: int = 0
+    hard_cells_on_straight: int = 0
+    clusters: int = 0
+
+    @property
+    def delta_percent(self) -> float:
+        return 100.0 * (self.path_cost_true / self.optimum_cost_true - 1.0)
+
+
+class TruthGrid:
+    """The yard's true terrain per cell and true c1 [W], resampled to the costmap grid."""
+
+    def __init__(self, truth: dict, geometry) -> None:
+        lay = truth['layout']
+        labels = np.asarray(lay['labels'], dtype=np.int16)
+        res, (x0, y0) = lay['resolution'], lay['origin']
+        ny, nx = geometry.shape
+        ys = geometry.origin[1] + (np.arange(ny) + 0.5) * geometry.resolution
+        xs = geometry.origin[0] + (np.arange(nx) + 0.5) * geometry.resolution
+        r = np.floor((ys - y0) / res).astype(int)
+        c = np.floor((xs - x0) / res).astype(int)
+        rin = (r >= 0) & (r < labels.shape[0])
+        cin = (c >= 0) & (c < labels.shape[1])
+        self.labels = np.full((ny, nx), -1, dtype=np.int16)
+        self.labels[np.ix_(rin, cin)] = labels[np.ix_(r[rin], c[cin])]
+        c1 = np.array([TABLE1[t].c1 for t in TERRAINS])
+        self.c1 = np.where(self.labels >= 0, c1[np.clip(self.labels, 0, None)], np.nan)
+        self.rows = np.flatnonzero(rin)
+        self.cols = np.flatnonzero(cin)
+
+    def crop(self, a: np.ndarray) -> np.ndarray:
+        """Cut a full-grid array down to the cells that cover the yard."""
+        return a[self.rows[0]:self.rows[-1] + 1, self.cols[0]:self.cols[-1] + 1]
+
+
+def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> DemoResult:
+    """Replay ``bag`` into the composed nodes and evaluate against its ground truth."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.parameter import Parameter
+
+    from terrain_som.ros.compose import destroy_nodes, node_classes
+    from terrain_som.ros.nodes.base import LocalBus
+    from terrain_som.core.planner import path_cost, plan, world_to_cell
+    from terrain_som.ros.replay import replay_into_graph
+
+    truth = json.loads((bag / 'ground_truth.json').read_text())
+    state = out / 'state'
+    if state.exists():
+        shutil.rmtree(state)
+    overrides = {'learner_node': {'state_dir': str(state), 'seed': seed},
+                 'feature_node': {'publish_rate': 0.5}, 'costmap_node': {'publish_rate': 0.2}}
+    context = rclpy.Context()
+    rclpy.init(context=context, args=['terrain_som_demo'])
+    bus = LocalBus()
+    nodes = {}
+    result = DemoResult()
+    try:
+        for name, cls in node_classes().items():
+            params = [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
+            nodes[name] = cls(bus=bus, context=context, parameter_overrides=params)
+        learner = nodes['learner_node'].learner
+        geometry = nodes['costmap_node'].geometry
+        goal = PoseStamped()
+        goal.header.frame_id = nodes['planner_node'].params['map_frame']
+        goal.pose.position.x, goal.pose.position.y = truth['demo']['goal']
+        goal.pose.orientation.w = 1.0
+        sent = {'goal': False}
+
+        def on_message(topic, msg, t):
+            if topic == contract.ODOM and not sent['goal']:
+                bus.dispatch(contract.GOAL, goal)   # the operator's goal, once odometry runs
+                sent['goal'] = True
+
+        def on_cycle(msg):
+            t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            result.cycles += 1
+            result.curve.append((t, learner.n_samples, learner.quantization_error(window=500)))
+        bus.subscribe(contract.GAIT_COSTS, on_cycle)
+        stats = replay_into_graph(str(bag), bus, on_message=on_message, progress=progress)
+        learner.wait_for_refit()
+        nodes['learner_node'].publish_model()   # the final model, refits included
+        nodes['costmap_node'].update()
+        # the robot's pose when the goal is planned: the demo start, as an operator would
+        start = world_to_cell(*truth['demo']['start'], geometry.origin, geometry.resolution,
+                              geometry.shape)
+        planner = nodes['planner_node']
+        planner.start_xy = tuple(truth['demo']['start'])
+        planner.replan()
+        result.samples = learner.n_samples
+        result.bag_time, result.wall_time = stats.bag_time, stats.wall_time
+        grid = nodes['costmap_node'].last_grid
+        tg = TruthGrid(truth, geometry)
+        for i, t in enumerate(TERRAINS):
+            m = (tg.labels == i) & np.isfinite(grid.costs[..., 0])
+            result.per_terrain[t] = (float(np.mean(grid.costs[..., 0][m])) if m.any()
+                                     else float('nan'), int(m.sum()))
+        goal_cell = world_to_cell(*truth['demo']['goal'], geometry.origin, geometry.resolution,
+                                  geometry.shape)
+        true_plan = plan(tg.c1, start, goal_cell, resolution=geometry.resolution)
+        res = planner.last_result
+        result.optimum_cost_true = true_plan.cost
+        if res is not None and res.ok:
+            unknown = np.where(np.isnan(tg.c1), np.nanmax(tg.c1), tg.c1)
+            result.path_cost_true = path_cost(unknown, res.cells, geometry.resolution)
+            result.path_cells = len(res.cells)
+            hard = np.isin(tg.labels, [TERRAINS.index(h) for h in ('black_fabric_floor',
+                                                                    'wooden_slope')])
+            result.hard_cells_on_path = int(hard[res.cells[:, 0], res.cells[:, 1]].sum())
+            straight = np.linspace(start, goal_cell, 400).round().astype(int)
+            result.hard_cells_on_straight = int(hard[straight[:, 0], straight[:, 1]].sum())
+        from terrain_som.apps.demo_figures import costmap_figure, learning_figure, umatrix_figure
+        costmap_figure(out / 'costmap.png', grid, tg, geometry, res, true_plan, truth)
+        result.clusters = umatrix_figure(out / 'umatrix.png', learner.model, seed=seed)
+        learning_figure(out / 'learning.png', result.curve)
+    finally:
+        destroy_nodes(list(nodes.values()))
+        rclpy.shutdown(context=context)
+    return result
+
+
+def summary_markdown(r: DemoResult) -> str:
+    """Write the demo's summary as Markdown (also printed)."""
+    lines = ['# terrain_som demo: the simulated yard', '',
+             f'- gait cycles: {r.cycles}; training descriptors learned: {r.samples}',
+             f'- bag time {r.bag_time:.0f} s replayed in {r.wall_time:.1f} s '
+             f'({r.bag_time / max(r.wall_time, 1e-9):.1f}x real time)',
+             f'- terrain types identified on the SOM prototypes (k-means + Davies-Bouldin): '
+             f'{r.clusters}', '',
+             '| terrain | true c1 [W] (Table 1) | predicted c1 [W] (mean, seen cells) | cells |',
+             '|---|---:|---:|---:|']
+    for t in sorted(TERRAINS, key=lambda t: -TABLE1[t].c1):
+        pred, n = r.per_terrain.get(t, (float('nan'), 0))
+        lines.append(f'| {TABLE1[t].name} | {TABLE1[t].c1:.1f} | {pred:.2f} | {n} |')
+    lines += ['', '| path | cost under the true c1, eq. (4) [W m] |', '|---|---:|',
+              f'| planned on the predicted costmap | {r.path_cost_true:.2f} |',
+              f'| true optimum | {r.optimum_cost_true:.2f} |',
+              f'| Delta | {r.delta_percent:.2f} % |', '',
+              f'Hard-terrain cells (black-fabric floor, slope) on the planned path: '
+              f'{r.hard_cells_on_path}; on the straight line start-goal: '
+              f'{r.hard_cells_on_straight}.', '']
+    return '\n'.join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line of ``terrain_som demo``."""
+    parser = argparse.ArgumentParser(prog='terrain_som demo', description=__doc__.split('\n')[0])
+    parser.add_argument('--out', default='out/demo', help='output directory (out/demo)')
+    parser.add_argument('--data', default=str(DATA_DIR), help='cache of generated bags')
+    parser.add_argument('--bag', help='replay this yard bag instead of the generated one')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--duration', type=float, help='cut the simulated route [s] (tests)')
+    parser.add_argument('--no-progress', action='store_true')
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    bag = Path(args.bag) if args.bag else yard_bag(Path(args.data), args.seed, args.duration)
+    result = run_demo(out, bag, seed=args.seed, progress=not args.no_progress)
+    text = summary_markdown(result)
+    text += f'Total wall time of the demo: {time.perf_counter() - t0:.0f} s.\n'
+    (out / 'summary.md').write_text(text)
+    print(text)
+    print(f'pictures: {out / "costmap.png"}, {out / "umatrix.png"}, {out / "learning.png"}')
+    sys.stdout.flush()
+    return 0

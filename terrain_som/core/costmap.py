@@ -1,0 +1,348 @@
+"""Traversal-cost grid predicted from terrain features with the learned SOM, and its scaling.
+
+Every grid cell that has an exteroceptive descriptor d_sa = (s1, s2, s3, a1, a2) gets the
+SOM's k-nearest-prototype prediction of the costs (c1 [W], c2 [m/s], c3 [rad^2]), as
+M_SOM_k of Faigl and Prágr (k = 3 is the paper's best).  The planning cost is c1 by
+default or the weighted sum w1 * c1 + w2 * c2 + w3 * c3 (the paper suggests combining
+costs; note that c2 is a velocity, so a cost that favours fast terrain needs w2 < 0).
+
+Novelty: a cell whose descriptor is farther than ``novelty_threshold`` (Euclidean, in the
+SOM's d_sa input space, same units as the features) from every prototype is terrain the
+robot has never experienced; its prediction is an extrapolation.  With
+``novelty_policy='unknown'`` such cells get an unknown planning cost (NaN, published -1),
+with ``'max'`` they get ``cost_max`` (pessimistic: the planner avoids them where it can).
+The predicted (c1, c2, c3) are kept in :attr:`CostGrid.costs` either way.
+
+The planning cost is published as nav_msgs/OccupancyGrid values by :class:`CostScale`:
+value = round(100 * (cost - cost_min) / (cost_max - cost_min)) clipped to 0..100, -1 for
+unknown.  ``cost_min`` / ``cost_max`` are shared with the planner, which de-scales with
+:meth:`CostScale.from_occupancy`.  Grids are (row, col) = (y index, x index), the
+row-major order of OccupancyGrid.data (``values.ravel()``).
+
+:class:`CostGridPredictor` gives the same result incrementally: with unchanged prototypes
+only cells whose features changed since the previous call are re-predicted.
+
+ROS-free (numpy and numba); the k-NN engine is :func:`terrain_som.core.som.estimator.knn_predict`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+#: Number of d_sa features per cell (s1, s2, s3, a1, a2).
+N_FEATURES = 5
+#: Descriptor length of a SOM prototype (d_sa followed by c1, c2, c3).
+N_DESCRIPTOR = 8
+#: Allowed values of ``novelty_policy``.
+NOVELTY_POLICIES: tuple[str, ...] = ("unknown", "max")
+
+
+@dataclass(frozen=True)
+class CostScale:
+    """Linear map between a cost [W by default] and OccupancyGrid values 0..100.
+
+    Defaults 9 W .. 15 W bracket the c1 column of Table 1 (10.6 W .. 13.3 W).
+    """
+
+    cost_min: float = 9.0
+    cost_max: float = 15.0
+
+    def __post_init__(self) -> None:
+        """Validate that the range is finite and non-empty."""
+        lo, hi = float(self.cost_min), float(self.cost_max)
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise ValueError(f"cost_min and cost_max must be finite, got {lo}, {hi}")
+        if not lo < hi:
+            raise ValueError(f"cost_min must be < cost_max, got {lo} >= {hi}")
+
+    def to_occupancy(self, cost: np.ndarray) -> np.ndarray:
+        """OccupancyGrid values (int8, same shape) of ``cost``: 0..100, -1 where NaN.
+
+        +inf maps to 100, -inf to 0 (clipped like any out-of-range cost).
+        """
+        c = np.asarray(cost, dtype=np.float64)
+        scaled = (c - self.cost_min) * (100.0 / (self.cost_max - self.cost_min))
+        with np.errstate(invalid="ignore"):
+            values = np.clip(np.rint(scaled), 0.0, 100.0)
+        values[np.isnan(c)] = -1.0
+        return values.astype(np.int8)
+
+    def from_occupancy(self, values: np.ndarray, unknown: float = np.nan) -> np.ndarray:
+        """Cost (float64) of OccupancyGrid ``values``: cost_min + v/100 (cost_max - cost_min).
+
+        -1 gives ``unknown``; any value outside -1..100 raises ValueError.
+        """
+        v = np.asarray(values)
+        if v.dtype.kind not in "iu":
+            if not np.all(np.isfinite(v)) or not np.all(np.equal(np.mod(v, 1), 0)):
+                raise ValueError("occupancy values must be integers in -1..100")
+        v = v.astype(np.int64)
+        bad = (v < -1) | (v > 100)
+        if np.any(bad):
+            raise ValueError(f"occupancy values must be in -1..100, got {v[bad].flat[0]}")
+        cost = self.cost_min + v * ((self.cost_max - self.cost_min) / 100.0)
+        return np.where(v == -1, float(unknown), cost)
+
+
+@dataclass(frozen=True)
+class CostGrid:
+    """Prediction for a (ny, nx) grid.
+
+    ``costs`` (ny, nx, 3): predicted (c1 [W], c2 [m/s], c3 [rad^2]), NaN without features;
+    ``cost`` (ny, nx): planning cost (weighted sum, NaN unknown, cost_max for novel cells
+    under policy 'max'); ``novelty`` (ny, nx): d_sa distance to the nearest prototype (NaN
+    without features); ``novel`` (ny, nx) bool: novelty > threshold; ``scale``: the scale
+    used for 'max' and by :meth:`occupancy`.
+    """
+
+    costs: np.ndarray
+    cost: np.ndarray
+    novelty: np.ndarray
+    novel: np.ndarray
+    scale: CostScale
+
+    def occupancy(self, scale: CostScale | None = None) -> np.ndarray:
+        """(ny, nx) int8 OccupancyGrid values of the planning cost (default: own scale)."""
+        return (scale or self.scale).to_occupancy(self.cost)
+
+
+Predictor = Callable[..., tuple[np.ndarray, np.ndarray]]
+
+
+def _default_predictor() -> Predictor:
+    from terrain_som.core.som.estimator import knn_predict  # imported late: som is a sibling core module
+
+    return knn_predict
+
+
+@dataclass(frozen=True)
+class _Settings:
+    """Validated prediction parameters shared by predict_cost_grid and CostGridPredictor."""
+
+    k: int
+    weights: np.ndarray
+    threshold: float  # inf = novelty off
+    novel_cost: float  # NaN ('unknown') or cost_max ('max')
+    scale: CostScale
+    knn: Predictor
+
+
+def _settings(k: int, weights: tuple[float, float, float], novelty_threshold: float | None,
+              novelty_policy: str, scale: CostScale | None,
+              predictor: Predictor | None) -> _Settings:
+    if isinstance(k, bool) or int(k) != k or int(k) < 1:
+        raise ValueError(f"k must be a positive integer, got {k!r}")
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (3,) or not np.all(np.isfinite(w)):
+        raise ValueError(f"weights must be three finite numbers (w1, w2, w3), got {weights!r}")
+    threshold = math.inf
+    if novelty_threshold is not None:
+        threshold = float(novelty_threshold)
+        if not (math.isfinite(threshold) and threshold >= 0.0):
+            raise ValueError(f"novelty_threshold must be None or finite >= 0, "
+                             f"got {novelty_threshold!r}")
+    if novelty_policy not in NOVELTY_POLICIES:
+        raise ValueError(f"novelty_policy must be one of {NOVELTY_POLICIES}, "
+                         f"got {novelty_policy!r}")
+    scale = scale or CostScale()
+    novel_cost = math.nan if novelty_policy == "unknown" else float(scale.cost_max)
+    return _Settings(int(k), w, threshold, novel_cost, scale,
+                     predictor or _default_predictor())
+
+
+def _check_inputs(feature_image: np.ndarray, prototypes: np.ndarray,
+                  k: int) -> tuple[np.ndarray, np.ndarray]:
+    image = np.asarray(feature_image, dtype=np.float64)
+    if image.ndim != 3 or image.shape[2] != N_FEATURES:
+        raise ValueError(f"feature_image must be (ny, nx, {N_FEATURES}), got {image.shape}")
+    protos = np.asarray(prototypes, dtype=np.float64)
+    if protos.ndim != 2 or protos.shape[1] != N_DESCRIPTOR or protos.shape[0] == 0:
+        raise ValueError(f"prototypes must be (M, {N_DESCRIPTOR}) with M >= 1, "
+                         f"got {protos.shape}")
+    if not np.all(np.isfinite(protos)):
+        raise ValueError("prototypes must be finite")
+    if k > protos.shape[0]:
+        raise ValueError(f"k must be an integer in 1..{protos.shape[0]} (M), got {k!r}")
+    return image, protos
+
+
+def _predict_rows(cfg: _Settings, protos: np.ndarray, flat: np.ndarray,
+                  idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """k-NN (predictions (n, 3), nearest distances (n,)) of rows ``idx`` of ``flat``."""
+    if idx.size == 0:
+        return np.empty((0, 3)), np.empty(0)
+    rows = flat if idx.size == flat.shape[0] else _gather(flat, idx)
+    pred, dist = cfg.knn(protos, rows, k=cfg.k, inputs=slice(0, N_FEATURES),
+                         return_distance=True)
+    return (np.asarray(pred, dtype=np.float64).reshape(idx.size, 3),
+            np.asarray(dist, dtype=np.float64).reshape(idx.size))
+
+
+def _new_flat_grid(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    return (np.full((n, 3), np.nan), np.full(n, np.nan), np.full(n, np.nan),
+            np.zeros(n, dtype=np.bool_))
+
+
+def predict_cost_grid(feature_image: np.ndarray, prototypes: np.ndarray, k: int = 3,
+                      weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
+                      novelty_threshold: float | None = None,
+                      novelty_policy: str = "unknown", scale: CostScale | None = None,
+                      predictor: Predictor | None = None) -> CostGrid:
+    """Predict (c1, c2, c3) and the planning cost of every cell of a feature image.
+
+    ``feature_image`` is (ny, nx, 5) d_sa per cell with NaN (in any feature) for cells
+    without features; ``prototypes`` is (M, 8) SOM prototypes (d_sa, c1, c2, c3); ``k``
+    nearest prototypes are averaged with inverse-distance weights; ``weights`` are
+    (w1, w2, w3) of the planning cost; ``novelty_threshold`` (None = off, else >= 0, d_sa
+    units) and ``novelty_policy`` ('unknown' | 'max') handle never-experienced terrain;
+    ``scale`` defaults to CostScale().  ``predictor`` replaces
+    :func:`terrain_som.core.som.estimator.knn_predict` (same signature) and is only given valid rows.
+    """
+    cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale, predictor)
+    image, protos = _check_inputs(feature_image, prototypes, cfg.k)
+    ny, nx, _ = image.shape
+    flat = image.reshape(-1, N_FEATURES)
+    valid = _valid_rows(flat)
+    pred, dist = _predict_rows(cfg, protos, flat, valid)
+    costs, cost, novelty, novel = _new_flat_grid(ny * nx)
+    _apply(pred, dist, valid, costs, cost, novelty, novel, cfg.weights, cfg.threshold,
+           cfg.novel_cost)
+    return CostGrid(costs.reshape(ny, nx, 3), cost.reshape(ny, nx), novelty.reshape(ny, nx),
+                    novel.reshape(ny, nx), cfg.scale)
+
+
+class CostGridPredictor:
+    """Incremental :func:`predict_cost_grid`: re-predicts only cells whose features changed.
+
+    Same parameters as :func:`predict_cost_grid`, fixed at construction (make a new
+    predictor when a parameter changes).  :meth:`predict` gives exactly the result of
+    :func:`predict_cost_grid` on its arguments; when the prototypes and the grid shape are
+    those of the previous call, only cells whose descriptor differs (bitwise, NaN equal
+    to NaN) are sent to the k-NN, which makes re-publishing between SOM updates cheap.
+    """
+
+    def __init__(self, k: int = 3, weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
+                 novelty_threshold: float | None = None, novelty_policy: str = "unknown",
+                 scale: CostScale | None = None, predictor: Predictor | None = None) -> None:
+        """Validate and store the parameters (see :func:`predict_cost_grid`)."""
+        self._cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale,
+                              predictor)
+        self._image: np.ndarray | None = None
+        self._protos: np.ndarray | None = None
+        self._flat_grid: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: Number of cells sent to the k-NN by the last :meth:`predict` call.
+        self.last_predicted = 0
+
+    def predict(self, feature_image: np.ndarray, prototypes: np.ndarray) -> CostGrid:
+        """Cost grid of ``feature_image`` (ny, nx, 5) under ``prototypes`` (M, 8)."""
+        cfg = self._cfg
+        image, protos = _check_inputs(feature_image, prototypes, cfg.k)
+        ny, nx, _ = image.shape
+        flat = image.reshape(-1, N_FEATURES)
+        reuse = (self._image is not None and self._image.shape == image.shape
+                 and self._protos is not None and self._protos.shape == protos.shape
+                 and np.array_equal(self._protos, protos))
+        if reuse:
+            grid = self._flat_grid
+            changed = _changed_rows(flat, self._image.reshape(-1, N_FEATURES))
+            _clear(changed, *grid)
+            todo = changed[_valid_mask(flat, changed)]
+        else:
+            grid = _new_flat_grid(ny * nx)
+            todo = _valid_rows(flat)
+        pred, dist = _predict_rows(cfg, protos, flat, todo)
+        _apply(pred, dist, todo, *grid, cfg.weights, cfg.threshold, cfg.novel_cost)
+        self._image = image.copy()
+        self._protos = protos.copy()
+        self._flat_grid = grid
+        self.last_predicted = int(todo.size)
+        costs, cost, novelty, novel = (a.copy() for a in grid)
+        return CostGrid(costs.reshape(ny, nx, 3), cost.reshape(ny, nx),
+                        novelty.reshape(ny, nx), novel.reshape(ny, nx), cfg.scale)
+
+
+@njit(cache=True)
+def _valid_rows(flat: np.ndarray) -> np.ndarray:
+    """Return the indices of rows of (n, 5) ``flat`` whose features are all finite."""
+    out = np.empty(flat.shape[0], dtype=np.int64)
+    m = 0
+    for i in range(flat.shape[0]):
+        ok = True
+        for j in range(flat.shape[1]):
+            if not np.isfinite(flat[i, j]):
+                ok = False
+                break
+        if ok:
+            out[m] = i
+            m += 1
+    return out[:m]
+
+
+@njit(cache=True)
+def _gather(flat: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Contiguous copy of rows ``idx`` of ``flat``."""
+    out = np.empty((idx.size, flat.shape[1]))
+    for r in range(idx.size):
+        for j in range(flat.shape[1]):
+            out[r, j] = flat[idx[r], j]
+    return out
+
+
+@njit(cache=True)
+def _apply(pred, dist, idx, costs, cost, novelty, novel, w, threshold, novel_cost):
+    """Write predictions of flat cells ``idx`` and their planning cost into the grid."""
+    for r in range(idx.size):
+        i = idx[r]
+        c1, c2, c3 = pred[r, 0], pred[r, 1], pred[r, 2]
+        costs[i, 0] = c1
+        costs[i, 1] = c2
+        costs[i, 2] = c3
+        novelty[i] = dist[r]
+        novel[i] = dist[r] > threshold
+        cost[i] = novel_cost if novel[i] else w[0] * c1 + w[1] * c2 + w[2] * c3
+
+
+@njit(cache=True)
+def _clear(idx, costs, cost, novelty, novel):
+    """Reset flat cells ``idx`` to 'no features'."""
+    for r in range(idx.size):
+        i = idx[r]
+        costs[i, 0] = np.nan
+        costs[i, 1] = np.nan
+        costs[i, 2] = np.nan
+        cost[i] = np.nan
+        novelty[i] = np.nan
+        novel[i] = False
+
+
+@njit(cache=True)
+def _changed_rows(flat, old):
+    """Return the indices of rows that differ bitwise (NaN equals NaN) between two grids."""
+    out = np.empty(flat.shape[0], dtype=np.int64)
+    m = 0
+    for i in range(flat.shape[0]):
+        for j in range(flat.shape[1]):
+            a = flat[i, j]
+            b = old[i, j]
+            if a != b and not (np.isnan(a) and np.isnan(b)):
+                out[m] = i
+                m += 1
+                break
+    return out[:m]
+
+
+@njit(cache=True)
+def _valid_mask(flat, idx):
+    """Return, for each row in ``idx``, whether all its features are finite."""
+    out = np.ones(idx.size, dtype=np.bool_)
+    for r in range(idx.size):
+        for j in range(flat.shape[1]):
+            if not np.isfinite(flat[idx[r], j]):
+                out[r] = False
+                break
+    return out

@@ -1,0 +1,319 @@
+"""Durable, append-only store of the training trail (stamped 8-D descriptors).
+
+The trail T = (d(1), ..., d(n)) of the paper is everything the learner knows; the SOM
+can always be rebuilt from it.  It is therefore written so that nothing acknowledged
+is ever lost:
+
+File layout (little endian)::
+
+    header (32 bytes): magic b"TSOMTRAL", format version u16, header size u16,
+                       record size u32, descriptor dim u32, 8 reserved bytes,
+                       CRC32 of the preceding 28 bytes u32
+    record (84 bytes): stamp f64 [s], d = (s1, s2, s3, a1, a2, c1, c2, c3) 8 x f64,
+                       sequence number u64 (= the record's index), CRC32 u32 of the
+                       preceding 80 bytes
+
+* The file is created atomically (header written to a temporary file, fsync'ed,
+  renamed, directory fsync'ed), so a header is never torn by a crash.
+* ``append`` writes whole records at the end of the valid part, then ``os.fsync``; a
+  record is *acknowledged* only once ``append`` has returned.
+* Opening a file whose tail is torn (partial last record after a crash) or that holds a
+  record with a bad CRC / sequence number keeps every valid record before the damage,
+  copies the damaged bytes to ``<file>.corrupt-<timestamp>`` for forensics, truncates
+  the file to the valid part and reports it in :attr:`TrailStore.recovered` and on the
+  ``terrain_som.core.learning.trail`` logger (never silently).  Records after the first damaged one
+  are dropped from the trail (they stay in the copy): a trail is a sequence and a gap
+  would make the sequence numbers lie.
+* A wrong magic, version, record size or header CRC raises :class:`TrailError` naming
+  the file; such a file is never modified.
+* One writer at a time: the file is ``flock``-ed while open (the lock dies with the
+  process, also on SIGKILL).
+"""
+
+from __future__ import annotations
+
+import fcntl
+import logging
+import os
+import struct
+import threading
+import time
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger("terrain_som.core.learning.trail")
+
+MAGIC = b"TSOMTRAL"
+FORMAT_VERSION = 1
+DIM = 8
+_HEADER = struct.Struct("<8sHHII8s")  # 28 bytes, followed by the CRC32 (u32)
+HEADER_SIZE = _HEADER.size + 4
+RECORD_DTYPE = np.dtype([("stamp", "<f8"), ("d", "<f8", (DIM,)), ("seq", "<u8"),
+                         ("crc", "<u4")])
+RECORD_SIZE = RECORD_DTYPE.itemsize  # 84 bytes
+_CRC_SPAN = RECORD_SIZE - 4
+
+
+class TrailError(RuntimeError):
+    """The trail file cannot be used (not a trail, other version, locked, I/O error)."""
+
+
+@dataclass(frozen=True)
+class TrailRecovery:
+    """What was dropped when a damaged trail file was opened.
+
+    ``offset`` [bytes] is where the damage starts (the file was truncated there),
+    ``records_kept`` the valid records before it, ``records_dropped`` the number of
+    (whole or partial) record slots after it, ``bytes_dropped`` their size and
+    ``backup`` the file holding a copy of the dropped bytes.
+    """
+
+    offset: int
+    records_kept: int
+    records_dropped: int
+    bytes_dropped: int
+    reason: str
+    backup: Path
+
+
+def _header_bytes() -> bytes:
+    head = _HEADER.pack(MAGIC, FORMAT_VERSION, HEADER_SIZE, RECORD_SIZE, DIM, bytes(8))
+    return head + struct.pack("<I", zlib.crc32(head))
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def unique_backup_path(path: Path) -> Path:
+    """Where a damaged file is set aside: ``<path>.corrupt-<UTC time>[-i]``, never reused."""
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+    candidate = path.with_name(f"{path.name}.corrupt-{stamp}")
+    i = 1
+    while candidate.exists():
+        candidate = path.with_name(f"{path.name}.corrupt-{stamp}-{i}")
+        i += 1
+    return candidate
+
+
+def encode_records(stamps: np.ndarray, X: np.ndarray, first_seq: int) -> bytes:
+    """Encode n records (stamps [s], descriptors (n, 8)) with sequence numbers and CRCs."""
+    n = len(stamps)
+    rec = np.zeros(n, dtype=RECORD_DTYPE)
+    rec["stamp"] = stamps
+    rec["d"] = X
+    rec["seq"] = np.arange(first_seq, first_seq + n, dtype=np.uint64)
+    raw = bytearray(rec.tobytes())
+    for i in range(n):
+        start = i * RECORD_SIZE
+        crc = zlib.crc32(raw[start:start + _CRC_SPAN])
+        raw[start + _CRC_SPAN:start + RECORD_SIZE] = struct.pack("<I", crc)
+    return bytes(raw)
+
+
+def _first_invalid(body: bytes) -> tuple[int, str]:
+    """Index of the first damaged record in ``body`` (whole records) and why; n if none."""
+    n = len(body) // RECORD_SIZE
+    rec = np.frombuffer(body, dtype=RECORD_DTYPE, count=n)
+    seq = rec["seq"]
+    crc = rec["crc"]
+    view = memoryview(body)
+    for i in range(n):
+        start = i * RECORD_SIZE
+        if zlib.crc32(view[start:start + _CRC_SPAN]) != int(crc[i]):
+            return i, f"CRC mismatch in record {i}"
+        if int(seq[i]) != i:
+            return i, f"record {i} carries sequence number {int(seq[i])}"
+    return n, ""
+
+
+class TrailStore:
+    """Append-only, fsync'ed, CRC-checked file of stamped training descriptors.
+
+    ``TrailStore(path)`` opens (or atomically creates) the file, validates the header,
+    recovers from a torn or corrupted tail (see the module docstring) and keeps all
+    records in memory for fast snapshots.  Thread-safe; one process at a time.
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+        self.recovered: TrailRecovery | None = None
+        self._lock = threading.Lock()
+        self._fd: int | None = None
+        if not self.path.exists():
+            self._create()
+        try:
+            fd = os.open(self.path, os.O_RDWR)
+        except OSError as exc:
+            raise TrailError(f"cannot open trail file {self.path}: {exc}") from exc
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as exc:
+            os.close(fd)
+            raise TrailError(f"trail file {self.path} is locked by another process") from exc
+        self._fd = fd
+        try:
+            self._open_existing()
+        except BaseException:
+            self.close()
+            raise
+
+    # -- opening --------------------------------------------------------------------
+    def _create(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+        with open(tmp, "wb") as fh:
+            fh.write(_header_bytes())
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.path)
+        _fsync_dir(self.path.parent)
+
+    def _check_header(self, head: bytes) -> None:
+        if len(head) < HEADER_SIZE:
+            raise TrailError(f"{self.path}: not a terrain_som trail file "
+                             f"({len(head)} bytes, shorter than the {HEADER_SIZE}-byte header)")
+        magic, version, hsize, rsize, dim, _ = _HEADER.unpack(head[:_HEADER.size])
+        if magic != MAGIC:
+            raise TrailError(f"{self.path}: not a terrain_som trail file (magic {magic!r}, "
+                             f"expected {MAGIC!r})")
+        if version != FORMAT_VERSION:
+            raise TrailError(f"{self.path}: trail format version {version} is not supported "
+                             f"(this code reads version {FORMAT_VERSION})")
+        (crc,) = struct.unpack("<I", head[_HEADER.size:HEADER_SIZE])
+        if crc != zlib.crc32(head[:_HEADER.size]):
+            raise TrailError(f"{self.path}: trail header is corrupted (CRC mismatch)")
+        if (hsize, rsize, dim) != (HEADER_SIZE, RECORD_SIZE, DIM):
+            raise TrailError(f"{self.path}: unexpected trail layout (header {hsize} B, "
+                             f"record {rsize} B, dim {dim}); expected "
+                             f"({HEADER_SIZE}, {RECORD_SIZE}, {DIM})")
+
+    def _open_existing(self) -> None:
+        assert self._fd is not None
+        size = os.fstat(self._fd).st_size
+        data = os.pread(self._fd, size, 0) if size else b""
+        self._check_header(data[:HEADER_SIZE])
+        body = data[HEADER_SIZE:]
+        n_whole = len(body) // RECORD_SIZE
+        n_valid, reason = _first_invalid(body[:n_whole * RECORD_SIZE])
+        if n_valid == n_whole and len(body) % RECORD_SIZE:
+            reason = (f"torn tail: {len(body) % RECORD_SIZE} bytes of a partial record "
+                      f"after record {n_whole - 1}")
+        valid_end = HEADER_SIZE + n_valid * RECORD_SIZE
+        if valid_end < size:
+            self._recover(data, valid_end, n_valid, reason)
+        rec = np.frombuffer(body, dtype=RECORD_DTYPE, count=n_valid)
+        cap = max(1024, n_valid * 2)
+        self._stamps = np.empty(cap)
+        self._X = np.empty((cap, DIM))
+        self._stamps[:n_valid] = rec["stamp"]
+        self._X[:n_valid] = rec["d"]
+        self._n = n_valid
+
+    def _recover(self, data: bytes, offset: int, n_valid: int, reason: str) -> None:
+        assert self._fd is not None
+        dropped = data[offset:]
+        backup = unique_backup_path(self.path)
+        with open(backup, "wb") as fh:
+            fh.write(dropped)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.ftruncate(self._fd, offset)
+        os.fsync(self._fd)
+        _fsync_dir(self.path.parent)
+        slots = -(-len(dropped) // RECORD_SIZE)
+        self.recovered = TrailRecovery(offset=offset, records_kept=n_valid,
+                                       records_dropped=slots, bytes_dropped=len(dropped),
+                                       reason=reason, backup=backup)
+        logger.error("trail %s was damaged (%s): kept %d valid records, dropped %d record "
+                     "slot(s) = %d bytes from offset %d; copy of the dropped bytes in %s",
+                     self.path, reason, n_valid, slots, len(dropped), offset, backup)
+
+    # -- access ---------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self._n
+
+    def append(self, stamps: np.ndarray, X: np.ndarray) -> int:
+        """Append n descriptors (stamps (n,) [s], X (n, 8)), fsync, return the new count.
+
+        Only once this returns are the records acknowledged (on disk).  On an I/O error
+        the file is cut back to its previous valid length and :class:`TrailError` is raised.
+        """
+        stamps = np.asarray(stamps, dtype=np.float64).reshape(-1)
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim == 1 and X.size == DIM:
+            X = X.reshape(1, DIM)
+        if X.ndim != 2 or X.shape[1] != DIM:
+            raise ValueError(f"descriptors must have shape (n, {DIM}), got {X.shape}")
+        if len(stamps) != len(X):
+            raise ValueError(f"got {len(stamps)} stamps for {len(X)} descriptors")
+        if not (np.all(np.isfinite(stamps)) and np.all(np.isfinite(X))):
+            raise ValueError("stamps and descriptors must be finite (no NaN/inf)")
+        n = len(X)
+        with self._lock:
+            if self._fd is None:
+                raise TrailError(f"trail {self.path} is closed")
+            if n == 0:
+                return self._n
+            raw = encode_records(stamps, X, self._n)
+            offset = HEADER_SIZE + self._n * RECORD_SIZE
+            try:
+                view = memoryview(raw)
+                written = 0
+                while written < len(raw):
+                    written += os.pwrite(self._fd, view[written:], offset + written)
+                os.fsync(self._fd)
+            except OSError as exc:
+                try:
+                    os.ftruncate(self._fd, offset)
+                except OSError:
+                    pass
+                raise TrailError(f"cannot append to trail {self.path}: {exc}") from exc
+            if self._n + n > len(self._stamps):
+                cap = max(2 * len(self._stamps), self._n + n)
+                stamps_new = np.empty(cap)
+                X_new = np.empty((cap, DIM))
+                stamps_new[:self._n] = self._stamps[:self._n]
+                X_new[:self._n] = self._X[:self._n]
+                self._stamps, self._X = stamps_new, X_new
+            self._stamps[self._n:self._n + n] = stamps
+            self._X[self._n:self._n + n] = X
+            self._n += n
+            return self._n
+
+    def load(self, start: int = 0, stop: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Return copies of the stamps (m,) [s] and descriptors (m, 8) of records [start, stop)."""
+        with self._lock:
+            n = self._n
+            stop = n if stop is None else min(stop, n)
+            start = max(0, min(start, stop))
+            return self._stamps[start:stop].copy(), self._X[start:stop].copy()
+
+    def close(self) -> None:
+        """Release the lock and close the file (idempotent)."""
+        with self._lock:
+            if self._fd is not None:
+                try:
+                    fcntl.flock(self._fd, fcntl.LOCK_UN)
+                finally:
+                    os.close(self._fd)
+                    self._fd = None
+
+    def __enter__(self) -> TrailStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass

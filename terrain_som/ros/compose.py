@@ -1,0 +1,101 @@
+"""``terrain_som run``: all five nodes in one process, no launch file needed.
+
+Parameters come from config/terrain_som.yaml (declared defaults); ``--ros-args
+--params-file F`` and ``-r from:=to`` remappings apply as usual.  Ctrl-C or SIGTERM
+shuts down cleanly: the learner joins its background refit and saves its state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+NODE_NAMES = ('feature_node', 'proprioception_node', 'learner_node', 'costmap_node',
+              'planner_node')
+
+
+def node_classes() -> dict:
+    """Node name -> node class, imported on demand (rclpy is loaded only here)."""
+    from terrain_som.ros.nodes.costmap_node import CostmapNode
+    from terrain_som.ros.nodes.feature_node import FeatureNode
+    from terrain_som.ros.nodes.learner_node import LearnerNode
+    from terrain_som.ros.nodes.planner_node import PlannerNode
+    from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
+    classes = (FeatureNode, ProprioceptionNode, LearnerNode, CostmapNode, PlannerNode)
+    return {c.NODE_NAME: c for c in classes}
+
+
+def create_nodes(names=NODE_NAMES, context=None) -> list:
+    """Instantiate the named nodes (rclpy must be initialised)."""
+    classes = node_classes()
+    return [classes[n](context=context) for n in names]
+
+
+def executor_for(threads: int = 1, context=None):
+    """Executor of the composed graph: single-threaded for 1 thread, else multi-threaded.
+
+    rclpy's MultiThreadedExecutor rebuilds its wait set in Python for every callback; on
+    the 2-core machine it spent about half of the process's time there under the soak
+    load (py-spy), and the stamp-to-grid latency of clouds was 180-250 ms at the median
+    against 26 ms with the SingleThreadedExecutor (terrain_som bench soak, 1 min each).
+    The numba kernels release the GIL, but the callbacks themselves are short; the
+    learner's full refit runs in its own thread either way.
+    """
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+    if threads < 1:
+        raise ValueError(f'threads must be >= 1, got {threads}')
+    if threads == 1:
+        return SingleThreadedExecutor(context=context)
+    return MultiThreadedExecutor(num_threads=threads, context=context)
+
+
+def destroy_nodes(nodes) -> None:
+    """Close (learner: save) and destroy nodes, last created first."""
+    for node in reversed(nodes):
+        close = getattr(node, 'close', None)
+        if close:
+            close()
+        node.destroy_node()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the composed graph until Ctrl-C / SIGTERM; exit code 0 on a clean stop."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
+    own = argv[:len(argv) - len(ros_args)]
+    parser = argparse.ArgumentParser(prog='terrain_som run', description=__doc__.split('\n')[0])
+    parser.add_argument('--nodes', nargs='+', choices=NODE_NAMES, default=list(NODE_NAMES),
+                        help='run only these nodes (default: all five)')
+    parser.add_argument('--threads', type=int, default=1,
+                        help='executor threads (1: SingleThreadedExecutor, the default; '
+                             'more: MultiThreadedExecutor)')
+    args = parser.parse_args(own)
+    if args.threads < 1:
+        parser.error('--threads must be >= 1')
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from terrain_som.ros.params import ParameterValidationError
+
+    rclpy.init(args=['terrain_som', *ros_args])
+    nodes = []
+    try:
+        try:
+            nodes = create_nodes(args.nodes)
+        except ParameterValidationError as exc:
+            rclpy.logging.get_logger('terrain_som').error(str(exc))
+            return 2
+        executor = executor_for(args.threads)
+        for n in nodes:
+            executor.add_node(n)
+        rclpy.logging.get_logger('terrain_som').info(
+            'running ' + ', '.join(n.get_name() for n in nodes))
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        destroy_nodes(nodes)
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0

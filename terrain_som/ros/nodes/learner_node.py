@@ -1,0 +1,174 @@
+"""learner_node: pairs gait-cycle costs with the features of the walked cells and learns the SOM.
+
+Subscribes /terrain_som/features (the latest features of every cell), /odom (the robot's
+footprint position in the map frame) and /terrain_som/gait_costs.  The pairing, the
+incremental and background learning and the durable state are the core's
+(:class:`terrain_som.core.learning.learner.OnlineLearner`): this node converts messages and publishes
+/terrain_som/model (transient local) whenever the model changes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import Vector3Stamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Float32MultiArray
+
+from terrain_som.core.features import cloud as feature_cloud
+from terrain_som.ros import topics
+from terrain_som.ros.conversions import ConversionError, array_to_multiarray, \
+    pointcloud2_to_array, stamp_to_seconds
+from terrain_som.core.learning.learner import OnlineLearner
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+
+
+#: Python loggers of the cores whose records go to the node's ROS log (the trail reports
+#: damage it repaired at start-up).
+CORE_LOGGERS = ('terrain_som.core.learning.learner', 'terrain_som.core.learning.trail')
+#: Positions farther than this from the map origin [m] are refused (the footprint sweep
+#: overflows on absurd coordinates such as 1e300 m).
+MAX_POSITION_M = 1e7
+#: A pose stamp this much older than the last one [s] is a jump back in time.
+TIME_JUMP_S = 1.0
+
+
+class _RosLogHandler(logging.Handler):
+    """Forward the core's Python logging records to the node's ROS logger."""
+
+    def __init__(self, ros_logger) -> None:
+        super().__init__()
+        self.ros_logger = ros_logger
+
+    def emit(self, record: logging.LogRecord) -> None:
+        msg = self.format(record)
+        if record.levelno >= logging.ERROR:
+            self.ros_logger.error(msg)
+        elif record.levelno >= logging.WARNING:
+            self.ros_logger.warning(msg)
+        else:
+            self.ros_logger.info(msg)
+
+
+def model_message(som) -> Float32MultiArray:
+    """Prototypes of a SOM as the /terrain_som/model array (rows, cols, dim)."""
+    protos = som.prototypes.reshape(som.rows, som.cols, som.dim)
+    return array_to_multiarray(protos.astype('float32'), labels=list(topics.MODEL_DIM_LABELS))
+
+
+class LearnerNode(TerrainSomNode):
+    """Online SOM learner with a durable trail and model under state_dir."""
+
+    NODE_NAME = 'learner_node'
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        p = self.params
+        self.geometry = feature_cloud.GridGeometry.from_params(p)
+        self._log_handler = _RosLogHandler(self.get_logger())
+        for name in CORE_LOGGERS:
+            logging.getLogger(name).addHandler(self._log_handler)
+            logging.getLogger(name).setLevel(logging.INFO)
+        state_dir = os.path.expanduser(p['state_dir'])
+        self.get_logger().info(f'state directory: {state_dir} (first start compiles the '
+                               'SOM kernels with numba and caches them)')
+        self.learner = OnlineLearner(
+            state_dir, rows=p['rows'], cols=p['cols'], k=p['k'], gain=p['gain'],
+            learning_rate=p['learning_rate'], gain_decay=p['gain_decay'], epochs=p['epochs'],
+            min_samples=p['min_samples'], retrain_every=p['retrain_every'], seed=p['seed'],
+            footprint_radius=p['footprint_radius'],
+            max_cells_per_cycle=p['max_cells_per_cycle'],
+            resolution=self.geometry.resolution, origin=self.geometry.origin,
+            shape=self.geometry.shape)
+        self._published_version = -1
+        self._last_pose_stamp: float | None = None
+        self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
+        self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
+        self.subscribe(Odometry, topics.ODOM, self.on_odom,
+                       topics.stream_qos(p['input_reliability']))
+        self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs,
+                       topics.stream_qos())
+        self.periodic(0.5, self.publish_model)
+        self.publish_model()
+
+    def on_features(self, msg: PointCloud2) -> None:
+        try:
+            arr = pointcloud2_to_array(msg)
+            fs = feature_cloud.from_array(arr, self.geometry)
+        except (ConversionError, ValueError) as exc:
+            self.warn_throttled('features.malformed', f'features cloud dropped: {exc}')
+            return
+        self.learner.observe_features(fs)
+        self.accept('features')
+
+    def on_odom(self, msg: Odometry) -> None:
+        p = msg.pose.pose.position
+        t = stamp_to_seconds(msg.header.stamp)
+        if not all(map(math.isfinite, (t, p.x, p.y))) \
+                or max(abs(p.x), abs(p.y)) > MAX_POSITION_M:
+            self.warn_throttled('odom.invalid', 'odometry with NaN/inf position or beyond '
+                                f'{MAX_POSITION_M:g} m dropped')
+            return
+        last = self._last_pose_stamp
+        if last is not None and t < last - TIME_JUMP_S:
+            # The core ignores poses not newer than its last one: after a jump back in
+            # time (bag restarted, or one absurd stamp) it would never pair again.
+            self.learner.set_grid_geometry(self.geometry.resolution, self.geometry.origin,
+                                           self.geometry.shape)
+            self.warn_throttled('odom.time_reset', f'odometry time jumped back from '
+                                f'{last:.3f} s to {t:.3f} s: pairing state reset')
+        ignored = self.learner.counters['poses_ignored']
+        self.learner.observe_pose(t, float(p.x), float(p.y))
+        self._last_pose_stamp = t
+        if self.learner.counters['poses_ignored'] > ignored:
+            self.counters['odom.not_newer'] += 1     # stamp not after the last pose
+        else:
+            self.accept('odom')
+
+    def on_gait_costs(self, msg: Vector3Stamped) -> None:
+        end = stamp_to_seconds(msg.header.stamp)
+        c = msg.vector
+        costs = (float(c.x), float(c.y), float(c.z))
+        if not all(map(math.isfinite, costs)):
+            self.warn_throttled('gait_costs.invalid', f'gait costs {costs} not finite: dropped')
+            return
+        X = self.learner.add_gait_cycle(end - self.params['window_length'], end, *costs)
+        self.accept('gait_costs')
+        self.counters['descriptors.stored'] += len(X)
+        self.get_logger().info(
+            f'gait cycle at t={end:.1f} s: stored {len(X)} descriptors, '
+            f'{self.learner.n_samples} in the trail')
+        self.publish_model()
+
+    def publish_model(self) -> None:
+        som = self.learner.model
+        if som is None or not getattr(som, 'is_fitted', False):
+            return
+        if self.learner.version == self._published_version:
+            return
+        self._published_version = self.learner.version
+        self.pub.publish(model_message(som))
+        self.counters['model.published'] += 1
+        self.set_status(DiagnosticStatus.OK, f'{self.learner.n_samples} samples learned')
+
+    def diagnostic_values(self) -> dict:
+        saved = self.learner.counters.get('last_save_time', math.nan)
+        return {'learner.samples': self.learner.n_samples,
+                'learner.last_save_age_s': f'{time.time() - saved:.3f}',
+                **{f'learner.{k}': v for k, v in getattr(self.learner, 'counters', {}).items()}}
+
+    def close(self) -> None:
+        """Join the background refit and save the model (called on shutdown)."""
+        self.learner.close()
+        for name in CORE_LOGGERS:
+            logging.getLogger(name).removeHandler(self._log_handler)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run learner_node alone (``ros2 run terrain_som learner_node``)."""
+    return run_node(LearnerNode, args)

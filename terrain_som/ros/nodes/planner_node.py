@@ -1,0 +1,131 @@
+"""planner_node: the path of least equation-(4) cost from the robot to /goal_pose.
+
+Subscribes /terrain_som/costmap (de-scaled with cost_min/cost_max), /odom (start = the
+robot's current position) and /goal_pose; replans when a new costmap or goal arrives and
+publishes /terrain_som/path (one pose per cell centre, oriented along the motion; no
+poses when no path exists).  The search is :func:`terrain_som.core.planner.plan`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid, Odometry, Path
+
+from terrain_som.ros import topics
+from terrain_som.ros.conversions import ConversionError, grid_info, occupancy_grid_to_array, \
+    yaw_to_quaternion
+from terrain_som.core.costmap import CostScale
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.core.planner import cell_to_world, plan, world_to_cell
+
+
+def _cell(x: float, y: float, origin: tuple[float, float], res: float,
+          shape: tuple[int, int]) -> tuple[int, int] | None:
+    """world_to_cell, with None also where the cell index overflows (absurd coordinates)."""
+    if not (math.isfinite((x - origin[0]) / res) and math.isfinite((y - origin[1]) / res)):
+        return None
+    return world_to_cell(x, y, origin, res, shape)
+
+
+class PlannerNode(TerrainSomNode):
+    """Plans on the latest costmap from the latest odometry pose to the latest goal."""
+
+    NODE_NAME = 'planner_node'
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.cost: np.ndarray | None = None
+        self.info = None
+        self.start_xy: tuple[float, float] | None = None
+        self.goal: PoseStamped | None = None
+        self.last_result = None
+        self.pub = self.publisher(Path, topics.PATH, topics.latched_qos())
+        self.subscribe(OccupancyGrid, topics.COSTMAP, self.on_costmap, topics.latched_qos())
+        self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.reliable_qos(10))
+        self.subscribe(PoseStamped, topics.GOAL, self.on_goal, topics.reliable_qos(10))
+        self.set_status(DiagnosticStatus.WARN, 'waiting for a costmap, odometry and a goal')
+
+    def on_costmap(self, msg: OccupancyGrid) -> None:
+        p = self.params
+        try:
+            values = occupancy_grid_to_array(msg)
+            info = grid_info(msg)
+            if not (math.isfinite(info['origin_x']) and math.isfinite(info['origin_y'])):
+                raise ConversionError(f"origin ({info['origin_x']}, {info['origin_y']}) m "
+                                      'must be finite')
+            cost = CostScale(p['cost_min'], p['cost_max']).from_occupancy(values)
+        except (ConversionError, ValueError) as exc:
+            self.warn_throttled('costmap.malformed', f'costmap dropped: {exc}')
+            return
+        self.accept('costmap')
+        self.info, self.cost = info, cost
+        self.replan()
+
+    def on_odom(self, msg: Odometry) -> None:
+        pp = msg.pose.pose.position
+        if math.isfinite(pp.x) and math.isfinite(pp.y):
+            self.start_xy = (pp.x, pp.y)
+            self.accept('odom')
+        else:
+            self.warn_throttled('odom.invalid', 'odometry with NaN/inf position dropped')
+
+    def on_goal(self, msg: PoseStamped) -> None:
+        if msg.header.frame_id not in ('', self.params['map_frame']):
+            self.warn_throttled('goal.frame', f'goal in frame {msg.header.frame_id!r} ignored: '
+                                f'goals must be in {self.params["map_frame"]!r}')
+            return
+        gp = msg.pose.position
+        if not (math.isfinite(gp.x) and math.isfinite(gp.y)):
+            self.warn_throttled('goal.invalid', 'goal with NaN/inf position ignored')
+            return
+        self.goal = msg
+        self.accept('goal')
+        self.replan()
+
+    def replan(self) -> None:
+        if self.cost is None or self.goal is None or self.start_xy is None:
+            return
+        info, shape = self.info, self.cost.shape
+        origin = (info['origin_x'], info['origin_y'])
+        res = info['resolution']
+        start = _cell(*self.start_xy, origin, res, shape)
+        goal = _cell(self.goal.pose.position.x, self.goal.pose.position.y, origin, res, shape)
+        path = Path()
+        path.header.frame_id = self.params['map_frame']
+        path.header.stamp = self.get_clock().now().to_msg()
+        if start is None or goal is None:
+            which = 'start' if start is None else 'goal'
+            self.warn_throttled(f'plan.{which}_outside', f'no path: {which} is outside the map')
+            self.pub.publish(path)
+            return
+        unknown = 'impassable' if self.params['unknown_policy'] == 'impassable' \
+            else self.params['cost_max']
+        result = plan(self.cost, start, goal, resolution=res, unknown=unknown)
+        self.last_result = result
+        if not result.ok:
+            self.warn_throttled(f'plan.{result.status}', f'no path: {result.message}')
+            self.pub.publish(path)
+            return
+        xy = cell_to_world(result.cells, origin, res)
+        for i, (x, y) in enumerate(xy):
+            j = min(i + 1, len(xy) - 1)
+            k = j - 1 if j == i else i
+            yaw = math.atan2(xy[j][1] - xy[k][1], xy[j][0] - xy[k][0]) if len(xy) > 1 else 0.0
+            ps = PoseStamped()
+            ps.header = path.header
+            ps.pose.position.x, ps.pose.position.y = float(x), float(y)
+            ps.pose.orientation = yaw_to_quaternion(yaw)
+            path.poses.append(ps)
+        self.pub.publish(path)
+        self.counters['path.published'] += 1
+        self.set_status(DiagnosticStatus.OK,
+                        f'path of {len(xy)} cells, eq. (4) cost {result.cost:.2f}')
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run planner_node alone (``ros2 run terrain_som planner_node``)."""
+    return run_node(PlannerNode, args)
