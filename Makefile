@@ -17,7 +17,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.terrain_som-installed
 PYTEST_ARGS ?=
 
-.PHONY: all venv test lint demo bench evaluate clean
+.PHONY: all venv test test-fast lint format demo bench evaluate clean
 
 all: test
 
@@ -31,9 +31,18 @@ $(STAMP): setup.py requirements-ros.txt package.xml
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check terrain_som test setup.py
+	$(VENV)/bin/ruff format --check terrain_som test setup.py
+
+format: $(STAMP)
+	$(VENV)/bin/ruff check --select I --fix terrain_som test setup.py
+	$(VENV)/bin/ruff format terrain_som test setup.py
 
 test: $(STAMP) lint
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# The inner loop: no DDS, nothing slow (a few minutes on 2 cores).
+test-fast: $(STAMP) lint
+	$(PY) -m pytest -m "not ros and not slow" $(PYTEST_ARGS)
 
 demo: $(STAMP)
 	$(VENV)/bin/terrain_som demo --out out/demo

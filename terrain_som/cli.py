@@ -16,7 +16,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'simulate': ('terrain_som.sim.cli', 'generate simulated data: yard bag, trails, zigzag'),
     'replay': ('terrain_som.ros.replay', 'replay a rosbag2 bag (MCAP or sqlite3) with /clock'),
     'demo': ('terrain_som.apps.demo', 'learn from the simulated yard bag and draw the results'),
-    'evaluate': ('terrain_som.eval.protocol', "reproduce the paper's evaluation (Tables 2-6)"),
+    'evaluate': ('terrain_som.eval.cli', "reproduce the paper's evaluation (Tables 2-6)"),
     'bench': ('terrain_som.apps.bench', 'benchmarks that print tables to compare with the paper'),
     'inspect': ('terrain_som.ros.introspect', 'list topics, rates and the latest model/costmap'),
 }
@@ -55,13 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             known, extra = sub.parse_known_args(rest)
         return bench.run(known.name, extra)
-    try:
-        module = importlib.import_module(module_name)
-    except ModuleNotFoundError as exc:
-        if exc.name != module_name:
-            raise
-        print(f'terrain_som {args.command}: not implemented yet', file=sys.stderr)
-        return 3
+    module = importlib.import_module(module_name)
     return int(module.main(rest) or 0)
 
 

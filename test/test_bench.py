@@ -6,6 +6,8 @@ import re
 
 import pytest
 
+pytestmark = pytest.mark.slow   # compiles and runs every benchmark
+
 
 def table_rows(text: str, first_cell: str) -> list[list[str]]:
     """Cells of the Markdown table rows of ``text`` whose first cell is ``first_cell``."""

@@ -14,6 +14,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
+from terrain_som.core.features.colour import pack_rgb, unpack_rgb
 from terrain_som.ros import conversions as cv
 from terrain_som.ros.conversions import ConversionError
 
@@ -373,7 +374,7 @@ def test_unpack_rgb_field_matches_bit_arithmetic(words, dtype):
     u = np.array(words, dtype="<u4")
     # reinterpret the same 32-bit words (NaN patterns included) in the requested type
     values = u.astype(dtype) if dtype[1] == "u" else u.view("<" + dtype[1:]).astype(dtype)
-    got = cv.unpack_rgb_field(values)
+    got = unpack_rgb(values)
     assert got.shape == (len(words), 3) and got.dtype == np.uint8
     assert got.tolist() == [[(w >> 16) & 255, (w >> 8) & 255, w & 255] for w in words]
 
@@ -382,18 +383,20 @@ def test_unpack_rgb_field_matches_bit_arithmetic(words, dtype):
 @given(st.lists(st.tuples(*[st.integers(0, 255)] * 3), max_size=30), st.integers(0, 255))
 def test_pack_unpack_rgb_roundtrip(colours, alpha):
     rgb = np.array(colours, np.uint8).reshape(-1, 3)
-    packed = cv.pack_rgb(rgb, alpha)
+    packed = pack_rgb(rgb, alpha)
     assert packed.dtype == np.uint32
     assert (packed >> 24).tolist() == [alpha] * len(colours)
-    assert cv.unpack_rgb_field(packed).tolist() == rgb.tolist()
-    assert cv.unpack_rgb_field(packed.view(np.float32)).tolist() == rgb.tolist()
+    assert unpack_rgb(packed).tolist() == rgb.tolist()
+    assert unpack_rgb(packed.view(np.float32)).tolist() == rgb.tolist()
 
 
 def test_colour_refusals():
-    with pytest.raises(ConversionError, match="float64"):
-        cv.unpack_rgb_field(np.zeros(3, np.float64))
+    with pytest.raises(ValueError, match="float64"):
+        unpack_rgb(np.zeros(3, np.float64))
+    with pytest.raises(ValueError, match="0..255, got -1..300"):
+        pack_rgb(np.array([[-1, 0, 300]]))
     with pytest.raises(ConversionError, match="0..255, got -1..300"):
-        cv.pack_rgb(np.array([[-1, 0, 300]]))
+        cv.xyz_rgb_to_pointcloud2(np.zeros((1, 3)), np.array([[-1, 0, 300]]))
     with pytest.raises(ConversionError, match=r"rgb shape \(2, 3\) does not match"):
         cv.xyz_rgb_to_pointcloud2(np.zeros((3, 3)), np.zeros((2, 3), np.uint8))
 

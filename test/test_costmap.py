@@ -11,7 +11,7 @@ from terrain_som.core.costmap import CostScale, predict_cost_grid
 
 
 # ---------------------------------------------------------------------------------------
-# Local reference k-NN prediction (test double of terrain_som.core.som.estimator.knn_predict): per row,
+# Local reference k-NN prediction (test double of terrain_som.core.som.knn_predict): per row,
 # inverse-distance weights 1 / (d + 1e-12) over the k nearest prototypes in input space;
 # an exact match returns that prototype's outputs.  Deliberately a plain Python loop.
 # ---------------------------------------------------------------------------------------
@@ -51,9 +51,9 @@ def predictors():
     """The local double always; the real som.knn_predict once it exists."""
     out = [pytest.param(reference_knn, id="reference")]
     try:
-        from terrain_som.core.som.estimator import knn_predict
+        from terrain_som.core.som import knn_predict
     except ImportError:
-        out.append(pytest.param(None, id="som", marks=pytest.mark.skip("no terrain_som.core.som.estimator")))
+        out.append(pytest.param(None, id="som", marks=pytest.mark.skip("no terrain_som.core.som")))
     else:
         out.append(pytest.param(knn_predict, id="som"))
     return out
@@ -257,7 +257,7 @@ def test_bad_shapes_raise():
 
 
 def test_default_predictor_is_som_knn_predict():
-    som = pytest.importorskip("terrain_som.core.som.estimator")
+    som = pytest.importorskip("terrain_som.core.som")
     rng = np.random.default_rng(8)
     image, protos, _ = random_problem(rng)
     default = predict_cost_grid(image, protos, k=3)

@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from terrain_som.core.learning.learner import reconstruct
-from terrain_som.core.som.estimator import SelfOrganizingMap
+from terrain_som.core.learning import reconstruct
+from terrain_som.core.som import SelfOrganizingMap
 from terrain_som.core.learning.trail import TrailStore
 
 pytestmark = pytest.mark.ros
@@ -44,7 +44,7 @@ CHILD = textwrap.dedent("""
 
     from terrain_som.ros import topics
     from terrain_som.ros.conversions import stamp_to_seconds
-    from terrain_som.ros.nodes.base import LocalBus
+    from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.nodes.feature_node import FeatureNode
     from terrain_som.ros.nodes.learner_node import LearnerNode
     from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode

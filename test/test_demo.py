@@ -9,6 +9,10 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow   # generates a bag and runs the demo in a subprocess
+
 REPO = Path(__file__).resolve().parents[1]
 PNG = b'\x89PNG\r\n\x1a\n'
 

@@ -1,4 +1,4 @@
-"""Tests of terrain_som.eval.protocol / gp: the quick protocol end to end, M_GP^tt, paths, CSV data."""
+"""Tests of terrain_som.eval: the quick protocol end to end, M_GP^tt, paths, CSV data."""
 
 import csv
 import json
@@ -7,7 +7,9 @@ import re
 import numpy as np
 import pytest
 
-from terrain_som.eval import protocol as evaluate
+from terrain_som.eval import cli as evaluate
+from terrain_som.eval.datasets import load_dataset
+from terrain_som.eval.protocol import reference_path_evaluation
 from terrain_som.eval.gp import GPCostModel, TerrainGPModel, select_lowest_variance
 from terrain_som.eval.metrics import table_is_consistent
 from terrain_som.core.planner import PAPER_GRID_SHAPE
@@ -90,12 +92,13 @@ def test_reference_as_predictor_gives_zero_delta_and_worse_predictor_positive():
     from terrain_som.sim.scenarios import zigzag_terrain
     terrain = zigzag_terrain()
     ref = reference_means()[terrain, 0]
-    ev = evaluate.reference_path_evaluation(ref, ref)
-    assert abs(ev["delta"]) <= 1e-9 and abs(ev["C"] - ev["C_ref"]) <= 1e-9 * ev["C_ref"]
+    ev = reference_path_evaluation(ref, ref)
+    assert abs(ev.delta_percent) <= 1e-9
+    assert abs(ev.cost - ev.reference_cost) <= 1e-9 * ev.reference_cost
     # a predictor blind to the hard areas (flat everywhere) walks straight through them
     flat = np.full(PAPER_GRID_SHAPE, 10.6)
-    ev2 = evaluate.reference_path_evaluation(flat, ref)
-    assert ev2["delta"] > 1.0 and ev2["C"] > ev["C_ref"]
+    ev2 = reference_path_evaluation(flat, ref)
+    assert ev2.delta_percent > 1.0 and ev2.cost > ev.reference_cost
 
 
 # ----------------------------------------------------------------------------- end to end
@@ -127,6 +130,7 @@ def quick_run(tmp_path_factory):
     return rc, res, md, out
 
 
+@pytest.mark.slow
 def test_quick_protocol_sanity_checks_pass(quick_run):
     rc, res, md, out = quick_run
     assert rc == 0, [k for k, ok in res["checks"].items() if not ok]
@@ -139,6 +143,7 @@ def test_quick_protocol_sanity_checks_pass(quick_run):
     assert (out / "data" / "trails.npz").exists()  # cached simulator data
 
 
+@pytest.mark.slow
 def test_quick_protocol_tables_consistent(quick_run):
     _, res, md, _ = quick_run
     for t in ("table5", "table6"):
@@ -160,6 +165,7 @@ def test_quick_protocol_tables_consistent(quick_run):
     assert res["paths"]["models"]["M_ref"]["delta"] == pytest.approx([0, 0], abs=1e-9)
 
 
+@pytest.mark.slow
 def test_quick_markdown_numbers_equal_json(quick_run):
     _, res, md, _ = quick_run
     for heading, block, paper in (("## Table 2 (top)", "R_ref", "table2_R_ref"),
@@ -197,6 +203,7 @@ def _write(path, X, label, true):
             w.writerow([repr(float(v)) for v in row] + [int(a), int(b)])
 
 
+@pytest.mark.slow
 def test_external_csv_dataset_runs(tmp_path):
     rng = np.random.default_rng(5)
     T, tl = blobs(30, rng)
@@ -206,7 +213,7 @@ def test_external_csv_dataset_runs(tmp_path):
     data.mkdir()
     _write(data / "T_all.csv", T, tl, tl)
     _write(data / "G.csv", G, gl, np.full(gt.size, -1))  # true terrain unknown
-    ds = evaluate.load_dataset(data)
+    ds = load_dataset(data)
     np.testing.assert_array_equal(ds.T, T)
     assert ds.G_labels.tolist() == gl.tolist()
     out = tmp_path / "out"
@@ -231,13 +238,13 @@ def test_external_dataset_errors(tmp_path):
     d.mkdir()
     _write(d / "T_all.csv", T, tl, tl)
     with pytest.raises(ValueError, match="G.csv"):
-        evaluate.load_dataset(d)
+        load_dataset(d)
     _write(d / "G.csv", T, np.full(tl.size, 9), tl)
     with pytest.raises(ValueError, match="G_labels must be -1 or 0..6"):
-        evaluate.load_dataset(d)
+        load_dataset(d)
     (d / "G.csv").write_text("a,b\n1,2\n")
     with pytest.raises(ValueError, match="header"):
-        evaluate.load_dataset(d)
+        load_dataset(d)
     assert evaluate.main(["--trails", str(tmp_path / "nope"), "--out", str(tmp_path / "o"),
                           "--no-progress"]) == 2
     assert len(TERRAINS) == 7

@@ -9,9 +9,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from skimage.color import rgb2lab
 
-from terrain_som.core.features import cells as ft
+from terrain_som.core import features as ft
 from terrain_som.core import geometry as poses
-from terrain_som.core.features.cells import CellStats, FeatureGrid
+from terrain_som.core.features import CellStats, FeatureGrid
+from terrain_som.core.features.cells import DEFAULT_RESOLUTION
 
 RNG = np.random.default_rng(12345)
 
@@ -179,8 +180,8 @@ def test_matrix_quaternion_roundtrip(q):
 def test_grid_geometry_and_indexing():
     g = FeatureGrid(resolution=0.1, size=(4.0, 2.0), origin=(10.0, -5.0), min_points=3)
     assert g.shape == (20, 40) and g.origin == (10.0, -5.0) and g.resolution == 0.1
-    assert g.cell_of(10.05, -4.75) == (2, 0)
-    assert g.cell_of(9.99, -4.75) is None and g.cell_of(14.0, -4.0) is None
+    assert g.geometry.cell(10.05, -4.75) == (2, 0)
+    assert g.geometry.cell(9.99, -4.75) is None and g.geometry.cell(14.0, -4.0) is None
     pts = np.array([[10.05 + 0.01 * k, -4.75, 0.01 * k * k] for k in range(3)]
                    + [[13.95 - 0.01 * k, -3.05 + 0.02 * k, 0.0] for k in range(3)])
     assert g.integrate(pts) == 6
@@ -202,7 +203,7 @@ def test_grid_geometry_and_indexing():
 
 def test_default_grid_and_centred():
     g = FeatureGrid()
-    assert ft.DEFAULT_RESOLUTION == 0.1
+    assert DEFAULT_RESOLUTION == 0.1
     assert g.shape == (400, 400) and g.origin == pytest.approx((-20.0, -20.0))
     g2 = FeatureGrid.centred_on(5.0, 3.0)
     assert g2.origin == pytest.approx((-15.0, -17.0))
@@ -224,7 +225,7 @@ def test_two_frames_equal_one_and_union_of_cells():
     g1.integrate(pts, ab)
     g2.integrate(pts[:1500], ab[:1500])
     g2.integrate(pts[1500:], ab[1500:])
-    cells = g1.cells_in_rect(0.0, 0.3, 0.2, 0.4)
+    cells = g1.geometry.cells_in_rect(0.0, 0.3, 0.2, 0.4)
     assert len(cells) == 2
     a, b = g1.snapshot_stats(cells), g2.snapshot_stats(cells)
     np.testing.assert_allclose(a.count, b.count)
@@ -236,7 +237,7 @@ def test_two_frames_equal_one_and_union_of_cells():
     np.testing.assert_allclose(union, direct, rtol=1e-7, atol=1e-9)
     # each half-cell alone also matches its own points
     left = pts[:, 0] < 0.1
-    one = g1.combined_descriptor(cells[:1]) if g1.cell_centres(cells[:1])[0, 0] < 0.1 \
+    one = g1.combined_descriptor(cells[:1]) if g1.geometry.centres(cells[:1])[0, 0] < 0.1 \
         else g1.combined_descriptor(cells[1:])
     np.testing.assert_allclose(one, ft.points_descriptor(pts[left], rgb[left]), rtol=1e-7,
                                atol=1e-9)
@@ -357,7 +358,7 @@ def test_invalid_outside_empty_and_min_points():
     assert c["invalid"] == 201 and c["outside"] == 3 and c["accepted"] == 3
     assert c["points"] == 207 and c["frames"] == 4
     assert len(g.descriptors()) == 0 and np.isnan(g.feature_image()).all()
-    assert np.all(np.isnan(g.combined_descriptor(g.cells_in_disc(0.0, 0.0, 0.1))))
+    assert np.all(np.isnan(g.combined_descriptor(g.geometry.cells_in_disc(0.0, 0.0, 0.1))))
     g.integrate(np.array([[0.04, 0.04, 0.02]]))
     assert len(g.descriptors()) == 1
     g.reset()
@@ -379,25 +380,6 @@ def test_snapshot_is_frozen():
     g.integrate(RNG.normal(scale=0.03, size=(300, 3)) + [0.05, 0.05, 0])
     np.testing.assert_array_equal(snap.descriptors(5), before)
     assert not np.allclose(g.combined_descriptor(cells)[:3], before[0, :3])
-
-
-def test_cells_in_disc_rect_and_path():
-    g = FeatureGrid(size=(4.0, 4.0), min_points=1)
-    allc = g.cells_in_rect(-100, -100, 100, 100)
-    assert len(allc) == 40 * 40
-    xy = g.cell_centres(allc)
-    for x, y, r in [(0.0, 0.0, 0.25), (1.234, -0.77, 0.4), (1.98, 1.98, 0.3)]:
-        got = {tuple(c) for c in g.cells_in_disc(x, y, r)}
-        want = {tuple(c) for c, p in zip(allc, xy) if (p[0] - x) ** 2 + (p[1] - y) ** 2 <= r * r}
-        assert got == want and len(got) > 0
-    rect = g.cells_in_rect(0.0, 0.0, 0.3, 0.1)
-    assert {tuple(c) for c in rect} == {(20, 20), (20, 21), (20, 22)}
-    assert len(g.cells_in_disc(50.0, 0.0, 1.0)) == 0
-    path = g.cells_along_path(np.array([[0.0, 0.0], [0.05, 0.0], [0.1, 0.0]]), 0.1)
-    assert len(np.unique(path, axis=0)) == len(path)
-    union = set().union(*({tuple(c) for c in g.cells_in_disc(px, 0.0, 0.1)}
-                          for px in (0.0, 0.05, 0.1)))
-    assert {tuple(c) for c in path} == union
 
 
 def test_two_million_points_bounded_memory():

@@ -17,14 +17,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.core.learning.learner import (
-    FootprintSweep,
+from terrain_som.core.grid import FootprintSweep, GridGeometry
+from terrain_som.core.learning import (
     OnlineLearner,
+    PoseOutcome,
+    TrailStore,
     last_refit_point,
     reconstruct,
 )
-from terrain_som.core.som.estimator import SelfOrganizingMap
-from terrain_som.core.learning.trail import TrailStore
+from terrain_som.core.som import SelfOrganizingMap
 
 REPO = Path(__file__).resolve().parents[1]
 FAST = dict(epochs=20, min_samples=30, retrain_every=40, seed=3)
@@ -66,7 +67,7 @@ def _assert_same_model(a, b):
 # ------------------------------------------------------------------ footprint sweep
 
 def test_straight_walk_sweeps_the_exact_cells_in_contact_order():
-    sweep = FootprintSweep(0.15, resolution=0.1, origin=(0.0, 0.0), shape=(10, 10))
+    sweep = FootprintSweep(0.15, GridGeometry(0.1, (0.0, 0.0), (10, 10)))
     cells, seg = sweep.path(np.array([[0.25, 0.55], [0.5, 0.55], [0.75, 0.55]]))
     # centres within 0.15 m of the segment y = 0.55, x in [0.25, 0.75]: rows 4-6, cols 1-8
     expected = {(r, c) for r in (4, 5, 6) for c in range(1, 9)}
@@ -84,14 +85,14 @@ def test_straight_walk_sweeps_the_exact_cells_in_contact_order():
 
 
 def test_disc_and_grid_bounds():
-    sweep = FootprintSweep(0.15, resolution=0.1, origin=(0.0, 0.0), shape=(10, 10))
+    sweep = FootprintSweep(0.15, GridGeometry(0.1, (0.0, 0.0), (10, 10)))
     assert set(map(tuple, sweep.disc(0.55, 0.55).tolist())) == {
         (r, c) for r in (4, 5, 6) for c in (4, 5, 6)}
     # at the grid corner only the cells inside the shape are returned
     assert set(map(tuple, sweep.disc(0.0, 0.0).tolist())) == {(0, 0)}
     assert len(sweep.disc(-5.0, -5.0)) == 0
     with pytest.raises(ValueError, match="radius"):
-        FootprintSweep(0.0)
+        FootprintSweep(0.0, GridGeometry(0.1, (0.0, 0.0), (10, 10)))
 
 
 @settings(max_examples=60, deadline=None)
@@ -100,7 +101,7 @@ def test_disc_and_grid_bounds():
        radius=st.floats(0.03, 0.3))
 def test_sweep_equals_dense_sampling_of_the_path(pts, radius):
     """No cell is skipped however sparse the poses: compare with 1 mm dense sampling."""
-    sweep = FootprintSweep(radius, resolution=0.1, origin=(0.0, 0.0), shape=(10, 10))
+    sweep = FootprintSweep(radius, GridGeometry(0.1, (0.0, 0.0), (10, 10)))
     xy = np.array(pts)
     cells, _ = sweep.path(xy)
     got = set(map(tuple, cells.tolist()))
@@ -133,7 +134,7 @@ def _walk(learner, shape, t0, t1, x0, x1, y, rate=50.0, occlude=True):
 
 
 def _learner(tmp_path, shape, **kw):
-    args = dict(FAST, background=False, resolution=0.1, origin=(0.0, 0.0), shape=shape,
+    args = dict(FAST, background=False, geometry=GridGeometry(0.1, (0.0, 0.0), shape),
                 max_cells_per_cycle=1000)
     args.update(kw)
     return OnlineLearner(tmp_path / "state", **args)
@@ -145,7 +146,7 @@ def test_pairing_uses_features_from_before_contact(tmp_path):
         learner.observe_features(_grid_features(shape, _pre))
         _walk(learner, shape, 0.0, 10.0, 0.25, 1.25, 0.55)
         X = learner.add_gait_cycle(0.0, 10.0, 12.5, 0.02, 0.01)
-        sweep = FootprintSweep(0.15, 0.1, (0.0, 0.0), shape)
+        sweep = FootprintSweep(0.15, GridGeometry(0.1, (0.0, 0.0), shape))
         xs = 0.25 + (1.25 - 0.25) * np.arange(0.0, 10.0, 0.02) / 10.0
         expected = set()
         for x in xs:
@@ -257,11 +258,17 @@ def test_empty_cycle_and_bad_input(tmp_path):
             learner.add_gait_cycle(5.0, 5.0, 1.0, 1.0, 1.0)
         with pytest.raises(ValueError, match="finite"):
             learner.add_gait_cycle(0.0, 1.0, np.nan, 1.0, 1.0)
-        with pytest.raises(ValueError, match="finite"):
-            learner.observe_pose(0.0, np.inf, 0.0)
-        learner.observe_pose(1.0, 0.0, 0.0)
-        learner.observe_pose(1.0, 0.5, 0.0)  # not newer: ignored
+        assert learner.observe_pose(0.0, np.inf, 0.0) is PoseOutcome.INVALID
+        assert learner.observe_pose(0.0, 2e7, 0.0) is PoseOutcome.INVALID  # beyond 1e7 m
+        assert learner.observe_pose(1.0, 0.0, 0.0) is PoseOutcome.ACCEPTED
+        assert learner.observe_pose(1.0, 0.5, 0.0) is PoseOutcome.NOT_NEWER
         assert learner.counters["poses_ignored"] == 1
+        assert learner.counters["poses_invalid"] == 2
+        # a jump back in time (bag restarted) resets the pairing and accepts the pose
+        assert learner.observe_pose(2.0, 0.1, 0.0) is PoseOutcome.ACCEPTED
+        assert learner.observe_pose(0.5, 0.1, 0.0) is PoseOutcome.TIME_RESET
+        assert learner.observe_pose(0.6, 0.15, 0.0) is PoseOutcome.ACCEPTED
+        assert learner.counters["time_resets"] == 1
         assert learner.n_samples == 0
 
 
@@ -431,8 +438,8 @@ CHILD = textwrap.dedent("""
     import sys
     import time
     import numpy as np
-    from terrain_som.core.learning.learner import OnlineLearner
-    from terrain_som.core.som.estimator import SelfOrganizingMap
+    from terrain_som.core.learning import OnlineLearner
+    from terrain_som.core.som import SelfOrganizingMap
 
     class SlowSOM(SelfOrganizingMap):
         def fit(self, X, epochs=300):
@@ -516,7 +523,7 @@ def test_kill_and_restart_loses_nothing_acknowledged(tmp_path):
 
 def test_pose_decimation_gives_the_same_descriptors(tmp_path, monkeypatch):
     """Skipping sub-step poses changes nothing when features arrive between poses."""
-    import terrain_som.core.learning.learner as learning_module
+    import terrain_som.core.learning.pairing as learning_module
     shape = (10, 20)
 
     def run(step, sub):

@@ -10,11 +10,13 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2, PointField
 
 from rosgraph import RosGraph
+from terrain_som.core.descriptor import FEATURE_CLOUD_DTYPE
 from terrain_som.core.features import cloud as feature_cloud
+from terrain_som.ros.params import grid_geometry
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import pointcloud2_to_array, seconds_to_stamp, \
     xyz_rgb_to_pointcloud2
-from terrain_som.core.features.cells import rgb_to_ab
+from terrain_som.core.features import rgb_to_ab
 from terrain_som.ros.nodes.feature_node import FeatureNode
 from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
 
@@ -84,7 +86,7 @@ def test_feature_node_survives_bad_clouds_and_publishes_valid_features():
         pub.publish(plane_cloud(colour=(0, 200, 0)))
         g.wait_for(lambda: len(out) > 0, 20, 'features after valid cloud')
         arr = pointcloud2_to_array(out[-1]).reshape(-1)
-        assert arr.dtype.names == topics.FEATURE_CLOUD_DTYPE.names
+        assert arr.dtype.names == FEATURE_CLOUD_DTYPE.names
         assert len(arr) == 16                        # 4 x 4 cells of 0.1 m, 100 points each
         assert np.all(arr['count'] == 100)
         np.testing.assert_allclose(arr['z'], 0.05, atol=1e-6)
@@ -93,7 +95,7 @@ def test_feature_node_survives_bad_clouds_and_publishes_valid_features():
         ab = rgb_to_ab(np.array([[0, 200, 0]], np.uint8))[0]
         np.testing.assert_allclose(arr['a1'], ab[0], atol=0.05)
         np.testing.assert_allclose(arr['a2'], ab[1], atol=0.05)
-        geometry = feature_cloud.GridGeometry.from_params(node.params)
+        geometry = grid_geometry(node.params)
         cells = feature_cloud.from_array(arr, geometry)
         assert {tuple(i) for i in cells.indices} == {(210 + r, 210 + q) for r in range(4)
                                                       for q in range(4)}
@@ -114,7 +116,7 @@ def test_feature_node_places_camera_clouds_with_odometry():
             m.pose.pose.position.x = 2.0 + 0.1 * k
             m.pose.pose.orientation.w = 1.0
             odom.publish(m)
-        g.wait_for(lambda: len(node.poses) == 11, 20, 'odometry buffered')
+        g.wait_for(lambda: len(node.placer.poses) == 11, 20, 'odometry buffered')
         cloud = plane_cloud(frame='base_link', t=100.0)   # plane at x in 1..1.4 of base_link
         pub.publish(cloud)
         g.wait_for(lambda: len(out) > 0, 20, 'features')
@@ -126,7 +128,7 @@ def test_feature_node_places_camera_clouds_with_odometry():
 
 
 def test_clouds_ahead_of_odometry_wait_and_only_the_newest_are_kept():
-    from terrain_som.ros.nodes.feature_node import WAITING_CLOUDS
+    from terrain_som.core.features.placement import WAITING_CLOUDS
     with RosGraph({FeatureNode: {'publish_rate': 20.0, 'max_range': 10.0}}) as g:
         node = g.node(FeatureNode)
 
@@ -141,13 +143,13 @@ def test_clouds_ahead_of_odometry_wait_and_only_the_newest_are_kept():
         for t in stamps:
             node.on_cloud(plane_cloud(frame='base_link', t=t))
         assert WAITING_CLOUDS == 2
-        assert [w[0] for w in node._waiting] == pytest.approx([100.3, 100.4])
+        assert node.placer.held_stamps == pytest.approx([100.3, 100.4])
         assert node.counters['cloud.stale'] == 2 and node.counters['cloud.integrated'] == 0
         odom(100.35)                 # the older held cloud becomes placeable: integrated
         assert node.counters['cloud.integrated'] == 1
-        assert [w[0] for w in node._waiting] == pytest.approx([100.4])
+        assert node.placer.held_stamps == pytest.approx([100.4])
         odom(100.5)
-        assert node.counters['cloud.integrated'] == 2 and not node._waiting
+        assert node.counters['cloud.integrated'] == 2 and not node.placer.held
 
 
 def test_run_time_publish_rate_change_retimes_the_timer():

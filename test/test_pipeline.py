@@ -2,10 +2,10 @@
 
 - feature_node + proprioception_node in one process with an executor, fed a simulated
   yard bag over DDS: gait costs equal the simulator's per-cycle truth, cell features
-  match each terrain's appearance and shape (issue 5);
+  match each terrain's appearance and shape;
 - all five nodes learning the whole yard (the demo pipeline, in-process): the costmap
   ranks the hard terrains first, the path detours around them and costs within 2 % of the
-  true optimum (issue 6); stopping and restarting the learner loses nothing.
+  true optimum; stopping and restarting the learner loses nothing.
 """
 
 import json
@@ -18,6 +18,7 @@ from sensor_msgs.msg import PointCloud2
 
 from rosgraph import RosGraph
 from terrain_som.core.features import cloud as feature_cloud
+from terrain_som.ros.params import grid_geometry
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import pointcloud2_to_array
 from terrain_som.ros.nodes.feature_node import FeatureNode
@@ -105,7 +106,7 @@ def test_perception_nodes_turn_simulator_streams_into_true_costs_and_features(sh
         assert len(got) == len(complete) >= 12
         for c in complete:
             np.testing.assert_allclose(got[c['end_ns']], c['targets'], rtol=1e-6)
-        geometry = feature_cloud.GridGeometry.from_params(fnode.params)
+        geometry = grid_geometry(fnode.params)
         cells = feature_cloud.from_array(pointcloud2_to_array(feats[-1]), geometry)
     where = interior_cells(truth, geometry)
     by_terrain: dict[str, list] = {}
@@ -157,7 +158,7 @@ def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):
 
     from terrain_som.ros.bag import iter_bag
     from terrain_som.ros.compose import destroy_nodes, node_classes
-    from terrain_som.ros.nodes.base import LocalBus
+    from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.bag import message_class
     from rclpy.serialization import deserialize_message
 

@@ -1,4 +1,4 @@
-"""Tests of terrain_som.core.planner against an independent pure-Python Dijkstra and hand cases."""
+"""Tests of terrain_som.core.planner: an independent pure-Python Dijkstra and hand cases."""
 
 from __future__ import annotations
 
@@ -14,11 +14,9 @@ from terrain_som.core.planner import (
     PAPER_GOAL,
     PAPER_GRID_SHAPE,
     PAPER_START,
-    cell_to_world,
     evaluate_on_reference,
     path_cost,
     plan,
-    world_to_cell,
 )
 
 SQRT2 = math.sqrt(2.0)
@@ -244,23 +242,6 @@ def test_path_cost_hand_values():
 def test_path_cost_rejects_bad_paths(cells, match):
     with pytest.raises(ValueError, match=match):
         path_cost(np.ones((4, 4)), cells)
-
-
-def test_world_cell_round_trip():
-    origin = (-2.0, 1.0)
-    res = 0.05
-    shape = (40, 60)
-    assert world_to_cell(-2.0, 1.0, origin, res, shape) == (0, 0)
-    assert world_to_cell(-2.0 + 0.051, 1.0 + 0.149, origin, res, shape) == (2, 1)
-    assert world_to_cell(-2.001, 1.5, origin, res, shape) is None
-    assert world_to_cell(-2.0 + 60 * res, 1.5, origin, res, shape) is None
-    assert world_to_cell(-1.0, 1.0 + 40 * res + 1e-9, origin, res, shape) is None
-    cells = np.array([[0, 0], [39, 59], [10, 3]])
-    xy = cell_to_world(cells, origin, res)
-    np.testing.assert_allclose(xy[0], [-2.0 + 0.025, 1.0 + 0.025])
-    np.testing.assert_allclose(xy[1], [-2.0 + 59.5 * res, 1.0 + 39.5 * res])
-    back = [world_to_cell(x, y, origin, res, shape) for x, y in xy]
-    assert back == [tuple(c) for c in cells.tolist()]
 
 
 def zigzag_reference(rng):

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from terrain_som.core.geometry import rpy_to_quaternion
-from terrain_som.core.proprioception import GaitCycle, GaitCycleAggregator, roll_from_quaternion
+from terrain_som.core.geometry import roll_from_quaternion
+from terrain_som.core.proprioception import GaitCycle, GaitCycleAggregator
 
 L = 10.0
 

@@ -25,6 +25,7 @@ from sensor_msgs.msg import BatteryState, Imu, PointCloud2, PointField
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
 from rosgraph import RosGraph
+from terrain_som.core.descriptor import FEATURE_CLOUD_DTYPE
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import array_to_multiarray, array_to_occupancy_grid, \
     array_to_pointcloud2, pointcloud2_to_array, seconds_to_stamp, xyz_rgb_to_pointcloud2
@@ -80,10 +81,10 @@ def bad_clouds(draw):
         msg = xyz_rgb_to_pointcloud2(xyz, rgb)
     elif kind == 'features':    # the features layout with absurd values
         n = draw(st.integers(0, 30))
-        arr = np.zeros(n, topics.FEATURE_CLOUD_DTYPE)
+        arr = np.zeros(n, FEATURE_CLOUD_DTYPE)
         vals = _float_array(draw, 8 * n)
         with np.errstate(over='ignore'):
-            for j, name in enumerate(topics.FEATURE_CLOUD_DTYPE.names[:8]):
+            for j, name in enumerate(FEATURE_CLOUD_DTYPE.names[:8]):
                 arr[name] = vals[j::8] if n else []
         arr['count'] = draw(st.integers(0, 2**32 - 1))
         msg = array_to_pointcloud2(arr)
@@ -244,7 +245,7 @@ def _features_msg(x0, y0, n=4):
     """A features cloud of n x n cells from corner (x0, y0) with d_sa (0.1, 0.9, 0, 5, -5)."""
     c = (np.arange(n) + 0.5) * 0.1
     x, y = np.meshgrid(c + x0, c + y0)
-    arr = np.zeros(n * n, topics.FEATURE_CLOUD_DTYPE)
+    arr = np.zeros(n * n, FEATURE_CLOUD_DTYPE)
     arr['x'], arr['y'] = x.ravel(), y.ravel()
     arr['s1'], arr['s2'], arr['a1'], arr['a2'], arr['count'] = 0.1, 0.9, 5.0, -5.0, 100
     return array_to_pointcloud2(arr, frame_id='odom')
@@ -383,7 +384,7 @@ def _publish_batch(g, topic, msgs):
         assert c[f'{name}.error'] == 0, (cls.__name__, name, 'raised')
         filed = sum(c[f'{name}.{o}'] for o in outcomes)
         if cls is FeatureNode and name == 'cloud':     # held until odometry reaches them
-            filed += len(g.node(FeatureNode)._waiting)
+            filed += g.node(FeatureNode).placer.held
         assert filed == c[f'{name}.received'], (cls.__name__, name, dict(c))
 
 
@@ -629,7 +630,7 @@ def test_runtime_parameter_changes_are_validated(tmp_path):
 
 # ------------------------------------------------------------------ corrupted files
 def _make_state(state: Path, n: int = 60) -> np.ndarray:
-    from terrain_som.core.learning.learner import OnlineLearner
+    from terrain_som.core.learning import OnlineLearner
     rng = np.random.default_rng(5)
     X = rng.normal(size=(n, 8))
     with OnlineLearner(state, min_samples=10**9, background=False) as learner:
@@ -663,7 +664,7 @@ def test_learner_node_rebuilds_a_corrupted_model_and_says_which_file(tmp_path, c
     err = capfd.readouterr().err
     assert f'model file {model} does not load' in err
     assert list(state.glob('model.npz.corrupt-*'))
-    from terrain_som.core.som.estimator import SelfOrganizingMap
+    from terrain_som.core.som import SelfOrganizingMap
     SelfOrganizingMap.load(model)      # the rebuilt model was saved and loads
 
 

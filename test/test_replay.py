@@ -77,7 +77,7 @@ def into_graph(bag: Path, state_dir: Path, remap: dict | None = None) -> dict:
     import rclpy
 
     from terrain_som.ros.compose import destroy_nodes
-    from terrain_som.ros.nodes.base import LocalBus
+    from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.replay import replay_into_graph
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -216,7 +216,7 @@ def test_into_graph_truncated_bag_delivers_then_fails(bags, reference, tmp_path)
     import rclpy
 
     from terrain_som.ros.compose import destroy_nodes
-    from terrain_som.ros.nodes.base import LocalBus
+    from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.replay import replay_into_graph
     context = rclpy.Context()
     rclpy.init(context=context)

@@ -15,7 +15,7 @@ from terrain_som.sim import SIM_VERSION
 from terrain_som.sim.camera import (CAMERA_EXTRINSIC, CameraModel, camera_pose, march_rays,
                                     render)
 from terrain_som.core.geometry import rpy_to_matrix
-from terrain_som.core.proprioception import roll_from_quaternion
+from terrain_som.core.geometry import roll_from_quaternion
 from terrain_som.sim.records import ImuRecord, OdomRecord
 from terrain_som.sim.robot import GAIT_CYCLE_S, CostModel
 from terrain_som.sim.scenarios import (DATASET_COLUMNS, STAMP_ORIGIN_NS, YARD_DEMO_GOAL,
@@ -143,7 +143,7 @@ def test_terrain_geometry_models(terrain):
 @settings(max_examples=60, deadline=None)
 @given(st.floats(20, 80), st.floats(-20, 20), st.floats(-20, 30))
 def test_lab_to_rgb_inverts_features_rgb_to_ab(L, a, b):
-    from terrain_som.core.features.cells import rgb_to_ab
+    from terrain_som.core.features import rgb_to_ab
     rgb = lab_to_rgb(np.array([L, a, b]))
     if rgb.min() == 0 or rgb.max() == 255:            # clipped: out of gamut
         return
@@ -252,7 +252,7 @@ def test_march_rays_hits_a_known_step():
 
 
 def test_cloud_colours_follow_materials():
-    from terrain_som.core.features.cells import rgb_to_ab
+    from terrain_som.core.features import rgb_to_ab
     w = build_world([PatchSpec("turf_floor", 0.0, -2.0, 4.0, 2.0)], (-1.0, -2.0, 4.0, 2.0),
                     np.random.default_rng(0))
     xyz, rgb = render(w, np.array([0.0, 0.0, 0.03]), np.zeros(3), CameraModel(),

@@ -12,7 +12,7 @@ pytestmark = pytest.mark.ros
 def test_short_soak_loses_no_gait_costs_and_keeps_memory_bounded():
     """CI version of ``terrain_som bench soak``: behaviour only, timings are figures."""
     from terrain_som.apps.bench.soak import run
-    from terrain_som.ros.nodes.feature_node import WAITING_CLOUDS
+    from terrain_som.core.features.placement import WAITING_CLOUDS
     r = run(15.0, warmup=5.0)
     assert r['cloud_errors'] == 0
     assert r['clouds_integrated'] > 0

@@ -1,35 +1,16 @@
-"""Tests of terrain_som.core.som.estimator: Kohonen rule, schedule, prediction, persistence, bad input."""
+"""Tests of terrain_som.core.som: Kohonen rule, schedule, prediction, persistence, bad input."""
 
 import math
 import zipfile
 
 import numpy as np
 import pytest
-from numba import njit
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.core.som.estimator import (FORMAT_VERSION, ModelFileError, SelfOrganizingMap, knn_predict,
-                             neighbourhood_table)
-
-
-def reference_fit(X, rows, cols, epochs, gain, mu, alpha, seed):
-    """Plain-numpy online Kohonen SOM following the documented draw order."""
-    rng = np.random.default_rng(seed)
-    n = X.shape[0]
-    W = X[rng.choice(n, size=rows * cols, replace=n < rows * cols)].copy()
-    rr, cc = np.divmod(np.arange(rows * cols), cols)
-    G = gain
-    for _ in range(epochs):
-        for i in rng.permutation(n):
-            x = X[i]
-            s = int(np.argmin(((W - x) ** 2).sum(axis=1)))
-            l2 = (rr - rr[s]) ** 2 + (cc - cc[s]) ** 2
-            f = np.exp(-l2 / G ** 2)
-            f[f < 1e-5] = 0.0
-            W += mu * f[:, None] * (x - W)
-        G *= 1 - alpha
-    return W
+from terrain_som.core.som import persistence, reference
+from terrain_som.core.som import (FORMAT_VERSION, ModelFileError, SelfOrganizingMap,
+                                  knn_predict, neighbourhood_table)
 
 
 def blobs(n=400, seed=1, dim=8):
@@ -78,7 +59,7 @@ def test_fit_matches_reference_implementation():
     X = blobs(60, dim=3)
     som = SelfOrganizingMap(3, 4, 3, gain=4.0, learning_rate=0.7, gain_decay=0.1, seed=5)
     som.fit(X, epochs=15)
-    ref = reference_fit(X, 3, 4, 15, 4.0, 0.7, 0.1, 5)
+    ref = reference.fit(X, 3, 4, 15, 4.0, 0.7, 0.1, 5)
     np.testing.assert_allclose(som.prototypes, ref, rtol=0, atol=1e-10)
     assert som.gain_ == pytest.approx(4.0 * 0.9 ** 15)
     assert (som.n_epochs_, som.n_samples_seen_, som.epoch_size_) == (15, 900, 60)
@@ -178,17 +159,7 @@ def test_epoch_counting_in_partial_fit():
 # ------------------------------------------------------------------ prediction
 
 
-def brute_idw(P, F, k, inputs=slice(0, 5)):
-    dims = np.arange(P.shape[1])
-    d_in, d_out = dims[inputs], np.setdiff1d(dims, dims[inputs])
-    D = np.sqrt(((F[:, None, :] - P[None, :, d_in]) ** 2).sum(axis=2))
-    idx = np.argsort(D, axis=1, kind="stable")[:, :k]
-    dd = np.take_along_axis(D, idx, axis=1)
-    w = 1.0 / (dd + 1e-12)
-    pred = (w[:, :, None] * P[idx][:, :, d_out]).sum(axis=1) / w.sum(axis=1)[:, None]
-    exact = dd[:, 0] <= 1e-12
-    pred[exact] = P[idx[exact, 0]][:, d_out]
-    return pred, dd[:, 0]
+brute_idw = reference.knn_predict
 
 
 def test_predict_k1_is_closest_prototype_and_k3_is_idw():
@@ -351,7 +322,7 @@ def test_load_refuses_damaged_files(tmp_path):
 
 
 def _resign(data):
-    data["checksum"] = SelfOrganizingMap._checksum(data)
+    data["checksum"] = persistence.checksum(data)
     return data
 
 
@@ -392,57 +363,6 @@ def test_crash_during_save_keeps_previous_model(tmp_path, monkeypatch):
 
 # ------------------------------------------------------------------ speed-ups keep results
 
-@njit(cache=False)
-def _plain_kohonen(W, X, orders, tables, rows, cols):
-    """Plain online Kohonen loops: full float64 argmin, every node updated.
-
-    ``tables[e]`` holds epoch e's factors ``mu * f`` for lattice offsets (|dr|, |dc|)
-    (neighbourhood_table, zero-padded); the distance sums follow the engine's documented
-    order (dim 8: two halves of four, otherwise left to right).
-    """
-    m, dim = W.shape
-    nt = tables.shape[1]
-    for e in range(orders.shape[0]):
-        for i in orders[e]:
-            x = X[i]
-            best = np.inf
-            win = 0
-            for j in range(m):
-                if dim == 8:
-                    u = W[j] - x
-                    d = ((u[0] * u[0] + u[1] * u[1] + u[2] * u[2] + u[3] * u[3])
-                         + (u[4] * u[4] + u[5] * u[5] + u[6] * u[6] + u[7] * u[7]))
-                else:
-                    d = 0.0
-                    for k in range(dim):
-                        d += (W[j, k] - x[k]) ** 2
-                if d < best:
-                    best = d
-                    win = j
-            wr, wc = win // cols, win % cols
-            for j in range(m):
-                dr, dc = abs(j // cols - wr), abs(j % cols - wc)
-                f = tables[e, dr, dc] if dr < nt and dc < nt else 0.0
-                for k in range(dim):
-                    W[j, k] = W[j, k] + f * (x[k] - W[j, k])
-    return W
-
-
-def plain_fit(X, rows, cols, epochs, seed, gain=10.0, mu=0.99, alpha=0.05):
-    """Reference for fit: the documented draw order, _plain_kohonen on the same factors."""
-    rng = np.random.default_rng(seed)
-    n = X.shape[0]
-    W = X[rng.choice(n, size=rows * cols, replace=n < rows * cols)].copy()
-    orders = np.array([rng.permutation(n) for _ in range(epochs)], dtype=np.int64)
-    size = max(rows, cols)
-    tables = np.zeros((epochs, size, size))
-    for e in range(epochs):  # G decays by repeated multiplication, as fit documents
-        t = neighbourhood_table(gain, mu, rows, cols)
-        tables[e, :min(size, t.shape[0]), :min(size, t.shape[1])] = t[:size, :size]
-        gain *= 1 - alpha
-    return _plain_kohonen(W, X, orders, tables, rows, cols)
-
-
 # (rows, cols, dim, seed), (n, data seed, data dim), epochs: the float32 candidate search,
 # the band and row-wise window updates, the small-map band update fused with the next
 # scan, winner-only epochs on both searches, thin and tall lattices, dim 3/5/8.
@@ -464,7 +384,7 @@ def test_fit_is_bit_identical_to_plain_loops(lattice, data, epochs):
     n, data_seed, data_dim = data
     X = blobs(n, seed=data_seed, dim=data_dim)
     som = SelfOrganizingMap(rows, cols, dim, seed=seed).fit(X, epochs)
-    ref = plain_fit(X, rows, cols, epochs, seed)
+    ref = reference.plain_fit(X, rows, cols, epochs, seed)
     assert som.prototypes.tobytes() == ref.tobytes()
 
 
@@ -491,7 +411,7 @@ def test_fit_matches_reference_when_float32_cannot_separate(offset, spread):
     X = offset + spread * rng.normal(size=(50, 3))
     som = SelfOrganizingMap(3, 3, 3, gain=2.0, learning_rate=0.6, gain_decay=0.2, seed=2)
     som.fit(X, epochs=12)
-    ref = reference_fit(X, 3, 3, 12, 2.0, 0.6, 0.2, 2)
+    ref = reference.fit(X, 3, 3, 12, 2.0, 0.6, 0.2, 2)
     np.testing.assert_allclose(som.prototypes, ref, rtol=1e-13, atol=0)
 
 
@@ -507,7 +427,7 @@ def test_dim8_fit_matches_reference_near_ties(rows, cols, offset, spread):
                             seed=4)
     som.fit(X, epochs=12)
     assert som.gain_ * math.sqrt(math.log(1e5)) < 1.0
-    ref = reference_fit(X, rows, cols, 12, 2.0, 0.6, 0.2, 4)
+    ref = reference.fit(X, rows, cols, 12, 2.0, 0.6, 0.2, 4)
     np.testing.assert_allclose(som.prototypes, ref, rtol=1e-13, atol=0)
 
 
@@ -543,8 +463,8 @@ def test_knn_predict_near_ties_below_float32_resolution():
 
 
 def test_long_running_kernels_release_the_gil():
-    from terrain_som.core.som import estimator as som_module
-    for name in ("_train_epochs", "_knn_kernel"):
-        kernel = getattr(som_module, name)
+    from terrain_som.core.som import knn, training
+    for module, name in ((training, "train_epochs"), (knn, "knn_kernel")):
+        kernel = getattr(module, name)
         assert kernel.targetoptions.get("nogil") is True, name
         assert type(kernel._cache).__name__ != "NullCache", name  # cache=True kept

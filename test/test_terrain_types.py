@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.core.som.estimator import SelfOrganizingMap
+from terrain_som.core.som import SelfOrganizingMap
 from terrain_som.core.terrain_types import label_prototypes, select_clusters, terrain_ratio_table
 
 

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from terrain_som.core.grid import GridGeometry
 from terrain_som.ros import topics as contract
 from terrain_som.core.terrains import TABLE1, TERRAINS
 
@@ -76,17 +77,14 @@ class DemoResult:
 class TruthGrid:
     """The yard's true terrain per cell and true c1 [W], resampled to the costmap grid."""
 
-    def __init__(self, truth: dict, geometry) -> None:
+    def __init__(self, truth: dict, geometry: GridGeometry) -> None:
         lay = truth['layout']
         labels = np.asarray(lay['labels'], dtype=np.int16)
-        res, (x0, y0) = lay['resolution'], lay['origin']
+        layout = GridGeometry(lay['resolution'], lay['origin'], labels.shape)
         ny, nx = geometry.shape
-        ys = geometry.origin[1] + (np.arange(ny) + 0.5) * geometry.resolution
-        xs = geometry.origin[0] + (np.arange(nx) + 0.5) * geometry.resolution
-        r = np.floor((ys - y0) / res).astype(int)
-        c = np.floor((xs - x0) / res).astype(int)
-        rin = (r >= 0) & (r < labels.shape[0])
-        cin = (c >= 0) & (c < labels.shape[1])
+        xs, ys = geometry.axis_centres()
+        r, _, rin = layout.cell_of(np.full(ny, layout.origin[0]), ys)
+        _, c, cin = layout.cell_of(xs, np.full(nx, layout.origin[1]))
         self.labels = np.full((ny, nx), -1, dtype=np.int16)
         self.labels[np.ix_(rin, cin)] = labels[np.ix_(r[rin], c[cin])]
         c1 = np.array([TABLE1[t].c1 for t in TERRAINS])
@@ -106,8 +104,8 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
     from rclpy.parameter import Parameter
 
     from terrain_som.ros.compose import destroy_nodes, node_classes
-    from terrain_som.ros.nodes.base import LocalBus
-    from terrain_som.core.planner import path_cost, plan, world_to_cell
+    from terrain_som.ros.bus import LocalBus
+    from terrain_som.core.planner import path_cost, plan
     from terrain_som.ros.replay import replay_into_graph
 
     truth = json.loads((bag / 'ground_truth.json').read_text())
@@ -148,8 +146,7 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
         nodes['learner_node'].publish_model()   # the final model, refits included
         nodes['costmap_node'].update()
         # the robot's pose when the goal is planned: the demo start, as an operator would
-        start = world_to_cell(*truth['demo']['start'], geometry.origin, geometry.resolution,
-                              geometry.shape)
+        start = geometry.cell(*truth['demo']['start'])
         planner = nodes['planner_node']
         planner.start_xy = tuple(truth['demo']['start'])
         planner.replan()
@@ -161,8 +158,7 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
             m = (tg.labels == i) & np.isfinite(grid.costs[..., 0])
             result.per_terrain[t] = (float(np.mean(grid.costs[..., 0][m])) if m.any()
                                      else float('nan'), int(m.sum()))
-        goal_cell = world_to_cell(*truth['demo']['goal'], geometry.origin, geometry.resolution,
-                                  geometry.shape)
+        goal_cell = geometry.cell(*truth['demo']['goal'])
         true_plan = plan(tg.c1, start, goal_cell, resolution=geometry.resolution)
         res = planner.last_result
         result.optimum_cost_true = true_plan.cost

@@ -65,13 +65,12 @@ def costmap_figure(path: Path, grid, tg, geometry, planned, optimum, truth) -> N
 
 
 def _draw_paths(ax, geometry, planned, optimum) -> None:
-    from terrain_som.core.planner import cell_to_world
     if optimum is not None and optimum.ok:
-        xy = cell_to_world(optimum.cells, geometry.origin, geometry.resolution)
+        xy = geometry.centres(optimum.cells)
         ax.plot(xy[:, 0], xy[:, 1], '--', color='white', lw=2.2,
                 label=f'true optimum ({optimum.cost:.1f} W m)')
     if planned is not None and planned.ok:
-        xy = cell_to_world(planned.cells, geometry.origin, geometry.resolution)
+        xy = geometry.centres(planned.cells)
         ax.plot(xy[:, 0], xy[:, 1], '-', color='red', lw=1.6, label='planned on prediction')
 
 

@@ -22,7 +22,7 @@ row-major order of OccupancyGrid.data (``values.ravel()``).
 :class:`CostGridPredictor` gives the same result incrementally: with unchanged prototypes
 only cells whose features changed since the previous call are re-predicted.
 
-ROS-free (numpy and numba); the k-NN engine is :func:`terrain_som.core.som.estimator.knn_predict`.
+ROS-free (numpy and numba); the k-NN engine is :func:`terrain_som.core.som.knn_predict`.
 """
 
 from __future__ import annotations
@@ -34,10 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-#: Number of d_sa features per cell (s1, s2, s3, a1, a2).
-N_FEATURES = 5
-#: Descriptor length of a SOM prototype (d_sa followed by c1, c2, c3).
-N_DESCRIPTOR = 8
+from terrain_som.core.descriptor import DIM, FEATURE_SLICE, N_COSTS, N_FEATURES
+
 #: Allowed values of ``novelty_policy``.
 NOVELTY_POLICIES: tuple[str, ...] = ("unknown", "max")
 
@@ -115,7 +113,7 @@ Predictor = Callable[..., tuple[np.ndarray, np.ndarray]]
 
 
 def _default_predictor() -> Predictor:
-    from terrain_som.core.som.estimator import knn_predict  # imported late: som is a sibling core module
+    from terrain_som.core.som import knn_predict  # imported late: som is a sibling core module
 
     return knn_predict
 
@@ -138,7 +136,7 @@ def _settings(k: int, weights: tuple[float, float, float], novelty_threshold: fl
     if isinstance(k, bool) or int(k) != k or int(k) < 1:
         raise ValueError(f"k must be a positive integer, got {k!r}")
     w = np.asarray(weights, dtype=np.float64)
-    if w.shape != (3,) or not np.all(np.isfinite(w)):
+    if w.shape != (N_COSTS,) or not np.all(np.isfinite(w)):
         raise ValueError(f"weights must be three finite numbers (w1, w2, w3), got {weights!r}")
     threshold = math.inf
     if novelty_threshold is not None:
@@ -161,8 +159,8 @@ def _check_inputs(feature_image: np.ndarray, prototypes: np.ndarray,
     if image.ndim != 3 or image.shape[2] != N_FEATURES:
         raise ValueError(f"feature_image must be (ny, nx, {N_FEATURES}), got {image.shape}")
     protos = np.asarray(prototypes, dtype=np.float64)
-    if protos.ndim != 2 or protos.shape[1] != N_DESCRIPTOR or protos.shape[0] == 0:
-        raise ValueError(f"prototypes must be (M, {N_DESCRIPTOR}) with M >= 1, "
+    if protos.ndim != 2 or protos.shape[1] != DIM or protos.shape[0] == 0:
+        raise ValueError(f"prototypes must be (M, {DIM}) with M >= 1, "
                          f"got {protos.shape}")
     if not np.all(np.isfinite(protos)):
         raise ValueError("prototypes must be finite")
@@ -175,16 +173,16 @@ def _predict_rows(cfg: _Settings, protos: np.ndarray, flat: np.ndarray,
                   idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """k-NN (predictions (n, 3), nearest distances (n,)) of rows ``idx`` of ``flat``."""
     if idx.size == 0:
-        return np.empty((0, 3)), np.empty(0)
+        return np.empty((0, N_COSTS)), np.empty(0)
     rows = flat if idx.size == flat.shape[0] else _gather(flat, idx)
-    pred, dist = cfg.knn(protos, rows, k=cfg.k, inputs=slice(0, N_FEATURES),
+    pred, dist = cfg.knn(protos, rows, k=cfg.k, inputs=FEATURE_SLICE,
                          return_distance=True)
-    return (np.asarray(pred, dtype=np.float64).reshape(idx.size, 3),
+    return (np.asarray(pred, dtype=np.float64).reshape(idx.size, N_COSTS),
             np.asarray(dist, dtype=np.float64).reshape(idx.size))
 
 
 def _new_flat_grid(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    return (np.full((n, 3), np.nan), np.full(n, np.nan), np.full(n, np.nan),
+    return (np.full((n, N_COSTS), np.nan), np.full(n, np.nan), np.full(n, np.nan),
             np.zeros(n, dtype=np.bool_))
 
 
@@ -201,7 +199,7 @@ def predict_cost_grid(feature_image: np.ndarray, prototypes: np.ndarray, k: int 
     (w1, w2, w3) of the planning cost; ``novelty_threshold`` (None = off, else >= 0, d_sa
     units) and ``novelty_policy`` ('unknown' | 'max') handle never-experienced terrain;
     ``scale`` defaults to CostScale().  ``predictor`` replaces
-    :func:`terrain_som.core.som.estimator.knn_predict` (same signature) and is only given valid rows.
+    :func:`terrain_som.core.som.knn_predict` (same signature) and is only given valid rows.
     """
     cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale, predictor)
     image, protos = _check_inputs(feature_image, prototypes, cfg.k)
@@ -212,7 +210,7 @@ def predict_cost_grid(feature_image: np.ndarray, prototypes: np.ndarray, k: int 
     costs, cost, novelty, novel = _new_flat_grid(ny * nx)
     _apply(pred, dist, valid, costs, cost, novelty, novel, cfg.weights, cfg.threshold,
            cfg.novel_cost)
-    return CostGrid(costs.reshape(ny, nx, 3), cost.reshape(ny, nx), novelty.reshape(ny, nx),
+    return CostGrid(costs.reshape(ny, nx, N_COSTS), cost.reshape(ny, nx), novelty.reshape(ny, nx),
                     novel.reshape(ny, nx), cfg.scale)
 
 
@@ -262,7 +260,7 @@ class CostGridPredictor:
         self._flat_grid = grid
         self.last_predicted = int(todo.size)
         costs, cost, novelty, novel = (a.copy() for a in grid)
-        return CostGrid(costs.reshape(ny, nx, 3), cost.reshape(ny, nx),
+        return CostGrid(costs.reshape(ny, nx, N_COSTS), cost.reshape(ny, nx),
                         novelty.reshape(ny, nx), novel.reshape(ny, nx), cfg.scale)
 
 

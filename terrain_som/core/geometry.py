@@ -1,8 +1,9 @@
-"""Rigid transforms and a short odometry buffer, so clouds can be placed without tf2.
+"""Poses and quaternions: rigid transforms, Euler angles and a short odometry buffer.
 
 Quaternions are (x, y, z, w) as in geometry_msgs.  Roll, pitch, yaw are fixed-axis
 (extrinsic X, then Y, then Z) angles in radians, the URDF/tf2 convention, so
-``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.
+``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.  Every quaternion formula of terrain_som lives
+here; the message layer only copies the four numbers into geometry_msgs.
 """
 
 from __future__ import annotations
@@ -29,6 +30,39 @@ def quaternion_to_matrix(quaternion) -> np.ndarray:
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
     ])
+
+
+def roll_from_quaternion(x, y, z, w) -> np.ndarray | float:
+    """Roll [rad] of quaternion(s) (x, y, z, w); vectorised, NaN for zero-norm or non-finite.
+
+    ZYX (yaw-pitch-roll, R = Rz(yaw) Ry(pitch) Rx(roll)) convention, as ROS/tf2 getRPY:
+    roll = atan2(2 (w x + y z), w^2 - x^2 - y^2 + z^2), in (-pi, pi].  This form is
+    invariant to the quaternion's scale, so non-unit quaternions need no normalisation.
+    """
+    x, y, z, w = (np.asarray(v, dtype=np.float64) for v in (x, y, z, w))
+    n2 = x * x + y * y + z * z + w * w
+    with np.errstate(invalid="ignore"):
+        r = np.arctan2(2.0 * (w * x + y * z), w * w - x * x - y * y + z * z)
+        bad = ~(np.isfinite(n2) & (n2 > 1e-24))
+    r = np.where(bad, np.nan, r)
+    return float(r) if r.ndim == 0 else r
+
+
+
+def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """Yaw [rad] in [-pi, pi] of a quaternion (x, y, z, w); need not be normalised.
+
+    For a tilted orientation this is the z-y-x Euler yaw (heading of the rotated x axis
+    projected on the xy plane).
+    """
+    x, y, z, w = float(x), float(y), float(z), float(w)
+    return math.atan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)
+
+
+def quaternion_from_yaw(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by ``yaw`` [rad] about +z (roll = pitch = 0)."""
+    half = 0.5 * float(yaw)
+    return 0.0, 0.0, math.sin(half), math.cos(half)
 
 
 def rpy_to_quaternion(roll, pitch, yaw) -> np.ndarray:
@@ -111,8 +145,6 @@ def matrix_to_translation_quaternion(T: np.ndarray) -> tuple[np.ndarray, np.ndar
     if q[3] < 0:
         q = -q
     return T[:3, 3].copy(), q
-
-
 
 
 def apply_transform(T: np.ndarray, xyz: np.ndarray, dtype=np.float32) -> np.ndarray:

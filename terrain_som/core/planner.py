@@ -21,7 +21,8 @@ Diagonal moves are allowed between any two passable diagonal neighbours, even if
 side cells are impassable (the graph of eq. (4); no corner-cutting rule in the paper).
 
 Grids are indexed (row, col) = (y index, x index), as in nav_msgs/OccupancyGrid whose
-``origin`` is the corner of cell (0, 0) in the map frame (an unrotated origin is assumed).
+``origin`` is the corner of cell (0, 0) in the map frame (an unrotated origin is assumed);
+map points <-> cells are :class:`terrain_som.core.grid.GridGeometry`'s.
 
 This module is ROS-free; the planner node turns a non-'ok' :class:`PlanResult` into an
 empty nav_msgs/Path and a warning.
@@ -195,31 +196,6 @@ def path_cost(cost: np.ndarray, cells: np.ndarray, resolution: float = 1.0,
     c = grid[path[:, 0], path[:, 1]]
     length = np.where(step.sum(axis=1) == 2, _SQRT2, 1.0)
     return float(np.sum((c[:-1] + c[1:]) * 0.5 * length) * res)
-
-
-def world_to_cell(x: float, y: float, origin_xy: tuple[float, float], resolution: float,
-                  shape: tuple[int, int]) -> tuple[int, int] | None:
-    """Cell (row, col) holding map-frame point (x, y) [m], or None outside the grid.
-
-    OccupancyGrid convention: ``origin_xy`` is the corner of cell (0, 0), col = x index,
-    row = y index, ``shape`` = (ny, nx), ``resolution`` in m/cell.
-    """
-    res = _check_resolution(resolution)
-    col = math.floor((float(x) - float(origin_xy[0])) / res)
-    row = math.floor((float(y) - float(origin_xy[1])) / res)
-    if 0 <= row < shape[0] and 0 <= col < shape[1]:
-        return row, col
-    return None
-
-
-def cell_to_world(cells: np.ndarray, origin_xy: tuple[float, float],
-                  resolution: float) -> np.ndarray:
-    """(P, 2) map-frame (x, y) centres [m] of (P, 2) (row, col) ``cells``."""
-    res = _check_resolution(resolution)
-    path = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
-    x = float(origin_xy[0]) + (path[:, 1] + 0.5) * res
-    y = float(origin_xy[1]) + (path[:, 0] + 0.5) * res
-    return np.column_stack([x, y])
 
 
 @dataclass(frozen=True)

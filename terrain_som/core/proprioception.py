@@ -48,12 +48,15 @@ Late samples and time jumps
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
+from terrain_som.core.geometry import roll_from_quaternion
 
 _LOG = logging.getLogger(__name__)
 
@@ -74,20 +77,21 @@ DEFAULT_MAX_LAG = 30.0
 STREAMS: tuple[str, str, str] = ("power", "odometry", "imu")
 
 
-def roll_from_quaternion(x, y, z, w) -> np.ndarray | float:
-    """Roll [rad] of quaternion(s) (x, y, z, w); vectorised, NaN for zero-norm or non-finite.
+class SampleOutcome(enum.Enum):
+    """What the aggregator did with one sample."""
 
-    ZYX (yaw-pitch-roll, R = Rz(yaw) Ry(pitch) Rx(roll)) convention, as ROS/tf2 getRPY:
-    roll = atan2(2 (w x + y z), w^2 - x^2 - y^2 + z^2), in (-pi, pi].  This form is
-    invariant to the quaternion's scale, so non-unit quaternions need no normalisation.
-    """
-    x, y, z, w = (np.asarray(v, dtype=np.float64) for v in (x, y, z, w))
-    n2 = x * x + y * y + z * z + w * w
-    with np.errstate(invalid="ignore"):
-        r = np.arctan2(2.0 * (w * x + y * z), w * w - x * x - y * y + z * z)
-        bad = ~(np.isfinite(n2) & (n2 > 1e-24))
-    r = np.where(bad, np.nan, r)
-    return float(r) if r.ndim == 0 else r
+    ACCEPTED = 'accepted'    # buffered, valid
+    INVALID = 'invalid'      # buffered as invalid (NaN/inf values, zero quaternion)
+    LATE = 'late'            # older than the open window, or from the old time line
+    BAD_STAMP = 'bad_stamp'  # the stamp itself is not finite
+
+
+class Intake(list):
+    """The gait cycles a sample completed (a list), and the sample's :class:`SampleOutcome`."""
+
+    def __init__(self, outcome: SampleOutcome, cycles: list | None = None) -> None:
+        super().__init__(cycles or ())
+        self.outcome = outcome
 
 
 @dataclass(frozen=True)
@@ -180,34 +184,33 @@ class GaitCycleAggregator:
         return {s: len(b) for s, b in self._buf.items()}
 
     # -- inputs -----------------------------------------------------------------------
-    def add_power(self, stamp: float, voltage: float, current: float) -> list[GaitCycle]:
+    def add_power(self, stamp: float, voltage: float, current: float) -> Intake:
         """BatteryState sample: voltage [V], current [A]; returns completed cycles."""
         v, i = float(voltage), float(current)
         return self._add("power", stamp, (abs(v * i),), math.isfinite(v * i))
 
-    def add_odometry(self, stamp: float, x: float, y: float, vx: float) -> list[GaitCycle]:
+    def add_odometry(self, stamp: float, x: float, y: float, vx: float) -> Intake:
         """Odometry sample: position x, y [m] (odom frame), twist.linear.x [m/s]."""
         x, y, vx = float(x), float(y), float(vx)
         ok = math.isfinite(x) and math.isfinite(y) and math.isfinite(vx)
         return self._add("odometry", stamp, (x, y, vx), ok)
 
-    def add_imu(self, stamp: float, qx: float, qy: float, qz: float, qw: float
-                ) -> list[GaitCycle]:
+    def add_imu(self, stamp: float, qx: float, qy: float, qz: float, qw: float) -> Intake:
         """Imu orientation quaternion (x, y, z, w); zero-norm or non-finite is invalid."""
         r = roll_from_quaternion(qx, qy, qz, qw)
         return self._add("imu", stamp, (r,), math.isfinite(r))
 
-    def _add(self, stream: str, stamp: float, values: tuple, valid: bool) -> list[GaitCycle]:
+    def _add(self, stream: str, stamp: float, values: tuple, valid: bool) -> Intake:
         stamp = float(stamp)
         if not math.isfinite(stamp):
             self.counters["invalid_stamps"] += 1
-            return []
+            return Intake(SampleOutcome.BAD_STAMP)
         self.counters["samples_" + stream] += 1
         stale = self._stale.get(stream)
         if stale is not None:
             if stamp >= stale - self.time_jump:
                 self.counters["late_samples"] += 1  # old time line after a reset
-                return []
+                return Intake(SampleOutcome.LATE)
             del self._stale[stream]
         last = self._last[stream]
         if last is not None and stamp < last - self.time_jump:
@@ -215,7 +218,8 @@ class GaitCycleAggregator:
             last = None
         if self._k is not None and stamp < self._k * self.window_length:
             self.counters["late_samples"] += 1
-            return []
+            return Intake(SampleOutcome.LATE)
+        outcome = SampleOutcome.ACCEPTED if valid else SampleOutcome.INVALID
         self._buf[stream].append((stamp, values, valid))
         if last is None or stamp > last:
             self._last[stream] = stamp
@@ -228,9 +232,9 @@ class GaitCycleAggregator:
             # Start when every stream has started, or (a stream is missing) once the
             # others span max_lag, so that buffers stay bounded.
             if len(firsts) < len(STREAMS) and max(lasts) - min(firsts) <= self.max_lag:
-                return []
+                return Intake(outcome)
             self._k = math.floor(min(firsts) / self.window_length)
-        return self._advance(force_all=False)
+        return Intake(outcome, self._advance(force_all=False))
 
     def _time_reset(self, stream: str, stamp: float, last: float) -> None:
         self.counters["time_resets"] += 1

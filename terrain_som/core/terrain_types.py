@@ -8,7 +8,7 @@ human-labelled trail, and equation (3) gives the percentage table ``T[i, l]`` of
 prototypes of cluster ``i`` carrying label ``l`` (all entries sum to 100).
 
 Distances are Euclidean over all given dimensions, without normalisation (as in the
-paper).  The U-matrix lives in :meth:`terrain_som.core.som.estimator.SelfOrganizingMap.umatrix`.
+paper).  The U-matrix lives in :meth:`terrain_som.core.som.SelfOrganizingMap.umatrix`.
 """
 
 from __future__ import annotations

@@ -18,18 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Names of the eight descriptor dimensions, in the order used everywhere.
-DESCRIPTOR_FIELDS: tuple[str, ...] = ("s1", "s2", "s3", "a1", "a2", "c1", "c2", "c3")
-#: Exteroceptive part d_sa: three shape features and CIELAB a*, b* means.
-FEATURE_FIELDS: tuple[str, ...] = DESCRIPTOR_FIELDS[:5]
-#: Proprioceptive cost part (c1 [W], c2 [m/s], c3 [rad^2]).
-COST_FIELDS: tuple[str, ...] = DESCRIPTOR_FIELDS[5:]
-#: Slice of the descriptor that holds d_sa (prediction inputs).
-FEATURES = slice(0, 5)
-#: Slice of the descriptor that holds the costs.
-COSTS = slice(5, 8)
-
-
 @dataclass(frozen=True)
 class TerrainCost:
     """Reference cost of one terrain: means and standard deviations in SI units."""

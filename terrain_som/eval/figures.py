@@ -1,6 +1,6 @@
 """Evaluation figures of ``terrain_som evaluate`` in the style of the paper's Figs. 2, 4 and 5.
 
-All functions take the artifact dict of :func:`terrain_som.eval.protocol.run_evaluation`,
+All functions take the :class:`terrain_som.eval.protocol.FigureData` of a run,
 write one PNG with matplotlib's non-interactive Agg backend and return its path.
 """
 
@@ -54,14 +54,14 @@ def terrain_blocks(values: np.ndarray, labels: np.ndarray,
 def fig2_predicted_c2(art: dict, path: Path) -> Path:
     """Predicted c2 [m/s] of the labelled test descriptors, one block per terrain (Fig. 2)."""
     plt = _pyplot()
-    labels = art["G_labels"]
+    labels = art.G_labels
     sel = labels >= 0
     panels = []
     for key in FIG2_MODELS:
         if key == "M_ref":
-            vals = art["ref_mu"][labels[sel], 1]
-        elif key in art["preds"]:
-            vals = art["preds"][key][sel, 1]
+            vals = art.ref_mu[labels[sel], 1]
+        elif key in art.preds:
+            vals = art.preds[key][sel, 1]
         else:
             continue
         panels.append((key, terrain_blocks(vals, labels[sel])))
@@ -86,11 +86,11 @@ def fig2_predicted_c2(art: dict, path: Path) -> Path:
     return Path(path)
 
 
-def fig4_paths(art: dict, paths: dict, path: Path) -> Path:
+def fig4_paths(art, paths, path: Path) -> Path:
     """Zig-zag grid 1 (hard terrain red, blocks blue) with each model's optimal path (Fig. 4)."""
     plt = _pyplot()
     from matplotlib.colors import ListedColormap
-    terrain = art["terrain"]
+    terrain = art.terrain
     cls = np.zeros(terrain.shape, dtype=int)
     for t in ("black_fabric_floor", "wooden_slope"):
         cls[terrain == TERRAINS.index(t)] = 2
@@ -99,16 +99,16 @@ def fig4_paths(art: dict, paths: dict, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(14, 3.6))
     ax.imshow(cls, cmap=ListedColormap(["white", "#9ecae1", "#fc9272"]), vmin=0, vmax=2,
               origin="lower", aspect="equal", interpolation="nearest")
-    first = art["first_paths"]
+    first = art.first_paths
     colours = plt.get_cmap("tab10")
     for i, key in enumerate(k for k in FIG4_MODELS if k in first):
         ev = first[key]
-        cells = ev["cells"]
+        cells = ev.path.cells
         ax.plot(cells[:, 1], cells[:, 0], color=colours(i), lw=1.4 if key != "M_ref" else 2.4,
                 ls="-" if key != "M_ref" else "--",
-                label=f"{key}: C_pred = {ev['C_pred']:.1f}, C = {ev['C']:.1f}")
-    ax.plot([paths["start_row_col"][1]], [paths["start_row_col"][0]], "ko")
-    ax.plot([paths["goal_row_col"][1]], [paths["goal_row_col"][0]], "k*", ms=10)
+                label=f"{key}: C_pred = {ev.predicted_cost:.1f}, C = {ev.cost:.1f}")
+    ax.plot([paths.start_row_col[1]], [paths.start_row_col[0]], "ko")
+    ax.plot([paths.goal_row_col[1]], [paths.goal_row_col[0]], "k*", ms=10)
     ax.set_xlabel("x [cell]")
     ax.set_ylabel("y [cell]")
     ax.set_title("Optimal c1 paths on zig-zag grid 1 (C priced with M_ref) [W * cells]")
@@ -122,8 +122,8 @@ def fig4_paths(art: dict, paths: dict, path: Path) -> Path:
 def fig5_umatrix(art: dict, path: Path) -> Path:
     """U-matrix of the trial-1 SOM with the cluster of every prototype as a cross (Fig. 5)."""
     plt = _pyplot()
-    u = art["umatrix"]
-    labels = np.asarray(art["proto_clusters"]).reshape(u.shape)
+    u = art.umatrix
+    labels = np.asarray(art.proto_clusters).reshape(u.shape)
     fig, ax = plt.subplots(figsize=(6.2, 5.4))
     im = ax.imshow(u, cmap="gray_r", interpolation="nearest")
     fig.colorbar(im, ax=ax, label="mean distance to 4-neighbours")

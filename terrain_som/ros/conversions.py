@@ -45,6 +45,9 @@ import numpy as np
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
+from terrain_som.core.features.colour import RGB_BYTES, as_uint8_colours, pack_rgb
+from terrain_som.core.geometry import quaternion_from_yaw, yaw_from_quaternion
+
 
 class ConversionError(ValueError):
     """A message (or array) cannot be converted; the text says what and gives numbers."""
@@ -111,19 +114,14 @@ def _as_stamp(stamp: Any) -> Time:
 # --------------------------------------------------------------------------- yaw
 
 def yaw_to_quaternion(yaw: float) -> Quaternion:
-    """Quaternion of a rotation by ``yaw`` [rad] about +z (roll = pitch = 0)."""
-    half = 0.5 * float(yaw)
-    return Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
+    """geometry_msgs Quaternion of a rotation by ``yaw`` [rad] about +z."""
+    x, y, z, w = quaternion_from_yaw(yaw)
+    return Quaternion(x=x, y=y, z=z, w=w)
 
 
 def quaternion_to_yaw(q: Any) -> float:
-    """Yaw [rad] in [-pi, pi] of a quaternion (x, y, z, w); need not be normalised.
-
-    For a tilted orientation this is the z-y-x Euler yaw (heading of the rotated x axis
-    projected on the xy plane).
-    """
-    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
-    return math.atan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)
+    """Yaw [rad] in [-pi, pi] of a geometry_msgs Quaternion (need not be normalised)."""
+    return yaw_from_quaternion(q.x, q.y, q.z, q.w)
 
 
 # --------------------------------------------------------------------------- PointCloud2
@@ -325,52 +323,6 @@ def array_to_pointcloud2(arr: np.ndarray, frame_id: str = "", stamp: Any = None,
 
 # --------------------------------------------------------------------------- colour
 
-def unpack_rgb_field(values: np.ndarray) -> np.ndarray:
-    """(..., 3) uint8 R, G, B of packed 0x00RRGGBB values (float32 or (u)int32).
-
-    The bits are reinterpreted, never converted: a float32 ``rgb`` and a uint32
-    ``rgba`` of the same bits give the same colour.  The top byte (alpha) is ignored.
-    """
-    v = np.asarray(values)
-    if v.dtype.kind not in "fiu" or v.dtype.itemsize != 4:
-        raise ConversionError(f"packed colours must be float32, uint32 or int32, got {v.dtype}"
-                              " (do not cast packed floats: the bits are the colour)")
-    order = _dtype_byte_order(v.dtype)
-    u = v.view(np.dtype(order + "u4"))
-    out = np.empty(v.shape + (3,), np.uint8)
-    out[..., 0] = (u >> 16) & 0xFF
-    out[..., 1] = (u >> 8) & 0xFF
-    out[..., 2] = u & 0xFF
-    return out
-
-
-def _as_uint8_colours(rgb: np.ndarray) -> np.ndarray:
-    """(..., 3) uint8 of colours given as uint8 or integers in 0..255 (else refuse)."""
-    c = np.asarray(rgb)
-    if c.ndim == 0 or c.shape[-1] != 3:
-        raise ConversionError(f"colours must have shape (..., 3), got {c.shape}")
-    if c.dtype == np.uint8:
-        return c
-    if c.dtype.kind not in "iu":
-        raise ConversionError(f"colours must be integers 0..255 (uint8), got {c.dtype}")
-    if c.size and (c.min() < 0 or c.max() > 255):
-        raise ConversionError(f"colours must be in 0..255, got {c.min()}..{c.max()}")
-    return c.astype(np.uint8)
-
-
-def pack_rgb(rgb: np.ndarray, alpha: int = 0) -> np.ndarray:
-    """uint32 0xAARRGGBB (alpha 0 by default) of (..., 3) R, G, B in 0..255.
-
-    ``pack_rgb(rgb).view(np.float32)`` is the packed float32 ``rgb`` of PCL/ROS.
-    """
-    c = _as_uint8_colours(rgb)
-    if not 0 <= int(alpha) <= 255:
-        raise ConversionError(f"alpha must be in 0..255, got {alpha}")
-    c = c.astype(np.uint32)
-    return ((np.uint32(alpha) << np.uint32(24)) | (c[..., 0] << np.uint32(16))
-            | (c[..., 1] << np.uint32(8)) | c[..., 2]).astype(np.uint32)
-
-
 @njit(cache=True)
 def _gather_xyz(xyzv, xyz):  # pragma: no cover - numba
     """Copy a strided (H, W, 3) float32 view into a C-contiguous (H*W, 3) array."""
@@ -423,11 +375,9 @@ def _colour_view(arr: np.ndarray, buf: np.ndarray, row_step: int,
                                       "FLOAT32 or UINT32 (0x00RRGGBB)")
             if h == 0 or w == 0:
                 return np.zeros((h, w, 3), np.uint8)
-            if _dtype_byte_order(fdt) == ">":   # bytes A R G B
-                return np.ndarray((h, w, 3), np.uint8, buffer=buf, offset=off + 1,
-                                  strides=(row_step, point_step, 1))
-            return np.ndarray((h, w, 3), np.uint8, buffer=buf, offset=off + 2,  # B G R A
-                              strides=(row_step, point_step, -1))
+            first, step = RGB_BYTES['>' if _dtype_byte_order(fdt) == '>' else '<']
+            return np.ndarray((h, w, 3), np.uint8, buffer=buf, offset=off + first,
+                              strides=(row_step, point_step, step))
     if all(c in names for c in "rgb"):
         out = np.empty((h, w, 3), np.uint8)
         for i, c in enumerate("rgb"):
@@ -547,7 +497,10 @@ def xyz_rgb_to_pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None, frame_id: st
     xyz32 = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
     arr = np.zeros(lead, dtype)
     if rgb is not None:
-        rgb = _as_uint8_colours(rgb)
+        try:
+            rgb = as_uint8_colours(rgb)
+        except ValueError as exc:
+            raise ConversionError(str(exc)) from None
     if arr.size == 0 or _NATIVE_BIG:                  # plain numpy (byte-order safe)
         for i, c in enumerate("xyz"):
             arr[c] = xyz32[:, i].reshape(lead)
@@ -563,8 +516,9 @@ def xyz_rgb_to_pointcloud2(xyz: np.ndarray, rgb: np.ndarray | None, frame_id: st
         finite = _fill_xyz(xyz32, out_xyz)
     else:
         off = dtype.fields["rgba" if rgba else "rgb"][1]
-        # little-endian 0x00RRGGBB = bytes B G R 0: channel c of the view is byte 2 - c.
-        out_rgb = np.ndarray((n, 3), np.uint8, buffer=u8, offset=off + 2, strides=(step, -1))
+        first, byte_step = RGB_BYTES['<']
+        out_rgb = np.ndarray((n, 3), np.uint8, buffer=u8, offset=off + first,
+                             strides=(step, byte_step))
         finite = _fill_xyz_rgb(xyz32, rgb.reshape(-1, 3), out_xyz, out_rgb)
     if is_dense is None:
         is_dense = bool(finite)

@@ -19,6 +19,8 @@ from typing import Any
 
 import yaml
 
+from terrain_som.core.grid import GridGeometry
+
 PACKAGE = 'terrain_som'
 SHARED = '/**'
 
@@ -158,6 +160,12 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
            choices=('impassable', 'max')),
     ),
 }
+
+
+def grid_geometry(p: dict[str, Any]) -> GridGeometry:
+    """Return the feature grid / costmap cells that the shared grid parameters describe."""
+    return GridGeometry.from_extent(p['resolution'], (p['grid_size_x'], p['grid_size_y']),
+                                    (p['grid_origin_x'], p['grid_origin_y']))
 
 
 def config_path() -> Path:

@@ -305,7 +305,7 @@ def _fast_acknowledgements() -> None:
 
 def _run_into_graph(args, remap) -> ReplayStats:
     from terrain_som.ros.compose import destroy_nodes, node_classes
-    from terrain_som.ros.nodes.base import LocalBus
+    from terrain_som.ros.bus import LocalBus
 
     bus = LocalBus()
     nodes = [cls(bus=bus) for cls in node_classes().values()]

@@ -1,12 +1,14 @@
-"""The topic contract: default topic names, their QoS and the layouts of our messages.
+"""The topic contract: default topic names, their types and QoS.
+
+The point layout of /terrain_som/features is
+:data:`terrain_som.core.descriptor.FEATURE_CLOUD_DTYPE`
+(ROS-free, shared with the core); the model layout is :data:`MODEL_DIM_LABELS`.
 
 Every node, the replay tool, the simulator's bag writer and the tests take names and
 QoS from here.  All names are defaults and can be remapped with ``--ros-args -r``.
 """
 
 from __future__ import annotations
-
-import numpy as np
 
 # Inputs ---------------------------------------------------------------------------
 CAMERA_POINTS = "/camera/points"   # sensor_msgs/PointCloud2, x y z + rgb|rgba, NaN invalid
@@ -16,7 +18,7 @@ BATTERY = "/battery_state"         # sensor_msgs/BatteryState, power = |V * I|
 GOAL = "/goal_pose"                # geometry_msgs/PoseStamped
 
 # Outputs --------------------------------------------------------------------------
-FEATURES = "/terrain_som/features"      # sensor_msgs/PointCloud2, FEATURE_CLOUD_DTYPE
+FEATURES = "/terrain_som/features"      # sensor_msgs/PointCloud2, descriptor.FEATURE_CLOUD_DTYPE
 GAIT_COSTS = "/terrain_som/gait_costs"  # geometry_msgs/Vector3Stamped: x=c1 W, y=c2 m/s, z=c3
 MODEL = "/terrain_som/model"            # std_msgs/Float32MultiArray (rows, cols, dim)
 COSTMAP = "/terrain_som/costmap"        # nav_msgs/OccupancyGrid
@@ -46,15 +48,6 @@ TYPES: dict[str, str] = {
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
 }
-
-#: Layout of one point of /terrain_som/features: cell centre x, y [m] in the map
-#: frame, mean height z [m], shape features s1..s3, CIELAB a*, b* means, point count.
-FEATURE_CLOUD_DTYPE = np.dtype([
-    ("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
-    ("s1", "<f4"), ("s2", "<f4"), ("s3", "<f4"),
-    ("a1", "<f4"), ("a2", "<f4"),
-    ("count", "<u4"),
-])
 
 #: Dimension labels of the /terrain_som/model Float32MultiArray layout.
 MODEL_DIM_LABELS: tuple[str, str, str] = ("rows", "cols", "dim")

@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 
 from terrain_som.core.geometry import rpy_to_matrix
+from terrain_som.core.grid import cell_coordinate
 from terrain_som.sim.world import World, lab_to_rgb
 
 CAMERA_FRAME = "camera_color_optical_frame"
@@ -102,8 +103,8 @@ class CameraModel:
 @njit(cache=True)
 def _height(grid, x0, y0, res, x, y):  # pragma: no cover - numba
     ny, nx = grid.shape
-    fx = (x - x0) / res - 0.5
-    fy = (y - y0) / res - 0.5
+    fx = cell_coordinate(x, x0, res) - 0.5   # 0 at the centre of cell 0
+    fy = cell_coordinate(y, y0, res) - 0.5
     if fx < -0.5 or fy < -0.5 or fx >= nx - 0.5 or fy >= ny - 0.5:
         return 0.0
     ix = int(math.floor(fx))

@@ -15,7 +15,7 @@ yard
 trails
     Descriptor-level labelled trails: T_all (2177 descriptors, the seven terrains in
     Table 1 order) and the test set G (4355 descriptors, 1153 labelled).  Each descriptor
-    d = (s1, s2, s3, a1, a2, c1, c2, c3): d_sa from ``terrain_som.core.features.cells.points_descriptor``
+    d = (s1, s2, s3, a1, a2, c1, c2, c3): d_sa from ``core.features.points_descriptor``
     on simulated camera points of one ``patch_size`` cell of a terrain strip built with
     the world's geometry/appearance models; costs drawn from the per-cycle cost model.
     Files (see :func:`save_trails`): ``trails.npz`` and ``T_all.csv`` / ``G.csv`` with
@@ -337,7 +337,7 @@ def terrain_descriptors(terrain: str, n: int, rng: np.random.Generator,
                         patch_size: float = 0.1, cost_model: CostModel | None = None,
                         range_m: tuple[float, float] = (0.5, 1.5)) -> np.ndarray:
     """(n, 8) descriptors of consecutive cells along one simulated trail of ``terrain``."""
-    from terrain_som.core.features.cells import points_descriptor
+    from terrain_som.core.features import points_descriptor
     if n < 0 or patch_size <= 0:
         raise ValueError(f"need n >= 0 and patch_size > 0, got {n}, {patch_size}")
     cost_model = cost_model or CostModel()

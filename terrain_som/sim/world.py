@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
+from terrain_som.core.grid import GridGeometry, cell_coordinate_np
 from terrain_som.core.terrains import TERRAINS, terrain_index
 
 #: (base, cover, material) of every terrain.
@@ -244,12 +245,16 @@ class World:
         ny, nx = self.shape
         return self.x0, self.y0, self.x0 + nx * self.res, self.y0 + ny * self.res
 
+    @property
+    def geometry(self) -> GridGeometry:
+        """The fine grid's cells (terrain_som.core.grid)."""
+        return GridGeometry(self.res, (self.x0, self.y0), self.shape)
+
     def _index(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        ny, nx = self.shape
-        ix = np.floor((np.asarray(x) - self.x0) / self.res).astype(np.int64)
-        iy = np.floor((np.asarray(y) - self.y0) / self.res).astype(np.int64)
-        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-        return np.clip(ix, 0, nx - 1), np.clip(iy, 0, ny - 1), inside
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=np.float64),
+                                   np.asarray(y, dtype=np.float64))
+        iy, ix, inside = self.geometry.cell_of(x, y)
+        return np.where(inside, ix, 0), np.where(inside, iy, 0), inside
 
     def height_at(self, x, y) -> np.ndarray:
         """Bilinearly interpolated height [m] at world points (0 outside the grid)."""
@@ -286,8 +291,8 @@ class World:
 def _bilinear(grid: np.ndarray, x0: float, y0: float, res: float,
               x: np.ndarray, y: np.ndarray) -> np.ndarray:
     ny, nx = grid.shape
-    fx = (x - x0) / res - 0.5
-    fy = (y - y0) / res - 0.5
+    fx = cell_coordinate_np(x, x0, res) - 0.5   # 0 at the centre of cell 0
+    fy = cell_coordinate_np(y, y0, res) - 0.5
     ix = np.floor(fx).astype(np.int64)
     iy = np.floor(fy).astype(np.int64)
     tx = fx - ix

@@ -1,6 +1,6 @@
 """Benchmark of costmap re-prediction: SOM k-NN per cell plus scaling to OccupancyGrid values.
 
-Target (issue 6): a 1000 x 1000 cell map with a 30 x 30 SOM (900 prototypes) and k = 3
+Target: a 1000 x 1000 cell map with a 30 x 30 SOM (900 prototypes) and k = 3
 in < 1 s; the 380 x 30 grid of the paper in a few milliseconds.  Prototypes and features
 are random (uniform in [0, 1]^5 for d_sa, c1 in 10..14 W): the k-NN cost does not depend
 on the values.  The fraction of cells without features is a parameter (those cells are

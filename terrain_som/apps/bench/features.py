@@ -20,7 +20,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.lib.recfunctions import structured_to_unstructured
 
-from terrain_som.core.features import cells as ft
+from terrain_som.core import features as ft
 from terrain_som.apps.bench import median_ms
 from terrain_som.core import geometry as poses
 

@@ -149,9 +149,9 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0,
     original = feature_cls.integrate
     assert list(classes)[0] == 'feature_node'
 
-    def timed_integrate(self, msg):
+    def timed_integrate(self, msg, placement):
         before = self.counters['cloud.accepted']
-        original(self, msg)
+        original(self, msg, placement)
         if self.counters['cloud.accepted'] > before:
             latencies.append(time.time() - stamp_to_seconds(msg.header.stamp))
 
@@ -194,7 +194,7 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0,
     t0 = time.monotonic()
     while child.poll() is None:
         samples.append((time.monotonic() - t0, rss_mb(), fn.counters['cloud.accepted'],
-                        cn.counters['costmap.published'], len(getattr(fn, '_waiting', ()))))
+                        cn.counters['costmap.published'], fn.placer.held))
         time.sleep(sample_s)
     counts = json.loads(child.stdout.read().strip().splitlines()[-1])
     pn, ln = by_name['proprioception_node'], by_name['learner_node']

@@ -21,7 +21,7 @@ import time
 
 import numpy as np
 
-from terrain_som.core.som.estimator import SelfOrganizingMap, knn_predict
+from terrain_som.core.som import SelfOrganizingMap, knn_predict
 from terrain_som.core.terrains import reference_means, reference_stds
 
 PAPER_TRAIN_S = {10: 1.1, 20: 3.9, 30: 8.6}

@@ -37,18 +37,19 @@ import logging
 import os
 import struct
 import threading
-import time
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-logger = logging.getLogger("terrain_som.core.learning.trail")
+from terrain_som.core.atomic import fsync_dir, unique_backup_path, write_atomic
+from terrain_som.core.descriptor import DIM
+
+logger = logging.getLogger(__name__)
 
 MAGIC = b"TSOMTRAL"
 FORMAT_VERSION = 1
-DIM = 8
 _HEADER = struct.Struct("<8sHHII8s")  # 28 bytes, followed by the CRC32 (u32)
 HEADER_SIZE = _HEADER.size + 4
 RECORD_DTYPE = np.dtype([("stamp", "<f8"), ("d", "<f8", (DIM,)), ("seq", "<u8"),
@@ -82,25 +83,6 @@ class TrailRecovery:
 def _header_bytes() -> bytes:
     head = _HEADER.pack(MAGIC, FORMAT_VERSION, HEADER_SIZE, RECORD_SIZE, DIM, bytes(8))
     return head + struct.pack("<I", zlib.crc32(head))
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def unique_backup_path(path: Path) -> Path:
-    """Where a damaged file is set aside: ``<path>.corrupt-<UTC time>[-i]``, never reused."""
-    stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
-    candidate = path.with_name(f"{path.name}.corrupt-{stamp}")
-    i = 1
-    while candidate.exists():
-        candidate = path.with_name(f"{path.name}.corrupt-{stamp}-{i}")
-        i += 1
-    return candidate
 
 
 def encode_records(stamps: np.ndarray, X: np.ndarray, first_seq: int) -> bytes:
@@ -168,13 +150,7 @@ class TrailStore:
     # -- opening --------------------------------------------------------------------
     def _create(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
-        with open(tmp, "wb") as fh:
-            fh.write(_header_bytes())
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.path)
-        _fsync_dir(self.path.parent)
+        write_atomic(self.path, _header_bytes())
 
     def _check_header(self, head: bytes) -> None:
         if len(head) < HEADER_SIZE:
@@ -227,7 +203,7 @@ class TrailStore:
             os.fsync(fh.fileno())
         os.ftruncate(self._fd, offset)
         os.fsync(self._fd)
-        _fsync_dir(self.path.parent)
+        fsync_dir(self.path.parent)
         slots = -(-len(dropped) // RECORD_SIZE)
         self.recovered = TrailRecovery(offset=offset, records_kept=n_valid,
                                        records_dropped=slots, bytes_dropped=len(dropped),

@@ -16,65 +16,11 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
 from terrain_som.ros import topics
+from terrain_som.ros.bus import BusPublisher, LocalBus
 from terrain_som.ros.params import declare_parameters
 
 #: Seconds between two log lines of the same kind (warnings about bad input).
 THROTTLE_S = 5.0
-
-
-class LocalBus:
-    """In-process delivery of messages between nodes, for deterministic replay.
-
-    When nodes share a bus, a message published by one is handed synchronously to the
-    callbacks of the others that subscribe to the same topic (and still goes out over
-    DDS for inspection); their DDS subscriptions and timers are not created: the replay
-    driver delivers bag messages with :meth:`dispatch` and fires the periodic callbacks
-    by bag time with :meth:`tick`.  Result: the same output for the same bag, at any speed.
-    """
-
-    def __init__(self) -> None:
-        self.callbacks: dict[str, list[Callable]] = {}
-        self.periodic: list[list] = []   # [period s, callback, next due bag time]
-
-    def subscribe(self, topic: str, callback: Callable) -> None:
-        self.callbacks.setdefault(topic, []).append(callback)
-
-    def dispatch(self, topic: str, msg: Any) -> None:
-        for cb in self.callbacks.get(topic, ()):
-            cb(msg)
-
-    def add_periodic(self, period: float, callback: Callable) -> list:
-        entry = [period, callback, None]
-        self.periodic.append(entry)
-        return entry
-
-    def tick(self, now: float) -> None:
-        """Fire every periodic callback that is due at bag time ``now`` [s]."""
-        for entry in self.periodic:
-            period, cb, due = entry
-            if due is None or now >= due or now < due - 2 * period:
-                entry[2] = now + period
-                if due is not None:
-                    cb()
-
-    def flush(self) -> None:
-        """Fire every periodic callback once (end of a replay)."""
-        for _, cb, _ in self.periodic:
-            cb()
-
-
-class _BusPublisher:
-    """A DDS publisher that also hands each message to the local bus."""
-
-    def __init__(self, publisher, bus: LocalBus, topic: str) -> None:
-        self.publisher, self.bus, self.topic = publisher, bus, topic
-
-    def publish(self, msg: Any) -> None:
-        self.publisher.publish(msg)
-        self.bus.dispatch(self.topic, msg)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.publisher, name)
 
 
 class TerrainSomNode(Node):
@@ -110,7 +56,7 @@ class TerrainSomNode(Node):
     def publisher(self, msg_type: type, topic: str, qos):
         """Create a publisher (that also feeds the local bus when there is one)."""
         pub = self.create_publisher(msg_type, topic, qos)
-        return pub if self.bus is None else _BusPublisher(pub, self.bus, topic)
+        return pub if self.bus is None else BusPublisher(pub, self.bus, topic)
 
     def periodic(self, period: float, callback: Callable, rate_param: str | None = None) -> None:
         """Call ``callback`` every ``period`` seconds (of bag time under a local bus).

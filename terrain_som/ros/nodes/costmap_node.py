@@ -14,13 +14,19 @@ from nav_msgs.msg import OccupancyGrid
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
 
-from terrain_som.core.features import cloud as feature_cloud
-from terrain_som.ros import topics
-from terrain_som.ros.conversions import ConversionError, array_to_occupancy_grid, \
-    multiarray_to_array, pointcloud2_to_array
 from terrain_som.core.costmap import CostScale, predict_cost_grid
+from terrain_som.core.descriptor import DIM
+from terrain_som.core.features import FeatureSet
+from terrain_som.core.features.cloud import feature_image, from_array
+from terrain_som.ros import topics
+from terrain_som.ros.conversions import (
+    ConversionError,
+    array_to_occupancy_grid,
+    multiarray_to_array,
+    pointcloud2_to_array,
+)
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
-from terrain_som.core.terrains import DESCRIPTOR_FIELDS
+from terrain_som.ros.params import grid_geometry
 
 
 class CostmapNode(TerrainSomNode):
@@ -30,8 +36,8 @@ class CostmapNode(TerrainSomNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
-        self.geometry = feature_cloud.GridGeometry.from_params(self.params)
-        self.features: feature_cloud.CellFeatures | None = None
+        self.geometry = grid_geometry(self.params)
+        self.features: FeatureSet | None = None
         self.prototypes: np.ndarray | None = None
         self._dirty = False
         self.last_grid = None
@@ -43,7 +49,7 @@ class CostmapNode(TerrainSomNode):
 
     def on_features(self, msg: PointCloud2) -> None:
         try:
-            self.features = feature_cloud.from_array(pointcloud2_to_array(msg), self.geometry)
+            self.features = from_array(pointcloud2_to_array(msg), self.geometry)
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('features.malformed', f'features cloud dropped: {exc}')
             return
@@ -56,14 +62,13 @@ class CostmapNode(TerrainSomNode):
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('model.malformed', f'model dropped: {exc}')
             return
-        dim = len(DESCRIPTOR_FIELDS)
-        if arr.ndim != 3 or arr.shape[2] != dim or arr.size == 0 \
+        if arr.ndim != 3 or arr.shape[2] != DIM or arr.size == 0 \
                 or not np.isfinite(arr).all():
             self.warn_throttled('model.malformed',
-                                f'model dropped: expected finite (rows, cols, {dim}), '
+                                f'model dropped: expected finite (rows, cols, {DIM}), '
                                 f'got shape {arr.shape}')
             return
-        self.prototypes = arr.reshape(-1, dim).astype(np.float64)
+        self.prototypes = arr.reshape(-1, DIM).astype(np.float64)
         self.accept('model')
         self._dirty = True
 
@@ -74,7 +79,7 @@ class CostmapNode(TerrainSomNode):
         p = self.params
         scale = CostScale(p['cost_min'], p['cost_max'])
         grid = predict_cost_grid(
-            feature_cloud.feature_image(self.features, self.geometry), self.prototypes,
+            feature_image(self.features, self.geometry), self.prototypes,
             k=min(p['k'], len(self.prototypes)),
             weights=(p['weight_c1'], p['weight_c2'], p['weight_c3']),
             novelty_threshold=p['novelty_threshold'] or None,

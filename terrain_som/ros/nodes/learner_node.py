@@ -3,8 +3,8 @@
 Subscribes /terrain_som/features (the latest features of every cell), /odom (the robot's
 footprint position in the map frame) and /terrain_som/gait_costs.  The pairing, the
 incremental and background learning and the durable state are the core's
-(:class:`terrain_som.core.learning.learner.OnlineLearner`): this node converts messages and publishes
-/terrain_som/model (transient local) whenever the model changes.
+(:class:`terrain_som.core.learning.OnlineLearner`): this node converts messages and
+publishes /terrain_som/model (transient local) whenever the model changes.
 """
 
 from __future__ import annotations
@@ -20,22 +20,22 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
 
-from terrain_som.core.features import cloud as feature_cloud
+from terrain_som.core.features.cloud import from_array
+from terrain_som.core.learning import OnlineLearner, PoseOutcome
+from terrain_som.core.learning.pairing import MAX_POSITION_M
 from terrain_som.ros import topics
-from terrain_som.ros.conversions import ConversionError, array_to_multiarray, \
-    pointcloud2_to_array, stamp_to_seconds
-from terrain_som.core.learning.learner import OnlineLearner
+from terrain_som.ros.conversions import (
+    ConversionError,
+    array_to_multiarray,
+    pointcloud2_to_array,
+    stamp_to_seconds,
+)
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.params import grid_geometry
 
-
-#: Python loggers of the cores whose records go to the node's ROS log (the trail reports
-#: damage it repaired at start-up).
-CORE_LOGGERS = ('terrain_som.core.learning.learner', 'terrain_som.core.learning.trail')
-#: Positions farther than this from the map origin [m] are refused (the footprint sweep
-#: overflows on absurd coordinates such as 1e300 m).
-MAX_POSITION_M = 1e7
-#: A pose stamp this much older than the last one [s] is a jump back in time.
-TIME_JUMP_S = 1.0
+#: Python loggers of the core whose records go to the node's ROS log (the trail reports
+#: damage it repaired at start-up, the learner its refits).
+CORE_LOGGERS = ('terrain_som.core.learning',)
 
 
 class _RosLogHandler(logging.Handler):
@@ -69,7 +69,7 @@ class LearnerNode(TerrainSomNode):
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         p = self.params
-        self.geometry = feature_cloud.GridGeometry.from_params(p)
+        self.geometry = grid_geometry(p)
         self._log_handler = _RosLogHandler(self.get_logger())
         for name in CORE_LOGGERS:
             logging.getLogger(name).addHandler(self._log_handler)
@@ -82,11 +82,8 @@ class LearnerNode(TerrainSomNode):
             learning_rate=p['learning_rate'], gain_decay=p['gain_decay'], epochs=p['epochs'],
             min_samples=p['min_samples'], retrain_every=p['retrain_every'], seed=p['seed'],
             footprint_radius=p['footprint_radius'],
-            max_cells_per_cycle=p['max_cells_per_cycle'],
-            resolution=self.geometry.resolution, origin=self.geometry.origin,
-            shape=self.geometry.shape)
+            max_cells_per_cycle=p['max_cells_per_cycle'], geometry=self.geometry)
         self._published_version = -1
-        self._last_pose_stamp: float | None = None
         self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe(Odometry, topics.ODOM, self.on_odom,
@@ -99,7 +96,7 @@ class LearnerNode(TerrainSomNode):
     def on_features(self, msg: PointCloud2) -> None:
         try:
             arr = pointcloud2_to_array(msg)
-            fs = feature_cloud.from_array(arr, self.geometry)
+            fs = from_array(arr, self.geometry)
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('features.malformed', f'features cloud dropped: {exc}')
             return
@@ -109,25 +106,16 @@ class LearnerNode(TerrainSomNode):
     def on_odom(self, msg: Odometry) -> None:
         p = msg.pose.pose.position
         t = stamp_to_seconds(msg.header.stamp)
-        if not all(map(math.isfinite, (t, p.x, p.y))) \
-                or max(abs(p.x), abs(p.y)) > MAX_POSITION_M:
+        outcome = self.learner.observe_pose(t, float(p.x), float(p.y))
+        if outcome is PoseOutcome.INVALID:
             self.warn_throttled('odom.invalid', 'odometry with NaN/inf position or beyond '
                                 f'{MAX_POSITION_M:g} m dropped')
-            return
-        last = self._last_pose_stamp
-        if last is not None and t < last - TIME_JUMP_S:
-            # The core ignores poses not newer than its last one: after a jump back in
-            # time (bag restarted, or one absurd stamp) it would never pair again.
-            self.learner.set_grid_geometry(self.geometry.resolution, self.geometry.origin,
-                                           self.geometry.shape)
-            self.warn_throttled('odom.time_reset', f'odometry time jumped back from '
-                                f'{last:.3f} s to {t:.3f} s: pairing state reset')
-        ignored = self.learner.counters['poses_ignored']
-        self.learner.observe_pose(t, float(p.x), float(p.y))
-        self._last_pose_stamp = t
-        if self.learner.counters['poses_ignored'] > ignored:
+        elif outcome is PoseOutcome.NOT_NEWER:
             self.counters['odom.not_newer'] += 1     # stamp not after the last pose
         else:
+            if outcome is PoseOutcome.TIME_RESET:
+                self.warn_throttled('odom.time_reset', f'odometry time jumped back to '
+                                    f'{t:.3f} s: pairing state reset')
             self.accept('odom')
 
     def on_gait_costs(self, msg: Vector3Stamped) -> None:

@@ -20,15 +20,8 @@ from terrain_som.ros.conversions import ConversionError, grid_info, occupancy_gr
     yaw_to_quaternion
 from terrain_som.core.costmap import CostScale
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
-from terrain_som.core.planner import cell_to_world, plan, world_to_cell
-
-
-def _cell(x: float, y: float, origin: tuple[float, float], res: float,
-          shape: tuple[int, int]) -> tuple[int, int] | None:
-    """world_to_cell, with None also where the cell index overflows (absurd coordinates)."""
-    if not (math.isfinite((x - origin[0]) / res) and math.isfinite((y - origin[1]) / res)):
-        return None
-    return world_to_cell(x, y, origin, res, shape)
+from terrain_som.core.grid import GridGeometry
+from terrain_som.core.planner import plan
 
 
 class PlannerNode(TerrainSomNode):
@@ -89,11 +82,11 @@ class PlannerNode(TerrainSomNode):
     def replan(self) -> None:
         if self.cost is None or self.goal is None or self.start_xy is None:
             return
-        info, shape = self.info, self.cost.shape
-        origin = (info['origin_x'], info['origin_y'])
-        res = info['resolution']
-        start = _cell(*self.start_xy, origin, res, shape)
-        goal = _cell(self.goal.pose.position.x, self.goal.pose.position.y, origin, res, shape)
+        info = self.info
+        grid = GridGeometry(info['resolution'], (info['origin_x'], info['origin_y']),
+                            self.cost.shape)
+        start = grid.cell(*self.start_xy)
+        goal = grid.cell(self.goal.pose.position.x, self.goal.pose.position.y)
         path = Path()
         path.header.frame_id = self.params['map_frame']
         path.header.stamp = self.get_clock().now().to_msg()
@@ -104,13 +97,13 @@ class PlannerNode(TerrainSomNode):
             return
         unknown = 'impassable' if self.params['unknown_policy'] == 'impassable' \
             else self.params['cost_max']
-        result = plan(self.cost, start, goal, resolution=res, unknown=unknown)
+        result = plan(self.cost, start, goal, resolution=grid.resolution, unknown=unknown)
         self.last_result = result
         if not result.ok:
             self.warn_throttled(f'plan.{result.status}', f'no path: {result.message}')
             self.pub.publish(path)
             return
-        xy = cell_to_world(result.cells, origin, res)
+        xy = grid.centres(result.cells)
         for i, (x, y) in enumerate(xy):
             j = min(i + 1, len(xy) - 1)
             k = j - 1 if j == i else i

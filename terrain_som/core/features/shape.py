@@ -1,0 +1,150 @@
+"""Shape features (s1, s2, s3) of a point set, and exactly combinable cell statistics.
+
+From the eigenvalues l1 >= l2 >= l3 >= 0 of the population covariance of a cell's points
+(x, y, z in metres, map frame).  The paper cites Kragh et al. 2015 for "three shape
+features"; we could not obtain the exact formulas used by the authors, so we use the
+standard normalised eigenvalue features of that family (Demantke/Weinmann):
+
+- s1 linearity  = (l1 - l2) / l1
+- s2 planarity  = (l2 - l3) / l1
+- s3 scattering = l3 / l1
+
+They are dimensionless, lie in [0, 1], sum to 1, and are invariant to rotation (a tilted
+plane gives the same features as a flat one) and to the scale of the cell.  A degenerate
+cell (l1 == 0: all points identical) gives NaN.
+
+:class:`CellStats` holds the sufficient statistics of K point sets (count, mean, scatter
+matrix, colour count and sums), so that cells seen in many frames, and unions of cells,
+combine exactly (parallel-variance formula) instead of averaging per-frame features.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from terrain_som.core.descriptor import COLOUR_SLICE, N_FEATURES, SHAPE_SLICE
+from terrain_som.core.features.colour import rgb_to_ab
+
+
+def as_points(xyz: np.ndarray) -> np.ndarray:
+    xyz = np.asarray(xyz)
+    if xyz.shape[-1:] != (3,):
+        raise ValueError(f"points must have shape (..., 3), got {xyz.shape}")
+    if not np.issubdtype(xyz.dtype, np.floating):
+        raise ValueError(f"points must be float, got {xyz.dtype}")
+    return xyz.reshape(-1, 3)
+
+
+# --------------------------------------------------------------------------------------
+# Shape features and cell statistics
+# --------------------------------------------------------------------------------------
+
+def shape_features(cov: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) covariance -> (..., 3) (s1 linearity, s2 planarity, s3 scattering).
+
+    NaN where l1 == 0 or the covariance is not finite.
+    """
+    cov = np.asarray(cov, dtype=np.float64)
+    if cov.shape[-2:] != (3, 3):
+        raise ValueError(f"covariance must have shape (..., 3, 3), got {cov.shape}")
+    out = np.full(cov.shape[:-2] + (3,), np.nan)
+    ok = np.all(np.isfinite(cov), axis=(-2, -1))
+    if not np.any(ok):
+        return out
+    lam = np.linalg.eigvalsh(cov[ok])[..., ::-1]  # descending
+    lam = np.maximum(lam, 0.0)
+    l1 = lam[..., 0]
+    good = l1 > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.stack([(lam[..., 0] - lam[..., 1]) / l1,
+                      (lam[..., 1] - lam[..., 2]) / l1,
+                      lam[..., 2] / l1], axis=-1)
+    f[~good] = np.nan
+    out[ok] = f
+    return out
+
+
+@dataclass(frozen=True)
+class CellStats:
+    """Reference-free sufficient statistics of K point sets (cells), exactly combinable.
+
+    count (K,) points; mean (K, 3) [m] mean x, y, z (NaN if empty); scatter (K, 3, 3)
+    [m^2] sum of outer products of deviations from the mean; count_ab (K,) points with
+    colour; sum_ab (K, 2) sums of CIELAB a*, b*.
+    """
+
+    count: np.ndarray
+    mean: np.ndarray
+    scatter: np.ndarray
+    count_ab: np.ndarray
+    sum_ab: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.count.shape[0])
+
+    @classmethod
+    def from_points(cls, xyz: np.ndarray, ab: np.ndarray | None = None) -> CellStats:
+        """Statistics of one point set (K = 1); non-finite points/colours are ignored."""
+        p = as_points(xyz).astype(np.float64)
+        ok = np.all(np.isfinite(p), axis=1)
+        p = p[ok]
+        n = p.shape[0]
+        mean = p.mean(axis=0) if n else np.full(3, np.nan)
+        d = p - mean if n else p
+        scatter = d.T @ d
+        if ab is None:
+            n_ab, s_ab = 0, np.zeros(2)
+        else:
+            ab = np.asarray(ab, dtype=np.float64).reshape(-1, 2)
+            if ab.shape[0] != ok.shape[0]:
+                raise ValueError(f"ab has {ab.shape[0]} rows for {ok.shape[0]} points")
+            ab = ab[ok]
+            ab = ab[np.all(np.isfinite(ab), axis=1)]
+            n_ab, s_ab = ab.shape[0], ab.sum(axis=0)
+        return cls(np.array([float(n)]), mean[None], scatter[None],
+                   np.array([float(n_ab)]), s_ab[None])
+
+    def combined(self) -> CellStats:
+        """Statistics of the union of all K sets (K = 1), by the parallel-variance formula."""
+        n_i = self.count
+        nz = n_i > 0
+        n = float(n_i.sum())
+        if n == 0:
+            mean = np.full(3, np.nan)
+            scatter = np.zeros((3, 3))
+        else:
+            mean = (n_i[nz, None] * self.mean[nz]).sum(axis=0) / n
+            d = self.mean[nz] - mean
+            scatter = self.scatter[nz].sum(axis=0) + np.einsum("k,ki,kj->ij", n_i[nz], d, d)
+        return CellStats(np.array([n]), mean[None], scatter[None],
+                         np.array([float(self.count_ab.sum())]),
+                         self.sum_ab.sum(axis=0)[None])
+
+    def covariance(self) -> np.ndarray:
+        """(K, 3, 3) population covariance [m^2] (NaN for empty sets)."""
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self.scatter / np.where(self.count > 0, self.count, np.nan)[:, None, None]
+
+    def descriptors(self, min_points: int = 1) -> np.ndarray:
+        """(K, 5) d_sa; shape NaN below min_points points, a1/a2 NaN below min_points colours."""
+        out = np.full((len(self), N_FEATURES), np.nan)
+        enough = self.count >= max(min_points, 1)
+        if np.any(enough):
+            out[enough, SHAPE_SLICE] = shape_features(self.covariance()[enough])
+        col = self.count_ab >= max(min_points, 1)
+        out[col, COLOUR_SLICE] = self.sum_ab[col] / self.count_ab[col, None]
+        return out
+
+
+def points_descriptor(xyz: np.ndarray, rgb: np.ndarray | None = None,
+                      min_points: int = 1) -> np.ndarray:
+    """(5,) d_sa of one point set, with exactly the grid's feature definition.
+
+    ``xyz`` (N, 3) [m]; ``rgb`` (N, 3) uint8 or float in [0, 1], or None (a1 = a2 = NaN).
+    """
+    ab = None if rgb is None else rgb_to_ab(np.asarray(rgb).reshape(-1, 3))
+    return CellStats.from_points(xyz, ab).descriptors(min_points)[0]
+
+

@@ -1,0 +1,271 @@
+"""Pairing of gait-cycle costs with the features of the cells the robot walked on.
+
+The robot's footprint is a disc of radius ``footprint_radius`` [m] (default 0.15 m)
+centred on base_link's (x, y) in the map frame.  A grid cell is *swept* in a gait cycle
+[start, end) when its centre lies within the radius of the path the disc centre travelled
+in that window; the path is the polyline through the poses of the window, linearly
+interpolated in time at the window borders, and the distance is computed exactly to each
+segment (:class:`terrain_som.core.grid.FootprintSweep`), so no cell is skipped whatever
+the pose rate (50 Hz or sparse).
+
+For every swept cell the training descriptor is the cell's d_sa *as it was known before
+the footprint first touched it* (snapshot taken by :meth:`Pairing.observe_pose` at the
+moment the cell enters the footprint: once the robot stands on a cell, the legs occlude
+it and its features degrade), concatenated with the cycle's (c1, c2, c3).  A cell that
+stays covered across a cycle boundary keeps its entry snapshot; a cell that leaves and
+re-enters the footprint gets a new snapshot at re-entry.  Where no complete snapshot
+exists (the cell had no complete features at contact), the latest complete features are
+used instead (``allow_post_contact``, counted in ``counters['post_contact_cells']``);
+cells without any complete features are skipped.  Cells already used in an earlier cycle
+are used again when swept again (the robot walked on them again; that is new evidence).
+At most ``max_cells_per_cycle`` descriptors are formed per cycle, chosen by a seeded even
+subsample of the cells in order of first contact (stride n/m with a random offset drawn
+from a generator seeded by (seed, cycle start stamp)), so a cycle with a large swept area
+does not dominate the trail.
+
+Training descriptors and the costmap's prediction inputs thus share one feature
+definition (the feature grid's per-cell d_sa) and one spatial scale (one grid cell).
+
+Poses: one not newer than the last is ignored (:attr:`PoseOutcome.NOT_NEWER`); a
+non-finite one, or one farther than :data:`MAX_POSITION_M` from the origin, is refused
+(:attr:`PoseOutcome.INVALID`); a stamp more than :data:`TIME_JUMP_S` older than the last
+one received is a jump back in time (a bag restarted): the pairing state is reset and
+the pose accepted (:attr:`PoseOutcome.TIME_RESET`).  Not thread-safe: the learner holds
+its lock around every call.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from typing import Any
+
+import numpy as np
+
+from terrain_som.core.descriptor import COST_SLICE, DIM, FEATURE_SLICE, N_FEATURES
+from terrain_som.core.grid import FootprintSweep, GridGeometry
+
+#: Poses closer than this share of a cell to the last kept pose are skipped ...
+POSE_STEP = 0.25
+#: ... unless they are this much later [s] (so a standing robot's pose stays fresh).
+POSE_STEP_S = 1.0
+#: Positions farther than this from the map origin [m] are refused (the footprint sweep
+#: overflows on absurd coordinates such as 1e300 m).
+MAX_POSITION_M = 1e7
+#: A pose stamp this much older than the last one [s] is a jump back in time.
+TIME_JUMP_S = 1.0
+
+
+class PoseOutcome(enum.Enum):
+    """What :meth:`Pairing.observe_pose` did with a pose."""
+
+    ACCEPTED = 'accepted'
+    NOT_NEWER = 'not_newer'      # stamp not after the last pose: ignored
+    INVALID = 'invalid'          # NaN/inf, or beyond MAX_POSITION_M: refused
+    TIME_RESET = 'time_reset'    # time jumped back: pairing state reset, pose accepted
+
+
+class Pairing:
+    """Snapshots of cell features at first contact, and the descriptors of a gait cycle.
+
+    ``geometry`` is the feature grid's (cells are (row, col)); ``history_s`` [s] is how
+    long poses and superseded snapshots are kept.
+    """
+
+    def __init__(self, geometry: GridGeometry, footprint_radius: float = 0.15,
+                 max_cells_per_cycle: int = 20, seed: int = 0, allow_post_contact: bool = True,
+                 history_s: float = 60.0) -> None:
+        if int(max_cells_per_cycle) != max_cells_per_cycle or max_cells_per_cycle < 1:
+            raise ValueError(f'max_cells_per_cycle must be a positive integer, '
+                             f'got {max_cells_per_cycle}')
+        if not history_s > 0:
+            raise ValueError(f'history_s must be positive [s], got {history_s}')
+        self.sweep = FootprintSweep(footprint_radius, geometry)
+        self.max_cells_per_cycle = int(max_cells_per_cycle)
+        self.seed = int(seed)
+        self.allow_post_contact = bool(allow_post_contact)
+        self.history_s = float(history_s)
+        self.counters: dict[str, int] = {'post_contact_cells': 0, 'poses_ignored': 0,
+                                         'poses_decimated': 0, 'poses_invalid': 0,
+                                         'time_resets': 0}
+        self._last_stamp: float | None = None   # last pose stamp received (any outcome)
+        self.reset()
+
+    @property
+    def geometry(self) -> GridGeometry:
+        """The grid the cells belong to."""
+        return self.sweep.geometry
+
+    def reset(self) -> None:
+        """Forget features, snapshots and poses (counters are kept)."""
+        self._dsa = np.full((*self.geometry.shape, N_FEATURES), np.nan)  # latest complete
+        self._entries: dict[tuple[int, int], list[tuple[float, np.ndarray | None]]] = {}
+        self._covered: set[tuple[int, int]] = set()
+        self._poses: list[tuple[float, float, float]] = []  # (stamp [s], x [m], y [m])
+        self._n_poses = 0
+        self._features_seen = 0      # observe_features calls so far
+        self._features_at_pose = -1  # ... at the last kept pose
+        self._pending = (-math.inf, 0.0, 0.0)  # newest pose skipped by decimation
+
+    # -- features -------------------------------------------------------------------
+    def observe_features(self, feature_set: Any) -> None:
+        """Take the latest feature grid (indices (K, 2) (row, col), d_sa (K, 5), complete (K,)).
+
+        Complete cells replace the stored d_sa of the cell; cells missing from the set or
+        incomplete keep their last complete d_sa.
+        """
+        idx = np.asarray(feature_set.indices).reshape(-1, 2)
+        dsa = np.asarray(feature_set.d_sa, dtype=np.float64).reshape(-1, N_FEATURES)
+        complete = np.asarray(feature_set.complete, dtype=bool).reshape(-1)
+        if not (len(idx) == len(dsa) == len(complete)):
+            raise ValueError(f'feature set fields disagree: {len(idx)} indices, {len(dsa)} '
+                             f'd_sa rows, {len(complete)} complete flags')
+        ok = complete & np.all(np.isfinite(dsa), axis=1) & self.geometry.contains(idx)
+        self._flush_pending()       # cells touched so far see the features before this
+        self._dsa[idx[ok, 0], idx[ok, 1]] = dsa[ok]
+        self._features_seen += 1
+
+    def _feature(self, cell: tuple[int, int]) -> np.ndarray | None:
+        d = self._dsa[cell]
+        return d.copy() if np.isfinite(d[0]) else None
+
+    # -- poses ----------------------------------------------------------------------
+    def observe_pose(self, stamp: float, x: float, y: float) -> PoseOutcome:
+        """Take a base_link pose (stamp [s], x, y [m] in the map frame); see the module doc.
+
+        Cells entering the footprint get a snapshot of their current d_sa (pre-contact
+        features).
+        """
+        stamp, x, y = float(stamp), float(x), float(y)
+        if not (math.isfinite(stamp) and math.isfinite(x) and math.isfinite(y)) \
+                or max(abs(x), abs(y)) > MAX_POSITION_M:
+            self.counters['poses_invalid'] += 1
+            return PoseOutcome.INVALID
+        outcome = PoseOutcome.ACCEPTED
+        last, self._last_stamp = self._last_stamp, stamp
+        if last is not None and stamp < last - TIME_JUMP_S:
+            # Poses not newer than the last one are ignored: after a jump back in time
+            # (bag restarted, or one absurd stamp) nothing would ever pair again.
+            self.reset()
+            self.counters['time_resets'] += 1
+            outcome = PoseOutcome.TIME_RESET
+        if self._poses and stamp <= max(self._poses[-1][0], self._pending[0]):
+            self.counters['poses_ignored'] += 1
+            return PoseOutcome.NOT_NEWER
+        self._keep_pose(stamp, x, y, decimate=True)
+        return outcome
+
+    def _flush_pending(self) -> None:
+        """Sweep up to the newest pose if decimation skipped it."""
+        if self._pending[0] > -math.inf:
+            self._keep_pose(*self._pending, decimate=False)
+
+    def _keep_pose(self, stamp: float, x: float, y: float, decimate: bool) -> None:
+        """Sweep from the last kept pose to (x, y); see observe_pose."""
+        if self._poses:
+            pt, px, py = self._poses[-1]
+            # The hexapod moves ~0.4 mm between 50 Hz odometry poses: sweeping every
+            # one is wasted work.  A pose closer than POSE_STEP of the cell size to
+            # the last kept one (and less than POSE_STEP_S later) is skipped unless
+            # features changed since that pose, so every snapshot holds exactly the
+            # features a per-pose sweep would have taken (new features first sweep up
+            # to the skipped pose); only the entry stamps of cells touched in between
+            # are those of the next kept pose.
+            step = POSE_STEP * self.geometry.resolution
+            if decimate and self._features_seen == self._features_at_pose \
+                    and (x - px) ** 2 + (y - py) ** 2 < step * step \
+                    and stamp - pt < POSE_STEP_S:
+                self.counters['poses_decimated'] += 1
+                self._pending = (stamp, x, y)
+                return
+            touched, _ = self.sweep.segment((px, py), (x, y))
+        else:
+            touched = self.sweep.disc(x, y)
+        for cell in map(tuple, touched.tolist()):
+            if cell not in self._covered:
+                self._entries.setdefault(cell, []).append((stamp, self._feature(cell)))
+        self._covered = set(map(tuple, self.sweep.disc(x, y).tolist()))
+        self._poses.append((stamp, x, y))
+        self._pending = (-math.inf, 0.0, 0.0)
+        self._features_at_pose = self._features_seen
+        self._prune(stamp - self.history_s)
+
+    def _prune(self, cutoff: float) -> None:
+        """Forget poses and superseded snapshots older than ``cutoff`` [s]."""
+        if self._poses[0][0] < cutoff:
+            keep = next((i for i, p in enumerate(self._poses) if p[0] >= cutoff),
+                        len(self._poses))
+            del self._poses[:max(0, keep - 1)]  # keep one pose before the cutoff
+        self._n_poses += 1
+        if self._n_poses % 500 == 0:
+            for entries in self._entries.values():
+                while len(entries) > 1 and entries[1][0] < cutoff:
+                    entries.pop(0)
+
+    def _window(self, start: float, end: float) -> tuple[np.ndarray, np.ndarray]:
+        """Polyline (P, 2) [m] of the window [start, end) and, per segment, its end pose stamp.
+
+        The points are the poses with stamps in [start, end) plus the positions linearly
+        interpolated at ``start`` and ``end`` where poses exist on both sides of them.  The
+        "end pose stamp" of a segment is the stamp of the first pose at or after its end,
+        i.e. of the observe_pose call that swept it (the reference for the snapshots).
+        """
+        if not self._poses:
+            return np.empty((0, 2)), np.empty(0)
+        poses = np.array(self._poses, dtype=np.float64)
+        t = poses[:, 0]
+        i0 = int(np.searchsorted(t, start, side='left'))  # first pose >= start
+        i1 = int(np.searchsorted(t, end, side='left'))    # first pose >= end
+        taus = list(t[i0:i1])
+        if 0 < i0 < len(t) and t[i0] > start:
+            taus.insert(0, start)
+        if taus and 0 < i1 < len(t):
+            taus.append(end)
+        if not taus:
+            return np.empty((0, 2)), np.empty(0)
+        taus_a = np.array(taus)
+        xy = np.stack([np.interp(taus_a, t, poses[:, 1]), np.interp(taus_a, t, poses[:, 2])],
+                      axis=1)
+        ends = taus_a[1:] if len(taus_a) > 1 else taus_a
+        seg_end = t[np.minimum(np.searchsorted(t, ends, side='left'), len(t) - 1)]
+        return xy, seg_end
+
+    def _snapshot(self, cell: tuple[int, int], t_ref: float) -> np.ndarray | None:
+        for stamp, snap in reversed(self._entries.get(cell, [])):
+            if stamp <= t_ref:
+                return snap
+        return None
+
+    # -- descriptors ------------------------------------------------------------------
+    def form_descriptors(self, start: float, end: float, c1: float, c2: float,
+                         c3: float) -> np.ndarray:
+        """Training descriptors (n, 8) of the gait cycle [start, end) [s] (nothing stored)."""
+        start, end = float(start), float(end)
+        costs = np.array([c1, c2, c3], dtype=np.float64)
+        if not (math.isfinite(start) and math.isfinite(end) and start < end):
+            raise ValueError(f'gait cycle needs finite start < end [s], got [{start}, {end})')
+        if not np.all(np.isfinite(costs)):
+            raise ValueError(f'gait cycle costs must be finite, got {costs}')
+        self._flush_pending()
+        xy, seg_end = self._window(start, end)
+        cells, seg = self.sweep.path(xy)
+        rows: list[np.ndarray] = []
+        for (row, col), k in zip(cells.tolist(), seg.tolist()):
+            snap = self._snapshot((row, col), float(seg_end[k]))
+            if snap is None and self.allow_post_contact:
+                snap = self._feature((row, col))
+                if snap is not None:
+                    self.counters['post_contact_cells'] += 1
+            if snap is not None:
+                rows.append(snap)
+        n, m = len(rows), self.max_cells_per_cycle
+        if n > m:
+            rng = np.random.default_rng([self.seed, int(round(start * 1e6)) & (2**63 - 1)])
+            stride = n / m
+            pick = np.floor(rng.uniform(0.0, stride) + stride * np.arange(m)).astype(int)
+            rows = [rows[i] for i in np.minimum(pick, n - 1)]
+        X = np.empty((len(rows), DIM))
+        if rows:
+            X[:, FEATURE_SLICE] = np.array(rows)
+            X[:, COST_SLICE] = costs
+        return X

@@ -1,0 +1,75 @@
+"""The learning schedule and the reconstruction rule: model = reconstruct(trail).
+
+Every new descriptor updates the live SOM with ``partial_fit``, one descriptor at a time
+in trail order (so the result does not depend on how descriptors were batched).  Refit
+points are the trail lengths t_j = min_samples + j * retrain_every (j = 0, 1, ...): when
+the trail reaches one, a fresh SOM seeded with ``refit_seed(seed, t)`` is fitted with the
+paper's schedule (``epochs`` epochs) on the first t descriptors; the descriptors that
+arrived meanwhile are then applied with ``partial_fit``.  Once no refit is pending, the
+learner's model is exactly
+
+    M(T) = partial_fit(fit(SOM(refit_seed(seed, t)), T[:t]), T[t:])   with t the largest
+           refit point <= |T|,   or   partial_fit(SOM(seed), T)   if |T| < min_samples,
+
+which :func:`reconstruct` computes.  It is deterministic given the seed, so after a kill
+(also during a background refit) and a restart the learner reaches the same model.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from terrain_som.core.descriptor import DIM
+
+
+def refit_seed(seed: int, t: int) -> int:
+    """Seed of the fresh SOM fitted at refit point t (deterministic in (seed, t))."""
+    return int(np.random.SeedSequence([int(seed), int(t)]).generate_state(1)[0])
+
+
+def last_refit_point(n: int, min_samples: int, retrain_every: int) -> int:
+    """Largest refit point t_j = min_samples + j * retrain_every <= n, or 0 if none."""
+    if n < min_samples:
+        return 0
+    return min_samples + ((n - min_samples) // retrain_every) * retrain_every
+
+
+def default_som_class() -> type:
+    """Return the SOM engine used unless another is given (imported on first use)."""
+    from terrain_som.core.som import SelfOrganizingMap
+    return SelfOrganizingMap
+
+
+def partial_fit_each(som: Any, X: np.ndarray) -> None:
+    """Apply the descriptors X (n, 8) in order with partial_fit.
+
+    The engine's partial_fit is batching-invariant (a sequence gives the same model as its
+    samples one by one; test_learning checks it), so one call is used.
+    """
+    if len(X):
+        som.partial_fit(X)
+
+
+def reconstruct(X: np.ndarray, rows: int = 10, cols: int = 10, gain: float = 10.0,
+                learning_rate: float = 0.99, gain_decay: float = 0.05, epochs: int = 300,
+                min_samples: int = 50, retrain_every: int = 100, seed: int = 0,
+                som_class: Any = None) -> Any:
+    """Return the model M(T) the learner converges to for trail descriptors X (n, 8).
+
+    Fit at the last refit point, then ``partial_fit`` of the rest, one descriptor at a
+    time; pure ``partial_fit`` below ``min_samples``.
+    """
+    som_class = som_class or default_som_class()
+    X = np.asarray(X, dtype=np.float64).reshape(-1, DIM)
+    t = last_refit_point(len(X), min_samples, retrain_every)
+    hyper = dict(rows=rows, cols=cols, dim=DIM, gain=gain, learning_rate=learning_rate,
+                 gain_decay=gain_decay)
+    if t:
+        som = som_class(seed=refit_seed(seed, t), **hyper)
+        som.fit(X[:t], epochs=epochs)
+    else:
+        som = som_class(seed=seed, **hyper)
+    partial_fit_each(som, X[t:])
+    return som

@@ -1,0 +1,115 @@
+"""The paper's SOM in plain code: the readable statement of the rule, and the tests' oracle.
+
+Faigl and Prágr train a Kohonen map online.  For every epoch, for every descriptor x in
+a fresh random order:
+
+1. the winner s is the prototype nearest to x (squared Euclidean distance over all
+   dimensions, ties to the lowest index);
+2. every prototype moves: ``w_i += mu * f(G, l_i) * (x - w_i)`` with
+   ``f(G, l) = exp(-l^2 / G^2)`` and ``l_i`` the Euclidean lattice distance between
+   nodes i and s; factors below 1e-5 are skipped;
+3. after the epoch, ``G <- (1 - alpha) G``.
+
+:func:`fit` is that, in numpy, short enough to read at a glance (as MiniSom reads).
+:func:`plain_fit` is the same rule as explicit loops that add in the estimator's
+documented order, so the fast kernels of :mod:`terrain_som.core.som.training` can be
+checked against it bit for bit.  :func:`knn_predict` is the brute-force IDW prediction.
+None of these is used outside the tests and the benchmarks: they are slow on purpose.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from terrain_som.core.som.training import SKIP_FACTOR, neighbourhood_table
+
+
+def fit(X: np.ndarray, rows: int, cols: int, epochs: int, gain: float = 10.0,
+        learning_rate: float = 0.99, gain_decay: float = 0.05, seed: int = 0) -> np.ndarray:
+    """(rows * cols, dim) prototypes of the paper's online rule, with fit's draw order."""
+    rng = np.random.default_rng(seed)
+    n = X.shape[0]
+    W = X[rng.choice(n, size=rows * cols, replace=n < rows * cols)].copy()
+    r, c = np.divmod(np.arange(rows * cols), cols)
+    G = gain
+    for _ in range(epochs):
+        for i in rng.permutation(n):
+            x = X[i]
+            s = int(np.argmin(((W - x) ** 2).sum(axis=1)))
+            f = np.exp(-((r - r[s]) ** 2 + (c - c[s]) ** 2) / G ** 2)
+            f[f < SKIP_FACTOR] = 0.0
+            W += learning_rate * f[:, None] * (x - W)
+        G *= 1 - gain_decay
+    return W
+
+
+@njit(cache=True)
+def _plain_kohonen(W, X, orders, tables, cols):
+    """Online Kohonen loops: full float64 argmin, every node updated, documented sum order.
+
+    ``tables[e]`` holds epoch e's factors ``mu * f`` for lattice offsets (|dr|, |dc|)
+    (:func:`neighbourhood_table`, zero-padded); distance sums follow the estimator's order
+    (dim 8: two halves of four, otherwise left to right).
+    """
+    m, dim = W.shape
+    nt = tables.shape[1]
+    for e in range(orders.shape[0]):
+        for i in orders[e]:
+            x = X[i]
+            best = np.inf
+            win = 0
+            for j in range(m):
+                if dim == 8:
+                    u = W[j] - x
+                    d = ((u[0] * u[0] + u[1] * u[1] + u[2] * u[2] + u[3] * u[3])
+                         + (u[4] * u[4] + u[5] * u[5] + u[6] * u[6] + u[7] * u[7]))
+                else:
+                    d = 0.0
+                    for k in range(dim):
+                        d += (W[j, k] - x[k]) ** 2
+                if d < best:
+                    best = d
+                    win = j
+            wr, wc = win // cols, win % cols
+            for j in range(m):
+                dr, dc = abs(j // cols - wr), abs(j % cols - wc)
+                f = tables[e, dr, dc] if dr < nt and dc < nt else 0.0
+                for k in range(dim):
+                    W[j, k] = W[j, k] + f * (x[k] - W[j, k])
+    return W
+
+
+def plain_fit(X: np.ndarray, rows: int, cols: int, epochs: int, seed: int = 0,
+              gain: float = 10.0, learning_rate: float = 0.99,
+              gain_decay: float = 0.05) -> np.ndarray:
+    """:func:`fit` with the estimator's factor tables and sum order: its exact bits."""
+    rng = np.random.default_rng(seed)
+    n = X.shape[0]
+    W = X[rng.choice(n, size=rows * cols, replace=n < rows * cols)].copy()
+    orders = np.array([rng.permutation(n) for _ in range(epochs)], dtype=np.int64)
+    size = max(rows, cols)
+    tables = np.zeros((epochs, size, size))
+    for e in range(epochs):  # G decays by repeated multiplication, as fit documents
+        t = neighbourhood_table(gain, learning_rate, rows, cols)
+        tables[e, :min(size, t.shape[0]), :min(size, t.shape[1])] = t[:size, :size]
+        gain *= 1 - gain_decay
+    return _plain_kohonen(W, np.ascontiguousarray(X, dtype=np.float64),
+                          orders.reshape(epochs, n), tables, cols)
+
+
+def knn_predict(prototypes: np.ndarray, F: np.ndarray, k: int = 3,
+                inputs: slice = slice(0, 5), eps: float = 1e-12
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Brute-force IDW of the k nearest prototypes: (predictions (m, n_out), nearest (m,))."""
+    P = np.asarray(prototypes, dtype=np.float64)
+    dims = np.arange(P.shape[1])
+    d_in, d_out = dims[inputs], np.setdiff1d(dims, dims[inputs])
+    D = np.sqrt(((np.asarray(F)[:, None, :] - P[None, :, d_in]) ** 2).sum(axis=2))
+    order = np.argsort(D, axis=1, kind='stable')[:, :k]
+    d = np.take_along_axis(D, order, axis=1)
+    w = 1.0 / (d + eps)
+    pred = (w[:, :, None] * P[order][:, :, d_out]).sum(axis=1) / w.sum(axis=1)[:, None]
+    exact = d[:, 0] <= eps
+    pred[exact] = P[order[exact, 0]][:, d_out]
+    return pred, d[:, 0]

@@ -1,0 +1,62 @@
+"""In-process delivery of messages between nodes, for deterministic replay.
+
+When nodes share a :class:`LocalBus`, a message published by one is handed synchronously
+to the callbacks of the others that subscribe to the same topic (and still goes out over
+DDS for inspection); their DDS subscriptions and timers are not created: the replay
+driver delivers bag messages with :meth:`LocalBus.dispatch` and fires the periodic
+callbacks by bag time with :meth:`LocalBus.tick`.  Result: the same output for the same
+bag, at any speed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+
+class LocalBus:
+    """Topic -> callbacks of the nodes in this process, and their periodic work by bag time."""
+
+    def __init__(self) -> None:
+        self.callbacks: dict[str, list[Callable]] = {}
+        self.periodic: list[list] = []   # [period s, callback, next due bag time]
+
+    def subscribe(self, topic: str, callback: Callable) -> None:
+        self.callbacks.setdefault(topic, []).append(callback)
+
+    def dispatch(self, topic: str, msg: Any) -> None:
+        for cb in self.callbacks.get(topic, ()):
+            cb(msg)
+
+    def add_periodic(self, period: float, callback: Callable) -> list:
+        entry = [period, callback, None]
+        self.periodic.append(entry)
+        return entry
+
+    def tick(self, now: float) -> None:
+        """Fire every periodic callback that is due at bag time ``now`` [s]."""
+        for entry in self.periodic:
+            period, cb, due = entry
+            if due is None or now >= due or now < due - 2 * period:
+                entry[2] = now + period
+                if due is not None:
+                    cb()
+
+    def flush(self) -> None:
+        """Fire every periodic callback once (end of a replay)."""
+        for _, cb, _ in self.periodic:
+            cb()
+
+
+class BusPublisher:
+    """A DDS publisher that also hands each message to the local bus."""
+
+    def __init__(self, publisher, bus: LocalBus, topic: str) -> None:
+        self.publisher, self.bus, self.topic = publisher, bus, topic
+
+    def publish(self, msg: Any) -> None:
+        self.publisher.publish(msg)
+        self.bus.dispatch(self.topic, msg)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.publisher, name)
