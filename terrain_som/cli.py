@@ -1,4 +1,4 @@
-"""The ``terrain_som`` command line: run, simulate, replay, demo, evaluate, bench, inspect.
+"""The ``terrain_som`` command line: run, simulate, replay, bag, demo, evaluate, bench, inspect.
 
 ``python -m terrain_som ...`` is the same program.  Each subcommand lives in the module
 named after what it does; this file only parses the command and dispatches.
@@ -15,6 +15,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'run': ('terrain_som.ros.compose', 'run all five nodes in one process'),
     'simulate': ('terrain_som.sim.cli', 'generate simulated data: yard bag, trails, zigzag'),
     'replay': ('terrain_som.ros.replay', 'replay a rosbag2 bag (MCAP or sqlite3) with /clock'),
+    'bag': ('terrain_som.ros.bag_cli', 'look into a rosbag2 bag: bag info PATH [--json]'),
     'demo': ('terrain_som.apps.demo', 'learn from the simulated yard bag and draw the results'),
     'evaluate': ('terrain_som.eval.protocol', "reproduce the paper's evaluation (Tables 2-6)"),
     'bench': ('terrain_som.apps.bench', 'benchmarks that print tables to compare with the paper'),
