@@ -349,3 +349,292 @@ def test_dds_truncated_bag_feeds_the_nodes_up_to_the_damage(dds_bags, tmp_path) 
           f'{res.stderr.strip().splitlines()[-1]}')
     assert 1 <= len(costs) < len(ref)
     assert np.array_equal(costs, ref[:len(costs)])
+
+
+# ------------------------------------- real robots' bags: tf, unknown types, filters, QoS
+
+BASIC_TYPES_MSG = '\n'.join(f'{t} {t}_value' for t in (
+    'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
+    'int32', 'uint32', 'int64', 'uint64'))
+TF_STEPS = 5
+
+
+def _tf_records(static: bool) -> list[list]:
+    """The transforms the mixed bag holds on /tf (one per step) or /tf_static (one)."""
+    from terrain_som.ros.bag import TransformRecord
+    if static:
+        return [[TransformRecord('base_link', 'camera_optical', 10**9, (0.2, 0.0, 0.3),
+                                 (0.5, -0.5, 0.5, -0.5), True)]]
+    return [[TransformRecord('odom', 'base_link', 10**9 + k * 10**8, (0.1 * k, 0.0, 0.0),
+                             (0.0, 0.0, 0.0, 1.0), False)] for k in range(TF_STEPS)]
+
+
+@pytest.fixture(scope='session')
+def mixed_bag(tmp_path_factory) -> tuple[Path, dict[str, tuple[str, int]]]:
+    """A bag as a real robot records it: tf, odometry, test_msgs, a vendor type that
+    only exists as a message definition, a service event (raw CDR) and a battery topic
+    under another name.  Returns (bag, {topic: (type, message count)})."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.rosbag2.enums import StoragePlugin
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    from terrain_som.ros.bag import _qos
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    ts.register(get_types_from_msg(BASIC_TYPES_MSG, 'test_msgs/msg/BasicTypes'))
+    ts.register(get_types_from_msg('bool contact\nfloat64 force',
+                                   'acme_msgs/msg/FootContact'))
+    T = ts.types
+    topics_ = {'/tf': ('tf2_msgs/msg/TFMessage', TF_STEPS),
+               '/tf_static': ('tf2_msgs/msg/TFMessage', 1),
+               '/odom': ('nav_msgs/msg/Odometry', 10),
+               '/test_topic': ('test_msgs/msg/BasicTypes', 3),
+               '/foot': ('acme_msgs/msg/FootContact', 4),
+               '/add_two_ints/_service_event': ('example_interfaces/srv/AddTwoInts_Event', 2),
+               '/robot/battery': ('sensor_msgs/msg/BatteryState', 6)}
+    bag = tmp_path_factory.mktemp('mixed') / 'robot_bag'
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {}
+        for topic, (msgtype, _) in topics_.items():
+            kind = 'latched' if topic == '/tf_static' else 'reliable'
+            if msgtype in T:
+                conns[topic] = w.add_connection(topic, msgtype, typestore=ts,
+                                                offered_qos_profiles=[_qos(kind)])
+            else:       # known here only by name: definition and hash given as strings
+                conns[topic] = w.add_connection(topic, msgtype, msgdef='int64 a\nint64 b',
+                                                rihs01='RIHS01_' + '0' * 64,
+                                                offered_qos_profiles=[_qos(kind)])
+
+        def put(topic, msg, ns):
+            w.write(conns[topic], ns, bytes(ts.serialize_cdr(msg, topics_[topic][0])))
+
+        def tf_msg(records):
+            return T['tf2_msgs/msg/TFMessage']([T['geometry_msgs/msg/TransformStamped'](
+                T['std_msgs/msg/Header'](T['builtin_interfaces/msg/Time'](
+                    r.stamp_ns // 10**9, r.stamp_ns % 10**9), r.parent), r.child,
+                T['geometry_msgs/msg/Transform'](T['geometry_msgs/msg/Vector3'](*r.translation),
+                                                 T['geometry_msgs/msg/Quaternion'](*r.rotation)))
+                for r in records])
+        put('/tf_static', tf_msg(_tf_records(True)[0]), 10**9)
+        for k, recs in enumerate(_tf_records(False)):
+            put('/tf', tf_msg(recs), 10**9 + k * 10**8)
+        from rclpy.serialization import serialize_message
+        for k in range(10):
+            w.write(conns['/odom'], 10**9 + k * 5 * 10**7, _odom_cdr(k))
+        for k in range(3):
+            put('/test_topic', T['test_msgs/msg/BasicTypes'](
+                True, k, k, 1.5, 2.5, -k, k, -k, k, -k, k, -k, k), 10**9 + k)
+        for k in range(4):
+            put('/foot', T['acme_msgs/msg/FootContact'](k % 2 == 0, 10.0 * k), 10**9 + k)
+        for k in range(2):
+            w.write(conns['/add_two_ints/_service_event'], 10**9 + k,
+                    b'\x00\x01\x00\x00' + bytes(16))
+        from sensor_msgs.msg import BatteryState
+        for k in range(6):
+            w.write(conns['/robot/battery'], 10**9 + k * 10**8,
+                    serialize_message(BatteryState(voltage=24.0, current=-0.5)))
+    return bag, topics_
+
+
+def _odom_cdr(k: int) -> bytes:
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+    m = Odometry()
+    m.header.stamp.sec, m.header.stamp.nanosec = 1, k * 5 * 10**7
+    m.header.frame_id, m.child_frame_id = 'odom', 'base_link'
+    m.pose.pose.position.x = 0.01 * k
+    m.pose.pose.orientation.w = 1.0
+    return bytes(serialize_message(m))
+
+
+def _importable(msgtype: str) -> bool:
+    import importlib.util
+    return importlib.util.find_spec(msgtype.split('/')[0]) is not None
+
+
+def expected_skips(topics_: dict, into_graph: bool, exclude=()) -> dict[str, str]:
+    """{topic: type} that a replay must skip with one warning each, found independently."""
+    out = {}
+    for topic, (msgtype, _) in topics_.items():
+        if topic in exclude:
+            continue
+        tf_in_graph = into_graph and msgtype == 'tf2_msgs/msg/TFMessage'
+        if topic.endswith('/_service_event') or not (tf_in_graph or _importable(msgtype)):
+            out[topic] = msgtype
+    return out
+
+
+def assert_one_warning_each(warnings: list[str], skipped: dict[str, str]) -> None:
+    assert len(warnings) == len(skipped), warnings
+    for topic, msgtype in skipped.items():
+        mine = [w for w in warnings if f'{topic!r}' in w]
+        assert len(mine) == 1 and msgtype in mine[0], (topic, warnings)
+
+
+def test_compile_excludes() -> None:
+    from terrain_som.ros.replay import compile_excludes
+    ex = compile_excludes(['/tf', '/camera/.*', 'imu$'])
+    assert ex('/tf') and not ex('/tf_static')                 # a plain name: exactly it
+    assert ex('/camera/points') and ex('/robot/camera/depth')  # a regex: searched
+    assert ex('/robot/imu') and not ex('/imu/data')
+    assert not compile_excludes([])('/tf')
+    with pytest.raises(ValueError, match=r"'\(' is not a valid regular expression"):
+        compile_excludes(['('])
+
+
+def test_into_graph_reads_tf_and_skips_unknown_types(mixed_bag) -> None:
+    """In-process replay: TransformRecord lists on '/tf' and '/tf_static', one warning per
+    topic whose type cannot be imported, the unread topics listed, --remap, --exclude."""
+    from terrain_som.ros.nodes.base import LocalBus
+    from terrain_som.ros.replay import replay_into_graph
+    bag, topics_ = mixed_bag
+    bus = LocalBus()
+    got: dict[str, list] = {'/tf': [], '/tf_static': [], '/odom': []}
+    for name, seen in got.items():
+        bus.subscribe(name, seen.append)
+    warnings: list[str] = []
+    stats = replay_into_graph(str(bag), bus, warn=warnings.append)
+    assert_one_warning_each(warnings, expected_skips(topics_, into_graph=True))
+    assert got['/tf'] == _tf_records(False) and got['/tf_static'] == _tf_records(True)
+    assert [m.pose.pose.position.x for m in got['/odom']] == pytest.approx(
+        [0.01 * k for k in range(10)])
+    assert stats.messages == {'/tf': TF_STEPS, '/tf_static': 1, '/odom': 10}
+    assert stats.unused == ['/robot/battery']                   # no node reads it
+    assert set(stats.skipped) == set(expected_skips(topics_, into_graph=True))
+
+    bus2, battery, warnings = LocalBus(), [], []
+    bus2.subscribe(topics.BATTERY, battery.append)
+    stats = replay_into_graph(str(bag), bus2, warn=warnings.append,
+                              remap={'/robot/battery': topics.BATTERY},
+                              exclude=['^/tf', '/test_topic'])
+    assert [b.voltage for b in battery] == [24.0] * 6
+    assert stats.messages == {'/odom': 10, topics.BATTERY: 6} and stats.unused == []
+    assert_one_warning_each(warnings, expected_skips(
+        topics_, into_graph=True, exclude=('/test_topic',)))
+    stats = replay_into_graph(str(bag), LocalBus(), warn=warnings.append, topics=['/odom'])
+    assert stats.messages == {'/odom': 10}
+
+
+def test_dds_publishers_skips_and_qos_overrides(mixed_bag, tmp_path) -> None:
+    """replay_dds: a publisher per readable topic, with the override file's QoS."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
+
+    from terrain_som.ros.replay import load_qos_overrides, replay_dds
+    bag, topics_ = mixed_bag
+    path = tmp_path / 'overrides.yaml'
+    path.write_text('/odom:\n  reliability: best_effort\n  history: keep_all\n'
+                    '  deadline:\n    sec: 2\n    nsec: 500\n'
+                    '/imu/not_there:\n  reliability: reliable\n')
+    overrides = load_qos_overrides(path)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('replay_probe', context=context)
+    warnings: list[str] = []
+    try:
+        stats = replay_dds(str(bag), max_speed=True, node=node, wait_subscribers=0.0,
+                           qos_overrides=overrides, warn=warnings.append,
+                           remap={'/robot/battery': topics.BATTERY})
+        skipped = expected_skips(topics_, into_graph=False)
+        override_warnings = [w for w in warnings if 'QoS override' in w]
+        assert len(override_warnings) == 1 and "'/imu/not_there'" in override_warnings[0]
+        assert_one_warning_each([w for w in warnings if w not in override_warnings], skipped)
+        played = {t: n for t, (_, n) in topics_.items() if t not in skipped}
+        played[topics.BATTERY] = played.pop('/robot/battery')
+        assert stats.messages == played
+        (odom,) = node.get_publishers_info_by_topic('/odom')
+        assert odom.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        # the graph API reports no history (rmw says UNKNOWN): ask the publisher itself
+        (pub,) = [p for p in node.publishers if p.topic_name == '/odom']
+        assert pub.qos_profile.history == HistoryPolicy.KEEP_ALL
+        assert odom.qos_profile.deadline.nanoseconds == 2 * 10**9 + 500
+        (battery,) = node.get_publishers_info_by_topic(topics.BATTERY)
+        assert battery.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+        assert battery.qos_profile.durability == DurabilityPolicy.VOLATILE
+        if '/tf_static' not in skipped:                     # tf2_msgs installed here
+            (static,) = node.get_publishers_info_by_topic('/tf_static')
+            assert static.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        assert node.get_publishers_info_by_topic('/robot/battery') == []
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def test_qos_override_file_errors(tmp_path) -> None:
+    from terrain_som.ros.replay import load_qos_overrides
+    bad = tmp_path / 'bad.yaml'
+    for text, what in [('/odom:\n  reliablity: reliable\n', "unknown QoS key 'reliablity'"),
+                       ('/odom:\n  durability: forever\n', "durability 'forever'"),
+                       ('/odom:\n  history: unknown\n', 'history must not be unknown'),
+                       ('- /odom\n', 'must map topic names'),
+                       ('/odom: [\n', 'cannot read QoS overrides')]:
+        bad.write_text(text)
+        with pytest.raises(ValueError, match=what) as err:
+            load_qos_overrides(bad)
+        assert str(bad) in str(err.value)
+    assert load_qos_overrides(_write(tmp_path / 'empty.yaml', '')) == {}
+    assert load_qos_overrides(_write(tmp_path / 'ints.yaml', '/a:\n  reliability: 2\n')) == {
+        '/a': {'reliability': 'best_effort'}}
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def _warning_lines(stderr: str) -> list[str]:
+    return [line for line in stderr.splitlines() if 'warning:' in line]
+
+
+@pytest.mark.parametrize('remap_style', ['one --remap', 'repeated --remap'])
+def test_cli_into_graph_of_a_robot_bag(mixed_bag, tmp_path, remap_style) -> None:
+    """``replay --into-graph``: exit 0, one warning per skipped topic, both --remap styles."""
+    bag, topics_ = mixed_bag
+    pairs = ['/robot/battery:=/battery_state', '/foot:=/feet']
+    remaps = ['--remap', *pairs] if remap_style == 'one --remap' else \
+        [a for p in pairs for a in ('--remap', p)]
+    res = cli('replay', str(bag), '--into-graph', *remaps,
+              '--ros-args', '-p', f'learner_node:state_dir:={tmp_path / "state"}')
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert_one_warning_each(_warning_lines(res.stderr),
+                            expected_skips(topics_, into_graph=True))
+    m = re.search(r'replayed (\d+) messages', res.stdout)
+    assert m and int(m[1]) == TF_STEPS + 1 + 10 + 6       # tf, tf_static, odom, battery
+    assert 'note: no node reads' not in res.stderr
+
+
+@pytest.mark.ros
+def test_cli_dds_replay_of_a_robot_bag(mixed_bag, tmp_path) -> None:
+    """``replay`` over DDS: exit 0, one warning per skipped topic (tf too without tf2_msgs)."""
+    bag, topics_ = mixed_bag
+    overrides = _write(tmp_path / 'qos.yaml', '/odom:\n  reliability: best_effort\n')
+    res = cli('replay', str(bag), '--max-speed', '--wait-for-subscribers', '0',
+              '--qos-profile-overrides-path', str(overrides), '--exclude', '/foot')
+    assert res.returncode == 0, res.stderr[-3000:]
+    skipped = expected_skips(topics_, into_graph=False, exclude=('/foot',))
+    assert_one_warning_each(_warning_lines(res.stderr), skipped)
+    m = re.search(r'replayed (\d+) messages', res.stdout)
+    assert m and int(m[1]) == sum(n for t, (_, n) in topics_.items()
+                                  if t not in skipped and t != '/foot')
+    bad = _write(tmp_path / 'bad.yaml', '/odom:\n  depth: many\n')
+    res = cli('replay', str(bag), '--qos-profile-overrides-path', str(bad))
+    assert res.returncode == 2 and 'depth must be' in res.stderr
+
+
+@pytest.mark.ros
+def test_cli_dds_replay_of_a_real_bag_with_test_msgs_and_services() -> None:
+    """rosbag2's own bag with test_msgs topics and service events: all skipped, exit 0."""
+    from fixtures import MISSING, fixture
+    bag = fixture('rosbag2', 'jazzy', 'rosbag2_tests', 'resources', 'mcap',
+                  'bag_with_topics_and_service_events')
+    if bag is None:
+        pytest.skip(MISSING)
+    from terrain_som.ros.bag import bag_info
+    info = bag_info(bag)
+    skipped = {t: v['type'] for t, v in info['topics'].items()
+               if t.endswith('/_service_event') or not _importable(v['type'])}
+    assert skipped                                         # test_msgs is not installed here
+    res = cli('replay', str(bag), '--max-speed', '--wait-for-subscribers', '0')
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert_one_warning_each(_warning_lines(res.stderr), skipped)
+    played = sum(v['count'] for t, v in info['topics'].items() if t not in skipped)
+    assert re.search(rf'replayed {played} messages', res.stdout), res.stdout

@@ -17,6 +17,21 @@ Two ways to replay:
   message is handed straight to their callbacks in bag order, with their periodic work
   fired by bag time: deterministic (same bag, same result) and as fast as the CPU allows.
 
+Which topics play (as ``ros2 bag play``): every topic of the bag whose message type this
+machine can import, filtered by ``--topics`` and ``--exclude`` and renamed by
+``--remap``.  A topic whose type cannot be imported (a vendor's or test package that is
+not installed here) is skipped with one warning naming the topic and the type; so are
+service-event topics (service calls are not replayed) and, over DDS, a recorded /clock
+(the replay publishes /clock itself).  /tf and /tf_static are read with rosbags' type
+store: ``--into-graph`` hands the nodes lists of ROS-free
+:class:`terrain_som.ros.bag.TransformRecord` on the bus topics '/tf' and '/tf_static'
+(no tf2_msgs needed); over DDS they are published when tf2_msgs is importable, else
+skipped with the one warning.  ``--into-graph`` delivers the nodes' input topics (and
+/tf, /tf_static) unless ``--topics`` names others; the topics no node reads are listed
+once at the end.  ``--qos-profile-overrides-path FILE`` takes ``ros2 bag play``'s YAML
+(topic -> reliability, durability, history, depth, deadline, lifespan, liveliness,
+liveliness_lease_duration) for the DDS publishers.
+
 A truncated or corrupted bag ends with a clear error naming the file and where it broke,
 after everything before the damage was played.
 """
@@ -24,14 +39,15 @@ after everything before the damage was played.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from pathlib import Path
+from typing import Any, Callable, Iterable
 
 from terrain_som.ros import topics as contract
 from terrain_som.ros.bag import message_class
-
 
 
 def parse_remaps(items: Iterable[str]) -> dict[str, str]:
@@ -45,26 +61,161 @@ def parse_remaps(items: Iterable[str]) -> dict[str, str]:
     return out
 
 
-def scan_topics(bag_path: str) -> tuple[dict[str, tuple[str, str]], float]:
-    """Topics of a bag ({name: (type, recorded QoS)}) and its span [s], damage-tolerant.
+_PLAIN_NAME = re.compile(r'^[A-Za-z0-9_/~]+$')
 
-    Unlike :func:`terrain_som.ros.bag.bag_info` this does not raise on a truncated or
-    corrupted bag: it returns what was readable, so that a replay can still play the
-    messages before the damage and then report it.
+
+def compile_excludes(items: Iterable[str] | None) -> Callable[[str], bool]:
+    """``--exclude`` items -> predicate(topic name) -> excluded.
+
+    An item made of name characters only ('/tf', '/camera/points') excludes exactly that
+    topic; any other item is a regular expression searched in the name, as
+    ``ros2 bag play --exclude-regex`` does ('/camera/.*', 'image|points').  Raises
+    ValueError naming an item that is not a valid expression.
     """
-    from terrain_som.ros.bag import BagError, iter_bag
+    names, patterns = set(), []
+    for item in items or ():
+        if _PLAIN_NAME.match(item):
+            names.add(item)
+            continue
+        try:
+            patterns.append(re.compile(item))
+        except re.error as exc:
+            raise ValueError(f'--exclude: {item!r} is not a valid regular expression '
+                             f'({exc})') from None
+    return lambda name: name in names or any(p.search(name) for p in patterns)
 
-    found: dict[str, tuple[str, str]] = {}
-    first = last = None
+
+def load_qos_overrides(path: str | Path) -> dict[str, dict]:
+    """Read a ``ros2 bag play --qos-profile-overrides-path`` YAML file.
+
+    The file maps topic names to (partial) QoS profiles: ``reliability`` (reliable,
+    best_effort, ...), ``durability`` (volatile, transient_local), ``history``
+    (keep_last, keep_all), ``depth``, ``deadline`` / ``lifespan`` /
+    ``liveliness_lease_duration`` ({sec, nsec} or seconds), ``liveliness``,
+    ``avoid_ros_namespace_conventions``; enums as names or rmw's integers.  Returns
+    {topic: normalized profile}; raises ValueError naming the file, topic and key.
+    """
+    import yaml
+
+    from terrain_som.ros.bag import normalize_qos
     try:
-        for m in iter_bag(bag_path):
-            if m.topic not in found:
-                found[m.topic] = (m.msgtype, m.qos)
-            first = m.stamp_ns if first is None else min(first, m.stamp_ns)
-            last = m.stamp_ns if last is None else max(last, m.stamp_ns)
+        doc = yaml.safe_load(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ValueError(f'{path}: cannot read QoS overrides ({exc})') from None
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise ValueError(f'{path}: QoS overrides must map topic names to QoS profiles')
+    out = {}
+    for topic, profile in doc.items():
+        where = f'{path}, topic {topic!r}'
+        qos = normalize_qos(profile or {}, where, strict=True)
+        bad = [k for k, v in qos.items() if v == 'unknown']
+        if bad:
+            raise ValueError(f'{where}: {bad[0]} must not be unknown')
+        out[str(topic)] = qos
+    return out
+
+
+@dataclass
+class TopicPlan:
+    """What a replay does with one bag topic: 'deliver', 'tf', 'skip', 'filtered', 'unused'."""
+
+    name: str                 # in the bag
+    out: str                  # after remapping
+    msgtype: str
+    action: str
+    reason: str = ''
+    cls: type | None = None
+
+
+class TopicSelector:
+    """``--topics``, ``--exclude`` and ``--remap``: which bag topics play, under which names.
+
+    ``topics`` and ``exclude`` match a topic by its bag name or its remapped name.
+    """
+
+    def __init__(self, topics: Iterable[str] | None = None,
+                 exclude: Iterable[str] | None = None,
+                 remap: dict[str, str] | None = None) -> None:
+        self.topics = set(topics) if topics else None
+        self.excluded = compile_excludes(exclude)
+        self.remap = dict(remap or {})
+
+    def out(self, name: str) -> str:
+        """Return the name a bag topic is played under."""
+        return self.remap.get(name, name)
+
+    def selected(self, name: str) -> bool:
+        """Whether the bag topic ``name`` passes --topics and --exclude."""
+        out = self.out(name)
+        if self.topics is not None and name not in self.topics and out not in self.topics:
+            return False
+        return not (self.excluded(name) or self.excluded(out))
+
+
+#: Bus topics --into-graph delivers without --topics: the nodes' inputs and tf.
+GRAPH_TOPICS = frozenset({*contract.INPUT_TOPICS, contract.TF, contract.TF_STATIC})
+
+
+def plan_topic(name: str, msgtype: str, selector: TopicSelector, into_graph: bool,
+               publish_clock: bool = False) -> TopicPlan:
+    """Decide what a replay does with the bag topic ``name`` of type ``msgtype``.
+
+    Skipped (``action='skip'``, with the reason for the one warning): service events,
+    types this machine cannot import (except /tf and /tf_static into the graph, read
+    with rosbags' type store) and, over DDS with ``publish_clock``, a recorded /clock.
+    Into the graph, importable topics no node reads are 'unused'.
+    """
+    from terrain_som.ros.bag import TF_TYPE, is_service_event, ros_type_name
+    out = selector.out(name)
+    plan = TopicPlan(name, out, msgtype, 'deliver')
+    if not selector.selected(name):
+        plan.action = 'filtered'
+        return plan
+    deliverable = selector.topics is not None or out in GRAPH_TOPICS
+    if is_service_event(name, msgtype):
+        plan.action, plan.reason = 'skip', 'service events are not replayed'
+        return plan
+    if into_graph and out in (contract.TF, contract.TF_STATIC) and \
+            ros_type_name(msgtype) == TF_TYPE:
+        plan.action = 'tf' if deliverable else 'unused'
+        return plan
+    try:
+        plan.cls = message_class(msgtype)
+    except ValueError as exc:
+        plan.action = 'skip'
+        plan.reason = f'{exc}; install the package that defines it to replay this topic'
+        return plan
+    if not into_graph and publish_clock and out == contract.CLOCK:
+        plan.action = 'skip'
+        plan.reason = ('the replay publishes /clock from bag time itself (--no-clock plays '
+                       'the recorded one)')
+    elif into_graph and not deliverable:
+        plan.action = 'unused'
+    return plan
+
+
+def _warn_stderr(text: str) -> None:
+    print(f'terrain_som replay: warning: {text}', file=sys.stderr, flush=True)
+
+
+def scan_topics(bag_path: str) -> tuple[dict[str, tuple[str, str]], float]:
+    """Topics with messages ({name: (storage type, recorded QoS text)}) and the span [s].
+
+    Damage-tolerant: on a truncated or corrupted bag it returns what was readable, so
+    that a replay can still play the messages before the damage and then report it;
+    a bag that cannot be opened at all gives ({}, 0.0).
+    """
+    from terrain_som.ros.bag import BagError, bag_info
+
+    try:
+        info = bag_info(bag_path, tolerant=True)
     except BagError:
-        pass
-    return found, 0.0 if first is None else (last - first) * 1e-9
+        return {}, 0.0
+    found = {name: (t['storage_type'], t['qos']) for name, t in info['topics'].items()
+             if t['count'] > 0}
+    return found, info['duration_s']
 
 
 @dataclass
@@ -76,6 +227,16 @@ class ReplayStats:
     last_stamp: float | None = None
     wall_time: float = 0.0
     error: str | None = None
+    skipped: dict[str, str] = field(default_factory=dict)   # bag topic -> why
+    unused: list[str] = field(default_factory=list)          # bag topics no node reads
+
+    def plan(self, plan: TopicPlan, warn: Callable[[str], None]) -> None:
+        """Record a topic plan; one warning for each skipped topic."""
+        if plan.action == 'skip' and plan.name not in self.skipped:
+            self.skipped[plan.name] = plan.reason
+            warn(f'skipping topic {plan.name!r} ({plan.msgtype}): {plan.reason}')
+        elif plan.action == 'unused' and plan.name not in self.unused:
+            self.unused.append(plan.name)
 
     @property
     def bag_time(self) -> float:
@@ -93,20 +254,39 @@ class ReplayStats:
 def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
                       remap: dict[str, str] | None = None,
                       on_message: Callable[[str, object, float], None] | None = None,
-                      progress: bool = False) -> ReplayStats:
+                      progress: bool = False, exclude: Iterable[str] | None = None,
+                      warn: Callable[[str], None] | None = None) -> ReplayStats:
     """Deliver a bag's messages to the nodes on ``bus`` in bag order, deterministically.
 
+    Delivers the nodes' input topics and /tf, /tf_static (as lists of
+    :class:`terrain_som.ros.bag.TransformRecord`), or only ``topics`` (bag or remapped
+    names); ``exclude`` as ``--exclude``.  Topics that cannot be read are skipped with one
+    ``warn(text)`` each (default: a line on stderr), see :func:`plan_topic`.
     ``on_message(topic, msg, t)`` is called after each delivery (t = bag time [s]).
     Raises bag.BagError after delivering everything before the damage of a broken bag.
     """
     from rclpy.serialization import deserialize_message
 
-    from terrain_som.ros.bag import iter_bag
+    from terrain_som.ros.bag import BagError, decode_tf_message, iter_bag
 
-    wanted = set(topics) if topics else set(contract.INPUT_TOPICS)
+    selector = TopicSelector(topics, exclude, remap)
+    warn = warn or _warn_stderr
     stats = ReplayStats()
-    classes: dict[str, type] = {}
+    plans: dict[str, TopicPlan] = {}
     bar = None
+
+    def say(text: str) -> None:          # a warning on its own line, not inside the bar
+        if bar is not None:
+            bar.clear()
+        warn(text)
+        if bar is not None:
+            bar.refresh()
+
+    def declare(decl) -> None:
+        if decl.name not in plans:
+            plans[decl.name] = plan_topic(decl.name, decl.msgtype, selector, into_graph=True)
+            stats.plan(plans[decl.name], say)
+
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=round(scan_topics(bag_path)[1], 1), unit='s bag',
@@ -114,18 +294,24 @@ def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
                    bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]')
     t0 = time.perf_counter()
     try:
-        for m in iter_bag(bag_path, remap=remap):
-            if m.topic not in wanted:
+        for m in iter_bag(bag_path, on_topic=declare):
+            plan = plans[m.topic]
+            if plan.action == 'deliver':
+                msg = deserialize_message(bytes(m.rawdata), plan.cls)
+            elif plan.action == 'tf':
+                try:
+                    msg = decode_tf_message(m.rawdata, static=plan.out == contract.TF_STATIC)
+                except ValueError as exc:
+                    raise BagError(f'{bag_path}: message on {m.topic!r} at {m.stamp_ns} ns: '
+                                   f'{exc}') from None
+            else:
                 continue
-            cls = classes.get(m.msgtype) or classes.setdefault(m.msgtype,
-                                                               message_class(m.msgtype))
-            msg = deserialize_message(bytes(m.rawdata), cls)
             t = m.stamp_ns * 1e-9
             bus.tick(t)
-            bus.dispatch(m.topic, msg)
-            stats.count(m.topic, t)
+            bus.dispatch(plan.out, msg)
+            stats.count(plan.out, t)
             if on_message:
-                on_message(m.topic, msg, t)
+                on_message(plan.out, msg, t)
             if bar is not None:
                 bar.update(round(stats.bag_time, 1) - bar.n)
         bus.flush()
@@ -137,27 +323,49 @@ def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
     return stats
 
 
-def _qos_for(recorded, max_speed: bool):
-    """QoS to publish a recorded topic with: reliable, with the recorded durability.
+_POLICIES = {'history': 'HistoryPolicy', 'reliability': 'ReliabilityPolicy',
+             'durability': 'DurabilityPolicy', 'liveliness': 'LivelinessPolicy'}
 
-    Always reliable, even when the recorder saw a best-effort publisher: a reliable
-    publisher matches best-effort *and* reliable subscriptions (the nodes subscribe
-    /odom, /imu/data and /battery_state reliably; a best-effort replay would reach none).
+
+def publish_qos(recorded: list[dict] | None, max_speed: bool, override: dict | None = None):
+    """QoS to publish a recorded topic with, then ``override`` (a normalized profile).
+
+    By default reliable, with the recorded durability (transient local if a recorded
+    publisher offered it): a reliable publisher matches best-effort *and* reliable
+    subscriptions (the nodes subscribe /odom, /imu/data and /battery_state reliably; a
+    best-effort replay would reach none).  Keep last 1000 (``max_speed``) or 100.
     """
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    durability = DurabilityPolicy.VOLATILE
-    if 'transient' in str(recorded or '').lower():
-        durability = DurabilityPolicy.TRANSIENT_LOCAL
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000 if max_speed else 100,
-                      reliability=ReliabilityPolicy.RELIABLE, durability=durability)
+    import rclpy.qos as q
+    from rclpy.duration import Duration
+    durability = q.DurabilityPolicy.VOLATILE
+    if any(p.get('durability') == 'transient_local' for p in recorded or ()):
+        durability = q.DurabilityPolicy.TRANSIENT_LOCAL
+    profile = q.QoSProfile(history=q.HistoryPolicy.KEEP_LAST,
+                           depth=1000 if max_speed else 100,
+                           reliability=q.ReliabilityPolicy.RELIABLE, durability=durability)
+    for key, value in (override or {}).items():
+        if key in _POLICIES:
+            policy = getattr(q, _POLICIES[key])
+            if value.upper() not in policy.__members__:
+                raise ValueError(f'QoS {key} {value!r} is not known to this rclpy')
+            setattr(profile, key, policy[value.upper()])
+        elif key in ('deadline', 'lifespan', 'liveliness_lease_duration'):
+            setattr(profile, key, Duration(seconds=value['sec'], nanoseconds=value['nsec']))
+        else:
+            setattr(profile, key, value)
+    return profile
 
 
 def replay_dds(bag_path: str, rate: float = 1.0, max_speed: bool = False,
                topics: Iterable[str] | None = None, remap: dict[str, str] | None = None,
                publish_clock: bool = True, wait_subscribers: float = 10.0,
-               node=None, ack_every: int = 20) -> ReplayStats:
+               node=None, ack_every: int = 20, exclude: Iterable[str] | None = None,
+               qos_overrides: dict[str, dict] | None = None,
+               warn: Callable[[str], None] | None = None) -> ReplayStats:
     """Publish a bag over DDS (rclpy must be initialised). See the module docstring.
 
+    Every readable topic gets a publisher (:func:`publish_qos`, then ``qos_overrides``
+    {bag or remapped topic name: normalized profile}); skipped ones one ``warn(text)``.
     Waits up to ``wait_subscribers`` [s] for every publisher to match a subscription
     before the first message (discovery), and at the end for the readers to acknowledge
     what was published (also when the bag turns out damaged).
@@ -165,53 +373,65 @@ def replay_dds(bag_path: str, rate: float = 1.0, max_speed: bool = False,
     import rclpy
     from rosgraph_msgs.msg import Clock
 
-    from terrain_som.ros.bag import iter_bag
+    from terrain_som.ros.bag import bag_info, iter_bag
     from terrain_som.ros.conversions import seconds_to_stamp
 
+    selector = TopicSelector(topics, exclude, remap)
+    warn = warn or _warn_stderr
+    overrides = dict(qos_overrides or {})
+    stats = ReplayStats()
     own_node = node is None
     node = node or rclpy.create_node('terrain_som_replay')
-    wanted = set(topics) if topics else None
-    pubs = {}
-    for topic, (msgtype, qos) in scan_topics(bag_path)[0].items():
-        out = (remap or {}).get(topic, topic)
-        if wanted is not None and out not in wanted and topic not in wanted:
-            continue
-        pubs[out] = node.create_publisher(message_class(msgtype), out,
-                                          _qos_for(qos, max_speed))
-    clock_pub = node.create_publisher(Clock, contract.CLOCK, 10) if publish_clock else None
-    # discovery takes a moment: without this the first messages go to nobody
-    deadline = time.monotonic() + wait_subscribers
-    while time.monotonic() < deadline and \
-            not all(p.get_subscription_count() > 0 for p in pubs.values()):
-        time.sleep(0.05)
-    stats = ReplayStats()
-    t_wall0 = time.perf_counter()
-    bag_t0 = None
+    pubs: dict[str, tuple[str, Any]] = {}         # bag topic -> (name played, publisher)
     try:
-        for m in iter_bag(bag_path, remap=remap):
-            pub = pubs.get(m.topic)
-            if pub is None:
+        info = bag_info(bag_path, tolerant=True)
+        used_overrides = set()
+        for name, t in info['topics'].items():
+            plan = plan_topic(name, t['storage_type'] or t['type'] or '', selector,
+                              into_graph=False, publish_clock=publish_clock)
+            stats.plan(plan, warn)
+            if plan.action != 'deliver':
                 continue
-            t = m.stamp_ns * 1e-9
-            if bag_t0 is None:
-                bag_t0 = t
-            if not max_speed:
-                delay = (t - bag_t0) / rate - (time.perf_counter() - t_wall0)
-                if delay > 0:
-                    time.sleep(delay)
-            if clock_pub is not None:
-                clock_pub.publish(Clock(clock=seconds_to_stamp(t)))
-            pub.publish(bytes(m.rawdata))
-            stats.count(m.topic, t)
-            if max_speed and sum(stats.messages.values()) % ack_every == 0:
-                for p in pubs.values():
-                    p.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
+            key = name if name in overrides else plan.out
+            used_overrides.add(key)
+            qos = publish_qos(t['offered_qos_profiles'], max_speed, overrides.get(key))
+            pubs[name] = (plan.out, node.create_publisher(plan.cls, plan.out, qos))
+        for key in sorted(set(overrides) - used_overrides):
+            warn(f'QoS override for {key!r}: no topic of the bag is played under that name')
+        clock_pub = node.create_publisher(Clock, contract.CLOCK, 10) if publish_clock else None
+        # discovery takes a moment: without this the first messages go to nobody
+        deadline = time.monotonic() + wait_subscribers
+        while time.monotonic() < deadline and \
+                not all(p.get_subscription_count() > 0 for _, p in pubs.values()):
+            time.sleep(0.05)
+        t_wall0 = time.perf_counter()
+        bag_t0 = None
+        try:
+            for m in iter_bag(bag_path):
+                out, pub = pubs.get(m.topic, (None, None))
+                if pub is None:
+                    continue
+                t = m.stamp_ns * 1e-9
+                if bag_t0 is None:
+                    bag_t0 = t
+                if not max_speed:
+                    delay = (t - bag_t0) / rate - (time.perf_counter() - t_wall0)
+                    if delay > 0:
+                        time.sleep(delay)
+                if clock_pub is not None:
+                    clock_pub.publish(Clock(clock=seconds_to_stamp(t)))
+                pub.publish(bytes(m.rawdata))
+                stats.count(out, t)
+                if max_speed and sum(stats.messages.values()) % ack_every == 0:
+                    for _, p in pubs.values():
+                        p.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
+        finally:
+            # what was published (also before a damaged part of the bag) reaches the readers
+            if node.context.ok():
+                for _, pub in pubs.values():
+                    pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
+            stats.wall_time = time.perf_counter() - t_wall0
     finally:
-        # what was published (also before a damaged part of the bag) reaches the readers
-        if node.context.ok():
-            for pub in pubs.values():
-                pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
-        stats.wall_time = time.perf_counter() - t_wall0
         if own_node:
             node.destroy_node()
     return stats
@@ -221,20 +441,33 @@ def main(argv: list[str] | None = None) -> int:
     """Command line of ``terrain_som replay``; ``--ros-args ...`` at the end go to rclpy.
 
     With ``--into-graph`` those set the in-process nodes' parameters, e.g.
-    ``--ros-args -p learner_node:state_dir:=/tmp/state``.
+    ``--ros-args -p learner_node:state_dir:=/tmp/state``.  Exit status 0 (skipped topics
+    only warn), 1 if the bag cannot be read or is damaged, 2 for a usage error.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
     argv = argv[:len(argv) - len(ros_args)]
     parser = argparse.ArgumentParser(prog='terrain_som replay', description=__doc__.split('\n')[0])
-    parser.add_argument('bag', help='bag directory (or .mcap / .db3 file)')
+    parser.add_argument('bag', help='bag directory (or one .mcap / .db3 file)')
     speed = parser.add_mutually_exclusive_group()
     speed.add_argument('--rate', type=float, default=1.0, help='time scale (default 1.0)')
     speed.add_argument('--max-speed', action='store_true',
                        help='as fast as subscribers acknowledge, without losing messages')
-    parser.add_argument('--topics', nargs='+', help='only these topics (after remapping)')
-    parser.add_argument('--remap', nargs='+', default=[], metavar='FROM:=TO',
-                        help='rename bag topics, e.g. /robot/points:=/camera/points')
+    parser.add_argument('--topics', nargs='+', action='extend', metavar='TOPIC',
+                        help='only these topics (bag or remapped names)')
+    parser.add_argument('--exclude', '--exclude-regex', nargs='+', action='extend',
+                        default=[], metavar='TOPIC_OR_REGEX',
+                        help='leave these topics out: a plain name matches exactly, '
+                             'anything else is a regular expression searched in the name')
+    parser.add_argument('--remap', '-m', nargs='+', action='extend', default=[],
+                        metavar='FROM:=TO',
+                        help='rename bag topics, e.g. /robot/points:=/camera/points '
+                             '(several after one --remap, or --remap repeated)')
+    parser.add_argument('--qos-profile-overrides-path', metavar='FILE',
+                        help="QoS per topic for the DDS publishers, ros2 bag play's YAML")
+    parser.add_argument('--wait-for-subscribers', type=float, default=10.0, metavar='S',
+                        help='DDS: wait up to S seconds for every topic to have a '
+                             'subscriber before the first message (default 10)')
     parser.add_argument('--loop', action='store_true', help='play again and again')
     parser.add_argument('--no-clock', action='store_true', help='do not publish /clock')
     parser.add_argument('--into-graph', action='store_true',
@@ -244,10 +477,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.rate > 0:
         parser.error('--rate must be > 0')
+    if args.wait_for_subscribers < 0:
+        parser.error('--wait-for-subscribers must be >= 0')
     try:
         remap = parse_remaps(args.remap)
+        compile_excludes(args.exclude)
+        overrides = (load_qos_overrides(args.qos_profile_overrides_path)
+                     if args.qos_profile_overrides_path else {})
     except ValueError as exc:
         parser.error(str(exc))
+    if overrides and args.into_graph:
+        _warn_stderr('--qos-profile-overrides-path is for DDS replay; no QoS with '
+                     '--into-graph')
 
     import rclpy
 
@@ -256,17 +497,35 @@ def main(argv: list[str] | None = None) -> int:
     if args.max_speed and not args.into_graph:
         _fast_acknowledgements()
     rclpy.init(args=['terrain_som_replay', *ros_args])
+    warned: set[str] = set()
+
+    def warn_once(text: str) -> None:        # --loop: the warnings of the first pass only
+        if text not in warned:
+            warned.add(text)
+            _warn_stderr(text)
     try:
         while True:
             if args.into_graph:
-                stats = _run_into_graph(args, remap)
+                stats = _run_into_graph(args, remap, warn_once)
             else:
-                stats = replay_dds(args.bag, rate=args.rate, max_speed=args.max_speed,
-                                   topics=args.topics, remap=remap,
-                                   publish_clock=not args.no_clock)
+                try:
+                    stats = replay_dds(args.bag, rate=args.rate, max_speed=args.max_speed,
+                                       topics=args.topics, remap=remap,
+                                       publish_clock=not args.no_clock,
+                                       wait_subscribers=args.wait_for_subscribers,
+                                       exclude=args.exclude, qos_overrides=overrides,
+                                       warn=warn_once)
+                except ValueError as exc:     # a QoS override this rclpy cannot take
+                    print(f'terrain_som replay: {exc}', file=sys.stderr)
+                    return 2
             total = sum(stats.messages.values())
             print(f'replayed {total} messages over {stats.bag_time:.1f} s of bag time in '
                   f'{stats.wall_time:.1f} s ({stats.bag_time / max(stats.wall_time, 1e-9):.1f}x)')
+            if stats.unused and 'unused' not in warned:
+                warned.add('unused')
+                print(f'terrain_som replay: note: no node reads {len(stats.unused)} topic(s) '
+                      f'of the bag: {", ".join(stats.unused)} (remap them with --remap '
+                      f'FROM:=TO if they are the nodes\' inputs)', file=sys.stderr)
             if not args.loop:
                 break
     except BagError as exc:
@@ -303,7 +562,7 @@ def _fast_acknowledgements() -> None:
     os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
 
 
-def _run_into_graph(args, remap) -> ReplayStats:
+def _run_into_graph(args, remap, warn) -> ReplayStats:
     from terrain_som.ros.compose import destroy_nodes, node_classes
     from terrain_som.ros.nodes.base import LocalBus
 
@@ -325,7 +584,8 @@ def _run_into_graph(args, remap) -> ReplayStats:
             def track(topic, msg, t):
                 clock['t'] = t
         stats = replay_into_graph(args.bag, bus, topics=args.topics, remap=remap,
-                                  on_message=track if args.record else None, progress=True)
+                                  on_message=track if args.record else None, progress=True,
+                                  exclude=args.exclude, warn=warn)
         for node in nodes:
             # a refit due at the end must run, or the final model would depend on timing
             wait = getattr(getattr(node, 'learner', None), 'wait_for_refit', None)

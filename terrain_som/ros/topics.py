@@ -23,6 +23,8 @@ COSTMAP = "/terrain_som/costmap"        # nav_msgs/OccupancyGrid
 PATH = "/terrain_som/path"              # nav_msgs/Path
 DIAGNOSTICS = "/diagnostics"            # diagnostic_msgs/DiagnosticArray
 CLOCK = "/clock"                        # rosgraph_msgs/Clock (replay)
+TF = "/tf"                              # tf2_msgs/TFMessage (replayed, never required)
+TF_STATIC = "/tf_static"                # tf2_msgs/TFMessage, transient local
 
 #: Topics the five nodes subscribe to from outside (what a replay delivers).
 INPUT_TOPICS: tuple[str, ...] = (CAMERA_POINTS, ODOM, IMU, BATTERY, GOAL)
@@ -45,6 +47,8 @@ TYPES: dict[str, str] = {
     PATH: "nav_msgs/msg/Path",
     DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     CLOCK: "rosgraph_msgs/msg/Clock",
+    TF: "tf2_msgs/msg/TFMessage",
+    TF_STATIC: "tf2_msgs/msg/TFMessage",
 }
 
 #: Layout of one point of /terrain_som/features: cell centre x, y [m] in the map
