@@ -10,11 +10,25 @@ package_name = 'terrain_som'
 # a system ROS they come from this extra.  The ROS 2 wheels themselves are never in
 # install_requires: on a robot they would shadow the system rclpy (see requirements-ros.txt).
 PIP_RUNTIME = [
-    'numpy>=1.26', 'scikit-learn>=1.4', 'opencv-python-headless>=4.8', 'rosbags>=0.11,<0.12',
-    'numba>=0.59', 'scikit-image>=0.22', 'matplotlib>=3.8', 'tqdm>=4.60', 'pyyaml>=6',
+    'numpy>=1.26',
+    'scikit-learn>=1.4',
+    'opencv-python-headless>=4.8',
+    'rosbags>=0.11,<0.12',
+    'numba>=0.59',
+    'scikit-image>=0.22',
+    'matplotlib>=3.8',
+    'tqdm>=4.60',
+    'pyyaml>=6',
 ]
-TEST = ['pytest>=8', 'pytest-timeout>=2', 'hypothesis>=6.100', 'ruff>=0.5', 'minisom>=2.3',
-        'colcon-common-extensions>=0.3', 'catkin_pkg>=1.0']
+TEST = [
+    'pytest>=8',
+    'pytest-timeout>=2',
+    'hypothesis>=6.100',
+    'ruff>=0.5',
+    'minisom>=2.3',
+    'colcon-common-extensions>=0.3',
+    'catkin_pkg>=1.0',
+]
 
 setup(
     name=package_name,

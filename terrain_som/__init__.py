@@ -5,4 +5,4 @@ costmap, planner, sim, ...) that holds every decision, and thin rclpy nodes in
 ``terrain_som.ros.nodes`` that only convert messages, hold parameters and call the core.
 """
 
-__version__ = "0.1.0"
+__version__ = '0.1.0'

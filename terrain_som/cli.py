@@ -29,14 +29,19 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog='terrain_som',
         description='Online SOM learning of hexapod traversal cost (Faigl and Pragr).',
-        epilog='Run "terrain_som COMMAND --help" for the options of a command.')
-    parser.add_argument('command', choices=sorted(COMMANDS),
-                        help='; '.join(f'{k}: {v[1]}' for k, v in COMMANDS.items()))
+        epilog='Run "terrain_som COMMAND --help" for the options of a command.',
+    )
+    parser.add_argument(
+        'command',
+        choices=sorted(COMMANDS),
+        help='; '.join(f'{k}: {v[1]}' for k, v in COMMANDS.items()),
+    )
     if not argv or argv[0] in ('-h', '--help'):
         parser.print_help()
         return 0 if argv else 2
     if argv[0] == '--version':
         from terrain_som import __version__
+
         print(__version__)
         return 0
     args = parser.parse_args(argv[:1])
@@ -44,11 +49,13 @@ def main(argv: list[str] | None = None) -> int:
     rest = argv[1:]
     if args.command == 'bench':
         from terrain_som.apps import bench
+
         sub = argparse.ArgumentParser(
-            prog='terrain_som bench', epilog='Run "terrain_som bench NAME --help" for the '
-            'options of a benchmark.',
+            prog='terrain_som bench',
+            epilog='Run "terrain_som bench NAME --help" for the options of a benchmark.',
             description='\n'.join(f'{n}: {what}' for n, what in bench.BENCHMARKS.items()),
-            formatter_class=argparse.RawDescriptionHelpFormatter)
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
         sub.add_argument('name', choices=['all', *bench.BENCHMARKS])
         if rest and not rest[0].startswith('-'):
             # the benchmark's own options (--help included) go to the benchmark

@@ -20,8 +20,10 @@ def fixtures_dir() -> Path:
 
 
 FIXTURES = fixtures_dir()
-MISSING = (f'shared fixtures not found at {FIXTURES} (set TERRAIN_SOM_FIXTURES or put '
-           f'shared/fixtures beside the repository)')
+MISSING = (
+    f'shared fixtures not found at {FIXTURES} (set TERRAIN_SOM_FIXTURES or put '
+    f'shared/fixtures beside the repository)'
+)
 
 
 def fixture(*parts: str) -> Path | None:

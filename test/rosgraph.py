@@ -25,8 +25,9 @@ class RosGraph:
     def __init__(self, nodes: dict, threads: int = 2) -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.nodes = [cls(context=self.context, parameter_overrides=overrides(p))
-                      for cls, p in nodes.items()]
+        self.nodes = [
+            cls(context=self.context, parameter_overrides=overrides(p)) for cls, p in nodes.items()
+        ]
         self.probe = rclpy.create_node('probe', context=self.context)
         self.executor = MultiThreadedExecutor(num_threads=threads, context=self.context)
         for n in [*self.nodes, self.probe]:
@@ -47,6 +48,7 @@ class RosGraph:
         def cb(msg):
             with self._lock:
                 box.append(msg)
+
         self.probe.create_subscription(msg_type, topic, cb, qos)
         return box
 
@@ -57,8 +59,11 @@ class RosGraph:
         return pub
 
     def wait_matched_publishers(self, topic: str, n: int = 1, timeout: float = 20.0) -> None:
-        self.wait_for(lambda: self.probe.count_publishers(topic) >= n, timeout,
-                      f'{n} publisher(s) on {topic}')
+        self.wait_for(
+            lambda: self.probe.count_publishers(topic) >= n,
+            timeout,
+            f'{n} publisher(s) on {topic}',
+        )
 
     @staticmethod
     def wait_for(predicate, timeout: float = 20.0, what: str = 'condition') -> None:

@@ -25,8 +25,8 @@ from pathlib import Path, PurePath
 
 import pytest
 import yaml
-
 from fixtures import MISSING, fixture
+
 from terrain_som.ros.bag import BagDamagedError, BagError, bag_info, iter_bag
 
 ROOT = fixture('rosbag2')
@@ -53,8 +53,9 @@ def _collect() -> tuple[list[Path], list[Path]]:
     if ROOT is None:
         return [], []
     bags, mixed = [], []
-    dirs = sorted({p.parent for p in ROOT.rglob('*')
-                   if p.name == 'metadata.yaml' or _is_storage(p)})
+    dirs = sorted(
+        {p.parent for p in ROOT.rglob('*') if p.name == 'metadata.yaml' or _is_storage(p)}
+    )
     for d in dirs:
         files = sorted(p for p in d.iterdir() if _is_storage(p))
         if (d / 'metadata.yaml').is_file() or _one_split_bag(files):
@@ -80,8 +81,8 @@ class Expected:
 
     meta: dict | None = None
     missing: list[str] = field(default_factory=list)
-    counts: Counter = field(default_factory=Counter)          # declared topics, 0 included
-    formats: dict[str, str] = field(default_factory=dict)     # storage serialization formats
+    counts: Counter = field(default_factory=Counter)  # declared topics, 0 included
+    formats: dict[str, str] = field(default_factory=dict)  # storage serialization formats
     stamps: list[int] = field(default_factory=list)
 
     @property
@@ -100,7 +101,7 @@ def _zstd():
 def _plain(file: Path, tmp: Path) -> Path:
     if not file.name.endswith('.zstd'):
         return file
-    out = tmp / file.name[:-len('.zstd')]
+    out = tmp / file.name[: -len('.zstd')]
     with file.open('rb') as src, _zstd().open(src, 'rb') as inp, out.open('wb') as dst:
         shutil.copyfileobj(inp, dst)
     return out
@@ -112,8 +113,9 @@ def _count_file(file: Path, exp: Expected) -> None:
         try:
             cols = {r[1] for r in con.execute('PRAGMA table_info(topics)')}
             for name, fmt, n in con.execute(
-                    'SELECT t.name, t.serialization_format, count(m.id) FROM topics t '
-                    'LEFT JOIN messages m ON m.topic_id = t.id GROUP BY t.id'):
+                'SELECT t.name, t.serialization_format, count(m.id) FROM topics t '
+                'LEFT JOIN messages m ON m.topic_id = t.id GROUP BY t.id'
+            ):
                 assert 'serialization_format' in cols
                 exp.counts[name] += n
                 exp.formats.setdefault(name, fmt)
@@ -122,6 +124,7 @@ def _count_file(file: Path, exp: Expected) -> None:
             con.close()
         return
     from rosbags.rosbag2 import Reader
+
     with Reader(file) as r:
         for conn in r.connections:
             exp.counts[conn.topic] += 0
@@ -137,22 +140,27 @@ def expected(bag: Path, tmp: Path) -> Expected:
         files = [bag]
     elif (bag / 'metadata.yaml').is_file():
         exp.meta = yaml.safe_load((bag / 'metadata.yaml').read_text())[
-            'rosbag2_bagfile_information']
+            'rosbag2_bagfile_information'
+        ]
         files = [bag / PurePath(x).name for x in exp.meta['relative_file_paths']]
         exp.missing = [f.name for f in files if not f.exists()]
         if exp.missing:
             return exp
     else:
-        files = sorted((p for p in bag.iterdir() if _is_storage(p)),
-                       key=lambda p: int(_PART.match(p.name)[2]) if _PART.match(p.name) else 0)
+        files = sorted(
+            (p for p in bag.iterdir() if _is_storage(p)),
+            key=lambda p: int(_PART.match(p.name)[2]) if _PART.match(p.name) else 0,
+        )
     for f in files:
         _count_file(_plain(f, tmp), exp)
     return exp
 
 
 def _meta_topics(meta: dict) -> dict[str, dict]:
-    return {t['topic_metadata']['name']: {**t['topic_metadata'], 'count': t['message_count']}
-            for t in meta.get('topics_with_message_count') or []}
+    return {
+        t['topic_metadata']['name']: {**t['topic_metadata'], 'count': t['message_count']}
+        for t in meta.get('topics_with_message_count') or []
+    }
 
 
 def _refused_formats(exp: Expected) -> dict[str, str]:
@@ -168,12 +176,14 @@ _TYPESTORE = None
 def _decode(msgtype: str, data: bytes):
     global _TYPESTORE
     from rosbags.typesys import Stores, get_typestore
+
     _TYPESTORE = _TYPESTORE or get_typestore(Stores.ROS2_JAZZY)
     return _TYPESTORE.deserialize_cdr(data, msgtype)
 
 
 def _info_json(bag: Path, capsys) -> tuple[int, dict]:
     from terrain_som.ros.bag_cli import main
+
     capsys.readouterr()
     rc = main(['info', str(bag), '--json'])
     return rc, json.loads(capsys.readouterr().out)
@@ -183,7 +193,7 @@ def _info_json(bag: Path, capsys) -> tuple[int, dict]:
 def test_every_fixture_bag(bag: Path, tmp_path: Path, capsys) -> None:
     """iter_bag, bag_info and ``bag info --json`` give the counts the storage holds."""
     exp = expected(bag, tmp_path)
-    if exp.missing:                      # reindex_test_bags/target_metadata: metadata only
+    if exp.missing:  # reindex_test_bags/target_metadata: metadata only
         for read in (lambda: list(iter_bag(bag)), lambda: bag_info(bag)):
             with pytest.raises(BagError, match='not there') as err:
                 read()
@@ -191,7 +201,7 @@ def test_every_fixture_bag(bag: Path, tmp_path: Path, capsys) -> None:
         assert _info_json_rc(bag) == 1
         return
     refused = _refused_formats(exp)
-    if refused:                          # the wrong_rmw_test bags
+    if refused:  # the wrong_rmw_test bags
         with pytest.raises(BagError) as err:
             next(iter_bag(bag))
         for topic, fmt in refused.items():
@@ -215,20 +225,26 @@ def test_every_fixture_bag(bag: Path, tmp_path: Path, capsys) -> None:
     if exp.meta is not None:
         assert info['version'] == exp.meta['version']
         assert info['storage'] == exp.meta['storage_identifier']
-        disagree = {t for t, m in _meta_topics(exp.meta).items()
-                    if m['count'] != exp.counts.get(t, 0)}
+        disagree = {
+            t for t, m in _meta_topics(exp.meta).items() if m['count'] != exp.counts.get(t, 0)
+        }
         assert {n.split(':')[0] for n in count_notes} == disagree
-        assert list(info['topics'])[:len(_meta_topics(exp.meta))] == list(_meta_topics(exp.meta))
+        assert list(info['topics'])[: len(_meta_topics(exp.meta))] == list(_meta_topics(exp.meta))
     else:
         assert info['version'] is None and not count_notes
-        assert info['storage'] == ('mcap' if '.mcap' in (bag if bag.is_file() else next(
-            p for p in bag.iterdir() if _is_storage(p))).name else 'sqlite3')
+        assert info['storage'] == (
+            'mcap'
+            if '.mcap'
+            in (bag if bag.is_file() else next(p for p in bag.iterdir() if _is_storage(p))).name
+            else 'sqlite3'
+        )
     assert any('cannot be replayed' in n for n in info['notes']) == bool(refused)
     rc, js = _info_json(bag, capsys)
     assert rc == 0
     assert js['messages'] == sum(exp.counts.values())
-    assert {t['name']: t['count'] for t in js['topics'] if t['name'] in exp.counts} == \
-        dict(exp.counts)
+    assert {t['name']: t['count'] for t in js['topics'] if t['name'] in exp.counts} == dict(
+        exp.counts
+    )
     assert js['storage'] == info['storage'] and js['version'] == info['version']
     span = (max(exp.stamps) - min(exp.stamps)) * 1e-9 if exp.stamps else 0.0
     assert js['duration_s'] == pytest.approx(span, abs=1e-9)
@@ -238,6 +254,7 @@ def test_every_fixture_bag(bag: Path, tmp_path: Path, capsys) -> None:
 
 def _info_json_rc(bag: Path) -> int:
     from terrain_som.ros.bag_cli import main
+
     return main(['info', str(bag), '--json'])
 
 
@@ -264,8 +281,11 @@ def test_fixture_coverage() -> None:
     versions = set()
     for b in BAGS:
         if b.is_dir() and (b / 'metadata.yaml').is_file():
-            versions.add(yaml.safe_load((b / 'metadata.yaml').read_text())[
-                'rosbag2_bagfile_information']['version'])
+            versions.add(
+                yaml.safe_load((b / 'metadata.yaml').read_text())['rosbag2_bagfile_information'][
+                    'version'
+                ]
+            )
     assert versions >= {1, 4, 5, 6, 7, 8}
     names = {p.name for b in BAGS for p in ([b] if b.is_file() else b.iterdir())}
     assert any(n.endswith('.db3.zstd') for n in names)
@@ -283,12 +303,15 @@ def test_metadata_serialization_format_takes_precedence(tmp_path: Path) -> None:
     assert 'wrong_format' in meta
     (bag / 'metadata.yaml').write_text(meta.replace('wrong_format', 'cdr'))
     exp = expected(bag, tmp_path)
-    assert set(exp.formats.values()) == {'wrong_format'}     # the storage's own claim
+    assert set(exp.formats.values()) == {'wrong_format'}  # the storage's own claim
     assert Counter(m.topic for m in iter_bag(bag)) == exp.nonzero
     (mcap,) = bag.glob('*.mcap')
-    with pytest.raises(BagError, match=r"'/test_topic' has serialization format "
-                                       r"'wrong_format'") as err:
-        next(iter_bag(mcap))                                 # the file alone: storage rules
+    with pytest.raises(
+        BagError,
+        match=r"'/test_topic' has serialization format "
+        r"'wrong_format'",
+    ) as err:
+        next(iter_bag(mcap))  # the file alone: storage rules
     assert str(mcap) in str(err.value)
     src = _need('humble', 'rosbag2_tests', 'resources', 'wrong_rmw_test')
     assert set(expected(src, tmp_path).formats.values()) == {'cdr'}
@@ -299,6 +322,7 @@ def test_metadata_serialization_format_takes_precedence(tmp_path: Path) -> None:
 def _top_level_records(data: bytes) -> list[tuple[int, int, int]]:
     """(opcode, offset, length) of an MCAP file's top-level records, up to the footer."""
     import struct
+
     off, out = 8, []
     while off + 9 <= len(data):
         op, length = struct.unpack_from('<BQ', data, off)
@@ -318,6 +342,7 @@ def test_truncated_real_mcap_names_the_offset(tmp_path: Path, where: str) -> Non
     """
     full = _need('jazzy', 'rosbag2_py', 'test', 'resources', 'mcap', 'wbag', 'wbag_0.mcap')
     from rosbags.rosbag2 import Reader
+
     with Reader(full) as r:
         ref = [(c.topic, t, bytes(d)) for c, t, d in r.messages()]
     data = full.read_bytes()
@@ -325,7 +350,7 @@ def test_truncated_real_mcap_names_the_offset(tmp_path: Path, where: str) -> Non
     assert len(chunks) == 1
     off, n = chunks[0]
     cut = tmp_path / full.name
-    cut.write_bytes(data[:off + n // 2] if where == 'inside the chunk' else data[:off + 9 + n])
+    cut.write_bytes(data[: off + n // 2] if where == 'inside the chunk' else data[: off + 9 + n])
     got = []
     with pytest.raises(BagDamagedError) as err:
         for m in iter_bag(cut):
@@ -344,7 +369,7 @@ def test_truncated_file_compressed_db3_names_the_zstd_file(tmp_path: Path) -> No
     src = _need('assembled', 'humble_reindex_file_compression', 'file_compression_0.db3.zstd')
     cut = tmp_path / src.name
     data = src.read_bytes()
-    cut.write_bytes(data[:len(data) // 2])
+    cut.write_bytes(data[: len(data) // 2])
     with pytest.raises(BagDamagedError) as err:
         list(iter_bag(cut))
     assert str(cut) in str(err.value) and 'zstd' in str(err.value)
@@ -354,6 +379,7 @@ def test_bag_info_text_of_a_real_bag(capsys) -> None:
     """The ros2-bag-info layout with the extra lines, for jazzy's sqlite3 cdr_test."""
     bag = _need('jazzy', 'rosbag2_tests', 'resources', 'sqlite3', 'cdr_test')
     from terrain_som.ros.bag_cli import main
+
     assert main(['info', str(bag)]) == 0
     out = capsys.readouterr().out
     meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
@@ -367,15 +393,18 @@ def test_bag_info_text_of_a_real_bag(capsys) -> None:
     assert f'({start // 10**9}.{start % 10**9:09d})' in out
     assert re.search(r'^Messages: {10}7$', out, re.M)
     for name, t in _meta_topics(meta).items():
-        assert (f'Topic: {name} | Type: {t["type"]} | Count: {t["count"]} | '
-                f'Serialization Format: cdr') in out
+        assert (
+            f'Topic: {name} | Type: {t["type"]} | Count: {t["count"]} | Serialization Format: cdr'
+        ) in out
     assert out.count('Offered QoS: reliable, transient_local') == 2
 
 
 def test_bag_info_lists_service_events_apart(capsys) -> None:
-    bag = _need('jazzy', 'rosbag2_tests', 'resources', 'mcap',
-                'bag_with_topics_and_service_events')
+    bag = _need(
+        'jazzy', 'rosbag2_tests', 'resources', 'mcap', 'bag_with_topics_and_service_events'
+    )
     from terrain_som.ros.bag_cli import main
+
     assert main(['info', str(bag)]) == 0
     out = capsys.readouterr().out
     assert re.search(r'^Service: {11}2$', out, re.M)
@@ -384,12 +413,15 @@ def test_bag_info_lists_service_events_apart(capsys) -> None:
     rc, js = _info_json(bag, capsys)
     assert rc == 0
     assert {t['name'] for t in js['topics'] if t['service_event']} == {
-        '/test_service1/_service_event', '/test_service2/_service_event'}
+        '/test_service1/_service_event',
+        '/test_service2/_service_event',
+    }
 
 
 def test_bag_info_cli_exit_status(tmp_path: Path, capsys) -> None:
     """1 for a bag that cannot be read (reason on stderr), 2 for a usage error."""
     from terrain_som.ros.bag_cli import main
+
     assert main(['info', str(tmp_path / 'none')]) == 1
     assert 'no such bag' in capsys.readouterr().err
     assert main([]) == 2
@@ -400,4 +432,5 @@ def test_bag_info_cli_exit_status(tmp_path: Path, capsys) -> None:
 
 def test_bag_verb_is_in_the_dispatcher() -> None:
     from terrain_som import cli
+
     assert cli.COMMANDS['bag'][0] == 'terrain_som.ros.bag_cli'

@@ -25,10 +25,22 @@ REPO = Path(__file__).resolve().parents[1]
 def start_run(state_dir: Path, *extra: str) -> subprocess.Popen:
     """``python -m terrain_som run`` with the learner's state in ``state_dir``."""
     return subprocess.Popen(
-        [sys.executable, '-m', 'terrain_som', 'run', *extra, '--ros-args', '-p',
-         f'learner_node:state_dir:={state_dir}'],
-        cwd=REPO, env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        text=True)
+        [
+            sys.executable,
+            '-m',
+            'terrain_som',
+            'run',
+            *extra,
+            '--ros-args',
+            '-p',
+            f'learner_node:state_dir:={state_dir}',
+        ],
+        cwd=REPO,
+        env=dict(os.environ),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 10.0) -> tuple:
@@ -57,35 +69,44 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
     from geometry_msgs.msg import Vector3Stamped
 
     from terrain_som.ros.conversions import seconds_to_stamp
+
     state = tmp_path / 'state'
     proc = start_run(state)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('compose_probe', context=context)
     try:
+
         def names():
             return {n for n, _ in node.get_node_names_and_namespaces()}
-        wait_for(lambda: set(NODE_NAMES) <= names() or proc.poll() is not None, 30,
-                 'the five nodes')
+
+        wait_for(
+            lambda: set(NODE_NAMES) <= names() or proc.poll() is not None, 30, 'the five nodes'
+        )
         assert proc.poll() is None, proc.stderr.read()[-2000:]
         assert set(NODE_NAMES) <= names()
 
-        expected = {t: topics.TYPES[t] for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS,
-                                                 topics.DIAGNOSTICS)}
+        expected = {
+            t: topics.TYPES[t]
+            for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS, topics.DIAGNOSTICS)
+        }
 
         def graph():
             return dict(node.get_topic_names_and_types())
+
         wait_for(lambda: all(t in graph() for t in expected), 10, 'the contract topics')
         g = graph()
         for t, ty in expected.items():
             assert g[t] == [ty], t
         assert node.count_publishers(topics.GAIT_COSTS) == 1
-        assert node.count_subscribers(topics.ODOM) == 4    # feature, proprio, learner, planner
+        assert node.count_subscribers(topics.ODOM) == 4  # feature, proprio, learner, planner
         assert node.count_subscribers(topics.CAMERA_POINTS) == 1
         for t in topics.OUTPUT_TOPICS:
             assert node.count_publishers(t) == 1, t
-        by_node = {n: {t for t, _ in node.get_publisher_names_and_types_by_node(n, '/')}
-                   for n in NODE_NAMES}
+        by_node = {
+            n: {t for t, _ in node.get_publisher_names_and_types_by_node(n, '/')}
+            for n in NODE_NAMES
+        }
         assert topics.GAIT_COSTS in by_node['proprioception_node']
         assert topics.MODEL in by_node['learner_node']
         assert topics.COSTMAP in by_node['costmap_node']
@@ -118,15 +139,21 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
 def test_run_subset_and_sigint(tmp_path) -> None:
     """--nodes runs only those; Ctrl-C (SIGINT) also stops with exit code 0."""
     import rclpy
+
     proc = start_run(tmp_path / 'state', '--nodes', 'proprioception_node', 'learner_node')
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('compose_probe2', context=context)
     try:
+
         def names():
             return {n for n, _ in node.get_node_names_and_namespaces()}
-        wait_for(lambda: {'proprioception_node', 'learner_node'} <= names()
-                 or proc.poll() is not None, 30, 'two nodes')
+
+        wait_for(
+            lambda: {'proprioception_node', 'learner_node'} <= names() or proc.poll() is not None,
+            30,
+            'two nodes',
+        )
         time.sleep(0.5)
         assert not {'feature_node', 'costmap_node', 'planner_node'} & names()
     finally:
@@ -139,20 +166,34 @@ def test_run_subset_and_sigint(tmp_path) -> None:
 
 def test_run_rejects_a_bad_parameter(tmp_path) -> None:
     proc = subprocess.run(
-        [sys.executable, '-m', 'terrain_som', 'run', '--ros-args', '-p',
-         f'learner_node:state_dir:={tmp_path}', '-p', 'learner_node:rows:=0'],
-        cwd=REPO, env=dict(os.environ), capture_output=True, text=True, timeout=60)
+        [
+            sys.executable,
+            '-m',
+            'terrain_som',
+            'run',
+            '--ros-args',
+            '-p',
+            f'learner_node:state_dir:={tmp_path}',
+            '-p',
+            'learner_node:rows:=0',
+        ],
+        cwd=REPO,
+        env=dict(os.environ),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2
     assert 'rows' in proc.stderr
 
 
 def test_executor_choice_and_cloud_qos():
+    import rclpy
     from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
     from rclpy.qos import ReliabilityPolicy
 
-    import rclpy
-
     from terrain_som.ros.compose import executor_for
+
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:

@@ -26,7 +26,7 @@ def reference_knn(prototypes, F, k=3, inputs=slice(0, 5), return_distance=False)
         if np.any(np.isnan(f)):
             continue
         d = np.sqrt(((X - f) ** 2).sum(axis=1))
-        order = np.argsort(d, kind="stable")[:k]
+        order = np.argsort(d, kind='stable')[:k]
         dist[i] = d[order[0]]
         if d[order[0]] == 0.0:
             pred[i] = Y[order[0]]
@@ -49,20 +49,20 @@ class SpyPredictor:
 
 def predictors():
     """The local double always; the real som.knn_predict once it exists."""
-    out = [pytest.param(reference_knn, id="reference")]
+    out = [pytest.param(reference_knn, id='reference')]
     try:
         from terrain_som.core.som import knn_predict
     except ImportError:
-        out.append(pytest.param(None, id="som", marks=pytest.mark.skip("no terrain_som.core.som")))
+        out.append(pytest.param(None, id='som', marks=pytest.mark.skip('no terrain_som.core.som')))
     else:
-        out.append(pytest.param(knn_predict, id="som"))
+        out.append(pytest.param(knn_predict, id='som'))
     return out
 
 
 def random_problem(rng, ny=7, nx=9, m=20, p_nan=0.2):
     protos = rng.normal(size=(m, 8))
-    protos[:, 5] = rng.uniform(10.0, 14.0, m)   # c1 [W]
-    protos[:, 6] = rng.uniform(0.01, 0.03, m)   # c2 [m/s]
+    protos[:, 5] = rng.uniform(10.0, 14.0, m)  # c1 [W]
+    protos[:, 6] = rng.uniform(0.01, 0.03, m)  # c2 [m/s]
     protos[:, 7] = rng.uniform(0.005, 0.03, m)  # c3 [rad^2]
     image = rng.normal(size=(ny, nx, 5))
     holes = rng.random((ny, nx)) < p_nan
@@ -99,26 +99,30 @@ def test_from_occupancy_hand_values():
     np.testing.assert_allclose(cost[:3], [9.0, 15.0, 12.0])
     assert np.isnan(cost[3])
     assert scale.from_occupancy(np.array([-1, 10]), unknown=15.0).tolist() == pytest.approx(
-        [15.0, 9.6])
+        [15.0, 9.6]
+    )
 
 
-@pytest.mark.parametrize("values", [np.array([101]), np.array([-2]), np.array([0.5]),
-                                    np.array([np.nan])])
+@pytest.mark.parametrize(
+    'values', [np.array([101]), np.array([-2]), np.array([0.5]), np.array([np.nan])]
+)
 def test_from_occupancy_rejects_bad_values(values):
-    with pytest.raises(ValueError, match="-1..100"):
+    with pytest.raises(ValueError, match='-1..100'):
         CostScale().from_occupancy(values)
 
 
-@pytest.mark.parametrize(("lo", "hi"), [(15.0, 9.0), (3.0, 3.0), (np.nan, 1.0),
-                                        (0.0, np.inf)])
+@pytest.mark.parametrize(('lo', 'hi'), [(15.0, 9.0), (3.0, 3.0), (np.nan, 1.0), (0.0, np.inf)])
 def test_cost_scale_validates(lo, hi):
     with pytest.raises(ValueError):
         CostScale(lo, hi)
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.floats(-1e3, 1e3), st.floats(1e-3, 1e3),
-       st.lists(st.floats(0.0, 1.0), min_size=1, max_size=30))
+@given(
+    st.floats(-1e3, 1e3),
+    st.floats(1e-3, 1e3),
+    st.lists(st.floats(0.0, 1.0), min_size=1, max_size=30),
+)
 def test_occupancy_round_trip_error_is_half_a_step(lo, span, fractions):
     scale = CostScale(lo, lo + span)
     cost = lo + np.array(fractions) * span
@@ -132,8 +136,8 @@ def test_occupancy_round_trip_error_is_half_a_step(lo, span, fractions):
 # ---------------------------------------------------------------------------------------
 # predict_cost_grid
 # ---------------------------------------------------------------------------------------
-@pytest.mark.parametrize("predictor", predictors())
-@pytest.mark.parametrize("k", [1, 3, 5])
+@pytest.mark.parametrize('predictor', predictors())
+@pytest.mark.parametrize('k', [1, 3, 5])
 def test_prediction_matches_reference_per_cell(predictor, k):
     rng = np.random.default_rng(k)
     image, protos, holes = random_problem(rng)
@@ -153,7 +157,7 @@ def test_prediction_matches_reference_per_cell(predictor, k):
     assert not grid.novel.any()
 
 
-@pytest.mark.parametrize("predictor", predictors())
+@pytest.mark.parametrize('predictor', predictors())
 def test_exact_prototype_descriptor_returns_its_costs(predictor):
     rng = np.random.default_rng(5)
     _, protos, _ = random_problem(rng, m=9)
@@ -191,7 +195,7 @@ def test_only_valid_cells_are_predicted():
     assert np.all(empty.occupancy() == -1)
 
 
-@pytest.mark.parametrize("policy", ["unknown", "max"])
+@pytest.mark.parametrize('policy', ['unknown', 'max'])
 def test_novelty_threshold(policy):
     # Prototypes at the origin and at (10, 0, 0, 0, 0); cells at distances 0, 1, 3, 6 and
     # sqrt(3^2 + 4^2) = 5 from the nearest one.  Threshold 2.5: the last three are novel.
@@ -204,14 +208,21 @@ def test_novelty_threshold(policy):
     feats[0, 3, 0] = -6.0
     feats[0, 4, :2] = [3.0, 4.0]
     scale = CostScale(10.0, 14.0)
-    grid = predict_cost_grid(feats, protos, k=1, novelty_threshold=2.5,
-                             novelty_policy=policy, scale=scale, predictor=reference_knn)
+    grid = predict_cost_grid(
+        feats,
+        protos,
+        k=1,
+        novelty_threshold=2.5,
+        novelty_policy=policy,
+        scale=scale,
+        predictor=reference_knn,
+    )
     np.testing.assert_allclose(grid.novelty[0], [0.0, 1.0, 3.0, 6.0, 5.0])
     assert grid.novel[0].tolist() == [False, False, True, True, True]
     # The predicted costs stay available; only the planning cost changes.
     np.testing.assert_allclose(grid.costs[0, :, 0], [11.0, 11.0, 13.0, 11.0, 11.0])
     assert grid.cost[0, :2].tolist() == [11.0, 11.0]
-    if policy == "unknown":
+    if policy == 'unknown':
         assert np.all(np.isnan(grid.cost[0, 2:]))
         assert grid.occupancy().tolist() == [[25, 25, -1, -1, -1]]
     else:
@@ -232,11 +243,16 @@ def test_occupancy_of_grid_uses_scale():
 
 
 @pytest.mark.parametrize(
-    ("kwargs", "match"),
-    [(dict(k=0), "k must"), (dict(k=21), "k must"), (dict(k=2.5), "k must"),
-     (dict(weights=(1.0, 0.0)), "weights"), (dict(weights=(1.0, np.nan, 0.0)), "weights"),
-     (dict(novelty_threshold=-1.0), "novelty_threshold"),
-     (dict(novelty_policy="ignore"), "novelty_policy")],
+    ('kwargs', 'match'),
+    [
+        (dict(k=0), 'k must'),
+        (dict(k=21), 'k must'),
+        (dict(k=2.5), 'k must'),
+        (dict(weights=(1.0, 0.0)), 'weights'),
+        (dict(weights=(1.0, np.nan, 0.0)), 'weights'),
+        (dict(novelty_threshold=-1.0), 'novelty_threshold'),
+        (dict(novelty_policy='ignore'), 'novelty_policy'),
+    ],
 )
 def test_bad_arguments_raise(kwargs, match):
     image, protos, _ = random_problem(np.random.default_rng(0))
@@ -246,18 +262,18 @@ def test_bad_arguments_raise(kwargs, match):
 
 def test_bad_shapes_raise():
     image, protos, _ = random_problem(np.random.default_rng(0))
-    with pytest.raises(ValueError, match="feature_image"):
+    with pytest.raises(ValueError, match='feature_image'):
         predict_cost_grid(image[..., :4], protos, predictor=reference_knn)
-    with pytest.raises(ValueError, match="prototypes"):
+    with pytest.raises(ValueError, match='prototypes'):
         predict_cost_grid(image, protos[:, :7], predictor=reference_knn)
     bad = protos.copy()
     bad[0, 6] = np.nan
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(ValueError, match='finite'):
         predict_cost_grid(image, bad, predictor=reference_knn)
 
 
 def test_default_predictor_is_som_knn_predict():
-    som = pytest.importorskip("terrain_som.core.som")
+    som = pytest.importorskip('terrain_som.core.som')
     rng = np.random.default_rng(8)
     image, protos, _ = random_problem(rng)
     default = predict_cost_grid(image, protos, k=3)
@@ -274,15 +290,17 @@ def assert_same_grid(a, b):
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 2**32 - 1), st.sampled_from([None, 0.8]),
-       st.sampled_from(["unknown", "max"]))
+@given(
+    st.integers(0, 2**32 - 1), st.sampled_from([None, 0.8]), st.sampled_from(['unknown', 'max'])
+)
 def test_incremental_predictor_equals_full_prediction(seed, threshold, policy):
     from terrain_som.core.costmap import CostGridPredictor
 
     rng = np.random.default_rng(seed)
     image, protos, _ = random_problem(rng, ny=6, nx=8, m=12)
-    kwargs = dict(k=3, weights=(1.0, -50.0, 10.0), novelty_threshold=threshold,
-                  novelty_policy=policy)
+    kwargs = dict(
+        k=3, weights=(1.0, -50.0, 10.0), novelty_threshold=threshold, novelty_policy=policy
+    )
     spy = SpyPredictor()
     inc = CostGridPredictor(predictor=spy, **kwargs)
     for step in range(6):
@@ -298,8 +316,7 @@ def test_incremental_predictor_equals_full_prediction(seed, threshold, policy):
                 protos = protos + rng.normal(0, 0.1, protos.shape)
         n_calls = len(spy.calls)
         grid = inc.predict(image, protos)
-        assert_same_grid(grid, predict_cost_grid(image, protos, predictor=reference_knn,
-                                                 **kwargs))
+        assert_same_grid(grid, predict_cost_grid(image, protos, predictor=reference_knn, **kwargs))
         n_valid = int(np.isfinite(image).all(axis=2).sum())
         if step in (0, 4):  # first call or new prototypes: every valid cell
             assert inc.last_predicted == n_valid

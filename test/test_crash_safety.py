@@ -27,8 +27,8 @@ import numpy as np
 import pytest
 
 from terrain_som.core.learning import reconstruct
-from terrain_som.core.som import SelfOrganizingMap
 from terrain_som.core.learning.trail import TrailStore
+from terrain_som.core.som import SelfOrganizingMap
 
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parent.parent
@@ -93,6 +93,7 @@ CHILD = textwrap.dedent("""
 @pytest.fixture(scope='module')
 def bag(tmp_path_factory):
     from terrain_som.sim.cli import write_yard_bag
+
     path = tmp_path_factory.mktemp('crash') / 'yard'
     write_yard_bag(path, seed=0, duration_s=60.0)
     return path
@@ -100,16 +101,27 @@ def bag(tmp_path_factory):
 
 def _spawn(script: Path, bag: Path, state: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED='1')
-    return subprocess.Popen([sys.executable, str(script), str(bag), str(state)],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            env=env, cwd=REPO)
+    return subprocess.Popen(
+        [sys.executable, str(script), str(bag), str(state)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=env,
+        cwd=REPO,
+    )
 
 
 def _run(script, bag, state, policy=None, rng=None) -> dict:
     """Run the child once; kill it by ``policy`` (None: to the end). Returns what it said."""
     proc = _spawn(script, bag, state)
-    out = {'start': None, 'acked': [], 'killed': False, 'done': None, 'refits': 0,
-           'in_refit': False}
+    out = {
+        'start': None,
+        'acked': [],
+        'killed': False,
+        'done': None,
+        'refits': 0,
+        'in_refit': False,
+    }
     t0 = time.monotonic()
     # every policy falls back to a random delay (once the trail is complete no
     # acknowledgement or refit comes: the kill then lands in start-up or replay)
@@ -117,8 +129,9 @@ def _run(script, bag, state, policy=None, rng=None) -> dict:
     nth = rng.randint(1, 2) if policy == 'ack' else 0
     running = False
     lines: queue.Queue = queue.Queue()
-    reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout] + [
-        lines.put(None)], daemon=True)
+    reader = threading.Thread(
+        target=lambda: [lines.put(x) for x in proc.stdout] + [lines.put(None)], daemon=True
+    )
     reader.start()
     try:
         while True:
@@ -185,13 +198,13 @@ def test_sigkill_during_learning_loses_nothing_acknowledged(tmp_path, bag):
         out = _run(script, bag, state, policy, rng)
         runs += 1
         if out['start'] is not None:
-            assert out['start'] >= acked      # every acknowledged descriptor survived
+            assert out['start'] >= acked  # every acknowledged descriptor survived
         if out['acked']:
             acked = max(acked, max(out['acked']))
         if out['killed']:
             kills += 1
             interrupted_refits += out['in_refit']
-        if (state / 'model.npz').exists():    # the model file always loads
+        if (state / 'model.npz').exists():  # the model file always loads
             SelfOrganizingMap.load(state / 'model.npz')
         assert runs < 2 * KILLS, 'too many runs finished before their kill'
     final = _run(script, bag, state)
@@ -208,7 +221,18 @@ def test_sigkill_during_learning_loses_nothing_acknowledged(tmp_path, bag):
     assert model.n_samples_seen_ == expected.n_samples_seen_
     np.testing.assert_array_equal(model.prototypes, ref_model.prototypes)
     from test_reliability import record_figure
-    record_figure('kills', {'kills': kills, 'runs': runs, 'during_refit': interrupted_refits,
-                            'descriptors': len(T), 'lost': 0})
-    print(f'\n{kills} kills in {runs} runs, {interrupted_refits} during a refit, '
-          f'{len(T)} descriptors')
+
+    record_figure(
+        'kills',
+        {
+            'kills': kills,
+            'runs': runs,
+            'during_refit': interrupted_refits,
+            'descriptors': len(T),
+            'lost': 0,
+        },
+    )
+    print(
+        f'\n{kills} kills in {runs} runs, {interrupted_refits} during a refit, '
+        f'{len(T)} descriptors'
+    )

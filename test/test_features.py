@@ -36,6 +36,7 @@ def pack_rgb(rgb):
 
 # -- shape features --------------------------------------------------------------------
 
+
 def test_plane_line_blob_features():
     plane = ft.points_descriptor(plane_points(5000, RNG))
     assert plane[1] > 0.9 and plane[2] < 1e-12 and plane[0] < 0.1
@@ -49,7 +50,7 @@ def test_plane_line_blob_features():
     assert np.isnan(s[3]) and np.isnan(s[4])  # no colour
 
 
-@pytest.mark.parametrize("noise", [0.0, 0.001])
+@pytest.mark.parametrize('noise', [0.0, 0.001])
 def test_tilted_plane_equals_flat(noise):
     flat = plane_points(3000, RNG, noise=noise)
     R = random_rotation(RNG)
@@ -60,8 +61,11 @@ def test_tilted_plane_equals_flat(noise):
 
 
 @settings(max_examples=80, deadline=None)
-@given(st.lists(st.floats(-3, 3), min_size=9, max_size=9), st.floats(1e-3, 1e3),
-       st.integers(0, 2**32 - 1))
+@given(
+    st.lists(st.floats(-3, 3), min_size=9, max_size=9),
+    st.floats(1e-3, 1e3),
+    st.integers(0, 2**32 - 1),
+)
 def test_shape_features_properties(a, scale, seed):
     A = np.array(a).reshape(3, 3)
     cov = A @ A.T
@@ -142,6 +146,7 @@ def test_unpack_rgb_float_and_rgba():
 
 # -- poses --------------------------------------------------------------------------------
 
+
 def test_rpy_quaternion_matrix_and_compose():
     r, p, y = 0.3, -0.2, 1.1
     Rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
@@ -177,13 +182,16 @@ def test_matrix_quaternion_roundtrip(q):
 
 # -- grid ---------------------------------------------------------------------------------
 
+
 def test_grid_geometry_and_indexing():
     g = FeatureGrid(resolution=0.1, size=(4.0, 2.0), origin=(10.0, -5.0), min_points=3)
     assert g.shape == (20, 40) and g.origin == (10.0, -5.0) and g.resolution == 0.1
     assert g.geometry.cell(10.05, -4.75) == (2, 0)
     assert g.geometry.cell(9.99, -4.75) is None and g.geometry.cell(14.0, -4.0) is None
-    pts = np.array([[10.05 + 0.01 * k, -4.75, 0.01 * k * k] for k in range(3)]
-                   + [[13.95 - 0.01 * k, -3.05 + 0.02 * k, 0.0] for k in range(3)])
+    pts = np.array(
+        [[10.05 + 0.01 * k, -4.75, 0.01 * k * k] for k in range(3)]
+        + [[13.95 - 0.01 * k, -3.05 + 0.02 * k, 0.0] for k in range(3)]
+    )
     assert g.integrate(pts) == 6
     counts = g.count_image()
     # OccupancyGrid order: flat index = ix + iy * width
@@ -218,8 +226,9 @@ def test_default_grid_and_centred():
 def test_two_frames_equal_one_and_union_of_cells():
     g1 = FeatureGrid(size=(2.0, 2.0), min_points=5)
     g2 = FeatureGrid(size=(2.0, 2.0), min_points=5)
-    pts = np.column_stack([RNG.uniform(0.0, 0.2, 4000), RNG.uniform(0.3, 0.4, 4000),
-                           0.05 * RNG.normal(size=4000)])
+    pts = np.column_stack(
+        [RNG.uniform(0.0, 0.2, 4000), RNG.uniform(0.3, 0.4, 4000), 0.05 * RNG.normal(size=4000)]
+    )
     rgb = RNG.integers(0, 256, (4000, 3)).astype(np.uint8)
     ab = ft.rgb_to_ab(rgb)
     g1.integrate(pts, ab)
@@ -237,25 +246,34 @@ def test_two_frames_equal_one_and_union_of_cells():
     np.testing.assert_allclose(union, direct, rtol=1e-7, atol=1e-9)
     # each half-cell alone also matches its own points
     left = pts[:, 0] < 0.1
-    one = g1.combined_descriptor(cells[:1]) if g1.geometry.centres(cells[:1])[0, 0] < 0.1 \
+    one = (
+        g1.combined_descriptor(cells[:1])
+        if g1.geometry.centres(cells[:1])[0, 0] < 0.1
         else g1.combined_descriptor(cells[1:])
-    np.testing.assert_allclose(one, ft.points_descriptor(pts[left], rgb[left]), rtol=1e-7,
-                               atol=1e-9)
+    )
+    np.testing.assert_allclose(
+        one, ft.points_descriptor(pts[left], rgb[left]), rtol=1e-7, atol=1e-9
+    )
 
 
 def test_cellstats_combined_equals_from_points():
-    parts = [RNG.normal(loc=RNG.uniform(-5, 5, 3), size=(RNG.integers(1, 200), 3))
-             for _ in range(6)]
+    parts = [
+        RNG.normal(loc=RNG.uniform(-5, 5, 3), size=(RNG.integers(1, 200), 3)) for _ in range(6)
+    ]
     stats = [CellStats.from_points(p) for p in parts]
-    joint = CellStats(*(np.concatenate([getattr(s, f) for s in stats])
-                        for f in ("count", "mean", "scatter", "count_ab", "sum_ab")))
+    joint = CellStats(
+        *(
+            np.concatenate([getattr(s, f) for s in stats])
+            for f in ('count', 'mean', 'scatter', 'count_ab', 'sum_ab')
+        )
+    )
     comb = joint.combined()
     ref = CellStats.from_points(np.concatenate(parts))
     np.testing.assert_allclose(comb.mean, ref.mean, atol=1e-12)
     np.testing.assert_allclose(comb.scatter, ref.scatter, rtol=1e-10, atol=1e-9)
 
 
-@pytest.mark.parametrize("x_cell", [0.05, 19.95])
+@pytest.mark.parametrize('x_cell', [0.05, 19.95])
 def test_far_cell_keeps_mm_eigenvalues(x_cell):
     # a 0.1 m cell 20 m from the origin, 3 m up, with 1 mm noise: tiny l3 must survive
     g = FeatureGrid(min_points=5)
@@ -272,8 +290,9 @@ def test_far_cell_keeps_mm_eigenvalues(x_cell):
 
 def test_fused_cloud_matches_generic_path():
     n = 20000
-    xyz = np.column_stack([RNG.uniform(0.5, 3, n), RNG.uniform(-1, 1, n),
-                           RNG.normal(0, 0.02, n)]).astype(np.float32)
+    xyz = np.column_stack(
+        [RNG.uniform(0.5, 3, n), RNG.uniform(-1, 1, n), RNG.normal(0, 0.02, n)]
+    ).astype(np.float32)
     xyz[::97] = np.nan
     rgb = RNG.integers(0, 256, (n, 3)).astype(np.uint8)
     packed = pack_rgb(rgb).view(np.float32)
@@ -282,7 +301,7 @@ def test_fused_cloud_matches_generic_path():
     n1 = g1.integrate_cloud(xyz, packed, t, q)
     n2 = g2.integrate(poses.transform_points(xyz, t, q), ft.rgb_to_ab(ft.unpack_rgb(packed)))
     assert n1 == n2 == n - len(xyz[::97])
-    assert g1.counters["invalid"] == g2.counters["invalid"] == len(xyz[::97])
+    assert g1.counters['invalid'] == g2.counters['invalid'] == len(xyz[::97])
     a, b = g1.descriptors(), g2.descriptors()
     np.testing.assert_array_equal(a.indices, b.indices)
     np.testing.assert_allclose(a.d_sa, b.d_sa, rtol=1e-5, atol=1e-5)
@@ -300,22 +319,23 @@ def test_fused_cloud_matches_generic_path():
 
 def test_fused_cloud_range_filter_is_in_the_sensor_frame():
     n = 20000
-    xyz = np.column_stack([RNG.uniform(0.2, 4, n), RNG.uniform(-1, 1, n),
-                           RNG.normal(0, 0.02, n)]).astype(np.float32)
+    xyz = np.column_stack(
+        [RNG.uniform(0.2, 4, n), RNG.uniform(-1, 1, n), RNG.normal(0, 0.02, n)]
+    ).astype(np.float32)
     xyz[::50] = np.nan
     rgb = RNG.integers(0, 256, (n, 3)).astype(np.uint8)
     T = poses.pose_matrix_xyz_rpy([2.0, 1.0, 0.3], [0.0, 0.2, 1.1])
     r = np.linalg.norm(xyz.astype(np.float64), axis=1)
-    near = r <= 2.5                      # NaN compares False: NaN rows are not 'near'
+    near = r <= 2.5  # NaN compares False: NaN rows are not 'near'
     g1, g2 = FeatureGrid(min_points=3), FeatureGrid(min_points=3)
     n1 = g1.integrate_cloud(xyz, rgb, transform=T, max_range=2.5)
     n2 = g2.integrate_cloud(xyz[near], rgb[near], transform=T)
     assert n1 == n2 == int(near.sum())
     c = g1.counters
-    assert c["invalid"] == n // 50 and c["beyond_range"] == n - n // 50 - int(near.sum()) > 0
-    assert c["accepted"] + c["invalid"] + c["outside"] + c["beyond_range"] == n
+    assert c['invalid'] == n // 50 and c['beyond_range'] == n - n // 50 - int(near.sum()) > 0
+    assert c['accepted'] + c['invalid'] + c['outside'] + c['beyond_range'] == n
     np.testing.assert_array_equal(g1.descriptors().d_sa, g2.descriptors().d_sa)
-    with pytest.raises(ValueError, match="max_range"):
+    with pytest.raises(ValueError, match='max_range'):
         g1.integrate_cloud(xyz, rgb, max_range=0.0)
 
 
@@ -326,8 +346,9 @@ def test_grid_colour_means_and_missing_colour():
     blue = np.tile([0, 0, 255], (200, 1)).astype(np.uint8)
     g.integrate(pts, ft.rgb_to_ab(np.vstack([red, blue])))
     fs = g.descriptors()
-    np.testing.assert_allclose(fs.d_sa[0, 3:], [(80.0925 + 79.1875) / 2,
-                                               (67.2032 - 107.8602) / 2], atol=0.01)
+    np.testing.assert_allclose(
+        fs.d_sa[0, 3:], [(80.0925 + 79.1875) / 2, (67.2032 - 107.8602) / 2], atol=0.01
+    )
     assert fs.complete[0]
     # a cloud without colour: shape only, a1/a2 NaN, not complete
     g2 = FeatureGrid(size=(1.0, 1.0), min_points=10)
@@ -351,18 +372,27 @@ def test_invalid_outside_empty_and_min_points():
     assert g.integrate(np.zeros((0, 3))) == 0
     assert g.integrate(np.full((100, 3), np.nan)) == 0
     assert g.integrate_cloud(np.full((10, 10, 3), np.nan, dtype=np.float32)) == 0
-    pts = np.array([[0.01, 0.01, 0], [0.02, 0.03, 0.01], [0.03, 0.01, 0.0],
-                    [np.inf, 0, 0], [0.6, 0, 0], [-0.51, 0, 0], [0, 7, 0]])
+    pts = np.array(
+        [
+            [0.01, 0.01, 0],
+            [0.02, 0.03, 0.01],
+            [0.03, 0.01, 0.0],
+            [np.inf, 0, 0],
+            [0.6, 0, 0],
+            [-0.51, 0, 0],
+            [0, 7, 0],
+        ]
+    )
     assert g.integrate(pts) == 3
     c = g.counters
-    assert c["invalid"] == 201 and c["outside"] == 3 and c["accepted"] == 3
-    assert c["points"] == 207 and c["frames"] == 4
+    assert c['invalid'] == 201 and c['outside'] == 3 and c['accepted'] == 3
+    assert c['points'] == 207 and c['frames'] == 4
     assert len(g.descriptors()) == 0 and np.isnan(g.feature_image()).all()
     assert np.all(np.isnan(g.combined_descriptor(g.geometry.cells_in_disc(0.0, 0.0, 0.1))))
     g.integrate(np.array([[0.04, 0.04, 0.02]]))
     assert len(g.descriptors()) == 1
     g.reset()
-    assert g.counters["accepted"] == 0 and g.count_image().sum() == 0
+    assert g.counters['accepted'] == 0 and g.count_image().sum() == 0
     with pytest.raises(ValueError):
         g.integrate(np.zeros((5, 2)))
     with pytest.raises(ValueError):
@@ -399,7 +429,7 @@ def test_two_million_points_bounded_memory():
     tracemalloc.stop()
     inside = np.sum(np.abs(xyz[:, 0]) < 20)
     warm_out = np.sum(np.abs(xyz[:1000, 0]) >= 20)
-    assert acc == inside and g.counters["outside"] == n - inside + warm_out
+    assert acc == inside and g.counters['outside'] == n - inside + warm_out
     assert peak < 5_000_000  # no per-point temporaries
     assert g._stats.nbytes == stats_bytes
     assert g.count_image().sum() == inside + 1000 - np.sum(np.abs(xyz[:1000, 0]) >= 20)
@@ -409,23 +439,31 @@ def test_two_million_points_bounded_memory():
 
 
 def test_organized_cloud_shape_and_strided_view():
-    dt = np.dtype({"names": ["x", "y", "z", "rgb"], "formats": ["<f4"] * 4,
-                   "offsets": [0, 4, 8, 16], "itemsize": 32})
+    dt = np.dtype(
+        {
+            'names': ['x', 'y', 'z', 'rgb'],
+            'formats': ['<f4'] * 4,
+            'offsets': [0, 4, 8, 16],
+            'itemsize': 32,
+        }
+    )
     h, w = 24, 32
     arr = np.zeros((h, w), dtype=dt)
-    arr["x"] = RNG.uniform(0, 1, (h, w))
-    arr["y"] = RNG.uniform(0, 1, (h, w))
-    arr["z"] = np.nan
-    arr["z"][: h // 2] = 0.0
-    arr["rgb"] = pack_rgb(np.tile([0, 255, 0], (h * w, 1))).view(np.float32).reshape(h, w)
+    arr['x'] = RNG.uniform(0, 1, (h, w))
+    arr['y'] = RNG.uniform(0, 1, (h, w))
+    arr['z'] = np.nan
+    arr['z'][: h // 2] = 0.0
+    arr['rgb'] = pack_rgb(np.tile([0, 255, 0], (h * w, 1))).view(np.float32).reshape(h, w)
     buf = np.frombuffer(arr.tobytes(), dtype=dt)
     from numpy.lib.recfunctions import structured_to_unstructured
-    xyz = structured_to_unstructured(buf[["x", "y", "z"]], copy=False)
+
+    xyz = structured_to_unstructured(buf[['x', 'y', 'z']], copy=False)
     g = FeatureGrid(size=(2.0, 2.0), min_points=1)
-    assert g.integrate_cloud(xyz, buf["rgb"]) == h * w // 2
+    assert g.integrate_cloud(xyz, buf['rgb']) == h * w // 2
     st_all = g.snapshot_stats(g.descriptors().indices).combined()
-    np.testing.assert_allclose(st_all.sum_ab[0] / st_all.count_ab[0], [-86.1827, 83.1793],
-                               atol=0.01)
+    np.testing.assert_allclose(
+        st_all.sum_ab[0] / st_all.count_ab[0], [-86.1827, 83.1793], atol=0.01
+    )
 
 
 @settings(max_examples=25, deadline=None)
@@ -434,13 +472,19 @@ def test_neighbourhood_descriptors_equal_the_union_of_the_cells(radius, x, y, se
     rng = np.random.default_rng(seed)
     g = FeatureGrid(min_points=3)
     n = 3000
-    xyz = np.column_stack([rng.uniform(x, x + 0.5, n), rng.uniform(y, y + 0.5, n),
-                           0.01 * rng.standard_normal(n) + 0.05 * (rng.uniform(size=n) > 0.7)])
+    xyz = np.column_stack(
+        [
+            rng.uniform(x, x + 0.5, n),
+            rng.uniform(y, y + 0.5, n),
+            0.01 * rng.standard_normal(n) + 0.05 * (rng.uniform(size=n) > 0.7),
+        ]
+    )
     g.integrate(xyz, rng.normal(size=(n, 2)).astype(np.float32))
     fs = g.descriptors(radius=radius)
     assert len(fs) > 0
     for (r, c), d, count in zip(fs.indices[:5], fs.d_sa[:5], fs.count[:5]):
-        cells = [(r + a, c + b) for a in range(-radius, radius + 1)
-                 for b in range(-radius, radius + 1)]
+        cells = [
+            (r + a, c + b) for a in range(-radius, radius + 1) for b in range(-radius, radius + 1)
+        ]
         np.testing.assert_allclose(d, g.combined_descriptor(cells), rtol=1e-9, atol=1e-12)
         assert count == g.snapshot_stats(cells).count.sum()

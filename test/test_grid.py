@@ -20,7 +20,7 @@ def test_world_cell_round_trip():
     assert g.cell(-2.0, 1.0) == (0, 0)
     assert g.cell(-2.0 + 0.051, 1.0 + 0.149) == (2, 1)
     assert g.cell(-2.001, 1.5) is None
-    assert g.cell(-2.0 + 60 * 0.05, 1.5) is None      # the far edge belongs to no cell
+    assert g.cell(-2.0 + 60 * 0.05, 1.5) is None  # the far edge belongs to no cell
     assert g.cell(-1.0, 1.0 + 40 * 0.05 + 1e-9) is None
     cells = np.array([[0, 0], [39, 59], [10, 3]])
     xy = g.centres(cells)
@@ -30,8 +30,9 @@ def test_world_cell_round_trip():
     assert g.extent == pytest.approx((-2.0, 1.0, 1.0, 3.0))
 
 
-@pytest.mark.parametrize('x, y', [(math.nan, 0.0), (math.inf, 2.0), (-2.0, -math.inf),
-                                  (1e300, 2.0), (-1e308, 2.0)])
+@pytest.mark.parametrize(
+    'x, y', [(math.nan, 0.0), (math.inf, 2.0), (-2.0, -math.inf), (1e300, 2.0), (-1e308, 2.0)]
+)
 def test_non_finite_and_absurd_points_are_outside(x, y):
     assert GEOM.cell(x, y) is None
     row, col, inside = GEOM.cell_of(np.array([x]), np.array([y]))
@@ -39,20 +40,29 @@ def test_non_finite_and_absurd_points_are_outside(x, y):
 
 
 def test_invalid_geometries_are_refused():
-    for args in ((0.0, (0, 0), (1, 1)), (math.nan, (0, 0), (1, 1)), (0.1, (math.inf, 0), (1, 1)),
-                 (0.1, (0, 0), (0, 3))):
+    for args in (
+        (0.0, (0, 0), (1, 1)),
+        (math.nan, (0, 0), (1, 1)),
+        (0.1, (math.inf, 0), (1, 1)),
+        (0.1, (0, 0), (0, 3)),
+    ):
         with pytest.raises(ValueError):
             GridGeometry(*args)
     assert cells_for_extent(40.0, 0.1) == 400 and cells_for_extent(0.25, 0.1) == 3
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.integers(-300, 300), st.integers(-300, 300),
-       st.sampled_from([0.1, 0.05, 0.2, 0.3]), st.floats(-50, 50), st.floats(-50, 50))
+@given(
+    st.integers(-300, 300),
+    st.integers(-300, 300),
+    st.sampled_from([0.1, 0.05, 0.2, 0.3]),
+    st.floats(-50, 50),
+    st.floats(-50, 50),
+)
 def test_points_on_cell_boundaries_agree_everywhere(i, j, res, x0, y0):
     """A point exactly on a boundary lands in the same cell for the numpy and numba paths."""
     geom = GridGeometry(res, (x0, y0), (40, 40))
-    x = x0 + i * res   # on a vertical cell boundary (up to the rounding of the product)
+    x = x0 + i * res  # on a vertical cell boundary (up to the rounding of the product)
     y = y0 + j * res
     row, col, inside = geom.cell_of(np.array([x]), np.array([y]))
     grid = FeatureGrid.from_geometry(geom, min_points=1)
@@ -96,7 +106,7 @@ def test_sweep_covers_the_discs_of_its_poses():
     xy = np.array([[0.0, 0.0], [0.05, 0.0], [0.1, 0.0], [0.4, 0.3]])
     cells, seg = sweep.path(xy)
     got = {tuple(c) for c in cells}
-    assert len(got) == len(cells)                    # each cell once
+    assert len(got) == len(cells)  # each cell once
     for px, py in xy:
         assert {tuple(c) for c in g.cells_in_disc(px, py, 0.1)} <= got
     assert seg.min() == 0 and seg.max() == len(xy) - 2

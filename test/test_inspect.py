@@ -26,7 +26,8 @@ def test_summaries() -> None:
     values[1, 0] = 37
     info = {'resolution': 0.1, 'origin_x': -2.0, 'origin_y': 1.5}
     assert summarise_costmap(values, info) == (
-        '4 x 3 cells at 0.100 m, origin (-2.00, 1.50) m, 25.0 % known, values 0..100')
+        '4 x 3 cells at 0.100 m, origin (-2.00, 1.50) m, 25.0 % known, values 0..100'
+    )
     assert 'values none' in summarise_costmap(np.full((2, 2), -1), info)
     protos = np.zeros((2, 3, 8))
     protos[..., 5] = np.arange(6).reshape(2, 3) + 9.5
@@ -37,15 +38,33 @@ def test_summaries() -> None:
 def test_inspect_lists_the_running_graph(tmp_path) -> None:
     env = dict(os.environ)
     run = subprocess.Popen(
-        [sys.executable, '-m', 'terrain_som', 'run', '--ros-args', '-p',
-         f'learner_node:state_dir:={tmp_path / "state"}'],
-        cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            '-m',
+            'terrain_som',
+            'run',
+            '--ros-args',
+            '-p',
+            f'learner_node:state_dir:={tmp_path / "state"}',
+        ],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
-        time.sleep(3.0)   # imports + node start; inspect itself waits for discovery
+        time.sleep(3.0)  # imports + node start; inspect itself waits for discovery
         assert run.poll() is None, run.stderr.read()[-2000:]
         t0 = time.perf_counter()
-        res = subprocess.run([sys.executable, '-m', 'terrain_som', 'inspect', '--duration', '2'],
-                             cwd=REPO, env=env, capture_output=True, text=True, timeout=60)
+        res = subprocess.run(
+            [sys.executable, '-m', 'terrain_som', 'inspect', '--duration', '2'],
+            cwd=REPO,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         print(f'\n[inspect] --duration 2 took {time.perf_counter() - t0:.1f} s')
     finally:
         run.send_signal(signal.SIGTERM)
@@ -59,9 +78,9 @@ def test_inspect_lists_the_running_graph(tmp_path) -> None:
     for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS, topics.DIAGNOSTICS):
         assert t in rows, (t, res.stdout)
         assert rows[t][0] == topics.TYPES[t]
-    assert rows[topics.GAIT_COSTS][1] == '1'               # one publisher
-    assert rows[topics.ODOM][2] == '4'                     # four subscribers
-    assert float(rows[topics.DIAGNOSTICS][3]) > 1.0        # 5 nodes at ~1 Hz each
+    assert rows[topics.GAIT_COSTS][1] == '1'  # one publisher
+    assert rows[topics.ODOM][2] == '4'  # four subscribers
+    assert float(rows[topics.DIAGNOSTICS][3]) > 1.0  # 5 nodes at ~1 Hz each
     nodes = re.search(r'^nodes: (.*)$', res.stdout, re.M)[1].split(', ')
     assert set(NODE_NAMES) <= set(nodes)
     for n in NODE_NAMES:

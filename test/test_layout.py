@@ -13,25 +13,34 @@ FORBIDDEN = ('rclpy', 'rcl_interfaces', 'rosbags', 'rosidl', 'builtin_interfaces
 
 def _modules(sub: str) -> list[str]:
     root = PACKAGE / sub
-    return sorted('terrain_som.' + '.'.join(p.relative_to(PACKAGE).with_suffix('').parts)
-                  .removesuffix('.__init__') for p in root.rglob('*.py'))
+    return sorted(
+        'terrain_som.'
+        + '.'.join(p.relative_to(PACKAGE).with_suffix('').parts).removesuffix('.__init__')
+        for p in root.rglob('*.py')
+    )
 
 
 def _ros_modules_after_import(modules: list[str]) -> list[str]:
-    code = ('import importlib, json, sys\n'
-            f'for m in {modules!r}:\n'
-            '    importlib.import_module(m)\n'
-            'print(json.dumps(sorted(sys.modules)))\n')
-    out = subprocess.run([sys.executable, '-c', code], check=True, capture_output=True,
-                         text=True, cwd=PACKAGE.parent)
+    code = (
+        'import importlib, json, sys\n'
+        f'for m in {modules!r}:\n'
+        '    importlib.import_module(m)\n'
+        'print(json.dumps(sorted(sys.modules)))\n'
+    )
+    out = subprocess.run(
+        [sys.executable, '-c', code],
+        check=True,
+        capture_output=True,
+        text=True,
+        cwd=PACKAGE.parent,
+    )
     loaded = json.loads(out.stdout.strip().splitlines()[-1])
-    return [m for m in loaded
-            if m.split('.')[0] in FORBIDDEN or m.split('.')[0].endswith('_msgs')]
+    return [m for m in loaded if m.split('.')[0] in FORBIDDEN or m.split('.')[0].endswith('_msgs')]
 
 
 def test_core_imports_no_ros():
     modules = _modules('core')
-    assert len(modules) >= 20, modules     # the walk found the core
+    assert len(modules) >= 20, modules  # the walk found the core
     assert _ros_modules_after_import(modules) == []
 
 
@@ -46,6 +55,9 @@ def test_the_checker_sees_ros_when_it_is_imported():
 def test_few_flat_modules_and_none_too_long():
     flat = sorted(p.name for p in PACKAGE.glob('*.py'))
     assert len(flat) <= 5, flat
-    long = {str(p.relative_to(PACKAGE)): n for p in PACKAGE.rglob('*.py')
-            if (n := len(p.read_text().splitlines())) > 800}
+    long = {
+        str(p.relative_to(PACKAGE)): n
+        for p in PACKAGE.rglob('*.py')
+        if (n := len(p.read_text().splitlines())) > 800
+    }
     assert long == {}

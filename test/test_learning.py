@@ -54,8 +54,12 @@ def _pre(r, c):
 
 
 def _stream(n0, n1):
-    return np.array([np.random.default_rng([7, i]).normal(size=8) * [1, 1, 1, 5, 5, 3, .1, .1]
-                     for i in range(n0, n1)])
+    return np.array(
+        [
+            np.random.default_rng([7, i]).normal(size=8) * [1, 1, 1, 5, 5, 3, 0.1, 0.1]
+            for i in range(n0, n1)
+        ]
+    )
 
 
 def _assert_same_model(a, b):
@@ -66,6 +70,7 @@ def _assert_same_model(a, b):
 
 # ------------------------------------------------------------------ footprint sweep
 
+
 def test_straight_walk_sweeps_the_exact_cells_in_contact_order():
     sweep = FootprintSweep(0.15, GridGeometry(0.1, (0.0, 0.0), (10, 10)))
     cells, seg = sweep.path(np.array([[0.25, 0.55], [0.5, 0.55], [0.75, 0.55]]))
@@ -75,8 +80,7 @@ def test_straight_walk_sweeps_the_exact_cells_in_contact_order():
     assert len(cells) == len(expected)
     # first-contact order: the 9 cells of the start disc, then column by column, the centre
     # row first (it is touched 0.15 m ahead of its centre, rows 4/6 only 0.112 m ahead)
-    assert {tuple(c) for c in cells[:9].tolist()} == {(r, c) for r in (4, 5, 6)
-                                                      for c in (1, 2, 3)}
+    assert {tuple(c) for c in cells[:9].tolist()} == {(r, c) for r in (4, 5, 6) for c in (1, 2, 3)}
     later = [tuple(c) for c in cells[9:].tolist()]
     assert [c for _, c in later] == sorted(c for _, c in later)
     assert [r for r, _ in later[:3]] == [5, 4, 6]
@@ -87,18 +91,20 @@ def test_straight_walk_sweeps_the_exact_cells_in_contact_order():
 def test_disc_and_grid_bounds():
     sweep = FootprintSweep(0.15, GridGeometry(0.1, (0.0, 0.0), (10, 10)))
     assert set(map(tuple, sweep.disc(0.55, 0.55).tolist())) == {
-        (r, c) for r in (4, 5, 6) for c in (4, 5, 6)}
+        (r, c) for r in (4, 5, 6) for c in (4, 5, 6)
+    }
     # at the grid corner only the cells inside the shape are returned
     assert set(map(tuple, sweep.disc(0.0, 0.0).tolist())) == {(0, 0)}
     assert len(sweep.disc(-5.0, -5.0)) == 0
-    with pytest.raises(ValueError, match="radius"):
+    with pytest.raises(ValueError, match='radius'):
         FootprintSweep(0.0, GridGeometry(0.1, (0.0, 0.0), (10, 10)))
 
 
 @settings(max_examples=60, deadline=None)
-@given(pts=st.lists(st.tuples(st.floats(-0.3, 1.3), st.floats(-0.3, 1.3)), min_size=1,
-                    max_size=5),
-       radius=st.floats(0.03, 0.3))
+@given(
+    pts=st.lists(st.tuples(st.floats(-0.3, 1.3), st.floats(-0.3, 1.3)), min_size=1, max_size=5),
+    radius=st.floats(0.03, 0.3),
+)
 def test_sweep_equals_dense_sampling_of_the_path(pts, radius):
     """No cell is skipped however sparse the poses: compare with 1 mm dense sampling."""
     sweep = FootprintSweep(radius, GridGeometry(0.1, (0.0, 0.0), (10, 10)))
@@ -114,14 +120,17 @@ def test_sweep_equals_dense_sampling_of_the_path(pts, radius):
     iy, ix = np.mgrid[0:10, 0:10]
     centres = np.stack([(ix.ravel() + 0.5) * 0.1, (iy.ravel() + 0.5) * 0.1], axis=1)
     d = np.min(np.linalg.norm(centres[:, None, :] - dense[None, :, :], axis=2), axis=1)
-    inner = {(int(r), int(c)) for r, c, dd in zip(iy.ravel(), ix.ravel(), d)
-             if dd <= radius - 1e-3}
-    outer = {(int(r), int(c)) for r, c, dd in zip(iy.ravel(), ix.ravel(), d)
-             if dd <= radius + 1e-3}
+    inner = {
+        (int(r), int(c)) for r, c, dd in zip(iy.ravel(), ix.ravel(), d) if dd <= radius - 1e-3
+    }
+    outer = {
+        (int(r), int(c)) for r, c, dd in zip(iy.ravel(), ix.ravel(), d) if dd <= radius + 1e-3
+    }
     assert inner <= got <= outer
 
 
 # ------------------------------------------------------------------ pairing
+
 
 def _walk(learner, shape, t0, t1, x0, x1, y, rate=50.0, occlude=True):
     """Walk in a straight line; cells under the footprint get 'occluded' features (999)."""
@@ -134,10 +143,14 @@ def _walk(learner, shape, t0, t1, x0, x1, y, rate=50.0, occlude=True):
 
 
 def _learner(tmp_path, shape, **kw):
-    args = dict(FAST, background=False, geometry=GridGeometry(0.1, (0.0, 0.0), shape),
-                max_cells_per_cycle=1000)
+    args = dict(
+        FAST,
+        background=False,
+        geometry=GridGeometry(0.1, (0.0, 0.0), shape),
+        max_cells_per_cycle=1000,
+    )
     args.update(kw)
-    return OnlineLearner(tmp_path / "state", **args)
+    return OnlineLearner(tmp_path / 'state', **args)
 
 
 def test_pairing_uses_features_from_before_contact(tmp_path):
@@ -166,7 +179,8 @@ def test_pairing_uses_features_from_before_contact(tmp_path):
         _walk(learner, shape, 10.0, 20.0, 1.25, 1.75, 0.55)
         Y = learner.add_gait_cycle(10.0, 20.0, 11.0, 0.01, 0.02)
         assert {(r, c) for r in (4, 5, 6) for c in (11, 12, 13)} <= {
-            (int(r), int(c)) for r, c in Y[:, :2]}
+            (int(r), int(c)) for r, c in Y[:, :2]
+        }
         assert len(Y) == 3 * 8  # cols 11..18: the last pose of the window is x = 1.749
         for row in Y:
             np.testing.assert_array_equal(row[:5], _pre(int(row[0]), int(row[1])))
@@ -182,9 +196,9 @@ def test_cycle_window_and_reuse_of_cells(tmp_path):
         second = learner.add_gait_cycle(10.0, 20.0, 4.0, 5.0, 6.0)
         c1 = {int(c) for c in first[:, 1]}
         c2 = {int(c) for c in second[:, 1]}
-        assert min(c1) == 1 and max(c1) == 13   # centres within 0.15 m of x in [0.25, 1.25]
+        assert min(c1) == 1 and max(c1) == 13  # centres within 0.15 m of x in [0.25, 1.25]
         assert min(c2) == 11 and max(c2) == 23  # window [10, 20): x in [1.25, 2.25)
-        assert c1 & c2 == {11, 12, 13}          # cells swept in both cycles are reused
+        assert c1 & c2 == {11, 12, 13}  # cells swept in both cycles are reused
         # walking back over the same cells gives them to the new cycle too
         _walk(learner, shape, 20.0, 30.0, 2.25, 1.25, 0.55, occlude=False)
         back = learner.add_gait_cycle(20.0, 30.0, 7.0, 8.0, 9.0)
@@ -194,7 +208,7 @@ def test_cycle_window_and_reuse_of_cells(tmp_path):
 
 def test_sparse_poses_give_the_same_cells_as_dense(tmp_path):
     shape = (10, 20)
-    with _learner(tmp_path / "a", shape) as dense, _learner(tmp_path / "b", shape) as sparse:
+    with _learner(tmp_path / 'a', shape) as dense, _learner(tmp_path / 'b', shape) as sparse:
         for lrn in (dense, sparse):
             lrn.observe_features(_grid_features(shape, _pre))
         _walk(dense, shape, 0.0, 10.0, 0.25, 1.25, 0.55, occlude=False)
@@ -214,18 +228,20 @@ def test_incomplete_features_fall_back_or_are_skipped(tmp_path):
         # only rows 4 and 5 have features before the walk; row 6 gets them afterwards;
         # row 4 gets them only as incomplete
         learner.observe_features(_grid_features(shape, _pre, [(5, c) for c in range(20)]))
-        learner.observe_features(_grid_features(shape, _pre, [(4, c) for c in range(20)],
-                                                complete=False))
+        learner.observe_features(
+            _grid_features(shape, _pre, [(4, c) for c in range(20)], complete=False)
+        )
         _walk(learner, shape, 0.0, 10.0, 0.25, 1.25, 0.55, occlude=False)
-        learner.observe_features(_grid_features(shape, lambda r, c: [7.0] * 5,
-                                                [(6, c) for c in range(20)]))
+        learner.observe_features(
+            _grid_features(shape, lambda r, c: [7.0] * 5, [(6, c) for c in range(20)])
+        )
         X = learner.add_gait_cycle(0.0, 10.0, 1.0, 1.0, 1.0)
         rows = X[:, 0]
-        assert set(rows[X[:, 2] == 0.5].tolist()) == {5.0}   # pre-contact snapshots
-        assert np.all(X[X[:, 2] != 0.5, :5] == 7.0)          # post-contact fallback (row 6)
-        assert learner.counters["post_contact_cells"] == int(np.sum(X[:, 0] == 7.0))
+        assert set(rows[X[:, 2] == 0.5].tolist()) == {5.0}  # pre-contact snapshots
+        assert np.all(X[X[:, 2] != 0.5, :5] == 7.0)  # post-contact fallback (row 6)
+        assert learner.counters['post_contact_cells'] == int(np.sum(X[:, 0] == 7.0))
         assert np.sum(X[:, 0] == 7.0) == 13 and np.sum(rows == 5.0) == 13
-    with _learner(tmp_path / "strict", shape, allow_post_contact=False) as strict:
+    with _learner(tmp_path / 'strict', shape, allow_post_contact=False) as strict:
         strict.observe_features(_grid_features(shape, _pre, [(5, c) for c in range(20)]))
         _walk(strict, shape, 0.0, 10.0, 0.25, 1.25, 0.55, occlude=False)
         strict.observe_features(_grid_features(shape, _pre))
@@ -236,43 +252,44 @@ def test_incomplete_features_fall_back_or_are_skipped(tmp_path):
 def test_descriptor_cap_is_an_even_seeded_subsample(tmp_path):
     shape = (10, 20)
     runs = []
-    for name in ("a", "b"):
+    for name in ('a', 'b'):
         with _learner(tmp_path / name, shape, max_cells_per_cycle=5) as learner:
             learner.observe_features(_grid_features(shape, _pre))
             _walk(learner, shape, 0.0, 10.0, 0.25, 1.25, 0.55, occlude=False)
             runs.append(learner.add_gait_cycle(0.0, 10.0, 1.0, 1.0, 1.0))
             assert learner.n_samples == 5
     a, b = runs
-    np.testing.assert_array_equal(a, b)          # deterministic given seed and stamp
+    np.testing.assert_array_equal(a, b)  # deterministic given seed and stamp
     cells = [(int(r), int(c)) for r, c in a[:, :2]]
-    assert len(set(cells)) == 5                   # distinct swept cells
-    cols = sorted(c for _, c in cells)            # spread along the walk (39 cells, stride 7.8)
+    assert len(set(cells)) == 5  # distinct swept cells
+    cols = sorted(c for _, c in cells)  # spread along the walk (39 cells, stride 7.8)
     assert cols[0] <= 3 and cols[-1] >= 10 and len(a) == 5
 
 
 def test_empty_cycle_and_bad_input(tmp_path):
     with _learner(tmp_path, (10, 10)) as learner:
         assert learner.add_gait_cycle(0.0, 10.0, 1.0, 1.0, 1.0).shape == (0, 8)
-        assert learner.counters["cycles_without_cells"] == 1
-        with pytest.raises(ValueError, match="start < end"):
+        assert learner.counters['cycles_without_cells'] == 1
+        with pytest.raises(ValueError, match='start < end'):
             learner.add_gait_cycle(5.0, 5.0, 1.0, 1.0, 1.0)
-        with pytest.raises(ValueError, match="finite"):
+        with pytest.raises(ValueError, match='finite'):
             learner.add_gait_cycle(0.0, 1.0, np.nan, 1.0, 1.0)
         assert learner.observe_pose(0.0, np.inf, 0.0) is PoseOutcome.INVALID
         assert learner.observe_pose(0.0, 2e7, 0.0) is PoseOutcome.INVALID  # beyond 1e7 m
         assert learner.observe_pose(1.0, 0.0, 0.0) is PoseOutcome.ACCEPTED
         assert learner.observe_pose(1.0, 0.5, 0.0) is PoseOutcome.NOT_NEWER
-        assert learner.counters["poses_ignored"] == 1
-        assert learner.counters["poses_invalid"] == 2
+        assert learner.counters['poses_ignored'] == 1
+        assert learner.counters['poses_invalid'] == 2
         # a jump back in time (bag restarted) resets the pairing and accepts the pose
         assert learner.observe_pose(2.0, 0.1, 0.0) is PoseOutcome.ACCEPTED
         assert learner.observe_pose(0.5, 0.1, 0.0) is PoseOutcome.TIME_RESET
         assert learner.observe_pose(0.6, 0.15, 0.0) is PoseOutcome.ACCEPTED
-        assert learner.counters["time_resets"] == 1
+        assert learner.counters['time_resets'] == 1
         assert learner.n_samples == 0
 
 
 # ------------------------------------------------------------------ schedule and durability
+
 
 def test_engine_partial_fit_is_batching_invariant():
     X = _stream(0, 250)
@@ -285,29 +302,35 @@ def test_engine_partial_fit_is_batching_invariant():
 
 
 def test_refit_points():
-    assert [last_refit_point(n, 50, 100) for n in (0, 49, 50, 149, 150, 351)] == \
-        [0, 0, 50, 50, 150, 350]
+    assert [last_refit_point(n, 50, 100) for n in (0, 49, 50, 149, 150, 351)] == [
+        0,
+        0,
+        50,
+        50,
+        150,
+        350,
+    ]
 
 
 def test_learner_equals_reconstruction_and_reload_continues(tmp_path):
     X = _stream(0, 170)
     stamps = np.arange(170.0)
-    ref = OnlineLearner(tmp_path / "ref", **FAST, background=False)
+    ref = OnlineLearner(tmp_path / 'ref', **FAST, background=False)
     for i in range(0, 170, 7):
-        ref.add_descriptors(stamps[i:i + 7], X[i:i + 7])
+        ref.add_descriptors(stamps[i : i + 7], X[i : i + 7])
     assert ref.n_samples == 170 and ref.base == 150
     _assert_same_model(ref.model, reconstruct(X, **FAST))
     ref.close()
 
-    state = tmp_path / "state"
+    state = tmp_path / 'state'
     with OnlineLearner(state, **FAST) as learner:
         for i in range(0, 100, 10):
-            learner.add_descriptors(stamps[i:i + 10], X[i:i + 10])
+            learner.add_descriptors(stamps[i : i + 10], X[i : i + 10])
         learner.wait_for_refit()
         before = learner.model
     with OnlineLearner(state, **FAST) as learner:
         assert learner.n_samples == 100
-        assert learner.counters["rebuilds"] == 0
+        assert learner.counters['rebuilds'] == 0
         _assert_same_model(learner.model, before)
         learner.add_descriptors(stamps[100:], X[100:])
         learner.wait_for_refit()
@@ -319,65 +342,65 @@ def test_learner_equals_reconstruction_and_reload_continues(tmp_path):
 
 def test_model_behind_trail_is_caught_up(tmp_path):
     """Crash between the trail append and the model save: the model is behind the trail."""
-    state = tmp_path / "state"
+    state = tmp_path / 'state'
     X = _stream(0, 45)
     with OnlineLearner(state, **FAST) as learner:
         learner.add_descriptors(np.arange(25.0), X[:25])
-    with TrailStore(state / "trail.bin") as trail:
+    with TrailStore(state / 'trail.bin') as trail:
         trail.append(np.arange(25.0, 45.0), X[25:])
     with OnlineLearner(state, **FAST) as learner:
         assert learner.n_samples == 45
-        assert learner.counters["rebuilds"] == 0
+        assert learner.counters['rebuilds'] == 0
         learner.wait_for_refit()  # 30 is a refit point that was never run
         assert learner.base == 30
         _assert_same_model(learner.model, reconstruct(X, **FAST))
 
 
-@pytest.mark.parametrize("damage", ["garbage", "truncated", "meta_missing", "hyper_changed"])
+@pytest.mark.parametrize('damage', ['garbage', 'truncated', 'meta_missing', 'hyper_changed'])
 def test_unusable_model_is_rebuilt_from_the_trail(tmp_path, damage):
-    state = tmp_path / "state"
+    state = tmp_path / 'state'
     X = _stream(0, 80)
     with OnlineLearner(state, **FAST) as learner:
         learner.add_descriptors(np.arange(80.0), X)
-    model = state / "model.npz"
+    model = state / 'model.npz'
     kw = dict(FAST)
-    if damage == "garbage":
-        model.write_bytes(b"not a model" * 50)
-    elif damage == "truncated":
+    if damage == 'garbage':
+        model.write_bytes(b'not a model' * 50)
+    elif damage == 'truncated':
         model.write_bytes(model.read_bytes()[:200])
-    elif damage == "meta_missing":
-        (state / "learner.json").unlink()
+    elif damage == 'meta_missing':
+        (state / 'learner.json').unlink()
     else:
-        kw["retrain_every"] = 20
+        kw['retrain_every'] = 20
     events = []
     with OnlineLearner(state, **kw, on_event=lambda n, i: events.append(n)) as learner:
         assert learner.n_samples == 80
-        assert learner.counters["rebuilds"] == 1
-        assert "rebuilt" in events
+        assert learner.counters['rebuilds'] == 1
+        assert 'rebuilt' in events
         learner.wait_for_refit()
         _assert_same_model(learner.model, reconstruct(X, **kw))
-    aside = list(state.glob("model.npz.corrupt-*"))
-    if damage in ("garbage", "truncated"):
-        assert len(aside) == 1 and "model_corrupt" in events
+    aside = list(state.glob('model.npz.corrupt-*'))
+    if damage in ('garbage', 'truncated'):
+        assert len(aside) == 1 and 'model_corrupt' in events
     else:
         assert not aside
     SelfOrganizingMap.load(model)  # the rebuilt model was saved and loads
-    meta = json.loads((state / "learner.json").read_text())
-    assert meta["n_applied"] == 80
+    meta = json.loads((state / 'learner.json').read_text())
+    assert meta['n_applied'] == 80
 
 
 def test_torn_trail_tail_keeps_acknowledged_records(tmp_path):
-    state = tmp_path / "state"
+    state = tmp_path / 'state'
     X = _stream(0, 60)
     with OnlineLearner(state, **FAST) as learner:
         for i in range(0, 60, 6):
-            learner.add_descriptors(np.arange(i, i + 6.0), X[i:i + 6])
-    trail = state / "trail.bin"
+            learner.add_descriptors(np.arange(i, i + 6.0), X[i : i + 6])
+    trail = state / 'trail.bin'
     raw = trail.read_bytes()
     trail.write_bytes(raw[:-30])  # a crash tore the last record
     with OnlineLearner(state, **FAST) as learner:
         assert learner.n_samples == 59
-        assert learner.counters["rebuilds"] == 1  # the model held a lost record
+        assert learner.counters['rebuilds'] == 1  # the model held a lost record
         learner.wait_for_refit()
         _assert_same_model(learner.model, reconstruct(X[:59], **FAST))
         np.testing.assert_array_equal(learner.trail()[1], X[:59])
@@ -401,33 +424,37 @@ def test_background_refit_does_not_block_and_swaps_atomically(tmp_path):
     X = _stream(0, 75)
     kw = dict(epochs=20, min_samples=20, retrain_every=10, seed=1)
     events = []
-    learner = OnlineLearner(tmp_path / "s", **kw, som_class=_GatedSOM,
-                            on_event=lambda n, i: events.append((n, i.get("target"))))
+    learner = OnlineLearner(
+        tmp_path / 's',
+        **kw,
+        som_class=_GatedSOM,
+        on_event=lambda n, i: events.append((n, i.get('target'))),
+    )
     learner.add_descriptors(np.arange(20.0), X[:20])
     assert learner.refit_running and learner.base == 0
     v0 = learner.version
     old = learner.model
     old_protos = old.prototypes
     for i in range(20, 45, 5):  # callbacks keep working while the refit is held open
-        learner.add_descriptors(np.arange(i, i + 5.0), X[i:i + 5])
+        learner.add_descriptors(np.arange(i, i + 5.0), X[i : i + 5])
     assert learner.version == v0 + 5
     assert learner.base == 0 and learner.refit_running
     assert learner.model.n_samples_seen_ == 45
     np.testing.assert_array_equal(old.prototypes, old_protos)  # handed-out model unchanged
-    assert events.count(("refit_started", 20)) == 1
-    assert not any(n == "refit_done" for n, _ in events)
+    assert events.count(('refit_started', 20)) == 1
+    assert not any(n == 'refit_done' for n, _ in events)
     _GatedSOM.gate.set()
     assert learner.wait_for_refit(60.0)
     # refit 20 swapped in (+25 pending applied), then the latest due point (40) ran
-    done = [t for n, t in events if n == "refit_done"]
+    done = [t for n, t in events if n == 'refit_done']
     assert done == [20, 40]
-    assert learner.base == 40 and learner.counters["refits_done"] == 2
+    assert learner.base == 40 and learner.counters['refits_done'] == 2
     assert learner.version == v0 + 5 + 2
     ref = reconstruct(X[:45], **kw)
     _assert_same_model(learner.model, ref)
     learner.add_descriptors(np.arange(45.0, 75.0), X[45:])
     learner.close()
-    with OnlineLearner(tmp_path / "s", **kw) as again:
+    with OnlineLearner(tmp_path / 's', **kw) as again:
         again.wait_for_refit()
         _assert_same_model(again.model, reconstruct(X, **kw))
 
@@ -470,17 +497,22 @@ def _run_and_kill(state: Path, script: Path, min_acks: int) -> tuple[int, int, i
     Returns (trail length at start, last acknowledged count, refit target interrupted).
     """
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, str(script), str(state)], stdout=subprocess.PIPE,
-                            text=True, env=env, cwd=REPO)
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(state)],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=REPO,
+    )
     start, acked, seen, running, since, interrupted = None, 0, 0, None, 0, 0
     try:
         for line in proc.stdout:
             word, value = line.split()
-            if word == "START":
+            if word == 'START':
                 start = int(value)
-            elif word == "refit_started":
+            elif word == 'refit_started':
                 running, since = int(value), 0
-            elif word == "refit_done":
+            elif word == 'refit_done':
                 running = None
             else:
                 acked, seen, since = int(value), seen + 1, since + 1
@@ -496,19 +528,19 @@ def _run_and_kill(state: Path, script: Path, min_acks: int) -> tuple[int, int, i
 
 
 def test_kill_and_restart_loses_nothing_acknowledged(tmp_path):
-    state = tmp_path / "state"
-    script = tmp_path / "child.py"
+    state = tmp_path / 'state'
+    script = tmp_path / 'child.py'
     script.write_text(CHILD)
     kw = dict(epochs=300, min_samples=30, retrain_every=40, seed=3)
     start1, acked1, refit1 = _run_and_kill(state, script, 10)
     assert start1 == 0 and acked1 >= 30
     assert refit1 >= 30  # the kill interrupted a background refit
-    SelfOrganizingMap.load(state / "model.npz")  # the model file always loads
+    SelfOrganizingMap.load(state / 'model.npz')  # the model file always loads
     start2, acked2, refit2 = _run_and_kill(state, script, 10)
-    assert start2 >= acked1       # nothing acknowledged was lost across the first kill
+    assert start2 >= acked1  # nothing acknowledged was lost across the first kill
     assert acked2 >= start2 + 30
-    assert refit2 >= refit1       # the restart re-ran the interrupted refit (or a later one)
-    SelfOrganizingMap.load(state / "model.npz")
+    assert refit2 >= refit1  # the restart re-ran the interrupted refit (or a later one)
+    SelfOrganizingMap.load(state / 'model.npz')
     with OnlineLearner(state, **kw) as learner:
         n = learner.n_samples
         assert acked2 <= n <= acked2 + 3  # at most the batch being written when killed
@@ -524,6 +556,7 @@ def test_kill_and_restart_loses_nothing_acknowledged(tmp_path):
 def test_pose_decimation_gives_the_same_descriptors(tmp_path, monkeypatch):
     """Skipping sub-step poses changes nothing when features arrive between poses."""
     import terrain_som.core.learning.pairing as learning_module
+
     shape = (10, 20)
 
     def run(step, sub):
@@ -535,10 +568,13 @@ def test_pose_decimation_gives_the_same_descriptors(tmp_path, monkeypatch):
             for k in range(3):
                 for i, t in enumerate(np.arange(10.0 * k, 10.0 * k + 10.0, 0.02)):
                     learner.observe_pose(t, 0.2 + 0.0015 * (t * 50), 0.45 + 0.05 * np.sin(t))
-                    if i % 97 == 0:   # features change now and then, also under the robot
+                    if i % 97 == 0:  # features change now and then, also under the robot
                         val = float(rng.uniform(0, 1))
-                        learner.observe_features(_grid_features(
-                            shape, lambda r, c, v=val: [v] * 5, [(4, c) for c in range(20)]))
+                        learner.observe_features(
+                            _grid_features(
+                                shape, lambda r, c, v=val: [v] * 5, [(4, c) for c in range(20)]
+                            )
+                        )
                 out.append(learner.add_gait_cycle(10.0 * k, 10.0 * k + 10.0, 1.0, 2.0, 3.0))
             return np.concatenate(out), learner.counters['poses_decimated']
 

@@ -8,7 +8,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from terrain_som.eval.metrics import correctness_ratio, mean_std, reference_model, table_is_consistent
+from terrain_som.eval.metrics import (
+    correctness_ratio,
+    mean_std,
+    reference_model,
+    table_is_consistent,
+)
 
 
 def test_ratio_hand_made_example():
@@ -29,11 +34,11 @@ def test_ratio_per_column_and_per_row_sigma():
 
 def test_ratio_nan_prediction_is_incorrect_and_bad_input_raises():
     assert correctness_ratio([np.nan, 1.0], [1.0, 1.0], [0.1, 0.1]) == 50.0
-    with pytest.raises(ValueError, match="non-empty"):
+    with pytest.raises(ValueError, match='non-empty'):
         correctness_ratio([], [], [])
-    with pytest.raises(ValueError, match="sigma"):
+    with pytest.raises(ValueError, match='sigma'):
         correctness_ratio([1.0], [1.0], [-0.1])
-    with pytest.raises(ValueError, match="n_sigma"):
+    with pytest.raises(ValueError, match='n_sigma'):
         correctness_ratio([1.0], [1.0], [1.0], n_sigma=0)
 
 
@@ -41,10 +46,12 @@ finite = st.floats(-1e3, 1e3, allow_nan=False)
 
 
 @settings(max_examples=80, deadline=None)
-@given(arrays(np.float64, st.integers(1, 40), elements=finite),
-       arrays(np.float64, 40, elements=finite),
-       arrays(np.float64, 40, elements=st.floats(0, 1e3)),
-       st.integers(-6, 6))
+@given(
+    arrays(np.float64, st.integers(1, 40), elements=finite),
+    arrays(np.float64, 40, elements=finite),
+    arrays(np.float64, 40, elements=st.floats(0, 1e3)),
+    st.integers(-6, 6),
+)
 def test_ratio_matches_count_and_is_scale_invariant(pred, mu, sigma, exp):
     n = pred.size
     mu, sigma = mu[:n], sigma[:n]
@@ -52,7 +59,7 @@ def test_ratio_matches_count_and_is_scale_invariant(pred, mu, sigma, exp):
     expected = 100.0 * sum(abs(p - m) <= 2 * s for p, m, s in zip(pred, mu, sigma)) / n
     assert r == expected
     assert 0.0 <= r <= 100.0
-    c = 2.0 ** exp  # exact scaling (e.g. the paper's c2 * 100 would round)
+    c = 2.0**exp  # exact scaling (e.g. the paper's c2 * 100 would round)
     assert correctness_ratio(pred * c, mu * c, sigma * c) == r
 
 
@@ -63,7 +70,7 @@ def test_reference_model_means_stds_counts():
     np.testing.assert_allclose(mu[0], [11.0, 0.02])
     np.testing.assert_allclose(sd[2], [1.0, 0.1])
     assert np.all(np.isnan(mu[1])) and n.tolist() == [2, 0, 2]
-    with pytest.raises(ValueError, match="n_labels"):
+    with pytest.raises(ValueError, match='n_labels'):
         reference_model(costs, np.array([0, 0, 3, 2, 1]), 3)
 
 

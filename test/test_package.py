@@ -17,14 +17,24 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_package_xml_parses_as_ament_python():
     from catkin_pkg.package import parse_package
+
     pkg = parse_package(str(ROOT / 'package.xml'))
     pkg.validate()
     assert pkg.name == 'terrain_som'
     assert pkg.package_format == 3
     assert pkg.get_build_type() == 'ament_python'
     deps = {d.name for d in pkg.exec_depends + pkg.build_export_depends}
-    for key in ('rclpy', 'sensor_msgs', 'nav_msgs', 'geometry_msgs', 'std_msgs',
-                'python3-numpy', 'python3-sklearn', 'python3-opencv', 'python3-numba'):
+    for key in (
+        'rclpy',
+        'sensor_msgs',
+        'nav_msgs',
+        'geometry_msgs',
+        'std_msgs',
+        'python3-numpy',
+        'python3-sklearn',
+        'python3-opencv',
+        'python3-numba',
+    ):
         assert key in deps, key
     assert str(pkg.licenses[0]) == 'Apache-2.0'
 
@@ -43,14 +53,17 @@ def test_params_file_matches_declarations():
     assert shared <= used_shared
 
 
-@pytest.mark.parametrize('node,values,needle', [
-    ('feature_node', {'resolution': -0.1}, "'resolution'"),
-    ('costmap_node', {'cost_min': 15.0, 'cost_max': 9.0}, 'cost_min must be smaller'),
-    ('learner_node', {'rows': 0}, "'rows' = 0 is outside the allowed range [1, 1000]"),
-    ('proprioception_node', {'window_length': 0.0}, "'window_length'"),
-    ('costmap_node', {'novelty_policy': 'ignore'}, 'not one of unknown, max'),
-    ('planner_node', {'cost_min': float('nan')}, 'must be finite'),
-])
+@pytest.mark.parametrize(
+    'node,values,needle',
+    [
+        ('feature_node', {'resolution': -0.1}, "'resolution'"),
+        ('costmap_node', {'cost_min': 15.0, 'cost_max': 9.0}, 'cost_min must be smaller'),
+        ('learner_node', {'rows': 0}, "'rows' = 0 is outside the allowed range [1, 1000]"),
+        ('proprioception_node', {'window_length': 0.0}, "'window_length'"),
+        ('costmap_node', {'novelty_policy': 'ignore'}, 'not one of unknown, max'),
+        ('planner_node', {'cost_min': float('nan')}, 'must be finite'),
+    ],
+)
 def test_bad_parameters_are_refused_with_their_name(node, values, needle):
     merged = {**params.load_defaults(node), **values}
     errors = params.validate(node, merged)
@@ -59,8 +72,14 @@ def test_bad_parameters_are_refused_with_their_name(node, values, needle):
 
 def test_console_scripts_cover_every_node_and_the_cli():
     text = (ROOT / 'setup.py').read_text()
-    for exe in ('feature_node', 'proprioception_node', 'learner_node', 'costmap_node',
-                'planner_node', 'terrain_som'):
+    for exe in (
+        'feature_node',
+        'proprioception_node',
+        'learner_node',
+        'costmap_node',
+        'planner_node',
+        'terrain_som',
+    ):
         assert f"'{exe} = terrain_som." in text
 
 
@@ -75,8 +94,12 @@ def test_cli_help_and_unknown_command(capsys):
 
 
 def test_python_dash_m_runs_the_cli():
-    r = subprocess.run([sys.executable, '-m', 'terrain_som', '--version'],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, '-m', 'terrain_som', '--version'],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0 and r.stdout.strip() == __import__('terrain_som').__version__
 
 
@@ -88,13 +111,19 @@ def test_cli_entry_point_is_on_the_venv_path():
 
 
 def test_colcon_build_installs_a_runnable_package(tmp_path):
-    colcon = shutil.which('colcon', path=str(Path(sys.executable).parent)) \
-        or shutil.which('colcon')
+    colcon = shutil.which('colcon', path=str(Path(sys.executable).parent)) or shutil.which(
+        'colcon'
+    )
     if colcon is None:
         pytest.fail('colcon not installed (colcon-common-extensions is in the test extra)')
     src = tmp_path / 'ws' / 'src' / 'terrain_som'
-    files = subprocess.run(['git', 'ls-files', '-co', '--exclude-standard'], cwd=ROOT,
-                           capture_output=True, text=True, check=True).stdout.split()
+    files = subprocess.run(
+        ['git', 'ls-files', '-co', '--exclude-standard'],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
     for f in files:
         if (ROOT / f).is_file():
             (src / f).parent.mkdir(parents=True, exist_ok=True)
@@ -102,21 +131,36 @@ def test_colcon_build_installs_a_runnable_package(tmp_path):
     ws = tmp_path / 'ws'
     env = {k: v for k, v in os.environ.items() if not k.startswith(('AMENT_', 'COLCON_'))}
     env['PATH'] = str(Path(sys.executable).parent) + os.pathsep + env.get('PATH', '')
-    r = subprocess.run([colcon, 'build', '--packages-select', 'terrain_som'], cwd=ws, env=env,
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [colcon, 'build', '--packages-select', 'terrain_som'],
+        cwd=ws,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     lib = ws / 'install' / 'terrain_som' / 'lib' / 'terrain_som'
     assert sorted(p.name for p in lib.iterdir()) == sorted(
-        ['feature_node', 'proprioception_node', 'learner_node', 'costmap_node',
-         'planner_node', 'terrain_som'])
+        [
+            'feature_node',
+            'proprioception_node',
+            'learner_node',
+            'costmap_node',
+            'planner_node',
+            'terrain_som',
+        ]
+    )
     script = (
         'source install/setup.bash && '
         'install/terrain_som/lib/terrain_som/terrain_som --version && '
         'python -c "from ament_index_python.packages import get_package_share_directory as g;'
-        ' import os; d = g(\'terrain_som\'); print(d);'
-        ' print(os.path.isfile(os.path.join(d, \'config\', \'terrain_som.yaml\')))"')
-    r = subprocess.run(['bash', '-c', script], cwd=ws, env=env, capture_output=True, text=True,
-                       timeout=120)
+        " import os; d = g('terrain_som'); print(d);"
+        " print(os.path.isfile(os.path.join(d, 'config', 'terrain_som.yaml')))\""
+    )
+    r = subprocess.run(
+        ['bash', '-c', script], cwd=ws, env=env, capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     lines = r.stdout.split()
     assert lines[0] == __import__('terrain_som').__version__

@@ -7,18 +7,18 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
+from rosgraph import RosGraph
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2, PointField
 
-from rosgraph import RosGraph
 from terrain_som.core.descriptor import FEATURE_CLOUD_DTYPE
 from terrain_som.core.features import cloud as feature_cloud
-from terrain_som.ros.params import grid_geometry
-from terrain_som.ros import topics
-from terrain_som.ros.conversions import pointcloud2_to_array, seconds_to_stamp, \
-    xyz_rgb_to_pointcloud2
 from terrain_som.core.features import rgb_to_ab
+from terrain_som.ros import topics
+from terrain_som.ros.conversions import seconds_to_stamp
 from terrain_som.ros.nodes.feature_node import FeatureNode
 from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
+from terrain_som.ros.params import grid_geometry
+from terrain_som.ros.pointcloud import pointcloud2_to_array, xyz_rgb_to_pointcloud2
 
 pytestmark = pytest.mark.ros
 
@@ -40,14 +40,21 @@ def malformed_clouds():
     small_step.point_step = 8
     no_xyz = plane_cloud()
     no_xyz.fields = [f for f in no_xyz.fields if f.name != 'z']
-    empty = PointCloud2(height=1, width=0, point_step=16, row_step=0,
-                        fields=good.fields, header=good.header)
-    nan = xyz_rgb_to_pointcloud2(np.full((10, 3), np.nan, np.float32),
-                                 np.zeros((10, 3), np.uint8), frame_id='odom',
-                                 stamp=seconds_to_stamp(100.0))
+    empty = PointCloud2(
+        height=1, width=0, point_step=16, row_step=0, fields=good.fields, header=good.header
+    )
+    nan = xyz_rgb_to_pointcloud2(
+        np.full((10, 3), np.nan, np.float32),
+        np.zeros((10, 3), np.uint8),
+        frame_id='odom',
+        stamp=seconds_to_stamp(100.0),
+    )
     huge = xyz_rgb_to_pointcloud2(
         np.random.default_rng(0).uniform(-30, 30, (2_000_000, 3)).astype(np.float32),
-        np.zeros((2_000_000, 3), np.uint8), frame_id='odom', stamp=seconds_to_stamp(100.0))
+        np.zeros((2_000_000, 3), np.uint8),
+        frame_id='odom',
+        stamp=seconds_to_stamp(100.0),
+    )
     no_colour = plane_cloud()
     no_colour.fields = [f for f in no_colour.fields if f.name in ('x', 'y', 'z')]
     unplaced = plane_cloud(frame='camera_color_optical_frame')
@@ -66,58 +73,70 @@ def test_feature_node_survives_bad_clouds_and_publishes_valid_features():
         bad_odom = Odometry()
         bad_odom.pose.pose.position.x = math.nan
         odom.publish(bad_odom)
-        for i, msg in enumerate(malformed_clouds()):   # one at a time: the queue is depth 5
+        for i, msg in enumerate(malformed_clouds()):  # one at a time: the queue is depth 5
             pub.publish(msg)
             g.wait_for(lambda i=i: node.counters['cloud.received'] >= i + 1, 60, f'cloud {i}')
         c = node.counters
-        assert c['cloud.malformed'] >= 4            # short, small step, no z, overlap
-        assert c['cloud.empty'] >= 2                # empty, all-NaN
+        assert c['cloud.malformed'] >= 4  # short, small step, no z, overlap
+        assert c['cloud.empty'] >= 2  # empty, all-NaN
         assert c['cloud.no_colour'] == 1
-        assert c['cloud.unplaced'] == 1             # camera frame, no odometry yet
+        assert c['cloud.unplaced'] == 1  # camera frame, no odometry yet
         assert c['odom.invalid'] == 1
-        assert c.get('cloud.error', 0) == 0         # nothing escaped as an exception
+        assert c.get('cloud.error', 0) == 0  # nothing escaped as an exception
         # the 2-million-point cloud over 60 m: the part outside the 40 m grid is refused
         gc = node.grid.counters
         assert gc['outside'] > 0 and gc['accepted'] > 0
         assert gc['outside'] == pytest.approx(2e6 * (1 - (40 / 60) ** 2), rel=0.01)
         node.grid.reset()
-        time.sleep(0.5)          # let any publication of the old grid arrive first
+        time.sleep(0.5)  # let any publication of the old grid arrive first
         out.clear()
         pub.publish(plane_cloud(colour=(0, 200, 0)))
         g.wait_for(lambda: len(out) > 0, 20, 'features after valid cloud')
         arr = pointcloud2_to_array(out[-1]).reshape(-1)
         assert arr.dtype.names == FEATURE_CLOUD_DTYPE.names
-        assert len(arr) == 16                        # 4 x 4 cells of 0.1 m, 100 points each
+        assert len(arr) == 16  # 4 x 4 cells of 0.1 m, 100 points each
         assert np.all(arr['count'] == 100)
         np.testing.assert_allclose(arr['z'], 0.05, atol=1e-6)
         s2 = arr['s2']
-        assert np.all(s2 > 0.9) and np.all(arr['s3'] < 1e-3)      # a plane
+        assert np.all(s2 > 0.9) and np.all(arr['s3'] < 1e-3)  # a plane
         ab = rgb_to_ab(np.array([[0, 200, 0]], np.uint8))[0]
         np.testing.assert_allclose(arr['a1'], ab[0], atol=0.05)
         np.testing.assert_allclose(arr['a2'], ab[1], atol=0.05)
         geometry = grid_geometry(node.params)
         cells = feature_cloud.from_array(arr, geometry)
-        assert {tuple(i) for i in cells.indices} == {(210 + r, 210 + q) for r in range(4)
-                                                      for q in range(4)}
+        assert {tuple(i) for i in cells.indices} == {
+            (210 + r, 210 + q) for r in range(4) for q in range(4)
+        }
 
 
 def test_feature_node_places_camera_clouds_with_odometry():
-    with RosGraph({FeatureNode: {'publish_rate': 20.0, 'camera_x': 0.0, 'camera_y': 0.0,
-                                 'camera_z': 0.0, 'camera_roll': 0.0, 'camera_pitch': 0.0,
-                                 'camera_yaw': 0.0, 'max_range': 10.0}}) as g:
+    with RosGraph(
+        {
+            FeatureNode: {
+                'publish_rate': 20.0,
+                'camera_x': 0.0,
+                'camera_y': 0.0,
+                'camera_z': 0.0,
+                'camera_roll': 0.0,
+                'camera_pitch': 0.0,
+                'camera_yaw': 0.0,
+                'max_range': 10.0,
+            }
+        }
+    ) as g:
         node = g.node(FeatureNode)
         out = g.collect(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         g.wait_matched_publishers(topics.FEATURES)
         odom = g.publisher(Odometry, topics.ODOM, topics.reliable_qos(50))
         pub = g.publisher(PointCloud2, topics.CAMERA_POINTS, topics.reliable_qos(10))
-        for k in range(11):              # robot moving along x from 2 m to 3 m, t = 99..101 s
+        for k in range(11):  # robot moving along x from 2 m to 3 m, t = 99..101 s
             m = Odometry()
             m.header.stamp = seconds_to_stamp(99.0 + 0.2 * k)
             m.pose.pose.position.x = 2.0 + 0.1 * k
             m.pose.pose.orientation.w = 1.0
             odom.publish(m)
         g.wait_for(lambda: len(node.placer.poses) == 11, 20, 'odometry buffered')
-        cloud = plane_cloud(frame='base_link', t=100.0)   # plane at x in 1..1.4 of base_link
+        cloud = plane_cloud(frame='base_link', t=100.0)  # plane at x in 1..1.4 of base_link
         pub.publish(cloud)
         g.wait_for(lambda: len(out) > 0, 20, 'features')
         arr = pointcloud2_to_array(out[-1]).reshape(-1)
@@ -129,6 +148,7 @@ def test_feature_node_places_camera_clouds_with_odometry():
 
 def test_clouds_ahead_of_odometry_wait_and_only_the_newest_are_kept():
     from terrain_som.core.features.placement import WAITING_CLOUDS
+
     with RosGraph({FeatureNode: {'publish_rate': 20.0, 'max_range': 10.0}}) as g:
         node = g.node(FeatureNode)
 
@@ -136,7 +156,7 @@ def test_clouds_ahead_of_odometry_wait_and_only_the_newest_are_kept():
             m = Odometry()
             m.header.stamp = seconds_to_stamp(t)
             m.pose.pose.orientation.w = 1.0
-            node.on_odom(m)          # callbacks called directly: the order is the test's
+            node.on_odom(m)  # callbacks called directly: the order is the test's
 
         odom(100.0)
         stamps = [100.1, 100.2, 100.3, 100.4]
@@ -145,7 +165,7 @@ def test_clouds_ahead_of_odometry_wait_and_only_the_newest_are_kept():
         assert WAITING_CLOUDS == 2
         assert node.placer.held_stamps == pytest.approx([100.3, 100.4])
         assert node.counters['cloud.stale'] == 2 and node.counters['cloud.integrated'] == 0
-        odom(100.35)                 # the older held cloud becomes placeable: integrated
+        odom(100.35)  # the older held cloud becomes placeable: integrated
         assert node.counters['cloud.integrated'] == 1
         assert node.placer.held_stamps == pytest.approx([100.4])
         odom(100.5)
@@ -154,9 +174,10 @@ def test_clouds_ahead_of_odometry_wait_and_only_the_newest_are_kept():
 
 def test_run_time_publish_rate_change_retimes_the_timer():
     from rclpy.parameter import Parameter
+
     with RosGraph({FeatureNode: {'publish_rate': 5.0}}) as g:
         node = g.node(FeatureNode)
-        (name, timer), = node._rated
+        ((name, timer),) = node._rated
         assert name == 'publish_rate' and timer.timer_period_ns == 200_000_000
         ok = node.set_parameters([Parameter('publish_rate', value=20.0)])[0]
         assert ok.successful and timer.timer_period_ns == 50_000_000
@@ -199,25 +220,32 @@ def test_proprioception_node_publishes_gait_costs_and_survives_bad_samples():
         node = g.node(ProprioceptionNode)
         out = g.collect(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
         g.wait_matched_publishers(topics.GAIT_COSTS)
-        pubs = {t: g.publisher(c, t, topics.reliable_qos(1000))
-                for t, c in ((topics.BATTERY, BatteryState), (topics.ODOM, Odometry),
-                             (topics.IMU, Imu))}
+        pubs = {
+            t: g.publisher(c, t, topics.reliable_qos(1000))
+            for t, c in (
+                (topics.BATTERY, BatteryState),
+                (topics.ODOM, Odometry),
+                (topics.IMU, Imu),
+            )
+        }
         msgs = stream_messages(1000.0, 21.0, power=11.5, speed=0.02, roll_amp=0.1)
-        bad = Imu()                                    # zero quaternion: invalid sample
+        bad = Imu()  # zero quaternion: invalid sample
         bad_odom = Odometry()
         bad_odom.twist.twist.linear.x = math.inf
+
         def handled():
             return sum(node.counters[f'{k}.received'] for k in ('battery', 'odom', 'imu'))
+
         for i, (t, topic, m) in enumerate(msgs):
             pubs[topic].publish(m)
             if i == 100:
                 bad.header.stamp = bad_odom.header.stamp = seconds_to_stamp(t)
                 pubs[topics.IMU].publish(bad)
                 pubs[topics.ODOM].publish(bad_odom)
-            if i % 500 == 499:   # the streams are queued (KEEP_ALL): pace only loosely
+            if i % 500 == 499:  # the streams are queued (KEEP_ALL): pace only loosely
                 g.wait_for(lambda i=i: handled() >= i + 1, 30, 'node to catch up')
         g.wait_for(lambda: len(out) >= 2, 60, 'two gait cycles')
-        assert node.agg.counters['dropped_invalid'] == 0      # 2 bad samples are tolerated
+        assert node.agg.counters['dropped_invalid'] == 0  # 2 bad samples are tolerated
         assert node.counters.get('battery.error', 0) == 0
         c1 = [m.vector.x for m in out]
         np.testing.assert_allclose(c1, 11.5, rtol=1e-6)
@@ -241,5 +269,5 @@ def test_input_reliability_matches_sensor_data_publishers(reliability, matches):
             node = g.node(ProprioceptionNode)
             g.wait_for(lambda: node.counters['imu.received'] == 1, 20, 'imu received')
         else:
-            time.sleep(2.0)   # discovery has long happened; the QoS are incompatible
+            time.sleep(2.0)  # discovery has long happened; the QoS are incompatible
             assert pub.get_subscription_count() == 0

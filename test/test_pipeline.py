@@ -14,17 +14,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 from geometry_msgs.msg import Vector3Stamped
+from rosgraph import RosGraph
 from sensor_msgs.msg import PointCloud2
 
-from rosgraph import RosGraph
 from terrain_som.core.features import cloud as feature_cloud
-from terrain_som.ros.params import grid_geometry
+from terrain_som.core.terrains import HARD_TERRAINS, TERRAINS
 from terrain_som.ros import topics
-from terrain_som.ros.conversions import pointcloud2_to_array
 from terrain_som.ros.nodes.feature_node import FeatureNode
 from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
+from terrain_som.ros.params import grid_geometry
+from terrain_som.ros.pointcloud import pointcloud2_to_array
 from terrain_som.sim.world import MATERIALS, TERRAIN_MODELS
-from terrain_som.core.terrains import HARD_TERRAINS, TERRAINS
 
 ROOT = Path(__file__).resolve().parent.parent
 pytestmark = pytest.mark.ros
@@ -33,6 +33,7 @@ pytestmark = pytest.mark.ros
 @pytest.fixture(scope='session')
 def short_yard(tmp_path_factory):
     from terrain_som.sim.cli import write_yard_bag
+
     bag = tmp_path_factory.mktemp('bags') / 'yard_short'
     write_yard_bag(bag, seed=0, duration_s=150.0)
     return bag
@@ -60,22 +61,28 @@ def feed_bag(g, bag, counters):
     """
     from rclpy.serialization import deserialize_message
 
-    from terrain_som.ros.bag import iter_bag
-    from terrain_som.ros.bag import message_class
+    from terrain_som.ros.bag import iter_bag, message_class
+
     pubs, sent = {}, {}
     for m in iter_bag(str(bag)):
         if m.topic not in counters:
             continue
         if m.topic not in pubs:
-            qos = topics.reliable_qos(10) if m.topic == topics.CAMERA_POINTS \
+            qos = (
+                topics.reliable_qos(10)
+                if m.topic == topics.CAMERA_POINTS
                 else topics.reliable_qos(1000)
+            )
             pubs[m.topic] = g.publisher(message_class(m.msgtype), m.topic, qos)
         pubs[m.topic].publish(deserialize_message(m.rawdata, message_class(m.msgtype)))
         sent[m.topic] = sent.get(m.topic, 0) + 1
         node, key = counters[m.topic]
         if m.topic == topics.CAMERA_POINTS or sent[m.topic] % 1000 == 0:
-            g.wait_for(lambda n=sent[m.topic], node=node, key=key: node.counters[key] >= n,
-                       30, f'{m.topic} to be taken')
+            g.wait_for(
+                lambda n=sent[m.topic], node=node, key=key: node.counters[key] >= n,
+                30,
+                f'{m.topic} to be taken',
+            )
     return sent
 
 
@@ -87,22 +94,43 @@ def test_perception_nodes_turn_simulator_streams_into_true_costs_and_features(sh
         feats = g.collect(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         g.wait_matched_publishers(topics.GAIT_COSTS)
         g.wait_matched_publishers(topics.FEATURES)
-        sent = feed_bag(g, short_yard, {topics.CAMERA_POINTS: (fnode, 'cloud.received'),
-                                        topics.ODOM: (pnode, 'odom.received'),
-                                        topics.IMU: (pnode, 'imu.received'),
-                                        topics.BATTERY: (pnode, 'battery.received')})
+        sent = feed_bag(
+            g,
+            short_yard,
+            {
+                topics.CAMERA_POINTS: (fnode, 'cloud.received'),
+                topics.ODOM: (pnode, 'odom.received'),
+                topics.IMU: (pnode, 'imu.received'),
+                topics.BATTERY: (pnode, 'battery.received'),
+            },
+        )
         assert sent[topics.CAMERA_POINTS] >= 25
         end_ns = truth['stamp_origin_ns'] + int(truth['duration_s'] * 1e9)
         complete = [c for c in truth['cycles'] if c['end_ns'] < end_ns]
         g.wait_for(lambda: len(costs) >= len(complete), 60, f'{len(complete)} gait cycles')
-        g.wait_for(lambda: fnode.counters['cloud.integrated'] >= sent[topics.CAMERA_POINTS]
-                   - fnode.counters['cloud.unplaced'], 30, 'clouds integrated')
+        g.wait_for(
+            lambda: (
+                fnode.counters['cloud.integrated']
+                >= sent[topics.CAMERA_POINTS] - fnode.counters['cloud.unplaced']
+            ),
+            30,
+            'clouds integrated',
+        )
         g.wait_for(lambda: not fnode._dirty, 30, 'the last cloud published')
         n_cells = int(np.sum(fnode.grid.descriptors().complete))
-        g.wait_for(lambda: feats and feats[-1].width * feats[-1].height == n_cells, 30,
-                   f'a features cloud with all {n_cells} cells')
-        got = {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec:
-               (m.vector.x, m.vector.y, m.vector.z) for m in costs}
+        g.wait_for(
+            lambda: feats and feats[-1].width * feats[-1].height == n_cells,
+            30,
+            f'a features cloud with all {n_cells} cells',
+        )
+        got = {
+            m.header.stamp.sec * 10**9 + m.header.stamp.nanosec: (
+                m.vector.x,
+                m.vector.y,
+                m.vector.z,
+            )
+            for m in costs
+        }
         assert len(got) == len(complete) >= 12
         for c in complete:
             np.testing.assert_allclose(got[c['end_ns']], c['targets'], rtol=1e-6)
@@ -124,6 +152,7 @@ def test_perception_nodes_turn_simulator_streams_into_true_costs_and_features(sh
 def yard_demo(tmp_path_factory):
     """The demo pipeline on the full yard bag (cached under data/ like `make demo`)."""
     from terrain_som.apps.demo import run_demo, yard_bag
+
     bag = yard_bag(ROOT / 'data')
     out = tmp_path_factory.mktemp('demo')
     return run_demo(out, bag, progress=False), out
@@ -132,7 +161,7 @@ def yard_demo(tmp_path_factory):
 def test_costmap_ranks_the_hard_terrains_first(yard_demo):
     result, _ = yard_demo
     predicted = {t: v for t, (v, n) in result.per_terrain.items() if n > 50}
-    assert set(predicted) == set(TERRAINS)           # every terrain was seen and predicted
+    assert set(predicted) == set(TERRAINS)  # every terrain was seen and predicted
     ranked = sorted(predicted, key=predicted.get, reverse=True)
     assert set(ranked[:2]) == set(HARD_TERRAINS), ranked
     # and well above the floor's (Table 1: +2.6 W and +2.7 W)
@@ -143,7 +172,7 @@ def test_costmap_ranks_the_hard_terrains_first(yard_demo):
 def test_path_detours_and_costs_within_two_percent_of_the_optimum(yard_demo):
     result, out = yard_demo
     assert result.samples > 1000 and result.cycles >= 150
-    assert result.hard_cells_on_straight > 100     # the straight line crosses hard ground
+    assert result.hard_cells_on_straight > 100  # the straight line crosses hard ground
     # the planned path goes around the hard patches (it may clip a corner cell or two)
     assert result.hard_cells_on_path <= 0.05 * result.hard_cells_on_straight
     assert 0.0 <= result.delta_percent < 2.0, result.delta_percent
@@ -155,12 +184,11 @@ def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):
     """Stop the learner (and the graph) mid-bag, start again on the same state dir."""
     import rclpy
     from rclpy.parameter import Parameter
-
-    from terrain_som.ros.bag import iter_bag
-    from terrain_som.ros.compose import destroy_nodes, node_classes
-    from terrain_som.ros.bus import LocalBus
-    from terrain_som.ros.bag import message_class
     from rclpy.serialization import deserialize_message
+
+    from terrain_som.ros.bag import iter_bag, message_class
+    from terrain_som.ros.bus import LocalBus
+    from terrain_som.ros.compose import destroy_nodes, node_classes
 
     state = tmp_path / 'state'
     messages = [m for m in iter_bag(str(short_yard)) if m.topic in topics.INPUT_TOPICS]
@@ -170,9 +198,16 @@ def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):
         context = rclpy.Context()
         rclpy.init(context=context)
         bus = LocalBus()
-        nodes = {name: cls(bus=bus, context=context, parameter_overrides=[
-            Parameter('state_dir', value=str(state))] if name == 'learner_node' else [])
-            for name, cls in node_classes().items()}
+        nodes = {
+            name: cls(
+                bus=bus,
+                context=context,
+                parameter_overrides=[Parameter('state_dir', value=str(state))]
+                if name == 'learner_node'
+                else [],
+            )
+            for name, cls in node_classes().items()
+        }
         learner = nodes['learner_node'].learner
         before = (learner.n_samples, learner.model.n_samples_seen_ if learner.model else 0)
         for m in part:
@@ -187,5 +222,5 @@ def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):
     (_, stopped) = run(messages[:half])
     (restarted, final) = run(messages[half:])
     assert stopped[0] > 0
-    assert restarted == stopped          # every stored descriptor is back, model continues
-    assert final[0] > stopped[0] and final[1] > stopped[1]   # and learning went on
+    assert restarted == stopped  # every stored descriptor is back, model continues
+    assert final[0] > stopped[0] and final[1] > stopped[1]  # and learning went on

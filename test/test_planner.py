@@ -27,13 +27,13 @@ SQRT2 = math.sqrt(2.0)
 # Written from the paper, not from the planner: passable = finite and >= 0 after NaN
 # substitution; move cost (c(u) + c(v)) / 2 * (1 or sqrt 2) * resolution.
 # ---------------------------------------------------------------------------------------
-def oracle(cost, start, goal, resolution=1.0, unknown="impassable"):
+def oracle(cost, start, goal, resolution=1.0, unknown='impassable'):
     ny, nx = cost.shape
 
     def cell_cost(r, c):
         v = float(cost[r, c])
         if math.isnan(v):
-            v = math.inf if unknown == "impassable" else float(unknown)
+            v = math.inf if unknown == 'impassable' else float(unknown)
         return v if (v >= 0 and v != math.inf) else None
 
     if cell_cost(*start) is None or cell_cost(*goal) is None:
@@ -69,7 +69,7 @@ def oracle(cost, start, goal, resolution=1.0, unknown="impassable"):
 
 def assert_valid_path(result, start, goal):
     cells = result.cells
-    assert cells.shape[1] == 2 and cells.dtype.kind == "i"
+    assert cells.shape[1] == 2 and cells.dtype.kind == 'i'
     assert tuple(cells[0]) == tuple(start)
     assert tuple(cells[-1]) == tuple(goal)
     steps = np.abs(np.diff(cells, axis=0))
@@ -97,15 +97,14 @@ def grids(draw):
 
 
 @settings(max_examples=100, deadline=None)
-@given(grids(), st.sampled_from([1.0, 0.05, 2.5]),
-       st.sampled_from(["impassable", 0.0, 3.0, 25.0]))
+@given(grids(), st.sampled_from([1.0, 0.05, 2.5]), st.sampled_from(['impassable', 0.0, 3.0, 25.0]))
 def test_plan_is_optimal_against_independent_dijkstra(case, resolution, unknown):
     cost, start, goal = case
     expected = oracle(cost, start, goal, resolution, unknown)
     result = plan(cost, start, goal, resolution=resolution, unknown=unknown)
     if expected is None:
         assert not result.ok
-        assert result.status in ("start_blocked", "goal_blocked", "unreachable")
+        assert result.status in ('start_blocked', 'goal_blocked', 'unreachable')
         assert result.cells.shape == (0, 2)
         assert result.cost == math.inf
         return
@@ -114,7 +113,8 @@ def test_plan_is_optimal_against_independent_dijkstra(case, resolution, unknown)
     assert_valid_path(result, start, goal)
     # The reported cost is the eq. (4) cost of the returned path.
     assert path_cost(cost, result.cells, resolution, unknown) == pytest.approx(
-        result.cost, rel=1e-12, abs=1e-12)
+        result.cost, rel=1e-12, abs=1e-12
+    )
 
 
 def test_hand_solved_detour_around_expensive_centre():
@@ -136,11 +136,11 @@ def test_hand_solved_detour_around_expensive_centre():
 
 
 @pytest.mark.parametrize(
-    ("unknown", "expected_cells", "expected_cost"),
+    ('unknown', 'expected_cells', 'expected_cost'),
     [
         # NaN impassable: the only way across column 1 is (2, 1):
         # (0,0)-(1,0) 1, (1,0)-(2,1) sqrt2, (2,1)-(1,2) sqrt2, (1,2)-(0,2) 1 -> 2 + 2 sqrt2.
-        ("impassable", [[0, 0], [1, 0], [2, 1], [1, 2], [0, 2]], 2.0 + 2.0 * SQRT2),
+        ('impassable', [[0, 0], [1, 0], [2, 1], [1, 2], [0, 2]], 2.0 + 2.0 * SQRT2),
         # NaN = 2: straight across (1+2)/2 + (2+1)/2 = 3 < 4.83.
         (2.0, [[0, 0], [0, 1], [0, 2]], 3.0),
         # NaN = 5: straight costs 6, through (1, 1) 2 * 3 sqrt2 = 8.49: detour 4.83 wins.
@@ -165,31 +165,31 @@ def test_inf_and_negative_cells_are_impassable():
 
 
 @pytest.mark.parametrize(
-    ("start", "goal", "status"),
+    ('start', 'goal', 'status'),
     [
-        ((-1, 0), (0, 0), "start_outside"),
-        ((0, 4), (0, 0), "start_outside"),
-        ((0, 0), (3, 0), "goal_outside"),
-        ((0, 0), (0, -1), "goal_outside"),
-        ((0, 1), (0, 0), "start_blocked"),
-        ((0, 0), (1, 1), "goal_blocked"),
-        ((0, 0), (2, 3), "goal_blocked"),
-        ((0, 0), (2, 2), "unreachable"),
+        ((-1, 0), (0, 0), 'start_outside'),
+        ((0, 4), (0, 0), 'start_outside'),
+        ((0, 0), (3, 0), 'goal_outside'),
+        ((0, 0), (0, -1), 'goal_outside'),
+        ((0, 1), (0, 0), 'start_blocked'),
+        ((0, 0), (1, 1), 'goal_blocked'),
+        ((0, 0), (2, 3), 'goal_blocked'),
+        ((0, 0), (2, 2), 'unreachable'),
     ],
 )
 def test_failures_give_empty_path_and_status(start, goal, status):
     #  0   nan  0   0
     #  0   inf  inf inf
     #  inf inf  0  -1      (2, 2) is walled off by impassable cells.
-    cost = np.array([[0.0, np.nan, 0.0, 0.0],
-                     [0.0, np.inf, np.inf, np.inf],
-                     [np.inf, np.inf, 0.0, -1.0]])
+    cost = np.array(
+        [[0.0, np.nan, 0.0, 0.0], [0.0, np.inf, np.inf, np.inf], [np.inf, np.inf, 0.0, -1.0]]
+    )
     result = plan(cost, start, goal)
     assert result.status == status
     assert not result.ok
     assert result.cells.shape == (0, 2)
     assert result.cost == math.inf
-    assert str(start if "start" in status else goal) in result.message
+    assert str(start if 'start' in status else goal) in result.message
 
 
 def test_start_equals_goal():
@@ -199,9 +199,15 @@ def test_start_equals_goal():
 
 
 @pytest.mark.parametrize(
-    "kwargs",
-    [dict(resolution=0.0), dict(resolution=-1.0), dict(resolution=np.nan),
-     dict(unknown="free"), dict(unknown=-1.0), dict(unknown=np.inf)],
+    'kwargs',
+    [
+        dict(resolution=0.0),
+        dict(resolution=-1.0),
+        dict(resolution=np.nan),
+        dict(unknown='free'),
+        dict(unknown=-1.0),
+        dict(unknown=np.inf),
+    ],
 )
 def test_bad_arguments_raise(kwargs):
     with pytest.raises(ValueError):
@@ -209,11 +215,11 @@ def test_bad_arguments_raise(kwargs):
 
 
 def test_bad_grid_and_cells_raise():
-    with pytest.raises(ValueError, match="2-D"):
+    with pytest.raises(ValueError, match='2-D'):
         plan(np.ones(4), (0, 0), (1, 1))
-    with pytest.raises(ValueError, match="integer"):
+    with pytest.raises(ValueError, match='integer'):
         plan(np.ones((2, 2)), (0.5, 0), (1, 1))
-    with pytest.raises(ValueError, match="pair"):
+    with pytest.raises(ValueError, match='pair'):
         plan(np.ones((2, 2)), (0, 0, 0), (1, 1))
 
 
@@ -222,7 +228,8 @@ def test_path_cost_hand_values():
     # (0,0)->(0,1): (2+4)/2 = 3; (0,1)->(1,0) diagonal: (4+6)/2 sqrt2 = 5 sqrt2.
     assert path_cost(cost, [[0, 0], [0, 1], [1, 0]]) == pytest.approx(3 + 5 * SQRT2)
     assert path_cost(cost, [[0, 0], [0, 1], [1, 0]], resolution=0.1) == pytest.approx(
-        0.1 * (3 + 5 * SQRT2))
+        0.1 * (3 + 5 * SQRT2)
+    )
     assert path_cost(cost, [[1, 1]]) == 0.0
     # Impassable and unknown cells along a given path.
     assert path_cost(np.array([[1.0, np.inf]]), [[0, 0], [0, 1]]) == math.inf
@@ -231,13 +238,15 @@ def test_path_cost_hand_values():
 
 
 @pytest.mark.parametrize(
-    ("cells", "match"),
-    [([[0, 0], [2, 0]], "8-neighbours"),
-     ([[0, 0], [0, 0]], "8-neighbours"),
-     ([[0, 0], [1, 1], [3, 3]], "8-neighbours"),
-     ([[0, 0], [0, -1]], "outside"),
-     (np.empty((0, 2)), "non-empty"),
-     ([0, 1], "non-empty")],
+    ('cells', 'match'),
+    [
+        ([[0, 0], [2, 0]], '8-neighbours'),
+        ([[0, 0], [0, 0]], '8-neighbours'),
+        ([[0, 0], [1, 1], [3, 3]], '8-neighbours'),
+        ([[0, 0], [0, -1]], 'outside'),
+        (np.empty((0, 2)), 'non-empty'),
+        ([0, 1], 'non-empty'),
+    ],
 )
 def test_path_cost_rejects_bad_paths(cells, match):
     with pytest.raises(ValueError, match=match):
@@ -271,12 +280,13 @@ def test_evaluate_on_reference_paper_scenario():
     assert worse.cost == pytest.approx(path_cost(ref, worse.path.cells))
     assert worse.cost > worse.reference_cost
     assert worse.delta_percent == pytest.approx(
-        100 * (worse.cost - worse.reference_cost) / worse.reference_cost)
+        100 * (worse.cost - worse.reference_cost) / worse.reference_cost
+    )
     assert worse.delta_percent > 0.1
 
 
 def test_evaluate_on_reference_rejects_mismatch():
-    with pytest.raises(ValueError, match="differ"):
+    with pytest.raises(ValueError, match='differ'):
         evaluate_on_reference(np.ones((3, 3)), np.ones((3, 4)), (0, 0), (2, 2))
-    with pytest.raises(ValueError, match="failed"):
+    with pytest.raises(ValueError, match='failed'):
         evaluate_on_reference(np.ones((3, 3)), np.full((3, 3), np.inf), (0, 0), (2, 2))

@@ -19,21 +19,30 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
-from nav_msgs.msg import OccupancyGrid, Odometry, Path as PathMsg
+from nav_msgs.msg import OccupancyGrid, Odometry
+from nav_msgs.msg import Path as PathMsg
 from rclpy.parameter import Parameter
+from rosgraph import RosGraph
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2, PointField
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
-from rosgraph import RosGraph
 from terrain_som.core.descriptor import FEATURE_CLOUD_DTYPE
 from terrain_som.ros import topics
-from terrain_som.ros.conversions import array_to_multiarray, array_to_occupancy_grid, \
-    array_to_pointcloud2, pointcloud2_to_array, seconds_to_stamp, xyz_rgb_to_pointcloud2
+from terrain_som.ros.conversions import (
+    array_to_multiarray,
+    array_to_occupancy_grid,
+    seconds_to_stamp,
+)
 from terrain_som.ros.nodes.costmap_node import CostmapNode
 from terrain_som.ros.nodes.feature_node import FeatureNode
 from terrain_som.ros.nodes.learner_node import LearnerNode
 from terrain_som.ros.nodes.planner_node import PlannerNode
 from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
+from terrain_som.ros.pointcloud import (
+    array_to_pointcloud2,
+    pointcloud2_to_array,
+    xyz_rgb_to_pointcloud2,
+)
 
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parent.parent
@@ -44,11 +53,21 @@ NAN, INF = math.nan, math.inf
 BAD = [NAN, INF, -INF, 1e300, -1e300, 1e-300, 3e38, 0.0, -0.0, 1.0, -1.0, 0.5, 1.5, 7.0]
 floats = st.one_of(st.sampled_from(BAD), st.floats(-30.0, 10.0, allow_nan=False))
 stamps = st.one_of(
-    st.sampled_from([(0, 0), (2**31 - 1, 999_999_999), (-2**31, 0), (-1, 5), (1, 2**32 - 1),
-                     (2**31 - 1, 2**32 - 1)]),
-    st.tuples(st.integers(0, 2**31 - 1), st.integers(0, 2**32 - 1)))
-frames = st.sampled_from(['', 'odom', 'map', 'base_link', 'camera_color_optical_frame',
-                          'x' * 300, 'odom/'])
+    st.sampled_from(
+        [
+            (0, 0),
+            (2**31 - 1, 999_999_999),
+            (-(2**31), 0),
+            (-1, 5),
+            (1, 2**32 - 1),
+            (2**31 - 1, 2**32 - 1),
+        ]
+    ),
+    st.tuples(st.integers(0, 2**31 - 1), st.integers(0, 2**32 - 1)),
+)
+frames = st.sampled_from(
+    ['', 'odom', 'map', 'base_link', 'camera_color_optical_frame', 'x' * 300, 'odom/']
+)
 
 
 def _float_array(draw, n: int) -> np.ndarray:
@@ -72,14 +91,14 @@ def _header(draw, msg):
 def bad_clouds(draw):
     """A PointCloud2 with a random layout, data length, values, stamp and frame."""
     kind = draw(st.sampled_from(['layout', 'layout', 'values', 'features', 'empty']))
-    if kind == 'values':        # a well-formed xyz+rgb cloud full of absurd values
+    if kind == 'values':  # a well-formed xyz+rgb cloud full of absurd values
         n = draw(st.integers(1, 40))
         xyz = _float_array(draw, 3 * n).reshape(n, 3)
         with np.errstate(over='ignore'):
             xyz = xyz.astype(np.float32)
         rgb = np.full((n, 3), draw(st.integers(0, 255)), np.uint8)
         msg = xyz_rgb_to_pointcloud2(xyz, rgb)
-    elif kind == 'features':    # the features layout with absurd values
+    elif kind == 'features':  # the features layout with absurd values
         n = draw(st.integers(0, 30))
         arr = np.zeros(n, FEATURE_CLOUD_DTYPE)
         vals = _float_array(draw, 8 * n)
@@ -89,22 +108,41 @@ def bad_clouds(draw):
         arr['count'] = draw(st.integers(0, 2**32 - 1))
         msg = array_to_pointcloud2(arr)
     elif kind == 'empty':
-        msg = PointCloud2(height=draw(st.integers(0, 3)), width=0,
-                          point_step=draw(st.integers(0, 32)), row_step=0)
-        msg.fields = [PointField(name=c, offset=4 * i, datatype=7, count=1)
-                      for i, c in enumerate('xyz')]
-    else:                       # random fields, steps, sizes and data length
+        msg = PointCloud2(
+            height=draw(st.integers(0, 3)),
+            width=0,
+            point_step=draw(st.integers(0, 32)),
+            row_step=0,
+        )
+        msg.fields = [
+            PointField(name=c, offset=4 * i, datatype=7, count=1) for i, c in enumerate('xyz')
+        ]
+    else:  # random fields, steps, sizes and data length
         names = st.sampled_from(['x', 'y', 'z', 'rgb', 'rgba', 'intensity', '', 's1', 'count'])
-        fields = draw(st.lists(st.builds(
-            PointField, name=names, offset=st.integers(0, 40) | st.just(2**32 - 1),
-            datatype=st.integers(0, 10) | st.just(255),
-            count=st.integers(0, 3) | st.just(2**32 - 1)), max_size=8))
-        msg = PointCloud2(fields=fields, height=draw(st.integers(0, 4)),
-                          width=draw(st.integers(0, 40)), point_step=draw(st.integers(0, 48)),
-                          is_bigendian=draw(st.booleans()), is_dense=draw(st.booleans()))
+        fields = draw(
+            st.lists(
+                st.builds(
+                    PointField,
+                    name=names,
+                    offset=st.integers(0, 40) | st.just(2**32 - 1),
+                    datatype=st.integers(0, 10) | st.just(255),
+                    count=st.integers(0, 3) | st.just(2**32 - 1),
+                ),
+                max_size=8,
+            )
+        )
+        msg = PointCloud2(
+            fields=fields,
+            height=draw(st.integers(0, 4)),
+            width=draw(st.integers(0, 40)),
+            point_step=draw(st.integers(0, 48)),
+            is_bigendian=draw(st.booleans()),
+            is_dense=draw(st.booleans()),
+        )
         consistent = draw(st.booleans())
-        msg.row_step = msg.point_step * msg.width if consistent \
-            else draw(st.integers(0, 2**32 - 1))
+        msg.row_step = (
+            msg.point_step * msg.width if consistent else draw(st.integers(0, 2**32 - 1))
+        )
         size = msg.row_step * msg.height if consistent else draw(st.integers(0, 3000))
         msg.data = _bytes(draw, min(size, 4000))
     return _header(draw, msg)
@@ -115,8 +153,12 @@ def bad_odometry(draw):
     m = _header(draw, Odometry())
     p, q = m.pose.pose.position, m.pose.pose.orientation
     p.x, p.y, p.z = draw(floats), draw(floats), draw(floats)
-    quat = draw(st.sampled_from([(0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (NAN,) * 4,
-                                 (1e300, 0.0, 0.0, 1e300)]) | st.tuples(*[floats] * 4))
+    quat = draw(
+        st.sampled_from(
+            [(0.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (NAN,) * 4, (1e300, 0.0, 0.0, 1e300)]
+        )
+        | st.tuples(*[floats] * 4)
+    )
     q.x, q.y, q.z, q.w = quat
     m.twist.twist.linear.x = draw(floats)
     return m
@@ -126,8 +168,9 @@ def bad_odometry(draw):
 def bad_imu(draw):
     m = _header(draw, Imu())
     o = m.orientation
-    o.x, o.y, o.z, o.w = draw(st.sampled_from([(0.0,) * 4, (INF, 0.0, 0.0, 1.0)])
-                              | st.tuples(*[floats] * 4))
+    o.x, o.y, o.z, o.w = draw(
+        st.sampled_from([(0.0,) * 4, (INF, 0.0, 0.0, 1.0)]) | st.tuples(*[floats] * 4)
+    )
     return m
 
 
@@ -143,7 +186,7 @@ def bad_goals(draw):
     m = _header(draw, PoseStamped())
     m.pose.position.x, m.pose.position.y = draw(floats), draw(floats)
     if draw(st.booleans()):
-        m.pose.position.x = draw(st.sampled_from([1e6, -1e6, 25.0, -25.0]))   # outside
+        m.pose.position.x = draw(st.sampled_from([1e6, -1e6, 25.0, -25.0]))  # outside
     return m
 
 
@@ -157,15 +200,25 @@ def bad_gait_costs(draw):
 @st.composite
 def bad_models(draw):
     m = Float32MultiArray()
-    m.layout.dim = draw(st.lists(st.builds(
-        MultiArrayDimension, label=st.sampled_from(['rows', 'cols', 'dim', '']),
-        size=st.integers(0, 12) | st.just(2**32 - 1), stride=st.integers(0, 1000)),
-        max_size=4))
+    m.layout.dim = draw(
+        st.lists(
+            st.builds(
+                MultiArrayDimension,
+                label=st.sampled_from(['rows', 'cols', 'dim', '']),
+                size=st.integers(0, 12) | st.just(2**32 - 1),
+                stride=st.integers(0, 1000),
+            ),
+            max_size=4,
+        )
+    )
     m.layout.data_offset = draw(st.integers(0, 50) | st.just(2**32 - 1))
     n = draw(st.integers(0, 1000))
     fill = draw(st.sampled_from([NAN, INF, 3e38, 0.0, 10.0]))
-    m.data = np.full(n, fill, np.float32).tobytes() if draw(st.booleans()) else \
-        _float_array(draw, draw(st.integers(0, 64))).astype(np.float32).tobytes()
+    m.data = (
+        np.full(n, fill, np.float32).tobytes()
+        if draw(st.booleans())
+        else _float_array(draw, draw(st.integers(0, 64))).astype(np.float32).tobytes()
+    )
     return m
 
 
@@ -176,8 +229,9 @@ def bad_costmaps(draw):
     m.info.resolution = draw(floats)
     o = m.info.origin
     o.position.x, o.position.y = draw(floats), draw(floats)
-    o.orientation.x, o.orientation.y, o.orientation.z, o.orientation.w = \
-        draw(st.tuples(*[floats] * 4))
+    o.orientation.x, o.orientation.y, o.orientation.z, o.orientation.w = draw(
+        st.tuples(*[floats] * 4)
+    )
     n = m.info.width * m.info.height if draw(st.booleans()) else draw(st.integers(0, 1000))
     m.data = _bytes(draw, n)
     return m
@@ -211,8 +265,9 @@ def valid_messages(topic):
     if topic == topics.ODOM:
         return st.builds(lambda t: odom_at(t, 0.5, 0.5), t)
     if topic == topics.IMU:
-        return st.builds(lambda t: _stamped(Imu(), t, lambda m: setattr(m.orientation, 'w',
-                                                                         1.0)), t)
+        return st.builds(
+            lambda t: _stamped(Imu(), t, lambda m: setattr(m.orientation, 'w', 1.0)), t
+        )
     if topic == topics.BATTERY:
         return st.builds(lambda t: _stamped(BatteryState(voltage=12.0, current=1.0), t), t)
     if topic == topics.GOAL:
@@ -277,26 +332,33 @@ FUZZED = {
 }
 #: topic -> receivers: (node class, counter prefix, outcome counters)
 RECEIVERS = {
-    topics.CAMERA_POINTS: [(FeatureNode, 'cloud', ('accepted', 'malformed', 'empty',
-                                                   'unplaced', 'stale'))],
-    topics.ODOM: [(FeatureNode, 'odom', ('accepted', 'invalid')),
-                  (ProprioceptionNode, 'odom', ('accepted', 'invalid', 'late')),
-                  (LearnerNode, 'odom', ('accepted', 'invalid', 'not_newer')),
-                  (PlannerNode, 'odom', ('accepted', 'invalid'))],
+    topics.CAMERA_POINTS: [
+        (FeatureNode, 'cloud', ('accepted', 'malformed', 'empty', 'unplaced', 'stale'))
+    ],
+    topics.ODOM: [
+        (FeatureNode, 'odom', ('accepted', 'invalid')),
+        (ProprioceptionNode, 'odom', ('accepted', 'invalid', 'late')),
+        (LearnerNode, 'odom', ('accepted', 'invalid', 'not_newer')),
+        (PlannerNode, 'odom', ('accepted', 'invalid')),
+    ],
     topics.IMU: [(ProprioceptionNode, 'imu', ('accepted', 'invalid', 'late'))],
     topics.BATTERY: [(ProprioceptionNode, 'battery', ('accepted', 'invalid', 'late'))],
     topics.GAIT_COSTS: [(LearnerNode, 'gait_costs', ('accepted', 'invalid'))],
-    topics.FEATURES: [(LearnerNode, 'features', ('accepted', 'malformed')),
-                      (CostmapNode, 'features', ('accepted', 'malformed'))],
+    topics.FEATURES: [
+        (LearnerNode, 'features', ('accepted', 'malformed')),
+        (CostmapNode, 'features', ('accepted', 'malformed')),
+    ],
     topics.MODEL: [(CostmapNode, 'model', ('accepted', 'malformed'))],
     topics.COSTMAP: [(PlannerNode, 'costmap', ('accepted', 'malformed'))],
     topics.GOAL: [(PlannerNode, 'goal', ('accepted', 'frame', 'invalid'))],
 }
 #: topic -> the node that also publishes it and its counter
-PRODUCERS = {topics.FEATURES: (FeatureNode, 'features.published'),
-             topics.GAIT_COSTS: (ProprioceptionNode, 'gait_costs.published'),
-             topics.MODEL: (LearnerNode, 'model.published'),
-             topics.COSTMAP: (CostmapNode, 'costmap.published')}
+PRODUCERS = {
+    topics.FEATURES: (FeatureNode, 'features.published'),
+    topics.GAIT_COSTS: (ProprioceptionNode, 'gait_costs.published'),
+    topics.MODEL: (LearnerNode, 'model.published'),
+    topics.COSTMAP: (CostmapNode, 'costmap.published'),
+}
 NODES = (FeatureNode, ProprioceptionNode, LearnerNode, CostmapNode, PlannerNode)
 STATS = {'published': 0, 'valid': 0, 'batches': 0}
 
@@ -306,11 +368,13 @@ def graph(tmp_path_factory):
     state = tmp_path_factory.mktemp('learner_state')
     # clouds come in bursts of 4 that must all reach the callback (depth 1, the default,
     # keeps only the newest: DDS would drop the others before the node can count them)
-    params = {FeatureNode: {'publish_rate': 10.0, 'cloud_queue_depth': 10},
-              ProprioceptionNode: {},
-              LearnerNode: {'state_dir': str(state), 'min_samples': 10**9},
-              CostmapNode: {'publish_rate': 10.0},
-              PlannerNode: {}}
+    params = {
+        FeatureNode: {'publish_rate': 10.0, 'cloud_queue_depth': 10},
+        ProprioceptionNode: {},
+        LearnerNode: {'state_dir': str(state), 'min_samples': 10**9},
+        CostmapNode: {'publish_rate': 10.0},
+        PlannerNode: {},
+    }
     with RosGraph(params) as g:
         g.diag = g.collect(DiagnosticArray, topics.DIAGNOSTICS, topics.reliable_qos(100))
         g.path = g.collect(PathMsg, topics.PATH, topics.latched_qos())
@@ -334,19 +398,27 @@ def _wait(predicate, timeout, what):
 def _quiet(g):
     """Wait until no node has a pending publication on an internal topic."""
     feat, cost, learn = g.node(FeatureNode), g.node(CostmapNode), g.node(LearnerNode)
+
     def idle(node, name):
         return node.counters[f'{name}.received'] == node.timing.get(name, [0])[0]
 
     def quiet():
         model = learn.learner.model
-        return (idle(feat, 'publish') and idle(cost, 'update') and idle(learn, 'publish_model')
-                and idle(learn, 'gait_costs') and not feat._dirty
-                and not (cost._dirty and cost.features is not None
-                         and cost.prototypes is not None)
-                and (learn.learner.version == learn._published_version
-                     or not getattr(model, 'is_fitted', False)))
+        return (
+            idle(feat, 'publish')
+            and idle(cost, 'update')
+            and idle(learn, 'publish_model')
+            and idle(learn, 'gait_costs')
+            and not feat._dirty
+            and not (cost._dirty and cost.features is not None and cost.prototypes is not None)
+            and (
+                learn.learner.version == learn._published_version
+                or not getattr(model, 'is_fitted', False)
+            )
+        )
+
     _wait(quiet, 10, 'the nodes to settle')
-    time.sleep(0.03)   # a publication decided just before the check reaches its readers
+    time.sleep(0.03)  # a publication decided just before the check reaches its readers
 
 
 def _received(g, topic):
@@ -364,47 +436,62 @@ def _publish_batch(g, topic, msgs):
     chunk = FUZZED[topic][3]
     pub = g.pubs[topic]
     for i in range(0, len(msgs), chunk):
-        for m in msgs[i:i + chunk]:
+        for m in msgs[i : i + chunk]:
             pub.publish(m)
         sent = min(i + chunk, len(msgs))
 
         def caught_up(sent=sent):
             now = _received(g, topic)
             extra = now[-1] - before[-1] if topic in PRODUCERS else 0
-            return all(n - b >= sent + extra for n, b in
-                       zip(now[:len(RECEIVERS[topic])], before))
+            return all(n - b >= sent + extra for n, b in zip(now[: len(RECEIVERS[topic])], before))
+
         _wait(caught_up, 30, f'{topic} receivers to get {sent} messages')
-    _wait(lambda: all(g.node(cls).timing.get(name, [0])[0] == g.node(cls).counters[
-        f'{name}.received'] for cls, name, _ in RECEIVERS[topic]), 30, 'callbacks to end')
+    _wait(
+        lambda: all(
+            g.node(cls).timing.get(name, [0])[0] == g.node(cls).counters[f'{name}.received']
+            for cls, name, _ in RECEIVERS[topic]
+        ),
+        30,
+        'callbacks to end',
+    )
     now = _received(g, topic)
     extra = now[-1] - before[-1] if topic in PRODUCERS else 0
     for (cls, name, outcomes), n, b in zip(RECEIVERS[topic], now, before):
-        assert n - b == len(msgs) + extra, (cls.__name__, name)   # nothing lost, no extra
+        assert n - b == len(msgs) + extra, (cls.__name__, name)  # nothing lost, no extra
         c = g.node(cls).counters
         assert c[f'{name}.error'] == 0, (cls.__name__, name, 'raised')
         filed = sum(c[f'{name}.{o}'] for o in outcomes)
-        if cls is FeatureNode and name == 'cloud':     # held until odometry reaches them
+        if cls is FeatureNode and name == 'cloud':  # held until odometry reaches them
             filed += g.node(FeatureNode).placer.held
         assert filed == c[f'{name}.received'], (cls.__name__, name, dict(c))
 
 
-@settings(max_examples=25, deadline=None, derandomize=True, database=None,
-          phases=[Phase.generate], suppress_health_check=list(HealthCheck))
+@settings(
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    phases=[Phase.generate],
+    suppress_health_check=list(HealthCheck),
+)
 @given(data=st.data())
 def test_fuzzed_messages_on_every_topic_are_counted_and_survived(graph, data):
     for topic, (_, strategy, _, _) in FUZZED.items():
         n = data.draw(st.integers(8, 16), label='batch')
-        msgs = [data.draw(valid_messages(topic) if data.draw(st.integers(0, 4)) == 0
-                          else strategy) for _ in range(n)]
+        msgs = [
+            data.draw(valid_messages(topic) if data.draw(st.integers(0, 4)) == 0 else strategy)
+            for _ in range(n)
+        ]
         _publish_batch(graph, topic, msgs)
         STATS['published'] += len(msgs)
     STATS['batches'] += 1
 
 
 def record_figure(name: str, value) -> None:
-    """Add a figure to $TERRAIN_SOM_FIGURES (JSON) if set (python -m terrain_som.apps.reliability)."""
+    """Add a figure to $TERRAIN_SOM_FIGURES (JSON) if set (by terrain_som.apps.reliability)."""
     import json
     import os
+
     path = os.environ.get('TERRAIN_SOM_FIGURES')
     if path:
         figures = json.loads(Path(path).read_text()) if Path(path).exists() else {}
@@ -415,49 +502,92 @@ def record_figure(name: str, value) -> None:
 def test_after_fuzzing_every_reason_was_exercised_and_no_node_stopped(graph):
     assert STATS['published'] >= 2000
     c = {cls: graph.node(cls).counters for cls in NODES}
-    for key in ('cloud.malformed', 'cloud.empty', 'cloud.unplaced', 'cloud.accepted',
-                'odom.invalid', 'odom.accepted'):
+    for key in (
+        'cloud.malformed',
+        'cloud.empty',
+        'cloud.unplaced',
+        'cloud.accepted',
+        'odom.invalid',
+        'odom.accepted',
+    ):
         assert c[FeatureNode][key] > 0, key
     for key in ('battery.invalid', 'imu.invalid', 'odom.late', 'battery.accepted'):
         assert c[ProprioceptionNode][key] > 0, key
-    for key in ('gait_costs.invalid', 'features.malformed', 'odom.not_newer',
-                'odom.time_reset'):
+    for key in ('gait_costs.invalid', 'features.malformed', 'odom.not_newer', 'odom.time_reset'):
         assert c[LearnerNode][key] > 0, key
     assert c[CostmapNode]['model.malformed'] > 0 and c[CostmapNode]['model.accepted'] > 0
     for key in ('costmap.malformed', 'goal.frame', 'goal.invalid', 'goal.accepted'):
         assert c[PlannerNode][key] > 0, key
-    for node in c.values():          # no callback let an exception escape
+    for node in c.values():  # no callback let an exception escape
         assert not [k for k, v in node.items() if k.endswith('.error') and v], node
     assert graph._thread.is_alive()
     # every node still publishes diagnostics, with its counters and callback timings
     graph.diag.clear()
     names = {f'terrain_som: {cls.NODE_NAME}' for cls in NODES}
-    _wait(lambda: names <= {s.name for m in list(graph.diag) for s in m.status}, 10,
-          'diagnostics of all five nodes')
-    status = {s.name: {kv.key: kv.value for kv in s.values}
-              for m in list(graph.diag) for s in m.status}
-    expect = {'feature_node': ('cloud.received', 'cloud.accepted', 'cloud.malformed',
-                               'cloud.time_mean_ms', 'cloud.time_max_ms', 'cloud.age_s'),
-              'proprioception_node': ('battery.received', 'imu.invalid', 'odom.age_s',
-                                      'aggregator.windows_dropped', 'imu.time_max_ms'),
-              'learner_node': ('learner.samples', 'learner.last_save_time',
-                               'learner.last_save_age_s', 'gait_costs.received',
-                               'features.time_mean_ms'),
-              'costmap_node': ('features.age_s', 'model.age_s', 'model.malformed',
-                               'update.time_mean_ms'),
-              'planner_node': ('costmap.age_s', 'odom.age_s', 'goal.age_s',
-                               'goal.frame', 'goal.time_max_ms')}
+    _wait(
+        lambda: names <= {s.name for m in list(graph.diag) for s in m.status},
+        10,
+        'diagnostics of all five nodes',
+    )
+    status = {
+        s.name: {kv.key: kv.value for kv in s.values} for m in list(graph.diag) for s in m.status
+    }
+    expect = {
+        'feature_node': (
+            'cloud.received',
+            'cloud.accepted',
+            'cloud.malformed',
+            'cloud.time_mean_ms',
+            'cloud.time_max_ms',
+            'cloud.age_s',
+        ),
+        'proprioception_node': (
+            'battery.received',
+            'imu.invalid',
+            'odom.age_s',
+            'aggregator.windows_dropped',
+            'imu.time_max_ms',
+        ),
+        'learner_node': (
+            'learner.samples',
+            'learner.last_save_time',
+            'learner.last_save_age_s',
+            'gait_costs.received',
+            'features.time_mean_ms',
+        ),
+        'costmap_node': (
+            'features.age_s',
+            'model.age_s',
+            'model.malformed',
+            'update.time_mean_ms',
+        ),
+        'planner_node': (
+            'costmap.age_s',
+            'odom.age_s',
+            'goal.age_s',
+            'goal.frame',
+            'goal.time_max_ms',
+        ),
+    }
     for node, keys in expect.items():
         values = status[f'terrain_som: {node}']
         assert set(keys) <= set(values), (node, set(keys) - set(values))
     assert float(status['terrain_som: planner_node']['goal.age_s']) >= 0.0
-    assert int(status['terrain_som: feature_node']['cloud.received']) \
+    assert (
+        int(status['terrain_som: feature_node']['cloud.received'])
         == c[FeatureNode]['cloud.received']
-    rejected = sum(v for node in c.values() for k, v in node.items()
-                   if k.rsplit('.', 1)[-1] in ('malformed', 'invalid', 'empty', 'unplaced',
-                                                'stale', 'late', 'frame', 'not_newer'))
-    record_figure('fuzz', {'messages': STATS['published'], 'rejected': rejected,
-                           'topics': len(FUZZED), 'errors': 0})
+    )
+    rejected = sum(
+        v
+        for node in c.values()
+        for k, v in node.items()
+        if k.rsplit('.', 1)[-1]
+        in ('malformed', 'invalid', 'empty', 'unplaced', 'stale', 'late', 'frame', 'not_newer')
+    )
+    record_figure(
+        'fuzz',
+        {'messages': STATS['published'], 'rejected': rejected, 'topics': len(FUZZED), 'errors': 0},
+    )
 
 
 def test_valid_data_after_fuzzing_gives_correct_outputs(graph):
@@ -466,7 +596,7 @@ def test_valid_data_after_fuzzing_gives_correct_outputs(graph):
     _quiet(g)
     g.features.clear()
     g.pubs[topics.CAMERA_POINTS].publish(plane_cloud(12.0, 12.0, t=5000.0))
-    _wait(lambda: any(len(_cells_near(m, 12.0)) for m in list(g.features)), 20, "features")
+    _wait(lambda: any(len(_cells_near(m, 12.0)) for m in list(g.features)), 20, 'features')
     arr = next(a for m in list(g.features) if len(a := _cells_near(m, 12.0)))
     assert len(arr) == 16 and np.all(arr['count'] == 100)
     np.testing.assert_allclose(arr['z'], 0.05, atol=1e-6)
@@ -476,7 +606,7 @@ def test_valid_data_after_fuzzing_gives_correct_outputs(graph):
     stored0 = learner.counters['descriptors.stored']
     _quiet(g)
     n_odom = learner.counters['odom.received']
-    g.pubs[topics.ODOM].publish(odom_at(5999.0, 14.0, 14.2))   # a new time line begins
+    g.pubs[topics.ODOM].publish(odom_at(5999.0, 14.0, 14.2))  # a new time line begins
     _wait(lambda: learner.counters['odom.received'] > n_odom, 10, 'odometry')
     n_feat = learner.counters['features.accepted']
     g.pubs[topics.FEATURES].publish(_features_msg(14.0, 14.0))
@@ -488,7 +618,7 @@ def test_valid_data_after_fuzzing_gives_correct_outputs(graph):
     np.testing.assert_allclose([m.vector.y for m in gait[:2]], 0.02, rtol=1e-5)
     _wait(lambda: learner.counters['descriptors.stored'] > stored0, 10, 'descriptors stored')
     _, T = learner.learner.trail()
-    new = T[-(learner.counters['descriptors.stored'] - stored0):]
+    new = T[-(learner.counters['descriptors.stored'] - stored0) :]
     np.testing.assert_allclose(new[:, :5], [[0.1, 0.9, 0.0, 5.0, -5.0]] * len(new), atol=1e-6)
     np.testing.assert_allclose(new[:, 5], 11.5, rtol=1e-5)
     # costmap: a model whose prototypes all cost 12 W -> occupancy 50 on the known cells
@@ -501,7 +631,7 @@ def test_valid_data_after_fuzzing_gives_correct_outputs(graph):
     values = np.frombuffer(bytes(grid.data), np.int8).reshape(grid.info.height, -1)
     assert set(np.unique(values[values >= 0]).tolist()) == {50}
     assert (values >= 0).sum() == 16
-    assert values[100:104, 100:104].min() == 50       # cells of x, y in -10..-9.6 m
+    assert values[100:104, 100:104].min() == 50  # cells of x, y in -10..-9.6 m
     # planner: a free 2 m x 1 m map, start (0.05, 0.55), goal (1.95, 0.55) in odom
     _quiet(g)
     g.path.clear()
@@ -530,14 +660,24 @@ def _walk(g, t0, seconds, x0, y, speed=0.02, power=11.5):
     """Battery (10 Hz), odometry (50 Hz) and IMU (100 Hz) in stamp order, paced."""
     msgs = []
     for k in range(int(seconds * 10)):
-        msgs.append((t0 + k / 10, topics.BATTERY,
-                     _stamped(BatteryState(voltage=12.0, current=power / 12.0), t0 + k / 10)))
+        msgs.append(
+            (
+                t0 + k / 10,
+                topics.BATTERY,
+                _stamped(BatteryState(voltage=12.0, current=power / 12.0), t0 + k / 10),
+            )
+        )
     for k in range(int(seconds * 50)):
         t = t0 + k / 50
         msgs.append((t, topics.ODOM, odom_at(t, x0 + speed * (t - t0), y, speed)))
     for k in range(int(seconds * 100)):
-        msgs.append((t0 + k / 100, topics.IMU, _stamped(
-            Imu(), t0 + k / 100, lambda m: setattr(m.orientation, 'w', 1.0))))
+        msgs.append(
+            (
+                t0 + k / 100,
+                topics.IMU,
+                _stamped(Imu(), t0 + k / 100, lambda m: setattr(m.orientation, 'w', 1.0)),
+            )
+        )
     msgs.sort(key=lambda m: m[0])
     prop = g.node(ProprioceptionNode)
     planner = g.node(PlannerNode)
@@ -547,39 +687,54 @@ def _walk(g, t0, seconds, x0, y, speed=0.02, power=11.5):
 
     def odom_done():
         return planner.counters['odom.received']
+
     h0, o0, n_odom = handled(), odom_done(), 0
     for i, (_, topic, m) in enumerate(msgs):
         g.pubs[topic].publish(m)
         n_odom += topic == topics.ODOM
         if i % 8 == 7:
-            _wait(lambda i=i, n=n_odom: handled() - h0 >= i + 1 and odom_done() - o0 >= n,
-                  30, 'the walk to be handled')
+            _wait(
+                lambda i=i, n=n_odom: handled() - h0 >= i + 1 and odom_done() - o0 >= n,
+                30,
+                'the walk to be handled',
+            )
 
 
 # ------------------------------------------------------------------ bad parameters
 BAD_PARAMS = [
-    (FeatureNode, {'resolution': -0.1},
-     "'resolution' = -0.1 is outside the allowed range (0, 10]"),
+    (
+        FeatureNode,
+        {'resolution': -0.1},
+        "'resolution' = -0.1 is outside the allowed range (0, 10]",
+    ),
     (CostmapNode, {'cost_min': 15.0, 'cost_max': 9.0}, 'cost_min must be smaller than cost_max'),
     (PlannerNode, {'cost_min': 9.0, 'cost_max': 9.0}, 'cost_min must be smaller than cost_max'),
     (LearnerNode, {'rows': 0, 'cols': 0}, "'rows' = 0 is outside the allowed range [1, 1000]"),
-    (ProprioceptionNode, {'window_length': 0.0},
-     "'window_length' = 0.0 is outside the allowed range (0, 3600]"),
-    (CostmapNode, {'novelty_policy': 'maybe'}, "'novelty_policy' = 'maybe' is not one of "
-                                                "unknown, max"),
+    (
+        ProprioceptionNode,
+        {'window_length': 0.0},
+        "'window_length' = 0.0 is outside the allowed range (0, 3600]",
+    ),
+    (
+        CostmapNode,
+        {'novelty_policy': 'maybe'},
+        "'novelty_policy' = 'maybe' is not one of unknown, max",
+    ),
     (FeatureNode, {'publish_rate': math.inf}, "'publish_rate' must be finite"),
 ]
 
 
-@pytest.mark.parametrize('cls, values, text', BAD_PARAMS,
-                         ids=[f'{c.NODE_NAME}-{"-".join(v)}' for c, v, _ in BAD_PARAMS])
+@pytest.mark.parametrize(
+    'cls, values, text', BAD_PARAMS, ids=[f'{c.NODE_NAME}-{"-".join(v)}' for c, v, _ in BAD_PARAMS]
+)
 def test_bad_parameters_are_refused_at_start(tmp_path, cls, values, text):
     from terrain_som.ros.params import ParameterValidationError
+
     if cls is LearnerNode:
         values = {**values, 'state_dir': str(tmp_path)}
     import rclpy
-
     from rosgraph import overrides
+
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
@@ -593,14 +748,44 @@ def test_bad_parameters_are_refused_at_start(tmp_path, cls, values, text):
 
 def test_run_refuses_a_bad_parameter_with_a_clear_message(tmp_path):
     proc = subprocess.run(
-        [sys.executable, '-m', 'terrain_som', 'run', '--nodes', 'costmap_node', '--ros-args',
-         '-p', 'cost_min:=20.0'], capture_output=True, text=True, timeout=60, cwd=REPO)
+        [
+            sys.executable,
+            '-m',
+            'terrain_som',
+            'run',
+            '--nodes',
+            'costmap_node',
+            '--ros-args',
+            '-p',
+            'cost_min:=20.0',
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
+    )
     assert proc.returncode == 2
-    assert 'cost_min = 20.0 and cost_max = 15.0: cost_min must be smaller than cost_max' \
+    assert (
+        'cost_min = 20.0 and cost_max = 15.0: cost_min must be smaller than cost_max'
         in proc.stderr
-    proc = subprocess.run([sys.executable, '-m', 'terrain_som', 'simulate', 'yard', '--out',
-                           str(tmp_path / 'b'), '--storage', 'zip'],
-                          capture_output=True, text=True, timeout=60, cwd=REPO)
+    )
+    proc = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'terrain_som',
+            'simulate',
+            'yard',
+            '--out',
+            str(tmp_path / 'b'),
+            '--storage',
+            'zip',
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=REPO,
+    )
     assert proc.returncode == 2 and "--storage: invalid choice: 'zip'" in proc.stderr
     assert "'mcap', 'sqlite3'" in proc.stderr
 
@@ -612,16 +797,14 @@ def test_runtime_parameter_changes_are_validated(tmp_path):
         assert not res.successful
         assert 'cost_min = 20.0 and cost_max = 15.0' in res.reason
         res = node.set_parameters([Parameter('k', value=0)])[0]
-        assert not res.successful and "'k' = 0 is outside the allowed range [1, 100]" \
-            in res.reason
+        assert not res.successful and "'k' = 0 is outside the allowed range [1, 100]" in res.reason
         res = node.set_parameters([Parameter('novelty_policy', value='sometimes')])[0]
         assert not res.successful and 'not one of unknown, max' in res.reason
         assert node.get_parameter('k').value == 3 and node.params['k'] == 3
-        res = node.set_parameters([Parameter('cost_min', value=10.0),
-                                   Parameter('k', value=5)])
+        res = node.set_parameters([Parameter('cost_min', value=10.0), Parameter('k', value=5)])
         assert all(r.successful for r in res)
         assert node.get_parameter('k').value == 5
-        assert node.params['k'] == 5 and node.params['cost_min'] == 10.0   # applied
+        assert node.params['k'] == 5 and node.params['cost_min'] == 10.0  # applied
         learner = g.node(LearnerNode)
         res = learner.set_parameters([Parameter('rows', value=20)])[0]
         assert not res.successful and 'read-only' in res.reason
@@ -631,6 +814,7 @@ def test_runtime_parameter_changes_are_validated(tmp_path):
 # ------------------------------------------------------------------ corrupted files
 def _make_state(state: Path, n: int = 60) -> np.ndarray:
     from terrain_som.core.learning import OnlineLearner
+
     rng = np.random.default_rng(5)
     X = rng.normal(size=(n, 8))
     with OnlineLearner(state, min_samples=10**9, background=False) as learner:
@@ -659,22 +843,23 @@ def test_learner_node_rebuilds_a_corrupted_model_and_says_which_file(tmp_path, c
         assert node.learner.counters['rebuilds'] == 1
         out = g.collect(Float32MultiArray, topics.MODEL, topics.latched_qos())
         # (the fuzzing graph of this module may still hold latched fuzzed models)
-        g.wait_for(lambda: any(len(m.data) == 10 * 10 * 8 for m in out), 20,
-                   'the rebuilt model')
+        g.wait_for(lambda: any(len(m.data) == 10 * 10 * 8 for m in out), 20, 'the rebuilt model')
     err = capfd.readouterr().err
     assert f'model file {model} does not load' in err
     assert list(state.glob('model.npz.corrupt-*'))
     from terrain_som.core.som import SelfOrganizingMap
-    SelfOrganizingMap.load(model)      # the rebuilt model was saved and loads
+
+    SelfOrganizingMap.load(model)  # the rebuilt model was saved and loads
 
 
 def test_learner_node_keeps_trail_records_before_the_damage(tmp_path, capfd):
     from terrain_som.core.learning.trail import HEADER_SIZE, RECORD_SIZE
+
     state = tmp_path / 'state'
     X = _make_state(state, 60)
     trail = state / 'trail.bin'
     data = bytearray(trail.read_bytes())
-    data[HEADER_SIZE + 41 * RECORD_SIZE + 20] ^= 0x10           # damage record 41
+    data[HEADER_SIZE + 41 * RECORD_SIZE + 20] ^= 0x10  # damage record 41
     trail.write_bytes(bytes(data))
     with RosGraph({LearnerNode: {'state_dir': str(state), 'min_samples': 10**9}}) as g:
         node = g.node(LearnerNode)
@@ -689,11 +874,15 @@ def _small_bag(path: Path) -> Path:
     from rclpy.serialization import serialize_message
 
     from terrain_som.ros.bag import BagWriter
+
     with BagWriter(path, 'mcap') as bag:
         bag.add_topic(topics.ODOM, topics.TYPES[topics.ODOM], qos='sensor')
         for k in range(400):
-            bag.write(topics.ODOM, serialize_message(odom_at(100 + k / 50, k * 1e-3)),
-                      int((100 + k / 50) * 1e9))
+            bag.write(
+                topics.ODOM,
+                serialize_message(odom_at(100 + k / 50, k * 1e-3)),
+                int((100 + k / 50) * 1e9),
+            )
     return next(path.glob('*.mcap'))
 
 
@@ -705,14 +894,28 @@ def test_replay_of_a_damaged_bag_fails_naming_the_file(tmp_path, damage):
     else:
         _flip(mcap, 0.4)
     proc = subprocess.run(
-        [sys.executable, '-m', 'terrain_som', 'replay', str(tmp_path / 'bag'), '--into-graph',
-         '--ros-args', '-p', f'learner_node:state_dir:={tmp_path / "state"}'],
-        capture_output=True, text=True, timeout=120, cwd=REPO)
+        [
+            sys.executable,
+            '-m',
+            'terrain_som',
+            'replay',
+            str(tmp_path / 'bag'),
+            '--into-graph',
+            '--ros-args',
+            '-p',
+            f'learner_node:state_dir:={tmp_path / "state"}',
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+    )
     assert proc.returncode == 1, proc.stderr[-2000:]
     assert f'terrain_som replay: {mcap}' in proc.stderr
     from terrain_som.ros.bag import BagError, iter_bag
+
     n = 0
     with pytest.raises(BagError):
         for _ in iter_bag(tmp_path / 'bag'):
             n += 1
-    assert 0 < n <= 400    # what lies before the damage was still read
+    assert 0 < n <= 400  # what lies before the damage was still read

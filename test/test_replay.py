@@ -27,14 +27,19 @@ from terrain_som.ros.bag import BagError, BagWriter, iter_bag
 REPO = Path(__file__).resolve().parents[1]
 BAG_SECONDS = 120.0
 LEARNER = {'min_samples': 30, 'retrain_every': 30}
-REMAP = {topics.CAMERA_POINTS: '/robot/points', topics.IMU: '/robot/imu',
-         topics.ODOM: '/robot/odom', topics.BATTERY: '/robot/battery'}
+REMAP = {
+    topics.CAMERA_POINTS: '/robot/points',
+    topics.IMU: '/robot/imu',
+    topics.ODOM: '/robot/odom',
+    topics.BATTERY: '/robot/battery',
+}
 
 
 @pytest.fixture(scope='session')
 def bags(tmp_path_factory) -> dict[str, Path]:
     """The yard bag in MCAP and sqlite3, renamed topics, and a truncated MCAP copy."""
     from terrain_som.sim.cli import write_yard_bag
+
     root = tmp_path_factory.mktemp('replay_bags')
     out = {}
     t0 = time.perf_counter()
@@ -51,34 +56,47 @@ def bags(tmp_path_factory) -> dict[str, Path]:
     shutil.copytree(out['mcap'], out['truncated'])
     (mcap,) = out['truncated'].glob('*.mcap')
     data = mcap.read_bytes()
-    mcap.write_bytes(data[:len(data) // 2])
+    mcap.write_bytes(data[: len(data) // 2])
     print(f'\n[replay] bags generated in {time.perf_counter() - t0:.1f} s')
     return out
 
 
 def make_nodes(context, state_dir: Path, bus=None) -> dict:
     """The five nodes (learner state in ``state_dir``), on ``bus`` if given."""
-    from terrain_som.ros.compose import node_classes
     from rosgraph import overrides
+
+    from terrain_som.ros.compose import node_classes
+
     params = {'learner_node': {'state_dir': str(state_dir), **LEARNER}}
-    return {name: cls(bus=bus, context=context,
-                      parameter_overrides=overrides(params.get(name, {})))
-            for name, cls in node_classes().items()}
+    return {
+        name: cls(bus=bus, context=context, parameter_overrides=overrides(params.get(name, {})))
+        for name, cls in node_classes().items()
+    }
 
 
 def cost_rows(msgs) -> np.ndarray:
     """Vector3Stamped gait costs -> (n, 4) array of (stamp [s], c1 [W], c2 [m/s], c3)."""
-    return np.array([(m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec,
-                      m.vector.x, m.vector.y, m.vector.z) for m in msgs]).reshape(-1, 4)
+    return np.array(
+        [
+            (
+                m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec,
+                m.vector.x,
+                m.vector.y,
+                m.vector.z,
+            )
+            for m in msgs
+        ]
+    ).reshape(-1, 4)
 
 
 def into_graph(bag: Path, state_dir: Path, remap: dict | None = None) -> dict:
     """Replay ``bag`` into fresh in-process nodes; gait costs, final prototypes, stats."""
     import rclpy
 
-    from terrain_som.ros.compose import destroy_nodes
     from terrain_som.ros.bus import LocalBus
+    from terrain_som.ros.compose import destroy_nodes
     from terrain_som.ros.replay import replay_into_graph
+
     context = rclpy.Context()
     rclpy.init(context=context)
     bus = LocalBus()
@@ -91,10 +109,13 @@ def into_graph(bag: Path, state_dir: Path, remap: dict | None = None) -> dict:
         learner = nodes['learner_node'].learner
         assert learner.wait_for_refit(timeout=60)
         fitted = getattr(learner.model, 'is_fitted', False)
-        return {'costs': cost_rows(costs),
-                'protos': learner.model.prototypes.copy() if fitted else None,
-                'samples': learner.n_samples, 'refits': learner.counters['refits_done'],
-                'stats': stats}
+        return {
+            'costs': cost_rows(costs),
+            'protos': learner.model.prototypes.copy() if fitted else None,
+            'samples': learner.n_samples,
+            'refits': learner.counters['refits_done'],
+            'stats': stats,
+        }
     finally:
         destroy_nodes(list(nodes.values()))
         rclpy.shutdown(context=context)
@@ -104,16 +125,23 @@ def into_graph(bag: Path, state_dir: Path, remap: dict | None = None) -> dict:
 def reference(bags, tmp_path_factory) -> dict:
     """In-process replay of the MCAP bag: the result every other replay is compared to."""
     r = into_graph(bags['mcap'], tmp_path_factory.mktemp('state_ref'))
-    print(f'[replay] --into-graph: {r["stats"].bag_time:.0f} s of bag time in '
-          f'{r["stats"].wall_time:.2f} s ({sum(r["stats"].messages.values())} messages)')
+    print(
+        f'[replay] --into-graph: {r["stats"].bag_time:.0f} s of bag time in '
+        f'{r["stats"].wall_time:.2f} s ({sum(r["stats"].messages.values())} messages)'
+    )
     return r
 
 
 def cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
     """``python -m terrain_som ARGS`` in this test's ROS domain (env inherited)."""
-    return subprocess.run([sys.executable, '-m', 'terrain_som', *args], cwd=REPO,
-                          env=dict(os.environ), capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, '-m', 'terrain_som', *args],
+        cwd=REPO,
+        env=dict(os.environ),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def saved_prototypes(state_dir: Path) -> np.ndarray:
@@ -123,8 +151,10 @@ def saved_prototypes(state_dir: Path) -> np.ndarray:
 
 # ----------------------------------------------------------------- small pieces
 
+
 def test_parse_remaps() -> None:
     from terrain_som.ros.replay import parse_remaps
+
     assert parse_remaps(['/a:=/b', '/c:=/d/e']) == {'/a': '/b', '/c': '/d/e'}
     assert parse_remaps([]) == {}
     for bad in ('/a', ':=/b', '/a:=', '/a=/b'):
@@ -136,6 +166,7 @@ def test_message_class_and_bad_types() -> None:
     from sensor_msgs.msg import Imu
 
     from terrain_som.ros.bag import message_class
+
     assert message_class('sensor_msgs/msg/Imu') is Imu
     assert message_class('sensor_msgs/Imu') is Imu
     with pytest.raises(ValueError, match="must look like 'pkg/msg/Name'"):
@@ -144,10 +175,11 @@ def test_message_class_and_bad_types() -> None:
 
 def test_scan_topics_tolerates_damage(bags) -> None:
     from terrain_som.ros.replay import scan_topics
+
     full, span = scan_topics(str(bags['mcap']))
     assert {k: v[0] for k, v in full.items()} == {
-        t: topics.TYPES[t] for t in (topics.CAMERA_POINTS, topics.IMU, topics.ODOM,
-                                     topics.BATTERY)}
+        t: topics.TYPES[t] for t in (topics.CAMERA_POINTS, topics.IMU, topics.ODOM, topics.BATTERY)
+    }
     assert span == pytest.approx(BAG_SECONDS, abs=0.1)
     assert all('best_effort' in qos for _, qos in full.values())
     cut, cut_span = scan_topics(str(bags['truncated']))
@@ -156,19 +188,20 @@ def test_scan_topics_tolerates_damage(bags) -> None:
 
 # ------------------------------------------------------------- in-process replay
 
+
 def test_into_graph_learns_and_is_deterministic(bags, reference, tmp_path) -> None:
     r = reference
     n_cycles = len(r['costs'])
-    assert n_cycles >= 0.8 * BAG_SECONDS / 10.0   # one gait cycle per 10 s of walking
+    assert n_cycles >= 0.8 * BAG_SECONDS / 10.0  # one gait cycle per 10 s of walking
     assert np.isfinite(r['costs']).all()
     assert np.all(np.diff(r['costs'][:, 0]) > 0)
-    assert (r['costs'][:, 1] > 0).all()           # c1: power [W]
+    assert (r['costs'][:, 1] > 0).all()  # c1: power [W]
     assert r['samples'] > 3 * LEARNER['retrain_every']
     assert r['refits'] >= 3
     counts = r['stats'].messages
     assert counts[topics.IMU] == pytest.approx(100 * BAG_SECONDS, rel=0.01)
     again = into_graph(bags['mcap'], tmp_path / 'state')
-    assert np.array_equal(again['protos'], r['protos'])      # bit-identical model
+    assert np.array_equal(again['protos'], r['protos'])  # bit-identical model
     assert np.array_equal(again['costs'], r['costs'])
     assert again['samples'] == r['samples']
     assert np.isfinite(r['protos']).all() and np.ptp(r['protos'][:, 5]) > 0
@@ -196,9 +229,19 @@ def test_cli_into_graph_with_remap_and_params(bags, reference, tmp_path) -> None
     state, record = tmp_path / 'state', tmp_path / 'outputs'
     remaps = [f'{new}:={old}' for old, new in REMAP.items()]
     t0 = time.perf_counter()
-    res = cli('replay', str(bags['renamed']), '--into-graph', '--record', str(record),
-              '--remap', *remaps, '--ros-args', '-p', f'learner_node:state_dir:={state}',
-              *[a for k, v in LEARNER.items() for a in ('-p', f'learner_node:{k}:={v}')])
+    res = cli(
+        'replay',
+        str(bags['renamed']),
+        '--into-graph',
+        '--record',
+        str(record),
+        '--remap',
+        *remaps,
+        '--ros-args',
+        '-p',
+        f'learner_node:state_dir:={state}',
+        *[a for k, v in LEARNER.items() for a in ('-p', f'learner_node:{k}:={v}')],
+    )
     print(f'[replay] CLI --into-graph (process included): {time.perf_counter() - t0:.1f} s')
     assert res.returncode == 0, res.stderr[-3000:]
     m = re.search(r'replayed (\d+) messages over ([\d.]+) s', res.stdout)
@@ -207,6 +250,7 @@ def test_cli_into_graph_with_remap_and_params(bags, reference, tmp_path) -> None
     assert np.array_equal(saved_prototypes(state), reference['protos'])
     recorded = [x for x in iter_bag(record) if x.topic == topics.GAIT_COSTS]
     from terrain_som.ros.bag import deserialize
+
     rows = cost_rows([deserialize(x.msgtype, x.rawdata) for x in recorded])
     assert np.array_equal(rows, reference['costs'])
 
@@ -215,17 +259,21 @@ def test_into_graph_truncated_bag_delivers_then_fails(bags, reference, tmp_path)
     delivered = []
     import rclpy
 
-    from terrain_som.ros.compose import destroy_nodes
     from terrain_som.ros.bus import LocalBus
+    from terrain_som.ros.compose import destroy_nodes
     from terrain_som.ros.replay import replay_into_graph
+
     context = rclpy.Context()
     rclpy.init(context=context)
     bus = LocalBus()
     nodes = make_nodes(context, tmp_path / 'state', bus)
     try:
         with pytest.raises(BagError) as err:
-            replay_into_graph(str(bags['truncated']), bus,
-                              on_message=lambda topic, msg, t: delivered.append(topic))
+            replay_into_graph(
+                str(bags['truncated']),
+                bus,
+                on_message=lambda topic, msg, t: delivered.append(topic),
+            )
     finally:
         destroy_nodes(list(nodes.values()))
         rclpy.shutdown(context=context)
@@ -238,8 +286,10 @@ def test_into_graph_truncated_bag_delivers_then_fails(bags, reference, tmp_path)
 
 # -------------------------------------------------------------------- DDS replay
 
-def dds_replay(bag: Path, state_dir: Path, expected: int | None, *speed: str,
-               returncode: int = 0) -> tuple[np.ndarray, float, subprocess.CompletedProcess]:
+
+def dds_replay(
+    bag: Path, state_dir: Path, expected: int | None, *speed: str, returncode: int = 0
+) -> tuple[np.ndarray, float, subprocess.CompletedProcess]:
     """Composed nodes here, ``terrain_som replay`` in a subprocess; gait costs received.
 
     Waits (up to 15 s after the replay ended) for ``expected`` gait costs, then 0.3 s more
@@ -247,9 +297,10 @@ def dds_replay(bag: Path, state_dir: Path, expected: int | None, *speed: str,
     3 s.  The replay must exit with ``returncode``.
     """
     from geometry_msgs.msg import Vector3Stamped
-
     from rosgraph import RosGraph
+
     from terrain_som.ros.compose import node_classes
+
     params = {'learner_node': {'state_dir': str(state_dir), **LEARNER}}
     with RosGraph({cls: params.get(name, {}) for name, cls in node_classes().items()}) as g:
         got = g.collect(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(1000))
@@ -271,13 +322,14 @@ def dds_replay(bag: Path, state_dir: Path, expected: int | None, *speed: str,
         return cost_rows(list(got)), wall, res
 
 
-DDS_SECONDS = 40.0   # DDS replays are paced by the nodes' throughput: a shorter bag
+DDS_SECONDS = 40.0  # DDS replays are paced by the nodes' throughput: a shorter bag
 
 
 @pytest.fixture(scope='session')
 def dds_bags(tmp_path_factory) -> dict:
     """A 40 s yard bag, its renamed copy, and the in-process reference replay of it."""
     from terrain_som.sim.cli import write_yard_bag
+
     root = tmp_path_factory.mktemp('dds_bags')
     out = {'mcap': root / 'yard', 'renamed': root / 'yard_renamed'}
     write_yard_bag(out['mcap'], seed=1, duration_s=DDS_SECONDS)
@@ -300,10 +352,13 @@ def test_dds_rate_with_remap_gives_the_reference_gait_costs(dds_bags, tmp_path) 
     """
     ref = dds_bags['reference']['costs']
     remaps = [f'{new}:={old}' for old, new in REMAP.items()]
-    costs, wall, res = dds_replay(dds_bags['renamed'], tmp_path / 'state', len(ref),
-                                  '--rate', '3', '--remap', *remaps)
-    print(f'[replay] DDS --rate 3: {DDS_SECONDS:.0f} s of bag time in {wall:.1f} s '
-          f'(process included); {res.stdout.strip()}')
+    costs, wall, res = dds_replay(
+        dds_bags['renamed'], tmp_path / 'state', len(ref), '--rate', '3', '--remap', *remaps
+    )
+    print(
+        f'[replay] DDS --rate 3: {DDS_SECONDS:.0f} s of bag time in {wall:.1f} s '
+        f'(process included); {res.stdout.strip()}'
+    )
     assert wall >= DDS_SECONDS / 3
     assert np.array_equal(costs, ref)
 
@@ -313,10 +368,11 @@ def test_dds_rate_with_remap_gives_the_reference_gait_costs(dds_bags, tmp_path) 
 # acknowledged sample stays queued until the node takes it.
 def test_dds_max_speed_gives_the_reference_gait_costs(dds_bags, tmp_path) -> None:
     ref = dds_bags['reference']['costs']
-    costs, wall, res = dds_replay(dds_bags['mcap'], tmp_path / 'state', len(ref),
-                                  '--max-speed')
-    print(f'[replay] DDS --max-speed: {DDS_SECONDS:.0f} s of bag time in {wall:.1f} s '
-          f'(process included); {res.stdout.strip()}')
+    costs, wall, res = dds_replay(dds_bags['mcap'], tmp_path / 'state', len(ref), '--max-speed')
+    print(
+        f'[replay] DDS --max-speed: {DDS_SECONDS:.0f} s of bag time in {wall:.1f} s '
+        f'(process included); {res.stdout.strip()}'
+    )
     assert np.array_equal(costs, ref)
 
 
@@ -341,32 +397,71 @@ def test_dds_truncated_bag_feeds_the_nodes_up_to_the_damage(dds_bags, tmp_path) 
     shutil.copytree(dds_bags['mcap'], cut)
     (mcap,) = cut.glob('*.mcap')
     data = mcap.read_bytes()
-    mcap.write_bytes(data[:len(data) * 3 // 4])
+    mcap.write_bytes(data[: len(data) * 3 // 4])
     ref = dds_bags['reference']['costs']
     costs, _, res = dds_replay(cut, tmp_path / 'state', None, '--max-speed', returncode=1)
     assert str(mcap) in res.stderr and 'byte offset' in res.stderr, res.stderr[-2000:]
-    print(f'[replay] DDS cut bag: {len(costs)} of {len(ref)} gait costs; '
-          f'{res.stderr.strip().splitlines()[-1]}')
+    print(
+        f'[replay] DDS cut bag: {len(costs)} of {len(ref)} gait costs; '
+        f'{res.stderr.strip().splitlines()[-1]}'
+    )
     assert 1 <= len(costs) < len(ref)
-    assert np.array_equal(costs, ref[:len(costs)])
+    assert np.array_equal(costs, ref[: len(costs)])
 
 
 # ------------------------------------- real robots' bags: tf, unknown types, filters, QoS
 
-BASIC_TYPES_MSG = '\n'.join(f'{t} {t}_value' for t in (
-    'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
-    'int32', 'uint32', 'int64', 'uint64'))
+BASIC_TYPES_MSG = '\n'.join(
+    f'{t} {t}_value'
+    for t in (
+        'bool',
+        'byte',
+        'char',
+        'float32',
+        'float64',
+        'int8',
+        'uint8',
+        'int16',
+        'uint16',
+        'int32',
+        'uint32',
+        'int64',
+        'uint64',
+    )
+)
 TF_STEPS = 5
 
 
 def _tf_records(static: bool) -> list[list]:
     """The transforms the mixed bag holds on /tf (one per step) or /tf_static (one)."""
     from terrain_som.ros.bag import TransformRecord
+
     if static:
-        return [[TransformRecord('base_link', 'camera_optical', 10**9, (0.2, 0.0, 0.3),
-                                 (0.5, -0.5, 0.5, -0.5), True)]]
-    return [[TransformRecord('odom', 'base_link', 10**9 + k * 10**8, (0.1 * k, 0.0, 0.0),
-                             (0.0, 0.0, 0.0, 1.0), False)] for k in range(TF_STEPS)]
+        return [
+            [
+                TransformRecord(
+                    'base_link',
+                    'camera_optical',
+                    10**9,
+                    (0.2, 0.0, 0.3),
+                    (0.5, -0.5, 0.5, -0.5),
+                    True,
+                )
+            ]
+        ]
+    return [
+        [
+            TransformRecord(
+                'odom',
+                'base_link',
+                10**9 + k * 10**8,
+                (0.1 * k, 0.0, 0.0),
+                (0.0, 0.0, 0.0, 1.0),
+                False,
+            )
+        ]
+        for k in range(TF_STEPS)
+    ]
 
 
 @pytest.fixture(scope='session')
@@ -378,66 +473,96 @@ def mixed_bag(tmp_path_factory) -> tuple[Path, dict[str, tuple[str, int]]]:
     from rosbags.rosbag2.enums import StoragePlugin
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    from terrain_som.ros.bag import _qos
+    from terrain_som.ros.bag.qos import writer_qos as _qos
+
     ts = get_typestore(Stores.ROS2_JAZZY)
     ts.register(get_types_from_msg(BASIC_TYPES_MSG, 'test_msgs/msg/BasicTypes'))
-    ts.register(get_types_from_msg('bool contact\nfloat64 force',
-                                   'acme_msgs/msg/FootContact'))
+    ts.register(get_types_from_msg('bool contact\nfloat64 force', 'acme_msgs/msg/FootContact'))
     T = ts.types
-    topics_ = {'/tf': ('tf2_msgs/msg/TFMessage', TF_STEPS),
-               '/tf_static': ('tf2_msgs/msg/TFMessage', 1),
-               '/odom': ('nav_msgs/msg/Odometry', 10),
-               '/test_topic': ('test_msgs/msg/BasicTypes', 3),
-               '/foot': ('acme_msgs/msg/FootContact', 4),
-               '/add_two_ints/_service_event': ('example_interfaces/srv/AddTwoInts_Event', 2),
-               '/robot/battery': ('sensor_msgs/msg/BatteryState', 6)}
+    topics_ = {
+        '/tf': ('tf2_msgs/msg/TFMessage', TF_STEPS),
+        '/tf_static': ('tf2_msgs/msg/TFMessage', 1),
+        '/odom': ('nav_msgs/msg/Odometry', 10),
+        '/test_topic': ('test_msgs/msg/BasicTypes', 3),
+        '/foot': ('acme_msgs/msg/FootContact', 4),
+        '/add_two_ints/_service_event': ('example_interfaces/srv/AddTwoInts_Event', 2),
+        '/robot/battery': ('sensor_msgs/msg/BatteryState', 6),
+    }
     bag = tmp_path_factory.mktemp('mixed') / 'robot_bag'
     with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
         conns = {}
         for topic, (msgtype, _) in topics_.items():
             kind = 'latched' if topic == '/tf_static' else 'reliable'
             if msgtype in T:
-                conns[topic] = w.add_connection(topic, msgtype, typestore=ts,
-                                                offered_qos_profiles=[_qos(kind)])
-            else:       # known here only by name: definition and hash given as strings
-                conns[topic] = w.add_connection(topic, msgtype, msgdef='int64 a\nint64 b',
-                                                rihs01='RIHS01_' + '0' * 64,
-                                                offered_qos_profiles=[_qos(kind)])
+                conns[topic] = w.add_connection(
+                    topic, msgtype, typestore=ts, offered_qos_profiles=[_qos(kind)]
+                )
+            else:  # known here only by name: definition and hash given as strings
+                conns[topic] = w.add_connection(
+                    topic,
+                    msgtype,
+                    msgdef='int64 a\nint64 b',
+                    rihs01='RIHS01_' + '0' * 64,
+                    offered_qos_profiles=[_qos(kind)],
+                )
 
         def put(topic, msg, ns):
             w.write(conns[topic], ns, bytes(ts.serialize_cdr(msg, topics_[topic][0])))
 
         def tf_msg(records):
-            return T['tf2_msgs/msg/TFMessage']([T['geometry_msgs/msg/TransformStamped'](
-                T['std_msgs/msg/Header'](T['builtin_interfaces/msg/Time'](
-                    r.stamp_ns // 10**9, r.stamp_ns % 10**9), r.parent), r.child,
-                T['geometry_msgs/msg/Transform'](T['geometry_msgs/msg/Vector3'](*r.translation),
-                                                 T['geometry_msgs/msg/Quaternion'](*r.rotation)))
-                for r in records])
+            return T['tf2_msgs/msg/TFMessage'](
+                [
+                    T['geometry_msgs/msg/TransformStamped'](
+                        T['std_msgs/msg/Header'](
+                            T['builtin_interfaces/msg/Time'](
+                                r.stamp_ns // 10**9, r.stamp_ns % 10**9
+                            ),
+                            r.parent,
+                        ),
+                        r.child,
+                        T['geometry_msgs/msg/Transform'](
+                            T['geometry_msgs/msg/Vector3'](*r.translation),
+                            T['geometry_msgs/msg/Quaternion'](*r.rotation),
+                        ),
+                    )
+                    for r in records
+                ]
+            )
+
         put('/tf_static', tf_msg(_tf_records(True)[0]), 10**9)
         for k, recs in enumerate(_tf_records(False)):
             put('/tf', tf_msg(recs), 10**9 + k * 10**8)
         from rclpy.serialization import serialize_message
+
         for k in range(10):
             w.write(conns['/odom'], 10**9 + k * 5 * 10**7, _odom_cdr(k))
         for k in range(3):
-            put('/test_topic', T['test_msgs/msg/BasicTypes'](
-                True, k, k, 1.5, 2.5, -k, k, -k, k, -k, k, -k, k), 10**9 + k)
+            put(
+                '/test_topic',
+                T['test_msgs/msg/BasicTypes'](True, k, k, 1.5, 2.5, -k, k, -k, k, -k, k, -k, k),
+                10**9 + k,
+            )
         for k in range(4):
             put('/foot', T['acme_msgs/msg/FootContact'](k % 2 == 0, 10.0 * k), 10**9 + k)
         for k in range(2):
-            w.write(conns['/add_two_ints/_service_event'], 10**9 + k,
-                    b'\x00\x01\x00\x00' + bytes(16))
+            w.write(
+                conns['/add_two_ints/_service_event'], 10**9 + k, b'\x00\x01\x00\x00' + bytes(16)
+            )
         from sensor_msgs.msg import BatteryState
+
         for k in range(6):
-            w.write(conns['/robot/battery'], 10**9 + k * 10**8,
-                    serialize_message(BatteryState(voltage=24.0, current=-0.5)))
+            w.write(
+                conns['/robot/battery'],
+                10**9 + k * 10**8,
+                serialize_message(BatteryState(voltage=24.0, current=-0.5)),
+            )
     return bag, topics_
 
 
 def _odom_cdr(k: int) -> bytes:
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
+
     m = Odometry()
     m.header.stamp.sec, m.header.stamp.nanosec = 1, k * 5 * 10**7
     m.header.frame_id, m.child_frame_id = 'odom', 'base_link'
@@ -448,6 +573,7 @@ def _odom_cdr(k: int) -> bytes:
 
 def _importable(msgtype: str) -> bool:
     import importlib.util
+
     return importlib.util.find_spec(msgtype.split('/')[0]) is not None
 
 
@@ -472,8 +598,9 @@ def assert_one_warning_each(warnings: list[str], skipped: dict[str, str]) -> Non
 
 def test_compile_excludes() -> None:
     from terrain_som.ros.replay import compile_excludes
+
     ex = compile_excludes(['/tf', '/camera/.*', 'imu$'])
-    assert ex('/tf') and not ex('/tf_static')                 # a plain name: exactly it
+    assert ex('/tf') and not ex('/tf_static')  # a plain name: exactly it
     assert ex('/camera/points') and ex('/robot/camera/depth')  # a regex: searched
     assert ex('/robot/imu') and not ex('/imu/data')
     assert not compile_excludes([])('/tf')
@@ -486,6 +613,7 @@ def test_into_graph_reads_tf_and_skips_unknown_types(mixed_bag) -> None:
     topic whose type cannot be imported, the unread topics listed, --remap, --exclude."""
     from terrain_som.ros.nodes.base import LocalBus
     from terrain_som.ros.replay import replay_into_graph
+
     bag, topics_ = mixed_bag
     bus = LocalBus()
     got: dict[str, list] = {'/tf': [], '/tf_static': [], '/odom': []}
@@ -496,20 +624,26 @@ def test_into_graph_reads_tf_and_skips_unknown_types(mixed_bag) -> None:
     assert_one_warning_each(warnings, expected_skips(topics_, into_graph=True))
     assert got['/tf'] == _tf_records(False) and got['/tf_static'] == _tf_records(True)
     assert [m.pose.pose.position.x for m in got['/odom']] == pytest.approx(
-        [0.01 * k for k in range(10)])
+        [0.01 * k for k in range(10)]
+    )
     assert stats.messages == {'/tf': TF_STEPS, '/tf_static': 1, '/odom': 10}
-    assert stats.unused == ['/robot/battery']                   # no node reads it
+    assert stats.unused == ['/robot/battery']  # no node reads it
     assert set(stats.skipped) == set(expected_skips(topics_, into_graph=True))
 
     bus2, battery, warnings = LocalBus(), [], []
     bus2.subscribe(topics.BATTERY, battery.append)
-    stats = replay_into_graph(str(bag), bus2, warn=warnings.append,
-                              remap={'/robot/battery': topics.BATTERY},
-                              exclude=['^/tf', '/test_topic'])
+    stats = replay_into_graph(
+        str(bag),
+        bus2,
+        warn=warnings.append,
+        remap={'/robot/battery': topics.BATTERY},
+        exclude=['^/tf', '/test_topic'],
+    )
     assert [b.voltage for b in battery] == [24.0] * 6
     assert stats.messages == {'/odom': 10, topics.BATTERY: 6} and stats.unused == []
-    assert_one_warning_each(warnings, expected_skips(
-        topics_, into_graph=True, exclude=('/test_topic',)))
+    assert_one_warning_each(
+        warnings, expected_skips(topics_, into_graph=True, exclude=('/test_topic',))
+    )
     stats = replay_into_graph(str(bag), LocalBus(), warn=warnings.append, topics=['/odom'])
     assert stats.messages == {'/odom': 10}
 
@@ -520,20 +654,29 @@ def test_dds_publishers_skips_and_qos_overrides(mixed_bag, tmp_path) -> None:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 
     from terrain_som.ros.replay import load_qos_overrides, replay_dds
+
     bag, topics_ = mixed_bag
     path = tmp_path / 'overrides.yaml'
-    path.write_text('/odom:\n  reliability: best_effort\n  history: keep_all\n'
-                    '  deadline:\n    sec: 2\n    nsec: 500\n'
-                    '/imu/not_there:\n  reliability: reliable\n')
+    path.write_text(
+        '/odom:\n  reliability: best_effort\n  history: keep_all\n'
+        '  deadline:\n    sec: 2\n    nsec: 500\n'
+        '/imu/not_there:\n  reliability: reliable\n'
+    )
     overrides = load_qos_overrides(path)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('replay_probe', context=context)
     warnings: list[str] = []
     try:
-        stats = replay_dds(str(bag), max_speed=True, node=node, wait_subscribers=0.0,
-                           qos_overrides=overrides, warn=warnings.append,
-                           remap={'/robot/battery': topics.BATTERY})
+        stats = replay_dds(
+            str(bag),
+            max_speed=True,
+            node=node,
+            wait_subscribers=0.0,
+            qos_overrides=overrides,
+            warn=warnings.append,
+            remap={'/robot/battery': topics.BATTERY},
+        )
         skipped = expected_skips(topics_, into_graph=False)
         override_warnings = [w for w in warnings if 'QoS override' in w]
         assert len(override_warnings) == 1 and "'/imu/not_there'" in override_warnings[0]
@@ -550,7 +693,7 @@ def test_dds_publishers_skips_and_qos_overrides(mixed_bag, tmp_path) -> None:
         (battery,) = node.get_publishers_info_by_topic(topics.BATTERY)
         assert battery.qos_profile.reliability == ReliabilityPolicy.RELIABLE
         assert battery.qos_profile.durability == DurabilityPolicy.VOLATILE
-        if '/tf_static' not in skipped:                     # tf2_msgs installed here
+        if '/tf_static' not in skipped:  # tf2_msgs installed here
             (static,) = node.get_publishers_info_by_topic('/tf_static')
             assert static.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
         assert node.get_publishers_info_by_topic('/robot/battery') == []
@@ -561,19 +704,23 @@ def test_dds_publishers_skips_and_qos_overrides(mixed_bag, tmp_path) -> None:
 
 def test_qos_override_file_errors(tmp_path) -> None:
     from terrain_som.ros.replay import load_qos_overrides
+
     bad = tmp_path / 'bad.yaml'
-    for text, what in [('/odom:\n  reliablity: reliable\n', "unknown QoS key 'reliablity'"),
-                       ('/odom:\n  durability: forever\n', "durability 'forever'"),
-                       ('/odom:\n  history: unknown\n', 'history must not be unknown'),
-                       ('- /odom\n', 'must map topic names'),
-                       ('/odom: [\n', 'cannot read QoS overrides')]:
+    for text, what in [
+        ('/odom:\n  reliablity: reliable\n', "unknown QoS key 'reliablity'"),
+        ('/odom:\n  durability: forever\n', "durability 'forever'"),
+        ('/odom:\n  history: unknown\n', 'history must not be unknown'),
+        ('- /odom\n', 'must map topic names'),
+        ('/odom: [\n', 'cannot read QoS overrides'),
+    ]:
         bad.write_text(text)
         with pytest.raises(ValueError, match=what) as err:
             load_qos_overrides(bad)
         assert str(bad) in str(err.value)
     assert load_qos_overrides(_write(tmp_path / 'empty.yaml', '')) == {}
     assert load_qos_overrides(_write(tmp_path / 'ints.yaml', '/a:\n  reliability: 2\n')) == {
-        '/a': {'reliability': 'best_effort'}}
+        '/a': {'reliability': 'best_effort'}
+    }
 
 
 def _write(path: Path, text: str) -> Path:
@@ -590,15 +737,24 @@ def test_cli_into_graph_of_a_robot_bag(mixed_bag, tmp_path, remap_style) -> None
     """``replay --into-graph``: exit 0, one warning per skipped topic, both --remap styles."""
     bag, topics_ = mixed_bag
     pairs = ['/robot/battery:=/battery_state', '/foot:=/feet']
-    remaps = ['--remap', *pairs] if remap_style == 'one --remap' else \
-        [a for p in pairs for a in ('--remap', p)]
-    res = cli('replay', str(bag), '--into-graph', *remaps,
-              '--ros-args', '-p', f'learner_node:state_dir:={tmp_path / "state"}')
+    remaps = (
+        ['--remap', *pairs]
+        if remap_style == 'one --remap'
+        else [a for p in pairs for a in ('--remap', p)]
+    )
+    res = cli(
+        'replay',
+        str(bag),
+        '--into-graph',
+        *remaps,
+        '--ros-args',
+        '-p',
+        f'learner_node:state_dir:={tmp_path / "state"}',
+    )
     assert res.returncode == 0, res.stderr[-3000:]
-    assert_one_warning_each(_warning_lines(res.stderr),
-                            expected_skips(topics_, into_graph=True))
+    assert_one_warning_each(_warning_lines(res.stderr), expected_skips(topics_, into_graph=True))
     m = re.search(r'replayed (\d+) messages', res.stdout)
-    assert m and int(m[1]) == TF_STEPS + 1 + 10 + 6       # tf, tf_static, odom, battery
+    assert m and int(m[1]) == TF_STEPS + 1 + 10 + 6  # tf, tf_static, odom, battery
     assert 'note: no node reads' not in res.stderr
 
 
@@ -607,14 +763,24 @@ def test_cli_dds_replay_of_a_robot_bag(mixed_bag, tmp_path) -> None:
     """``replay`` over DDS: exit 0, one warning per skipped topic (tf too without tf2_msgs)."""
     bag, topics_ = mixed_bag
     overrides = _write(tmp_path / 'qos.yaml', '/odom:\n  reliability: best_effort\n')
-    res = cli('replay', str(bag), '--max-speed', '--wait-for-subscribers', '0',
-              '--qos-profile-overrides-path', str(overrides), '--exclude', '/foot')
+    res = cli(
+        'replay',
+        str(bag),
+        '--max-speed',
+        '--wait-for-subscribers',
+        '0',
+        '--qos-profile-overrides-path',
+        str(overrides),
+        '--exclude',
+        '/foot',
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     skipped = expected_skips(topics_, into_graph=False, exclude=('/foot',))
     assert_one_warning_each(_warning_lines(res.stderr), skipped)
     m = re.search(r'replayed (\d+) messages', res.stdout)
-    assert m and int(m[1]) == sum(n for t, (_, n) in topics_.items()
-                                  if t not in skipped and t != '/foot')
+    assert m and int(m[1]) == sum(
+        n for t, (_, n) in topics_.items() if t not in skipped and t != '/foot'
+    )
     bad = _write(tmp_path / 'bad.yaml', '/odom:\n  depth: many\n')
     res = cli('replay', str(bag), '--qos-profile-overrides-path', str(bad))
     assert res.returncode == 2 and 'depth must be' in res.stderr
@@ -624,15 +790,26 @@ def test_cli_dds_replay_of_a_robot_bag(mixed_bag, tmp_path) -> None:
 def test_cli_dds_replay_of_a_real_bag_with_test_msgs_and_services() -> None:
     """rosbag2's own bag with test_msgs topics and service events: all skipped, exit 0."""
     from fixtures import MISSING, fixture
-    bag = fixture('rosbag2', 'jazzy', 'rosbag2_tests', 'resources', 'mcap',
-                  'bag_with_topics_and_service_events')
+
+    bag = fixture(
+        'rosbag2',
+        'jazzy',
+        'rosbag2_tests',
+        'resources',
+        'mcap',
+        'bag_with_topics_and_service_events',
+    )
     if bag is None:
         pytest.skip(MISSING)
     from terrain_som.ros.bag import bag_info
+
     info = bag_info(bag)
-    skipped = {t: v['type'] for t, v in info['topics'].items()
-               if t.endswith('/_service_event') or not _importable(v['type'])}
-    assert skipped                                         # test_msgs is not installed here
+    skipped = {
+        t: v['type']
+        for t, v in info['topics'].items()
+        if t.endswith('/_service_event') or not _importable(v['type'])
+    }
+    assert skipped  # test_msgs is not installed here
     res = cli('replay', str(bag), '--max-speed', '--wait-for-subscribers', '0')
     assert res.returncode == 0, res.stderr[-3000:]
     assert_one_warning_each(_warning_lines(res.stderr), skipped)

@@ -10,27 +10,42 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from terrain_som.core.geometry import roll_from_quaternion, rpy_to_matrix
+from terrain_som.core.terrains import HARD_TERRAINS, TABLE1, TERRAINS, terrain_index
 from terrain_som.ros import topics
 from terrain_som.sim import SIM_VERSION
-from terrain_som.sim.camera import (CAMERA_EXTRINSIC, CameraModel, camera_pose, march_rays,
-                                    render)
-from terrain_som.core.geometry import rpy_to_matrix
-from terrain_som.core.geometry import roll_from_quaternion
+from terrain_som.sim.camera import CAMERA_EXTRINSIC, CameraModel, camera_pose, march_rays, render
 from terrain_som.sim.records import ImuRecord, OdomRecord
 from terrain_som.sim.robot import GAIT_CYCLE_S, CostModel
-from terrain_som.sim.scenarios import (DATASET_COLUMNS, STAMP_ORIGIN_NS, YARD_DEMO_GOAL,
-                                       YARD_DEMO_START, ZIGZAG_SHAPE, generate_terrain_walk,
-                                       generate_trails, generate_yard, generate_zigzag,
-                                       load_trails, save_trails, yard_route, yard_world,
-                                       zigzag_terrain)
-from terrain_som.sim.world import (MATERIALS, TERRAIN_MODELS, PatchSpec, build_world,
-                                   lab_to_rgb, make_terrain_patch)
-from terrain_som.core.terrains import HARD_TERRAINS, TABLE1, TERRAINS, terrain_index
-
+from terrain_som.sim.scenarios import (
+    DATASET_COLUMNS,
+    STAMP_ORIGIN_NS,
+    YARD_DEMO_GOAL,
+    YARD_DEMO_START,
+    ZIGZAG_SHAPE,
+    generate_terrain_walk,
+    generate_trails,
+    generate_yard,
+    generate_zigzag,
+    load_trails,
+    save_trails,
+    yard_route,
+    yard_world,
+    zigzag_terrain,
+)
+from terrain_som.sim.world import (
+    MATERIALS,
+    TERRAIN_MODELS,
+    PatchSpec,
+    build_world,
+    lab_to_rgb,
+    make_terrain_patch,
+)
 
 # --------------------------------------------------------------------------- cost model
 
-@pytest.mark.parametrize("terrain", TERRAINS)
+
+@pytest.mark.parametrize('terrain', TERRAINS)
 def test_cost_model_draws_match_table1(terrain):
     n = 20000
     d = CostModel().draw(terrain, np.random.default_rng(5), n)
@@ -42,15 +57,17 @@ def test_cost_model_draws_match_table1(terrain):
 
 
 def test_cost_model_rejects_unknown_terrain():
-    with pytest.raises(ValueError, match="unknown terrain"):
-        CostModel().draw("lava", np.random.default_rng(0))
+    with pytest.raises(ValueError, match='unknown terrain'):
+        CostModel().draw('lava', np.random.default_rng(0))
 
 
 # --------------------------------------------------------------------------- gait cycles
 
+
 def _aggregate(sim):
     """Aggregate a simulation's streams with the project's GaitCycleAggregator."""
     from terrain_som.core.proprioception import GaitCycleAggregator
+
     agg = GaitCycleAggregator()
     cycles = []
     for _topic, ns, rec in sim:
@@ -61,12 +78,13 @@ def _aggregate(sim):
             cycles += agg.add_imu(t, *rec.orientation)
         else:
             # float32 like the BatteryState fields
-            cycles += agg.add_power(t, float(np.float32(rec.voltage)),
-                                    float(np.float32(rec.current)))
+            cycles += agg.add_power(
+                t, float(np.float32(rec.voltage)), float(np.float32(rec.current))
+            )
     return cycles
 
 
-@pytest.mark.parametrize("terrain", TERRAINS)
+@pytest.mark.parametrize('terrain', TERRAINS)
 def test_gait_cycle_statistics_match_table1(terrain):
     n = 40
     sim = generate_terrain_walk(terrain, n, seed=terrain_index(terrain))
@@ -76,8 +94,9 @@ def test_gait_cycle_statistics_match_table1(terrain):
     assert len(cycles) >= n - 1
     costs = np.array([c.costs for c in cycles])
     origin = STAMP_ORIGIN_NS * 1e-9
-    targets = np.array([sim.cycles[int(round((c.start - origin) / GAIT_CYCLE_S))].targets
-                        for c in cycles])
+    targets = np.array(
+        [sim.cycles[int(round((c.start - origin) / GAIT_CYCLE_S))].targets for c in cycles]
+    )
     # The aggregation reproduces the per-cycle targets (float32 battery fields).
     np.testing.assert_allclose(costs, targets, rtol=2e-3)
     row = TABLE1[terrain]
@@ -88,12 +107,13 @@ def test_gait_cycle_statistics_match_table1(terrain):
 
 
 def test_signals_are_not_constant_inside_a_cycle():
-    sim = generate_terrain_walk("flat_floor", 2, seed=3)
+    sim = generate_terrain_walk('flat_floor', 2, seed=3)
     recs = [r for _t, _ns, r in sim]
     vx = np.array([r.linear_x for r in recs if isinstance(r, OdomRecord)])
-    roll = np.array([roll_from_quaternion(*r.orientation) for r in recs
-                     if isinstance(r, ImuRecord)])
-    power = np.array([abs(r.voltage * r.current) for r in recs if hasattr(r, "voltage")])
+    roll = np.array(
+        [roll_from_quaternion(*r.orientation) for r in recs if isinstance(r, ImuRecord)]
+    )
+    power = np.array([abs(r.voltage * r.current) for r in recs if hasattr(r, 'voltage')])
     n_o = int(GAIT_CYCLE_S * sim.robot.odom_rate)
     assert vx[:n_o].std() > 0.2 * vx[:n_o].mean()
     assert power.std() > 0.3
@@ -107,36 +127,38 @@ def test_signals_are_not_constant_inside_a_cycle():
 
 
 def test_stamps_are_sorted_and_windows_aligned():
-    sim = generate_terrain_walk("turf_floor", 3, seed=1)
+    sim = generate_terrain_walk('turf_floor', 3, seed=1)
     stamps = [ns for _t, ns, _r in sim]
     assert stamps == sorted(stamps)
     assert STAMP_ORIGIN_NS % int(GAIT_CYCLE_S * 1e9) == 0
     ns = np.array(stamps) - STAMP_ORIGIN_NS
     assert ns.min() > 0 and ns.max() < 3 * GAIT_CYCLE_S * 1e9
-    assert not np.any(ns % int(GAIT_CYCLE_S * 1e9) == 0)   # no sample on a boundary
+    assert not np.any(ns % int(GAIT_CYCLE_S * 1e9) == 0)  # no sample on a boundary
 
 
 # --------------------------------------------------------------------------- world
 
-@pytest.mark.parametrize("terrain", TERRAINS)
+
+@pytest.mark.parametrize('terrain', TERRAINS)
 def test_terrain_geometry_models(terrain):
     p = make_terrain_patch(terrain, 0.0, 0.0, 1.2, 1.2, np.random.default_rng(2))
     h = p.height
     base, cover, _ = TERRAIN_MODELS[terrain]
-    if base == "floor" and cover is None:
-        assert abs(h.std() - 0.001) < 0.0003           # millimetre noise
-    if base == "blocks":
-        assert 0.02 < np.ptp(h) < 0.2                  # steps of several cm
-    if base == "slope":
+    if base == 'floor' and cover is None:
+        assert abs(h.std() - 0.001) < 0.0003  # millimetre noise
+    if base == 'blocks':
+        assert 0.02 < np.ptp(h) < 0.2  # steps of several cm
+    if base == 'slope':
         gx = np.gradient(h, p.res, axis=1)
         assert np.median(np.abs(gx)) == pytest.approx(math.tan(math.radians(8)), rel=0.05)
-    if cover == "turf":
+    if cover == 'turf':
         rough = np.abs(np.diff(h, axis=1)).mean()
-        assert rough > 0.003                           # grass-like scatter
+        assert rough > 0.003  # grass-like scatter
     # Covering blocks smooths the steps.
-    if base == "blocks" and cover is not None:
-        bare = make_terrain_patch("wooden_blocks", 0.0, 0.0, 1.2, 1.2,
-                                  np.random.default_rng(2)).height
+    if base == 'blocks' and cover is not None:
+        bare = make_terrain_patch(
+            'wooden_blocks', 0.0, 0.0, 1.2, 1.2, np.random.default_rng(2)
+        ).height
         assert np.abs(np.diff(h, axis=1)).max() < np.abs(np.diff(bare, axis=1)).max()
 
 
@@ -144,8 +166,9 @@ def test_terrain_geometry_models(terrain):
 @given(st.floats(20, 80), st.floats(-20, 20), st.floats(-20, 30))
 def test_lab_to_rgb_inverts_features_rgb_to_ab(L, a, b):
     from terrain_som.core.features import rgb_to_ab
+
     rgb = lab_to_rgb(np.array([L, a, b]))
-    if rgb.min() == 0 or rgb.max() == 255:            # clipped: out of gamut
+    if rgb.min() == 0 or rgb.max() == 255:  # clipped: out of gamut
         return
     ab = rgb_to_ab(rgb.reshape(1, 3))[0]
     assert np.allclose(ab, [a, b], atol=1.5)
@@ -160,33 +183,38 @@ def test_world_layout_and_lookup():
         r = int((0.5 * (p.y0 + p.y1)) / 0.1)
         c = int((0.5 * (p.x0 + p.x1)) / 0.1)
         assert lay[r, c] == terrain_index(p.terrain)
-    assert w.terrain_at(-5.0, -5.0) == terrain_index("flat_floor")
+    assert w.terrain_at(-5.0, -5.0) == terrain_index('flat_floor')
     assert w.height_at(-5.0, -5.0) == 0.0
 
 
 def test_build_world_rejects_patch_outside():
-    with pytest.raises(ValueError, match="leaves the world"):
-        build_world([PatchSpec("turf_floor", 0.5, 0.5, 3.0, 1.0)], (0, 0, 2, 2),
-                    np.random.default_rng(0))
+    with pytest.raises(ValueError, match='leaves the world'):
+        build_world(
+            [PatchSpec('turf_floor', 0.5, 0.5, 3.0, 1.0)], (0, 0, 2, 2), np.random.default_rng(0)
+        )
 
 
 # --------------------------------------------------------------------------- camera
 
+
 def test_extrinsic_matches_feature_node_defaults():
     from pathlib import Path
-    cfg = (Path(__file__).resolve().parents[1] / "config" / "terrain_som.yaml").read_text()
+
+    cfg = (Path(__file__).resolve().parents[1] / 'config' / 'terrain_som.yaml').read_text()
     vals = {}
     for line in cfg.splitlines():
-        s = line.split("#")[0].strip()
-        if s.startswith("camera_") and ":" in s:
-            k, v = s.split(":")
+        s = line.split('#')[0].strip()
+        if s.startswith('camera_') and ':' in s:
+            k, v = s.split(':')
             vals[k.strip()] = float(v)
-    assert (vals["camera_x"], vals["camera_y"], vals["camera_z"]) == pytest.approx(
-        CAMERA_EXTRINSIC["xyz"])
-    assert (vals["camera_roll"], vals["camera_pitch"], vals["camera_yaw"]) == pytest.approx(
-        CAMERA_EXTRINSIC["rpy"])
+    assert (vals['camera_x'], vals['camera_y'], vals['camera_z']) == pytest.approx(
+        CAMERA_EXTRINSIC['xyz']
+    )
+    assert (vals['camera_roll'], vals['camera_pitch'], vals['camera_yaw']) == pytest.approx(
+        CAMERA_EXTRINSIC['rpy']
+    )
     # REP-103 optical: z forward and 40 deg down, x right (-y of base_link), y down-ish.
-    r = rpy_to_matrix(*CAMERA_EXTRINSIC["rpy"])
+    r = rpy_to_matrix(*CAMERA_EXTRINSIC['rpy'])
     assert r[:, 2] == pytest.approx([math.cos(math.radians(40)), 0, -math.sin(math.radians(40))])
     assert r[:, 0] == pytest.approx([0, -1, 0], abs=1e-12)
     assert r[2, 1] < 0
@@ -205,7 +233,7 @@ def test_render_points_lie_on_the_height_field():
     assert xyz.shape == (cam.height, cam.width, 3) and xyz.dtype == np.float32
     assert rgb.shape == (cam.height, cam.width, 3) and rgb.dtype == np.uint8
     valid = np.isfinite(xyz).all(-1)
-    assert (np.isnan(xyz).all(-1) | valid).all()        # NaN in all of x, y, z or none
+    assert (np.isnan(xyz).all(-1) | valid).all()  # NaN in all of x, y, z or none
     assert valid.mean() > 0.9
     d = xyz[valid][:, 2]
     assert d.min() >= cam.min_range and d.max() <= cam.max_range
@@ -228,7 +256,7 @@ def test_render_nan_exactly_where_no_return():
     t = np.where(rays[:, 2] < 0, -o[2] / np.minimum(rays[:, 2], -1e-12), np.inf)
     depth = t * cam.rays().reshape(-1, 3)[:, 2]
     nan = np.isnan(xyz[..., 0]).reshape(-1)
-    clear = np.abs(depth - cam.max_range) > 0.02             # away from the range limit
+    clear = np.abs(depth - cam.max_range) > 0.02  # away from the range limit
     assert (nan[clear] == (depth[clear] > cam.max_range)).all()
     assert nan.any() and (~nan).any()
     # Looking up at the sky: no return anywhere.
@@ -238,7 +266,7 @@ def test_render_nan_exactly_where_no_return():
 
 def test_march_rays_hits_a_known_step():
     grid = np.zeros((100, 100))
-    grid[:, 50:] = 0.1                                  # 10 cm step at x = 0.5 m
+    grid[:, 50:] = 0.1  # 10 cm step at x = 0.5 m
     o = np.array([0.0, 0.5, 0.3])
     d = np.array([[1.0, 0.0, -0.5], [1.0, 0.0, -0.1], [0.0, 0.0, 1.0]])
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -248,34 +276,44 @@ def test_march_rays_hits_a_known_step():
     assert p[0] == pytest.approx([0.5, 0.5, 0.05], abs=0.006)
     # Shallow ray: passes over the step, which ends at x = 1 m; hits the floor at x = 3 m.
     assert p[1] == pytest.approx([3.0, 0.5, 0.0], abs=0.006)
-    assert np.isnan(t[2])                               # looking up: no hit
+    assert np.isnan(t[2])  # looking up: no hit
 
 
 def test_cloud_colours_follow_materials():
     from terrain_som.core.features import rgb_to_ab
-    w = build_world([PatchSpec("turf_floor", 0.0, -2.0, 4.0, 2.0)], (-1.0, -2.0, 4.0, 2.0),
-                    np.random.default_rng(0))
-    xyz, rgb = render(w, np.array([0.0, 0.0, 0.03]), np.zeros(3), CameraModel(),
-                      np.random.default_rng(1))
+
+    w = build_world(
+        [PatchSpec('turf_floor', 0.0, -2.0, 4.0, 2.0)],
+        (-1.0, -2.0, 4.0, 2.0),
+        np.random.default_rng(0),
+    )
+    xyz, rgb = render(
+        w, np.array([0.0, 0.0, 0.03]), np.zeros(3), CameraModel(), np.random.default_rng(1)
+    )
     ok = np.isfinite(xyz[..., 0])
     ab = rgb_to_ab(rgb[ok]).mean(0)
-    lab = MATERIALS["turf"].lab
+    lab = MATERIALS['turf'].lab
     assert ab == pytest.approx(lab[1:], abs=4.0)
 
 
 def test_cloud_message_is_valid():
-    pytest.importorskip("rclpy")
+    pytest.importorskip('rclpy')
     from terrain_som.sim.records import CloudRecord
     from terrain_som.sim.ros_messages import cloud_message
+
     w = yard_world(0)
     cam = CameraModel()
     xyz, rgb = render(w, np.array([1.0, 1.0, 0.0]), np.zeros(3), cam, np.random.default_rng(0))
-    msg = cloud_message(CloudRecord(5, "camera_color_optical_frame", xyz, rgb))
+    msg = cloud_message(CloudRecord(5, 'camera_color_optical_frame', xyz, rgb))
     assert msg.height == cam.height and msg.width == cam.width
     assert msg.point_step == 16 and msg.row_step == 16 * cam.width
     assert msg.row_step * msg.height == len(msg.data)
     assert [(f.name, f.offset, f.datatype) for f in msg.fields] == [
-        ("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7)]
+        ('x', 0, 7),
+        ('y', 4, 7),
+        ('z', 8, 7),
+        ('rgb', 12, 7),
+    ]
     arr = np.frombuffer(bytes(msg.data), dtype=np.float32).reshape(cam.height, cam.width, 4)
     np.testing.assert_array_equal(np.isnan(arr[..., :3]), np.isnan(xyz))
     packed = arr[..., 3].view(np.uint32)
@@ -285,8 +323,9 @@ def test_cloud_message_is_valid():
 
 # --------------------------------------------------------------------------- yard
 
+
 def test_yard_route_covers_all_terrains():
-    sim = generate_yard(0)   # planning only; nothing is rendered until iteration
+    sim = generate_yard(0)  # planning only; nothing is rendered until iteration
     pure = {t: 0 for t in TERRAINS}
     for c in sim.cycles:
         if max(c.fractions.values()) == 1.0:
@@ -298,6 +337,7 @@ def test_yard_route_covers_all_terrains():
 
 def test_yard_demo_detour_is_clearly_cheaper():
     from terrain_som.core.planner import path_cost, plan
+
     lay = yard_world(0).layout(0.1)
     c1 = np.array([TABLE1[t].c1 for t in TERRAINS])[lay]
     s = (int(YARD_DEMO_START[1] / 0.1), int(YARD_DEMO_START[0] / 0.1))
@@ -318,12 +358,15 @@ def _serialized(sim):
 
     from terrain_som.ros.bag import canonical_cdr
     from terrain_som.sim.ros_messages import to_message
-    return [(t, ns, canonical_cdr(topics.TYPES[t], serialize_message(to_message(r))))
-            for t, ns, r in sim]
+
+    return [
+        (t, ns, canonical_cdr(topics.TYPES[t], serialize_message(to_message(r))))
+        for t, ns, r in sim
+    ]
 
 
 def test_yard_seeds_reproduce():
-    pytest.importorskip("rclpy")
+    pytest.importorskip('rclpy')
     a = _serialized(generate_yard(4, duration_s=20))
     b = _serialized(generate_yard(4, duration_s=20))
     c = _serialized(generate_yard(5, duration_s=20))
@@ -334,40 +377,43 @@ def test_yard_seeds_reproduce():
 
 
 def test_yard_short_bag_roundtrip(tmp_path):
-    pytest.importorskip("rclpy")
+    pytest.importorskip('rclpy')
     from pathlib import Path
 
     from rosbags.highlevel import AnyReader
 
     from terrain_som.ros.bag import bag_info, deserialize
     from terrain_som.sim.cli import main
-    out = tmp_path / "yard"
-    assert main(["yard", "--out", str(out), "--seed", "2", "--duration", "60",
-                 "--no-progress"]) == 0
+
+    out = tmp_path / 'yard'
+    assert (
+        main(['yard', '--out', str(out), '--seed', '2', '--duration', '60', '--no-progress']) == 0
+    )
     info = bag_info(out)
     dur = 60.0
-    assert info["topics"][topics.IMU]["count"] == dur * 100
-    assert info["topics"][topics.ODOM]["count"] == dur * 50
-    assert info["topics"][topics.BATTERY]["count"] == dur * 10
-    assert info["topics"][topics.CAMERA_POINTS]["count"] == dur * 0.2
-    for t in info["topics"].values():
-        assert "best_effort" in t["qos"] and "volatile" in t["qos"]
+    assert info['topics'][topics.IMU]['count'] == dur * 100
+    assert info['topics'][topics.ODOM]['count'] == dur * 50
+    assert info['topics'][topics.BATTERY]['count'] == dur * 10
+    assert info['topics'][topics.CAMERA_POINTS]['count'] == dur * 0.2
+    for t in info['topics'].values():
+        assert 'best_effort' in t['qos'] and 'volatile' in t['qos']
     n = 0
     with AnyReader([Path(out)]) as reader:
         for conn, _ts, raw in reader.messages():
             msg = deserialize(conn.msgtype, raw)
-            assert type(msg).__name__ == conn.msgtype.split("/")[-1]
+            assert type(msg).__name__ == conn.msgtype.split('/')[-1]
             n += 1
-    assert n == info["message_count"]
-    meta = (out / "metadata.yaml").read_text()
-    assert "version: 9" in meta
-    truth = json.loads((out / "ground_truth.json").read_text())
-    assert truth["sim_version"] == SIM_VERSION and truth["seed"] == 2
-    assert np.array(truth["layout"]["labels"]).shape == (60, 80)
-    assert len(truth["cycles"]) == 6
-    assert truth["demo"]["start"] == list(YARD_DEMO_START)
-    assert truth["cost_model"]["terrains"]["flat_floor"]["mean"] == pytest.approx(
-        TABLE1["flat_floor"].mean.tolist())
+    assert n == info['message_count']
+    meta = (out / 'metadata.yaml').read_text()
+    assert 'version: 9' in meta
+    truth = json.loads((out / 'ground_truth.json').read_text())
+    assert truth['sim_version'] == SIM_VERSION and truth['seed'] == 2
+    assert np.array(truth['layout']['labels']).shape == (60, 80)
+    assert len(truth['cycles']) == 6
+    assert truth['demo']['start'] == list(YARD_DEMO_START)
+    assert truth['cost_model']['terrains']['flat_floor']['mean'] == pytest.approx(
+        TABLE1['flat_floor'].mean.tolist()
+    )
 
 
 def test_yard_route_is_smooth():
@@ -379,6 +425,7 @@ def test_yard_route_is_smooth():
 
 # --------------------------------------------------------------------------- trails, zigzag
 
+
 def test_trails_small_dataset_and_files(tmp_path):
     ds = generate_trails(3, n_trail=70, n_test=84, n_test_labelled=21)
     assert ds.T.shape == (70, 8) and ds.G.shape == (84, 8)
@@ -389,56 +436,72 @@ def test_trails_small_dataset_and_files(tmp_path):
     assert np.isfinite(ds.T).all()
     # Appearance separates turf (green: a* < 0) from black fabric and wood.
     a1 = {t: ds.T[ds.T_labels == terrain_index(t), 3].mean() for t in TERRAINS}
-    assert a1["turf_floor"] < -20 and a1["wooden_blocks"] > 3
+    assert a1['turf_floor'] < -20 and a1['wooden_blocks'] > 3
     np.testing.assert_allclose(ds.T[:, :3].sum(1), 1.0, atol=1e-9)
     save_trails(tmp_path, ds)
-    for src in (tmp_path, tmp_path / "trails.npz"):
+    for src in (tmp_path, tmp_path / 'trails.npz'):
         back = load_trails(src)
         np.testing.assert_allclose(back.T, ds.T, rtol=1e-15)
         np.testing.assert_array_equal(back.G_labels, ds.G_labels)
         np.testing.assert_array_equal(back.G_true, ds.G_true)
-    (tmp_path / "trails.npz").unlink()
-    back = load_trails(tmp_path)                       # CSV only
+    (tmp_path / 'trails.npz').unlink()
+    back = load_trails(tmp_path)  # CSV only
     np.testing.assert_array_equal(back.G, ds.G)
-    header = (tmp_path / "G.csv").read_text().splitlines()[0]
-    assert header == ",".join(DATASET_COLUMNS)
+    header = (tmp_path / 'G.csv').read_text().splitlines()[0]
+    assert header == ','.join(DATASET_COLUMNS)
 
 
 def test_trails_paper_counts_are_default():
     import inspect
+
     sig = inspect.signature(generate_trails)
-    assert sig.parameters["n_trail"].default == 2177
-    assert sig.parameters["n_test"].default == 4355
-    assert sig.parameters["n_test_labelled"].default == 1153
+    assert sig.parameters['n_trail'].default == 2177
+    assert sig.parameters['n_test'].default == 4355
+    assert sig.parameters['n_test_labelled'].default == 1153
 
 
 def test_zigzag_grid():
     ds = generate_trails(1, n_trail=35, n_test=7, n_test_labelled=0)
     zz = generate_zigzag(1, ds, n_grids=3)
-    terr = zz["terrain"]
+    terr = zz['terrain']
     assert terr.shape == ZIGZAG_SHAPE == (30, 380)
-    assert (zz["descriptors"].shape == (3, 30, 380, 8))
-    assert set(np.unique(terr)) == {terrain_index(t) for t in
-                                    ("flat_floor", "black_fabric_floor", "wooden_slope",
-                                     "wooden_blocks", "black_fabric_blocks")}
-    assert (terr[0:20, 20:160] == terrain_index("black_fabric_floor")).all()
+    assert zz['descriptors'].shape == (3, 30, 380, 8)
+    assert set(np.unique(terr)) == {
+        terrain_index(t)
+        for t in (
+            'flat_floor',
+            'black_fabric_floor',
+            'wooden_slope',
+            'wooden_blocks',
+            'black_fabric_blocks',
+        )
+    }
+    assert (terr[0:20, 20:160] == terrain_index('black_fabric_floor')).all()
     # Every cell's descriptor comes from T_all of the cell's terrain.
     pool = {k: {tuple(np.float32(r)) for r in ds.T[ds.T_labels == k]} for k in range(7)}
-    d = zz["descriptors"][2]
+    d = zz['descriptors'][2]
     for r, c in [(0, 0), (5, 100), (25, 200), (3, 300), (29, 379), (15, 170)]:
         assert tuple(d[r, c]) in pool[int(terr[r, c])]
-    assert not np.array_equal(zz["descriptors"][0], zz["descriptors"][1])
+    assert not np.array_equal(zz['descriptors'][0], zz['descriptors'][1])
     assert np.array_equal(zigzag_terrain(), terr)
 
 
 def test_odometry_drift_is_optional():
     from terrain_som.sim.robot import RobotModel
-    clean = [r for _t, _n, r in generate_terrain_walk("flat_floor", 6, seed=2)
-             if isinstance(r, OdomRecord)]
-    drift = [r for _t, _n, r in generate_terrain_walk(
-        "flat_floor", 6, seed=2, robot=RobotModel(odom_drift=True, drift_heading_rate=0.01))
-        if isinstance(r, OdomRecord)]
+
+    clean = [
+        r
+        for _t, _n, r in generate_terrain_walk('flat_floor', 6, seed=2)
+        if isinstance(r, OdomRecord)
+    ]
+    drift = [
+        r
+        for _t, _n, r in generate_terrain_walk(
+            'flat_floor', 6, seed=2, robot=RobotModel(odom_drift=True, drift_heading_rate=0.01)
+        )
+        if isinstance(r, OdomRecord)
+    ]
     assert len(clean) == len(drift)
-    assert all(abs(r.position[1] - 0.5) < 1e-9 for r in clean)     # straight route at y=0.5
+    assert all(abs(r.position[1] - 0.5) < 1e-9 for r in clean)  # straight route at y=0.5
     assert max(abs(r.position[1] - 0.5) for r in drift) > 1e-3
     assert [r.linear_x for r in clean] == [r.linear_x for r in drift]  # twist is not drifted

@@ -16,7 +16,7 @@ def make_blobs(n_blobs, n_per=40, dim=5, spread=0.2, seed=0):
     return centers[labels] + spread * rng.normal(size=(labels.size, dim)), labels, centers
 
 
-@pytest.mark.parametrize("n_blobs", [3, 6])
+@pytest.mark.parametrize('n_blobs', [3, 6])
 def test_db_index_recovers_known_blob_count(n_blobs):
     X, truth, _ = make_blobs(n_blobs, seed=n_blobs)
     res = select_clusters(X, k_range=range(2, 13), n_init=3, seed=0)
@@ -42,9 +42,9 @@ def test_select_clusters_skips_impossible_counts_and_rejects_bad_input():
     X = np.array([[0.0, 0], [0, 0.1], [5, 5], [5, 5.1], [10, 0]])
     res = select_clusters(X, n_init=1)
     assert max(res.db_scores) == 4  # k must stay below the number of distinct rows
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match='NaN'):
         select_clusters(np.array([[0.0], [np.nan], [1.0]]))
-    with pytest.raises(ValueError, match="no cluster count"):
+    with pytest.raises(ValueError, match='no cluster count'):
         select_clusters(np.zeros((10, 2)))
 
 
@@ -53,9 +53,9 @@ def test_label_prototypes_by_closest_trail_descriptor():
     labels = np.array([2, 0, 1])
     protos = np.array([[1.0, 1], [9, -1], [-1, 8], [6, 4]])
     np.testing.assert_array_equal(label_prototypes(protos, trail, labels), [2, 0, 1, 0])
-    with pytest.raises(ValueError, match="same number of columns"):
+    with pytest.raises(ValueError, match='same number of columns'):
         label_prototypes(protos, trail[:, :1], labels)
-    with pytest.raises(ValueError, match="trail_labels"):
+    with pytest.raises(ValueError, match='trail_labels'):
         label_prototypes(protos, trail, labels[:2])
 
 
@@ -66,9 +66,9 @@ def test_ratio_table_by_hand():
     expected = np.array([[2, 1, 0], [0, 3, 1], [0, 0, 1]]) * 100.0 / 8
     np.testing.assert_allclose(T, expected)
     assert T.sum() == pytest.approx(100.0)
-    with pytest.raises(ValueError, match="0..2"):
+    with pytest.raises(ValueError, match='0..2'):
         terrain_ratio_table(clusters, protos + 1, 3)
-    with pytest.raises(ValueError, match="equal-length"):
+    with pytest.raises(ValueError, match='equal-length'):
         terrain_ratio_table(clusters[:3], protos, 3)
 
 

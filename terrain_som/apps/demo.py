@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from terrain_som.core.grid import GridGeometry
-from terrain_som.ros import topics as contract
 from terrain_som.core.terrains import TABLE1, TERRAINS
+from terrain_som.ros import topics as contract
 
 DATA_DIR = Path('data')
 
@@ -34,6 +34,7 @@ def yard_bag(data_dir: Path, seed: int = 0, duration_s: float | None = None) -> 
     """Path of the cached yard bag for ``seed``; generated when missing or outdated."""
     from terrain_som.sim import SIM_VERSION
     from terrain_som.sim.cli import write_yard_bag
+
     tag = f'yard-v{SIM_VERSION}-seed{seed}' + (f'-{duration_s:g}s' if duration_s else '')
     bag = data_dir / tag
     if (bag / 'ground_truth.json').is_file() and (bag / 'metadata.yaml').is_file():
@@ -47,8 +48,11 @@ def yard_bag(data_dir: Path, seed: int = 0, duration_s: float | None = None) -> 
         shutil.rmtree(tmp)
     summary = write_yard_bag(tmp, seed=seed, duration_s=duration_s, progress=True)
     tmp.rename(bag)
-    print(f'  {summary["size_bytes"] / 1e6:.0f} MB, {summary["duration_s"]:.0f} s of bag time, '
-          f'generated in {summary["seconds"]:.0f} s', flush=True)
+    print(
+        f'  {summary["size_bytes"] / 1e6:.0f} MB, {summary["duration_s"]:.0f} s of bag time, '
+        f'generated in {summary["seconds"]:.0f} s',
+        flush=True,
+    )
     return bag
 
 
@@ -60,7 +64,7 @@ class DemoResult:
     cycles: int = 0
     bag_time: float = 0.0
     wall_time: float = 0.0
-    curve: list = field(default_factory=list)   # (bag t [s], samples, quantization error)
+    curve: list = field(default_factory=list)  # (bag t [s], samples, quantization error)
     per_terrain: dict = field(default_factory=dict)
     path_cost_true: float = float('nan')
     optimum_cost_true: float = float('nan')
@@ -94,7 +98,7 @@ class TruthGrid:
 
     def crop(self, a: np.ndarray) -> np.ndarray:
         """Cut a full-grid array down to the cells that cover the yard."""
-        return a[self.rows[0]:self.rows[-1] + 1, self.cols[0]:self.cols[-1] + 1]
+        return a[self.rows[0] : self.rows[-1] + 1, self.cols[0] : self.cols[-1] + 1]
 
 
 def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> DemoResult:
@@ -103,17 +107,20 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
     from geometry_msgs.msg import PoseStamped
     from rclpy.parameter import Parameter
 
-    from terrain_som.ros.compose import destroy_nodes, node_classes
-    from terrain_som.ros.bus import LocalBus
     from terrain_som.core.planner import path_cost, plan
+    from terrain_som.ros.bus import LocalBus
+    from terrain_som.ros.compose import destroy_nodes, node_classes
     from terrain_som.ros.replay import replay_into_graph
 
     truth = json.loads((bag / 'ground_truth.json').read_text())
     state = out / 'state'
     if state.exists():
         shutil.rmtree(state)
-    overrides = {'learner_node': {'state_dir': str(state), 'seed': seed},
-                 'feature_node': {'publish_rate': 0.5}, 'costmap_node': {'publish_rate': 0.2}}
+    overrides = {
+        'learner_node': {'state_dir': str(state), 'seed': seed},
+        'feature_node': {'publish_rate': 0.5},
+        'costmap_node': {'publish_rate': 0.2},
+    }
     context = rclpy.Context()
     rclpy.init(context=context, args=['terrain_som_demo'])
     bus = LocalBus()
@@ -133,17 +140,18 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
 
         def on_message(topic, msg, t):
             if topic == contract.ODOM and not sent['goal']:
-                bus.dispatch(contract.GOAL, goal)   # the operator's goal, once odometry runs
+                bus.dispatch(contract.GOAL, goal)  # the operator's goal, once odometry runs
                 sent['goal'] = True
 
         def on_cycle(msg):
             t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
             result.cycles += 1
             result.curve.append((t, learner.n_samples, learner.quantization_error(window=500)))
+
         bus.subscribe(contract.GAIT_COSTS, on_cycle)
         stats = replay_into_graph(str(bag), bus, on_message=on_message, progress=progress)
         learner.wait_for_refit()
-        nodes['learner_node'].publish_model()   # the final model, refits included
+        nodes['learner_node'].publish_model()  # the final model, refits included
         nodes['costmap_node'].update()
         # the robot's pose when the goal is planned: the demo start, as an operator would
         start = geometry.cell(*truth['demo']['start'])
@@ -156,8 +164,10 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
         tg = TruthGrid(truth, geometry)
         for i, t in enumerate(TERRAINS):
             m = (tg.labels == i) & np.isfinite(grid.costs[..., 0])
-            result.per_terrain[t] = (float(np.mean(grid.costs[..., 0][m])) if m.any()
-                                     else float('nan'), int(m.sum()))
+            result.per_terrain[t] = (
+                float(np.mean(grid.costs[..., 0][m])) if m.any() else float('nan'),
+                int(m.sum()),
+            )
         goal_cell = geometry.cell(*truth['demo']['goal'])
         true_plan = plan(tg.c1, start, goal_cell, resolution=geometry.resolution)
         res = planner.last_result
@@ -166,12 +176,14 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
             unknown = np.where(np.isnan(tg.c1), np.nanmax(tg.c1), tg.c1)
             result.path_cost_true = path_cost(unknown, res.cells, geometry.resolution)
             result.path_cells = len(res.cells)
-            hard = np.isin(tg.labels, [TERRAINS.index(h) for h in ('black_fabric_floor',
-                                                                    'wooden_slope')])
+            hard = np.isin(
+                tg.labels, [TERRAINS.index(h) for h in ('black_fabric_floor', 'wooden_slope')]
+            )
             result.hard_cells_on_path = int(hard[res.cells[:, 0], res.cells[:, 1]].sum())
             straight = np.linspace(start, goal_cell, 400).round().astype(int)
             result.hard_cells_on_straight = int(hard[straight[:, 0], straight[:, 1]].sum())
         from terrain_som.apps.demo_figures import costmap_figure, learning_figure, umatrix_figure
+
         costmap_figure(out / 'costmap.png', grid, tg, geometry, res, true_plan, truth)
         result.clusters = umatrix_figure(out / 'umatrix.png', learner.model, seed=seed)
         learning_figure(out / 'learning.png', result.curve)
@@ -183,24 +195,34 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
 
 def summary_markdown(r: DemoResult) -> str:
     """Write the demo's summary as Markdown (also printed)."""
-    lines = ['# terrain_som demo: the simulated yard', '',
-             f'- gait cycles: {r.cycles}; training descriptors learned: {r.samples}',
-             f'- bag time {r.bag_time:.0f} s replayed in {r.wall_time:.1f} s '
-             f'({r.bag_time / max(r.wall_time, 1e-9):.1f}x real time)',
-             f'- terrain types identified on the SOM prototypes (k-means + Davies-Bouldin): '
-             f'{r.clusters}', '',
-             '| terrain | true c1 [W] (Table 1) | predicted c1 [W] (mean, seen cells) | cells |',
-             '|---|---:|---:|---:|']
+    lines = [
+        '# terrain_som demo: the simulated yard',
+        '',
+        f'- gait cycles: {r.cycles}; training descriptors learned: {r.samples}',
+        f'- bag time {r.bag_time:.0f} s replayed in {r.wall_time:.1f} s '
+        f'({r.bag_time / max(r.wall_time, 1e-9):.1f}x real time)',
+        f'- terrain types identified on the SOM prototypes (k-means + Davies-Bouldin): '
+        f'{r.clusters}',
+        '',
+        '| terrain | true c1 [W] (Table 1) | predicted c1 [W] (mean, seen cells) | cells |',
+        '|---|---:|---:|---:|',
+    ]
     for t in sorted(TERRAINS, key=lambda t: -TABLE1[t].c1):
         pred, n = r.per_terrain.get(t, (float('nan'), 0))
         lines.append(f'| {TABLE1[t].name} | {TABLE1[t].c1:.1f} | {pred:.2f} | {n} |')
-    lines += ['', '| path | cost under the true c1, eq. (4) [W m] |', '|---|---:|',
-              f'| planned on the predicted costmap | {r.path_cost_true:.2f} |',
-              f'| true optimum | {r.optimum_cost_true:.2f} |',
-              f'| Delta | {r.delta_percent:.2f} % |', '',
-              f'Hard-terrain cells (black-fabric floor, slope) on the planned path: '
-              f'{r.hard_cells_on_path}; on the straight line start-goal: '
-              f'{r.hard_cells_on_straight}.', '']
+    lines += [
+        '',
+        '| path | cost under the true c1, eq. (4) [W m] |',
+        '|---|---:|',
+        f'| planned on the predicted costmap | {r.path_cost_true:.2f} |',
+        f'| true optimum | {r.optimum_cost_true:.2f} |',
+        f'| Delta | {r.delta_percent:.2f} % |',
+        '',
+        f'Hard-terrain cells (black-fabric floor, slope) on the planned path: '
+        f'{r.hard_cells_on_path}; on the straight line start-goal: '
+        f'{r.hard_cells_on_straight}.',
+        '',
+    ]
     return '\n'.join(lines)
 
 

@@ -33,12 +33,26 @@ def costmap_figure(path: Path, grid, tg, geometry, planned, optimum, truth) -> N
     ax = axes[0]
     labels = tg.crop(tg.labels).astype(float)
     labels[labels < 0] = np.nan
-    ax.imshow(labels, origin='lower', extent=ext, cmap=ListedColormap(TERRAIN_COLOURS),
-              vmin=-0.5, vmax=len(TERRAINS) - 0.5, interpolation='nearest')
+    ax.imshow(
+        labels,
+        origin='lower',
+        extent=ext,
+        cmap=ListedColormap(TERRAIN_COLOURS),
+        vmin=-0.5,
+        vmax=len(TERRAINS) - 0.5,
+        interpolation='nearest',
+    )
     ax.set_title('true terrain layout')
-    ax.legend(handles=[Patch(color=TERRAIN_COLOURS[i], label=TABLE1[t].name)
-                       for i, t in enumerate(TERRAINS)], loc='upper center',
-              bbox_to_anchor=(0.5, -0.1), ncol=2, fontsize=8, frameon=False)
+    ax.legend(
+        handles=[
+            Patch(color=TERRAIN_COLOURS[i], label=TABLE1[t].name) for i, t in enumerate(TERRAINS)
+        ],
+        loc='upper center',
+        bbox_to_anchor=(0.5, -0.1),
+        ncol=2,
+        fontsize=8,
+        frameon=False,
+    )
     ax = axes[1]
     c1 = tg.crop(grid.costs[..., 0])
     im = ax.imshow(c1, origin='lower', extent=ext, cmap='viridis', interpolation='nearest')
@@ -67,8 +81,14 @@ def costmap_figure(path: Path, grid, tg, geometry, planned, optimum, truth) -> N
 def _draw_paths(ax, geometry, planned, optimum) -> None:
     if optimum is not None and optimum.ok:
         xy = geometry.centres(optimum.cells)
-        ax.plot(xy[:, 0], xy[:, 1], '--', color='white', lw=2.2,
-                label=f'true optimum ({optimum.cost:.1f} W m)')
+        ax.plot(
+            xy[:, 0],
+            xy[:, 1],
+            '--',
+            color='white',
+            lw=2.2,
+            label=f'true optimum ({optimum.cost:.1f} W m)',
+        )
     if planned is not None and planned.ok:
         xy = geometry.centres(planned.cells)
         ax.plot(xy[:, 0], xy[:, 1], '-', color='red', lw=1.6, label='planned on prediction')
@@ -77,6 +97,7 @@ def _draw_paths(ax, geometry, planned, optimum) -> None:
 def umatrix_figure(path: Path, som, seed: int = 0) -> int:
     """U-matrix of the learned SOM with the k-means + Davies-Bouldin clusters (Fig. 5)."""
     from terrain_som.core.terrain_types import select_clusters
+
     u = som.umatrix()
     res = select_clusters(som.prototypes, seed=seed)
     fig, ax = plt.subplots(figsize=(6.4, 5.4), constrained_layout=True)
@@ -84,15 +105,20 @@ def umatrix_figure(path: Path, som, seed: int = 0) -> int:
     fig.colorbar(im, ax=ax, label='mean distance to lattice neighbours')
     lab = np.asarray(res.labels).reshape(som.rows, som.cols)
     cmap = plt.get_cmap('tab20', max(res.n_clusters, 2))
-    rr, cc = np.mgrid[0:som.rows, 0:som.cols]
+    rr, cc = np.mgrid[0 : som.rows, 0 : som.cols]
     for k in range(res.n_clusters):
         m = lab == k
         ax.scatter(cc[m], rr[m], marker='+', s=90, color=cmap(k), label=f'type {k + 1}')
     ax.set_title(f'U-matrix of the {som.rows}x{som.cols} SOM, {res.n_clusters} terrain types')
     ax.set_xlabel('lattice column')
     ax.set_ylabel('lattice row')
-    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.12), fontsize=8, frameon=False,
-              ncol=min(res.n_clusters, 5))
+    ax.legend(
+        loc='upper center',
+        bbox_to_anchor=(0.5, -0.12),
+        fontsize=8,
+        frameon=False,
+        ncol=min(res.n_clusters, 5),
+    )
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return int(res.n_clusters)

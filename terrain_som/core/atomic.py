@@ -15,7 +15,7 @@ from typing import BinaryIO
 
 
 def fsync_dir(path: str | os.PathLike) -> None:
-    """fsync a directory, so that a rename inside it is durable."""
+    """Flush a directory to disk (os.fsync), so that a rename inside it is durable."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -24,7 +24,7 @@ def fsync_dir(path: str | os.PathLike) -> None:
 
 
 def temporary_path(path: Path) -> Path:
-    """A hidden temporary name beside ``path``, unique to this process and thread."""
+    """Return a hidden temporary name beside ``path``, unique to this process and thread."""
     return path.with_name(f'.{path.name}.tmp-{os.getpid()}-{threading.get_ident()}')
 
 

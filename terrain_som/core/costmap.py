@@ -37,7 +37,7 @@ from numba import njit
 from terrain_som.core.descriptor import DIM, FEATURE_SLICE, N_COSTS, N_FEATURES
 
 #: Allowed values of ``novelty_policy``.
-NOVELTY_POLICIES: tuple[str, ...] = ("unknown", "max")
+NOVELTY_POLICIES: tuple[str, ...] = ('unknown', 'max')
 
 
 @dataclass(frozen=True)
@@ -54,9 +54,9 @@ class CostScale:
         """Validate that the range is finite and non-empty."""
         lo, hi = float(self.cost_min), float(self.cost_max)
         if not (math.isfinite(lo) and math.isfinite(hi)):
-            raise ValueError(f"cost_min and cost_max must be finite, got {lo}, {hi}")
+            raise ValueError(f'cost_min and cost_max must be finite, got {lo}, {hi}')
         if not lo < hi:
-            raise ValueError(f"cost_min must be < cost_max, got {lo} >= {hi}")
+            raise ValueError(f'cost_min must be < cost_max, got {lo} >= {hi}')
 
     def to_occupancy(self, cost: np.ndarray) -> np.ndarray:
         """OccupancyGrid values (int8, same shape) of ``cost``: 0..100, -1 where NaN.
@@ -65,7 +65,7 @@ class CostScale:
         """
         c = np.asarray(cost, dtype=np.float64)
         scaled = (c - self.cost_min) * (100.0 / (self.cost_max - self.cost_min))
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid='ignore'):
             values = np.clip(np.rint(scaled), 0.0, 100.0)
         values[np.isnan(c)] = -1.0
         return values.astype(np.int8)
@@ -76,13 +76,13 @@ class CostScale:
         -1 gives ``unknown``; any value outside -1..100 raises ValueError.
         """
         v = np.asarray(values)
-        if v.dtype.kind not in "iu":
+        if v.dtype.kind not in 'iu':
             if not np.all(np.isfinite(v)) or not np.all(np.equal(np.mod(v, 1), 0)):
-                raise ValueError("occupancy values must be integers in -1..100")
+                raise ValueError('occupancy values must be integers in -1..100')
         v = v.astype(np.int64)
         bad = (v < -1) | (v > 100)
         if np.any(bad):
-            raise ValueError(f"occupancy values must be in -1..100, got {v[bad].flat[0]}")
+            raise ValueError(f'occupancy values must be in -1..100, got {v[bad].flat[0]}')
         cost = self.cost_min + v * ((self.cost_max - self.cost_min) / 100.0)
         return np.where(v == -1, float(unknown), cost)
 
@@ -130,67 +130,84 @@ class _Settings:
     knn: Predictor
 
 
-def _settings(k: int, weights: tuple[float, float, float], novelty_threshold: float | None,
-              novelty_policy: str, scale: CostScale | None,
-              predictor: Predictor | None) -> _Settings:
+def _settings(
+    k: int,
+    weights: tuple[float, float, float],
+    novelty_threshold: float | None,
+    novelty_policy: str,
+    scale: CostScale | None,
+    predictor: Predictor | None,
+) -> _Settings:
     if isinstance(k, bool) or int(k) != k or int(k) < 1:
-        raise ValueError(f"k must be a positive integer, got {k!r}")
+        raise ValueError(f'k must be a positive integer, got {k!r}')
     w = np.asarray(weights, dtype=np.float64)
     if w.shape != (N_COSTS,) or not np.all(np.isfinite(w)):
-        raise ValueError(f"weights must be three finite numbers (w1, w2, w3), got {weights!r}")
+        raise ValueError(f'weights must be three finite numbers (w1, w2, w3), got {weights!r}')
     threshold = math.inf
     if novelty_threshold is not None:
         threshold = float(novelty_threshold)
         if not (math.isfinite(threshold) and threshold >= 0.0):
-            raise ValueError(f"novelty_threshold must be None or finite >= 0, "
-                             f"got {novelty_threshold!r}")
+            raise ValueError(
+                f'novelty_threshold must be None or finite >= 0, got {novelty_threshold!r}'
+            )
     if novelty_policy not in NOVELTY_POLICIES:
-        raise ValueError(f"novelty_policy must be one of {NOVELTY_POLICIES}, "
-                         f"got {novelty_policy!r}")
+        raise ValueError(
+            f'novelty_policy must be one of {NOVELTY_POLICIES}, got {novelty_policy!r}'
+        )
     scale = scale or CostScale()
-    novel_cost = math.nan if novelty_policy == "unknown" else float(scale.cost_max)
-    return _Settings(int(k), w, threshold, novel_cost, scale,
-                     predictor or _default_predictor())
+    novel_cost = math.nan if novelty_policy == 'unknown' else float(scale.cost_max)
+    return _Settings(int(k), w, threshold, novel_cost, scale, predictor or _default_predictor())
 
 
-def _check_inputs(feature_image: np.ndarray, prototypes: np.ndarray,
-                  k: int) -> tuple[np.ndarray, np.ndarray]:
+def _check_inputs(
+    feature_image: np.ndarray, prototypes: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray]:
     image = np.asarray(feature_image, dtype=np.float64)
     if image.ndim != 3 or image.shape[2] != N_FEATURES:
-        raise ValueError(f"feature_image must be (ny, nx, {N_FEATURES}), got {image.shape}")
+        raise ValueError(f'feature_image must be (ny, nx, {N_FEATURES}), got {image.shape}')
     protos = np.asarray(prototypes, dtype=np.float64)
     if protos.ndim != 2 or protos.shape[1] != DIM or protos.shape[0] == 0:
-        raise ValueError(f"prototypes must be (M, {DIM}) with M >= 1, "
-                         f"got {protos.shape}")
+        raise ValueError(f'prototypes must be (M, {DIM}) with M >= 1, got {protos.shape}')
     if not np.all(np.isfinite(protos)):
-        raise ValueError("prototypes must be finite")
+        raise ValueError('prototypes must be finite')
     if k > protos.shape[0]:
-        raise ValueError(f"k must be an integer in 1..{protos.shape[0]} (M), got {k!r}")
+        raise ValueError(f'k must be an integer in 1..{protos.shape[0]} (M), got {k!r}')
     return image, protos
 
 
-def _predict_rows(cfg: _Settings, protos: np.ndarray, flat: np.ndarray,
-                  idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _predict_rows(
+    cfg: _Settings, protos: np.ndarray, flat: np.ndarray, idx: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """k-NN (predictions (n, 3), nearest distances (n,)) of rows ``idx`` of ``flat``."""
     if idx.size == 0:
         return np.empty((0, N_COSTS)), np.empty(0)
     rows = flat if idx.size == flat.shape[0] else _gather(flat, idx)
-    pred, dist = cfg.knn(protos, rows, k=cfg.k, inputs=FEATURE_SLICE,
-                         return_distance=True)
-    return (np.asarray(pred, dtype=np.float64).reshape(idx.size, N_COSTS),
-            np.asarray(dist, dtype=np.float64).reshape(idx.size))
+    pred, dist = cfg.knn(protos, rows, k=cfg.k, inputs=FEATURE_SLICE, return_distance=True)
+    return (
+        np.asarray(pred, dtype=np.float64).reshape(idx.size, N_COSTS),
+        np.asarray(dist, dtype=np.float64).reshape(idx.size),
+    )
 
 
 def _new_flat_grid(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    return (np.full((n, N_COSTS), np.nan), np.full(n, np.nan), np.full(n, np.nan),
-            np.zeros(n, dtype=np.bool_))
+    return (
+        np.full((n, N_COSTS), np.nan),
+        np.full(n, np.nan),
+        np.full(n, np.nan),
+        np.zeros(n, dtype=np.bool_),
+    )
 
 
-def predict_cost_grid(feature_image: np.ndarray, prototypes: np.ndarray, k: int = 3,
-                      weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
-                      novelty_threshold: float | None = None,
-                      novelty_policy: str = "unknown", scale: CostScale | None = None,
-                      predictor: Predictor | None = None) -> CostGrid:
+def predict_cost_grid(
+    feature_image: np.ndarray,
+    prototypes: np.ndarray,
+    k: int = 3,
+    weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
+    novelty_threshold: float | None = None,
+    novelty_policy: str = 'unknown',
+    scale: CostScale | None = None,
+    predictor: Predictor | None = None,
+) -> CostGrid:
     """Predict (c1, c2, c3) and the planning cost of every cell of a feature image.
 
     ``feature_image`` is (ny, nx, 5) d_sa per cell with NaN (in any feature) for cells
@@ -208,10 +225,16 @@ def predict_cost_grid(feature_image: np.ndarray, prototypes: np.ndarray, k: int 
     valid = _valid_rows(flat)
     pred, dist = _predict_rows(cfg, protos, flat, valid)
     costs, cost, novelty, novel = _new_flat_grid(ny * nx)
-    _apply(pred, dist, valid, costs, cost, novelty, novel, cfg.weights, cfg.threshold,
-           cfg.novel_cost)
-    return CostGrid(costs.reshape(ny, nx, N_COSTS), cost.reshape(ny, nx), novelty.reshape(ny, nx),
-                    novel.reshape(ny, nx), cfg.scale)
+    _apply(
+        pred, dist, valid, costs, cost, novelty, novel, cfg.weights, cfg.threshold, cfg.novel_cost
+    )
+    return CostGrid(
+        costs.reshape(ny, nx, N_COSTS),
+        cost.reshape(ny, nx),
+        novelty.reshape(ny, nx),
+        novel.reshape(ny, nx),
+        cfg.scale,
+    )
 
 
 class CostGridPredictor:
@@ -224,12 +247,17 @@ class CostGridPredictor:
     to NaN) are sent to the k-NN, which makes re-publishing between SOM updates cheap.
     """
 
-    def __init__(self, k: int = 3, weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
-                 novelty_threshold: float | None = None, novelty_policy: str = "unknown",
-                 scale: CostScale | None = None, predictor: Predictor | None = None) -> None:
+    def __init__(
+        self,
+        k: int = 3,
+        weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
+        novelty_threshold: float | None = None,
+        novelty_policy: str = 'unknown',
+        scale: CostScale | None = None,
+        predictor: Predictor | None = None,
+    ) -> None:
         """Validate and store the parameters (see :func:`predict_cost_grid`)."""
-        self._cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale,
-                              predictor)
+        self._cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale, predictor)
         self._image: np.ndarray | None = None
         self._protos: np.ndarray | None = None
         self._flat_grid: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -242,9 +270,13 @@ class CostGridPredictor:
         image, protos = _check_inputs(feature_image, prototypes, cfg.k)
         ny, nx, _ = image.shape
         flat = image.reshape(-1, N_FEATURES)
-        reuse = (self._image is not None and self._image.shape == image.shape
-                 and self._protos is not None and self._protos.shape == protos.shape
-                 and np.array_equal(self._protos, protos))
+        reuse = (
+            self._image is not None
+            and self._image.shape == image.shape
+            and self._protos is not None
+            and self._protos.shape == protos.shape
+            and np.array_equal(self._protos, protos)
+        )
         if reuse:
             grid = self._flat_grid
             changed = _changed_rows(flat, self._image.reshape(-1, N_FEATURES))
@@ -260,8 +292,13 @@ class CostGridPredictor:
         self._flat_grid = grid
         self.last_predicted = int(todo.size)
         costs, cost, novelty, novel = (a.copy() for a in grid)
-        return CostGrid(costs.reshape(ny, nx, N_COSTS), cost.reshape(ny, nx),
-                        novelty.reshape(ny, nx), novel.reshape(ny, nx), cfg.scale)
+        return CostGrid(
+            costs.reshape(ny, nx, N_COSTS),
+            cost.reshape(ny, nx),
+            novelty.reshape(ny, nx),
+            novel.reshape(ny, nx),
+            cfg.scale,
+        )
 
 
 @njit(cache=True)

@@ -41,4 +41,5 @@ COLOUR_SLICE = slice(3, 5)
 FEATURE_CLOUD_DTYPE = np.dtype(
     [('x', '<f4'), ('y', '<f4'), ('z', '<f4')]
     + [(name, '<f4') for name in FEATURE_FIELDS]
-    + [('count', '<u4')])
+    + [('count', '<u4')]
+)

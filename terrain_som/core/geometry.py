@@ -20,16 +20,18 @@ def quaternion_to_matrix(quaternion) -> np.ndarray:
     """Unit-normalised quaternion (x, y, z, w) -> 3x3 rotation matrix."""
     q = np.asarray(quaternion, dtype=np.float64).reshape(-1)
     if q.shape != (4,) or not np.all(np.isfinite(q)):
-        raise ValueError(f"quaternion must be 4 finite numbers (x, y, z, w), got {quaternion}")
+        raise ValueError(f'quaternion must be 4 finite numbers (x, y, z, w), got {quaternion}')
     n = np.linalg.norm(q)
     if n < 1e-12:
-        raise ValueError("quaternion has zero norm")
+        raise ValueError('quaternion has zero norm')
     x, y, z, w = q / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def roll_from_quaternion(x, y, z, w) -> np.ndarray | float:
@@ -41,12 +43,11 @@ def roll_from_quaternion(x, y, z, w) -> np.ndarray | float:
     """
     x, y, z, w = (np.asarray(v, dtype=np.float64) for v in (x, y, z, w))
     n2 = x * x + y * y + z * z + w * w
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid='ignore'):
         r = np.arctan2(2.0 * (w * x + y * z), w * w - x * x - y * y + z * z)
         bad = ~(np.isfinite(n2) & (n2 > 1e-24))
     r = np.where(bad, np.nan, r)
     return float(r) if r.ndim == 0 else r
-
 
 
 def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
@@ -71,16 +72,22 @@ def rpy_to_quaternion(roll, pitch, yaw) -> np.ndarray:
     cr, sr = np.cos(roll / 2), np.sin(roll / 2)
     cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
     cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.stack([sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy,
-                     cr * cp * cy + sr * sp * sy], -1)
+    return np.stack(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ],
+        -1,
+    )
 
 
 def rpy_to_matrix(roll, pitch, yaw) -> np.ndarray:
     """Rotation matrix R = Rz(yaw) Ry(pitch) Rx(roll) [rad]: (3, 3), or (..., 3, 3)."""
-    roll, pitch, yaw = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64)
-                                             for a in (roll, pitch, yaw)))
+    roll, pitch, yaw = np.broadcast_arrays(
+        *(np.asarray(a, dtype=np.float64) for a in (roll, pitch, yaw))
+    )
     cr, sr = np.cos(roll), np.sin(roll)
     cp, sp = np.cos(pitch), np.sin(pitch)
     cy, sy = np.cos(yaw), np.sin(yaw)
@@ -101,7 +108,7 @@ def pose_matrix(translation, quaternion) -> np.ndarray:
     """4x4 homogeneous transform child -> parent from translation (3,) [m] and (x, y, z, w)."""
     t = np.asarray(translation, dtype=np.float64).reshape(-1)
     if t.shape != (3,) or not np.all(np.isfinite(t)):
-        raise ValueError(f"translation must be 3 finite numbers, got {translation}")
+        raise ValueError(f'translation must be 3 finite numbers, got {translation}')
     T = np.eye(4)
     T[:3, :3] = quaternion_to_matrix(quaternion)
     T[:3, 3] = t
@@ -119,7 +126,7 @@ def compose(*transforms: np.ndarray) -> np.ndarray:
     for T in transforms:
         T = np.asarray(T, dtype=np.float64)
         if T.shape != (4, 4):
-            raise ValueError(f"transforms must be 4x4, got {T.shape}")
+            raise ValueError(f'transforms must be 4x4, got {T.shape}')
         out = out @ T
     return out
 
@@ -150,8 +157,7 @@ def matrix_to_translation_quaternion(T: np.ndarray) -> tuple[np.ndarray, np.ndar
 def apply_transform(T: np.ndarray, xyz: np.ndarray, dtype=np.float32) -> np.ndarray:
     """Points (N, 3) [m] of the child frame of the 4x4 transform T, in its parent frame."""
     R = T[:3, :3].astype(dtype)
-    return (xyz.astype(dtype, copy=False) @ R.T + T[:3, 3].astype(dtype)).astype(dtype,
-                                                                                 copy=False)
+    return (xyz.astype(dtype, copy=False) @ R.T + T[:3, 3].astype(dtype)).astype(dtype, copy=False)
 
 
 def transform_points(xyz: np.ndarray, translation, quaternion) -> np.ndarray:
@@ -162,15 +168,16 @@ def transform_points(xyz: np.ndarray, translation, quaternion) -> np.ndarray:
     """
     p = np.asarray(xyz)
     if p.shape[-1:] != (3,):
-        raise ValueError(f"points must have shape (..., 3), got {p.shape}")
-    return apply_transform(pose_matrix(translation, quaternion), p.reshape(-1, 3),
-                           dtype=np.float64)
+        raise ValueError(f'points must have shape (..., 3), got {p.shape}')
+    return apply_transform(
+        pose_matrix(translation, quaternion), p.reshape(-1, 3), dtype=np.float64
+    )
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
     if np.dot(q0, q1) < 0:
         q1 = -q1
-    q = (1 - a) * q0 + a * q1   # nlerp: odometry at 50 Hz rotates little between samples
+    q = (1 - a) * q0 + a * q1  # nlerp: odometry at 50 Hz rotates little between samples
     return q / np.linalg.norm(q)
 
 
@@ -207,7 +214,7 @@ class PoseBuffer:
         """Add a pose; returns False (and stores nothing) for a non-finite one."""
         p = np.asarray(position, dtype=float)
         q = np.asarray(orientation, dtype=float)
-        n = math.hypot(*q) if np.all(np.isfinite(q)) else 0.0   # hypot: no overflow
+        n = math.hypot(*q) if np.all(np.isfinite(q)) else 0.0  # hypot: no overflow
         if not (np.isfinite(stamp) and np.all(np.isfinite(p)) and n > 1e-9):
             return False
         if self._stamps and stamp < self._stamps[-1] - self.span:
@@ -215,7 +222,7 @@ class PoseBuffer:
         if self._stamps and stamp <= self._stamps[-1]:
             if stamp == self._stamps[-1]:
                 return True
-            i = bisect_left(self._stamps, stamp)     # slightly out of order: insert
+            i = bisect_left(self._stamps, stamp)  # slightly out of order: insert
             self._stamps.insert(i, stamp)
             self._poses.insert(i, Pose(stamp, p, q / n))
         else:
@@ -248,5 +255,8 @@ class PoseBuffer:
         i = bisect_left(s, stamp)
         p0, p1 = self._poses[i - 1], self._poses[i]
         a = (stamp - s[i - 1]) / (s[i] - s[i - 1])
-        return Pose(stamp, (1 - a) * p0.position + a * p1.position,
-                    _slerp(p0.orientation, p1.orientation, a))
+        return Pose(
+            stamp,
+            (1 - a) * p0.position + a * p1.position,
+            _slerp(p0.orientation, p1.orientation, a),
+        )

@@ -49,7 +49,7 @@ def cell_index(x, y, x0, y0, resolution, nx, ny):
 
 
 def cells_for_extent(size: float, resolution: float) -> int:
-    """Number of cells that cover ``size`` [m] (a size within 1e-9 cells rounds down)."""
+    """Return the number of cells that cover ``size`` [m] (1e-9 cells of slack)."""
     return int(math.ceil(float(size) / float(resolution) - 1e-9))
 
 
@@ -78,9 +78,13 @@ class GridGeometry:
 
     # -- construction --------------------------------------------------------------
     @classmethod
-    def from_extent(cls, resolution: float, size: tuple[float, float],
-                    origin: tuple[float, float] | None = None) -> GridGeometry:
-        """Grid covering ``size`` (width x, height y) [m] from ``origin`` (default: centred on 0)."""
+    def from_extent(
+        cls,
+        resolution: float,
+        size: tuple[float, float],
+        origin: tuple[float, float] | None = None,
+    ) -> GridGeometry:
+        """Grid covering ``size`` (width x, height y) [m] from ``origin`` (default: centred)."""
         res = float(resolution)
         if not (math.isfinite(res) and res > 0):
             raise ValueError(f'resolution must be a positive number of metres, got {res}')
@@ -93,13 +97,15 @@ class GridGeometry:
         return cls(res, origin, (ny, nx))
 
     @classmethod
-    def centred_on(cls, x: float, y: float, resolution: float,
-                   size: tuple[float, float]) -> GridGeometry:
+    def centred_on(
+        cls, x: float, y: float, resolution: float, size: tuple[float, float]
+    ) -> GridGeometry:
         """Grid of the given extent [m] centred on (x, y) [m]."""
         g = cls.from_extent(resolution, size, (0.0, 0.0))
         ny, nx = g.shape
-        return cls(g.resolution, (x - nx * g.resolution / 2.0, y - ny * g.resolution / 2.0),
-                   g.shape)
+        return cls(
+            g.resolution, (x - nx * g.resolution / 2.0, y - ny * g.resolution / 2.0), g.shape
+        )
 
     # -- properties ------------------------------------------------------------------
     @property
@@ -145,14 +151,17 @@ class GridGeometry:
         """(K, 2) [m] map x, y of the centres of (K, 2) (row, col) cells (any integers)."""
         c = np.asarray(cells, dtype=np.float64).reshape(-1, 2)
         x0, y0 = self.origin
-        return np.column_stack([x0 + (c[:, 1] + 0.5) * self.resolution,
-                                y0 + (c[:, 0] + 0.5) * self.resolution])
+        return np.column_stack(
+            [x0 + (c[:, 1] + 0.5) * self.resolution, y0 + (c[:, 0] + 0.5) * self.resolution]
+        )
 
     def axis_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """(xs (nx,), ys (ny,)) [m]: cell-centre coordinates of the columns and the rows."""
         x0, y0 = self.origin
-        return (x0 + (np.arange(self.nx) + 0.5) * self.resolution,
-                y0 + (np.arange(self.ny) + 0.5) * self.resolution)
+        return (
+            x0 + (np.arange(self.nx) + 0.5) * self.resolution,
+            y0 + (np.arange(self.ny) + 0.5) * self.resolution,
+        )
 
     def contains(self, cells: np.ndarray) -> np.ndarray:
         """(K,) bool: which of the (K, 2) (row, col) cells lie in the grid."""
@@ -177,8 +186,7 @@ class GridGeometry:
         return np.stack([f // self.nx, f % self.nx], axis=1)
 
     # -- queries -------------------------------------------------------------------------
-    def cells_in_rect(self, x_min: float, y_min: float, x_max: float, y_max: float
-                      ) -> np.ndarray:
+    def cells_in_rect(self, x_min: float, y_min: float, x_max: float, y_max: float) -> np.ndarray:
         """(K, 2) (row, col) of the cells whose centres lie in the axis-aligned box [m]."""
         r, (x0, y0) = self.resolution, self.origin
         ix0 = max(int(math.ceil((x_min - x0) / r - 0.5)), 0)
@@ -187,7 +195,7 @@ class GridGeometry:
         iy1 = min(int(math.floor((y_max - y0) / r - 0.5)), self.ny - 1)
         if ix1 < ix0 or iy1 < iy0:
             return np.zeros((0, 2), dtype=np.int64)
-        iy, ix = np.mgrid[iy0:iy1 + 1, ix0:ix1 + 1]
+        iy, ix = np.mgrid[iy0 : iy1 + 1, ix0 : ix1 + 1]
         return np.stack([iy.ravel(), ix.ravel()], axis=1).astype(np.int64)
 
     def cells_in_disc(self, x: float, y: float, radius: float) -> np.ndarray:
@@ -221,8 +229,9 @@ class FootprintSweep:
         self.radius = radius
         self.geometry = geometry
 
-    def _candidates(self, xmin: float, xmax: float, ymin: float, ymax: float
-                    ) -> tuple[np.ndarray, np.ndarray]:
+    def _candidates(
+        self, xmin: float, xmax: float, ymin: float, ymax: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         g, r = self.geometry, self.radius
         res, (x0, y0), (ny, nx) = g.resolution, g.origin, g.shape
         ix0 = max(0, int(math.floor((xmin - r - x0) / res - 0.5)))
@@ -231,12 +240,13 @@ class FootprintSweep:
         iy1 = min(ny - 1, int(math.ceil((ymax + r - y0) / res - 0.5)))
         if ix1 < ix0 or iy1 < iy0:
             return np.empty((0, 2), dtype=np.int64), np.empty((0, 2))
-        iy, ix = np.mgrid[iy0:iy1 + 1, ix0:ix1 + 1]
+        iy, ix = np.mgrid[iy0 : iy1 + 1, ix0 : ix1 + 1]
         cells = np.stack([iy.ravel(), ix.ravel()], axis=1).astype(np.int64)
         return cells, g.centres(cells)
 
-    def segment(self, p0: tuple[float, float], p1: tuple[float, float]
-                ) -> tuple[np.ndarray, np.ndarray]:
+    def segment(
+        self, p0: tuple[float, float], p1: tuple[float, float]
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Cells covered while the disc centre moves from p0 to p1 [m], in order of contact.
 
         Returns (cells (M, 2) int (row, col), u (M,)) where u in [0, 1] is the fraction of
@@ -291,5 +301,4 @@ class FootprintSweep:
                     seen.add((row, col))
                     out.append((row, col))
                     seg_of.append(k)
-        return (np.array(out, dtype=np.int64).reshape(-1, 2),
-                np.array(seg_of, dtype=np.int64))
+        return (np.array(out, dtype=np.int64).reshape(-1, 2), np.array(seg_of, dtype=np.int64))

@@ -44,7 +44,13 @@ PAPER_GOAL: tuple[int, int] = (15, 379)
 
 #: Status values of :class:`PlanResult`.
 STATUSES: tuple[str, ...] = (
-    "ok", "start_outside", "goal_outside", "start_blocked", "goal_blocked", "unreachable")
+    'ok',
+    'start_outside',
+    'goal_outside',
+    'start_blocked',
+    'goal_blocked',
+    'unreachable',
+)
 
 _SQRT2 = math.sqrt(2.0)
 
@@ -66,36 +72,36 @@ class PlanResult:
     @property
     def ok(self) -> bool:
         """True when a path was found."""
-        return self.status == "ok"
+        return self.status == 'ok'
 
 
 def _check_unknown(unknown: str | float) -> float:
     """Return the cost substituted for NaN cells (inf for 'impassable')."""
     if isinstance(unknown, str):
-        if unknown != "impassable":
+        if unknown != 'impassable':
             raise ValueError(f"unknown must be 'impassable' or a cost >= 0, got {unknown!r}")
         return math.inf
     value = float(unknown)
     if not (math.isfinite(value) and value >= 0.0):
-        raise ValueError(f"unknown cost must be finite and >= 0, got {unknown!r}")
+        raise ValueError(f'unknown cost must be finite and >= 0, got {unknown!r}')
     return value
 
 
 def _check_resolution(resolution: float) -> float:
     res = float(resolution)
     if not (math.isfinite(res) and res > 0.0):
-        raise ValueError(f"resolution must be finite and > 0, got {resolution!r}")
+        raise ValueError(f'resolution must be finite and > 0, got {resolution!r}')
     return res
 
 
 def _check_grid(cost: np.ndarray) -> np.ndarray:
     grid = np.asarray(cost, dtype=np.float64)
     if grid.ndim != 2 or grid.shape[0] == 0 or grid.shape[1] == 0:
-        raise ValueError(f"cost must be a non-empty 2-D (ny, nx) array, got shape {grid.shape}")
+        raise ValueError(f'cost must be a non-empty 2-D (ny, nx) array, got shape {grid.shape}')
     return grid
 
 
-def effective_cost(cost: np.ndarray, unknown: str | float = "impassable") -> np.ndarray:
+def effective_cost(cost: np.ndarray, unknown: str | float = 'impassable') -> np.ndarray:
     """Per-cell cost the planner uses: NaN -> ``unknown``, impassable cells -> inf.
 
     Returns a new float64 (ny, nx) array whose entries are finite >= 0 or +inf.
@@ -111,11 +117,11 @@ def _cell(point: tuple[int, int], name: str) -> tuple[int, int]:
     try:
         r, c = point
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a (row, col) pair, got {point!r}") from None
+        raise ValueError(f'{name} must be a (row, col) pair, got {point!r}') from None
     out = []
     for v in (r, c):
         if isinstance(v, (bool, np.bool_)) or not float(v).is_integer():
-            raise ValueError(f"{name} must hold integer cell indices, got {point!r}")
+            raise ValueError(f'{name} must hold integer cell indices, got {point!r}')
         out.append(int(v))
     return out[0], out[1]
 
@@ -124,8 +130,13 @@ def _failure(status: str, message: str) -> PlanResult:
     return PlanResult(np.empty((0, 2), dtype=np.int64), math.inf, status, message)
 
 
-def plan(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
-         resolution: float = 1.0, unknown: str | float = "impassable") -> PlanResult:
+def plan(
+    cost: np.ndarray,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    resolution: float = 1.0,
+    unknown: str | float = 'impassable',
+) -> PlanResult:
     """Find the minimum eq. (4) cost 8-connected path from ``start`` to ``goal``.
 
     ``cost`` is (ny, nx) per-cell cost (see the module docstring for NaN / inf / negative
@@ -136,20 +147,21 @@ def plan(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
     """
     res = _check_resolution(resolution)
     grid = effective_cost(cost, unknown)
-    s = _cell(start, "start")
-    g = _cell(goal, "goal")
+    s = _cell(start, 'start')
+    g = _cell(goal, 'goal')
     ny, nx = grid.shape
-    for point, name in ((s, "start"), (g, "goal")):
+    for point, name in ((s, 'start'), (g, 'goal')):
         if not (0 <= point[0] < ny and 0 <= point[1] < nx):
-            return _failure(f"{name}_outside",
-                            f"{name} cell {point} is outside the {ny} x {nx} grid")
-    for point, name in ((s, "start"), (g, "goal")):
+            return _failure(
+                f'{name}_outside', f'{name} cell {point} is outside the {ny} x {nx} grid'
+            )
+    for point, name in ((s, 'start'), (g, 'goal')):
         if not math.isfinite(grid[point]):
             raw = float(np.asarray(cost, dtype=np.float64)[point])
-            why = "unknown" if math.isnan(raw) else f"impassable (cost {raw})"
-            return _failure(f"{name}_blocked", f"{name} cell {point} is {why}")
+            why = 'unknown' if math.isnan(raw) else f'impassable (cost {raw})'
+            return _failure(f'{name}_blocked', f'{name} cell {point} is {why}')
     if s == g:
-        return PlanResult(np.array([s], dtype=np.int64), 0.0, "ok", "start equals goal")
+        return PlanResult(np.array([s], dtype=np.int64), 0.0, 'ok', 'start equals goal')
 
     from skimage.graph import MCP_Geometric  # heavy import, only when planning
 
@@ -157,16 +169,23 @@ def plan(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
     cumulative, _ = mcp.find_costs([s], [g])
     total = float(cumulative[g])
     if not math.isfinite(total):
-        return _failure("unreachable",
-                        f"goal cell {g} cannot be reached from start cell {s}: "
-                        "it is walled off by impassable cells")
+        return _failure(
+            'unreachable',
+            f'goal cell {g} cannot be reached from start cell {s}: '
+            'it is walled off by impassable cells',
+        )
     cells = np.asarray(mcp.traceback(g), dtype=np.int64).reshape(-1, 2)
-    return PlanResult(cells, total * res, "ok",
-                      f"path of {len(cells)} cells, cost {total * res:.6g}")
+    return PlanResult(
+        cells, total * res, 'ok', f'path of {len(cells)} cells, cost {total * res:.6g}'
+    )
 
 
-def path_cost(cost: np.ndarray, cells: np.ndarray, resolution: float = 1.0,
-              unknown: str | float = "impassable") -> float:
+def path_cost(
+    cost: np.ndarray,
+    cells: np.ndarray,
+    resolution: float = 1.0,
+    unknown: str | float = 'impassable',
+) -> float:
     """Sum of the eq. (4) move costs along ``cells`` ((P, 2) (row, col), P >= 1).
 
     Used to evaluate a path found on predicted costs with the reference costs.  Cells use
@@ -178,21 +197,23 @@ def path_cost(cost: np.ndarray, cells: np.ndarray, resolution: float = 1.0,
     grid = effective_cost(cost, unknown)
     path = np.asarray(cells)
     if path.ndim != 2 or path.shape[1] != 2 or path.shape[0] == 0:
-        raise ValueError(f"cells must be a non-empty (P, 2) array, got shape {path.shape}")
+        raise ValueError(f'cells must be a non-empty (P, 2) array, got shape {path.shape}')
     if not np.all(np.equal(np.mod(path, 1), 0)):
-        raise ValueError("cells must hold integer (row, col) indices")
+        raise ValueError('cells must hold integer (row, col) indices')
     path = path.astype(np.int64)
     ny, nx = grid.shape
     inside = (path[:, 0] >= 0) & (path[:, 0] < ny) & (path[:, 1] >= 0) & (path[:, 1] < nx)
     if not np.all(inside):
         bad = path[np.argmin(inside)]
-        raise ValueError(f"cell {tuple(bad)} is outside the {ny} x {nx} grid")
+        raise ValueError(f'cell {tuple(bad)} is outside the {ny} x {nx} grid')
     step = np.abs(np.diff(path, axis=0))
     neighbour = step.max(axis=1, initial=0) == 1
     if not np.all(neighbour):
         i = int(np.argmin(neighbour))
-        raise ValueError(f"cells {tuple(path[i])} and {tuple(path[i + 1])} "
-                         f"(indices {i}, {i + 1}) are not 8-neighbours")
+        raise ValueError(
+            f'cells {tuple(path[i])} and {tuple(path[i + 1])} '
+            f'(indices {i}, {i + 1}) are not 8-neighbours'
+        )
     c = grid[path[:, 0], path[:, 1]]
     length = np.where(step.sum(axis=1) == 2, _SQRT2, 1.0)
     return float(np.sum((c[:-1] + c[1:]) * 0.5 * length) * res)
@@ -215,10 +236,14 @@ class ReferenceEvaluation:
     delta_percent: float
 
 
-def evaluate_on_reference(predicted: np.ndarray, reference: np.ndarray,
-                          start: tuple[int, int] = PAPER_START,
-                          goal: tuple[int, int] = PAPER_GOAL, resolution: float = 1.0,
-                          unknown: str | float = "impassable") -> ReferenceEvaluation:
+def evaluate_on_reference(
+    predicted: np.ndarray,
+    reference: np.ndarray,
+    start: tuple[int, int] = PAPER_START,
+    goal: tuple[int, int] = PAPER_GOAL,
+    resolution: float = 1.0,
+    unknown: str | float = 'impassable',
+) -> ReferenceEvaluation:
     """Plan on ``predicted`` costs and price the path with ``reference`` costs (Table 4).
 
     Defaults are the paper's 380 x 30 scenario: start (row, col) = (10, 0), goal
@@ -228,12 +253,12 @@ def evaluate_on_reference(predicted: np.ndarray, reference: np.ndarray,
     pred = _check_grid(predicted)
     ref = _check_grid(reference)
     if pred.shape != ref.shape:
-        raise ValueError(f"predicted {pred.shape} and reference {ref.shape} grids differ")
+        raise ValueError(f'predicted {pred.shape} and reference {ref.shape} grids differ')
     found = plan(pred, start, goal, resolution, unknown)
     best = plan(ref, start, goal, resolution, unknown)
-    for result, name in ((found, "predicted"), (best, "reference")):
+    for result, name in ((found, 'predicted'), (best, 'reference')):
         if not result.ok:
-            raise ValueError(f"planning on the {name} grid failed: {result.message}")
+            raise ValueError(f'planning on the {name} grid failed: {result.message}')
     c = path_cost(ref, found.cells, resolution, unknown)
     delta = 100.0 * (c - best.cost) / best.cost if best.cost > 0 else math.nan
     return ReferenceEvaluation(found, best, found.cost, c, best.cost, delta)

@@ -74,15 +74,15 @@ DEFAULT_TIME_JUMP = 1.0
 DEFAULT_MAX_LAG = 30.0
 
 #: Stream names, also used in drop reasons.
-STREAMS: tuple[str, str, str] = ("power", "odometry", "imu")
+STREAMS: tuple[str, str, str] = ('power', 'odometry', 'imu')
 
 
 class SampleOutcome(enum.Enum):
     """What the aggregator did with one sample."""
 
-    ACCEPTED = 'accepted'    # buffered, valid
-    INVALID = 'invalid'      # buffered as invalid (NaN/inf values, zero quaternion)
-    LATE = 'late'            # older than the open window, or from the old time line
+    ACCEPTED = 'accepted'  # buffered, valid
+    INVALID = 'invalid'  # buffered as invalid (NaN/inf values, zero quaternion)
+    LATE = 'late'  # older than the open window, or from the old time line
     BAD_STAMP = 'bad_stamp'  # the stamp itself is not finite
 
 
@@ -126,23 +126,29 @@ class GaitCycleAggregator:
     is called for each dropped window (reason: 'gap', 'still' or 'invalid').
     """
 
-    def __init__(self, window_length: float = DEFAULT_WINDOW_LENGTH,
-                 max_gap: float = DEFAULT_MAX_GAP,
-                 min_distance: float = DEFAULT_MIN_DISTANCE,
-                 max_invalid_fraction: float = DEFAULT_MAX_INVALID_FRACTION,
-                 time_jump: float = DEFAULT_TIME_JUMP,
-                 max_lag: float = DEFAULT_MAX_LAG,
-                 on_drop: Callable[[str, str], None] | None = None) -> None:
-        checks = {"window_length": window_length, "max_gap": max_gap,
-                  "time_jump": time_jump, "max_lag": max_lag}
+    def __init__(
+        self,
+        window_length: float = DEFAULT_WINDOW_LENGTH,
+        max_gap: float = DEFAULT_MAX_GAP,
+        min_distance: float = DEFAULT_MIN_DISTANCE,
+        max_invalid_fraction: float = DEFAULT_MAX_INVALID_FRACTION,
+        time_jump: float = DEFAULT_TIME_JUMP,
+        max_lag: float = DEFAULT_MAX_LAG,
+        on_drop: Callable[[str, str], None] | None = None,
+    ) -> None:
+        checks = {
+            'window_length': window_length,
+            'max_gap': max_gap,
+            'time_jump': time_jump,
+            'max_lag': max_lag,
+        }
         for name, v in checks.items():
             if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive number of seconds, got {v}")
+                raise ValueError(f'{name} must be a positive number of seconds, got {v}')
         if not (math.isfinite(min_distance) and min_distance >= 0):
-            raise ValueError(f"min_distance must be >= 0 m, got {min_distance}")
+            raise ValueError(f'min_distance must be >= 0 m, got {min_distance}')
         if not (0.0 <= max_invalid_fraction <= 1.0):
-            raise ValueError(f"max_invalid_fraction must be in [0, 1], got "
-                             f"{max_invalid_fraction}")
+            raise ValueError(f'max_invalid_fraction must be in [0, 1], got {max_invalid_fraction}')
         self.window_length = float(window_length)
         self.max_gap = float(max_gap)
         self.min_distance = float(min_distance)
@@ -151,10 +157,18 @@ class GaitCycleAggregator:
         self.max_lag = float(max_lag)
         self.on_drop = on_drop
         self.counters: dict[str, int] = {
-            "windows_published": 0, "windows_dropped": 0, "dropped_gap": 0,
-            "dropped_still": 0, "dropped_invalid": 0, "late_samples": 0,
-            "time_resets": 0, "invalid_stamps": 0, "forced_closures": 0,
-            "samples_power": 0, "samples_odometry": 0, "samples_imu": 0,
+            'windows_published': 0,
+            'windows_dropped': 0,
+            'dropped_gap': 0,
+            'dropped_still': 0,
+            'dropped_invalid': 0,
+            'late_samples': 0,
+            'time_resets': 0,
+            'invalid_stamps': 0,
+            'forced_closures': 0,
+            'samples_power': 0,
+            'samples_odometry': 0,
+            'samples_imu': 0,
         }
         self.last_drop_reason: str | None = None
         self._stale: dict[str, float] = {}
@@ -187,29 +201,29 @@ class GaitCycleAggregator:
     def add_power(self, stamp: float, voltage: float, current: float) -> Intake:
         """BatteryState sample: voltage [V], current [A]; returns completed cycles."""
         v, i = float(voltage), float(current)
-        return self._add("power", stamp, (abs(v * i),), math.isfinite(v * i))
+        return self._add('power', stamp, (abs(v * i),), math.isfinite(v * i))
 
     def add_odometry(self, stamp: float, x: float, y: float, vx: float) -> Intake:
         """Odometry sample: position x, y [m] (odom frame), twist.linear.x [m/s]."""
         x, y, vx = float(x), float(y), float(vx)
         ok = math.isfinite(x) and math.isfinite(y) and math.isfinite(vx)
-        return self._add("odometry", stamp, (x, y, vx), ok)
+        return self._add('odometry', stamp, (x, y, vx), ok)
 
     def add_imu(self, stamp: float, qx: float, qy: float, qz: float, qw: float) -> Intake:
         """Imu orientation quaternion (x, y, z, w); zero-norm or non-finite is invalid."""
         r = roll_from_quaternion(qx, qy, qz, qw)
-        return self._add("imu", stamp, (r,), math.isfinite(r))
+        return self._add('imu', stamp, (r,), math.isfinite(r))
 
     def _add(self, stream: str, stamp: float, values: tuple, valid: bool) -> Intake:
         stamp = float(stamp)
         if not math.isfinite(stamp):
-            self.counters["invalid_stamps"] += 1
+            self.counters['invalid_stamps'] += 1
             return Intake(SampleOutcome.BAD_STAMP)
-        self.counters["samples_" + stream] += 1
+        self.counters['samples_' + stream] += 1
         stale = self._stale.get(stream)
         if stale is not None:
             if stamp >= stale - self.time_jump:
-                self.counters["late_samples"] += 1  # old time line after a reset
+                self.counters['late_samples'] += 1  # old time line after a reset
                 return Intake(SampleOutcome.LATE)
             del self._stale[stream]
         last = self._last[stream]
@@ -217,7 +231,7 @@ class GaitCycleAggregator:
             self._time_reset(stream, stamp, last)
             last = None
         if self._k is not None and stamp < self._k * self.window_length:
-            self.counters["late_samples"] += 1
+            self.counters['late_samples'] += 1
             return Intake(SampleOutcome.LATE)
         outcome = SampleOutcome.ACCEPTED if valid else SampleOutcome.INVALID
         self._buf[stream].append((stamp, values, valid))
@@ -237,9 +251,8 @@ class GaitCycleAggregator:
         return Intake(outcome, self._advance(force_all=False))
 
     def _time_reset(self, stream: str, stamp: float, last: float) -> None:
-        self.counters["time_resets"] += 1
-        _LOG.info("time jumped back on %s from %.3f to %.3f s: windows reset",
-                  stream, last, stamp)
+        self.counters['time_resets'] += 1
+        _LOG.info('time jumped back on %s from %.3f to %.3f s: windows reset', stream, last, stamp)
         stale = {s: t for s, t in self._last.items() if t is not None and s != stream}
         self._clear()
         self._stale = stale
@@ -261,7 +274,7 @@ class GaitCycleAggregator:
         if min(lasts) >= end:
             return True
         if max(lasts) >= end + self.max_lag:
-            self.counters["forced_closures"] += 1
+            self.counters['forced_closures'] += 1
             return True
         return False
 
@@ -291,7 +304,7 @@ class GaitCycleAggregator:
                 if math.isfinite(nxt):
                     k_to = min(k_to, math.floor(nxt / L))
                 n = max(k_to - self._k, 1)
-                self._drop("gap", f"no samples in {n} window(s) from {self._k * L:.3f} s", n)
+                self._drop('gap', f'no samples in {n} window(s) from {self._k * L:.3f} s', n)
                 self._k += n
                 continue
             cycle = self._evaluate(self._k * L, end)
@@ -309,41 +322,53 @@ class GaitCycleAggregator:
 
     def _evaluate(self, start: float, end: float) -> GaitCycle | None:
         samples = {s: self._take(s, end) for s in STREAMS}
-        where = f"window [{start:.3f}, {end:.3f}) s"
+        where = f'window [{start:.3f}, {end:.3f}) s'
         for s, smp in samples.items():
             n_bad = sum(1 for _, _, ok in smp if not ok)
             if smp and n_bad / len(smp) > self.max_invalid_fraction:
-                self._drop("invalid", f"{where}: {n_bad}/{len(smp)} invalid {s} samples "
-                           f"> {self.max_invalid_fraction:.0%}")
+                self._drop(
+                    'invalid',
+                    f'{where}: {n_bad}/{len(smp)} invalid {s} samples '
+                    f'> {self.max_invalid_fraction:.0%}',
+                )
                 return None
         valid = {s: [(t, v) for t, v, ok in smp if ok] for s, smp in samples.items()}
         for s, smp in valid.items():
             if not smp:
-                self._drop("gap", f"{where}: no valid {s} samples")
+                self._drop('gap', f'{where}: no valid {s} samples')
                 return None
             stamps = [start] + [t for t, _ in smp] + [end]
             gap = max(b - a for a, b in zip(stamps[:-1], stamps[1:]))
             if gap > self.max_gap:
-                self._drop("gap", f"{where}: {s} gap {gap:.3f} s > max_gap {self.max_gap:.3f} s")
+                self._drop('gap', f'{where}: {s} gap {gap:.3f} s > max_gap {self.max_gap:.3f} s')
                 return None
-        odo = np.array([v for _, v in valid["odometry"]], dtype=np.float64)
+        odo = np.array([v for _, v in valid['odometry']], dtype=np.float64)
         distance = float(math.hypot(odo[-1, 0] - odo[0, 0], odo[-1, 1] - odo[0, 1]))
         if distance < self.min_distance:
-            self._drop("still", f"{where}: travelled {distance:.4f} m < min_distance "
-                       f"{self.min_distance:.4f} m")
+            self._drop(
+                'still',
+                f'{where}: travelled {distance:.4f} m < min_distance {self.min_distance:.4f} m',
+            )
             return None
-        power = np.array([v[0] for _, v in valid["power"]], dtype=np.float64)
-        roll = np.array([v[0] for _, v in valid["imu"]], dtype=np.float64)
-        self.counters["windows_published"] += 1
-        return GaitCycle(start=start, end=end, c1=float(np.mean(power)),
-                         c2=float(np.mean(odo[:, 2])), c3=float(np.var(roll)),
-                         n_power=int(power.size), n_velocity=int(odo.shape[0]),
-                         n_roll=int(roll.size), distance=distance)
+        power = np.array([v[0] for _, v in valid['power']], dtype=np.float64)
+        roll = np.array([v[0] for _, v in valid['imu']], dtype=np.float64)
+        self.counters['windows_published'] += 1
+        return GaitCycle(
+            start=start,
+            end=end,
+            c1=float(np.mean(power)),
+            c2=float(np.mean(odo[:, 2])),
+            c3=float(np.var(roll)),
+            n_power=int(power.size),
+            n_velocity=int(odo.shape[0]),
+            n_roll=int(roll.size),
+            distance=distance,
+        )
 
     def _drop(self, reason: str, message: str, n: int = 1) -> None:
-        self.counters["dropped_" + reason] += n
-        self.counters["windows_dropped"] += n
-        self.last_drop_reason = f"{reason}: {message}"
-        _LOG.info("gait cycle dropped (%s)", self.last_drop_reason)
+        self.counters['dropped_' + reason] += n
+        self.counters['windows_dropped'] += n
+        self.last_drop_reason = f'{reason}: {message}'
+        _LOG.info('gait cycle dropped (%s)', self.last_drop_reason)
         if self.on_drop is not None:
             self.on_drop(reason, message)

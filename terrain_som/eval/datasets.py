@@ -43,25 +43,34 @@ def validate_dataset(T, T_labels, G, G_labels, G_true, source: str) -> Dataset:
     arrays = {}
     for name, d in (('T', T), ('G', G)):
         if d.ndim != 2 or d.shape[1] != DIM or d.shape[0] == 0:
-            raise ValueError(f'{source}: {name} must be a non-empty (n, {DIM}) array of '
-                             f's1,s2,s3,a1,a2,c1,c2,c3, got shape {d.shape}')
+            raise ValueError(
+                f'{source}: {name} must be a non-empty (n, {DIM}) array of '
+                f's1,s2,s3,a1,a2,c1,c2,c3, got shape {d.shape}'
+            )
         if name == 'T' and not np.all(np.isfinite(d)):
             raise ValueError(f'{source}: the trail contains NaN or inf descriptors')
         if name == 'G' and not np.all(np.isfinite(d[:, FEATURE_SLICE])):
             raise ValueError(f'{source}: the test set contains NaN or inf features')
-    for name, lab, n in (('T_labels', T_labels, T.shape[0]), ('G_labels', G_labels, G.shape[0]),
-                         ('G_true', G_true, G.shape[0])):
+    for name, lab, n in (
+        ('T_labels', T_labels, T.shape[0]),
+        ('G_labels', G_labels, G.shape[0]),
+        ('G_true', G_true, G.shape[0]),
+    ):
         a = np.asarray(lab)
         if a.shape != (n,) or not np.all(np.equal(np.mod(a, 1), 0)):
             raise ValueError(f'{source}: {name} must be {n} integer labels, got {a.shape}')
         a = a.astype(np.int64)
         if a.min() < -1 or a.max() >= n_lab:
-            raise ValueError(f'{source}: {name} must be -1 or 0..{n_lab - 1} '
-                             f"(indices into {', '.join(TERRAINS)})")
+            raise ValueError(
+                f'{source}: {name} must be -1 or 0..{n_lab - 1} '
+                f'(indices into {", ".join(TERRAINS)})'
+            )
         arrays[name] = a
     if not np.any(arrays['T_labels'] >= 0):
-        raise ValueError(f'{source}: the trail has no labelled descriptor; M_ref and '
-                         'M_GP^tt need a labelled trail')
+        raise ValueError(
+            f'{source}: the trail has no labelled descriptor; M_ref and '
+            'M_GP^tt need a labelled trail'
+        )
     if not np.any(arrays['G_labels'] >= 0):
         raise ValueError(f'{source}: the test set has no labelled descriptor (R needs some)')
     return Dataset(T, arrays['T_labels'], G, arrays['G_labels'], arrays['G_true'], source)
@@ -70,13 +79,14 @@ def validate_dataset(T, T_labels, G, G_labels, G_true, source: str) -> Dataset:
 def load_dataset(path: str | Path) -> Dataset:
     """Read ``trails.npz`` or a directory with it or with ``T_all.csv`` and ``G.csv``."""
     from terrain_som.sim.scenarios import load_trails
+
     p = Path(path)
     if not p.exists():
         raise ValueError(f'{p}: no such file or directory')
     if p.is_dir() and not (p / 'trails.npz').exists():
         missing = [f for f in ('T_all.csv', 'G.csv') if not (p / f).exists()]
         if missing:
-            raise ValueError(f"{p}: needs trails.npz or {' and '.join(missing)}")
+            raise ValueError(f'{p}: needs trails.npz or {" and ".join(missing)}')
     try:
         ds = load_trails(p)
     except (KeyError, OSError) as exc:
@@ -84,30 +94,33 @@ def load_dataset(path: str | Path) -> Dataset:
     return validate_dataset(ds.T, ds.T_labels, ds.G, ds.G_labels, ds.G_true, str(p))
 
 
-def simulated_dataset(seed: int, n_trail: int, n_test: int, n_test_labelled: int,
-                      cache_dir: Path | None) -> Dataset:
+def simulated_dataset(
+    seed: int, n_trail: int, n_test: int, n_test_labelled: int, cache_dir: Path | None
+) -> Dataset:
     """Generate (or reload) the simulator trails, cached as ``cache_dir/trails.npz``."""
     from terrain_som.sim.scenarios import generate_trails, save_trails
-    key = {'seed': seed, 'n_trail': n_trail, 'n_test': n_test,
-           'n_test_labelled': n_test_labelled}
+
+    key = {'seed': seed, 'n_trail': n_trail, 'n_test': n_test, 'n_test_labelled': n_test_labelled}
     if cache_dir is not None:
         key_file = cache_dir / 'cache_key.json'
         if (cache_dir / 'trails.npz').exists() and key_file.exists():
             if json.loads(key_file.read_text()) == key:
                 ds = load_dataset(cache_dir / 'trails.npz')
-                ds.source = f"simulator (cached {cache_dir / 'trails.npz'})"
+                ds.source = f'simulator (cached {cache_dir / "trails.npz"})'
                 return ds
     ds = generate_trails(seed, n_trail, n_test, n_test_labelled)
     if cache_dir is not None:
         save_trails(cache_dir, ds)
         (cache_dir / 'cache_key.json').write_text(json.dumps(key))
-    return validate_dataset(ds.T, ds.T_labels, ds.G, ds.G_labels, ds.G_true,
-                            f'simulator (seed {seed})')
+    return validate_dataset(
+        ds.T, ds.T_labels, ds.G, ds.G_labels, ds.G_true, f'simulator (seed {seed})'
+    )
 
 
 def zigzag_grids(ds: Dataset, n_grids: int, seed: int, path: str | Path | None = None) -> dict:
     """Zig-zag descriptor grids (n, 30, 380, 8) and true terrain (30, 380), from file or drawn."""
     from terrain_som.sim.scenarios import TrailsDataset, generate_zigzag
+
     if path is not None:
         with np.load(path) as z:
             zz = {k: z[k] for k in ('descriptors', 'terrain')}

@@ -20,8 +20,9 @@ import math
 import numpy as np
 
 
-def correctness_ratio(pred: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
-                      n_sigma: float = 2.0) -> np.ndarray:
+def correctness_ratio(
+    pred: np.ndarray, mu: np.ndarray, sigma: np.ndarray, n_sigma: float = 2.0
+) -> np.ndarray:
     """Equation (2) per column: 100 * share of rows with |pred - mu| <= n_sigma * sigma [%].
 
     ``pred``, ``mu`` and ``sigma`` broadcast to a common (m,) or (m, k) shape (any unit,
@@ -29,16 +30,18 @@ def correctness_ratio(pred: np.ndarray, mu: np.ndarray, sigma: np.ndarray,
     Rows where any of the three is NaN count as incorrect (a model that cannot predict
     is not correct).  Raises ValueError for an empty set, a negative sigma or n_sigma <= 0.
     """
-    p, m, s = np.broadcast_arrays(np.asarray(pred, dtype=np.float64),
-                                  np.asarray(mu, dtype=np.float64),
-                                  np.asarray(sigma, dtype=np.float64))
+    p, m, s = np.broadcast_arrays(
+        np.asarray(pred, dtype=np.float64),
+        np.asarray(mu, dtype=np.float64),
+        np.asarray(sigma, dtype=np.float64),
+    )
     if p.ndim not in (1, 2) or p.shape[0] == 0:
-        raise ValueError(f"correctness_ratio needs a non-empty (m,) or (m, k) set, got {p.shape}")
+        raise ValueError(f'correctness_ratio needs a non-empty (m,) or (m, k) set, got {p.shape}')
     if not (n_sigma > 0 and math.isfinite(n_sigma)):
-        raise ValueError(f"n_sigma must be finite and > 0, got {n_sigma!r}")
+        raise ValueError(f'n_sigma must be finite and > 0, got {n_sigma!r}')
     if np.any(s < 0):
-        raise ValueError("sigma must be >= 0")
-    with np.errstate(invalid="ignore"):
+        raise ValueError('sigma must be >= 0')
+    with np.errstate(invalid='ignore'):
         ok = np.abs(p - m) <= n_sigma * s
     ratio = 100.0 * ok.sum(axis=0) / ok.shape[0]
     return float(ratio) if p.ndim == 1 else ratio
@@ -48,12 +51,13 @@ def mean_std(values: np.ndarray) -> tuple[float, float]:
     """(mean, population standard deviation) of a non-empty 1-D sample (NaNs kept)."""
     v = np.asarray(values, dtype=np.float64).ravel()
     if v.size == 0:
-        raise ValueError("mean_std needs at least one value")
+        raise ValueError('mean_std needs at least one value')
     return float(v.mean()), float(v.std())
 
 
-def reference_model(costs: np.ndarray, labels: np.ndarray,
-                    n_labels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def reference_model(
+    costs: np.ndarray, labels: np.ndarray, n_labels: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """M_ref: per-label mean and standard deviation of the costs of a labelled trail.
 
     ``costs`` (n, k) in SI units, ``labels`` (n,) ints in 0..n_labels-1 or -1 (ignored).
@@ -64,11 +68,11 @@ def reference_model(costs: np.ndarray, labels: np.ndarray,
     c = np.asarray(costs, dtype=np.float64)
     lab = np.asarray(labels)
     if c.ndim != 2 or lab.shape != (c.shape[0],):
-        raise ValueError(f"costs {c.shape} must be (n, k) and labels {lab.shape} (n,)")
+        raise ValueError(f'costs {c.shape} must be (n, k) and labels {lab.shape} (n,)')
     if not np.issubdtype(lab.dtype, np.integer):
-        raise ValueError("labels must be integers")
+        raise ValueError('labels must be integers')
     if lab.size and lab.max() >= n_labels:
-        raise ValueError(f"labels must be < n_labels = {n_labels}")
+        raise ValueError(f'labels must be < n_labels = {n_labels}')
     means = np.full((n_labels, c.shape[1]), np.nan)
     stds = np.full((n_labels, c.shape[1]), np.nan)
     counts = np.zeros(n_labels, dtype=np.int64)

@@ -37,7 +37,7 @@ class ClusterTable:
     n_clusters: int
     table: list[list[float]]
     db_scores: dict[str, float]
-    lattice: int | None = None     # set for the clustering of SOM prototypes (Table 6)
+    lattice: int | None = None  # set for the clustering of SOM prototypes (Table 6)
 
 
 @dataclass
@@ -123,8 +123,12 @@ class EvaluationResult:
 
     def ratio_blocks(self) -> dict[str, dict[str, RatioSummary]]:
         """Return the four correctness-ratio tables by name."""
-        return {'R_ref': self.R_ref, 'R_gptt': self.R_gptt, 'R_all': self.R_all,
-                'R_true': self.R_true}
+        return {
+            'R_ref': self.R_ref,
+            'R_gptt': self.R_gptt,
+            'R_all': self.R_all,
+            'R_true': self.R_true,
+        }
 
     def to_json(self) -> dict[str, Any]:
         """JSON-able dict of everything (``report.json``)."""

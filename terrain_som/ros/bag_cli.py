@@ -22,7 +22,7 @@ import sys
 import time
 from typing import Any
 
-_IND = 19   # ros2 bag info's label column
+_IND = 19  # ros2 bag info's label column
 
 
 def _size(n: int) -> str:
@@ -44,8 +44,7 @@ def _stamp(ns: int | None) -> str:
     if ns is None:
         return 'none (no messages)'
     tm = time.localtime(int(ns) // 1_000_000_000)
-    return (f'{time.strftime("%b %e %Y %H:%M:%S", tm)}.{int(ns) % 1_000_000_000:09d} '
-            f'({_secs(ns)})')
+    return f'{time.strftime("%b %e %Y %H:%M:%S", tm)}.{int(ns) % 1_000_000_000:09d} ({_secs(ns)})'
 
 
 def _compression(info: dict) -> str:
@@ -64,8 +63,8 @@ def format_info(info: dict) -> str:
     lines += [
         f'{"Bag size:":<{_IND}}{_size(info["size_bytes"])}',
         f'{"Storage id:":<{_IND}}{info["storage"]}',
-        f'{"Version:":<{_IND}}' + (f'{version} (metadata.yaml)' if version is not None
-                                    else 'none (no metadata.yaml)'),
+        f'{"Version:":<{_IND}}'
+        + (f'{version} (metadata.yaml)' if version is not None else 'none (no metadata.yaml)'),
         f'{"ROS Distro:":<{_IND}}{info["ros_distro"] or "unknown"}',
         f'{"Compression:":<{_IND}}{_compression(info)}',
     ]
@@ -82,12 +81,22 @@ def format_info(info: dict) -> str:
         qos = [qos_summary(p) for p in t['offered_qos_profiles']] or ['not recorded']
         qos_lines = [f'{pad}  Offered QoS: {q}' for q in qos]
         if is_service_event(name, t['type'] or ''):
-            services.append([f'Service: {name[:-len("/_service_event")]} | '
-                             f'Type: {t["type"][:-len("_Event")]} | Event Count: {t["count"]} '
-                             f'| Serialization Format: {fmt}', *qos_lines])
+            services.append(
+                [
+                    f'Service: {name[: -len("/_service_event")]} | '
+                    f'Type: {t["type"][: -len("_Event")]} | Event Count: {t["count"]} '
+                    f'| Serialization Format: {fmt}',
+                    *qos_lines,
+                ]
+            )
         else:
-            plain.append([f'Topic: {name} | Type: {t["type"]} | Count: {t["count"]} | '
-                          f'Serialization Format: {fmt}', *qos_lines])
+            plain.append(
+                [
+                    f'Topic: {name} | Type: {t["type"]} | Count: {t["count"]} | '
+                    f'Serialization Format: {fmt}',
+                    *qos_lines,
+                ]
+            )
     head = 'Topic information: '
     if not plain:
         lines.append(head.rstrip())
@@ -95,8 +104,10 @@ def format_info(info: dict) -> str:
         lines += [(head if i == 0 else pad) + first, *rest]
     lines.append(f'{"Service:":<{_IND}}{len(services)}')
     for i, (first, *rest) in enumerate(services):
-        lines += [('Service information: ' if i == 0 else ' ' * (_IND + 2)) + first,
-                  *(' ' * 2 + x for x in rest)]
+        lines += [
+            ('Service information: ' if i == 0 else ' ' * (_IND + 2)) + first,
+            *(' ' * 2 + x for x in rest),
+        ]
     for i, note in enumerate(info['notes']):
         lines.append((f'{"Notes:":<{_IND}}' if i == 0 else pad) + note)
     if info['damage']:
@@ -107,27 +118,41 @@ def format_info(info: dict) -> str:
 def info_json(info: dict) -> dict[str, Any]:
     """Build the ``--json`` object: one JSON-able dict, topics as a list of objects."""
     from terrain_som.ros.bag import is_service_event
+
     return {
-        'path': info['path'], 'storage': info['storage'], 'version': info['version'],
+        'path': info['path'],
+        'storage': info['storage'],
+        'version': info['version'],
         'ros_distro': info['ros_distro'],
-        'compression': {'mode': info['compression_mode'],
-                        'format': info['compression_format']},
-        'files': info['files'], 'size_bytes': info['size_bytes'],
-        'start_ns': info['start_ns'], 'end_ns': info['end_ns'],
-        'duration_s': info['duration_s'], 'messages': info['message_count'],
-        'topics': [{'name': name, 'type': t['type'], 'count': t['count'],
-                    'serialization_format': t['serialization_format'],
-                    'qos': t['offered_qos_profiles'], 'storage_type': t['storage_type'],
-                    'metadata_count': t['metadata_count'],
-                    'service_event': is_service_event(name, t['type'] or '')}
-                   for name, t in info['topics'].items()],
-        'notes': info['notes'], 'damage': info['damage'],
+        'compression': {'mode': info['compression_mode'], 'format': info['compression_format']},
+        'files': info['files'],
+        'size_bytes': info['size_bytes'],
+        'start_ns': info['start_ns'],
+        'end_ns': info['end_ns'],
+        'duration_s': info['duration_s'],
+        'messages': info['message_count'],
+        'topics': [
+            {
+                'name': name,
+                'type': t['type'],
+                'count': t['count'],
+                'serialization_format': t['serialization_format'],
+                'qos': t['offered_qos_profiles'],
+                'storage_type': t['storage_type'],
+                'metadata_count': t['metadata_count'],
+                'service_event': is_service_event(name, t['type'] or ''),
+            }
+            for name, t in info['topics'].items()
+        ],
+        'notes': info['notes'],
+        'damage': info['damage'],
     }
 
 
 def cmd_info(args: argparse.Namespace) -> int:
     """``bag info``: print the summary (text or JSON); 1 if unreadable or damaged."""
     from terrain_som.ros.bag import BagError, bag_info
+
     try:
         info = bag_info(args.path, tolerant=True)
     except BagError as exc:
@@ -145,18 +170,20 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 #: Subcommand -> (function(args) -> exit status, one-line help, argument set-up).
 SUBCOMMANDS = {
-    'info': (cmd_info, 'storage, duration, counts, types and QoS of a bag',
-             lambda p: (p.add_argument('path', help='bag directory, or one .mcap / .db3 '
-                                       '(.zstd) file'),
-                        p.add_argument('--json', action='store_true',
-                                       help='one JSON object on stdout'))),
+    'info': (
+        cmd_info,
+        'storage, duration, counts, types and QoS of a bag',
+        lambda p: (
+            p.add_argument('path', help='bag directory, or one .mcap / .db3 (.zstd) file'),
+            p.add_argument('--json', action='store_true', help='one JSON object on stdout'),
+        ),
+    ),
 }
 
 
 def main(argv: list[str] | None = None) -> int:
     """Command line of ``terrain_som bag SUBCOMMAND ...``."""
-    parser = argparse.ArgumentParser(prog='terrain_som bag',
-                                     description=__doc__.split('\n')[0])
+    parser = argparse.ArgumentParser(prog='terrain_som bag', description=__doc__.split('\n')[0])
     sub = parser.add_subparsers(dest='subcommand', metavar='SUBCOMMAND')
     for name, (func, what, setup) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=what, description=what)

@@ -19,7 +19,7 @@ class LocalBus:
 
     def __init__(self) -> None:
         self.callbacks: dict[str, list[Callable]] = {}
-        self.periodic: list[list] = []   # [period s, callback, next due bag time]
+        self.periodic: list[list] = []  # [period s, callback, next due bag time]
 
     def subscribe(self, topic: str, callback: Callable) -> None:
         self.callbacks.setdefault(topic, []).append(callback)

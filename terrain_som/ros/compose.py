@@ -10,8 +10,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-NODE_NAMES = ('feature_node', 'proprioception_node', 'learner_node', 'costmap_node',
-              'planner_node')
+NODE_NAMES = (
+    'feature_node',
+    'proprioception_node',
+    'learner_node',
+    'costmap_node',
+    'planner_node',
+)
 
 
 def node_classes() -> dict:
@@ -21,6 +26,7 @@ def node_classes() -> dict:
     from terrain_som.ros.nodes.learner_node import LearnerNode
     from terrain_som.ros.nodes.planner_node import PlannerNode
     from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
+
     classes = (FeatureNode, ProprioceptionNode, LearnerNode, CostmapNode, PlannerNode)
     return {c.NODE_NAME: c for c in classes}
 
@@ -42,6 +48,7 @@ def executor_for(threads: int = 1, context=None):
     learner's full refit runs in its own thread either way.
     """
     from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+
     if threads < 1:
         raise ValueError(f'threads must be >= 1, got {threads}')
     if threads == 1:
@@ -61,14 +68,23 @@ def destroy_nodes(nodes) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run the composed graph until Ctrl-C / SIGTERM; exit code 0 on a clean stop."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
-    own = argv[:len(argv) - len(ros_args)]
+    ros_args = argv[argv.index('--ros-args') :] if '--ros-args' in argv else []
+    own = argv[: len(argv) - len(ros_args)]
     parser = argparse.ArgumentParser(prog='terrain_som run', description=__doc__.split('\n')[0])
-    parser.add_argument('--nodes', nargs='+', choices=NODE_NAMES, default=list(NODE_NAMES),
-                        help='run only these nodes (default: all five)')
-    parser.add_argument('--threads', type=int, default=1,
-                        help='executor threads (1: SingleThreadedExecutor, the default; '
-                             'more: MultiThreadedExecutor)')
+    parser.add_argument(
+        '--nodes',
+        nargs='+',
+        choices=NODE_NAMES,
+        default=list(NODE_NAMES),
+        help='run only these nodes (default: all five)',
+    )
+    parser.add_argument(
+        '--threads',
+        type=int,
+        default=1,
+        help='executor threads (1: SingleThreadedExecutor, the default; '
+        'more: MultiThreadedExecutor)',
+    )
     args = parser.parse_args(own)
     if args.threads < 1:
         parser.error('--threads must be >= 1')
@@ -90,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         for n in nodes:
             executor.add_node(n)
         rclpy.logging.get_logger('terrain_som').info(
-            'running ' + ', '.join(n.get_name() for n in nodes))
+            'running ' + ', '.join(n.get_name() for n in nodes)
+        )
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -20,9 +20,11 @@ def summarise_costmap(values: np.ndarray, info: dict) -> str:
     """One line about an OccupancyGrid: size, resolution, known share, value range."""
     known = values >= 0
     rng = f'{values[known].min()}..{values[known].max()}' if known.any() else 'none'
-    return (f'{values.shape[1]} x {values.shape[0]} cells at {info["resolution"]:.3f} m, '
-            f'origin ({info["origin_x"]:.2f}, {info["origin_y"]:.2f}) m, '
-            f'{100.0 * known.mean():.1f} % known, values {rng}')
+    return (
+        f'{values.shape[1]} x {values.shape[0]} cells at {info["resolution"]:.3f} m, '
+        f'origin ({info["origin_x"]:.2f}, {info["origin_y"]:.2f}) m, '
+        f'{100.0 * known.mean():.1f} % known, values {rng}'
+    )
 
 
 def summarise_model(protos: np.ndarray) -> str:
@@ -34,24 +36,28 @@ def summarise_model(protos: np.ndarray) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Print the graph, topic rates and summaries; exit 0."""
-    parser = argparse.ArgumentParser(prog='terrain_som inspect',
-                                     description=__doc__.split('\n')[0])
-    parser.add_argument('--duration', type=float, default=3.0,
-                        help='seconds to listen for rates and latched messages')
+    parser = argparse.ArgumentParser(
+        prog='terrain_som inspect', description=__doc__.split('\n')[0]
+    )
+    parser.add_argument(
+        '--duration',
+        type=float,
+        default=3.0,
+        help='seconds to listen for rates and latched messages',
+    )
     args = parser.parse_args(argv)
 
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
 
-    from terrain_som.ros.conversions import grid_info, multiarray_to_array, \
-        occupancy_grid_to_array
     from terrain_som.ros.bag import message_class
+    from terrain_som.ros.conversions import grid_info, multiarray_to_array, occupancy_grid_to_array
 
     rclpy.init(args=['terrain_som_inspect'])
     node = rclpy.create_node('terrain_som_inspect')
     try:
         end = time.monotonic() + min(1.0, args.duration)
-        while time.monotonic() < end:   # let discovery happen
+        while time.monotonic() < end:  # let discovery happen
             rclpy.spin_once(node, timeout_sec=0.1)
         names = node.get_topic_names_and_types()
         counts: dict[str, int] = {}
@@ -62,14 +68,18 @@ def main(argv: list[str] | None = None) -> int:
                 cls = message_class(types[0])
             except (ImportError, AttributeError, ValueError):
                 continue
-            qos = contract.latched_qos() if name in contract.LATCHED_TOPICS \
+            qos = (
+                contract.latched_qos()
+                if name in contract.LATCHED_TOPICS
                 else qos_profile_sensor_data
+            )
 
             def cb(msg, name=name):
                 counts[name] = counts.get(name, 0) + 1
                 latest[name] = msg
                 for st in getattr(msg, 'status', ()) if name == contract.DIAGNOSTICS else ():
                     health[st.name] = st
+
             node.create_subscription(cls, name, cb, qos)
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.duration:
@@ -77,11 +87,21 @@ def main(argv: list[str] | None = None) -> int:
         dt = time.monotonic() - t0
         print(f'{"topic":<32} {"type":<36} {"pubs":>4} {"subs":>4} {"rate Hz":>8}')
         for name, types in sorted(names):
-            print(f'{name:<32} {types[0]:<36} {node.count_publishers(name):>4} '
-                  f'{max(node.count_subscribers(name) - 1, 0):>4} '
-                  f'{counts.get(name, 0) / dt:>8.2f}')
-        print('\nnodes: ' + ', '.join(sorted(n for n, _ in node.get_node_names_and_namespaces()
-                                              if n != 'terrain_som_inspect')))
+            print(
+                f'{name:<32} {types[0]:<36} {node.count_publishers(name):>4} '
+                f'{max(node.count_subscribers(name) - 1, 0):>4} '
+                f'{counts.get(name, 0) / dt:>8.2f}'
+            )
+        print(
+            '\nnodes: '
+            + ', '.join(
+                sorted(
+                    n
+                    for n, _ in node.get_node_names_and_namespaces()
+                    if n != 'terrain_som_inspect'
+                )
+            )
+        )
         if contract.MODEL in latest:
             print('model:   ' + summarise_model(multiarray_to_array(latest[contract.MODEL])))
         if contract.COSTMAP in latest:
@@ -90,8 +110,12 @@ def main(argv: list[str] | None = None) -> int:
         levels = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
         for st in (health[k] for k in sorted(health)):
             kv = ', '.join(f'{v.key}={v.value}' for v in st.values)
-            level = levels.get(int.from_bytes(bytes(st.level), 'little')
-                               if isinstance(st.level, bytes) else int(st.level), st.level)
+            level = levels.get(
+                int.from_bytes(bytes(st.level), 'little')
+                if isinstance(st.level, bytes)
+                else int(st.level),
+                st.level,
+            )
             print(f'{st.name} [{level}] {st.message}: {kv}')
     finally:
         node.destroy_node()

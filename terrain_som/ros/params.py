@@ -47,14 +47,16 @@ class ParamSpec:
         if self.type in (int, float):
             if not math.isfinite(value):
                 return f'parameter {self.name!r} must be finite, got {value!r}'
-            low_ok = self.low is None or (value > self.low if self.exclusive_low
-                                          else value >= self.low)
+            low_ok = self.low is None or (
+                value > self.low if self.exclusive_low else value >= self.low
+            )
             if not low_ok or (self.high is not None and value > self.high):
-                return (f'parameter {self.name!r} = {value!r} is outside the allowed range '
-                        f'{self.range_text()}')
+                return (
+                    f'parameter {self.name!r} = {value!r} is outside the allowed range '
+                    f'{self.range_text()}'
+                )
         if self.choices is not None and value not in self.choices:
-            return (f'parameter {self.name!r} = {value!r} is not one of '
-                    f'{", ".join(self.choices)}')
+            return f'parameter {self.name!r} = {value!r} is not one of {", ".join(self.choices)}'
         return None
 
     def range_text(self) -> str:
@@ -81,17 +83,34 @@ _COST_MAX = _f('cost_max', 'planning cost mapped to OccupancyGrid value 100 [W]'
 _K = _i('k', 'prototypes averaged for a prediction', 1, 100)
 _GRID = (
     _f('resolution', 'grid cell size [m]', 0.0, 10.0, exclusive_low=True, read_only=True),
-    _f('grid_size_x', 'grid extent along map x [m]', 0.0, 2000.0, exclusive_low=True,
-       read_only=True),
-    _f('grid_size_y', 'grid extent along map y [m]', 0.0, 2000.0, exclusive_low=True,
-       read_only=True),
+    _f(
+        'grid_size_x',
+        'grid extent along map x [m]',
+        0.0,
+        2000.0,
+        exclusive_low=True,
+        read_only=True,
+    ),
+    _f(
+        'grid_size_y',
+        'grid extent along map y [m]',
+        0.0,
+        2000.0,
+        exclusive_low=True,
+        read_only=True,
+    ),
     _f('grid_origin_x', 'map x of the corner of cell (0, 0) [m]', -1e6, 1e6, read_only=True),
     _f('grid_origin_y', 'map y of the corner of cell (0, 0) [m]', -1e6, 1e6, read_only=True),
 )
-_INPUT_QOS = _s('input_reliability', 'QoS reliability of the odometry/IMU/battery subscriptions',
-                choices=('reliable', 'best_effort'), read_only=True)
-_WINDOW = _f('window_length', 'one gait cycle [s]', 0.0, 3600.0, exclusive_low=True,
-             read_only=True)
+_INPUT_QOS = _s(
+    'input_reliability',
+    'QoS reliability of the odometry/IMU/battery subscriptions',
+    choices=('reliable', 'best_effort'),
+    read_only=True,
+)
+_WINDOW = _f(
+    'window_length', 'one gait cycle [s]', 0.0, 3600.0, exclusive_low=True, read_only=True
+)
 
 #: Parameter specs per node name.
 SPECS: dict[str, tuple[ParamSpec, ...]] = {
@@ -101,15 +120,34 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         *_GRID,
         _i('min_points', 'points a cell needs before its features are published', 3, 1000000),
         _i('support_radius', "a cell's features use the (2r+1)^2 cells around it", 0, 10),
-        _f('max_range', 'points farther than this from the camera are ignored [m]', 0.0, 100.0,
-           exclusive_low=True),
+        _f(
+            'max_range',
+            'points farther than this from the camera are ignored [m]',
+            0.0,
+            100.0,
+            exclusive_low=True,
+        ),
         _f('publish_rate', 'rate of /terrain_som/features [Hz]', 0.0, 100.0, exclusive_low=True),
-        _i('cloud_queue_depth', 'clouds kept waiting for the callback (1: newest only)', 1, 100,
-           read_only=True),
-        _s('cloud_reliability', 'QoS reliability of the cloud subscription',
-           choices=('best_effort', 'reliable'), read_only=True),
-        _f('odom_buffer', 'span of the odometry buffer used to place clouds [s]', 0.0, 60.0,
-           exclusive_low=True),
+        _i(
+            'cloud_queue_depth',
+            'clouds kept waiting for the callback (1: newest only)',
+            1,
+            100,
+            read_only=True,
+        ),
+        _s(
+            'cloud_reliability',
+            'QoS reliability of the cloud subscription',
+            choices=('best_effort', 'reliable'),
+            read_only=True,
+        ),
+        _f(
+            'odom_buffer',
+            'span of the odometry buffer used to place clouds [s]',
+            0.0,
+            60.0,
+            exclusive_low=True,
+        ),
         _f('camera_x', 'base_link -> camera x [m]', -10.0, 10.0),
         _f('camera_y', 'base_link -> camera y [m]', -10.0, 10.0),
         _f('camera_z', 'base_link -> camera z [m]', -10.0, 10.0),
@@ -120,52 +158,78 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'proprioception_node': (
         _INPUT_QOS,
         _WINDOW,
-        _f('max_gap', 'longest gap allowed in any stream inside a window [s]', 0.0, 3600.0,
-           exclusive_low=True),
+        _f(
+            'max_gap',
+            'longest gap allowed in any stream inside a window [s]',
+            0.0,
+            3600.0,
+            exclusive_low=True,
+        ),
         _f('min_distance', 'windows travelling less than this are dropped [m]', 0.0, 1000.0),
         _f('max_invalid_fraction', 'share of invalid samples tolerated in a window', 0.0, 1.0),
     ),
     'learner_node': (
         _INPUT_QOS,
-        _MAP_FRAME, *_GRID, _WINDOW,
+        _MAP_FRAME,
+        *_GRID,
+        _WINDOW,
         _s('state_dir', 'directory of the trail and the model', read_only=True),
         _i('rows', 'SOM lattice rows', 1, 1000, read_only=True),
         _i('cols', 'SOM lattice columns', 1, 1000, read_only=True),
         _K,
-        _f('gain', 'initial neighbourhood gain G0', 0.0, 1e4, exclusive_low=True,
-           read_only=True),
+        _f('gain', 'initial neighbourhood gain G0', 0.0, 1e4, exclusive_low=True, read_only=True),
         _f('learning_rate', 'learning rate mu', 0.0, 1.0, exclusive_low=True, read_only=True),
         _f('gain_decay', 'gain decreasing rate alpha', 0.0, 1.0, read_only=True),
         _i('epochs', 'epochs of a full refit', 1, 100000),
         _i('min_samples', 'descriptors needed before the first full refit', 1, 10**9),
         _i('retrain_every', 'new descriptors between full refits', 1, 10**9),
         _i('seed', 'seed of every random choice of the learner', 0, 2**31 - 1, read_only=True),
-        _f('footprint_radius', 'radius of the footprint swept in a gait cycle [m]', 0.0, 10.0,
-           exclusive_low=True),
+        _f(
+            'footprint_radius',
+            'radius of the footprint swept in a gait cycle [m]',
+            0.0,
+            10.0,
+            exclusive_low=True,
+        ),
         _i('max_cells_per_cycle', 'cap on descriptors formed from one gait cycle', 1, 100000),
     ),
     'costmap_node': (
-        _MAP_FRAME, *_GRID, _COST_MIN, _COST_MAX, _K,
+        _MAP_FRAME,
+        *_GRID,
+        _COST_MIN,
+        _COST_MAX,
+        _K,
         _f('weight_c1', 'weight of c1 [W] in the planning cost', -1e6, 1e6),
         _f('weight_c2', 'weight of c2 [m/s] in the planning cost', -1e6, 1e6),
         _f('weight_c3', 'weight of c3 [rad^2] in the planning cost', -1e6, 1e6),
         _f('novelty_threshold', 'd_sa distance beyond which a cell is novel; 0 = off', 0.0, 1e9),
-        _s('novelty_policy', 'novel cells become unknown (-1) or cost_max',
-           choices=('unknown', 'max')),
+        _s(
+            'novelty_policy',
+            'novel cells become unknown (-1) or cost_max',
+            choices=('unknown', 'max'),
+        ),
         _f('publish_rate', 'costmap re-prediction rate [Hz]', 0.0, 100.0, exclusive_low=True),
     ),
     'planner_node': (
-        _MAP_FRAME, _COST_MIN, _COST_MAX,
-        _s('unknown_policy', 'unknown cells are impassable or cost cost_max',
-           choices=('impassable', 'max')),
+        _MAP_FRAME,
+        _COST_MIN,
+        _COST_MAX,
+        _s(
+            'unknown_policy',
+            'unknown cells are impassable or cost cost_max',
+            choices=('impassable', 'max'),
+        ),
     ),
 }
 
 
 def grid_geometry(p: dict[str, Any]) -> GridGeometry:
     """Return the feature grid / costmap cells that the shared grid parameters describe."""
-    return GridGeometry.from_extent(p['resolution'], (p['grid_size_x'], p['grid_size_y']),
-                                    (p['grid_origin_x'], p['grid_origin_y']))
+    return GridGeometry.from_extent(
+        p['resolution'],
+        (p['grid_size_x'], p['grid_size_y']),
+        (p['grid_origin_x'], p['grid_origin_y']),
+    )
 
 
 def config_path() -> Path:
@@ -173,6 +237,7 @@ def config_path() -> Path:
     candidates = []
     try:
         from ament_index_python.packages import get_package_share_directory
+
         candidates.append(Path(get_package_share_directory(PACKAGE)) / 'config')
     except Exception:  # noqa: BLE001 - not installed through ament: look elsewhere
         pass
@@ -201,8 +266,10 @@ def validate(node_name: str, values: dict[str, Any]) -> list[str]:
     errors = [m for k, v in values.items() if k in specs and (m := specs[k].check(v))]
     lo, hi = values.get('cost_min'), values.get('cost_max')
     if lo is not None and hi is not None and not errors and not lo < hi:
-        errors.append(f'parameters cost_min = {lo!r} and cost_max = {hi!r}: '
-                      'cost_min must be smaller than cost_max')
+        errors.append(
+            f'parameters cost_min = {lo!r} and cost_max = {hi!r}: '
+            'cost_min must be smaller than cost_max'
+        )
     return errors
 
 
@@ -217,25 +284,32 @@ def declare_parameters(node, node_name: str) -> dict[str, Any]:
     set-parameters callback that refuses bad run-time changes with the same messages and
     applies accepted ones to the returned dict (the node's ``params``).
     """
-    from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                    SetParametersResult)
+    from rcl_interfaces.msg import (
+        FloatingPointRange,
+        IntegerRange,
+        ParameterDescriptor,
+        SetParametersResult,
+    )
 
     defaults = load_defaults(node_name)
     specs = SPECS[node_name]
     for spec in specs:
         desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
         if spec.type is float and spec.low is not None and spec.high is not None:
-            desc.floating_point_range = [FloatingPointRange(
-                from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+            desc.floating_point_range = [
+                FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)
+            ]
         elif spec.type is int and spec.low is not None and spec.high is not None:
-            desc.integer_range = [IntegerRange(from_value=int(spec.low),
-                                               to_value=int(spec.high), step=1)]
+            desc.integer_range = [
+                IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)
+            ]
         if spec.choices:
             desc.additional_constraints = 'one of: ' + ', '.join(spec.choices)
         default = defaults.get(spec.name)
         if default is None:
             raise ParameterValidationError(
-                f'parameter {spec.name!r} of {node_name} has no default in {config_path()}')
+                f'parameter {spec.name!r} of {node_name} has no default in {config_path()}'
+            )
         if spec.type is float:
             default = float(default)
         # Range checks are ours (clear messages, exclusive bounds), so let rclpy accept
@@ -252,7 +326,7 @@ def declare_parameters(node, node_name: str) -> dict[str, Any]:
         proposed = {s.name: node.get_parameter(s.name).value for s in specs}
         proposed.update({p.name: p.value for p in params})
         errs = validate(node_name, proposed)
-        if not errs:    # the node reads its parameters from this dict: keep it current
+        if not errs:  # the node reads its parameters from this dict: keep it current
             values.update((p.name, p.value) for p in params if p.name in values)
         return SetParametersResult(successful=not errs, reason='; '.join(errs))
 

@@ -80,8 +80,9 @@ def compile_excludes(items: Iterable[str] | None) -> Callable[[str], bool]:
         try:
             patterns.append(re.compile(item))
         except re.error as exc:
-            raise ValueError(f'--exclude: {item!r} is not a valid regular expression '
-                             f'({exc})') from None
+            raise ValueError(
+                f'--exclude: {item!r} is not a valid regular expression ({exc})'
+            ) from None
     return lambda name: name in names or any(p.search(name) for p in patterns)
 
 
@@ -98,6 +99,7 @@ def load_qos_overrides(path: str | Path) -> dict[str, dict]:
     import yaml
 
     from terrain_som.ros.bag import normalize_qos
+
     try:
         doc = yaml.safe_load(Path(path).read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
@@ -121,8 +123,8 @@ def load_qos_overrides(path: str | Path) -> dict[str, dict]:
 class TopicPlan:
     """What a replay does with one bag topic: 'deliver', 'tf', 'skip', 'filtered', 'unused'."""
 
-    name: str                 # in the bag
-    out: str                  # after remapping
+    name: str  # in the bag
+    out: str  # after remapping
     msgtype: str
     action: str
     reason: str = ''
@@ -135,9 +137,12 @@ class TopicSelector:
     ``topics`` and ``exclude`` match a topic by its bag name or its remapped name.
     """
 
-    def __init__(self, topics: Iterable[str] | None = None,
-                 exclude: Iterable[str] | None = None,
-                 remap: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        topics: Iterable[str] | None = None,
+        exclude: Iterable[str] | None = None,
+        remap: dict[str, str] | None = None,
+    ) -> None:
         self.topics = set(topics) if topics else None
         self.excluded = compile_excludes(exclude)
         self.remap = dict(remap or {})
@@ -158,8 +163,9 @@ class TopicSelector:
 GRAPH_TOPICS = frozenset({*contract.INPUT_TOPICS, contract.TF, contract.TF_STATIC})
 
 
-def plan_topic(name: str, msgtype: str, selector: TopicSelector, into_graph: bool,
-               publish_clock: bool = False) -> TopicPlan:
+def plan_topic(
+    name: str, msgtype: str, selector: TopicSelector, into_graph: bool, publish_clock: bool = False
+) -> TopicPlan:
     """Decide what a replay does with the bag topic ``name`` of type ``msgtype``.
 
     Skipped (``action='skip'``, with the reason for the one warning): service events,
@@ -168,6 +174,7 @@ def plan_topic(name: str, msgtype: str, selector: TopicSelector, into_graph: boo
     Into the graph, importable topics no node reads are 'unused'.
     """
     from terrain_som.ros.bag import TF_TYPE, is_service_event, ros_type_name
+
     out = selector.out(name)
     plan = TopicPlan(name, out, msgtype, 'deliver')
     if not selector.selected(name):
@@ -177,8 +184,11 @@ def plan_topic(name: str, msgtype: str, selector: TopicSelector, into_graph: boo
     if is_service_event(name, msgtype):
         plan.action, plan.reason = 'skip', 'service events are not replayed'
         return plan
-    if into_graph and out in (contract.TF, contract.TF_STATIC) and \
-            ros_type_name(msgtype) == TF_TYPE:
+    if (
+        into_graph
+        and out in (contract.TF, contract.TF_STATIC)
+        and ros_type_name(msgtype) == TF_TYPE
+    ):
         plan.action = 'tf' if deliverable else 'unused'
         return plan
     try:
@@ -189,8 +199,9 @@ def plan_topic(name: str, msgtype: str, selector: TopicSelector, into_graph: boo
         return plan
     if not into_graph and publish_clock and out == contract.CLOCK:
         plan.action = 'skip'
-        plan.reason = ('the replay publishes /clock from bag time itself (--no-clock plays '
-                       'the recorded one)')
+        plan.reason = (
+            'the replay publishes /clock from bag time itself (--no-clock plays the recorded one)'
+        )
     elif into_graph and not deliverable:
         plan.action = 'unused'
     return plan
@@ -213,8 +224,9 @@ def scan_topics(bag_path: str) -> tuple[dict[str, tuple[str, str]], float]:
         info = bag_info(bag_path, tolerant=True)
     except BagError:
         return {}, 0.0
-    found = {name: (t['storage_type'], t['qos']) for name, t in info['topics'].items()
-             if t['count'] > 0}
+    found = {
+        name: (t['storage_type'], t['qos']) for name, t in info['topics'].items() if t['count'] > 0
+    }
     return found, info['duration_s']
 
 
@@ -227,8 +239,8 @@ class ReplayStats:
     last_stamp: float | None = None
     wall_time: float = 0.0
     error: str | None = None
-    skipped: dict[str, str] = field(default_factory=dict)   # bag topic -> why
-    unused: list[str] = field(default_factory=list)          # bag topics no node reads
+    skipped: dict[str, str] = field(default_factory=dict)  # bag topic -> why
+    unused: list[str] = field(default_factory=list)  # bag topics no node reads
 
     def plan(self, plan: TopicPlan, warn: Callable[[str], None]) -> None:
         """Record a topic plan; one warning for each skipped topic."""
@@ -251,11 +263,16 @@ class ReplayStats:
         self.last_stamp = stamp
 
 
-def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
-                      remap: dict[str, str] | None = None,
-                      on_message: Callable[[str, object, float], None] | None = None,
-                      progress: bool = False, exclude: Iterable[str] | None = None,
-                      warn: Callable[[str], None] | None = None) -> ReplayStats:
+def replay_into_graph(
+    bag_path: str,
+    bus,
+    topics: Iterable[str] | None = None,
+    remap: dict[str, str] | None = None,
+    on_message: Callable[[str, object, float], None] | None = None,
+    progress: bool = False,
+    exclude: Iterable[str] | None = None,
+    warn: Callable[[str], None] | None = None,
+) -> ReplayStats:
     """Deliver a bag's messages to the nodes on ``bus`` in bag order, deterministically.
 
     Delivers the nodes' input topics and /tf, /tf_static (as lists of
@@ -275,7 +292,7 @@ def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
     plans: dict[str, TopicPlan] = {}
     bar = None
 
-    def say(text: str) -> None:          # a warning on its own line, not inside the bar
+    def say(text: str) -> None:  # a warning on its own line, not inside the bar
         if bar is not None:
             bar.clear()
         warn(text)
@@ -289,9 +306,16 @@ def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
 
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=round(scan_topics(bag_path)[1], 1), unit='s bag',
-                   desc='replay', dynamic_ncols=True, file=sys.stderr, mininterval=0.5,
-                   bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]')
+
+        bar = tqdm(
+            total=round(scan_topics(bag_path)[1], 1),
+            unit='s bag',
+            desc='replay',
+            dynamic_ncols=True,
+            file=sys.stderr,
+            mininterval=0.5,
+            bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]',
+        )
     t0 = time.perf_counter()
     try:
         for m in iter_bag(bag_path, on_topic=declare):
@@ -302,8 +326,9 @@ def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
                 try:
                     msg = decode_tf_message(m.rawdata, static=plan.out == contract.TF_STATIC)
                 except ValueError as exc:
-                    raise BagError(f'{bag_path}: message on {m.topic!r} at {m.stamp_ns} ns: '
-                                   f'{exc}') from None
+                    raise BagError(
+                        f'{bag_path}: message on {m.topic!r} at {m.stamp_ns} ns: {exc}'
+                    ) from None
             else:
                 continue
             t = m.stamp_ns * 1e-9
@@ -323,8 +348,12 @@ def replay_into_graph(bag_path: str, bus, topics: Iterable[str] | None = None,
     return stats
 
 
-_POLICIES = {'history': 'HistoryPolicy', 'reliability': 'ReliabilityPolicy',
-             'durability': 'DurabilityPolicy', 'liveliness': 'LivelinessPolicy'}
+_POLICIES = {
+    'history': 'HistoryPolicy',
+    'reliability': 'ReliabilityPolicy',
+    'durability': 'DurabilityPolicy',
+    'liveliness': 'LivelinessPolicy',
+}
 
 
 def publish_qos(recorded: list[dict] | None, max_speed: bool, override: dict | None = None):
@@ -337,12 +366,16 @@ def publish_qos(recorded: list[dict] | None, max_speed: bool, override: dict | N
     """
     import rclpy.qos as q
     from rclpy.duration import Duration
+
     durability = q.DurabilityPolicy.VOLATILE
     if any(p.get('durability') == 'transient_local' for p in recorded or ()):
         durability = q.DurabilityPolicy.TRANSIENT_LOCAL
-    profile = q.QoSProfile(history=q.HistoryPolicy.KEEP_LAST,
-                           depth=1000 if max_speed else 100,
-                           reliability=q.ReliabilityPolicy.RELIABLE, durability=durability)
+    profile = q.QoSProfile(
+        history=q.HistoryPolicy.KEEP_LAST,
+        depth=1000 if max_speed else 100,
+        reliability=q.ReliabilityPolicy.RELIABLE,
+        durability=durability,
+    )
     for key, value in (override or {}).items():
         if key in _POLICIES:
             policy = getattr(q, _POLICIES[key])
@@ -356,12 +389,20 @@ def publish_qos(recorded: list[dict] | None, max_speed: bool, override: dict | N
     return profile
 
 
-def replay_dds(bag_path: str, rate: float = 1.0, max_speed: bool = False,
-               topics: Iterable[str] | None = None, remap: dict[str, str] | None = None,
-               publish_clock: bool = True, wait_subscribers: float = 10.0,
-               node=None, ack_every: int = 20, exclude: Iterable[str] | None = None,
-               qos_overrides: dict[str, dict] | None = None,
-               warn: Callable[[str], None] | None = None) -> ReplayStats:
+def replay_dds(
+    bag_path: str,
+    rate: float = 1.0,
+    max_speed: bool = False,
+    topics: Iterable[str] | None = None,
+    remap: dict[str, str] | None = None,
+    publish_clock: bool = True,
+    wait_subscribers: float = 10.0,
+    node=None,
+    ack_every: int = 20,
+    exclude: Iterable[str] | None = None,
+    qos_overrides: dict[str, dict] | None = None,
+    warn: Callable[[str], None] | None = None,
+) -> ReplayStats:
     """Publish a bag over DDS (rclpy must be initialised). See the module docstring.
 
     Every readable topic gets a publisher (:func:`publish_qos`, then ``qos_overrides``
@@ -382,13 +423,18 @@ def replay_dds(bag_path: str, rate: float = 1.0, max_speed: bool = False,
     stats = ReplayStats()
     own_node = node is None
     node = node or rclpy.create_node('terrain_som_replay')
-    pubs: dict[str, tuple[str, Any]] = {}         # bag topic -> (name played, publisher)
+    pubs: dict[str, tuple[str, Any]] = {}  # bag topic -> (name played, publisher)
     try:
         info = bag_info(bag_path, tolerant=True)
         used_overrides = set()
         for name, t in info['topics'].items():
-            plan = plan_topic(name, t['storage_type'] or t['type'] or '', selector,
-                              into_graph=False, publish_clock=publish_clock)
+            plan = plan_topic(
+                name,
+                t['storage_type'] or t['type'] or '',
+                selector,
+                into_graph=False,
+                publish_clock=publish_clock,
+            )
             stats.plan(plan, warn)
             if plan.action != 'deliver':
                 continue
@@ -401,8 +447,9 @@ def replay_dds(bag_path: str, rate: float = 1.0, max_speed: bool = False,
         clock_pub = node.create_publisher(Clock, contract.CLOCK, 10) if publish_clock else None
         # discovery takes a moment: without this the first messages go to nobody
         deadline = time.monotonic() + wait_subscribers
-        while time.monotonic() < deadline and \
-                not all(p.get_subscription_count() > 0 for _, p in pubs.values()):
+        while time.monotonic() < deadline and not all(
+            p.get_subscription_count() > 0 for _, p in pubs.values()
+        ):
             time.sleep(0.05)
         t_wall0 = time.perf_counter()
         bag_t0 = None
@@ -445,35 +492,69 @@ def main(argv: list[str] | None = None) -> int:
     only warn), 1 if the bag cannot be read or is damaged, 2 for a usage error.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args = argv[argv.index('--ros-args'):] if '--ros-args' in argv else []
-    argv = argv[:len(argv) - len(ros_args)]
+    ros_args = argv[argv.index('--ros-args') :] if '--ros-args' in argv else []
+    argv = argv[: len(argv) - len(ros_args)]
     parser = argparse.ArgumentParser(prog='terrain_som replay', description=__doc__.split('\n')[0])
     parser.add_argument('bag', help='bag directory (or one .mcap / .db3 file)')
     speed = parser.add_mutually_exclusive_group()
     speed.add_argument('--rate', type=float, default=1.0, help='time scale (default 1.0)')
-    speed.add_argument('--max-speed', action='store_true',
-                       help='as fast as subscribers acknowledge, without losing messages')
-    parser.add_argument('--topics', nargs='+', action='extend', metavar='TOPIC',
-                        help='only these topics (bag or remapped names)')
-    parser.add_argument('--exclude', '--exclude-regex', nargs='+', action='extend',
-                        default=[], metavar='TOPIC_OR_REGEX',
-                        help='leave these topics out: a plain name matches exactly, '
-                             'anything else is a regular expression searched in the name')
-    parser.add_argument('--remap', '-m', nargs='+', action='extend', default=[],
-                        metavar='FROM:=TO',
-                        help='rename bag topics, e.g. /robot/points:=/camera/points '
-                             '(several after one --remap, or --remap repeated)')
-    parser.add_argument('--qos-profile-overrides-path', metavar='FILE',
-                        help="QoS per topic for the DDS publishers, ros2 bag play's YAML")
-    parser.add_argument('--wait-for-subscribers', type=float, default=10.0, metavar='S',
-                        help='DDS: wait up to S seconds for every topic to have a '
-                             'subscriber before the first message (default 10)')
+    speed.add_argument(
+        '--max-speed',
+        action='store_true',
+        help='as fast as subscribers acknowledge, without losing messages',
+    )
+    parser.add_argument(
+        '--topics',
+        nargs='+',
+        action='extend',
+        metavar='TOPIC',
+        help='only these topics (bag or remapped names)',
+    )
+    parser.add_argument(
+        '--exclude',
+        '--exclude-regex',
+        nargs='+',
+        action='extend',
+        default=[],
+        metavar='TOPIC_OR_REGEX',
+        help='leave these topics out: a plain name matches exactly, '
+        'anything else is a regular expression searched in the name',
+    )
+    parser.add_argument(
+        '--remap',
+        '-m',
+        nargs='+',
+        action='extend',
+        default=[],
+        metavar='FROM:=TO',
+        help='rename bag topics, e.g. /robot/points:=/camera/points '
+        '(several after one --remap, or --remap repeated)',
+    )
+    parser.add_argument(
+        '--qos-profile-overrides-path',
+        metavar='FILE',
+        help="QoS per topic for the DDS publishers, ros2 bag play's YAML",
+    )
+    parser.add_argument(
+        '--wait-for-subscribers',
+        type=float,
+        default=10.0,
+        metavar='S',
+        help='DDS: wait up to S seconds for every topic to have a '
+        'subscriber before the first message (default 10)',
+    )
     parser.add_argument('--loop', action='store_true', help='play again and again')
     parser.add_argument('--no-clock', action='store_true', help='do not publish /clock')
-    parser.add_argument('--into-graph', action='store_true',
-                        help='run the five nodes here and feed them directly (deterministic)')
-    parser.add_argument('--record', metavar='OUT',
-                        help='with --into-graph: write the /terrain_som/* outputs to this bag')
+    parser.add_argument(
+        '--into-graph',
+        action='store_true',
+        help='run the five nodes here and feed them directly (deterministic)',
+    )
+    parser.add_argument(
+        '--record',
+        metavar='OUT',
+        help='with --into-graph: write the /terrain_som/* outputs to this bag',
+    )
     args = parser.parse_args(argv)
     if not args.rate > 0:
         parser.error('--rate must be > 0')
@@ -482,13 +563,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         remap = parse_remaps(args.remap)
         compile_excludes(args.exclude)
-        overrides = (load_qos_overrides(args.qos_profile_overrides_path)
-                     if args.qos_profile_overrides_path else {})
+        overrides = (
+            load_qos_overrides(args.qos_profile_overrides_path)
+            if args.qos_profile_overrides_path
+            else {}
+        )
     except ValueError as exc:
         parser.error(str(exc))
     if overrides and args.into_graph:
-        _warn_stderr('--qos-profile-overrides-path is for DDS replay; no QoS with '
-                     '--into-graph')
+        _warn_stderr('--qos-profile-overrides-path is for DDS replay; no QoS with --into-graph')
 
     import rclpy
 
@@ -499,33 +582,45 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=['terrain_som_replay', *ros_args])
     warned: set[str] = set()
 
-    def warn_once(text: str) -> None:        # --loop: the warnings of the first pass only
+    def warn_once(text: str) -> None:  # --loop: the warnings of the first pass only
         if text not in warned:
             warned.add(text)
             _warn_stderr(text)
+
     try:
         while True:
             if args.into_graph:
                 stats = _run_into_graph(args, remap, warn_once)
             else:
                 try:
-                    stats = replay_dds(args.bag, rate=args.rate, max_speed=args.max_speed,
-                                       topics=args.topics, remap=remap,
-                                       publish_clock=not args.no_clock,
-                                       wait_subscribers=args.wait_for_subscribers,
-                                       exclude=args.exclude, qos_overrides=overrides,
-                                       warn=warn_once)
-                except ValueError as exc:     # a QoS override this rclpy cannot take
+                    stats = replay_dds(
+                        args.bag,
+                        rate=args.rate,
+                        max_speed=args.max_speed,
+                        topics=args.topics,
+                        remap=remap,
+                        publish_clock=not args.no_clock,
+                        wait_subscribers=args.wait_for_subscribers,
+                        exclude=args.exclude,
+                        qos_overrides=overrides,
+                        warn=warn_once,
+                    )
+                except ValueError as exc:  # a QoS override this rclpy cannot take
                     print(f'terrain_som replay: {exc}', file=sys.stderr)
                     return 2
             total = sum(stats.messages.values())
-            print(f'replayed {total} messages over {stats.bag_time:.1f} s of bag time in '
-                  f'{stats.wall_time:.1f} s ({stats.bag_time / max(stats.wall_time, 1e-9):.1f}x)')
+            print(
+                f'replayed {total} messages over {stats.bag_time:.1f} s of bag time in '
+                f'{stats.wall_time:.1f} s ({stats.bag_time / max(stats.wall_time, 1e-9):.1f}x)'
+            )
             if stats.unused and 'unused' not in warned:
                 warned.add('unused')
-                print(f'terrain_som replay: note: no node reads {len(stats.unused)} topic(s) '
-                      f'of the bag: {", ".join(stats.unused)} (remap them with --remap '
-                      f'FROM:=TO if they are the nodes\' inputs)', file=sys.stderr)
+                print(
+                    f'terrain_som replay: note: no node reads {len(stats.unused)} topic(s) '
+                    f'of the bag: {", ".join(stats.unused)} (remap them with --remap '
+                    f"FROM:=TO if they are the nodes' inputs)",
+                    file=sys.stderr,
+                )
             if not args.loop:
                 break
     except BagError as exc:
@@ -552,9 +647,12 @@ def _fast_acknowledgements() -> None:
     """Give this process's Fast DDS writers a 1 ms heartbeat (acks within ms, not 3 s)."""
     import os
     import tempfile
-    if os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp' or \
-            'FASTRTPS_DEFAULT_PROFILES_FILE' in os.environ or \
-            'FASTDDS_DEFAULT_PROFILES_FILE' in os.environ:
+
+    if (
+        os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp'
+        or 'FASTRTPS_DEFAULT_PROFILES_FILE' in os.environ
+        or 'FASTDDS_DEFAULT_PROFILES_FILE' in os.environ
+    ):
         return
     fd, path = tempfile.mkstemp(prefix='terrain_som_replay_', suffix='.xml')
     with os.fdopen(fd, 'w') as f:
@@ -563,8 +661,8 @@ def _fast_acknowledgements() -> None:
 
 
 def _run_into_graph(args, remap, warn) -> ReplayStats:
-    from terrain_som.ros.compose import destroy_nodes, node_classes
     from terrain_som.ros.bus import LocalBus
+    from terrain_som.ros.compose import destroy_nodes, node_classes
 
     bus = LocalBus()
     nodes = [cls(bus=bus) for cls in node_classes().values()]
@@ -572,20 +670,31 @@ def _run_into_graph(args, remap, warn) -> ReplayStats:
     try:
         if args.record:
             from terrain_som.ros.bag import BagWriter
+
             writer = BagWriter(args.record).__enter__()
             clock = {'t': 0.0}
             for topic in contract.OUTPUT_TOPICS:
                 latched = topic in contract.LATCHED_TOPICS
-                writer.add_topic(topic, contract.TYPES[topic],
-                                 qos='latched' if latched else 'reliable')
-                bus.subscribe(topic, lambda msg, topic=topic: writer.write(
-                    topic, msg, int(clock['t'] * 1e9)))
+                writer.add_topic(
+                    topic, contract.TYPES[topic], qos='latched' if latched else 'reliable'
+                )
+                bus.subscribe(
+                    topic, lambda msg, topic=topic: writer.write(topic, msg, int(clock['t'] * 1e9))
+                )
 
             def track(topic, msg, t):
                 clock['t'] = t
-        stats = replay_into_graph(args.bag, bus, topics=args.topics, remap=remap,
-                                  on_message=track if args.record else None, progress=True,
-                                  exclude=args.exclude, warn=warn)
+
+        stats = replay_into_graph(
+            args.bag,
+            bus,
+            topics=args.topics,
+            remap=remap,
+            on_message=track if args.record else None,
+            progress=True,
+            exclude=args.exclude,
+            warn=warn,
+        )
         for node in nodes:
             # a refit due at the end must run, or the final model would depend on timing
             wait = getattr(getattr(node, 'learner', None), 'wait_for_refit', None)

@@ -11,22 +11,22 @@ QoS from here.  All names are defaults and can be remapped with ``--ros-args -r`
 from __future__ import annotations
 
 # Inputs ---------------------------------------------------------------------------
-CAMERA_POINTS = "/camera/points"   # sensor_msgs/PointCloud2, x y z + rgb|rgba, NaN invalid
-ODOM = "/odom"                     # nav_msgs/Odometry, base_link in odom
-IMU = "/imu/data"                  # sensor_msgs/Imu, orientation -> roll
-BATTERY = "/battery_state"         # sensor_msgs/BatteryState, power = |V * I|
-GOAL = "/goal_pose"                # geometry_msgs/PoseStamped
+CAMERA_POINTS = '/camera/points'  # sensor_msgs/PointCloud2, x y z + rgb|rgba, NaN invalid
+ODOM = '/odom'  # nav_msgs/Odometry, base_link in odom
+IMU = '/imu/data'  # sensor_msgs/Imu, orientation -> roll
+BATTERY = '/battery_state'  # sensor_msgs/BatteryState, power = |V * I|
+GOAL = '/goal_pose'  # geometry_msgs/PoseStamped
 
 # Outputs --------------------------------------------------------------------------
-FEATURES = "/terrain_som/features"      # sensor_msgs/PointCloud2, descriptor.FEATURE_CLOUD_DTYPE
-GAIT_COSTS = "/terrain_som/gait_costs"  # geometry_msgs/Vector3Stamped: x=c1 W, y=c2 m/s, z=c3
-MODEL = "/terrain_som/model"            # std_msgs/Float32MultiArray (rows, cols, dim)
-COSTMAP = "/terrain_som/costmap"        # nav_msgs/OccupancyGrid
-PATH = "/terrain_som/path"              # nav_msgs/Path
-DIAGNOSTICS = "/diagnostics"            # diagnostic_msgs/DiagnosticArray
-CLOCK = "/clock"                        # rosgraph_msgs/Clock (replay)
-TF = "/tf"                              # tf2_msgs/TFMessage (replayed, never required)
-TF_STATIC = "/tf_static"                # tf2_msgs/TFMessage, transient local
+FEATURES = '/terrain_som/features'  # sensor_msgs/PointCloud2, descriptor.FEATURE_CLOUD_DTYPE
+GAIT_COSTS = '/terrain_som/gait_costs'  # geometry_msgs/Vector3Stamped: x=c1 W, y=c2 m/s, z=c3
+MODEL = '/terrain_som/model'  # std_msgs/Float32MultiArray (rows, cols, dim)
+COSTMAP = '/terrain_som/costmap'  # nav_msgs/OccupancyGrid
+PATH = '/terrain_som/path'  # nav_msgs/Path
+DIAGNOSTICS = '/diagnostics'  # diagnostic_msgs/DiagnosticArray
+CLOCK = '/clock'  # rosgraph_msgs/Clock (replay)
+TF = '/tf'  # tf2_msgs/TFMessage (replayed, never required)
+TF_STATIC = '/tf_static'  # tf2_msgs/TFMessage, transient local
 
 #: Topics the five nodes subscribe to from outside (what a replay delivers).
 INPUT_TOPICS: tuple[str, ...] = (CAMERA_POINTS, ODOM, IMU, BATTERY, GOAL)
@@ -37,24 +37,24 @@ LATCHED_TOPICS: tuple[str, ...] = (MODEL, COSTMAP, PATH)
 
 #: Message type of every topic of the contract, as ROS type strings.
 TYPES: dict[str, str] = {
-    CAMERA_POINTS: "sensor_msgs/msg/PointCloud2",
-    ODOM: "nav_msgs/msg/Odometry",
-    IMU: "sensor_msgs/msg/Imu",
-    BATTERY: "sensor_msgs/msg/BatteryState",
-    GOAL: "geometry_msgs/msg/PoseStamped",
-    FEATURES: "sensor_msgs/msg/PointCloud2",
-    GAIT_COSTS: "geometry_msgs/msg/Vector3Stamped",
-    MODEL: "std_msgs/msg/Float32MultiArray",
-    COSTMAP: "nav_msgs/msg/OccupancyGrid",
-    PATH: "nav_msgs/msg/Path",
-    DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
-    CLOCK: "rosgraph_msgs/msg/Clock",
-    TF: "tf2_msgs/msg/TFMessage",
-    TF_STATIC: "tf2_msgs/msg/TFMessage",
+    CAMERA_POINTS: 'sensor_msgs/msg/PointCloud2',
+    ODOM: 'nav_msgs/msg/Odometry',
+    IMU: 'sensor_msgs/msg/Imu',
+    BATTERY: 'sensor_msgs/msg/BatteryState',
+    GOAL: 'geometry_msgs/msg/PoseStamped',
+    FEATURES: 'sensor_msgs/msg/PointCloud2',
+    GAIT_COSTS: 'geometry_msgs/msg/Vector3Stamped',
+    MODEL: 'std_msgs/msg/Float32MultiArray',
+    COSTMAP: 'nav_msgs/msg/OccupancyGrid',
+    PATH: 'nav_msgs/msg/Path',
+    DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+    CLOCK: 'rosgraph_msgs/msg/Clock',
+    TF: 'tf2_msgs/msg/TFMessage',
+    TF_STATIC: 'tf2_msgs/msg/TFMessage',
 }
 
 #: Dimension labels of the /terrain_som/model Float32MultiArray layout.
-MODEL_DIM_LABELS: tuple[str, str, str] = ("rows", "cols", "dim")
+MODEL_DIM_LABELS: tuple[str, str, str] = ('rows', 'cols', 'dim')
 
 
 def sensor_qos(depth: int = 5, reliability: str = 'best_effort'):
@@ -67,18 +67,28 @@ def sensor_qos(depth: int = 5, reliability: str = 'best_effort'):
     here: 5-15 % of 640 x 480 clouds at 30 Hz reach even an idle best-effort reader).
     """
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    rel = {'best_effort': ReliabilityPolicy.BEST_EFFORT,
-           'reliable': ReliabilityPolicy.RELIABLE}[reliability]
-    return QoSProfile(depth=int(depth), history=HistoryPolicy.KEEP_LAST, reliability=rel,
-                      durability=DurabilityPolicy.VOLATILE)
+
+    rel = {'best_effort': ReliabilityPolicy.BEST_EFFORT, 'reliable': ReliabilityPolicy.RELIABLE}[
+        reliability
+    ]
+    return QoSProfile(
+        depth=int(depth),
+        history=HistoryPolicy.KEEP_LAST,
+        reliability=rel,
+        durability=DurabilityPolicy.VOLATILE,
+    )
 
 
 def latched_qos():
     """Transient-local, reliable, depth 1: late joiners get the last model/costmap."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+    return QoSProfile(
+        depth=1,
+        history=HistoryPolicy.KEEP_LAST,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
 
 
 def stream_qos(reliability: str = 'reliable'):
@@ -92,13 +102,16 @@ def stream_qos(reliability: str = 'reliable'):
     'best_effort' (parameter input_reliability), which matches both, KEEP_LAST 1000.
     """
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
     if reliability == 'best_effort':
-        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                          reliability=ReliabilityPolicy.BEST_EFFORT)
+        return QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT
+        )
     return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def reliable_qos(depth: int = 10):
     """Reliable, volatile QoS for streams that must not lose messages."""
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+
     return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)

@@ -8,4 +8,4 @@ module that builds ROS messages) and ``cli`` (``terrain_som simulate``).
 """
 
 #: Changes whenever generated data would change (the demo caches bags keyed by it).
-SIM_VERSION = "1"
+SIM_VERSION = '1'

@@ -9,15 +9,16 @@ from __future__ import annotations
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2
 
-from terrain_som.ros.conversions import ns_to_stamp, xyz_rgb_to_pointcloud2
+from terrain_som.ros.conversions import ns_to_stamp
+from terrain_som.ros.pointcloud import xyz_rgb_to_pointcloud2
 from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord
 
 #: Diagonal covariances published with the simulated sensors.
-ORIENTATION_VAR = 1e-6    # [rad^2]
-GYRO_VAR = 4e-6           # [(rad/s)^2]
-ACCEL_VAR = 9e-4          # [(m/s^2)^2]
-POSE_VAR = 1e-4           # [m^2], [rad^2]
-TWIST_VAR = 1e-5          # [(m/s)^2], [(rad/s)^2]
+ORIENTATION_VAR = 1e-6  # [rad^2]
+GYRO_VAR = 4e-6  # [(rad/s)^2]
+ACCEL_VAR = 9e-4  # [(m/s^2)^2]
+POSE_VAR = 1e-4  # [m^2], [rad^2]
+TWIST_VAR = 1e-5  # [(m/s)^2], [(rad/s)^2]
 
 
 def _diag3(v: float) -> list[float]:
@@ -33,8 +34,9 @@ def _diag6(v: float) -> list[float]:
 
 def cloud_message(rec: CloudRecord) -> PointCloud2:
     """Organized PointCloud2 (x, y, z float32 + packed rgb, point_step 16, NaN = no return)."""
-    return xyz_rgb_to_pointcloud2(rec.xyz, rec.rgb, rec.frame_id, ns_to_stamp(rec.stamp_ns),
-                                  point_step=16)
+    return xyz_rgb_to_pointcloud2(
+        rec.xyz, rec.rgb, rec.frame_id, ns_to_stamp(rec.stamp_ns), point_step=16
+    )
 
 
 def imu_message(rec: ImuRecord) -> Imu:
@@ -79,7 +81,7 @@ def battery_message(rec: BatteryRecord) -> BatteryState:
     msg.capacity = rec.capacity_ah
     msg.design_capacity = rec.capacity_ah
     msg.charge = rec.capacity_ah * rec.percentage
-    msg.temperature = float("nan")
+    msg.temperature = float('nan')
     msg.power_supply_status = BatteryState.POWER_SUPPLY_STATUS_DISCHARGING
     msg.power_supply_health = BatteryState.POWER_SUPPLY_HEALTH_GOOD
     msg.power_supply_technology = BatteryState.POWER_SUPPLY_TECHNOLOGY_LIPO
@@ -87,8 +89,12 @@ def battery_message(rec: BatteryRecord) -> BatteryState:
     return msg
 
 
-_BUILDERS = {CloudRecord: cloud_message, ImuRecord: imu_message,
-             OdomRecord: odometry_message, BatteryRecord: battery_message}
+_BUILDERS = {
+    CloudRecord: cloud_message,
+    ImuRecord: imu_message,
+    OdomRecord: odometry_message,
+    BatteryRecord: battery_message,
+}
 
 
 def to_message(rec):
@@ -96,4 +102,4 @@ def to_message(rec):
     try:
         return _BUILDERS[type(rec)](rec)
     except KeyError:
-        raise ValueError(f"no ROS message builder for {type(rec).__name__}") from None
+        raise ValueError(f'no ROS message builder for {type(rec).__name__}') from None

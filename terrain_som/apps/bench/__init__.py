@@ -20,7 +20,7 @@ BENCHMARKS: dict[str, str] = {
     'costmap': 'predicting and scaling a 1000x1000 costmap (target < 1 s)',
     'planner': 'equation (4) planning on 1000x1000 and 380x30 grids (target < 1 s)',
     'soak': 'sustained load: 640x480 clouds at 30 Hz + IMU 200 Hz, odometry 50 Hz, battery '
-            '10 Hz into the composed nodes (default 10 min)',
+    '10 Hz into the composed nodes (default 10 min)',
     'reliability': 'the README reliability figures: fuzzing, 20 SIGKILLs, soak (default 10 min)',
 }
 #: Long runs that ``bench all`` leaves out (run them by name).
@@ -44,10 +44,12 @@ def run(name: str, argv: list[str] | None = None) -> int:
     code = 0
     for n in names:
         if n not in BENCHMARKS:
-            raise SystemExit(f'unknown benchmark {n!r}; choose from: all, '
-                             + ', '.join(BENCHMARKS))
+            raise SystemExit(
+                f'unknown benchmark {n!r}; choose from: all, ' + ', '.join(BENCHMARKS)
+            )
         print(f'\n## bench {n}: {BENCHMARKS[n]}\n', flush=True)
-        module = importlib.import_module('terrain_som.apps.reliability' if n == 'reliability'
-                                         else f'terrain_som.apps.bench.{n}')
+        module = importlib.import_module(
+            'terrain_som.apps.reliability' if n == 'reliability' else f'terrain_som.apps.bench.{n}'
+        )
         code = max(code, int(module.main(argv or []) or 0))
     return code

@@ -35,24 +35,24 @@ def random_features(rng: np.random.Generator, ny: int, nx: int, p_nan: float) ->
 
 def main(argv: list[str] | None = None) -> int:
     """Print a Markdown table of median predict + scale times [ms]; return 0."""
-    parser = argparse.ArgumentParser(prog="terrain_som bench costmap")
-    parser.add_argument("--runs", type=int, default=5, help="timed runs per case")
-    parser.add_argument("--k", type=int, default=3)
-    parser.add_argument("--seed", type=int, default=0)
+    parser = argparse.ArgumentParser(prog='terrain_som bench costmap')
+    parser.add_argument('--runs', type=int, default=5, help='timed runs per case')
+    parser.add_argument('--k', type=int, default=3)
+    parser.add_argument('--seed', type=int, default=0)
     args = parser.parse_args(argv or [])
     rng = np.random.default_rng(args.seed)
     scale = CostScale()
     cases = [  # (name, ny, nx, som side, fraction of cells without features)
-        ("1000x1000, SOM 30x30, all cells with features", 1000, 1000, 30, 0.0),
-        ("1000x1000, SOM 30x30, 50 % cells without features", 1000, 1000, 30, 0.5),
-        ("1000x1000, SOM 10x10, all cells with features", 1000, 1000, 10, 0.0),
-        ("380x30 (paper 4.1), SOM 30x30", 30, 380, 30, 0.0),
-        ("380x30 (paper 4.1), SOM 10x10", 30, 380, 10, 0.0),
+        ('1000x1000, SOM 30x30, all cells with features', 1000, 1000, 30, 0.0),
+        ('1000x1000, SOM 30x30, 50 % cells without features', 1000, 1000, 30, 0.5),
+        ('1000x1000, SOM 10x10, all cells with features', 1000, 1000, 10, 0.0),
+        ('380x30 (paper 4.1), SOM 30x30', 30, 380, 30, 0.0),
+        ('380x30 (paper 4.1), SOM 10x10', 30, 380, 10, 0.0),
     ]
     # Warm-up: numba compilation / caches of the k-NN engine.
     predict_cost_grid(random_features(rng, 4, 4, 0.0), random_prototypes(rng, 9), k=args.k)
-    print("| case | k | predict [ms] | to int8 [ms] | total median [ms] | total min [ms] |")
-    print("|---|---:|---:|---:|---:|---:|")
+    print('| case | k | predict [ms] | to int8 [ms] | total median [ms] | total min [ms] |')
+    print('|---|---:|---:|---:|---:|---:|')
     for name, ny, nx, side, p_nan in cases:
         protos = random_prototypes(rng, side * side)
         image = random_features(rng, ny, nx, p_nan)
@@ -67,9 +67,11 @@ def main(argv: list[str] | None = None) -> int:
             t_pred.append((t1 - t0) * 1e3)
             t_occ.append((t2 - t1) * 1e3)
             t_all.append((t2 - t0) * 1e3)
-        print(f"| {name} | {args.k} | {statistics.median(t_pred):.1f} | "
-              f"{statistics.median(t_occ):.1f} | {statistics.median(t_all):.1f} | "
-              f"{min(t_all):.1f} |")
+        print(
+            f'| {name} | {args.k} | {statistics.median(t_pred):.1f} | '
+            f'{statistics.median(t_occ):.1f} | {statistics.median(t_all):.1f} | '
+            f'{min(t_all):.1f} |'
+        )
 
     # Incremental re-prediction between SOM updates: a 100 x 100 window of new features.
     protos = random_prototypes(rng, 900)
@@ -79,15 +81,17 @@ def main(argv: list[str] | None = None) -> int:
     times = []
     for _ in range(args.runs):
         r0, c0 = rng.integers(0, 900, 2)
-        image[r0:r0 + 100, c0:c0 + 100] = rng.random((100, 100, 5))
+        image[r0 : r0 + 100, c0 : c0 + 100] = rng.random((100, 100, 5))
         t0 = time.perf_counter()
         inc.predict(image, protos).occupancy()
         times.append((time.perf_counter() - t0) * 1e3)
-    print(f"| 1000x1000, SOM 30x30, incremental: 100x100 cells changed "
-          f"({inc.last_predicted} predicted) | {args.k} | | | "
-          f"{statistics.median(times):.1f} | {min(times):.1f} |")
+    print(
+        f'| 1000x1000, SOM 30x30, incremental: 100x100 cells changed '
+        f'({inc.last_predicted} predicted) | {args.k} | | | '
+        f'{statistics.median(times):.1f} | {min(times):.1f} |'
+    )
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     raise SystemExit(main())

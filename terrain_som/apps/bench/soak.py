@@ -26,10 +26,10 @@ import time
 
 import numpy as np
 
-RATES = {'cloud': 30.0, 'imu': 200.0, 'odom': 50.0, 'battery': 10.0}   # [Hz]
+RATES = {'cloud': 30.0, 'imu': 200.0, 'odom': 50.0, 'battery': 10.0}  # [Hz]
 WIDTH, HEIGHT = 640, 480
-SPEED = 0.02   # [m/s] forward walking speed of the simulated robot
-ACK_WAIT_S = 60.0   # [s] the publisher waits this long for its reliable samples to be taken
+SPEED = 0.02  # [m/s] forward walking speed of the simulated robot
+ACK_WAIT_S = 60.0  # [s] the publisher waits this long for its reliable samples to be taken
 
 
 def rss_mb() -> float:
@@ -43,11 +43,14 @@ def rss_mb() -> float:
 
 def ground_cloud_xyz_rgb() -> tuple[np.ndarray, np.ndarray]:
     """(480, 640, 3) points of the ground 0.3..1.5 m ahead in the default camera frame."""
-    from terrain_som.ros.params import load_defaults
     from terrain_som.core.geometry import apply_transform, pose_matrix_xyz_rpy
+    from terrain_som.ros.params import load_defaults
+
     p = load_defaults('feature_node')
-    T = pose_matrix_xyz_rpy((p['camera_x'], p['camera_y'], p['camera_z']),
-                            (p['camera_roll'], p['camera_pitch'], p['camera_yaw']))
+    T = pose_matrix_xyz_rpy(
+        (p['camera_x'], p['camera_y'], p['camera_z']),
+        (p['camera_roll'], p['camera_pitch'], p['camera_yaw']),
+    )
     x, y = np.meshgrid(np.linspace(0.3, 1.5, WIDTH), np.linspace(-0.6, 0.6, HEIGHT))
     rng = np.random.default_rng(0)
     z = rng.normal(0.0, 0.005, x.shape)
@@ -64,23 +67,25 @@ def publisher_main(seconds: float, cloud_reliability: str = 'best_effort') -> in
     from sensor_msgs.msg import BatteryState, Imu
 
     from terrain_som.ros import topics
-    from terrain_som.ros.conversions import seconds_to_stamp, xyz_rgb_to_pointcloud2
+    from terrain_som.ros.conversions import seconds_to_stamp
+    from terrain_som.ros.pointcloud import xyz_rgb_to_pointcloud2
 
     rclpy.init()
     node = rclpy.create_node('soak_publisher')
     xyz, rgb = ground_cloud_xyz_rgb()
     cloud = xyz_rgb_to_pointcloud2(xyz, rgb, frame_id='camera_color_optical_frame')
-    cloud_qos = topics.sensor_qos() if cloud_reliability == 'best_effort' \
-        else topics.reliable_qos(2)
-    pubs = {'cloud': node.create_publisher(type(cloud), topics.CAMERA_POINTS, cloud_qos),
-            # keep-all writers: what is lost is then lost by the nodes, not by this driver
-            'imu': node.create_publisher(Imu, topics.IMU, topics.stream_qos()),
-            'odom': node.create_publisher(Odometry, topics.ODOM, topics.stream_qos()),
-            'battery': node.create_publisher(BatteryState, topics.BATTERY,
-                                             topics.stream_qos())}
+    cloud_qos = (
+        topics.sensor_qos() if cloud_reliability == 'best_effort' else topics.reliable_qos(2)
+    )
+    pubs = {
+        'cloud': node.create_publisher(type(cloud), topics.CAMERA_POINTS, cloud_qos),
+        # keep-all writers: what is lost is then lost by the nodes, not by this driver
+        'imu': node.create_publisher(Imu, topics.IMU, topics.stream_qos()),
+        'odom': node.create_publisher(Odometry, topics.ODOM, topics.stream_qos()),
+        'battery': node.create_publisher(BatteryState, topics.BATTERY, topics.stream_qos()),
+    }
     end = time.monotonic() + 30.0
-    while time.monotonic() < end and any(p.get_subscription_count() == 0
-                                         for p in pubs.values()):
+    while time.monotonic() < end and any(p.get_subscription_count() == 0 for p in pubs.values()):
         time.sleep(0.05)
     counts = dict.fromkeys(RATES, 0)
     t_start = time.time()
@@ -114,9 +119,9 @@ def publisher_main(seconds: float, cloud_reliability: str = 'best_effort') -> in
         pubs[kind].publish(msg)
         counts[kind] += 1
         due[kind] += 1.0 / RATES[kind]
-        if due[kind] < time.monotonic() - 1.0:    # fell behind by a second: do not burst
+        if due[kind] < time.monotonic() - 1.0:  # fell behind by a second: do not burst
             due[kind] = time.monotonic()
-    for kind, pub in pubs.items():    # a reliable sample still unacknowledged dies with us
+    for kind, pub in pubs.items():  # a reliable sample still unacknowledged dies with us
         if kind != 'cloud':
             # (a backlog of the nodes' executor is not a loss: a driver that stays up
             # delivers it, so this one waits for it, bounded)
@@ -128,8 +133,13 @@ def publisher_main(seconds: float, cloud_reliability: str = 'best_effort') -> in
     return 0
 
 
-def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0,
-        threads: int = 1, cloud_reliability: str = 'best_effort') -> dict:
+def run(
+    seconds: float,
+    warmup: float | None = None,
+    sample_s: float = 1.0,
+    threads: int = 1,
+    cloud_reliability: str = 'best_effort',
+) -> dict:
     """Run the soak for ``seconds``; return the figures (see the module docstring).
 
     ``threads`` selects the executor as ``terrain_som run --threads`` does;
@@ -164,7 +174,7 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0,
         if name == 'feature_node':
             over = [Parameter('cloud_reliability', value=cloud_reliability)]
         nodes.append(cls(context=context, parameter_overrides=over))
-    nodes[0].integrate = timed_integrate.__get__(nodes[0])   # this instance only
+    nodes[0].integrate = timed_integrate.__get__(nodes[0])  # this instance only
     by_name = {n.get_name(): n for n in nodes}
     executor = executor_for(threads, context=context)
     for n in nodes:
@@ -182,47 +192,76 @@ def run(seconds: float, warmup: float | None = None, sample_s: float = 1.0,
     # the nodes must have discovered each other before the streams start, or the first
     # gait cost goes to no one (a start-up race, not a loss under load)
     deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline and \
-            by_name['proprioception_node'].pub.get_subscription_count() < 1:
+    while (
+        time.monotonic() < deadline
+        and by_name['proprioception_node'].pub.get_subscription_count() < 1
+    ):
         time.sleep(0.05)
-    child = subprocess.Popen([sys.executable, '-m', 'terrain_som.apps.bench.soak', '--publisher',
-                              '--seconds', str(seconds), '--cloud-reliability',
-                              cloud_reliability], stdout=subprocess.PIPE, text=True,
-                             env=dict(os.environ))
-    samples = []   # (t [s], rss [MB], clouds accepted, costmaps published, waiting clouds)
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            '-m',
+            'terrain_som.apps.bench.soak',
+            '--publisher',
+            '--seconds',
+            str(seconds),
+            '--cloud-reliability',
+            cloud_reliability,
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ),
+    )
+    samples = []  # (t [s], rss [MB], clouds accepted, costmaps published, waiting clouds)
     fn, cn = by_name['feature_node'], by_name['costmap_node']
     t0 = time.monotonic()
     while child.poll() is None:
-        samples.append((time.monotonic() - t0, rss_mb(), fn.counters['cloud.accepted'],
-                        cn.counters['costmap.published'], fn.placer.held))
+        samples.append(
+            (
+                time.monotonic() - t0,
+                rss_mb(),
+                fn.counters['cloud.accepted'],
+                cn.counters['costmap.published'],
+                fn.placer.held,
+            )
+        )
         time.sleep(sample_s)
     counts = json.loads(child.stdout.read().strip().splitlines()[-1])
     pn, ln = by_name['proprioception_node'], by_name['learner_node']
-    end = time.monotonic() + ACK_WAIT_S + 10.0   # reliable streams still queued arrive late
-    while time.monotonic() < end and any(pn.counters[f'{k}.received'] < counts[k]
-                                         for k in ('imu', 'odom', 'battery')):
+    end = time.monotonic() + ACK_WAIT_S + 10.0  # reliable streams still queued arrive late
+    while time.monotonic() < end and any(
+        pn.counters[f'{k}.received'] < counts[k] for k in ('imu', 'odom', 'battery')
+    ):
         time.sleep(0.1)
-    end = time.monotonic() + 10.0    # ... and so is the last gait cost to the learner
-    while time.monotonic() < end and \
-            ln.counters['gait_costs.received'] < pn.counters['gait_costs.published']:
+    end = time.monotonic() + 10.0  # ... and so is the last gait cost to the learner
+    while (
+        time.monotonic() < end
+        and ln.counters['gait_costs.received'] < pn.counters['gait_costs.published']
+    ):
         time.sleep(0.1)
     result = {
-        'seconds': seconds, 'published': counts,
-        'executor': type(executor).__name__, 'cloud_reliability': cloud_reliability,
+        'seconds': seconds,
+        'published': counts,
+        'executor': type(executor).__name__,
+        'cloud_reliability': cloud_reliability,
         'clouds_received': fn.counters['cloud.received'],
         'clouds_integrated': fn.counters['cloud.accepted'],
         'cloud_errors': fn.counters['cloud.error'],
-        'cloud_time_mean_ms': 1e3 * fn.timing.get('cloud', [0, 0.0])[1] / max(
-            fn.timing.get('cloud', [1])[0], 1),
+        'cloud_time_mean_ms': 1e3
+        * fn.timing.get('cloud', [0, 0.0])[1]
+        / max(fn.timing.get('cloud', [1])[0], 1),
         'latency_ms': [1e3 * float(np.percentile(latencies, q)) for q in (50, 95, 100)]
-        if latencies else [math.nan] * 3,
+        if latencies
+        else [math.nan] * 3,
         'gait_costs_published': pn.counters['gait_costs.published'],
         'gait_costs_received': ln.counters['gait_costs.received'],
-        'imu_received': pn.counters['imu.received'], 'odom_received': pn.counters['odom.received'],
+        'imu_received': pn.counters['imu.received'],
+        'odom_received': pn.counters['odom.received'],
         'battery_received': pn.counters['battery.received'],
         'clouds_stale': fn.counters['cloud.stale'],
         'max_waiting_clouds': max((s[4] for s in samples), default=0),
-        'samples': samples, 'warmup': warmup,
+        'samples': samples,
+        'warmup': warmup,
     }
     stop.set()
     spin.join(timeout=10.0)
@@ -246,27 +285,42 @@ def table(r: dict) -> str:
     """Markdown table of a soak result."""
     lat = r['latency_ms']
     rows = [
-        ('duration', f"{r['seconds'] / 60:.1f} min (warm-up {r['warmup']:.0f} s excluded)"),
-        ('executor / cloud QoS', f"{r['executor']} / {r['cloud_reliability']}"),
-        ('clouds published (640 x 480, 30 Hz)', f"{r['published']['cloud']}"),
-        ('clouds integrated / share dropped',
-         f"{r['clouds_integrated']} / {100 * r['cloud_drop_share']:.1f} %"),
-        ('feature-node throughput', f"{r.get('cloud_rate_hz', math.nan):.1f} clouds/s, "
-                                    f"{r['cloud_time_mean_ms']:.1f} ms per cloud"),
-        ('latency stamp -> grid (p50 / p95 / max)',
-         f'{lat[0]:.0f} / {lat[1]:.0f} / {lat[2]:.0f} ms'),
-        ('IMU / odometry / battery received',
-         f"{r['imu_received']}/{r['published']['imu']}, "
-         f"{r['odom_received']}/{r['published']['odom']}, "
-         f"{r['battery_received']}/{r['published']['battery']}"),
-        ('gait costs published / received by the learner',
-         f"{r['gait_costs_published']} / {r['gait_costs_received']} "
-         f"(lost {r['gait_costs_published'] - r['gait_costs_received']})"),
-        ('costmap publication rate', f"{r.get('costmap_rate_hz', math.nan):.2f} Hz"),
-        ('resident memory after warm-up (min..max)',
-         '{:.0f}..{:.0f} MB'.format(*r.get('rss_after_warmup', (math.nan, math.nan)))),
-        ('resident memory slope after warm-up',
-         f"{r.get('rss_slope_mb_per_min', math.nan):+.2f} MB/min"),
+        ('duration', f'{r["seconds"] / 60:.1f} min (warm-up {r["warmup"]:.0f} s excluded)'),
+        ('executor / cloud QoS', f'{r["executor"]} / {r["cloud_reliability"]}'),
+        ('clouds published (640 x 480, 30 Hz)', f'{r["published"]["cloud"]}'),
+        (
+            'clouds integrated / share dropped',
+            f'{r["clouds_integrated"]} / {100 * r["cloud_drop_share"]:.1f} %',
+        ),
+        (
+            'feature-node throughput',
+            f'{r.get("cloud_rate_hz", math.nan):.1f} clouds/s, '
+            f'{r["cloud_time_mean_ms"]:.1f} ms per cloud',
+        ),
+        (
+            'latency stamp -> grid (p50 / p95 / max)',
+            f'{lat[0]:.0f} / {lat[1]:.0f} / {lat[2]:.0f} ms',
+        ),
+        (
+            'IMU / odometry / battery received',
+            f'{r["imu_received"]}/{r["published"]["imu"]}, '
+            f'{r["odom_received"]}/{r["published"]["odom"]}, '
+            f'{r["battery_received"]}/{r["published"]["battery"]}',
+        ),
+        (
+            'gait costs published / received by the learner',
+            f'{r["gait_costs_published"]} / {r["gait_costs_received"]} '
+            f'(lost {r["gait_costs_published"] - r["gait_costs_received"]})',
+        ),
+        ('costmap publication rate', f'{r.get("costmap_rate_hz", math.nan):.2f} Hz'),
+        (
+            'resident memory after warm-up (min..max)',
+            '{:.0f}..{:.0f} MB'.format(*r.get('rss_after_warmup', (math.nan, math.nan))),
+        ),
+        (
+            'resident memory slope after warm-up',
+            f'{r.get("rss_slope_mb_per_min", math.nan):+.2f} MB/min',
+        ),
     ]
     out = ['| soak | value |', '|---|---|']
     out += [f'| {k} | {v} |' for k, v in rows]
@@ -275,16 +329,24 @@ def table(r: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """``terrain_som bench soak [--minutes M | --seconds S] [--json FILE]``."""
-    parser = argparse.ArgumentParser(prog='terrain_som bench soak', description=__doc__
-                                     .split('\n')[0])
+    parser = argparse.ArgumentParser(
+        prog='terrain_som bench soak', description=__doc__.split('\n')[0]
+    )
     parser.add_argument('--minutes', type=float, default=10.0, help='duration (default 10)')
     parser.add_argument('--seconds', type=float, help='duration in seconds (overrides)')
     parser.add_argument('--json', help='also write the figures to this JSON file')
-    parser.add_argument('--threads', type=int, default=1,
-                        help='executor threads, as terrain_som run --threads (default 1)')
-    parser.add_argument('--cloud-reliability', choices=('best_effort', 'reliable'),
-                        default='best_effort', help='QoS of the cloud stream (default: '
-                        'best_effort, as camera drivers publish)')
+    parser.add_argument(
+        '--threads',
+        type=int,
+        default=1,
+        help='executor threads, as terrain_som run --threads (default 1)',
+    )
+    parser.add_argument(
+        '--cloud-reliability',
+        choices=('best_effort', 'reliable'),
+        default='best_effort',
+        help='QoS of the cloud stream (default: best_effort, as camera drivers publish)',
+    )
     parser.add_argument('--publisher', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else 60.0 * args.minutes

@@ -10,5 +10,13 @@ from terrain_som.core.features.cells import FeatureGrid, FeatureSet
 from terrain_som.core.features.colour import pack_rgb, rgb_to_ab, unpack_rgb
 from terrain_som.core.features.shape import CellStats, points_descriptor, shape_features
 
-__all__ = ['CellStats', 'FeatureGrid', 'FeatureSet', 'pack_rgb', 'points_descriptor',
-           'rgb_to_ab', 'shape_features', 'unpack_rgb']
+__all__ = [
+    'CellStats',
+    'FeatureGrid',
+    'FeatureSet',
+    'pack_rgb',
+    'points_descriptor',
+    'rgb_to_ab',
+    'shape_features',
+    'unpack_rgb',
+]

@@ -88,7 +88,8 @@ class FeatureSet:
 # numba kernels
 # --------------------------------------------------------------------------------------
 
-@njit(cache=True, inline="always")
+
+@njit(cache=True, inline='always')
 def _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, has_ab):
     row = stats[c]
     if row[_N] == 0.0:
@@ -140,8 +141,9 @@ def _integrate_map_points(xyz, ab, has_ab, stats, x0, y0, res, nx, ny):
 
 
 @njit(cache=True)
-def _integrate_cloud(xyz, mode, packed, rgb8, R, t, lut, cbrt_lut, m_lab, stats,
-                     x0, y0, res, nx, ny, range2):
+def _integrate_cloud(
+    xyz, mode, packed, rgb8, R, t, lut, cbrt_lut, m_lab, stats, x0, y0, res, nx, ny, range2
+):
     """Fuse range filter, transform, colour -> CIELAB, accumulation.
 
     mode 0: no colour, 1: packed uint32 0x??RRGGBB, 2: (N, 3) uint8 RGB; ``range2`` is the
@@ -186,6 +188,7 @@ def _integrate_cloud(xyz, mode, packed, rgb8, R, t, lut, cbrt_lut, m_lab, stats,
 # The grid
 # --------------------------------------------------------------------------------------
 
+
 class FeatureGrid:
     """Fixed-extent 2-D grid in the map frame accumulating per-cell point statistics.
 
@@ -195,33 +198,44 @@ class FeatureGrid:
     grid are refused (counted), the grid never scrolls.
     """
 
-    def __init__(self, resolution: float = DEFAULT_RESOLUTION,
-                 size: tuple[float, float] = DEFAULT_SIZE,
-                 origin: tuple[float, float] | None = None,
-                 min_points: int = DEFAULT_MIN_POINTS) -> None:
+    def __init__(
+        self,
+        resolution: float = DEFAULT_RESOLUTION,
+        size: tuple[float, float] = DEFAULT_SIZE,
+        origin: tuple[float, float] | None = None,
+        min_points: int = DEFAULT_MIN_POINTS,
+    ) -> None:
         self._init(GridGeometry.from_extent(resolution, size, origin), min_points)
 
     @classmethod
-    def from_geometry(cls, geometry: GridGeometry,
-                      min_points: int = DEFAULT_MIN_POINTS) -> FeatureGrid:
+    def from_geometry(
+        cls, geometry: GridGeometry, min_points: int = DEFAULT_MIN_POINTS
+    ) -> FeatureGrid:
         """Grid with the cells of ``geometry``."""
         grid = cls.__new__(cls)
         grid._init(geometry, min_points)
         return grid
 
     @classmethod
-    def centred_on(cls, x: float, y: float, resolution: float = DEFAULT_RESOLUTION,
-                   size: tuple[float, float] = DEFAULT_SIZE,
-                   min_points: int = DEFAULT_MIN_POINTS) -> FeatureGrid:
+    def centred_on(
+        cls,
+        x: float,
+        y: float,
+        resolution: float = DEFAULT_RESOLUTION,
+        size: tuple[float, float] = DEFAULT_SIZE,
+        min_points: int = DEFAULT_MIN_POINTS,
+    ) -> FeatureGrid:
         """Grid of the given extent centred on (x, y) [m] (e.g. where the robot starts)."""
         return cls.from_geometry(GridGeometry.centred_on(x, y, resolution, size), min_points)
 
     def _init(self, geometry: GridGeometry, min_points: int) -> None:
         if geometry.size > MAX_CELLS:
-            raise ValueError(f"grid of {geometry.nx} x {geometry.ny} cells exceeds "
-                             f"MAX_CELLS={MAX_CELLS}; use a coarser resolution or a smaller size")
+            raise ValueError(
+                f'grid of {geometry.nx} x {geometry.ny} cells exceeds '
+                f'MAX_CELLS={MAX_CELLS}; use a coarser resolution or a smaller size'
+            )
         if int(min_points) < 1:
-            raise ValueError(f"min_points must be >= 1, got {min_points}")
+            raise ValueError(f'min_points must be >= 1, got {min_points}')
         self._geo = geometry
         self._ny, self._nx = geometry.shape
         self.min_points = int(min_points)
@@ -253,17 +267,23 @@ class FeatureGrid:
     def reset(self) -> None:
         """Forget all points and zero the counters."""
         self._stats[:] = 0.0
-        self.counters = {"frames": 0, "points": 0, "accepted": 0, "invalid": 0, "outside": 0,
-                         "beyond_range": 0}
+        self.counters = {
+            'frames': 0,
+            'points': 0,
+            'accepted': 0,
+            'invalid': 0,
+            'outside': 0,
+            'beyond_range': 0,
+        }
 
     def _count(self, n: int, acc: int, bad: int, out: int, far: int = 0) -> int:
         c = self.counters
-        c["frames"] += 1
-        c["points"] += n
-        c["accepted"] += int(acc)
-        c["invalid"] += int(bad)
-        c["outside"] += int(out)
-        c["beyond_range"] += int(far)
+        c['frames'] += 1
+        c['points'] += n
+        c['accepted'] += int(acc)
+        c['invalid'] += int(bad)
+        c['outside'] += int(out)
+        c['beyond_range'] += int(far)
         return int(acc)
 
     # -- integration ------------------------------------------------------------------
@@ -279,18 +299,24 @@ class FeatureGrid:
         else:
             abv = np.asarray(ab).reshape(-1, 2)
             if abv.shape[0] != p.shape[0]:
-                raise ValueError(f"ab has {abv.shape[0]} rows for {p.shape[0]} points")
+                raise ValueError(f'ab has {abv.shape[0]} rows for {p.shape[0]} points')
             if not np.issubdtype(abv.dtype, np.floating):
                 abv = abv.astype(np.float32)
         x0, y0 = self._geo.origin
-        acc, bad, out = _integrate_map_points(p, abv, ab is not None, self._stats, x0, y0,
-                                              self._geo.resolution, self._nx, self._ny)
+        acc, bad, out = _integrate_map_points(
+            p, abv, ab is not None, self._stats, x0, y0, self._geo.resolution, self._nx, self._ny
+        )
         return self._count(p.shape[0], acc, bad, out)
 
-    def integrate_cloud(self, xyz: np.ndarray, rgb: np.ndarray | None = None,
-                        translation=(0.0, 0.0, 0.0), quaternion=(0.0, 0.0, 0.0, 1.0),
-                        transform: np.ndarray | None = None,
-                        max_range: float = math.inf) -> int:
+    def integrate_cloud(
+        self,
+        xyz: np.ndarray,
+        rgb: np.ndarray | None = None,
+        translation=(0.0, 0.0, 0.0),
+        quaternion=(0.0, 0.0, 0.0, 1.0),
+        transform: np.ndarray | None = None,
+        max_range: float = math.inf,
+    ) -> int:
         """Fast path: sensor-frame points + colour + pose of the sensor in the map frame.
 
         ``xyz`` (..., 3) float (may be a strided view into a PointCloud2 buffer);
@@ -304,18 +330,18 @@ class FeatureGrid:
         """
         max_range = float(max_range)
         if not max_range > 0.0:
-            raise ValueError(f"max_range must be > 0 [m], got {max_range}")
+            raise ValueError(f'max_range must be > 0 [m], got {max_range}')
         p = as_points(xyz)
         if transform is not None:
             T = np.asarray(transform, dtype=np.float64)
             if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-                raise ValueError("transform must be a finite 4x4 matrix")
+                raise ValueError('transform must be a finite 4x4 matrix')
             R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
         else:
             R = quaternion_to_matrix(quaternion)
             t = np.asarray(translation, dtype=np.float64).reshape(3)
             if not np.all(np.isfinite(t)):
-                raise ValueError(f"translation must be finite, got {translation}")
+                raise ValueError(f'translation must be finite, got {translation}')
         u = np.zeros(1, dtype=np.uint32)
         rgb8 = np.zeros((1, 3), dtype=np.uint8)
         mode = 0
@@ -328,14 +354,31 @@ class FeatureGrid:
                 u, mode = c.view(np.uint32).reshape(-1), 1
                 n_col = u.shape[0]
             else:
-                raise ValueError(f"colour must be packed float32 rgb / uint32 rgba or "
-                                 f"(N, 3) uint8, got {c.dtype} {c.shape}")
+                raise ValueError(
+                    f'colour must be packed float32 rgb / uint32 rgba or '
+                    f'(N, 3) uint8, got {c.dtype} {c.shape}'
+                )
             if n_col != p.shape[0]:
-                raise ValueError(f"colour has {n_col} values for {p.shape[0]} points")
+                raise ValueError(f'colour has {n_col} values for {p.shape[0]} points')
         x0, y0 = self._geo.origin
-        acc, bad, out, far = _integrate_cloud(p, mode, u, rgb8, R, t, LINEAR_LUT, CBRT_LUT,
-                                              M_LAB, self._stats, x0, y0, self._geo.resolution,
-                                              self._nx, self._ny, max_range * max_range)
+        acc, bad, out, far = _integrate_cloud(
+            p,
+            mode,
+            u,
+            rgb8,
+            R,
+            t,
+            LINEAR_LUT,
+            CBRT_LUT,
+            M_LAB,
+            self._stats,
+            x0,
+            y0,
+            self._geo.resolution,
+            self._nx,
+            self._ny,
+            max_range * max_range,
+        )
         return self._count(p.shape[0], acc, bad, out, far)
 
     # -- statistics and features -------------------------------------------------------
@@ -354,7 +397,7 @@ class FeatureGrid:
         ref = np.column_stack([self._geo.centres(self._geo.unflat(flat)), s[:, _ZREF]])
         sums = s[:, [_SX, _SY, _SZ]]
         S2 = s[:, _SECOND].reshape(-1, 3, 3)
-        with np.errstate(invalid="ignore", divide="ignore"):
+        with np.errstate(invalid='ignore', divide='ignore'):
             d = sums / n[:, None]
         d[n == 0] = 0.0
         scatter = S2 - n[:, None, None] * d[:, :, None] * d[:, None, :]
@@ -379,7 +422,7 @@ class FeatureGrid:
         c = self._geo.check_cells(cells)
         r = int(radius)
         if r < 0:
-            raise ValueError(f"radius must be >= 0 cells, got {radius}")
+            raise ValueError(f'radius must be >= 0 cells, got {radius}')
         S = self._stats.reshape(self._ny, self._nx, _NSTAT)
         res = self._geo.resolution
         rows, cols = c[:, 0], c[:, 1]
@@ -394,18 +437,27 @@ class FeatureGrid:
                 ok = (rr >= 0) & (rr < self._ny) & (cc >= 0) & (cc < self._nx)
                 s = S[rr[ok], cc[ok]]
                 ni = s[:, _N]
-                off = np.stack([np.full(len(s), dc * res), np.full(len(s), dr * res),
-                                np.where(ni > 0, s[:, _ZREF] - zc[ok], 0.0)], axis=1)
+                off = np.stack(
+                    [
+                        np.full(len(s), dc * res),
+                        np.full(len(s), dr * res),
+                        np.where(ni > 0, s[:, _ZREF] - zc[ok], 0.0),
+                    ],
+                    axis=1,
+                )
                 si = s[:, [_SX, _SY, _SZ]]
                 n[ok] += ni
                 sums[ok] += si + ni[:, None] * off
-                S2[ok] += (s[:, _SECOND].reshape(-1, 3, 3) + off[:, :, None] * si[:, None, :]
-                           + si[:, :, None] * off[:, None, :]
-                           + ni[:, None, None] * off[:, :, None] * off[:, None, :])
+                S2[ok] += (
+                    s[:, _SECOND].reshape(-1, 3, 3)
+                    + off[:, :, None] * si[:, None, :]
+                    + si[:, :, None] * off[:, None, :]
+                    + ni[:, None, None] * off[:, :, None] * off[:, None, :]
+                )
                 nab[ok] += s[:, _NAB]
                 sab[ok] += s[:, [_SA, _SB]]
         ref = np.column_stack([self._geo.centres(c) if k else np.zeros((0, 2)), zc])
-        with np.errstate(invalid="ignore", divide="ignore"):
+        with np.errstate(invalid='ignore', divide='ignore'):
             d = sums / n[:, None]
         d[n == 0] = 0.0
         scatter = S2 - n[:, None, None] * d[:, :, None] * d[:, None, :]
@@ -429,13 +481,13 @@ class FeatureGrid:
         if cells is None:
             keep = np.all(np.isfinite(d[:, SHAPE_SLICE]), axis=1)
             c, d = c[keep], d[keep]
-            st = CellStats(st.count[keep], st.mean[keep], st.scatter[keep],
-                           st.count_ab[keep], st.sum_ab[keep])
+            st = CellStats(
+                st.count[keep], st.mean[keep], st.scatter[keep], st.count_ab[keep], st.sum_ab[keep]
+            )
         centres = np.empty((len(c), 3))
         centres[:, :2] = self._geo.centres(c) if len(c) else np.zeros((0, 2))
         centres[:, 2] = st.mean[:, 2]
-        return FeatureSet(c, centres, d, st.count.astype(np.int64),
-                          np.all(np.isfinite(d), axis=1))
+        return FeatureSet(c, centres, d, st.count.astype(np.int64), np.all(np.isfinite(d), axis=1))
 
     def valid_mask(self) -> np.ndarray:
         """(ny, nx) bool: cell has >= min_points points and finite shape features."""

@@ -44,9 +44,13 @@ def from_array(arr: np.ndarray, geometry: GridGeometry) -> FeatureSet:
     keep = inside & np.isfinite(d).all(axis=1)
     count = arr['count'] if 'count' in arr.dtype.names else np.zeros(len(arr), np.uint32)
     centres = np.stack([arr['x'], arr['y'], arr['z']], axis=1).astype(np.float64)
-    return FeatureSet(indices=np.stack([row, col], axis=1)[keep], centres=centres[keep],
-                      d_sa=d[keep], count=np.asarray(count)[keep],
-                      complete=np.ones(int(keep.sum()), dtype=bool))
+    return FeatureSet(
+        indices=np.stack([row, col], axis=1)[keep],
+        centres=centres[keep],
+        d_sa=d[keep],
+        count=np.asarray(count)[keep],
+        complete=np.ones(int(keep.sum()), dtype=bool),
+    )
 
 
 def feature_image(fs: FeatureSet, geometry: GridGeometry) -> np.ndarray:

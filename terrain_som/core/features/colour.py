@@ -21,9 +21,13 @@ import numpy as np
 from numba import njit
 
 #: Linear sRGB -> CIE XYZ (D65) matrix (IEC 61966-2-1, Lindbloom's digits).
-SRGB_TO_XYZ = np.array([[0.4124564, 0.3575761, 0.1804375],
-                        [0.2126729, 0.7151522, 0.0721750],
-                        [0.0193339, 0.1191920, 0.9503041]])
+SRGB_TO_XYZ = np.array(
+    [
+        [0.4124564, 0.3575761, 0.1804375],
+        [0.2126729, 0.7151522, 0.0721750],
+        [0.0193339, 0.1191920, 0.9503041],
+    ]
+)
 #: D65 reference white (X, Y, Z) ~ (0.95047, 1.0, 1.08883): the matrix row sums, so that
 #: sRGB white maps to a* = b* = 0 exactly.
 D65_WHITE = SRGB_TO_XYZ.sum(axis=1)
@@ -49,6 +53,7 @@ CBRT_LUT = np.cbrt(np.arange(1025) / 1024.0)
 
 # ------------------------------------------------------------------------------ packing
 
+
 def _byte_order(dt: np.dtype) -> str:
     if dt.byteorder == '=':
         return '>' if _NATIVE_BIG else '<'
@@ -64,8 +69,10 @@ def unpack_rgb(packed: np.ndarray) -> np.ndarray:
     """
     v = np.asarray(packed)
     if v.dtype.kind not in 'fiu' or v.dtype.itemsize != 4:
-        raise ValueError(f'packed colours must be float32, uint32 or int32, got {v.dtype} '
-                         '(do not cast packed floats: the bits are the colour)')
+        raise ValueError(
+            f'packed colours must be float32, uint32 or int32, got {v.dtype} '
+            '(do not cast packed floats: the bits are the colour)'
+        )
     u = v.view(np.dtype(_byte_order(v.dtype) + 'u4'))
     out = np.empty(v.shape + (3,), np.uint8)
     out[..., 0] = (u >> 16) & 0xFF
@@ -97,8 +104,12 @@ def pack_rgb(rgb: np.ndarray, alpha: int = 0) -> np.ndarray:
     if not 0 <= int(alpha) <= 255:
         raise ValueError(f'alpha must be in 0..255, got {alpha}')
     c = c.astype(np.uint32)
-    return ((np.uint32(alpha) << np.uint32(24)) | (c[..., 0] << np.uint32(16))
-            | (c[..., 1] << np.uint32(8)) | c[..., 2]).astype(np.uint32)
+    return (
+        (np.uint32(alpha) << np.uint32(24))
+        | (c[..., 0] << np.uint32(16))
+        | (c[..., 1] << np.uint32(8))
+        | c[..., 2]
+    ).astype(np.uint32)
 
 
 @njit(cache=True, inline='always')
@@ -109,15 +120,16 @@ def unpack_word(u):
 
 # ------------------------------------------------------------------------------ CIELAB
 
+
 def _linear_rgb(rgb: np.ndarray) -> np.ndarray:
     rgb = np.asarray(rgb)
     if rgb.ndim != 2 or rgb.shape[1] != 3:
-        raise ValueError(f"rgb must have shape (N, 3), got {rgb.shape}")
+        raise ValueError(f'rgb must have shape (N, 3), got {rgb.shape}')
     if rgb.dtype == np.uint8:
         return LINEAR_LUT[rgb]
     if np.issubdtype(rgb.dtype, np.floating):
         return srgb_to_linear(np.clip(rgb, 0.0, 1.0))
-    raise ValueError(f"rgb must be uint8 or float in [0, 1], got {rgb.dtype}")
+    raise ValueError(f'rgb must be uint8 or float in [0, 1], got {rgb.dtype}')
 
 
 def _lab_f(t: np.ndarray) -> np.ndarray:
@@ -143,8 +155,7 @@ def rgb_to_ab(rgb: np.ndarray) -> np.ndarray:
     return out
 
 
-
-@njit(cache=True, inline="always")
+@njit(cache=True, inline='always')
 def fast_cbrt(t, table):
     """Cube root of t > 0.008: table guess + two Halley steps (~1e-15 rel.; libm is slower)."""
     k = int(t * 1024.0 + 0.5)
@@ -157,8 +168,7 @@ def fast_cbrt(t, table):
     return y
 
 
-
-@njit(cache=True, inline="always")
+@njit(cache=True, inline='always')
 def lab_ab(lr, lg, lb, cbrt_lut, m_lab):
     """Linear RGB -> (a*, b*)."""
     eps = (6.0 / 29.0) ** 3
@@ -179,4 +189,3 @@ def rgb8_to_ab(rgb, lut, cbrt_lut, m_lab, out):
         a, b = lab_ab(lut[rgb[i, 0]], lut[rgb[i, 1]], lut[rgb[i, 2]], cbrt_lut, m_lab)
         out[i, 0] = a
         out[i, 1] = b
-

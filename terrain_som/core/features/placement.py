@@ -28,9 +28,9 @@ WAITING_CLOUDS = 2
 class PlaceOutcome(enum.Enum):
     """What :meth:`CloudPlacer.place` decided for a cloud."""
 
-    PLACED = 'placed'                  # transform known: integrate now
-    WAITING = 'waiting'                # newer than the newest odometry: held
-    NO_ODOMETRY = 'no_odometry'        # no odometry received yet
+    PLACED = 'placed'  # transform known: integrate now
+    WAITING = 'waiting'  # newer than the newest odometry: held
+    NO_ODOMETRY = 'no_odometry'  # no odometry received yet
     OUTSIDE_BUFFER = 'outside_buffer'  # stamp outside the odometry buffer
 
 
@@ -53,8 +53,13 @@ class CloudPlacer:
     extrinsic; ``odom_buffer`` [s]: span of odometry kept; ``waiting``: clouds held.
     """
 
-    def __init__(self, map_frame: str, base_T_sensor: np.ndarray, odom_buffer: float = 5.0,
-                 waiting: int = WAITING_CLOUDS) -> None:
+    def __init__(
+        self,
+        map_frame: str,
+        base_T_sensor: np.ndarray,
+        odom_buffer: float = 5.0,
+        waiting: int = WAITING_CLOUDS,
+    ) -> None:
         if int(waiting) < 1:
             raise ValueError(f'waiting must be >= 1, got {waiting}')
         self.map_frame = str(map_frame)
@@ -63,8 +68,9 @@ class CloudPlacer:
         self.waiting = int(waiting)
         self._held: deque[tuple[float, str, Any]] = deque()
 
-    def add_odometry(self, stamp: float, position, orientation
-                     ) -> tuple[bool, list[tuple[Any, Placement]]]:
+    def add_odometry(
+        self, stamp: float, position, orientation
+    ) -> tuple[bool, list[tuple[Any, Placement]]]:
         """Add a base_link pose [m, quaternion]; return (accepted, held items now placed).
 
         A non-finite pose or a zero quaternion is refused (accepted False, nothing placed).
@@ -94,8 +100,9 @@ class CloudPlacer:
     def _lookup(self, stamp: float, frame_id: str) -> Placement:
         pose = self.poses.at(stamp)
         if pose is None:
-            outcome = PlaceOutcome.NO_ODOMETRY if not len(self.poses) \
-                else PlaceOutcome.OUTSIDE_BUFFER
+            outcome = (
+                PlaceOutcome.NO_ODOMETRY if not len(self.poses) else PlaceOutcome.OUTSIDE_BUFFER
+            )
             return Placement(outcome)
         return Placement(PlaceOutcome.PLACED, pose.matrix() @ self.base_T_sensor)
 

@@ -31,15 +31,16 @@ from terrain_som.core.features.colour import rgb_to_ab
 def as_points(xyz: np.ndarray) -> np.ndarray:
     xyz = np.asarray(xyz)
     if xyz.shape[-1:] != (3,):
-        raise ValueError(f"points must have shape (..., 3), got {xyz.shape}")
+        raise ValueError(f'points must have shape (..., 3), got {xyz.shape}')
     if not np.issubdtype(xyz.dtype, np.floating):
-        raise ValueError(f"points must be float, got {xyz.dtype}")
+        raise ValueError(f'points must be float, got {xyz.dtype}')
     return xyz.reshape(-1, 3)
 
 
 # --------------------------------------------------------------------------------------
 # Shape features and cell statistics
 # --------------------------------------------------------------------------------------
+
 
 def shape_features(cov: np.ndarray) -> np.ndarray:
     """(..., 3, 3) covariance -> (..., 3) (s1 linearity, s2 planarity, s3 scattering).
@@ -48,7 +49,7 @@ def shape_features(cov: np.ndarray) -> np.ndarray:
     """
     cov = np.asarray(cov, dtype=np.float64)
     if cov.shape[-2:] != (3, 3):
-        raise ValueError(f"covariance must have shape (..., 3, 3), got {cov.shape}")
+        raise ValueError(f'covariance must have shape (..., 3, 3), got {cov.shape}')
     out = np.full(cov.shape[:-2] + (3,), np.nan)
     ok = np.all(np.isfinite(cov), axis=(-2, -1))
     if not np.any(ok):
@@ -57,10 +58,11 @@ def shape_features(cov: np.ndarray) -> np.ndarray:
     lam = np.maximum(lam, 0.0)
     l1 = lam[..., 0]
     good = l1 > 0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        f = np.stack([(lam[..., 0] - lam[..., 1]) / l1,
-                      (lam[..., 1] - lam[..., 2]) / l1,
-                      lam[..., 2] / l1], axis=-1)
+    with np.errstate(invalid='ignore', divide='ignore'):
+        f = np.stack(
+            [(lam[..., 0] - lam[..., 1]) / l1, (lam[..., 1] - lam[..., 2]) / l1, lam[..., 2] / l1],
+            axis=-1,
+        )
     f[~good] = np.nan
     out[ok] = f
     return out
@@ -99,12 +101,13 @@ class CellStats:
         else:
             ab = np.asarray(ab, dtype=np.float64).reshape(-1, 2)
             if ab.shape[0] != ok.shape[0]:
-                raise ValueError(f"ab has {ab.shape[0]} rows for {ok.shape[0]} points")
+                raise ValueError(f'ab has {ab.shape[0]} rows for {ok.shape[0]} points')
             ab = ab[ok]
             ab = ab[np.all(np.isfinite(ab), axis=1)]
             n_ab, s_ab = ab.shape[0], ab.sum(axis=0)
-        return cls(np.array([float(n)]), mean[None], scatter[None],
-                   np.array([float(n_ab)]), s_ab[None])
+        return cls(
+            np.array([float(n)]), mean[None], scatter[None], np.array([float(n_ab)]), s_ab[None]
+        )
 
     def combined(self) -> CellStats:
         """Statistics of the union of all K sets (K = 1), by the parallel-variance formula."""
@@ -117,14 +120,18 @@ class CellStats:
         else:
             mean = (n_i[nz, None] * self.mean[nz]).sum(axis=0) / n
             d = self.mean[nz] - mean
-            scatter = self.scatter[nz].sum(axis=0) + np.einsum("k,ki,kj->ij", n_i[nz], d, d)
-        return CellStats(np.array([n]), mean[None], scatter[None],
-                         np.array([float(self.count_ab.sum())]),
-                         self.sum_ab.sum(axis=0)[None])
+            scatter = self.scatter[nz].sum(axis=0) + np.einsum('k,ki,kj->ij', n_i[nz], d, d)
+        return CellStats(
+            np.array([n]),
+            mean[None],
+            scatter[None],
+            np.array([float(self.count_ab.sum())]),
+            self.sum_ab.sum(axis=0)[None],
+        )
 
     def covariance(self) -> np.ndarray:
         """(K, 3, 3) population covariance [m^2] (NaN for empty sets)."""
-        with np.errstate(invalid="ignore", divide="ignore"):
+        with np.errstate(invalid='ignore', divide='ignore'):
             return self.scatter / np.where(self.count > 0, self.count, np.nan)[:, None, None]
 
     def descriptors(self, min_points: int = 1) -> np.ndarray:
@@ -138,13 +145,12 @@ class CellStats:
         return out
 
 
-def points_descriptor(xyz: np.ndarray, rgb: np.ndarray | None = None,
-                      min_points: int = 1) -> np.ndarray:
+def points_descriptor(
+    xyz: np.ndarray, rgb: np.ndarray | None = None, min_points: int = 1
+) -> np.ndarray:
     """(5,) d_sa of one point set, with exactly the grid's feature definition.
 
     ``xyz`` (N, 3) [m]; ``rgb`` (N, 3) uint8 or float in [0, 1], or None (a1 = a2 = NaN).
     """
     ab = None if rgb is None else rgb_to_ab(np.asarray(rgb).reshape(-1, 3))
     return CellStats.from_points(xyz, ab).descriptors(min_points)[0]
-
-

@@ -12,5 +12,13 @@ from terrain_som.core.learning.pairing import Pairing, PoseOutcome
 from terrain_som.core.learning.schedule import last_refit_point, reconstruct, refit_seed
 from terrain_som.core.learning.trail import TrailError, TrailStore
 
-__all__ = ['OnlineLearner', 'Pairing', 'PoseOutcome', 'TrailError', 'TrailStore',
-           'last_refit_point', 'reconstruct', 'refit_seed']
+__all__ = [
+    'OnlineLearner',
+    'Pairing',
+    'PoseOutcome',
+    'TrailError',
+    'TrailStore',
+    'last_refit_point',
+    'reconstruct',
+    'refit_seed',
+]

@@ -62,28 +62,57 @@ class OnlineLearner:
     'model_corrupt', 'trail_recovered' (from the thread where it happens; keep it cheap).
     """
 
-    def __init__(self, state_dir: str | os.PathLike, rows: int = 10, cols: int = 10, k: int = 3,
-                 gain: float = 10.0, learning_rate: float = 0.99, gain_decay: float = 0.05,
-                 epochs: int = 300, min_samples: int = 50, retrain_every: int = 100,
-                 seed: int = 0, footprint_radius: float = 0.15, max_cells_per_cycle: int = 20,
-                 background: bool = True, geometry: GridGeometry = DEFAULT_GEOMETRY,
-                 allow_post_contact: bool = True, history_s: float = 60.0,
-                 on_event: Callable[[str, dict], None] | None = None,
-                 som_class: Any = None) -> None:
-        for name, value in (("rows", rows), ("cols", cols), ("k", k), ("epochs", epochs),
-                            ("min_samples", min_samples), ("retrain_every", retrain_every)):
+    def __init__(
+        self,
+        state_dir: str | os.PathLike,
+        rows: int = 10,
+        cols: int = 10,
+        k: int = 3,
+        gain: float = 10.0,
+        learning_rate: float = 0.99,
+        gain_decay: float = 0.05,
+        epochs: int = 300,
+        min_samples: int = 50,
+        retrain_every: int = 100,
+        seed: int = 0,
+        footprint_radius: float = 0.15,
+        max_cells_per_cycle: int = 20,
+        background: bool = True,
+        geometry: GridGeometry = DEFAULT_GEOMETRY,
+        allow_post_contact: bool = True,
+        history_s: float = 60.0,
+        on_event: Callable[[str, dict], None] | None = None,
+        som_class: Any = None,
+    ) -> None:
+        for name, value in (
+            ('rows', rows),
+            ('cols', cols),
+            ('k', k),
+            ('epochs', epochs),
+            ('min_samples', min_samples),
+            ('retrain_every', retrain_every),
+        ):
             if int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value}")
+                raise ValueError(f'{name} must be a positive integer, got {value}')
         self.rows, self.cols, self.k = int(rows), int(cols), int(k)
-        self.gain, self.learning_rate, self.gain_decay = float(gain), float(learning_rate), \
-            float(gain_decay)
+        self.gain, self.learning_rate, self.gain_decay = (
+            float(gain),
+            float(learning_rate),
+            float(gain_decay),
+        )
         self.epochs, self.min_samples = int(epochs), int(min_samples)
         self.retrain_every, self.seed = int(retrain_every), int(seed)
         self.background = bool(background)
         self.on_event = on_event
         self._som_class = som_class or default_som_class()
-        self.pairing = Pairing(geometry, footprint_radius, max_cells_per_cycle, self.seed,
-                               allow_post_contact, history_s)
+        self.pairing = Pairing(
+            geometry,
+            footprint_radius,
+            max_cells_per_cycle,
+            self.seed,
+            allow_post_contact,
+            history_s,
+        )
         self.state = StateDirectory(state_dir, self._som_class, self._hyper)
         self.state_dir = self.state.path
 
@@ -94,14 +123,21 @@ class OnlineLearner:
         self._closed = False
         self._version = 0
         self._counters: dict[str, float] = {
-            "samples_stored": 0, "cycles": 0, "cycles_without_cells": 0, "refits_started": 0,
-            "refits_done": 0, "refits_failed": 0, "rebuilds": 0, "saves": 0,
-            "last_save_time": float("nan"), "last_refit_duration": float("nan"),
+            'samples_stored': 0,
+            'cycles': 0,
+            'cycles_without_cells': 0,
+            'refits_started': 0,
+            'refits_done': 0,
+            'refits_failed': 0,
+            'rebuilds': 0,
+            'saves': 0,
+            'last_save_time': float('nan'),
+            'last_refit_duration': float('nan'),
         }
         self._trail = TrailStore(self.state.trail_path)
         if self._trail.recovered is not None:
-            self._emit("trail_recovered", {"recovery": self._trail.recovered})
-        self._counters["samples_stored"] = len(self._trail)
+            self._emit('trail_recovered', {'recovery': self._trail.recovered})
+        self._counters['samples_stored'] = len(self._trail)
         self._start_up()
 
     # -- helpers ---------------------------------------------------------------------
@@ -117,22 +153,35 @@ class OnlineLearner:
 
     @property
     def _hyper(self) -> dict[str, Any]:
-        return dict(rows=self.rows, cols=self.cols, gain=self.gain,
-                    learning_rate=self.learning_rate, gain_decay=self.gain_decay,
-                    epochs=self.epochs, min_samples=self.min_samples,
-                    retrain_every=self.retrain_every, seed=self.seed)
+        return dict(
+            rows=self.rows,
+            cols=self.cols,
+            gain=self.gain,
+            learning_rate=self.learning_rate,
+            gain_decay=self.gain_decay,
+            epochs=self.epochs,
+            min_samples=self.min_samples,
+            retrain_every=self.retrain_every,
+            seed=self.seed,
+        )
 
     def _new_som(self, seed: int) -> Any:
-        return self._som_class(rows=self.rows, cols=self.cols, dim=DIM, gain=self.gain,
-                               learning_rate=self.learning_rate, gain_decay=self.gain_decay,
-                               seed=seed)
+        return self._som_class(
+            rows=self.rows,
+            cols=self.cols,
+            dim=DIM,
+            gain=self.gain,
+            learning_rate=self.learning_rate,
+            gain_decay=self.gain_decay,
+            seed=seed,
+        )
 
     def _emit(self, name: str, info: dict) -> None:
         if self.on_event is not None:
             try:
                 self.on_event(name, info)
             except Exception:  # noqa: BLE001 - a faulty observer must not stop learning
-                logger.exception("on_event callback failed for %s", name)
+                logger.exception('on_event callback failed for %s', name)
 
     # -- start-up --------------------------------------------------------------------
     def _start_up(self) -> None:
@@ -142,7 +191,7 @@ class OnlineLearner:
                 self._model, self._n_applied, self._base = self._new_som(self.seed), 0, 0
                 rebuilt = len(self._trail) > 0 or self.state.model_path.exists()
                 if rebuilt:
-                    self._counters["rebuilds"] += 1
+                    self._counters['rebuilds'] += 1
             else:
                 self._model, self._n_applied, self._base = saved
                 rebuilt = False
@@ -152,24 +201,29 @@ class OnlineLearner:
                 model = copy.deepcopy(self._model)
                 partial_fit_each(model, X)
                 self._model, self._n_applied = model, len(self._trail)
-                logger.info("applied %d trail descriptors missing from the model", missing)
+                logger.info('applied %d trail descriptors missing from the model', missing)
             self._version = 1
             if saved is None or missing:
                 self._save()
             if rebuilt:
-                self._emit("rebuilt", {"n_samples": self._n_applied})
-            logger.info("learner started in %s: %d descriptors, model based on refit point %d",
-                        self.state_dir, self._n_applied, self._base)
+                self._emit('rebuilt', {'n_samples': self._n_applied})
+            logger.info(
+                'learner started in %s: %d descriptors, model based on refit point %d',
+                self.state_dir,
+                self._n_applied,
+                self._base,
+            )
             self._maybe_refit()
 
     # -- persistence -----------------------------------------------------------------
     def _save(self) -> None:
         """Save the model and learner.json (lock held); an unfitted model has nothing to save."""
-        if not getattr(self._model, "is_fitted", True):
+        if not getattr(self._model, 'is_fitted', True):
             return
-        self._counters["last_save_time"] = self.state.save(self._model, self._n_applied,
-                                                           self._base)
-        self._counters["saves"] += 1
+        self._counters['last_save_time'] = self.state.save(
+            self._model, self._n_applied, self._base
+        )
+        self._counters['saves'] += 1
 
     # -- refit policy ----------------------------------------------------------------
     def _maybe_refit(self) -> None:
@@ -180,12 +234,13 @@ class OnlineLearner:
         if t <= self._base:
             return
         self._refit_target = t
-        self._counters["refits_started"] += 1
-        self._emit("refit_started", {"target": t})
-        logger.info("refit started on the first %d descriptors (%d epochs)", t, self.epochs)
+        self._counters['refits_started'] += 1
+        self._emit('refit_started', {'target': t})
+        logger.info('refit started on the first %d descriptors (%d epochs)', t, self.epochs)
         if self.background:
-            self._thread = threading.Thread(target=self._refit, args=(t,),
-                                            name=f"som-refit-{t}", daemon=True)
+            self._thread = threading.Thread(
+                target=self._refit, args=(t,), name=f'som-refit-{t}', daemon=True
+            )
             self._thread.start()
         else:
             self._refit(t)
@@ -198,12 +253,12 @@ class OnlineLearner:
             som.fit(X, epochs=self.epochs)
         except Exception as exc:  # noqa: BLE001 - reported, the live model stays
             with self._lock:
-                self._counters["refits_failed"] += 1
+                self._counters['refits_failed'] += 1
                 self._refit_target = 0
                 self._thread = None
                 self._idle.notify_all()
-            logger.exception("refit on %d descriptors failed; keeping the current model", t)
-            self._emit("refit_failed", {"target": t, "error": str(exc)})
+            logger.exception('refit on %d descriptors failed; keeping the current model', t)
+            self._emit('refit_failed', {'target': t, 'error': str(exc)})
             return
         with self._lock:
             pending = self._n_applied - t
@@ -213,17 +268,31 @@ class OnlineLearner:
             self._model, self._base = som, t
             self._version += 1
             duration = time.perf_counter() - began
-            self._counters["refits_done"] += 1
-            self._counters["last_refit_duration"] = duration
+            self._counters['refits_done'] += 1
+            self._counters['last_refit_duration'] = duration
             self._save()
             qe = self._qe_locked(None)
             self._refit_target = 0
             self._thread = None
-            logger.info("refit on %d descriptors done in %.2f s (+%d applied incrementally); "
-                        "%d samples, quantization error %.4g", t, duration, pending,
-                        self._n_applied, qe)
-            self._emit("refit_done", {"target": t, "pending": pending, "duration": duration,
-                                      "quantization_error": qe, "version": self._version})
+            logger.info(
+                'refit on %d descriptors done in %.2f s (+%d applied incrementally); '
+                '%d samples, quantization error %.4g',
+                t,
+                duration,
+                pending,
+                self._n_applied,
+                qe,
+            )
+            self._emit(
+                'refit_done',
+                {
+                    'target': t,
+                    'pending': pending,
+                    'duration': duration,
+                    'quantization_error': qe,
+                    'version': self._version,
+                },
+            )
             self._maybe_refit()
             self._idle.notify_all()
 
@@ -247,14 +316,16 @@ class OnlineLearner:
         with self._lock:
             return self.pairing.observe_pose(stamp, x, y)
 
-    def form_descriptors(self, start: float, end: float, c1: float, c2: float,
-                         c3: float) -> np.ndarray:
+    def form_descriptors(
+        self, start: float, end: float, c1: float, c2: float, c3: float
+    ) -> np.ndarray:
         """Training descriptors (n, 8) of the gait cycle [start, end) [s] (nothing stored)."""
         with self._lock:
             return self.pairing.form_descriptors(start, end, c1, c2, c3)
 
-    def add_gait_cycle(self, start: float, end: float, c1: float, c2: float,
-                       c3: float) -> np.ndarray:
+    def add_gait_cycle(
+        self, start: float, end: float, c1: float, c2: float, c3: float
+    ) -> np.ndarray:
         """Pair the cycle's costs with the swept cells, store and learn; return d (n, 8).
 
         c1 [W], c2 [m/s], c3 [rad^2] over the window [start, end) [s].  The descriptors are
@@ -262,11 +333,14 @@ class OnlineLearner:
         """
         X = self.form_descriptors(start, end, c1, c2, c3)
         with self._lock:
-            self._counters["cycles"] += 1
+            self._counters['cycles'] += 1
             if len(X) == 0:
-                self._counters["cycles_without_cells"] += 1
-                logger.warning("gait cycle [%.3f, %.3f) s swept no cell with features: "
-                               "nothing learned", start, end)
+                self._counters['cycles_without_cells'] += 1
+                logger.warning(
+                    'gait cycle [%.3f, %.3f) s swept no cell with features: nothing learned',
+                    start,
+                    end,
+                )
                 return X
         self.add_descriptors(np.full(len(X), float(end)), X)
         return X
@@ -283,7 +357,7 @@ class OnlineLearner:
             X = X.reshape(1, DIM)
         with self._lock:
             if self._closed:
-                raise RuntimeError("learner is closed")
+                raise RuntimeError('learner is closed')
             n_total = self._trail.append(stamps, X)  # validates shapes and finiteness
             if len(X) == 0:
                 return n_total
@@ -291,14 +365,25 @@ class OnlineLearner:
             partial_fit_each(model, X)
             self._model, self._n_applied = model, n_total
             self._version += 1
-            self._counters["samples_stored"] = n_total
+            self._counters['samples_stored'] = n_total
             self._maybe_refit()
             self._save()
             qe = self._qe_locked(X)
-            logger.info("stored %d descriptors (%d in the trail); quantization error on them "
-                        "%.4g", len(X), n_total, qe)
-            self._emit("stored", {"n": len(X), "n_samples": n_total, "version": self._version,
-                                  "quantization_error": qe})
+            logger.info(
+                'stored %d descriptors (%d in the trail); quantization error on them %.4g',
+                len(X),
+                n_total,
+                qe,
+            )
+            self._emit(
+                'stored',
+                {
+                    'n': len(X),
+                    'n_samples': n_total,
+                    'version': self._version,
+                    'quantization_error': qe,
+                },
+            )
             return n_total
 
     # -- public API: model out -------------------------------------------------------
@@ -339,8 +424,8 @@ class OnlineLearner:
     def _qe_locked(self, X: np.ndarray | None) -> float:
         if X is None:
             X = self._trail.load()[1]
-        if len(X) == 0 or not getattr(self._model, "is_fitted", True):
-            return float("nan")
+        if len(X) == 0 or not getattr(self._model, 'is_fitted', True):
+            return float('nan')
         return float(self._model.quantization_error(X))
 
     def quantization_error(self, window: int | None = None) -> float:

@@ -60,9 +60,9 @@ class PoseOutcome(enum.Enum):
     """What :meth:`Pairing.observe_pose` did with a pose."""
 
     ACCEPTED = 'accepted'
-    NOT_NEWER = 'not_newer'      # stamp not after the last pose: ignored
-    INVALID = 'invalid'          # NaN/inf, or beyond MAX_POSITION_M: refused
-    TIME_RESET = 'time_reset'    # time jumped back: pairing state reset, pose accepted
+    NOT_NEWER = 'not_newer'  # stamp not after the last pose: ignored
+    INVALID = 'invalid'  # NaN/inf, or beyond MAX_POSITION_M: refused
+    TIME_RESET = 'time_reset'  # time jumped back: pairing state reset, pose accepted
 
 
 class Pairing:
@@ -72,12 +72,19 @@ class Pairing:
     long poses and superseded snapshots are kept.
     """
 
-    def __init__(self, geometry: GridGeometry, footprint_radius: float = 0.15,
-                 max_cells_per_cycle: int = 20, seed: int = 0, allow_post_contact: bool = True,
-                 history_s: float = 60.0) -> None:
+    def __init__(
+        self,
+        geometry: GridGeometry,
+        footprint_radius: float = 0.15,
+        max_cells_per_cycle: int = 20,
+        seed: int = 0,
+        allow_post_contact: bool = True,
+        history_s: float = 60.0,
+    ) -> None:
         if int(max_cells_per_cycle) != max_cells_per_cycle or max_cells_per_cycle < 1:
-            raise ValueError(f'max_cells_per_cycle must be a positive integer, '
-                             f'got {max_cells_per_cycle}')
+            raise ValueError(
+                f'max_cells_per_cycle must be a positive integer, got {max_cells_per_cycle}'
+            )
         if not history_s > 0:
             raise ValueError(f'history_s must be positive [s], got {history_s}')
         self.sweep = FootprintSweep(footprint_radius, geometry)
@@ -85,10 +92,14 @@ class Pairing:
         self.seed = int(seed)
         self.allow_post_contact = bool(allow_post_contact)
         self.history_s = float(history_s)
-        self.counters: dict[str, int] = {'post_contact_cells': 0, 'poses_ignored': 0,
-                                         'poses_decimated': 0, 'poses_invalid': 0,
-                                         'time_resets': 0}
-        self._last_stamp: float | None = None   # last pose stamp received (any outcome)
+        self.counters: dict[str, int] = {
+            'post_contact_cells': 0,
+            'poses_ignored': 0,
+            'poses_decimated': 0,
+            'poses_invalid': 0,
+            'time_resets': 0,
+        }
+        self._last_stamp: float | None = None  # last pose stamp received (any outcome)
         self.reset()
 
     @property
@@ -103,7 +114,7 @@ class Pairing:
         self._covered: set[tuple[int, int]] = set()
         self._poses: list[tuple[float, float, float]] = []  # (stamp [s], x [m], y [m])
         self._n_poses = 0
-        self._features_seen = 0      # observe_features calls so far
+        self._features_seen = 0  # observe_features calls so far
         self._features_at_pose = -1  # ... at the last kept pose
         self._pending = (-math.inf, 0.0, 0.0)  # newest pose skipped by decimation
 
@@ -118,10 +129,12 @@ class Pairing:
         dsa = np.asarray(feature_set.d_sa, dtype=np.float64).reshape(-1, N_FEATURES)
         complete = np.asarray(feature_set.complete, dtype=bool).reshape(-1)
         if not (len(idx) == len(dsa) == len(complete)):
-            raise ValueError(f'feature set fields disagree: {len(idx)} indices, {len(dsa)} '
-                             f'd_sa rows, {len(complete)} complete flags')
+            raise ValueError(
+                f'feature set fields disagree: {len(idx)} indices, {len(dsa)} '
+                f'd_sa rows, {len(complete)} complete flags'
+            )
         ok = complete & np.all(np.isfinite(dsa), axis=1) & self.geometry.contains(idx)
-        self._flush_pending()       # cells touched so far see the features before this
+        self._flush_pending()  # cells touched so far see the features before this
         self._dsa[idx[ok, 0], idx[ok, 1]] = dsa[ok]
         self._features_seen += 1
 
@@ -137,8 +150,10 @@ class Pairing:
         features).
         """
         stamp, x, y = float(stamp), float(x), float(y)
-        if not (math.isfinite(stamp) and math.isfinite(x) and math.isfinite(y)) \
-                or max(abs(x), abs(y)) > MAX_POSITION_M:
+        if (
+            not (math.isfinite(stamp) and math.isfinite(x) and math.isfinite(y))
+            or max(abs(x), abs(y)) > MAX_POSITION_M
+        ):
             self.counters['poses_invalid'] += 1
             return PoseOutcome.INVALID
         outcome = PoseOutcome.ACCEPTED
@@ -172,9 +187,12 @@ class Pairing:
             # to the skipped pose); only the entry stamps of cells touched in between
             # are those of the next kept pose.
             step = POSE_STEP * self.geometry.resolution
-            if decimate and self._features_seen == self._features_at_pose \
-                    and (x - px) ** 2 + (y - py) ** 2 < step * step \
-                    and stamp - pt < POSE_STEP_S:
+            if (
+                decimate
+                and self._features_seen == self._features_at_pose
+                and (x - px) ** 2 + (y - py) ** 2 < step * step
+                and stamp - pt < POSE_STEP_S
+            ):
                 self.counters['poses_decimated'] += 1
                 self._pending = (stamp, x, y)
                 return
@@ -193,9 +211,8 @@ class Pairing:
     def _prune(self, cutoff: float) -> None:
         """Forget poses and superseded snapshots older than ``cutoff`` [s]."""
         if self._poses[0][0] < cutoff:
-            keep = next((i for i, p in enumerate(self._poses) if p[0] >= cutoff),
-                        len(self._poses))
-            del self._poses[:max(0, keep - 1)]  # keep one pose before the cutoff
+            keep = next((i for i, p in enumerate(self._poses) if p[0] >= cutoff), len(self._poses))
+            del self._poses[: max(0, keep - 1)]  # keep one pose before the cutoff
         self._n_poses += 1
         if self._n_poses % 500 == 0:
             for entries in self._entries.values():
@@ -215,7 +232,7 @@ class Pairing:
         poses = np.array(self._poses, dtype=np.float64)
         t = poses[:, 0]
         i0 = int(np.searchsorted(t, start, side='left'))  # first pose >= start
-        i1 = int(np.searchsorted(t, end, side='left'))    # first pose >= end
+        i1 = int(np.searchsorted(t, end, side='left'))  # first pose >= end
         taus = list(t[i0:i1])
         if 0 < i0 < len(t) and t[i0] > start:
             taus.insert(0, start)
@@ -224,8 +241,9 @@ class Pairing:
         if not taus:
             return np.empty((0, 2)), np.empty(0)
         taus_a = np.array(taus)
-        xy = np.stack([np.interp(taus_a, t, poses[:, 1]), np.interp(taus_a, t, poses[:, 2])],
-                      axis=1)
+        xy = np.stack(
+            [np.interp(taus_a, t, poses[:, 1]), np.interp(taus_a, t, poses[:, 2])], axis=1
+        )
         ends = taus_a[1:] if len(taus_a) > 1 else taus_a
         seg_end = t[np.minimum(np.searchsorted(t, ends, side='left'), len(t) - 1)]
         return xy, seg_end
@@ -237,8 +255,9 @@ class Pairing:
         return None
 
     # -- descriptors ------------------------------------------------------------------
-    def form_descriptors(self, start: float, end: float, c1: float, c2: float,
-                         c3: float) -> np.ndarray:
+    def form_descriptors(
+        self, start: float, end: float, c1: float, c2: float, c3: float
+    ) -> np.ndarray:
         """Training descriptors (n, 8) of the gait cycle [start, end) [s] (nothing stored)."""
         start, end = float(start), float(end)
         costs = np.array([c1, c2, c3], dtype=np.float64)

@@ -39,6 +39,7 @@ def last_refit_point(n: int, min_samples: int, retrain_every: int) -> int:
 def default_som_class() -> type:
     """Return the SOM engine used unless another is given (imported on first use)."""
     from terrain_som.core.som import SelfOrganizingMap
+
     return SelfOrganizingMap
 
 
@@ -52,10 +53,19 @@ def partial_fit_each(som: Any, X: np.ndarray) -> None:
         som.partial_fit(X)
 
 
-def reconstruct(X: np.ndarray, rows: int = 10, cols: int = 10, gain: float = 10.0,
-                learning_rate: float = 0.99, gain_decay: float = 0.05, epochs: int = 300,
-                min_samples: int = 50, retrain_every: int = 100, seed: int = 0,
-                som_class: Any = None) -> Any:
+def reconstruct(
+    X: np.ndarray,
+    rows: int = 10,
+    cols: int = 10,
+    gain: float = 10.0,
+    learning_rate: float = 0.99,
+    gain_decay: float = 0.05,
+    epochs: int = 300,
+    min_samples: int = 50,
+    retrain_every: int = 100,
+    seed: int = 0,
+    som_class: Any = None,
+) -> Any:
     """Return the model M(T) the learner converges to for trail descriptors X (n, 8).
 
     Fit at the last refit point, then ``partial_fit`` of the rest, one descriptor at a
@@ -64,8 +74,14 @@ def reconstruct(X: np.ndarray, rows: int = 10, cols: int = 10, gain: float = 10.
     som_class = som_class or default_som_class()
     X = np.asarray(X, dtype=np.float64).reshape(-1, DIM)
     t = last_refit_point(len(X), min_samples, retrain_every)
-    hyper = dict(rows=rows, cols=cols, dim=DIM, gain=gain, learning_rate=learning_rate,
-                 gain_decay=gain_decay)
+    hyper = dict(
+        rows=rows,
+        cols=cols,
+        dim=DIM,
+        gain=gain,
+        learning_rate=learning_rate,
+        gain_decay=gain_decay,
+    )
     if t:
         som = som_class(seed=refit_seed(seed, t), **hyper)
         som.fit(X[:t], epochs=epochs)

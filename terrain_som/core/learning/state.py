@@ -52,8 +52,7 @@ class StateDirectory:
         self.som_class = som_class
         self.hyper = dict(hyper)
 
-    def load(self, n_trail: int, emit: Callable[[str, dict], None]
-             ) -> tuple[Any, int, int] | None:
+    def load(self, n_trail: int, emit: Callable[[str, dict], None]) -> tuple[Any, int, int] | None:
         """Return the saved (model, n_applied, base) if it can be trusted, else None.
 
         ``n_trail`` is the number of records in the trail; ``emit(event, info)`` reports
@@ -61,36 +60,58 @@ class StateDirectory:
         """
         if not self.model_path.exists():
             if n_trail:
-                logger.warning('no model file in %s but the trail has %d descriptors: '
-                               'rebuilding the model from the trail', self.path, n_trail)
+                logger.warning(
+                    'no model file in %s but the trail has %d descriptors: '
+                    'rebuilding the model from the trail',
+                    self.path,
+                    n_trail,
+                )
             return None
         try:
             som = self.som_class.load(self.model_path)
         except Exception as exc:  # noqa: BLE001 - any failure to load means "corrupted"
             aside = set_aside(self.model_path)
-            logger.error('model file %s does not load (%s); moved it to %s and rebuilding '
-                         'the model from the trail (%d descriptors)',
-                         self.model_path, exc, aside, n_trail)
+            logger.error(
+                'model file %s does not load (%s); moved it to %s and rebuilding '
+                'the model from the trail (%d descriptors)',
+                self.model_path,
+                exc,
+                aside,
+                n_trail,
+            )
             emit('model_corrupt', {'error': str(exc), 'moved_to': str(aside)})
             return None
         try:
             meta = json.loads(self.meta_path.read_text())
-            ok = (meta.get('version') == META_VERSION
-                  and meta.get('model_sha256') == sha256(self.model_path))
+            ok = meta.get('version') == META_VERSION and meta.get('model_sha256') == sha256(
+                self.model_path
+            )
         except (OSError, ValueError, AttributeError):
             meta, ok = {}, False
         if not ok:
-            logger.warning('%s does not describe %s (crash between the two saves?): '
-                           'rebuilding the model from the trail', self.meta_path, self.model_path)
+            logger.warning(
+                '%s does not describe %s (crash between the two saves?): '
+                'rebuilding the model from the trail',
+                self.meta_path,
+                self.model_path,
+            )
             return None
         if meta.get('hyper') != self.hyper:
-            logger.warning('learning hyper-parameters changed (%s -> %s): rebuilding the '
-                           'model from the trail', meta.get('hyper'), self.hyper)
+            logger.warning(
+                'learning hyper-parameters changed (%s -> %s): rebuilding the '
+                'model from the trail',
+                meta.get('hyper'),
+                self.hyper,
+            )
             return None
         n_applied, base = int(meta['n_applied']), int(meta['base'])
         if n_applied > n_trail:
-            logger.error('the model holds %d descriptors but the trail only %d (trail damaged?):'
-                         ' rebuilding the model from the trail', n_applied, n_trail)
+            logger.error(
+                'the model holds %d descriptors but the trail only %d (trail damaged?):'
+                ' rebuilding the model from the trail',
+                n_applied,
+                n_trail,
+            )
             return None
         return som, n_applied, base
 
@@ -98,9 +119,14 @@ class StateDirectory:
         """Save the model (engine's atomic save), then learner.json (atomic); return the time."""
         som.save(self.model_path)
         now = time.time()
-        meta = {'version': META_VERSION, 'n_applied': int(n_applied), 'base': int(base),
-                'model_sha256': sha256(self.model_path),
-                'model_n_samples_seen': int(getattr(som, 'n_samples_seen_', 0) or 0),
-                'hyper': self.hyper, 'saved_at': now}
+        meta = {
+            'version': META_VERSION,
+            'n_applied': int(n_applied),
+            'base': int(base),
+            'model_sha256': sha256(self.model_path),
+            'model_n_samples_seen': int(getattr(som, 'n_samples_seen_', 0) or 0),
+            'hyper': self.hyper,
+            'saved_at': now,
+        }
         write_atomic(self.meta_path, json.dumps(meta, indent=1).encode())
         return now

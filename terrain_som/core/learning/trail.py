@@ -48,12 +48,11 @@ from terrain_som.core.descriptor import DIM
 
 logger = logging.getLogger(__name__)
 
-MAGIC = b"TSOMTRAL"
+MAGIC = b'TSOMTRAL'
 FORMAT_VERSION = 1
-_HEADER = struct.Struct("<8sHHII8s")  # 28 bytes, followed by the CRC32 (u32)
+_HEADER = struct.Struct('<8sHHII8s')  # 28 bytes, followed by the CRC32 (u32)
 HEADER_SIZE = _HEADER.size + 4
-RECORD_DTYPE = np.dtype([("stamp", "<f8"), ("d", "<f8", (DIM,)), ("seq", "<u8"),
-                         ("crc", "<u4")])
+RECORD_DTYPE = np.dtype([('stamp', '<f8'), ('d', '<f8', (DIM,)), ('seq', '<u8'), ('crc', '<u4')])
 RECORD_SIZE = RECORD_DTYPE.itemsize  # 84 bytes
 _CRC_SPAN = RECORD_SIZE - 4
 
@@ -82,21 +81,21 @@ class TrailRecovery:
 
 def _header_bytes() -> bytes:
     head = _HEADER.pack(MAGIC, FORMAT_VERSION, HEADER_SIZE, RECORD_SIZE, DIM, bytes(8))
-    return head + struct.pack("<I", zlib.crc32(head))
+    return head + struct.pack('<I', zlib.crc32(head))
 
 
 def encode_records(stamps: np.ndarray, X: np.ndarray, first_seq: int) -> bytes:
     """Encode n records (stamps [s], descriptors (n, 8)) with sequence numbers and CRCs."""
     n = len(stamps)
     rec = np.zeros(n, dtype=RECORD_DTYPE)
-    rec["stamp"] = stamps
-    rec["d"] = X
-    rec["seq"] = np.arange(first_seq, first_seq + n, dtype=np.uint64)
+    rec['stamp'] = stamps
+    rec['d'] = X
+    rec['seq'] = np.arange(first_seq, first_seq + n, dtype=np.uint64)
     raw = bytearray(rec.tobytes())
     for i in range(n):
         start = i * RECORD_SIZE
-        crc = zlib.crc32(raw[start:start + _CRC_SPAN])
-        raw[start + _CRC_SPAN:start + RECORD_SIZE] = struct.pack("<I", crc)
+        crc = zlib.crc32(raw[start : start + _CRC_SPAN])
+        raw[start + _CRC_SPAN : start + RECORD_SIZE] = struct.pack('<I', crc)
     return bytes(raw)
 
 
@@ -104,16 +103,16 @@ def _first_invalid(body: bytes) -> tuple[int, str]:
     """Index of the first damaged record in ``body`` (whole records) and why; n if none."""
     n = len(body) // RECORD_SIZE
     rec = np.frombuffer(body, dtype=RECORD_DTYPE, count=n)
-    seq = rec["seq"]
-    crc = rec["crc"]
+    seq = rec['seq']
+    crc = rec['crc']
     view = memoryview(body)
     for i in range(n):
         start = i * RECORD_SIZE
-        if zlib.crc32(view[start:start + _CRC_SPAN]) != int(crc[i]):
-            return i, f"CRC mismatch in record {i}"
+        if zlib.crc32(view[start : start + _CRC_SPAN]) != int(crc[i]):
+            return i, f'CRC mismatch in record {i}'
         if int(seq[i]) != i:
-            return i, f"record {i} carries sequence number {int(seq[i])}"
-    return n, ""
+            return i, f'record {i} carries sequence number {int(seq[i])}'
+    return n, ''
 
 
 class TrailStore:
@@ -134,12 +133,12 @@ class TrailStore:
         try:
             fd = os.open(self.path, os.O_RDWR)
         except OSError as exc:
-            raise TrailError(f"cannot open trail file {self.path}: {exc}") from exc
+            raise TrailError(f'cannot open trail file {self.path}: {exc}') from exc
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as exc:
             os.close(fd)
-            raise TrailError(f"trail file {self.path} is locked by another process") from exc
+            raise TrailError(f'trail file {self.path} is locked by another process') from exc
         self._fd = fd
         try:
             self._open_existing()
@@ -154,34 +153,43 @@ class TrailStore:
 
     def _check_header(self, head: bytes) -> None:
         if len(head) < HEADER_SIZE:
-            raise TrailError(f"{self.path}: not a terrain_som trail file "
-                             f"({len(head)} bytes, shorter than the {HEADER_SIZE}-byte header)")
-        magic, version, hsize, rsize, dim, _ = _HEADER.unpack(head[:_HEADER.size])
+            raise TrailError(
+                f'{self.path}: not a terrain_som trail file '
+                f'({len(head)} bytes, shorter than the {HEADER_SIZE}-byte header)'
+            )
+        magic, version, hsize, rsize, dim, _ = _HEADER.unpack(head[: _HEADER.size])
         if magic != MAGIC:
-            raise TrailError(f"{self.path}: not a terrain_som trail file (magic {magic!r}, "
-                             f"expected {MAGIC!r})")
+            raise TrailError(
+                f'{self.path}: not a terrain_som trail file (magic {magic!r}, expected {MAGIC!r})'
+            )
         if version != FORMAT_VERSION:
-            raise TrailError(f"{self.path}: trail format version {version} is not supported "
-                             f"(this code reads version {FORMAT_VERSION})")
-        (crc,) = struct.unpack("<I", head[_HEADER.size:HEADER_SIZE])
-        if crc != zlib.crc32(head[:_HEADER.size]):
-            raise TrailError(f"{self.path}: trail header is corrupted (CRC mismatch)")
+            raise TrailError(
+                f'{self.path}: trail format version {version} is not supported '
+                f'(this code reads version {FORMAT_VERSION})'
+            )
+        (crc,) = struct.unpack('<I', head[_HEADER.size : HEADER_SIZE])
+        if crc != zlib.crc32(head[: _HEADER.size]):
+            raise TrailError(f'{self.path}: trail header is corrupted (CRC mismatch)')
         if (hsize, rsize, dim) != (HEADER_SIZE, RECORD_SIZE, DIM):
-            raise TrailError(f"{self.path}: unexpected trail layout (header {hsize} B, "
-                             f"record {rsize} B, dim {dim}); expected "
-                             f"({HEADER_SIZE}, {RECORD_SIZE}, {DIM})")
+            raise TrailError(
+                f'{self.path}: unexpected trail layout (header {hsize} B, '
+                f'record {rsize} B, dim {dim}); expected '
+                f'({HEADER_SIZE}, {RECORD_SIZE}, {DIM})'
+            )
 
     def _open_existing(self) -> None:
         assert self._fd is not None
         size = os.fstat(self._fd).st_size
-        data = os.pread(self._fd, size, 0) if size else b""
+        data = os.pread(self._fd, size, 0) if size else b''
         self._check_header(data[:HEADER_SIZE])
         body = data[HEADER_SIZE:]
         n_whole = len(body) // RECORD_SIZE
-        n_valid, reason = _first_invalid(body[:n_whole * RECORD_SIZE])
+        n_valid, reason = _first_invalid(body[: n_whole * RECORD_SIZE])
         if n_valid == n_whole and len(body) % RECORD_SIZE:
-            reason = (f"torn tail: {len(body) % RECORD_SIZE} bytes of a partial record "
-                      f"after record {n_whole - 1}")
+            reason = (
+                f'torn tail: {len(body) % RECORD_SIZE} bytes of a partial record '
+                f'after record {n_whole - 1}'
+            )
         valid_end = HEADER_SIZE + n_valid * RECORD_SIZE
         if valid_end < size:
             self._recover(data, valid_end, n_valid, reason)
@@ -189,15 +197,15 @@ class TrailStore:
         cap = max(1024, n_valid * 2)
         self._stamps = np.empty(cap)
         self._X = np.empty((cap, DIM))
-        self._stamps[:n_valid] = rec["stamp"]
-        self._X[:n_valid] = rec["d"]
+        self._stamps[:n_valid] = rec['stamp']
+        self._X[:n_valid] = rec['d']
         self._n = n_valid
 
     def _recover(self, data: bytes, offset: int, n_valid: int, reason: str) -> None:
         assert self._fd is not None
         dropped = data[offset:]
         backup = unique_backup_path(self.path)
-        with open(backup, "wb") as fh:
+        with open(backup, 'wb') as fh:
             fh.write(dropped)
             fh.flush()
             os.fsync(fh.fileno())
@@ -205,12 +213,25 @@ class TrailStore:
         os.fsync(self._fd)
         fsync_dir(self.path.parent)
         slots = -(-len(dropped) // RECORD_SIZE)
-        self.recovered = TrailRecovery(offset=offset, records_kept=n_valid,
-                                       records_dropped=slots, bytes_dropped=len(dropped),
-                                       reason=reason, backup=backup)
-        logger.error("trail %s was damaged (%s): kept %d valid records, dropped %d record "
-                     "slot(s) = %d bytes from offset %d; copy of the dropped bytes in %s",
-                     self.path, reason, n_valid, slots, len(dropped), offset, backup)
+        self.recovered = TrailRecovery(
+            offset=offset,
+            records_kept=n_valid,
+            records_dropped=slots,
+            bytes_dropped=len(dropped),
+            reason=reason,
+            backup=backup,
+        )
+        logger.error(
+            'trail %s was damaged (%s): kept %d valid records, dropped %d record '
+            'slot(s) = %d bytes from offset %d; copy of the dropped bytes in %s',
+            self.path,
+            reason,
+            n_valid,
+            slots,
+            len(dropped),
+            offset,
+            backup,
+        )
 
     # -- access ---------------------------------------------------------------------
     def __len__(self) -> int:
@@ -227,15 +248,15 @@ class TrailStore:
         if X.ndim == 1 and X.size == DIM:
             X = X.reshape(1, DIM)
         if X.ndim != 2 or X.shape[1] != DIM:
-            raise ValueError(f"descriptors must have shape (n, {DIM}), got {X.shape}")
+            raise ValueError(f'descriptors must have shape (n, {DIM}), got {X.shape}')
         if len(stamps) != len(X):
-            raise ValueError(f"got {len(stamps)} stamps for {len(X)} descriptors")
+            raise ValueError(f'got {len(stamps)} stamps for {len(X)} descriptors')
         if not (np.all(np.isfinite(stamps)) and np.all(np.isfinite(X))):
-            raise ValueError("stamps and descriptors must be finite (no NaN/inf)")
+            raise ValueError('stamps and descriptors must be finite (no NaN/inf)')
         n = len(X)
         with self._lock:
             if self._fd is None:
-                raise TrailError(f"trail {self.path} is closed")
+                raise TrailError(f'trail {self.path} is closed')
             if n == 0:
                 return self._n
             raw = encode_records(stamps, X, self._n)
@@ -251,16 +272,16 @@ class TrailStore:
                     os.ftruncate(self._fd, offset)
                 except OSError:
                     pass
-                raise TrailError(f"cannot append to trail {self.path}: {exc}") from exc
+                raise TrailError(f'cannot append to trail {self.path}: {exc}') from exc
             if self._n + n > len(self._stamps):
                 cap = max(2 * len(self._stamps), self._n + n)
                 stamps_new = np.empty(cap)
                 X_new = np.empty((cap, DIM))
-                stamps_new[:self._n] = self._stamps[:self._n]
-                X_new[:self._n] = self._X[:self._n]
+                stamps_new[: self._n] = self._stamps[: self._n]
+                X_new[: self._n] = self._X[: self._n]
                 self._stamps, self._X = stamps_new, X_new
-            self._stamps[self._n:self._n + n] = stamps
-            self._X[self._n:self._n + n] = X
+            self._stamps[self._n : self._n + n] = stamps
+            self._X[self._n : self._n + n] = X
             self._n += n
             return self._n
 

@@ -15,5 +15,12 @@ from terrain_som.core.som.knn import IDW_EPS, knn_predict
 from terrain_som.core.som.persistence import FORMAT_VERSION, ModelFileError
 from terrain_som.core.som.training import SKIP_FACTOR, neighbourhood_table
 
-__all__ = ['FORMAT_VERSION', 'IDW_EPS', 'SKIP_FACTOR', 'ModelFileError', 'SelfOrganizingMap',
-           'knn_predict', 'neighbourhood_table']
+__all__ = [
+    'FORMAT_VERSION',
+    'IDW_EPS',
+    'SKIP_FACTOR',
+    'ModelFileError',
+    'SelfOrganizingMap',
+    'knn_predict',
+    'neighbourhood_table',
+]

@@ -37,13 +37,14 @@ CHUNK = 2048
 # scan is limited by loading the prototypes, not by arithmetic, and keeping the centred
 # copy and norms up to date during the neighbourhood updates costs more than it saves.)
 
-@njit(cache=True, nogil=True, inline="always")
+
+@njit(cache=True, nogil=True, inline='always')
 def _slack(dim, b):
     """Bound on |dd~_j - d_j| of the float32 search for centred squared norms <= b."""
     return (8.0 * (dim + 3.0) + 16.0) * U32 * b * (1.0 + 1e-6) + 1e-37
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def _threshold32(d_exact, slack):
     """float32 value >= every dd~_j of a prototype with float64 distance <= d_exact."""
     return np.float32((d_exact + slack) * (1.0 + 4.0 * U32))
@@ -56,19 +57,27 @@ def _threshold32(d_exact, slack):
 # selection only (see the error bound above).  One function per case: a single function
 # holding both loops was measured 2-5x slower (the unrolled loop lost its vectorisation).
 
-@njit(cache=True, nogil=True, fastmath={"contract"})
+
+@njit(cache=True, nogil=True, fastmath={'contract'})
 def _approx_sq5(w32, q32, x32, xx, dd):
     """Approximate squared distances for dim == 5 (the d_sa inputs of prediction)."""
     a0, a1 = np.float32(-2.0) * x32[0], np.float32(-2.0) * x32[1]
     a2, a3 = np.float32(-2.0) * x32[2], np.float32(-2.0) * x32[3]
     a4 = np.float32(-2.0) * x32[4]
     for j in range(w32.shape[1]):
-        v = (q32[j] + xx + a0 * w32[0, j] + a1 * w32[1, j] + a2 * w32[2, j]
-             + a3 * w32[3, j] + a4 * w32[4, j])
+        v = (
+            q32[j]
+            + xx
+            + a0 * w32[0, j]
+            + a1 * w32[1, j]
+            + a2 * w32[2, j]
+            + a3 * w32[3, j]
+            + a4 * w32[4, j]
+        )
         dd[j] = max(v, np.float32(0.0))
 
 
-@njit(cache=True, nogil=True, fastmath={"contract"})
+@njit(cache=True, nogil=True, fastmath={'contract'})
 def _approx_sqn(w32, q32, x32, xx, dd):
     """Approximate squared distances for any dim, one pass per dimension."""
     dim, mp = w32.shape
@@ -82,7 +91,7 @@ def _approx_sqn(w32, q32, x32, xx, dd):
         dd[j] = max(dd[j], np.float32(0.0))
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def _approx_sq(w32, q32, x32, xx, dd):
     """Approximate squared distances (see above), by the specialised kernel of the dim."""
     if w32.shape[0] == 5:
@@ -121,7 +130,7 @@ def knn_kernel(wt_in, w32, q32, centre, b_protos, m, out_t, feats, k, eps):
             f = feats[q]
             ok = True
             ff = 0.0
-            for d in range(n_in):      # validity, centred float32 copy and its norm
+            for d in range(n_in):  # validity, centred float32 copy and its norm
                 if not np.isfinite(f[d]):
                     ok = False
                 u = f[d] - centre[d]
@@ -217,7 +226,6 @@ def knn_kernel(wt_in, w32, q32, centre, b_protos, m, out_t, feats, k, eps):
     return pred, near
 
 
-
 def _search_frame(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Centre c of the float32 search and bound B >= |p - c|^2 over the rows of points.
 
@@ -226,7 +234,7 @@ def _search_frame(points: np.ndarray) -> tuple[np.ndarray, float]:
     """
     centre = np.ascontiguousarray(0.5 * points.min(axis=0) + 0.5 * points.max(axis=0))
     u = points - centre
-    b = float(np.max(np.einsum("ij,ij->i", u, u)))
+    b = float(np.max(np.einsum('ij,ij->i', u, u)))
     return centre, b if b <= F32_SAFE else math.inf
 
 
@@ -237,26 +245,31 @@ def _float32_copy(wt: np.ndarray, m: int, centre: np.ndarray) -> tuple[np.ndarra
     w32 = np.zeros((dim, mp), dtype=np.float32)
     w32[:, :m] = u
     q32 = np.full(mp, np.inf, dtype=np.float32)
-    q32[:m] = np.einsum("ij,ij->j", u, u)
+    q32[:m] = np.einsum('ij,ij->j', u, u)
     return w32, q32
 
 
 def _resolve_inputs(dim: int, inputs: slice) -> tuple[np.ndarray, np.ndarray]:
     """Return the input and output dimension indices selected by the slice ``inputs``."""
     if not isinstance(inputs, slice):
-        raise ValueError(f"inputs must be a slice, got {type(inputs).__name__}")
+        raise ValueError(f'inputs must be a slice, got {type(inputs).__name__}')
     idx_in = np.arange(dim)[inputs]
     if idx_in.size == 0 or idx_in.size >= dim:
         raise ValueError(
-            f"inputs={inputs} selects {idx_in.size} of {dim} dimensions; "
-            "it must leave at least one input and one output dimension")
+            f'inputs={inputs} selects {idx_in.size} of {dim} dimensions; '
+            'it must leave at least one input and one output dimension'
+        )
     idx_out = np.setdiff1d(np.arange(dim), idx_in)
     return idx_in, idx_out
 
 
-def knn_predict(prototypes: np.ndarray, F: np.ndarray, k: int = 3,
-                inputs: slice = slice(0, 5),
-                return_distance: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+def knn_predict(
+    prototypes: np.ndarray,
+    F: np.ndarray,
+    k: int = 3,
+    inputs: slice = slice(0, 5),
+    return_distance: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Predict the non-input dimensions of F from the k nearest prototypes.
 
     prototypes: (M, dim) array; F: (m, n_in) features in the ``inputs`` dimensions of the
@@ -270,9 +283,9 @@ def knn_predict(prototypes: np.ndarray, F: np.ndarray, k: int = 3,
     """
     protos = np.asarray(prototypes, dtype=np.float64)
     if protos.ndim != 2 or protos.shape[0] < 1:
-        raise ValueError(f"prototypes must be a non-empty (M, dim) array, got {protos.shape}")
+        raise ValueError(f'prototypes must be a non-empty (M, dim) array, got {protos.shape}')
     if not np.all(np.isfinite(protos)):
-        raise ValueError("prototypes contain NaN or inf")
+        raise ValueError('prototypes contain NaN or inf')
     dim = protos.shape[1]
     idx_in, idx_out = _resolve_inputs(dim, inputs)
     feats = np.asarray(F, dtype=np.float64)
@@ -280,9 +293,10 @@ def knn_predict(prototypes: np.ndarray, F: np.ndarray, k: int = 3,
         feats = feats[None, :]
     if feats.ndim != 2 or feats.shape[1] != idx_in.size:
         raise ValueError(
-            f"F must have shape (m, {idx_in.size}) for inputs={inputs}, got {feats.shape}")
+            f'F must have shape (m, {idx_in.size}) for inputs={inputs}, got {feats.shape}'
+        )
     if isinstance(k, bool) or int(k) != k or k < 1:
-        raise ValueError(f"k must be a positive integer, got {k!r}")
+        raise ValueError(f'k must be a positive integer, got {k!r}')
     m_protos = protos.shape[0]
     k = min(int(k), m_protos)
     p_in = protos[:, idx_in]
@@ -294,9 +308,9 @@ def knn_predict(prototypes: np.ndarray, F: np.ndarray, k: int = 3,
         q32 = np.full(wt_in.shape[1], np.inf, dtype=np.float32)
     else:
         w32, q32 = _float32_copy(wt_in, m_protos, centre)
-    pred, near = knn_kernel(wt_in, w32, q32, centre, b_protos, m_protos, out_t,
-                             np.ascontiguousarray(feats), k, IDW_EPS)
+    pred, near = knn_kernel(
+        wt_in, w32, q32, centre, b_protos, m_protos, out_t, np.ascontiguousarray(feats), k, IDW_EPS
+    )
     if return_distance:
         return pred, near
     return pred
-

@@ -25,8 +25,16 @@ from numba import njit
 from terrain_som.core.som.training import SKIP_FACTOR, neighbourhood_table
 
 
-def fit(X: np.ndarray, rows: int, cols: int, epochs: int, gain: float = 10.0,
-        learning_rate: float = 0.99, gain_decay: float = 0.05, seed: int = 0) -> np.ndarray:
+def fit(
+    X: np.ndarray,
+    rows: int,
+    cols: int,
+    epochs: int,
+    gain: float = 10.0,
+    learning_rate: float = 0.99,
+    gain_decay: float = 0.05,
+    seed: int = 0,
+) -> np.ndarray:
     """(rows * cols, dim) prototypes of the paper's online rule, with fit's draw order."""
     rng = np.random.default_rng(seed)
     n = X.shape[0]
@@ -37,7 +45,7 @@ def fit(X: np.ndarray, rows: int, cols: int, epochs: int, gain: float = 10.0,
         for i in rng.permutation(n):
             x = X[i]
             s = int(np.argmin(((W - x) ** 2).sum(axis=1)))
-            f = np.exp(-((r - r[s]) ** 2 + (c - c[s]) ** 2) / G ** 2)
+            f = np.exp(-((r - r[s]) ** 2 + (c - c[s]) ** 2) / G**2)
             f[f < SKIP_FACTOR] = 0.0
             W += learning_rate * f[:, None] * (x - W)
         G *= 1 - gain_decay
@@ -62,8 +70,9 @@ def _plain_kohonen(W, X, orders, tables, cols):
             for j in range(m):
                 if dim == 8:
                     u = W[j] - x
-                    d = ((u[0] * u[0] + u[1] * u[1] + u[2] * u[2] + u[3] * u[3])
-                         + (u[4] * u[4] + u[5] * u[5] + u[6] * u[6] + u[7] * u[7]))
+                    d = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2] + u[3] * u[3]) + (
+                        u[4] * u[4] + u[5] * u[5] + u[6] * u[6] + u[7] * u[7]
+                    )
                 else:
                     d = 0.0
                     for k in range(dim):
@@ -80,9 +89,16 @@ def _plain_kohonen(W, X, orders, tables, cols):
     return W
 
 
-def plain_fit(X: np.ndarray, rows: int, cols: int, epochs: int, seed: int = 0,
-              gain: float = 10.0, learning_rate: float = 0.99,
-              gain_decay: float = 0.05) -> np.ndarray:
+def plain_fit(
+    X: np.ndarray,
+    rows: int,
+    cols: int,
+    epochs: int,
+    seed: int = 0,
+    gain: float = 10.0,
+    learning_rate: float = 0.99,
+    gain_decay: float = 0.05,
+) -> np.ndarray:
     """:func:`fit` with the estimator's factor tables and sum order: its exact bits."""
     rng = np.random.default_rng(seed)
     n = X.shape[0]
@@ -92,15 +108,20 @@ def plain_fit(X: np.ndarray, rows: int, cols: int, epochs: int, seed: int = 0,
     tables = np.zeros((epochs, size, size))
     for e in range(epochs):  # G decays by repeated multiplication, as fit documents
         t = neighbourhood_table(gain, learning_rate, rows, cols)
-        tables[e, :min(size, t.shape[0]), :min(size, t.shape[1])] = t[:size, :size]
+        tables[e, : min(size, t.shape[0]), : min(size, t.shape[1])] = t[:size, :size]
         gain *= 1 - gain_decay
-    return _plain_kohonen(W, np.ascontiguousarray(X, dtype=np.float64),
-                          orders.reshape(epochs, n), tables, cols)
+    return _plain_kohonen(
+        W, np.ascontiguousarray(X, dtype=np.float64), orders.reshape(epochs, n), tables, cols
+    )
 
 
-def knn_predict(prototypes: np.ndarray, F: np.ndarray, k: int = 3,
-                inputs: slice = slice(0, 5), eps: float = 1e-12
-                ) -> tuple[np.ndarray, np.ndarray]:
+def knn_predict(
+    prototypes: np.ndarray,
+    F: np.ndarray,
+    k: int = 3,
+    inputs: slice = slice(0, 5),
+    eps: float = 1e-12,
+) -> tuple[np.ndarray, np.ndarray]:
     """Brute-force IDW of the k nearest prototypes: (predictions (m, n_out), nearest (m,))."""
     P = np.asarray(prototypes, dtype=np.float64)
     dims = np.arange(P.shape[1])

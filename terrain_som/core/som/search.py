@@ -30,11 +30,12 @@ LANES = 8
 #: (measured faster than the float32 candidate search below about 14 x 14 nodes).
 F64_SCAN_MAX = 192
 #: Unit roundoff of float32 (the candidate search).
-U32 = 2.0 ** -24
+U32 = 2.0**-24
 #: Largest squared norm for which the float32 candidate search is used (no overflow).
 F32_SAFE = 1e30
 
-@njit(cache=True, nogil=True, inline="always")
+
+@njit(cache=True, nogil=True, inline='always')
 def exact_sq(wt, j, x):
     """Squared float64 distance between column j of wt (dim, padded M) and x, fixed order.
 
@@ -77,8 +78,9 @@ def exact_all(wt, x, dist):
             u5 = w5[j] - x5
             u6 = w6[j] - x6
             u7 = w7[j] - x7
-            dist[j] = ((u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3)
-                       + (u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7))
+            dist[j] = (u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3) + (
+                u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7
+            )
     else:
         xi = x[0]
         for j in range(mp):
@@ -91,7 +93,7 @@ def exact_all(wt, x, dist):
                 dist[j] += u * u
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def candidate_bound(d_exact, sqrt_b, dim):
     """Largest float32 distance a prototype with float64 distance <= d_exact can have."""
     err = 8.0 * U32 * sqrt_b + 1e-38
@@ -99,7 +101,7 @@ def candidate_bound(d_exact, sqrt_b, dim):
     return (1.0 + (2.0 * dim + 2.0) * U32) * (r * r) * (1.0 + 1e-14) + 1e-37
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def block_minima(ddi, bmi, lanes):
     """bmi[blk] = min over the lanes of ddi[lane * nb + blk] (int32 views of float32 values).
 
@@ -142,8 +144,11 @@ def approx_and_blockmin(w32, x32, dd, ddi, bmi):
             u5 = w5[j] - x5
             u6 = w6[j] - x6
             u7 = w7[j] - x7
-            dd[j] = ((u0 * u0 + u1 * u1) + (u2 * u2 + u3 * u3)
-                     + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7)))
+            dd[j] = (
+                (u0 * u0 + u1 * u1)
+                + (u2 * u2 + u3 * u3)
+                + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7))
+            )
     elif dim == 5:
         w0, w1, w2, w3, w4 = w32[0], w32[1], w32[2], w32[3], w32[4]
         x0, x1, x2, x3, x4 = x32[0], x32[1], x32[2], x32[3], x32[4]
@@ -225,7 +230,7 @@ def winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist):
     return win
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def approx8(w32, x, dd, j0, j1):
     """float32 squared distances dd[j] of x to the columns j0 <= j < j1 of w32 (dim 8)."""
     w0, w1, w2, w3 = w32[0], w32[1], w32[2], w32[3]
@@ -241,11 +246,12 @@ def approx8(w32, x, dd, j0, j1):
         u5 = w5[j] - x5
         u6 = w6[j] - x6
         u7 = w7[j] - x7
-        dd[j] = ((u0 * u0 + u1 * u1) + (u2 * u2 + u3 * u3)
-                 + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7)))
+        dd[j] = (
+            (u0 * u0 + u1 * u1) + (u2 * u2 + u3 * u3) + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7))
+        )
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def approx8x2(w32, x, xb, dd, ddb):
     """approx8 of all columns for two samples in one pass (each column loaded once)."""
     w0, w1, w2, w3 = w32[0], w32[1], w32[2], w32[3]
@@ -265,8 +271,9 @@ def approx8x2(w32, x, xb, dd, ddb):
         u5 = a5 - x5
         u6 = a6 - x6
         u7 = a7 - x7
-        dd[j] = ((u0 * u0 + u1 * u1) + (u2 * u2 + u3 * u3)
-                 + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7)))
+        dd[j] = (
+            (u0 * u0 + u1 * u1) + (u2 * u2 + u3 * u3) + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7))
+        )
         v0 = a0 - y0
         v1 = a1 - y1
         v2 = a2 - y2
@@ -275,11 +282,12 @@ def approx8x2(w32, x, xb, dd, ddb):
         v5 = a5 - y5
         v6 = a6 - y6
         v7 = a7 - y7
-        ddb[j] = ((v0 * v0 + v1 * v1) + (v2 * v2 + v3 * v3)
-                  + ((v4 * v4 + v5 * v5) + (v6 * v6 + v7 * v7)))
+        ddb[j] = (
+            (v0 * v0 + v1 * v1) + (v2 * v2 + v3 * v3) + ((v4 * v4 + v5 * v5) + (v6 * v6 + v7 * v7))
+        )
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def select8(wt, m, x, dd, ddi, bmin, bmi, sqrt_b):
     """Exact float64 winner from the float32 distances dd of x (candidate logic of winner)."""
     block_minima(ddi, bmi, LANES)
@@ -320,7 +328,7 @@ def select8(wt, m, x, dd, ddi, bmin, bmi, sqrt_b):
     return win
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
     """Winner for dim == 8 and ``sqrt_b >= 0``: flat float32 scan, same exact result.
 
@@ -333,7 +341,7 @@ def winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
     return select8(wt, m, x, dd, ddi, bmin, bmi, sqrt_b)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def distances8(wt, x, dist, j0, j1):
     """dist[j] = exact_sq(wt, j, x) for j0 <= j < j1, dim == 8 (same order, same values)."""
     w0, w1, w2, w3 = wt[0], wt[1], wt[2], wt[3]
@@ -348,11 +356,10 @@ def distances8(wt, x, dist, j0, j1):
         u5 = w5[j] - x5
         u6 = w6[j] - x6
         u7 = w7[j] - x7
-        dist[j] = ((u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3)
-                   + (u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7))
+        dist[j] = (u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3) + (u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def distances8x2(wt, x, xb, dist, distb):
     """distances8 of all columns for two samples in one pass (each column loaded once)."""
     w0, w1, w2, w3 = wt[0], wt[1], wt[2], wt[3]
@@ -370,8 +377,7 @@ def distances8x2(wt, x, xb, dist, distb):
         u5 = a5 - x5
         u6 = a6 - x6
         u7 = a7 - x7
-        dist[j] = ((u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3)
-                   + (u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7))
+        dist[j] = (u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3) + (u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7)
         v0 = a0 - y0
         v1 = a1 - y1
         v2 = a2 - y2
@@ -380,11 +386,12 @@ def distances8x2(wt, x, xb, dist, distb):
         v5 = a5 - y5
         v6 = a6 - y6
         v7 = a7 - y7
-        distb[j] = ((v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3)
-                    + (v4 * v4 + v5 * v5 + v6 * v6 + v7 * v7))
+        distb[j] = (v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3) + (
+            v4 * v4 + v5 * v5 + v6 * v6 + v7 * v7
+        )
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def argmin_nonneg(dist):
     """First index of the smallest value of dist (non-negative, never -0.0, no NaN).
 
@@ -404,9 +411,8 @@ def argmin_nonneg(dist):
     return mp
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def winner8_f64(wt, x, dist):
     """Winner for dim == 8 by a plain float64 scan (faster on small maps), same argmin."""
     distances8(wt, x, dist, 0, wt.shape[1])
     return argmin_nonneg(dist)
-

@@ -70,7 +70,7 @@ _BAND_RATIO = 1.5
 EpochScratch = namedtuple('EpochScratch', 'dd ddi ddb ddbi bmin bmi dist half x32 ff rf span')
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def _epoch_winner_only(wt, w32, m, X, order, mu, sc, sqrt_b):
     """Winner-only epoch of a dim-8 map (the late ~230 of the paper's 300).
 
@@ -96,7 +96,7 @@ def _epoch_winner_only(wt, w32, m, X, order, mu, sc, sqrt_b):
         move_winner(wt, w32, True, x, win, mu)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def _epoch_winner_only_small(wt, w32, X, order, mu, sc):
     """_epoch_winner_only for small maps: float64 scans, no float32 copy."""
     dist, distb = sc.dist, sc.half
@@ -118,7 +118,7 @@ def _epoch_winner_only_small(wt, w32, X, order, mu, sc):
         move_winner(wt, w32, False, x, win, mu)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def _epoch_small8(wt, w32, X, order, radius, rows, cols, sc):
     """Neighbourhood epoch of a small dim-8 map: band updates fused with the next scan."""
     rf, ff, dist, half = sc.rf, sc.ff, sc.dist, sc.half
@@ -135,7 +135,7 @@ def _epoch_small8(wt, w32, X, order, radius, rows, cols, sc):
             update_band(wt, w32, False, x, win, rf, radius, rows, cols, ff)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def _epoch_neighbourhood(wt, w32, m, X, order, radius, rows, cols, band, keep32, sqrt_b, sc):
     """Epoch with a neighbourhood: winner search, then the band or window update."""
     dd, ddi, bmin, bmi, x32, dist = sc.dd, sc.ddi, sc.bmin, sc.bmi, sc.x32, sc.dist
@@ -221,8 +221,10 @@ def train_epochs(wt, w32, m, X, orders, tables, tidx, rows, cols, sqrt_b):
             _epoch_small8(wt, w32, X, order, radius, rows, cols, sc)
             stale32 = not small
         else:
-            _epoch_neighbourhood(wt, w32, m, X, order, radius, rows, cols, band, keep32,
-                                 sqrt_b, sc)
+            _epoch_neighbourhood(
+                wt, w32, m, X, order, radius, rows, cols, band, keep32, sqrt_b, sc
+            )
+
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -241,7 +243,7 @@ def norm_bound(*arrays: np.ndarray) -> float:
 
     -1 makes the kernels skip the float32 candidate search (plain float64 scan).
     """
-    b = max(float(np.max(np.einsum("ij,ij->i", a, a))) for a in arrays)
+    b = max(float(np.max(np.einsum('ij,ij->i', a, a))) for a in arrays)
     return math.sqrt(b) if b <= F32_SAFE else -1.0
 
 
@@ -259,4 +261,3 @@ def neighbourhood_table(gain: float, learning_rate: float, rows: int, cols: int)
     f = np.exp(-l2 / (gain * gain))
     f[f < SKIP_FACTOR] = 0.0
     return np.ascontiguousarray(learning_rate * f)
-

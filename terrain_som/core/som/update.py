@@ -14,6 +14,7 @@ from numba import njit
 
 from terrain_som.core.som.search import distances8
 
+
 @njit(cache=True, nogil=True)
 def row_spans(table, span):
     """span[dr] = largest dc with table[dr, dc] != 0, or -1 when the whole row is skipped."""
@@ -40,7 +41,7 @@ def row_factors(table, cols, rf):
             rf[dr, k] = table[dr, dc] if dc < tw else 0.0
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def band_factors(rf, win, radius, rows, cols, ff):
     """ff[k] = factor of node j0 + k of the band around ``win``; returns (j0, band length)."""
     wr = win // cols
@@ -56,15 +57,15 @@ def band_factors(rf, win, radius, rows, cols, ff):
     return r0 * cols, n
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def update_run(wt, w32, keep32, x, j0, f):
     """Kohonen update w += f[k] * (x - w) of the columns j0 + k (``keep32``: w32 follows)."""
     n = f.shape[0]
     for d in range(wt.shape[0]):
         xd = x[d]
-        wrow = wt[d, j0:j0 + n]
+        wrow = wt[d, j0 : j0 + n]
         if keep32:
-            crow = w32[d, j0:j0 + n]
+            crow = w32[d, j0 : j0 + n]
             for k in range(n):
                 v = wrow[k] + f[k] * (xd - wrow[k])
                 wrow[k] = v
@@ -74,7 +75,7 @@ def update_run(wt, w32, keep32, x, j0, f):
                 wrow[k] = wrow[k] + f[k] * (xd - wrow[k])
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def move_winner(wt, w32, keep32, x, win, mu):
     """Move the winner: w_win += mu * (x - w_win), a window update with one non-zero factor."""
     for d in range(wt.shape[0]):
@@ -84,7 +85,7 @@ def move_winner(wt, w32, keep32, x, win, mu):
             w32[d, win] = v
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def update_band(wt, w32, keep32, x, win, rf, radius, rows, cols, ff):
     """Kohonen update of the rows ``wr - radius .. wr + radius`` as one flat run of columns.
 
@@ -96,7 +97,7 @@ def update_band(wt, w32, keep32, x, win, rf, radius, rows, cols, ff):
     update_run(wt, w32, keep32, x, j0, ff[:n])
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def update_band_next(wt, x, xn, win, rf, radius, rows, cols, ff, dist, half):
     """update_band for dim == 8 without the float32 copy, fused with the next scan.
 
@@ -108,12 +109,12 @@ def update_band_next(wt, x, xn, win, rf, radius, rows, cols, ff, dist, half):
     j0, n = band_factors(rf, win, radius, rows, cols, ff)
     distances8(wt, xn, dist, 0, j0)
     distances8(wt, xn, dist, j0 + n, wt.shape[1])
-    band = dist[j0:j0 + n]
+    band = dist[j0 : j0 + n]
     hb = half[:n]
     for d in range(8):
         xd = x[d]
         xnd = xn[d]
-        wrow = wt[d, j0:j0 + n]
+        wrow = wt[d, j0 : j0 + n]
         acc = band if d < 4 else hb
         if d == 0 or d == 4:
             for k in range(n):
@@ -131,7 +132,7 @@ def update_band_next(wt, x, xn, win, rf, radius, rows, cols, ff, dist, half):
         band[k] = band[k] + hb[k]
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True, inline='always')
 def update_window(wt, w32, keep32, x, win, rf, span, radius, rows, cols):
     """Kohonen update of the non-zero factors around ``win`` only, row by row.
 
@@ -150,7 +151,7 @@ def update_window(wt, w32, keep32, x, win, rf, span, radius, rows, cols):
             continue
         c0 = max(0, wc - sp)
         c1 = min(cols - 1, wc + sp)
-        update_run(wt, w32, keep32, x, r * cols + c0, rf[dr, off + c0:off + c1 + 1])
+        update_run(wt, w32, keep32, x, r * cols + c0, rf[dr, off + c0 : off + c1 + 1])
 
 
 # Training loop structure (each choice measured A/B on the paper's workload, same bits):

@@ -34,18 +34,19 @@ class TerrainSomNode(Node):
         self.bus = bus
         self.params = declare_parameters(self, self.NODE_NAME)
         self.counters: Counter[str] = Counter()
-        self.timing: dict[str, list[float]] = {}   # callback -> [n, total s, max s]
+        self.timing: dict[str, list[float]] = {}  # callback -> [n, total s, max s]
         self._last_log: dict[str, float] = {}
-        self._last_input: dict[str, float] = {}   # input name -> monotonic time accepted
+        self._last_input: dict[str, float] = {}  # input name -> monotonic time accepted
         self._status = (DiagnosticStatus.OK, 'starting')
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
-        self._rated: list[tuple[str, Any]] = []   # (rate parameter, timer or bus entry)
+        self._rated: list[tuple[str, Any]] = []  # (rate parameter, timer or bus entry)
         self.add_post_set_parameters_callback(self._retime)
 
     # -- wiring: DDS, or DDS plus the local bus ---------------------------------------
-    def subscribe(self, msg_type: type, topic: str, callback: Callable, qos,
-                  name: str | None = None) -> None:
+    def subscribe(
+        self, msg_type: type, topic: str, callback: Callable, qos, name: str | None = None
+    ) -> None:
         """Subscribe a guarded ``callback``, counted as ``name`` (default: its name)."""
         cb = self.guarded(name or callback.__name__.removeprefix('on_'))(callback)
         if self.bus is not None:
@@ -78,7 +79,7 @@ class TerrainSomNode(Node):
             for name, handle in self._rated:
                 if p.name == name:
                     period = 1.0 / float(p.value)
-                    if isinstance(handle, list):      # local bus entry: [period, cb, due]
+                    if isinstance(handle, list):  # local bus entry: [period, cb, due]
                         handle[0] = period
                     else:
                         handle.timer_period_ns = int(round(period * 1e9))
@@ -109,6 +110,7 @@ class TerrainSomNode(Node):
 
     def guarded(self, name: str) -> Callable:
         """Decorate a callback: time it, count it, and never let an exception escape."""
+
         def wrap(fn: Callable) -> Callable:
             @functools.wraps(fn)
             def inner(*args, **kwargs):
@@ -117,8 +119,9 @@ class TerrainSomNode(Node):
                 try:
                     return fn(*args, **kwargs)
                 except Exception as exc:  # noqa: BLE001 - a node never dies on a message
-                    self.warn_throttled(f'{name}.error',
-                                        f'{name}: dropped a message: {type(exc).__name__}: {exc}')
+                    self.warn_throttled(
+                        f'{name}.error', f'{name}: dropped a message: {type(exc).__name__}: {exc}'
+                    )
                     return None
                 finally:
                     dt = time.perf_counter() - t0
@@ -126,7 +129,9 @@ class TerrainSomNode(Node):
                     st[0] += 1
                     st[1] += dt
                     st[2] = max(st[2], dt)
+
             return inner
+
         return wrap
 
     def diagnostic_values(self) -> dict[str, Any]:
@@ -144,9 +149,12 @@ class TerrainSomNode(Node):
             values[f'{name}.age_s'] = f'{now - t:.3f}'
         values.update(self.diagnostic_values())
         status = DiagnosticStatus(
-            level=level, name=f'terrain_som: {self.get_name()}', message=message,
+            level=level,
+            name=f'terrain_som: {self.get_name()}',
+            message=message,
             hardware_id='terrain_som',
-            values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()])
+            values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()],
+        )
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self._diag_pub.publish(msg)

@@ -23,10 +23,10 @@ from terrain_som.ros.conversions import (
     ConversionError,
     array_to_occupancy_grid,
     multiarray_to_array,
-    pointcloud2_to_array,
 )
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
 from terrain_som.ros.params import grid_geometry
+from terrain_som.ros.pointcloud import pointcloud2_to_array
 
 
 class CostmapNode(TerrainSomNode):
@@ -62,11 +62,11 @@ class CostmapNode(TerrainSomNode):
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('model.malformed', f'model dropped: {exc}')
             return
-        if arr.ndim != 3 or arr.shape[2] != DIM or arr.size == 0 \
-                or not np.isfinite(arr).all():
-            self.warn_throttled('model.malformed',
-                                f'model dropped: expected finite (rows, cols, {DIM}), '
-                                f'got shape {arr.shape}')
+        if arr.ndim != 3 or arr.shape[2] != DIM or arr.size == 0 or not np.isfinite(arr).all():
+            self.warn_throttled(
+                'model.malformed',
+                f'model dropped: expected finite (rows, cols, {DIM}), got shape {arr.shape}',
+            )
             return
         self.prototypes = arr.reshape(-1, DIM).astype(np.float64)
         self.accept('model')
@@ -79,15 +79,22 @@ class CostmapNode(TerrainSomNode):
         p = self.params
         scale = CostScale(p['cost_min'], p['cost_max'])
         grid = predict_cost_grid(
-            feature_image(self.features, self.geometry), self.prototypes,
+            feature_image(self.features, self.geometry),
+            self.prototypes,
             k=min(p['k'], len(self.prototypes)),
             weights=(p['weight_c1'], p['weight_c2'], p['weight_c3']),
             novelty_threshold=p['novelty_threshold'] or None,
-            novelty_policy=p['novelty_policy'], scale=scale)
+            novelty_policy=p['novelty_policy'],
+            scale=scale,
+        )
         self.last_grid = grid
-        msg = array_to_occupancy_grid(grid.occupancy(scale), self.geometry.resolution,
-                                      self.geometry.origin, frame_id=p['map_frame'],
-                                      stamp=self.get_clock().now().to_msg())
+        msg = array_to_occupancy_grid(
+            grid.occupancy(scale),
+            self.geometry.resolution,
+            self.geometry.origin,
+            frame_id=p['map_frame'],
+            stamp=self.get_clock().now().to_msg(),
+        )
         self.pub.publish(msg)
         self.counters['costmap.published'] += 1
         known = int(np.isfinite(grid.cost).sum())

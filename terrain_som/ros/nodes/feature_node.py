@@ -23,14 +23,10 @@ from terrain_som.core.features.cloud import to_array
 from terrain_som.core.features.placement import CloudPlacer, Placement, PlaceOutcome
 from terrain_som.core.geometry import pose_matrix_xyz_rpy
 from terrain_som.ros import topics
-from terrain_som.ros.conversions import (
-    ConversionError,
-    array_to_pointcloud2,
-    cloud_xyz_rgb,
-    stamp_to_seconds,
-)
+from terrain_som.ros.conversions import ConversionError, stamp_to_seconds
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
 from terrain_som.ros.params import grid_geometry
+from terrain_som.ros.pointcloud import array_to_pointcloud2, cloud_xyz_rgb
 
 
 class FeatureNode(TerrainSomNode):
@@ -43,22 +39,33 @@ class FeatureNode(TerrainSomNode):
         p = self.params
         self.map_frame = p['map_frame']
         self.grid = FeatureGrid.from_geometry(grid_geometry(p), p['min_points'])
-        self.placer = CloudPlacer(self.map_frame, pose_matrix_xyz_rpy(
-            (p['camera_x'], p['camera_y'], p['camera_z']),
-            (p['camera_roll'], p['camera_pitch'], p['camera_yaw'])), p['odom_buffer'])
+        self.placer = CloudPlacer(
+            self.map_frame,
+            pose_matrix_xyz_rpy(
+                (p['camera_x'], p['camera_y'], p['camera_z']),
+                (p['camera_roll'], p['camera_pitch'], p['camera_yaw']),
+            ),
+            p['odom_buffer'],
+        )
         self._dirty = False
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
-        self.subscribe(PointCloud2, topics.CAMERA_POINTS, self.on_cloud,
-                       topics.sensor_qos(p['cloud_queue_depth'], p['cloud_reliability']))
-        self.subscribe(Odometry, topics.ODOM, self.on_odom,
-                       topics.stream_qos(p['input_reliability']))
+        self.subscribe(
+            PointCloud2,
+            topics.CAMERA_POINTS,
+            self.on_cloud,
+            topics.sensor_qos(p['cloud_queue_depth'], p['cloud_reliability']),
+        )
+        self.subscribe(
+            Odometry, topics.ODOM, self.on_odom, topics.stream_qos(p['input_reliability'])
+        )
         self.periodic(1.0 / p['publish_rate'], self.publish, rate_param='publish_rate')
         self.set_status(DiagnosticStatus.OK, 'waiting for clouds')
 
     def on_odom(self, msg: Odometry) -> None:
         pp, q = msg.pose.pose.position, msg.pose.pose.orientation
         accepted, ready = self.placer.add_odometry(
-            stamp_to_seconds(msg.header.stamp), (pp.x, pp.y, pp.z), (q.x, q.y, q.z, q.w))
+            stamp_to_seconds(msg.header.stamp), (pp.x, pp.y, pp.z), (q.x, q.y, q.z, q.w)
+        )
         if not accepted:
             self.warn_throttled('odom.invalid', 'odometry with NaN/inf pose or zero quaternion')
             return
@@ -67,8 +74,7 @@ class FeatureNode(TerrainSomNode):
             self.integrate(cloud, placement)
 
     def on_cloud(self, msg: PointCloud2) -> None:
-        placement = self.placer.place(stamp_to_seconds(msg.header.stamp), msg.header.frame_id,
-                                      msg)
+        placement = self.placer.place(stamp_to_seconds(msg.header.stamp), msg.header.frame_id, msg)
         if placement.stale is not None:
             self.warn_throttled('cloud.stale', 'cloud dropped: newer ones wait for odometry')
         if placement.outcome is not PlaceOutcome.WAITING:
@@ -92,15 +98,21 @@ class FeatureNode(TerrainSomNode):
             self.warn_throttled('cloud.empty', 'cloud with no valid point in range')
             return
         if placement.outcome is not PlaceOutcome.PLACED:
-            why = ('no odometry yet' if placement.outcome is PlaceOutcome.NO_ODOMETRY
-                   else 'stamp outside odometry buffer')
+            why = (
+                'no odometry yet'
+                if placement.outcome is PlaceOutcome.NO_ODOMETRY
+                else 'stamp outside odometry buffer'
+            )
             t = stamp_to_seconds(msg.header.stamp)
             self.warn_throttled('cloud.unplaced', f'cloud at t={t:.3f} s dropped: {why}')
             return
         in_map = msg.header.frame_id == self.map_frame
         accepted = self.grid.integrate_cloud(
-            xyz, rgb, transform=placement.transform,
-            max_range=math.inf if in_map else self.params['max_range'])
+            xyz,
+            rgb,
+            transform=placement.transform,
+            max_range=math.inf if in_map else self.params['max_range'],
+        )
         if accepted == 0:
             self.warn_throttled('cloud.empty', 'cloud with no valid point in range')
             return
@@ -113,8 +125,11 @@ class FeatureNode(TerrainSomNode):
             return
         self._dirty = False
         arr = to_array(self.grid.descriptors(radius=self.params['support_radius']))
-        self.pub.publish(array_to_pointcloud2(arr, frame_id=self.map_frame,
-                                              stamp=self.get_clock().now().to_msg()))
+        self.pub.publish(
+            array_to_pointcloud2(
+                arr, frame_id=self.map_frame, stamp=self.get_clock().now().to_msg()
+            )
+        )
         self.counters['features.published'] += 1
         self.set_status(DiagnosticStatus.OK, f'{len(arr)} cells with features')
 

@@ -24,14 +24,10 @@ from terrain_som.core.features.cloud import from_array
 from terrain_som.core.learning import OnlineLearner, PoseOutcome
 from terrain_som.core.learning.pairing import MAX_POSITION_M
 from terrain_som.ros import topics
-from terrain_som.ros.conversions import (
-    ConversionError,
-    array_to_multiarray,
-    pointcloud2_to_array,
-    stamp_to_seconds,
-)
+from terrain_som.ros.conversions import ConversionError, array_to_multiarray, stamp_to_seconds
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
 from terrain_som.ros.params import grid_geometry
+from terrain_som.ros.pointcloud import pointcloud2_to_array
 
 #: Python loggers of the core whose records go to the node's ROS log (the trail reports
 #: damage it repaired at start-up, the learner its refits).
@@ -75,21 +71,33 @@ class LearnerNode(TerrainSomNode):
             logging.getLogger(name).addHandler(self._log_handler)
             logging.getLogger(name).setLevel(logging.INFO)
         state_dir = os.path.expanduser(p['state_dir'])
-        self.get_logger().info(f'state directory: {state_dir} (first start compiles the '
-                               'SOM kernels with numba and caches them)')
+        self.get_logger().info(
+            f'state directory: {state_dir} (first start compiles the '
+            'SOM kernels with numba and caches them)'
+        )
         self.learner = OnlineLearner(
-            state_dir, rows=p['rows'], cols=p['cols'], k=p['k'], gain=p['gain'],
-            learning_rate=p['learning_rate'], gain_decay=p['gain_decay'], epochs=p['epochs'],
-            min_samples=p['min_samples'], retrain_every=p['retrain_every'], seed=p['seed'],
+            state_dir,
+            rows=p['rows'],
+            cols=p['cols'],
+            k=p['k'],
+            gain=p['gain'],
+            learning_rate=p['learning_rate'],
+            gain_decay=p['gain_decay'],
+            epochs=p['epochs'],
+            min_samples=p['min_samples'],
+            retrain_every=p['retrain_every'],
+            seed=p['seed'],
             footprint_radius=p['footprint_radius'],
-            max_cells_per_cycle=p['max_cells_per_cycle'], geometry=self.geometry)
+            max_cells_per_cycle=p['max_cells_per_cycle'],
+            geometry=self.geometry,
+        )
         self._published_version = -1
         self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
-        self.subscribe(Odometry, topics.ODOM, self.on_odom,
-                       topics.stream_qos(p['input_reliability']))
-        self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs,
-                       topics.stream_qos())
+        self.subscribe(
+            Odometry, topics.ODOM, self.on_odom, topics.stream_qos(p['input_reliability'])
+        )
+        self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs, topics.stream_qos())
         self.periodic(0.5, self.publish_model)
         self.publish_model()
 
@@ -108,14 +116,18 @@ class LearnerNode(TerrainSomNode):
         t = stamp_to_seconds(msg.header.stamp)
         outcome = self.learner.observe_pose(t, float(p.x), float(p.y))
         if outcome is PoseOutcome.INVALID:
-            self.warn_throttled('odom.invalid', 'odometry with NaN/inf position or beyond '
-                                f'{MAX_POSITION_M:g} m dropped')
+            self.warn_throttled(
+                'odom.invalid',
+                f'odometry with NaN/inf position or beyond {MAX_POSITION_M:g} m dropped',
+            )
         elif outcome is PoseOutcome.NOT_NEWER:
-            self.counters['odom.not_newer'] += 1     # stamp not after the last pose
+            self.counters['odom.not_newer'] += 1  # stamp not after the last pose
         else:
             if outcome is PoseOutcome.TIME_RESET:
-                self.warn_throttled('odom.time_reset', f'odometry time jumped back to '
-                                    f'{t:.3f} s: pairing state reset')
+                self.warn_throttled(
+                    'odom.time_reset',
+                    f'odometry time jumped back to {t:.3f} s: pairing state reset',
+                )
             self.accept('odom')
 
     def on_gait_costs(self, msg: Vector3Stamped) -> None:
@@ -130,7 +142,8 @@ class LearnerNode(TerrainSomNode):
         self.counters['descriptors.stored'] += len(X)
         self.get_logger().info(
             f'gait cycle at t={end:.1f} s: stored {len(X)} descriptors, '
-            f'{self.learner.n_samples} in the trail')
+            f'{self.learner.n_samples} in the trail'
+        )
         self.publish_model()
 
     def publish_model(self) -> None:
@@ -146,9 +159,11 @@ class LearnerNode(TerrainSomNode):
 
     def diagnostic_values(self) -> dict:
         saved = self.learner.counters.get('last_save_time', math.nan)
-        return {'learner.samples': self.learner.n_samples,
-                'learner.last_save_age_s': f'{time.time() - saved:.3f}',
-                **{f'learner.{k}': v for k, v in getattr(self.learner, 'counters', {}).items()}}
+        return {
+            'learner.samples': self.learner.n_samples,
+            'learner.last_save_age_s': f'{time.time() - saved:.3f}',
+            **{f'learner.{k}': v for k, v in getattr(self.learner, 'counters', {}).items()},
+        }
 
     def close(self) -> None:
         """Join the background refit and save the model (called on shutdown)."""

@@ -15,13 +15,17 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 
-from terrain_som.ros import topics
-from terrain_som.ros.conversions import ConversionError, grid_info, occupancy_grid_to_array, \
-    yaw_to_quaternion
 from terrain_som.core.costmap import CostScale
-from terrain_som.ros.nodes.base import TerrainSomNode, run_node
 from terrain_som.core.grid import GridGeometry
 from terrain_som.core.planner import plan
+from terrain_som.ros import topics
+from terrain_som.ros.conversions import (
+    ConversionError,
+    grid_info,
+    occupancy_grid_to_array,
+    yaw_to_quaternion,
+)
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
 
 
 class PlannerNode(TerrainSomNode):
@@ -48,8 +52,9 @@ class PlannerNode(TerrainSomNode):
             values = occupancy_grid_to_array(msg)
             info = grid_info(msg)
             if not (math.isfinite(info['origin_x']) and math.isfinite(info['origin_y'])):
-                raise ConversionError(f"origin ({info['origin_x']}, {info['origin_y']}) m "
-                                      'must be finite')
+                raise ConversionError(
+                    f'origin ({info["origin_x"]}, {info["origin_y"]}) m must be finite'
+                )
             cost = CostScale(p['cost_min'], p['cost_max']).from_occupancy(values)
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('costmap.malformed', f'costmap dropped: {exc}')
@@ -68,8 +73,11 @@ class PlannerNode(TerrainSomNode):
 
     def on_goal(self, msg: PoseStamped) -> None:
         if msg.header.frame_id not in ('', self.params['map_frame']):
-            self.warn_throttled('goal.frame', f'goal in frame {msg.header.frame_id!r} ignored: '
-                                f'goals must be in {self.params["map_frame"]!r}')
+            self.warn_throttled(
+                'goal.frame',
+                f'goal in frame {msg.header.frame_id!r} ignored: '
+                f'goals must be in {self.params["map_frame"]!r}',
+            )
             return
         gp = msg.pose.position
         if not (math.isfinite(gp.x) and math.isfinite(gp.y)):
@@ -83,8 +91,9 @@ class PlannerNode(TerrainSomNode):
         if self.cost is None or self.goal is None or self.start_xy is None:
             return
         info = self.info
-        grid = GridGeometry(info['resolution'], (info['origin_x'], info['origin_y']),
-                            self.cost.shape)
+        grid = GridGeometry(
+            info['resolution'], (info['origin_x'], info['origin_y']), self.cost.shape
+        )
         start = grid.cell(*self.start_xy)
         goal = grid.cell(self.goal.pose.position.x, self.goal.pose.position.y)
         path = Path()
@@ -95,8 +104,11 @@ class PlannerNode(TerrainSomNode):
             self.warn_throttled(f'plan.{which}_outside', f'no path: {which} is outside the map')
             self.pub.publish(path)
             return
-        unknown = 'impassable' if self.params['unknown_policy'] == 'impassable' \
+        unknown = (
+            'impassable'
+            if self.params['unknown_policy'] == 'impassable'
             else self.params['cost_max']
+        )
         result = plan(self.cost, start, goal, resolution=grid.resolution, unknown=unknown)
         self.last_result = result
         if not result.ok:
@@ -115,8 +127,9 @@ class PlannerNode(TerrainSomNode):
             path.poses.append(ps)
         self.pub.publish(path)
         self.counters['path.published'] += 1
-        self.set_status(DiagnosticStatus.OK,
-                        f'path of {len(xy)} cells, eq. (4) cost {result.cost:.2f}')
+        self.set_status(
+            DiagnosticStatus.OK, f'path of {len(xy)} cells, eq. (4) cost {result.cost:.2f}'
+        )
 
 
 def main(args: list[str] | None = None) -> int:

@@ -10,16 +10,15 @@ x = c1 [W], y = c2 [m/s], z = c3 [rad^2], stamp = end of the window).
 
 from __future__ import annotations
 
-
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu
 
+from terrain_som.core.proprioception import GaitCycleAggregator, SampleOutcome
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import seconds_to_stamp, stamp_to_seconds
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
-from terrain_som.core.proprioception import GaitCycleAggregator, SampleOutcome
 
 
 class ProprioceptionNode(TerrainSomNode):
@@ -31,9 +30,12 @@ class ProprioceptionNode(TerrainSomNode):
         super().__init__(**kwargs)
         p = self.params
         self.agg = GaitCycleAggregator(
-            window_length=p['window_length'], max_gap=p['max_gap'],
-            min_distance=p['min_distance'], max_invalid_fraction=p['max_invalid_fraction'],
-            on_drop=self.on_drop)
+            window_length=p['window_length'],
+            max_gap=p['max_gap'],
+            min_distance=p['min_distance'],
+            max_invalid_fraction=p['max_invalid_fraction'],
+            on_drop=self.on_drop,
+        )
         self.pub = self.publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
         q = topics.stream_qos(p['input_reliability'])
         self.subscribe(BatteryState, topics.BATTERY, self.on_battery, q)
@@ -41,18 +43,33 @@ class ProprioceptionNode(TerrainSomNode):
         self.subscribe(Imu, topics.IMU, self.on_imu, q)
 
     def on_battery(self, msg: BatteryState) -> None:
-        self.feed('battery', self.agg.add_power(stamp_to_seconds(msg.header.stamp),
-                                                float(msg.voltage), float(msg.current)))
+        self.feed(
+            'battery',
+            self.agg.add_power(
+                stamp_to_seconds(msg.header.stamp), float(msg.voltage), float(msg.current)
+            ),
+        )
 
     def on_odom(self, msg: Odometry) -> None:
         p = msg.pose.pose.position
-        self.feed('odom', self.agg.add_odometry(stamp_to_seconds(msg.header.stamp), float(p.x),
-                                                float(p.y), float(msg.twist.twist.linear.x)))
+        self.feed(
+            'odom',
+            self.agg.add_odometry(
+                stamp_to_seconds(msg.header.stamp),
+                float(p.x),
+                float(p.y),
+                float(msg.twist.twist.linear.x),
+            ),
+        )
 
     def on_imu(self, msg: Imu) -> None:
         q = msg.orientation
-        self.feed('imu', self.agg.add_imu(stamp_to_seconds(msg.header.stamp), float(q.x),
-                                          float(q.y), float(q.z), float(q.w)))
+        self.feed(
+            'imu',
+            self.agg.add_imu(
+                stamp_to_seconds(msg.header.stamp), float(q.x), float(q.y), float(q.z), float(q.w)
+            ),
+        )
 
     def feed(self, name: str, intake) -> None:
         """Count one sample by the aggregator's outcome and publish the cycles it completed.
@@ -78,8 +95,10 @@ class ProprioceptionNode(TerrainSomNode):
             m.vector.x, m.vector.y, m.vector.z = float(c.c1), float(c.c2), float(c.c3)
             self.pub.publish(m)
             self.counters['gait_costs.published'] += 1
-            self.set_status(DiagnosticStatus.OK,
-                            f'last cycle c1={c.c1:.2f} W c2={c.c2:.4f} m/s c3={c.c3:.5f} rad^2')
+            self.set_status(
+                DiagnosticStatus.OK,
+                f'last cycle c1={c.c1:.2f} W c2={c.c2:.4f} m/s c3={c.c3:.5f} rad^2',
+            )
 
     def on_drop(self, reason: str, message: str) -> None:
         """Warn (throttled) about a window the aggregator dropped ('gap', 'still', 'invalid')."""
