@@ -54,18 +54,23 @@ def test_inspect_lists_the_running_graph(tmp_path) -> None:
         text=True,
     )
     try:
-        time.sleep(3.0)  # imports + node start; inspect itself waits for discovery
-        assert run.poll() is None, run.stderr.read()[-2000:]
-        t0 = time.perf_counter()
-        res = subprocess.run(
-            [sys.executable, '-m', 'terrain_som', 'inspect', '--duration', '2'],
-            cwd=REPO,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-        print(f'\n[inspect] --duration 2 took {time.perf_counter() - t0:.1f} s')
+        # imports, node start and discovery take a few seconds on a loaded machine: ask
+        # again (at most 4 times) until every node's topics are in the graph
+        for _ in range(4):
+            time.sleep(3.0)
+            assert run.poll() is None, run.stderr.read()[-2000:]
+            t0 = time.perf_counter()
+            res = subprocess.run(
+                [sys.executable, '-m', 'terrain_som', 'inspect', '--duration', '2'],
+                cwd=REPO,
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
+            print(f'\n[inspect] --duration 2 took {time.perf_counter() - t0:.1f} s')
+            if all(t in res.stdout for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS)):
+                break
     finally:
         run.send_signal(signal.SIGTERM)
         run.communicate(timeout=15)

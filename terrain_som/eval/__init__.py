@@ -1,0 +1,1 @@
+"""The paper's evaluation protocol: data sets, models, typed results, report, figures."""

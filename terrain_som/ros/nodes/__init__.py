@@ -1,0 +1,1 @@
+"""The five nodes: feature, proprioception, learner, costmap and planner (see the README)."""

@@ -36,7 +36,7 @@ class PlannerNode(TerrainSomNode):
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         self.cost: np.ndarray | None = None
-        self.info = None
+        self.grid: GridGeometry | None = None
         self.start_xy: tuple[float, float] | None = None
         self.goal: PoseStamped | None = None
         self.last_result = None
@@ -51,16 +51,14 @@ class PlannerNode(TerrainSomNode):
         try:
             values = occupancy_grid_to_array(msg)
             info = grid_info(msg)
-            if not (math.isfinite(info['origin_x']) and math.isfinite(info['origin_y'])):
-                raise ConversionError(
-                    f'origin ({info["origin_x"]}, {info["origin_y"]}) m must be finite'
-                )
+            # the grid's cells; refuses an empty grid and a non-finite origin
+            grid = GridGeometry(info.resolution, (info.origin_x, info.origin_y), values.shape)
             cost = CostScale(p['cost_min'], p['cost_max']).from_occupancy(values)
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('costmap.malformed', f'costmap dropped: {exc}')
             return
         self.accept('costmap')
-        self.info, self.cost = info, cost
+        self.grid, self.cost = grid, cost
         self.replan()
 
     def on_odom(self, msg: Odometry) -> None:
@@ -90,10 +88,7 @@ class PlannerNode(TerrainSomNode):
     def replan(self) -> None:
         if self.cost is None or self.goal is None or self.start_xy is None:
             return
-        info = self.info
-        grid = GridGeometry(
-            info['resolution'], (info['origin_x'], info['origin_y']), self.cost.shape
-        )
+        grid = self.grid
         start = grid.cell(*self.start_xy)
         goal = grid.cell(self.goal.pose.position.x, self.goal.pose.position.y)
         path = Path()
