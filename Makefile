@@ -30,12 +30,12 @@ $(STAMP): setup.py requirements-ros.txt package.xml
 	@touch $(STAMP)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check terrain_som test setup.py
-	$(VENV)/bin/ruff format --check terrain_som test setup.py
+	$(VENV)/bin/ruff check terrain_som test launch setup.py
+	$(VENV)/bin/ruff format --check terrain_som test launch setup.py
 
 format: $(STAMP)
-	$(VENV)/bin/ruff check --select I --fix terrain_som test setup.py
-	$(VENV)/bin/ruff format terrain_som test setup.py
+	$(VENV)/bin/ruff check --select I --fix terrain_som test launch setup.py
+	$(VENV)/bin/ruff format terrain_som test launch setup.py
 
 test: $(STAMP) lint
 	$(PY) -m pytest $(PYTEST_ARGS)

@@ -21,10 +21,18 @@
   <depend>builtin_interfaces</depend>
   <depend>rosgraph_msgs</depend>
   <depend>diagnostic_msgs</depend>
+  <depend>rcl_interfaces</depend>
+  <depend>lifecycle_msgs</depend>
+  <depend>std_srvs</depend>
+  <!-- TF: the feature node looks up the camera (and the IMU) frames through tf2 -->
+  <depend>tf2_msgs</depend>
+  <exec_depend>tf2_ros_py</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-sklearn</exec_depend>
-  <exec_depend>python3-opencv</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-skimage</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
@@ -35,6 +43,7 @@
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-opencv</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -12,8 +12,8 @@ package_name = 'terrain_som'
 PIP_RUNTIME = [
     'numpy>=1.26',
     'scikit-learn>=1.4',
-    'opencv-python-headless>=4.8',
     'rosbags>=0.11,<0.12',
+    'scipy>=1.10',
     'numba>=0.59',
     'scikit-image>=0.22',
     'matplotlib>=3.8',
@@ -26,6 +26,7 @@ TEST = [
     'hypothesis>=6.100',
     'ruff>=0.5',
     'minisom>=2.3',
+    'opencv-python-headless>=4.8',  # the tests compare our CIELAB with OpenCV's
     'colcon-common-extensions>=0.3',
     'catkin_pkg>=1.0',
 ]
@@ -37,7 +38,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.xml')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools'],
     extras_require={'pip': PIP_RUNTIME, 'test': TEST},

@@ -1,6 +1,7 @@
 # terrain_som parameters (standard ROS 2 params file; one section per node).
 # Pass it with:  ros2 run terrain_som <node> --ros-args --params-file config/terrain_som.yaml
-# Types and allowed ranges are declared in terrain_som/params.py and checked at start.
+# Types and allowed ranges are declared in terrain_som/ros/params.py and checked at start;
+# `ros2 param describe <node> <name>` shows them. Names here that no node has are reported.
 
 # Shared by every node (each node declares only those it uses): the frame and geometry
 # of the feature grid (the costmap has the same cells), the c1 scaling of the costmap and
@@ -16,8 +17,11 @@
     cost_min: 9.0            # planning cost mapped to OccupancyGrid value 0 [W]
     cost_max: 15.0           # planning cost mapped to OccupancyGrid value 100 [W]
     window_length: 10.0      # one gait cycle [s]
-    input_reliability: reliable  # odometry/IMU/battery subscriptions: reliable (KEEP_ALL,
-                                 # lossless) or best_effort (for sensor-data QoS drivers)
+    input_reliability: auto  # odometry/IMU/battery subscriptions: auto (reliable when every
+                             # publisher offers it, else best effort), reliable, best_effort
+    autostart: true          # configure and activate at start (false: lifecycle manager)
+    base_frame: base_link    # the robot's body frame (child frame of the odometry)
+    odom_frame: odom         # frame of the odometry poses (their header.frame_id)
 
 feature_node:
   ros__parameters:
@@ -26,8 +30,8 @@ feature_node:
     max_range: 3.0           # points farther than this from the camera are ignored [m]
     publish_rate: 1.0        # rate of /terrain_som/features [Hz]
     cloud_queue_depth: 1     # clouds waiting for the callback; 1 = always the newest frame
-    cloud_reliability: best_effort  # best_effort matches every camera driver; reliable
-                             # avoids fragment loss of large frames but needs a reliable one
+    cloud_reliability: auto  # auto adapts to the camera driver (most offer best effort);
+                             # reliable / best_effort force one
     odom_buffer: 5.0         # span of the odometry buffer used to place clouds [s]
     # Static base_link -> camera optical frame extrinsic (REP-103 optical: z forward,
     # x right, y down); matches the simulator's hexapod (terrain_som/sim/camera.py).

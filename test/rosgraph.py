@@ -52,10 +52,26 @@ class RosGraph:
         self.probe.create_subscription(msg_type, topic, cb, qos)
         return box
 
+    def subscribers_of(self, topic: str) -> int:
+        """How many of the graph's nodes subscribe to ``topic`` (while active)."""
+        name = self.probe.resolve_topic_name(topic)
+        return sum(
+            1
+            for n in self.nodes
+            for s in getattr(n, '_subs', ())
+            if n.resolve_topic_name(s.topic) == name
+        )
+
     def publisher(self, msg_type, topic: str, qos, wait: bool = True):
+        """A probe publisher; waits until every node that subscribes to ``topic`` matched.
+
+        The nodes subscribe to driver topics once they see a publisher (adapting to its
+        QoS), so messages published before that would reach only some of them.
+        """
         pub = self.probe.create_publisher(msg_type, topic, qos)
         if wait:
-            self.wait_for(lambda: pub.get_subscription_count() > 0, 20.0, f'{topic} to match')
+            n = max(1, self.subscribers_of(topic))
+            self.wait_for(lambda: pub.get_subscription_count() >= n, 20.0, f'{topic} to match')
         return pub
 
     def wait_matched_publishers(self, topic: str, n: int = 1, timeout: float = 20.0) -> None:

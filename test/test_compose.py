@@ -87,9 +87,24 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         assert set(NODE_NAMES) <= names()
 
         expected = {
-            t: topics.TYPES[t]
+            topics.absolute(t): topics.TYPES[t]
             for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS, topics.DIAGNOSTICS)
         }
+        # the nodes subscribe to a driver topic once a publisher of it appears (and adapt
+        # to its QoS, as rosbag2's recorder does): play the drivers
+        from rclpy.qos import qos_profile_sensor_data
+
+        from terrain_som.ros.bag import message_class
+
+        drivers = [
+            node.create_publisher(
+                message_class(topics.TYPES[t]),
+                t,
+                qos_profile_sensor_data if t == topics.CAMERA_POINTS else topics.reliable_qos(),
+            )
+            for t in topics.INPUT_TOPICS
+        ]
+        wait_for(lambda: all(p.get_subscription_count() > 0 for p in drivers), 15, 'the inputs')
 
         def graph():
             return dict(node.get_topic_names_and_types())
@@ -107,11 +122,11 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
             n: {t for t, _ in node.get_publisher_names_and_types_by_node(n, '/')}
             for n in NODE_NAMES
         }
-        assert topics.GAIT_COSTS in by_node['proprioception_node']
-        assert topics.MODEL in by_node['learner_node']
-        assert topics.COSTMAP in by_node['costmap_node']
-        assert topics.PATH in by_node['planner_node']
-        assert topics.FEATURES in by_node['feature_node']
+        assert topics.absolute(topics.GAIT_COSTS) in by_node['proprioception_node']
+        assert topics.absolute(topics.MODEL) in by_node['learner_node']
+        assert topics.absolute(topics.COSTMAP) in by_node['costmap_node']
+        assert topics.absolute(topics.PATH) in by_node['planner_node']
+        assert topics.absolute(topics.FEATURES) in by_node['feature_node']
 
         # the learner stores what it gets: one gait cycle (no cell features: no descriptor)
         pub = node.create_publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos())

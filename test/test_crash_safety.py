@@ -64,7 +64,7 @@ CHILD = textwrap.dedent("""
     last = float(stamps[-1]) if len(stamps) else float('-inf')
     n_last = int(np.sum(stamps == last))
     print('START', len(stamps), flush=True)
-    callbacks = bus.callbacks[topics.GAIT_COSTS]
+    callbacks = bus.callbacks[topics.absolute(topics.GAIT_COSTS)]
     store = callbacks[0]
 
     def dedup(msg):

@@ -53,6 +53,16 @@ def test_inspect_lists_the_running_graph(tmp_path) -> None:
         stderr=subprocess.PIPE,
         text=True,
     )
+    # the nodes subscribe to driver topics once a publisher appears: play the drivers
+    import rclpy
+
+    from terrain_som.ros.bag import message_class
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    drivers = rclpy.create_node('drivers', context=context)
+    for t in topics.INPUT_TOPICS:
+        drivers.create_publisher(message_class(topics.TYPES[t]), t, topics.reliable_qos())
     try:
         # imports, node start and discovery take a few seconds on a loaded machine: ask
         # again (at most 4 times) until every node's topics are in the graph
@@ -69,22 +79,28 @@ def test_inspect_lists_the_running_graph(tmp_path) -> None:
                 timeout=60,
             )
             print(f'\n[inspect] --duration 2 took {time.perf_counter() - t0:.1f} s')
-            if all(t in res.stdout for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS)):
+            if all(
+                topics.absolute(t) in res.stdout
+                for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS)
+            ):
                 break
     finally:
         run.send_signal(signal.SIGTERM)
         run.communicate(timeout=15)
+        drivers.destroy_node()
+        rclpy.shutdown(context=context)
     assert res.returncode == 0, res.stderr[-2000:]
     rows = {}
     for line in res.stdout.splitlines():
         parts = line.split()
         if len(parts) == 5 and parts[0].startswith('/'):
             rows[parts[0]] = parts[1:]
-    for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS, topics.DIAGNOSTICS):
+    for t in map(topics.absolute, (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS)):
         assert t in rows, (t, res.stdout)
         assert rows[t][0] == topics.TYPES[t]
-    assert rows[topics.GAIT_COSTS][1] == '1'  # one publisher
-    assert rows[topics.ODOM][2] == '4'  # four subscribers
+    assert topics.DIAGNOSTICS in rows
+    assert rows[topics.absolute(topics.GAIT_COSTS)][1] == '1'  # one publisher
+    assert rows[topics.absolute(topics.ODOM)][2] == '4'  # four subscribers
     assert float(rows[topics.DIAGNOSTICS][3]) > 1.0  # 5 nodes at ~1 Hz each
     nodes = re.search(r'^nodes: (.*)$', res.stdout, re.M)[1].split(', ')
     assert set(NODE_NAMES) <= set(nodes)

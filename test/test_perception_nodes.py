@@ -177,8 +177,8 @@ def test_run_time_publish_rate_change_retimes_the_timer():
 
     with RosGraph({FeatureNode: {'publish_rate': 5.0}}) as g:
         node = g.node(FeatureNode)
-        ((name, timer),) = node._rated
-        assert name == 'publish_rate' and timer.timer_period_ns == 200_000_000
+        (timer,) = [p.handle for p in node._periodics if p.rate_param == 'publish_rate']
+        assert timer.timer_period_ns == 200_000_000
         ok = node.set_parameters([Parameter('publish_rate', value=20.0)])[0]
         assert ok.successful and timer.timer_period_ns == 50_000_000
         bad = node.set_parameters([Parameter('publish_rate', value=-1.0)])[0]

@@ -70,14 +70,14 @@ def feed_bag(g, bag, counters):
         if m.topic not in pubs:
             qos = (
                 topics.reliable_qos(10)
-                if m.topic == topics.CAMERA_POINTS
+                if m.topic == topics.absolute(topics.CAMERA_POINTS)
                 else topics.reliable_qos(1000)
             )
             pubs[m.topic] = g.publisher(message_class(m.msgtype), m.topic, qos)
         pubs[m.topic].publish(deserialize_message(m.rawdata, message_class(m.msgtype)))
         sent[m.topic] = sent.get(m.topic, 0) + 1
         node, key = counters[m.topic]
-        if m.topic == topics.CAMERA_POINTS or sent[m.topic] % 1000 == 0:
+        if m.topic == topics.absolute(topics.CAMERA_POINTS) or sent[m.topic] % 1000 == 0:
             g.wait_for(
                 lambda n=sent[m.topic], node=node, key=key: node.counters[key] >= n,
                 30,
@@ -98,20 +98,20 @@ def test_perception_nodes_turn_simulator_streams_into_true_costs_and_features(sh
             g,
             short_yard,
             {
-                topics.CAMERA_POINTS: (fnode, 'cloud.received'),
-                topics.ODOM: (pnode, 'odom.received'),
-                topics.IMU: (pnode, 'imu.received'),
-                topics.BATTERY: (pnode, 'battery.received'),
+                topics.absolute(topics.CAMERA_POINTS): (fnode, 'cloud.received'),
+                topics.absolute(topics.ODOM): (pnode, 'odom.received'),
+                topics.absolute(topics.IMU): (pnode, 'imu.received'),
+                topics.absolute(topics.BATTERY): (pnode, 'battery.received'),
             },
         )
-        assert sent[topics.CAMERA_POINTS] >= 25
+        assert sent[topics.absolute(topics.CAMERA_POINTS)] >= 25
         end_ns = truth['stamp_origin_ns'] + int(truth['duration_s'] * 1e9)
         complete = [c for c in truth['cycles'] if c['end_ns'] < end_ns]
         g.wait_for(lambda: len(costs) >= len(complete), 60, f'{len(complete)} gait cycles')
         g.wait_for(
             lambda: (
                 fnode.counters['cloud.integrated']
-                >= sent[topics.CAMERA_POINTS] - fnode.counters['cloud.unplaced']
+                >= sent[topics.absolute(topics.CAMERA_POINTS)] - fnode.counters['cloud.unplaced']
             ),
             30,
             'clouds integrated',
@@ -191,7 +191,11 @@ def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):
     from terrain_som.ros.compose import destroy_nodes, node_classes
 
     state = tmp_path / 'state'
-    messages = [m for m in iter_bag(str(short_yard)) if m.topic in topics.INPUT_TOPICS]
+    messages = [
+        m
+        for m in iter_bag(str(short_yard))
+        if m.topic in set(map(topics.absolute, topics.INPUT_TOPICS))
+    ]
     half = len(messages) // 2
 
     def run(part):

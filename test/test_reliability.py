@@ -797,7 +797,9 @@ def test_runtime_parameter_changes_are_validated(tmp_path):
         assert not res.successful
         assert 'cost_min = 20.0 and cost_max = 15.0' in res.reason
         res = node.set_parameters([Parameter('k', value=0)])[0]
-        assert not res.successful and "'k' = 0 is outside the allowed range [1, 100]" in res.reason
+        # rclpy checks the descriptor's range itself (and names it): 'Parameter k out of range.
+        # Min: 1, Max: 100, value: 0'
+        assert not res.successful and 'k' in res.reason and 'Min: 1, Max: 100' in res.reason
         res = node.set_parameters([Parameter('novelty_policy', value='sometimes')])[0]
         assert not res.successful and 'not one of unknown, max' in res.reason
         assert node.get_parameter('k').value == 3 and node.params['k'] == 3
@@ -876,10 +878,12 @@ def _small_bag(path: Path) -> Path:
     from terrain_som.ros.bag import BagWriter
 
     with BagWriter(path, 'mcap') as bag:
-        bag.add_topic(topics.ODOM, topics.TYPES[topics.ODOM], qos='sensor')
+        bag.add_topic(
+            topics.absolute(topics.ODOM), topics.TYPES[topics.absolute(topics.ODOM)], qos='sensor'
+        )
         for k in range(400):
             bag.write(
-                topics.ODOM,
+                topics.absolute(topics.ODOM),
                 serialize_message(odom_at(100 + k / 50, k * 1e-3)),
                 int((100 + k / 50) * 1e9),
             )

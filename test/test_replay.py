@@ -28,10 +28,10 @@ REPO = Path(__file__).resolve().parents[1]
 BAG_SECONDS = 120.0
 LEARNER = {'min_samples': 30, 'retrain_every': 30}
 REMAP = {
-    topics.CAMERA_POINTS: '/robot/points',
-    topics.IMU: '/robot/imu',
-    topics.ODOM: '/robot/odom',
-    topics.BATTERY: '/robot/battery',
+    topics.absolute(topics.CAMERA_POINTS): '/robot/points',
+    topics.absolute(topics.IMU): '/robot/imu',
+    topics.absolute(topics.ODOM): '/robot/odom',
+    topics.absolute(topics.BATTERY): '/robot/battery',
 }
 
 
@@ -178,7 +178,8 @@ def test_scan_topics_tolerates_damage(bags) -> None:
 
     full, span = scan_topics(str(bags['mcap']))
     assert {k: v[0] for k, v in full.items()} == {
-        t: topics.TYPES[t] for t in (topics.CAMERA_POINTS, topics.IMU, topics.ODOM, topics.BATTERY)
+        topics.absolute(t): topics.TYPES[t]
+        for t in (topics.CAMERA_POINTS, topics.IMU, topics.ODOM, topics.BATTERY)
     }
     assert span == pytest.approx(BAG_SECONDS, abs=0.1)
     assert all('best_effort' in qos for _, qos in full.values())
@@ -199,7 +200,7 @@ def test_into_graph_learns_and_is_deterministic(bags, reference, tmp_path) -> No
     assert r['samples'] > 3 * LEARNER['retrain_every']
     assert r['refits'] >= 3
     counts = r['stats'].messages
-    assert counts[topics.IMU] == pytest.approx(100 * BAG_SECONDS, rel=0.01)
+    assert counts[topics.absolute(topics.IMU)] == pytest.approx(100 * BAG_SECONDS, rel=0.01)
     again = into_graph(bags['mcap'], tmp_path / 'state')
     assert np.array_equal(again['protos'], r['protos'])  # bit-identical model
     assert np.array_equal(again['costs'], r['costs'])
@@ -248,7 +249,7 @@ def test_cli_into_graph_with_remap_and_params(bags, reference, tmp_path) -> None
     assert m and int(m[1]) == sum(reference['stats'].messages.values())
     assert float(m[2]) == pytest.approx(BAG_SECONDS, abs=0.1)
     assert np.array_equal(saved_prototypes(state), reference['protos'])
-    recorded = [x for x in iter_bag(record) if x.topic == topics.GAIT_COSTS]
+    recorded = [x for x in iter_bag(record) if x.topic == topics.absolute(topics.GAIT_COSTS)]
     from terrain_som.ros.bag import deserialize
 
     rows = cost_rows([deserialize(x.msgtype, x.rawdata) for x in recorded])
@@ -636,11 +637,13 @@ def test_into_graph_reads_tf_and_skips_unknown_types(mixed_bag) -> None:
         str(bag),
         bus2,
         warn=warnings.append,
-        remap={'/robot/battery': topics.BATTERY},
+        remap={'/robot/battery': topics.absolute(topics.BATTERY)},
         exclude=['^/tf', '/test_topic'],
     )
     assert [b.voltage for b in battery] == [24.0] * 6
-    assert stats.messages == {'/odom': 10, topics.BATTERY: 6} and stats.unused == []
+    assert (
+        stats.messages == {'/odom': 10, topics.absolute(topics.BATTERY): 6} and stats.unused == []
+    )
     assert_one_warning_each(
         warnings, expected_skips(topics_, into_graph=True, exclude=('/test_topic',))
     )
@@ -675,14 +678,14 @@ def test_dds_publishers_skips_and_qos_overrides(mixed_bag, tmp_path) -> None:
             wait_subscribers=0.0,
             qos_overrides=overrides,
             warn=warnings.append,
-            remap={'/robot/battery': topics.BATTERY},
+            remap={'/robot/battery': topics.absolute(topics.BATTERY)},
         )
         skipped = expected_skips(topics_, into_graph=False)
         override_warnings = [w for w in warnings if 'QoS override' in w]
         assert len(override_warnings) == 1 and "'/imu/not_there'" in override_warnings[0]
         assert_one_warning_each([w for w in warnings if w not in override_warnings], skipped)
         played = {t: n for t, (_, n) in topics_.items() if t not in skipped}
-        played[topics.BATTERY] = played.pop('/robot/battery')
+        played[topics.absolute(topics.BATTERY)] = played.pop('/robot/battery')
         assert stats.messages == played
         (odom,) = node.get_publishers_info_by_topic('/odom')
         assert odom.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT

@@ -373,7 +373,12 @@ def test_yard_seeds_reproduce():
     assert a == b
     assert len(a) == len(c) and a != c
     topics_seen = {t for t, _, _ in a}
-    assert topics_seen == {topics.CAMERA_POINTS, topics.IMU, topics.ODOM, topics.BATTERY}
+    assert topics_seen == {
+        topics.absolute(topics.CAMERA_POINTS),
+        topics.absolute(topics.IMU),
+        topics.absolute(topics.ODOM),
+        topics.absolute(topics.BATTERY),
+    }
 
 
 def test_yard_short_bag_roundtrip(tmp_path):
@@ -391,10 +396,10 @@ def test_yard_short_bag_roundtrip(tmp_path):
     )
     info = bag_info(out)
     dur = 60.0
-    assert info['topics'][topics.IMU]['count'] == dur * 100
-    assert info['topics'][topics.ODOM]['count'] == dur * 50
-    assert info['topics'][topics.BATTERY]['count'] == dur * 10
-    assert info['topics'][topics.CAMERA_POINTS]['count'] == dur * 0.2
+    assert info['topics'][topics.absolute(topics.IMU)]['count'] == dur * 100
+    assert info['topics'][topics.absolute(topics.ODOM)]['count'] == dur * 50
+    assert info['topics'][topics.absolute(topics.BATTERY)]['count'] == dur * 10
+    assert info['topics'][topics.absolute(topics.CAMERA_POINTS)]['count'] == dur * 0.2
     for t in info['topics'].values():
         assert 'best_effort' in t['qos'] and 'volatile' in t['qos']
     n = 0

@@ -139,7 +139,7 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
         sent = {'goal': False}
 
         def on_message(topic, msg, t):
-            if topic == contract.ODOM and not sent['goal']:
+            if topic == contract.absolute(contract.ODOM) and not sent['goal']:
                 bus.dispatch(contract.GOAL, goal)  # the operator's goal, once odometry runs
                 sent['goal'] = True
 

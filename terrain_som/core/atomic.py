@@ -53,16 +53,22 @@ def write_atomic(path: str | os.PathLike, data: bytes | Callable[[BinaryIO], Non
     return path
 
 
+def timestamped_path(directory: str | os.PathLike, stem: str) -> Path:
+    """``<directory>/<stem>-<UTC time>[-i]``, a name that does not exist yet."""
+    directory = Path(directory)
+    stamp = time.strftime('%Y%m%dT%H%M%S', time.gmtime())
+    candidate = directory / f'{stem}-{stamp}'
+    i = 1
+    while candidate.exists():
+        candidate = directory / f'{stem}-{stamp}-{i}'
+        i += 1
+    return candidate
+
+
 def unique_backup_path(path: str | os.PathLike, tag: str = 'corrupt') -> Path:
     """Where a file is set aside: ``<path>.<tag>-<UTC time>[-i]``, never an existing name."""
     path = Path(path)
-    stamp = time.strftime('%Y%m%dT%H%M%S', time.gmtime())
-    candidate = path.with_name(f'{path.name}.{tag}-{stamp}')
-    i = 1
-    while candidate.exists():
-        candidate = path.with_name(f'{path.name}.{tag}-{stamp}-{i}')
-        i += 1
-    return candidate
+    return timestamped_path(path.parent, f'{path.name}.{tag}')
 
 
 def set_aside(path: str | os.PathLike, tag: str = 'corrupt') -> Path:

@@ -14,24 +14,42 @@ from collections.abc import Callable
 from typing import Any
 
 
+def _resolved(topic: str) -> str:
+    """Resolve in the root namespace (the bus's): a relative name 'odom' is '/odom'."""
+    return topic if topic.startswith('/') else '/' + topic
+
+
 class LocalBus:
-    """Topic -> callbacks of the nodes in this process, and their periodic work by bag time."""
+    """Topic -> callbacks of the nodes in this process, and their periodic work by bag time.
+
+    Topics are resolved names (a relative name is taken in the root namespace), the names a
+    bag records.
+    """
 
     def __init__(self) -> None:
         self.callbacks: dict[str, list[Callable]] = {}
         self.periodic: list[list] = []  # [period s, callback, next due bag time]
 
     def subscribe(self, topic: str, callback: Callable) -> None:
-        self.callbacks.setdefault(topic, []).append(callback)
+        self.callbacks.setdefault(_resolved(topic), []).append(callback)
+
+    def unsubscribe(self, topic: str, callback: Callable) -> None:
+        """Remove a callback given to :meth:`subscribe` (a node was deactivated)."""
+        topic = _resolved(topic)
+        self.callbacks[topic] = [c for c in self.callbacks.get(topic, []) if c is not callback]
 
     def dispatch(self, topic: str, msg: Any) -> None:
-        for cb in self.callbacks.get(topic, ()):
+        for cb in self.callbacks.get(_resolved(topic), ()):
             cb(msg)
 
     def add_periodic(self, period: float, callback: Callable) -> list:
         entry = [period, callback, None]
         self.periodic.append(entry)
         return entry
+
+    def remove_periodic(self, entry: list) -> None:
+        """Remove an entry made by :meth:`add_periodic`."""
+        self.periodic = [e for e in self.periodic if e is not entry]
 
     def tick(self, now: float) -> None:
         """Fire every periodic callback that is due at bag time ``now`` [s]."""
@@ -56,7 +74,8 @@ class BusPublisher:
 
     def publish(self, msg: Any) -> None:
         self.publisher.publish(msg)
-        self.bus.dispatch(self.topic, msg)
+        if getattr(self.publisher, 'is_activated', True):  # lifecycle: only while active
+            self.bus.dispatch(self.topic, msg)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.publisher, name)

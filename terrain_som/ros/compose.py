@@ -1,8 +1,12 @@
 """``terrain_som run``: all five nodes in one process, no launch file needed.
 
 Parameters come from config/terrain_som.yaml (declared defaults); ``--ros-args
---params-file F`` and ``-r from:=to`` remappings apply as usual.  Ctrl-C or SIGTERM
-shuts down cleanly: the learner joins its background refit and saves its state.
+--params-file F``, ``-r from:=to`` remappings and ``-r __ns:=/robot`` apply as usual.  The
+nodes configure and activate themselves unless ``--no-autostart`` (then a lifecycle
+manager drives them through ``<node>/change_state``).  Unless the environment names a
+Fast DDS profile already, the package's ``fastdds_large_data.xml`` is used (multi-megabyte
+best-effort clouds on one machine).  Ctrl-C or SIGTERM shuts down cleanly: the learner
+joins its background refit and saves its state.
 """
 
 from __future__ import annotations
@@ -31,10 +35,45 @@ def node_classes() -> dict:
     return {c.NODE_NAME: c for c in classes}
 
 
-def create_nodes(names=NODE_NAMES, context=None) -> list:
-    """Instantiate the named nodes (rclpy must be initialised)."""
+def create_nodes(names=NODE_NAMES, context=None, autostart: bool = True) -> list:
+    """Instantiate the named nodes (rclpy must be initialised); active unless not autostart."""
+    from rclpy.parameter import Parameter
+
     classes = node_classes()
-    return [classes[n](context=context) for n in names]
+    over = [] if autostart else [Parameter('autostart', value=False)]
+    return [classes[n](context=context, parameter_overrides=over) for n in names]
+
+
+#: Environment variables through which Fast DDS 2.x (Jazzy) and 3.x find an XML profile.
+FASTDDS_PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+
+
+def fastdds_profile() -> str | None:
+    """Path of the packaged large-data Fast DDS profile (None if it cannot be found)."""
+    from terrain_som.ros.params import config_path
+
+    try:
+        path = config_path().parent / 'fastdds_large_data.xml'
+    except FileNotFoundError:
+        return None
+    return str(path) if path.is_file() else None
+
+
+def use_fastdds_profile(environ=None) -> str | None:
+    """Point Fast DDS at the packaged profile unless one is set; return the one in use."""
+    import os
+
+    environ = os.environ if environ is None else environ
+    for var in FASTDDS_PROFILE_VARIABLES:
+        if environ.get(var):
+            return environ[var]
+    if environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp':
+        return None
+    path = fastdds_profile()
+    if path is not None:
+        for var in FASTDDS_PROFILE_VARIABLES:
+            environ[var] = path
+    return path
 
 
 def executor_for(threads: int = 1, context=None):
@@ -85,9 +124,16 @@ def main(argv: list[str] | None = None) -> int:
         help='executor threads (1: SingleThreadedExecutor, the default; '
         'more: MultiThreadedExecutor)',
     )
+    parser.add_argument(
+        '--no-autostart',
+        action='store_true',
+        help='leave the nodes unconfigured, for a lifecycle manager (default: configure and '
+        'activate them)',
+    )
     args = parser.parse_args(own)
     if args.threads < 1:
         parser.error('--threads must be >= 1')
+    profile = use_fastdds_profile()
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -98,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     nodes = []
     try:
         try:
-            nodes = create_nodes(args.nodes)
+            nodes = create_nodes(args.nodes, autostart=not args.no_autostart)
         except ParameterValidationError as exc:
             rclpy.logging.get_logger('terrain_som').error(str(exc))
             return 2
@@ -106,7 +152,9 @@ def main(argv: list[str] | None = None) -> int:
         for n in nodes:
             executor.add_node(n)
         rclpy.logging.get_logger('terrain_som').info(
-            'running ' + ', '.join(n.get_name() for n in nodes)
+            'running '
+            + ', '.join(f'{n.get_fully_qualified_name()} ({n.lifecycle_state})' for n in nodes)
+            + (f'; Fast DDS profile {profile}' if profile else '')
         )
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

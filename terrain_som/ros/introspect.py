@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             qos = (
                 contract.latched_qos()
-                if name in contract.LATCHED_TOPICS
+                if name in {contract.absolute(t) for t in contract.LATCHED_TOPICS}
                 else qos_profile_sensor_data
             )
 
@@ -102,10 +102,11 @@ def main(argv: list[str] | None = None) -> int:
                 )
             )
         )
-        if contract.MODEL in latest:
-            print('model:   ' + summarise_model(multiarray_to_array(latest[contract.MODEL])))
-        if contract.COSTMAP in latest:
-            msg = latest[contract.COSTMAP]
+        model, costmap = contract.absolute(contract.MODEL), contract.absolute(contract.COSTMAP)
+        if model in latest:
+            print('model:   ' + summarise_model(multiarray_to_array(latest[model])))
+        if costmap in latest:
+            msg = latest[costmap]
             print('costmap: ' + summarise_costmap(occupancy_grid_to_array(msg), grid_info(msg)))
         levels = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
         for st in (health[k] for k in sorted(health)):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -104,10 +105,21 @@ _GRID = (
 )
 _INPUT_QOS = _s(
     'input_reliability',
-    'QoS reliability of the odometry/IMU/battery subscriptions',
-    choices=('reliable', 'best_effort'),
+    'QoS reliability of the driver-stream subscriptions (odometry, IMU, battery): auto '
+    'adapts to the publishers (reliable when all offer it), or force reliable / best_effort',
+    choices=('auto', 'reliable', 'best_effort'),
     read_only=True,
 )
+_AUTOSTART = ParamSpec(
+    'autostart',
+    bool,
+    'configure and activate at start (false: wait for a lifecycle manager)',
+    read_only=True,
+)
+_BASE_FRAME = _s(
+    'base_frame', "the robot's body frame (child frame of the odometry)", read_only=True
+)
+_ODOM_FRAME = _s('odom_frame', 'the frame of the odometry poses (header.frame_id)', read_only=True)
 _WINDOW = _f(
     'window_length', 'one gait cycle [s]', 0.0, 3600.0, exclusive_low=True, read_only=True
 )
@@ -115,8 +127,11 @@ _WINDOW = _f(
 #: Parameter specs per node name.
 SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'feature_node': (
+        _AUTOSTART,
         _INPUT_QOS,
         _MAP_FRAME,
+        _BASE_FRAME,
+        _ODOM_FRAME,
         *_GRID,
         _i('min_points', 'points a cell needs before its features are published', 3, 1000000),
         _i('support_radius', "a cell's features use the (2r+1)^2 cells around it", 0, 10),
@@ -137,8 +152,8 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         ),
         _s(
             'cloud_reliability',
-            'QoS reliability of the cloud subscription',
-            choices=('best_effort', 'reliable'),
+            'QoS reliability of the cloud subscription: auto adapts to the camera driver',
+            choices=('auto', 'best_effort', 'reliable'),
             read_only=True,
         ),
         _f(
@@ -156,7 +171,10 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _f('camera_yaw', 'base_link -> camera yaw [rad]', -2 * math.pi, 2 * math.pi),
     ),
     'proprioception_node': (
+        _AUTOSTART,
         _INPUT_QOS,
+        _BASE_FRAME,
+        _ODOM_FRAME,
         _WINDOW,
         _f(
             'max_gap',
@@ -169,8 +187,11 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _f('max_invalid_fraction', 'share of invalid samples tolerated in a window', 0.0, 1.0),
     ),
     'learner_node': (
+        _AUTOSTART,
         _INPUT_QOS,
         _MAP_FRAME,
+        _BASE_FRAME,
+        _ODOM_FRAME,
         *_GRID,
         _WINDOW,
         _s('state_dir', 'directory of the trail and the model', read_only=True),
@@ -180,9 +201,15 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _f('gain', 'initial neighbourhood gain G0', 0.0, 1e4, exclusive_low=True, read_only=True),
         _f('learning_rate', 'learning rate mu', 0.0, 1.0, exclusive_low=True, read_only=True),
         _f('gain_decay', 'gain decreasing rate alpha', 0.0, 1.0, read_only=True),
-        _i('epochs', 'epochs of a full refit', 1, 100000),
-        _i('min_samples', 'descriptors needed before the first full refit', 1, 10**9),
-        _i('retrain_every', 'new descriptors between full refits', 1, 10**9),
+        _i('epochs', 'epochs of a full refit', 1, 100000, read_only=True),
+        _i(
+            'min_samples',
+            'descriptors needed before the first full refit',
+            1,
+            10**9,
+            read_only=True,
+        ),
+        _i('retrain_every', 'new descriptors between full refits', 1, 10**9, read_only=True),
         _i('seed', 'seed of every random choice of the learner', 0, 2**31 - 1, read_only=True),
         _f(
             'footprint_radius',
@@ -194,6 +221,7 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _i('max_cells_per_cycle', 'cap on descriptors formed from one gait cycle', 1, 100000),
     ),
     'costmap_node': (
+        _AUTOSTART,
         _MAP_FRAME,
         *_GRID,
         _COST_MIN,
@@ -211,7 +239,11 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _f('publish_rate', 'costmap re-prediction rate [Hz]', 0.0, 100.0, exclusive_low=True),
     ),
     'planner_node': (
+        _AUTOSTART,
+        _INPUT_QOS,
         _MAP_FRAME,
+        _BASE_FRAME,
+        _ODOM_FRAME,
         _COST_MIN,
         _COST_MAX,
         _s(
@@ -277,58 +309,149 @@ class ParameterValidationError(ValueError):
     """A node was started with a parameter value outside its allowed range."""
 
 
-def declare_parameters(node, node_name: str) -> dict[str, Any]:
+#: Parameters rclpy declares on every node itself (never reported as unknown).
+ROS_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+
+
+def known_names() -> set[str]:
+    """Every parameter name of every terrain_som node (the shared /** section holds some)."""
+    return {spec.name for specs in SPECS.values() for spec in specs}
+
+
+def spec_of(node_name: str, name: str) -> ParamSpec:
+    """Return the spec of parameter ``name`` of ``node_name`` (KeyError if it has none)."""
+    return {s.name: s for s in SPECS[node_name]}[name]
+
+
+def _descriptor(spec: ParamSpec):
+    """ParameterDescriptor with the spec's range (``ros2 param describe`` shows it)."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
+    if spec.type is float and spec.low is not None and spec.high is not None:
+        desc.floating_point_range = [
+            FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)
+        ]
+    elif spec.type is int and spec.low is not None and spec.high is not None:
+        desc.integer_range = [
+            IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)
+        ]
+    notes = []
+    if spec.exclusive_low:
+        notes.append(f'must be > {spec.low:g}')
+    if spec.choices:
+        notes.append('one of: ' + ', '.join(spec.choices))
+    desc.additional_constraints = '; '.join(notes)
+    return desc
+
+
+def _declare(node, spec: ParamSpec, default: Any) -> Any:
+    """Declare one parameter; an integer given for a float one is taken as that float.
+
+    Out-of-range or mistyped values raise ParameterValidationError naming the parameter.
+    """
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+    try:
+        return node.declare_parameter(spec.name, default, _descriptor(spec)).value
+    except InvalidParameterValueException:
+        raw = _raw_override(node, spec.name)
+        raise ParameterValidationError(
+            spec.check(raw) or f'parameter {spec.name!r} = {raw!r} is outside {spec.range_text()}'
+        ) from None
+    except InvalidParameterTypeException:
+        raw = _raw_override(node, spec.name)
+        if spec.type is float and isinstance(raw, int) and not isinstance(raw, bool):
+            problem = spec.check(float(raw))
+            if problem:
+                raise ParameterValidationError(problem) from None
+            return node.declare_parameter(
+                spec.name, float(raw), _descriptor(spec), ignore_override=True
+            ).value
+        raise ParameterValidationError(
+            spec.check(raw) or f'parameter {spec.name!r} has the wrong type: {raw!r}'
+        ) from None
+
+
+def _raw_override(node, name: str) -> Any:
+    """Return the value given for ``name`` (command line, params file), of any type."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    value = node.declare_parameter(name, None, ParameterDescriptor(dynamic_typing=True)).value
+    node.undeclare_parameter(name)
+    return value
+
+
+def unknown_overrides(node, node_name: str) -> list[str]:
+    """Names given to ``node`` (params file, -p) that no terrain_som node has: typos.
+
+    Parameters of the shared ``/**`` section that other nodes use are not reported.
+    """
+    given = set(getattr(node, '_parameter_overrides', {}))  # rclpy keeps them here
+    ours = known_names() | set(ROS_PARAMETERS)
+    return sorted(n for n in given if n not in ours and not n.startswith('qos_overrides.'))
+
+
+def declare_parameters(
+    node, node_name: str, on_change: Callable[[dict[str, Any]], None] | None = None
+) -> dict[str, Any]:
     """Declare ``node_name``'s parameters on ``node``, validate them and return their values.
 
-    Raises ParameterValidationError naming the parameter and its range; installs a
-    set-parameters callback that refuses bad run-time changes with the same messages and
-    applies accepted ones to the returned dict (the node's ``params``).
+    Ranges are in the descriptors (``ros2 param describe`` shows them); an integer given
+    for a float parameter is taken as that float, at start and at run time; a bad value
+    raises ParameterValidationError naming the parameter and its range.  Run-time changes
+    are validated the same way, applied to the returned dict (the node's ``params``) and
+    passed to ``on_change({name: value})`` so that the node applies them at once; read-only
+    parameters are refused by rclpy.
     """
-    from rcl_interfaces.msg import (
-        FloatingPointRange,
-        IntegerRange,
-        ParameterDescriptor,
-        SetParametersResult,
-    )
+    from rcl_interfaces.msg import SetParametersResult
+    from rclpy.parameter import Parameter
 
     defaults = load_defaults(node_name)
-    specs = SPECS[node_name]
-    for spec in specs:
-        desc = ParameterDescriptor(description=spec.description, read_only=spec.read_only)
-        if spec.type is float and spec.low is not None and spec.high is not None:
-            desc.floating_point_range = [
-                FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)
-            ]
-        elif spec.type is int and spec.low is not None and spec.high is not None:
-            desc.integer_range = [
-                IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)
-            ]
-        if spec.choices:
-            desc.additional_constraints = 'one of: ' + ', '.join(spec.choices)
+    specs = {spec.name: spec for spec in SPECS[node_name]}
+    values: dict[str, Any] = {}
+    for spec in specs.values():
         default = defaults.get(spec.name)
         if default is None:
             raise ParameterValidationError(
                 f'parameter {spec.name!r} of {node_name} has no default in {config_path()}'
             )
-        if spec.type is float:
-            default = float(default)
-        # Range checks are ours (clear messages, exclusive bounds), so let rclpy accept
-        # any value of the right type here and validate right after.
-        desc.floating_point_range = []
-        desc.integer_range = []
-        node.declare_parameter(spec.name, default, desc)
-    values = {s.name: node.get_parameter(s.name).value for s in specs}
+        if node.has_parameter(spec.name):
+            values[spec.name] = node.get_parameter(spec.name).value  # declared before
+            continue
+        try:
+            values[spec.name] = _declare(
+                node, spec, float(default) if spec.type is float else default
+            )
+        except ParameterValidationError as exc:
+            raise ParameterValidationError(f'{node_name}: {exc}') from None
     errors = validate(node_name, values)
     if errors:
         raise ParameterValidationError(f'{node_name}: ' + '; '.join(errors))
 
+    def to_float(params: list) -> list:
+        return [
+            Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            if p.name in specs
+            and specs[p.name].type is float
+            and p.type_ == Parameter.Type.INTEGER
+            else p
+            for p in params
+        ]
+
     def on_set(params) -> SetParametersResult:
-        proposed = {s.name: node.get_parameter(s.name).value for s in specs}
-        proposed.update({p.name: p.value for p in params})
+        proposed = dict(values)
+        proposed.update({p.name: p.value for p in params if p.name in specs})
         errs = validate(node_name, proposed)
-        if not errs:  # the node reads its parameters from this dict: keep it current
-            values.update((p.name, p.value) for p in params if p.name in values)
         return SetParametersResult(successful=not errs, reason='; '.join(errs))
 
+    def after_set(params) -> None:
+        changed = {p.name: p.value for p in params if p.name in values}
+        values.update(changed)
+        if changed and on_change is not None:
+            on_change(changed)
+
+    node.add_pre_set_parameters_callback(to_float)
     node.add_on_set_parameters_callback(on_set)
+    node.add_post_set_parameters_callback(after_set)
     return values

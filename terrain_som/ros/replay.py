@@ -160,7 +160,9 @@ class TopicSelector:
 
 
 #: Bus topics --into-graph delivers without --topics: the nodes' inputs and tf.
-GRAPH_TOPICS = frozenset({*contract.INPUT_TOPICS, contract.TF, contract.TF_STATIC})
+GRAPH_TOPICS = frozenset(
+    {*map(contract.absolute, contract.INPUT_TOPICS), contract.TF, contract.TF_STATIC}
+)
 
 
 def plan_topic(
@@ -675,11 +677,12 @@ def _run_into_graph(args, remap, warn) -> ReplayStats:
             clock = {'t': 0.0}
             for topic in contract.OUTPUT_TOPICS:
                 latched = topic in contract.LATCHED_TOPICS
+                name = contract.absolute(topic)
                 writer.add_topic(
-                    topic, contract.TYPES[topic], qos='latched' if latched else 'reliable'
+                    name, contract.TYPES[topic], qos='latched' if latched else 'reliable'
                 )
                 bus.subscribe(
-                    topic, lambda msg, topic=topic: writer.write(topic, msg, int(clock['t'] * 1e9))
+                    name, lambda msg, name=name: writer.write(name, msg, int(clock['t'] * 1e9))
                 )
 
             def track(topic, msg, t):

@@ -1,28 +1,35 @@
 """The topic contract: default topic names, their types and QoS.
 
-The point layout of /terrain_som/features is
-:data:`terrain_som.core.descriptor.FEATURE_CLOUD_DTYPE`
-(ROS-free, shared with the core); the model layout is :data:`MODEL_DIM_LABELS`.
+Every topic the nodes use is *relative* (``camera/points``, ``odom``, ...), so a namespace
+(``--ros-args -r __ns:=/hexapod``, a launch file's namespace) moves the whole suite;
+``/clock``, ``/diagnostics``, ``/tf`` and ``/tf_static`` stay global, as ROS tools expect.
+Bags record resolved (absolute) names: :func:`absolute` gives the name of a contract
+topic in a namespace, ``/camera/points`` in the root one.  All names are defaults and can
+be remapped with ``--ros-args -r``.
 
-Every node, the replay tool, the simulator's bag writer and the tests take names and
-QoS from here.  All names are defaults and can be remapped with ``--ros-args -r``.
+The point layout of terrain_som/features is
+:data:`terrain_som.core.descriptor.FEATURE_CLOUD_DTYPE` (ROS-free, shared with the
+core); the model layout is :data:`MODEL_DIM_LABELS`.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 # Inputs ---------------------------------------------------------------------------
-CAMERA_POINTS = '/camera/points'  # sensor_msgs/PointCloud2, x y z + rgb|rgba, NaN invalid
-ODOM = '/odom'  # nav_msgs/Odometry, base_link in odom
-IMU = '/imu/data'  # sensor_msgs/Imu, orientation -> roll
-BATTERY = '/battery_state'  # sensor_msgs/BatteryState, power = |V * I|
-GOAL = '/goal_pose'  # geometry_msgs/PoseStamped
+CAMERA_POINTS = 'camera/points'  # sensor_msgs/PointCloud2, x y z + rgb|rgba, NaN invalid
+ODOM = 'odom'  # nav_msgs/Odometry, base_link in odom
+IMU = 'imu/data'  # sensor_msgs/Imu, orientation -> roll
+BATTERY = 'battery_state'  # sensor_msgs/BatteryState, power = |V * I|
+GOAL = 'goal_pose'  # geometry_msgs/PoseStamped
 
 # Outputs --------------------------------------------------------------------------
-FEATURES = '/terrain_som/features'  # sensor_msgs/PointCloud2, descriptor.FEATURE_CLOUD_DTYPE
-GAIT_COSTS = '/terrain_som/gait_costs'  # geometry_msgs/Vector3Stamped: x=c1 W, y=c2 m/s, z=c3
-MODEL = '/terrain_som/model'  # std_msgs/Float32MultiArray (rows, cols, dim)
-COSTMAP = '/terrain_som/costmap'  # nav_msgs/OccupancyGrid
-PATH = '/terrain_som/path'  # nav_msgs/Path
+FEATURES = 'terrain_som/features'  # sensor_msgs/PointCloud2, descriptor.FEATURE_CLOUD_DTYPE
+GAIT_COSTS = 'terrain_som/gait_costs'  # geometry_msgs/Vector3Stamped: x=c1 W, y=c2 m/s, z=c3
+MODEL = 'terrain_som/model'  # std_msgs/Float32MultiArray (rows, cols, dim)
+COSTMAP = 'terrain_som/costmap'  # nav_msgs/OccupancyGrid
+PATH = 'terrain_som/path'  # nav_msgs/Path
 DIAGNOSTICS = '/diagnostics'  # diagnostic_msgs/DiagnosticArray
 CLOCK = '/clock'  # rosgraph_msgs/Clock (replay)
 TF = '/tf'  # tf2_msgs/TFMessage (replayed, never required)
@@ -53,8 +60,53 @@ TYPES: dict[str, str] = {
     TF_STATIC: 'tf2_msgs/msg/TFMessage',
 }
 
-#: Dimension labels of the /terrain_som/model Float32MultiArray layout.
+
+def absolute(name: str, namespace: str = '/') -> str:
+    """Resolve a topic in ``namespace``: 'odom' -> '/odom' or '/hexapod/odom'.
+
+    Absolute names are returned unchanged (they do not move with a namespace).
+    """
+    if name.startswith('/'):
+        return name
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    return f'{ns}/{name}'
+
+
+# ... and by the names in the root namespace, as bags record them ('/odom').
+TYPES.update({absolute(name): kind for name, kind in list(TYPES.items())})
+
+#: Dimension labels of the terrain_som/model Float32MultiArray layout.
 MODEL_DIM_LABELS: tuple[str, str, str] = ('rows', 'cols', 'dim')
+
+
+@dataclass(frozen=True)
+class AdaptiveQos:
+    """Subscribe with ``reliable`` when every publisher offers reliable, else ``best_effort``.
+
+    rosbag2's recorder rule: a reliable request would not match a best-effort driver, a
+    best-effort one would lose the guarantee a reliable replay gives.
+    """
+
+    reliable: Any
+    best_effort: Any
+
+
+def input_qos(reliability: str = 'auto'):
+    """QoS of a driver stream (odometry, IMU, battery): auto (adaptive), reliable, best_effort.
+
+    Reliable is KEEP_ALL (a replay at full speed queues, nothing is overwritten); best effort
+    keeps the last 1000 samples (5 s of a 200 Hz IMU burst).
+    """
+    if reliability == 'auto':
+        return AdaptiveQos(stream_qos('reliable'), stream_qos('best_effort'))
+    return stream_qos(reliability)
+
+
+def cloud_qos(depth: int = 1, reliability: str = 'auto'):
+    """QoS of the camera cloud: keep the newest ``depth`` frames; auto, reliable or best_effort."""
+    if reliability == 'auto':
+        return AdaptiveQos(sensor_qos(depth, 'reliable'), sensor_qos(depth, 'best_effort'))
+    return sensor_qos(depth, reliability)
 
 
 def sensor_qos(depth: int = 5, reliability: str = 'best_effort'):

@@ -63,7 +63,7 @@ def write_yard_bag(
 
     with BagWriter(out, storage) as bag:
         for name in (topics.CAMERA_POINTS, topics.IMU, topics.ODOM, topics.BATTERY):
-            bag.add_topic(name, topics.TYPES[name], qos='sensor')
+            bag.add_topic(topics.absolute(name), topics.TYPES[name], qos='sensor')
         for topic, ns, rec in sim:
             bag.write(topic, serialize_message(build[type(rec)](rec)), ns)
         counts = dict(bag.counts)

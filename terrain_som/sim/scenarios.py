@@ -214,7 +214,7 @@ class WalkSimulation:
                     (
                         ns,
                         1,
-                        topics.ODOM,
+                        topics.absolute(topics.ODOM),
                         OdomRecord(
                             ns,
                             ODOM_FRAME,
@@ -233,7 +233,7 @@ class WalkSimulation:
                     (
                         ns,
                         2,
-                        topics.IMU,
+                        topics.absolute(topics.IMU),
                         ImuRecord(
                             ns,
                             IMU_FRAME,
@@ -252,7 +252,7 @@ class WalkSimulation:
                     (
                         ns,
                         3,
-                        topics.BATTERY,
+                        topics.absolute(topics.BATTERY),
                         BatteryRecord(
                             ns,
                             BATTERY_FRAME,
@@ -280,7 +280,14 @@ class WalkSimulation:
                     self.world, np.array([x, y, z]), np.array(base_rpy), self.camera, frng
                 )
                 ns = STAMP_ORIGIN_NS + int(round(t * 1e9))
-                out.append((ns, 0, topics.CAMERA_POINTS, CloudRecord(ns, CAMERA_FRAME, xyz, rgb)))
+                out.append(
+                    (
+                        ns,
+                        0,
+                        topics.absolute(topics.CAMERA_POINTS),
+                        CloudRecord(ns, CAMERA_FRAME, xyz, rgb),
+                    )
+                )
                 j0 += 1
             out.sort(key=lambda r: (r[0], r[1]))
             for ns, _, topic, rec in out:
@@ -332,10 +339,10 @@ class WalkSimulation:
             'camera': None if self.camera is None else self.camera.describe(),
             'robot': asdict(self.robot),
             'topics': {
-                'points': topics.CAMERA_POINTS,
-                'imu': topics.IMU,
-                'odom': topics.ODOM,
-                'battery': topics.BATTERY,
+                'points': topics.absolute(topics.CAMERA_POINTS),
+                'imu': topics.absolute(topics.IMU),
+                'odom': topics.absolute(topics.ODOM),
+                'battery': topics.absolute(topics.BATTERY),
             },
         }
 

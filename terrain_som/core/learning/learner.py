@@ -28,10 +28,12 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from terrain_som.core.atomic import fsync_dir, timestamped_path
 from terrain_som.core.descriptor import DIM, FEATURE_SLICE
 from terrain_som.core.grid import GridGeometry
 from terrain_som.core.learning.pairing import Pairing, PoseOutcome
@@ -131,9 +133,14 @@ class OnlineLearner:
             'refits_failed': 0,
             'rebuilds': 0,
             'saves': 0,
+            'save_failures': 0,
+            'resets': 0,
+            'cycles_paused': 0,
             'last_save_time': float('nan'),
             'last_refit_duration': float('nan'),
         }
+        self.save_error: str | None = None  # the last save's error, None after a success
+        self.learning = True  # False: gait cycles are not stored (paused)
         self._trail = TrailStore(self.state.trail_path)
         if self._trail.recovered is not None:
             self._emit('trail_recovered', {'recovery': self._trail.recovered})
@@ -217,13 +224,65 @@ class OnlineLearner:
 
     # -- persistence -----------------------------------------------------------------
     def _save(self) -> None:
-        """Save the model and learner.json (lock held); an unfitted model has nothing to save."""
+        """Save the model and learner.json (lock held); an unfitted model has nothing to save.
+
+        A failed save (disk full, permissions) is logged and noted in :attr:`save_error`;
+        learning goes on in memory and the trail, which is written first, keeps every
+        descriptor, so the next successful save (or a rebuild) loses nothing.
+        """
         if not getattr(self._model, 'is_fitted', True):
             return
-        self._counters['last_save_time'] = self.state.save(
-            self._model, self._n_applied, self._base
-        )
+        try:
+            self._counters['last_save_time'] = self.state.save(
+                self._model, self._n_applied, self._base
+            )
+        except OSError as exc:
+            self._counters['save_failures'] += 1
+            if self.save_error is None:
+                logger.error('saving the model in %s failed: %s', self.state_dir, exc)
+            self.save_error = f'{type(exc).__name__}: {exc}'
+            return
+        self.save_error = None
         self._counters['saves'] += 1
+
+    def save(self) -> Path:
+        """Save the model now (the trail is durable already); return the state directory.
+
+        Raises OSError if the model cannot be written.
+        """
+        with self._lock:
+            self._save()
+            if self.save_error is not None:
+                raise OSError(self.save_error)
+            return self.state_dir
+
+    def reset(self) -> Path:
+        """Move the trail, the model and learner.json aside and start empty; return where.
+
+        Nothing is deleted: the files go to ``<state_dir>/reset-<UTC time>/``.  A running
+        refit is waited for first (its result is discarded).
+        """
+        with self._lock:
+            self._closed = True  # no new refit starts meanwhile
+        self.wait_for_refit()
+        with self._lock:
+            self._trail.close()
+            aside = timestamped_path(self.state_dir, 'reset')
+            aside.mkdir(parents=True)
+            for path in (self.state.trail_path, self.state.model_path, self.state.meta_path):
+                if path.exists():
+                    os.replace(path, aside / path.name)
+            fsync_dir(aside)
+            fsync_dir(self.state_dir)
+            self._trail = TrailStore(self.state.trail_path)
+            self._model, self._n_applied, self._base = self._new_som(self.seed), 0, 0
+            self._version += 1
+            self._counters['samples_stored'] = 0
+            self._counters['resets'] += 1
+            self.pairing.reset()
+            self._closed = False
+            logger.info('learner state moved to %s; learning starts empty', aside)
+            return aside
 
     # -- refit policy ----------------------------------------------------------------
     def _maybe_refit(self) -> None:
@@ -331,6 +390,10 @@ class OnlineLearner:
         c1 [W], c2 [m/s], c3 [rad^2] over the window [start, end) [s].  The descriptors are
         acknowledged (fsync'ed in the trail) when this returns; their stamp is ``end``.
         """
+        if not self.learning:
+            with self._lock:
+                self._counters['cycles_paused'] += 1
+            return np.empty((0, DIM))
         X = self.form_descriptors(start, end, c1, c2, c3)
         with self._lock:
             self._counters['cycles'] += 1

@@ -1,30 +1,101 @@
-"""What every terrain_som node shares: parameters, counters, throttled warnings, health.
+"""What every terrain_som node shares: lifecycle, parameters, QoS, counters, health.
+
+Managed nodes (rclpy.lifecycle): ``configure`` declares and validates the parameters and
+runs the node's :meth:`TerrainSomNode.setup` (core objects, publishers, services; the
+subscriptions and timers it asks for are recorded); ``activate`` creates the
+subscriptions and timers and enables the publishers; ``deactivate`` removes the
+subscriptions and timers again (input stops; latched outputs stay available);
+``cleanup`` and ``shutdown`` run :meth:`TerrainSomNode.teardown` (the learner saves) and
+release everything.  With ``autostart`` (the default) a node configures and activates
+itself when it is created; without, it waits for a lifecycle manager.  The standard
+services are there: ``<node>/get_state``, ``<node>/change_state``, ...
 
 A node never dies on a message: callbacks are wrapped by :meth:`TerrainSomNode.guarded`,
 which counts and logs (throttled) any exception raised while handling one message.
-Every node publishes its status and counters on /diagnostics at about 1 Hz.
+
+QoS of driver topics (``input_reliability`` / ``cloud_reliability`` ``auto``): like
+rosbag2's recorder, the subscription is made once a publisher is seen, reliable when every
+publisher offers reliable and best effort (keep last) otherwise; a publisher that appears
+later with another QoS makes the node subscribe again (logged).  An incompatible-QoS
+event is logged once per topic with both profiles.
+
+Health on /diagnostics (about 1 Hz): the node's status and counters, the age [s] of each
+input, WARN naming an input silent for more than :data:`SILENT_PERIODS` of its observed
+periods (at least :data:`MIN_SILENCE_S`), STALE when none of the node's inputs has
+arrived for :data:`STALE_S`, ERROR when the node reports one (a failed save).  Ages use
+the node's clock, so with ``use_sim_time`` they are in bag time.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import time
 from collections import Counter
+from dataclasses import dataclass
 from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from terrain_som.ros import topics
 from terrain_som.ros.bus import BusPublisher, LocalBus
-from terrain_som.ros.params import declare_parameters
+from terrain_som.ros.params import (
+    ParameterValidationError,
+    _declare,
+    declare_parameters,
+    load_defaults,
+    spec_of,
+    unknown_overrides,
+)
 
 #: Seconds between two log lines of the same kind (warnings about bad input).
 THROTTLE_S = 5.0
+#: An input is silent after this many of its observed periods ...
+SILENT_PERIODS = 5.0
+#: ... and at least this long [s] (node clock).
+MIN_SILENCE_S = 2.0
+#: No input at all for this long [s] (since activation or the last one) is STALE.
+STALE_S = 10.0
+#: Seconds between two checks of the publishers' QoS of adaptive subscriptions.
+QOS_POLL_S = 0.5
+
+OK, WARN, ERROR, STALE = (
+    int.from_bytes(v, 'little')
+    for v in (
+        DiagnosticStatus.OK,
+        DiagnosticStatus.WARN,
+        DiagnosticStatus.ERROR,
+        DiagnosticStatus.STALE,
+    )
+)
+LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
+
+SUCCESS = TransitionCallbackReturn.SUCCESS
+FAILURE = TransitionCallbackReturn.FAILURE
 
 
-class TerrainSomNode(Node):
-    """rclpy Node with declared+validated parameters, counters and /diagnostics."""
+@dataclass
+class _Subscription:
+    msg_type: type
+    topic: str
+    callback: Callable
+    qos: Any  # a QoSProfile or a topics.AdaptiveQos
+    name: str
+    handle: Any = None  # the rclpy Subscription (DDS) or True (bus)
+    reliable: bool | None = None  # adaptive: what the current subscription is
+
+
+@dataclass
+class _Periodic:
+    period: float
+    callback: Callable
+    rate_param: str | None
+    handle: Any = None  # rclpy Timer or a LocalBus entry
+
+
+class TerrainSomNode(LifecycleNode):
+    """rclpy lifecycle node with validated parameters, managed I/O, counters and health."""
 
     #: Name of the node and of its section in config/terrain_som.yaml.
     NODE_NAME = ''
@@ -32,59 +103,299 @@ class TerrainSomNode(Node):
     def __init__(self, bus: LocalBus | None = None, **kwargs: Any) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         self.bus = bus
-        self.params = declare_parameters(self, self.NODE_NAME)
+        self.params: dict[str, Any] = {}
         self.counters: Counter[str] = Counter()
         self.timing: dict[str, list[float]] = {}  # callback -> [n, total s, max s]
         self._last_log: dict[str, float] = {}
-        self._last_input: dict[str, float] = {}  # input name -> monotonic time accepted
-        self._status = (DiagnosticStatus.OK, 'starting')
+        self._inputs: dict[str, list[float]] = {}  # name -> [last t, mean period] (node clock)
+        self._watched: tuple[str, ...] = ()
+        self._active_since: float | None = None
+        self._status = (OK, 'unconfigured')
+        self._subs: list[_Subscription] = []
+        self._periodics: list[_Periodic] = []
+        self._publishers: list[Any] = []
+        self._services: list[Any] = []
+        self._qos_timer = None
+        self._incompatible_logged: set[str] = set()
+        self._configure_error: Exception | None = None
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
-        self._rated: list[tuple[str, Any]] = []  # (rate parameter, timer or bus entry)
-        self.add_post_set_parameters_callback(self._retime)
+        autostart = _declare(
+            self,
+            spec_of(self.NODE_NAME, 'autostart'),
+            bool(load_defaults(self.NODE_NAME).get('autostart', True)),
+        )
+        if autostart:
+            self.start()
 
-    # -- wiring: DDS, or DDS plus the local bus ---------------------------------------
+    # -- lifecycle -----------------------------------------------------------------
+    def start(self) -> None:
+        """Configure and activate now; a configure failure is raised (bad parameters)."""
+        if self.trigger_configure() != SUCCESS:
+            error = self._configure_error or RuntimeError(f'{self.NODE_NAME}: configure failed')
+            raise error
+        if self.trigger_activate() != SUCCESS:
+            raise RuntimeError(f'{self.NODE_NAME}: activate failed')
+
+    @property
+    def lifecycle_state(self) -> str:
+        """'unconfigured', 'inactive', 'active' or 'finalized' (or a transition)."""
+        return self._state_machine.current_state[1]
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            if not self.params:
+                self.params = declare_parameters(self, self.NODE_NAME, self._on_parameters)
+                unknown = unknown_overrides(self, self.NODE_NAME)
+                if unknown:
+                    self.get_logger().warning(
+                        f'unknown parameter(s) for {self.NODE_NAME}, ignored: '
+                        f'{", ".join(unknown)} (a typo in the params file?)'
+                    )
+            self.setup()
+        except ParameterValidationError as exc:
+            self._configure_error = exc
+            self.get_logger().error(str(exc))
+            return FAILURE
+        except Exception as exc:  # noqa: BLE001 - a failed configure is reported, not raised
+            self._configure_error = exc
+            self.get_logger().error(f'configure failed: {type(exc).__name__}: {exc}')
+            self._release()
+            return FAILURE
+        self.set_status(OK, 'inactive')
+        return super().on_configure(state)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        for sub in self._subs:
+            self._create_subscription(sub)
+        for per in self._periodics:
+            self._create_periodic(per)
+        if self.bus is None and any(isinstance(s.qos, topics.AdaptiveQos) for s in self._subs):
+            self._qos_timer = self.create_timer(QOS_POLL_S, self._adapt_qos)
+        self._active_since = self._now()
+        self.set_status(OK, 'active')
+        result = super().on_activate(state)  # enables the lifecycle publishers
+        self.activated()
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._stop_io()
+        self.deactivated()
+        self.set_status(OK, 'inactive')
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        self.set_status(OK, 'unconfigured')
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if state.label == 'active':
+            self._stop_io()
+        if state.label in ('active', 'inactive'):
+            self._release()
+        self.set_status(OK, 'finalized')
+        return super().on_shutdown(state)
+
+    def shutdown(self) -> None:
+        """Bring the node to 'finalized' (teardown included) from any primary state.
+
+        After SIGTERM or Ctrl-C the context is already shut down and the state machine can
+        no longer announce transitions: the node is then released directly (the learner
+        still saves).
+        """
+        state = self.lifecycle_state
+        if state not in ('unconfigured', 'inactive', 'active'):
+            return
+        if self.context.ok():
+            try:
+                self.trigger_shutdown()
+                return
+            except Exception as exc:  # noqa: BLE001 - fall back to a direct release
+                self.get_logger().warning(f'lifecycle shutdown failed ({exc}); releasing')
+        if state == 'active':
+            with contextlib.suppress(Exception):
+                self._stop_io()
+        if state in ('active', 'inactive'):
+            self._release()
+
+    close = shutdown  # what destroy_nodes and the tests call before destroy_node
+
+    def _stop_io(self) -> None:
+        if self._qos_timer is not None:
+            self.destroy_timer(self._qos_timer)
+            self._qos_timer = None
+        for sub in self._subs:
+            self._destroy_subscription(sub)
+        for per in self._periodics:
+            if per.handle is not None:
+                if self.bus is not None:
+                    self.bus.remove_periodic(per.handle)
+                else:
+                    self.destroy_timer(per.handle)
+                per.handle = None
+        self._active_since = None
+
+    def _release(self) -> None:
+        try:
+            self.teardown()
+        finally:
+            for pub in self._publishers:
+                with contextlib.suppress(Exception):  # the context may be gone already
+                    self.destroy_lifecycle_publisher(getattr(pub, 'publisher', pub))
+            for srv in self._services:
+                with contextlib.suppress(Exception):
+                    self.destroy_service(srv)
+            self._publishers, self._services, self._subs, self._periodics = [], [], [], []
+
+    # -- what a node defines ---------------------------------------------------------
+    def setup(self) -> None:
+        """Create core objects, publishers and services; ask for subscriptions and timers."""
+
+    def teardown(self) -> None:
+        """Release what setup made (the learner saves); called on cleanup and shutdown."""
+
+    def activated(self) -> None:
+        """React to becoming active (the subscriptions exist, publishers are enabled)."""
+
+    def deactivated(self) -> None:
+        """React to becoming inactive (the subscriptions are gone)."""
+
+    def apply_parameters(self, changed: dict[str, Any]) -> None:
+        """Apply run-time parameter changes (``self.params`` is already updated)."""
+
+    def effective(self, name: str) -> Any:
+        """Return the value of parameter ``name`` that the node uses now (tests prove it)."""
+        return self.params[name]
+
+    def _on_parameters(self, changed: dict[str, Any]) -> None:
+        for per in self._periodics:
+            if per.rate_param in changed:
+                per.period = 1.0 / float(changed[per.rate_param])
+                if isinstance(per.handle, list):  # local bus entry: [period, cb, due]
+                    per.handle[0] = per.period
+                elif per.handle is not None:
+                    per.handle.timer_period_ns = int(round(per.period * 1e9))
+        self.apply_parameters(changed)
+
+    # -- wiring: DDS, or the local bus -------------------------------------------------
     def subscribe(
         self, msg_type: type, topic: str, callback: Callable, qos, name: str | None = None
     ) -> None:
-        """Subscribe a guarded ``callback``, counted as ``name`` (default: its name)."""
-        cb = self.guarded(name or callback.__name__.removeprefix('on_'))(callback)
-        if self.bus is not None:
-            self.bus.subscribe(topic, cb)
-        else:
-            self.create_subscription(msg_type, topic, cb, qos)
+        """Ask for a guarded subscription, made on activation (counted as ``name``).
+
+        ``qos`` is a QoSProfile or a :class:`terrain_som.ros.topics.AdaptiveQos`.
+        """
+        name = name or callback.__name__.removeprefix('on_')
+        self._subs.append(_Subscription(msg_type, topic, self.guarded(name)(callback), qos, name))
 
     def publisher(self, msg_type: type, topic: str, qos):
-        """Create a publisher (that also feeds the local bus when there is one)."""
-        pub = self.create_publisher(msg_type, topic, qos)
-        return pub if self.bus is None else BusPublisher(pub, self.bus, topic)
+        """Create a lifecycle publisher (that also feeds the local bus when there is one)."""
+        pub = self.create_lifecycle_publisher(msg_type, topic, qos)
+        if self.bus is not None:
+            pub = BusPublisher(pub, self.bus, self.resolve_topic_name(topic))
+        self._publishers.append(pub)
+        return pub
+
+    def service(self, srv_type: type, name: str, callback: Callable) -> Any:
+        """Create a service (kept until cleanup); ``name`` is relative to the node (``~/``)."""
+        srv = self.create_service(srv_type, name, callback)
+        self._services.append(srv)
+        return srv
 
     def periodic(self, period: float, callback: Callable, rate_param: str | None = None) -> None:
-        """Call ``callback`` every ``period`` seconds (of bag time under a local bus).
+        """Call ``callback`` every ``period`` s while active (of bag time under a local bus).
 
         With ``rate_param`` the period follows ``1 / params[rate_param]`` [Hz] when that
-        parameter is changed at run time (validated like every parameter).
+        parameter is changed at run time.
         """
-        cb = self.guarded(callback.__name__)(callback)
+        self._periodics.append(
+            _Periodic(period, self.guarded(callback.__name__)(callback), rate_param)
+        )
+
+    def _create_periodic(self, per: _Periodic) -> None:
         if self.bus is not None:
-            handle = self.bus.add_periodic(period, cb)
+            per.handle = self.bus.add_periodic(per.period, per.callback)
         else:
-            handle = self.create_timer(period, cb)
-        if rate_param is not None:
-            self._rated.append((rate_param, handle))
+            per.handle = self.create_timer(per.period, per.callback)
 
-    def _retime(self, changed: list) -> None:
-        """Post-set-parameters callback: apply accepted rate changes to their timers."""
-        for p in changed:
-            for name, handle in self._rated:
-                if p.name == name:
-                    period = 1.0 / float(p.value)
-                    if isinstance(handle, list):  # local bus entry: [period, cb, due]
-                        handle[0] = period
-                    else:
-                        handle.timer_period_ns = int(round(period * 1e9))
+    def _create_subscription(self, sub: _Subscription) -> None:
+        if self.bus is not None:
+            self.bus.subscribe(self.resolve_topic_name(sub.topic), sub.callback)
+            sub.handle = True
+            return
+        qos = sub.qos
+        if isinstance(qos, topics.AdaptiveQos):
+            offered = self._offered_reliable(sub.topic)
+            if offered is None:
+                return  # no publisher yet: subscribe once one appears (_adapt_qos)
+            sub.reliable = offered
+            qos = qos.reliable if offered else qos.best_effort
+        sub.handle = self.create_subscription(
+            sub.msg_type,
+            sub.topic,
+            sub.callback,
+            qos,
+            event_callbacks=self._event_callbacks(sub.topic, qos),
+        )
 
-    # -- logging and counting -----------------------------------------------------
+    def _destroy_subscription(self, sub: _Subscription) -> None:
+        if sub.handle is None:
+            return
+        if self.bus is not None:
+            self.bus.unsubscribe(self.resolve_topic_name(sub.topic), sub.callback)
+        else:
+            self.destroy_subscription(sub.handle)
+        sub.handle, sub.reliable = None, None
+
+    def _offered_reliable(self, topic: str) -> bool | None:
+        """Tell whether every publisher of ``topic`` offers reliable (None: no publisher)."""
+        from rclpy.qos import ReliabilityPolicy
+
+        infos = self.get_publishers_info_by_topic(self.resolve_topic_name(topic))
+        if not infos:
+            return None
+        return all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+
+    def _adapt_qos(self) -> None:
+        """Timer: subscribe adaptive topics that got publishers, re-subscribe on a change."""
+        for sub in self._subs:
+            if not isinstance(sub.qos, topics.AdaptiveQos):
+                continue
+            offered = self._offered_reliable(sub.topic)
+            if offered is None or offered == sub.reliable:
+                continue
+            if sub.handle is not None:
+                self.get_logger().info(
+                    f'{sub.topic}: publishers now offer '
+                    f'{"reliable" if offered else "best effort"}: subscribing again'
+                )
+                self._destroy_subscription(sub)
+            self._create_subscription(sub)
+            kind = 'reliable' if offered else 'best effort'
+            self.counters[f'{sub.name}.qos_{kind.replace(" ", "_")}'] += 1
+
+    def _event_callbacks(self, topic: str, qos) -> Any:
+        from rclpy.event_handler import SubscriptionEventCallbacks
+
+        def incompatible(event) -> None:
+            self.counters[f'qos.incompatible.{topic}'] += 1
+            if topic in self._incompatible_logged:
+                return
+            self._incompatible_logged.add(topic)
+            offered = [
+                f'{i.qos_profile.reliability.name.lower()}/{i.qos_profile.durability.name.lower()}'
+                for i in self.get_publishers_info_by_topic(self.resolve_topic_name(topic))
+            ]
+            self.get_logger().warning(
+                f'{topic}: incompatible QoS: this node requests '
+                f'{qos.reliability.name.lower()}/{qos.durability.name.lower()}, the publishers '
+                f'offer {", ".join(offered) or "?"} (set the reliability parameter to auto)'
+            )
+
+        return SubscriptionEventCallbacks(incompatible_qos=incompatible)
+
+    # -- logging, counting, health -----------------------------------------------------
     def warn_throttled(self, key: str, message: str) -> None:
         """Count ``key`` and log ``message`` at most once per THROTTLE_S per key."""
         self.counters[key] += 1
@@ -94,19 +405,36 @@ class TerrainSomNode(Node):
             n = self.counters[key]
             self.get_logger().warning(f'{message} [{key}: {n} so far]')
 
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def watch_inputs(self, *names: str) -> None:
+        """Name the inputs whose silence /diagnostics reports (names as in ``accept``)."""
+        self._watched = names
+
     def accept(self, name: str) -> None:
         """Count an input message ``name`` as accepted (``<name>.accepted``) and note its age.
 
         Every received message ends as exactly one of ``<name>.accepted``, a reason counter
         (``<name>.malformed``, ``<name>.invalid``, ...) or ``<name>.error``; /diagnostics
-        reports ``<name>.age_s``, the wall time [s] since the last accepted one.
+        reports ``<name>.age_s``, the time [s] (node clock) since the last accepted one.
         """
         self.counters[f'{name}.accepted'] += 1
-        self._last_input[name] = time.monotonic()
+        now = self._now()
+        entry = self._inputs.get(name)
+        if entry is None:
+            self._inputs[name] = [now, 0.0]
+            return
+        dt = now - entry[0]
+        if dt >= 0:
+            entry[1] = dt if entry[1] == 0.0 else 0.9 * entry[1] + 0.1 * dt
+        entry[0] = now
 
     def set_status(self, level: int, message: str) -> None:
-        """Status reported on /diagnostics (DiagnosticStatus.OK / WARN / ERROR)."""
-        self._status = (level, message)
+        """Status reported on /diagnostics (OK, WARN, ERROR as ints or DiagnosticStatus bytes)."""
+        if isinstance(level, bytes):
+            level = int.from_bytes(level, 'little')
+        self._status = (int(level), message)
 
     def guarded(self, name: str) -> Callable:
         """Decorate a callback: time it, count it, and never let an exception escape."""
@@ -134,22 +462,49 @@ class TerrainSomNode(Node):
 
         return wrap
 
+    def health(self) -> tuple[int, str]:
+        """(level, message) from the node's own status and the silence of its inputs."""
+        level, message = self._status
+        if self.lifecycle_state != 'active' or self._active_since is None or not self._watched:
+            return level, message
+        now = self._now()
+        ages = {}
+        for name in self._watched:
+            entry = self._inputs.get(name)
+            ages[name] = (now - self._active_since) if entry is None else (now - entry[0])
+        if all(age > STALE_S for age in ages.values()):
+            return max(level, STALE), 'no input for ' + ', '.join(
+                f'{n} ({a:.0f} s)' for n, a in ages.items()
+            )
+        silent = []
+        for name, age in ages.items():
+            entry = self._inputs.get(name)
+            period = 0.0 if entry is None else entry[1]
+            if age > max(SILENT_PERIODS * period, MIN_SILENCE_S) and (entry or age > STALE_S):
+                silent.append(f'{name} silent for {age:.1f} s' if entry else f'no {name} yet')
+        if silent:
+            return max(level, WARN), '; '.join(silent) + f' ({message})'
+        return level, message
+
     def diagnostic_values(self) -> dict[str, Any]:
         """Extra key/values for /diagnostics; nodes override to add their own."""
         return {}
 
     def _publish_diagnostics(self) -> None:
-        level, message = self._status
-        values = {k: v for k, v in sorted(self.counters.items())}
+        level, message = self.health()
+        values: dict[str, Any] = {'lifecycle_state': self.lifecycle_state}
+        values.update(sorted(self.counters.items()))
         for name, (n, total, worst) in sorted(self.timing.items()):
             values[f'{name}.time_mean_ms'] = f'{1e3 * total / max(n, 1):.3f}'
             values[f'{name}.time_max_ms'] = f'{1e3 * worst:.3f}'
-        now = time.monotonic()
-        for name, t in sorted(self._last_input.items()):
+        now = self._now()
+        for name, (t, period) in sorted(self._inputs.items()):
             values[f'{name}.age_s'] = f'{now - t:.3f}'
-        values.update(self.diagnostic_values())
+            values[f'{name}.period_s'] = f'{period:.4f}'
+        if self.lifecycle_state in ('inactive', 'active'):
+            values.update(self.diagnostic_values())
         status = DiagnosticStatus(
-            level=level,
+            level=bytes([level]),
             name=f'terrain_som: {self.get_name()}',
             message=message,
             hardware_id='terrain_som',
@@ -164,8 +519,6 @@ def run_node(node_cls: type[TerrainSomNode], args: list[str] | None = None) -> i
     """Entry point of a node executable: init, spin until Ctrl-C/SIGTERM, clean shutdown."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-
-    from terrain_som.ros.params import ParameterValidationError
 
     rclpy.init(args=args)
     node = None
@@ -182,9 +535,7 @@ def run_node(node_cls: type[TerrainSomNode], args: list[str] | None = None) -> i
         pass
     finally:
         if node is not None:
-            close = getattr(node, 'close', None)
-            if close:
-                close()
+            node.shutdown()
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()

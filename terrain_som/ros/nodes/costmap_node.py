@@ -9,7 +9,6 @@ round(100 (cost - cost_min) / (cost_max - cost_min)) clipped to 0..100, -1 unkno
 from __future__ import annotations
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import OccupancyGrid
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
@@ -24,7 +23,7 @@ from terrain_som.ros.conversions import (
     array_to_occupancy_grid,
     multiarray_to_array,
 )
-from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import OK, WARN, TerrainSomNode, run_node
 from terrain_som.ros.params import grid_geometry
 from terrain_som.ros.pointcloud import pointcloud2_to_array
 
@@ -34,8 +33,7 @@ class CostmapNode(TerrainSomNode):
 
     NODE_NAME = 'costmap_node'
 
-    def __init__(self, **kwargs) -> None:
-        super().__init__(**kwargs)
+    def setup(self) -> None:
         self.geometry = grid_geometry(self.params)
         self.features: FeatureSet | None = None
         self.prototypes: np.ndarray | None = None
@@ -45,7 +43,11 @@ class CostmapNode(TerrainSomNode):
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe(Float32MultiArray, topics.MODEL, self.on_model, topics.latched_qos())
         self.periodic(1.0 / self.params['publish_rate'], self.update, rate_param='publish_rate')
-        self.set_status(DiagnosticStatus.WARN, 'waiting for features and a model')
+        self.watch_inputs('features', 'model')
+        self.set_status(WARN, 'waiting for features and a model')
+
+    def apply_parameters(self, changed: dict) -> None:
+        self._dirty = True  # every prediction parameter is read at the next update
 
     def on_features(self, msg: PointCloud2) -> None:
         try:
@@ -98,7 +100,7 @@ class CostmapNode(TerrainSomNode):
         self.pub.publish(msg)
         self.counters['costmap.published'] += 1
         known = int(np.isfinite(grid.cost).sum())
-        self.set_status(DiagnosticStatus.OK, f'{known} cells with a predicted cost')
+        self.set_status(OK, f'{known} cells with a predicted cost')
 
 
 def main(args: list[str] | None = None) -> int:

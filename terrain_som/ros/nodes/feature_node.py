@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import math
 
-from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import PointCloud2
 
@@ -24,9 +23,19 @@ from terrain_som.core.features.placement import CloudPlacer, Placement, PlaceOut
 from terrain_som.core.geometry import pose_matrix_xyz_rpy
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import ConversionError, stamp_to_seconds
-from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import OK, TerrainSomNode, run_node
 from terrain_som.ros.params import grid_geometry
 from terrain_som.ros.pointcloud import array_to_pointcloud2, cloud_xyz_rgb
+
+#: The static base_frame -> camera extrinsic (used when TF does not give it).
+CAMERA_PARAMETERS = (
+    'camera_x',
+    'camera_y',
+    'camera_z',
+    'camera_roll',
+    'camera_pitch',
+    'camera_yaw',
+)
 
 
 class FeatureNode(TerrainSomNode):
@@ -34,32 +43,51 @@ class FeatureNode(TerrainSomNode):
 
     NODE_NAME = 'feature_node'
 
-    def __init__(self, **kwargs) -> None:
-        super().__init__(**kwargs)
+    def setup(self) -> None:
         p = self.params
         self.map_frame = p['map_frame']
         self.grid = FeatureGrid.from_geometry(grid_geometry(p), p['min_points'])
-        self.placer = CloudPlacer(
-            self.map_frame,
-            pose_matrix_xyz_rpy(
-                (p['camera_x'], p['camera_y'], p['camera_z']),
-                (p['camera_roll'], p['camera_pitch'], p['camera_yaw']),
-            ),
-            p['odom_buffer'],
-        )
+        self.placer = CloudPlacer(self.map_frame, self._extrinsic(), p['odom_buffer'])
         self._dirty = False
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         self.subscribe(
             PointCloud2,
             topics.CAMERA_POINTS,
             self.on_cloud,
-            topics.sensor_qos(p['cloud_queue_depth'], p['cloud_reliability']),
+            topics.cloud_qos(p['cloud_queue_depth'], p['cloud_reliability']),
         )
         self.subscribe(
-            Odometry, topics.ODOM, self.on_odom, topics.stream_qos(p['input_reliability'])
+            Odometry, topics.ODOM, self.on_odom, topics.input_qos(p['input_reliability'])
         )
         self.periodic(1.0 / p['publish_rate'], self.publish, rate_param='publish_rate')
-        self.set_status(DiagnosticStatus.OK, 'waiting for clouds')
+        self.watch_inputs('cloud', 'odom')
+
+    def _extrinsic(self):
+        """base_frame -> camera transform (4x4) of the camera_* parameters (noted as used)."""
+        p = self.params
+        self._camera = {k: p[k] for k in CAMERA_PARAMETERS}
+        return pose_matrix_xyz_rpy(
+            (p['camera_x'], p['camera_y'], p['camera_z']),
+            (p['camera_roll'], p['camera_pitch'], p['camera_yaw']),
+        )
+
+    def apply_parameters(self, changed: dict) -> None:
+        if 'min_points' in changed:
+            self.grid.min_points = int(changed['min_points'])
+        if 'odom_buffer' in changed:
+            self.placer.poses.span = float(changed['odom_buffer'])
+        if any(name.startswith('camera_') for name in changed):
+            self.placer.base_T_sensor = self._extrinsic()
+
+    def effective(self, name: str):
+        p = self.params
+        if name == 'min_points':
+            return self.grid.min_points
+        if name == 'odom_buffer':
+            return self.placer.poses.span
+        if name in CAMERA_PARAMETERS:
+            return self._camera[name]
+        return p[name]
 
     def on_odom(self, msg: Odometry) -> None:
         pp, q = msg.pose.pose.position, msg.pose.pose.orientation
@@ -131,7 +159,7 @@ class FeatureNode(TerrainSomNode):
             )
         )
         self.counters['features.published'] += 1
-        self.set_status(DiagnosticStatus.OK, f'{len(arr)} cells with features')
+        self.set_status(OK, f'{len(arr)} cells with features')
 
     def diagnostic_values(self) -> dict:
         return {f'grid.{k}': v for k, v in getattr(self.grid, 'counters', {}).items()}

@@ -14,18 +14,18 @@ import math
 import os
 import time
 
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
+from std_srvs.srv import SetBool, Trigger
 
 from terrain_som.core.features.cloud import from_array
-from terrain_som.core.learning import OnlineLearner, PoseOutcome
+from terrain_som.core.learning import OnlineLearner, PoseOutcome, TrailError
 from terrain_som.core.learning.pairing import MAX_POSITION_M
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import ConversionError, array_to_multiarray, stamp_to_seconds
-from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import ERROR, OK, TerrainSomNode, run_node
 from terrain_som.ros.params import grid_geometry
 from terrain_som.ros.pointcloud import pointcloud2_to_array
 
@@ -62,8 +62,7 @@ class LearnerNode(TerrainSomNode):
 
     NODE_NAME = 'learner_node'
 
-    def __init__(self, **kwargs) -> None:
-        super().__init__(**kwargs)
+    def setup(self) -> None:
         p = self.params
         self.geometry = grid_geometry(p)
         self._log_handler = _RosLogHandler(self.get_logger())
@@ -95,11 +94,81 @@ class LearnerNode(TerrainSomNode):
         self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe(
-            Odometry, topics.ODOM, self.on_odom, topics.stream_qos(p['input_reliability'])
+            Odometry, topics.ODOM, self.on_odom, topics.input_qos(p['input_reliability'])
         )
         self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs, topics.stream_qos())
         self.periodic(0.5, self.publish_model)
+        self.service(SetBool, '~/set_learning', self.on_set_learning)
+        self.service(Trigger, '~/save', self.on_save)
+        self.service(Trigger, '~/reset', self.on_reset)
+        self.watch_inputs('features', 'odom', 'gait_costs')
+
+    def activated(self) -> None:
         self.publish_model()
+
+    def teardown(self) -> None:
+        """Join the background refit and save the model."""
+        self.learner.close()
+        for name in CORE_LOGGERS:
+            logging.getLogger(name).removeHandler(self._log_handler)
+
+    def apply_parameters(self, changed: dict) -> None:
+        if 'k' in changed:
+            self.learner.k = int(changed['k'])
+        if 'footprint_radius' in changed:
+            with self.learner._lock:
+                self.learner.pairing.sweep.radius = float(changed['footprint_radius'])
+        if 'max_cells_per_cycle' in changed:
+            self.learner.pairing.max_cells_per_cycle = int(changed['max_cells_per_cycle'])
+
+    def effective(self, name: str):
+        if name == 'k':
+            return self.learner.k
+        if name == 'footprint_radius':
+            return self.learner.pairing.sweep.radius
+        if name == 'max_cells_per_cycle':
+            return self.learner.pairing.max_cells_per_cycle
+        return self.params[name]
+
+    # -- services ----------------------------------------------------------------------
+    def on_set_learning(self, request: SetBool.Request, response: SetBool.Response):
+        """``~/set_learning``: false freezes storing and fitting, true resumes."""
+        self.learner.learning = bool(request.data)
+        response.success = True
+        response.message = (
+            'learning '
+            + ('resumed' if request.data else 'paused')
+            + (f'; {self.learner.n_samples} descriptors in the trail')
+        )
+        self.get_logger().info(response.message)
+        return response
+
+    def on_save(self, request: Trigger.Request, response: Trigger.Response):
+        """``~/save``: make the model durable now (the trail always is); say where."""
+        try:
+            where = self.learner.save()
+        except OSError as exc:
+            response.success, response.message = False, f'saving failed: {exc}'
+            self.set_status(ERROR, response.message)
+            return response
+        response.success = True
+        response.message = (
+            f'saved {self.learner.n_samples} descriptors: trail and model in {where}'
+        )
+        return response
+
+    def on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        """``~/reset``: move the state aside (timestamped, nothing deleted), start empty."""
+        try:
+            aside = self.learner.reset()
+        except OSError as exc:
+            response.success, response.message = False, f'reset failed: {exc}'
+            return response
+        self._published_version = -1
+        response.success = True
+        response.message = f'previous state moved to {aside}; learning starts empty'
+        self.get_logger().info(response.message)
+        return response
 
     def on_features(self, msg: PointCloud2) -> None:
         try:
@@ -137,7 +206,16 @@ class LearnerNode(TerrainSomNode):
         if not all(map(math.isfinite, costs)):
             self.warn_throttled('gait_costs.invalid', f'gait costs {costs} not finite: dropped')
             return
-        X = self.learner.add_gait_cycle(end - self.params['window_length'], end, *costs)
+        if not self.learner.learning:
+            self.counters['gait_costs.paused'] += 1  # set_learning(false): not stored
+            return
+        try:
+            X = self.learner.add_gait_cycle(end - self.params['window_length'], end, *costs)
+        except (TrailError, OSError) as exc:  # nothing acknowledged: the cycle is lost
+            self.counters['gait_costs.store_failed'] += 1
+            self.set_status(ERROR, f'storing gait cycle descriptors failed: {exc}')
+            self.get_logger().error(f'storing gait cycle descriptors failed: {exc}')
+            return
         self.accept('gait_costs')
         self.counters['descriptors.stored'] += len(X)
         self.get_logger().info(
@@ -155,21 +233,27 @@ class LearnerNode(TerrainSomNode):
         self._published_version = self.learner.version
         self.pub.publish(model_message(som))
         self.counters['model.published'] += 1
-        self.set_status(DiagnosticStatus.OK, f'{self.learner.n_samples} samples learned')
+        self._report_status()
+
+    def _report_status(self) -> None:
+        if self.learner.save_error is not None:
+            self.set_status(ERROR, f'saving the model failed: {self.learner.save_error}')
+        else:
+            self.set_status(
+                OK,
+                f'{self.learner.n_samples} samples learned'
+                + ('' if self.learner.learning else ' (learning paused)'),
+            )
 
     def diagnostic_values(self) -> dict:
         saved = self.learner.counters.get('last_save_time', math.nan)
         return {
             'learner.samples': self.learner.n_samples,
+            'learner.learning': self.learner.learning,
+            'learner.save_error': self.learner.save_error or '',
             'learner.last_save_age_s': f'{time.time() - saved:.3f}',
             **{f'learner.{k}': v for k, v in getattr(self.learner, 'counters', {}).items()},
         }
-
-    def close(self) -> None:
-        """Join the background refit and save the model (called on shutdown)."""
-        self.learner.close()
-        for name in CORE_LOGGERS:
-            logging.getLogger(name).removeHandler(self._log_handler)
 
 
 def main(args: list[str] | None = None) -> int:

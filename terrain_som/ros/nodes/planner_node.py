@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import OccupancyGrid, Odometry, Path
 
@@ -25,7 +24,10 @@ from terrain_som.ros.conversions import (
     occupancy_grid_to_array,
     yaw_to_quaternion,
 )
-from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import OK, WARN, TerrainSomNode, run_node
+
+#: While a path exists, a move of the robot to another cell replans at most this often [s].
+REPLAN_PERIOD_S = 1.0
 
 
 class PlannerNode(TerrainSomNode):
@@ -33,18 +35,30 @@ class PlannerNode(TerrainSomNode):
 
     NODE_NAME = 'planner_node'
 
-    def __init__(self, **kwargs) -> None:
-        super().__init__(**kwargs)
+    def setup(self) -> None:
         self.cost: np.ndarray | None = None
         self.grid: GridGeometry | None = None
         self.start_xy: tuple[float, float] | None = None
         self.goal: PoseStamped | None = None
+        self.raw: np.ndarray | None = None  # the last costmap's OccupancyGrid values
         self.last_result = None
+        self._planned_from: tuple[int, int] | None = None  # start cell of the last plan
+        self._planned_at = -math.inf  # node-clock time [s] of the last plan
         self.pub = self.publisher(Path, topics.PATH, topics.latched_qos())
         self.subscribe(OccupancyGrid, topics.COSTMAP, self.on_costmap, topics.latched_qos())
-        self.subscribe(Odometry, topics.ODOM, self.on_odom, topics.reliable_qos(10))
+        self.subscribe(
+            Odometry, topics.ODOM, self.on_odom, topics.input_qos(self.params['input_reliability'])
+        )
         self.subscribe(PoseStamped, topics.GOAL, self.on_goal, topics.reliable_qos(10))
-        self.set_status(DiagnosticStatus.WARN, 'waiting for a costmap, odometry and a goal')
+        self.watch_inputs('costmap', 'odom')
+        self.set_status(WARN, 'waiting for a costmap, odometry and a goal')
+
+    def apply_parameters(self, changed: dict) -> None:
+        if self.cost is not None and self.raw is not None:  # re-read the last costmap
+            self.cost = CostScale(self.params['cost_min'], self.params['cost_max']).from_occupancy(
+                self.raw
+            )
+        self.replan()
 
     def on_costmap(self, msg: OccupancyGrid) -> None:
         p = self.params
@@ -58,7 +72,7 @@ class PlannerNode(TerrainSomNode):
             self.warn_throttled('costmap.malformed', f'costmap dropped: {exc}')
             return
         self.accept('costmap')
-        self.grid, self.cost = grid, cost
+        self.grid, self.cost, self.raw = grid, cost, values.copy()
         self.replan()
 
     def on_odom(self, msg: Odometry) -> None:
@@ -66,6 +80,7 @@ class PlannerNode(TerrainSomNode):
         if math.isfinite(pp.x) and math.isfinite(pp.y):
             self.start_xy = (pp.x, pp.y)
             self.accept('odom')
+            self._replan_if_moved()
         else:
             self.warn_throttled('odom.invalid', 'odometry with NaN/inf position dropped')
 
@@ -85,18 +100,32 @@ class PlannerNode(TerrainSomNode):
         self.accept('goal')
         self.replan()
 
+    def _replan_if_moved(self) -> None:
+        """Replan from the robot's new cell: at once after a failure, else at most at 1 Hz."""
+        if self.grid is None or self.goal is None:
+            return
+        cell = self.grid.cell(*self.start_xy)
+        if cell == self._planned_from:
+            return
+        failed = self.last_result is None or not self.last_result.ok
+        if failed or self._now() - self._planned_at >= REPLAN_PERIOD_S:
+            self.replan()
+
     def replan(self) -> None:
         if self.cost is None or self.goal is None or self.start_xy is None:
             return
         grid = self.grid
         start = grid.cell(*self.start_xy)
+        self._planned_from, self._planned_at = start, self._now()
         goal = grid.cell(self.goal.pose.position.x, self.goal.pose.position.y)
         path = Path()
         path.header.frame_id = self.params['map_frame']
         path.header.stamp = self.get_clock().now().to_msg()
         if start is None or goal is None:
             which = 'start' if start is None else 'goal'
+            self.last_result = None
             self.warn_throttled(f'plan.{which}_outside', f'no path: {which} is outside the map')
+            self.set_status(WARN, f'no path: {which} is outside the map')
             self.pub.publish(path)
             return
         unknown = (
@@ -108,6 +137,7 @@ class PlannerNode(TerrainSomNode):
         self.last_result = result
         if not result.ok:
             self.warn_throttled(f'plan.{result.status}', f'no path: {result.message}')
+            self.set_status(WARN, f'no path: {result.message}')
             self.pub.publish(path)
             return
         xy = grid.centres(result.cells)
@@ -122,9 +152,7 @@ class PlannerNode(TerrainSomNode):
             path.poses.append(ps)
         self.pub.publish(path)
         self.counters['path.published'] += 1
-        self.set_status(
-            DiagnosticStatus.OK, f'path of {len(xy)} cells, eq. (4) cost {result.cost:.2f}'
-        )
+        self.set_status(OK, f'path of {len(xy)} cells, eq. (4) cost {result.cost:.2f}')
 
 
 def main(args: list[str] | None = None) -> int:

@@ -10,7 +10,6 @@ x = c1 [W], y = c2 [m/s], z = c3 [rad^2], stamp = end of the window).
 
 from __future__ import annotations
 
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu
@@ -18,7 +17,7 @@ from sensor_msgs.msg import BatteryState, Imu
 from terrain_som.core.proprioception import GaitCycleAggregator, SampleOutcome
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import seconds_to_stamp, stamp_to_seconds
-from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import OK, TerrainSomNode, run_node
 
 
 class ProprioceptionNode(TerrainSomNode):
@@ -26,8 +25,7 @@ class ProprioceptionNode(TerrainSomNode):
 
     NODE_NAME = 'proprioception_node'
 
-    def __init__(self, **kwargs) -> None:
-        super().__init__(**kwargs)
+    def setup(self) -> None:
         p = self.params
         self.agg = GaitCycleAggregator(
             window_length=p['window_length'],
@@ -37,10 +35,22 @@ class ProprioceptionNode(TerrainSomNode):
             on_drop=self.on_drop,
         )
         self.pub = self.publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
-        q = topics.stream_qos(p['input_reliability'])
+        q = topics.input_qos(p['input_reliability'])
         self.subscribe(BatteryState, topics.BATTERY, self.on_battery, q)
         self.subscribe(Odometry, topics.ODOM, self.on_odom, q)
         self.subscribe(Imu, topics.IMU, self.on_imu, q)
+        self.watch_inputs('battery', 'odom', 'imu')
+
+    #: Parameters applied to the aggregator at run time (its attribute of the same name).
+    RUNTIME = ('max_gap', 'min_distance', 'max_invalid_fraction')
+
+    def apply_parameters(self, changed: dict) -> None:
+        for name in self.RUNTIME:
+            if name in changed:
+                setattr(self.agg, name, float(changed[name]))
+
+    def effective(self, name: str):
+        return getattr(self.agg, name) if name in self.RUNTIME else self.params[name]
 
     def on_battery(self, msg: BatteryState) -> None:
         self.feed(
@@ -96,7 +106,7 @@ class ProprioceptionNode(TerrainSomNode):
             self.pub.publish(m)
             self.counters['gait_costs.published'] += 1
             self.set_status(
-                DiagnosticStatus.OK,
+                OK,
                 f'last cycle c1={c.c1:.2f} W c2={c.c2:.4f} m/s c3={c.c3:.5f} rad^2',
             )
 
