@@ -114,3 +114,58 @@ class RosGraph:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def feed_bag(g: RosGraph, bag, counters: dict, qos=None, start_s=None, end_s=None) -> dict:
+    """Publish a bag's input messages in bag order, paced by the nodes' receive counters.
+
+    ``counters`` maps topic -> (node, counter name); other topics are skipped.  ``qos``
+    maps topic -> QoSProfile (default: reliable, depth 10 for the camera, 1000 otherwise).
+    ``start_s`` / ``end_s`` [s] after the bag's first message select a time slice;
+    ``g.feeders`` keeps the publishers, so later slices reuse them.  Reliable: each cloud,
+    and every 1000th message of the other streams, waits until all sent have been taken.
+    Best effort: losses are allowed and the waits (each cloud, every 100th message) only
+    pace the feed.
+    Return topic -> messages sent in this call.
+    """
+    from rclpy.qos import ReliabilityPolicy
+    from rclpy.serialization import deserialize_message
+
+    from terrain_som.ros import topics
+    from terrain_som.ros.bag import iter_bag, message_class
+
+    pubs = g.__dict__.setdefault('feeders', {})
+    total = g.__dict__.setdefault('fed', {})  # sent per topic over every call
+    sent: dict[str, int] = {}
+    first = None
+    camera = topics.absolute(topics.CAMERA_POINTS)
+    for m in iter_bag(str(bag)):
+        first = m.stamp_ns if first is None else first
+        t = (m.stamp_ns - first) * 1e-9
+        if m.topic not in counters or (start_s is not None and t < start_s):
+            continue
+        if end_s is not None and t >= end_s:
+            break
+        if m.topic not in pubs:
+            q = (qos or {}).get(m.topic)
+            if q is None:
+                q = topics.reliable_qos(10 if m.topic == camera else 1000)
+            pubs[m.topic] = g.publisher(message_class(m.msgtype), m.topic, q)
+        pub = pubs[m.topic]
+        pub.publish(deserialize_message(m.rawdata, message_class(m.msgtype)))
+        sent[m.topic] = sent.get(m.topic, 0) + 1
+        total[m.topic] = want = total.get(m.topic, 0) + 1
+        node, key = counters[m.topic]
+        lossless = pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+        every = 1 if m.topic == camera else (1000 if lossless else 100)
+        if want % every:
+            continue
+        if lossless:
+            g.wait_for(
+                lambda n=node, k=key, w=want: n.counters[k] >= w, 30, f'{m.topic} to be taken'
+            )
+        else:
+            end = time.monotonic() + (5.0 if m.topic == camera else 2.0)
+            while node.counters[key] < want and time.monotonic() < end:
+                time.sleep(0.005)
+    return sent

@@ -22,9 +22,23 @@ from terrain_som.ros.compose import NODE_NAMES
 REPO = Path(__file__).resolve().parents[1]
 
 
+_RUNNING: list[subprocess.Popen] = []
+
+
+@pytest.fixture(autouse=True)
+def _no_graph_outlives_its_test():
+    """A failed test must not leave its graph running into the next one's ROS graph."""
+    yield
+    while _RUNNING:
+        proc = _RUNNING.pop()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
 def start_run(state_dir: Path, *extra: str) -> subprocess.Popen:
     """``python -m terrain_som run`` with the learner's state in ``state_dir``."""
-    return subprocess.Popen(
+    proc = subprocess.Popen(
         [
             sys.executable,
             '-m',
@@ -41,6 +55,8 @@ def start_run(state_dir: Path, *extra: str) -> subprocess.Popen:
         stderr=subprocess.PIPE,
         text=True,
     )
+    _RUNNING.append(proc)
+    return proc
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 10.0) -> tuple:
@@ -105,6 +121,10 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
             for t in topics.INPUT_TOPICS
         ]
         wait_for(lambda: all(p.get_subscription_count() > 0 for p in drivers), 15, 'the inputs')
+        # each subscriber appears on its own, once its node has seen the publisher
+        wait_for(
+            lambda: node.count_subscribers(topics.ODOM) >= 4, 15, 'the odometry subscribers'
+        )
 
         def graph():
             return dict(node.get_topic_names_and_types())

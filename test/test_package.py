@@ -32,10 +32,13 @@ def test_package_xml_parses_as_ament_python():
         'std_msgs',
         'python3-numpy',
         'python3-sklearn',
-        'python3-opencv',
         'python3-numba',
+        'lifecycle_msgs',
+        'std_srvs',
     ):
         assert key in deps, key
+    # OpenCV is the tests' colour-conversion oracle; the package itself never imports cv2.
+    assert 'python3-opencv' in {d.name for d in pkg.test_depends}
     assert str(pkg.licenses[0]) == 'Apache-2.0'
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from geometry_msgs.msg import Vector3Stamped
-from rosgraph import RosGraph
+from rosgraph import RosGraph, feed_bag
 from sensor_msgs.msg import PointCloud2
 
 from terrain_som.core.features import cloud as feature_cloud
@@ -51,39 +51,6 @@ def interior_cells(truth, geometry, margin=0.15):
         for rr, cc in zip(r[ok], c[ok]):
             out[(int(rr), int(cc))] = p['terrain']
     return out
-
-
-def feed_bag(g, bag, counters):
-    """Publish a bag's input messages in bag order, paced by the nodes' receive counters.
-
-    ``counters`` maps topic -> (node, counter name).  The camera topic is best effort, so
-    each cloud waits until the feature node has taken it.
-    """
-    from rclpy.serialization import deserialize_message
-
-    from terrain_som.ros.bag import iter_bag, message_class
-
-    pubs, sent = {}, {}
-    for m in iter_bag(str(bag)):
-        if m.topic not in counters:
-            continue
-        if m.topic not in pubs:
-            qos = (
-                topics.reliable_qos(10)
-                if m.topic == topics.absolute(topics.CAMERA_POINTS)
-                else topics.reliable_qos(1000)
-            )
-            pubs[m.topic] = g.publisher(message_class(m.msgtype), m.topic, qos)
-        pubs[m.topic].publish(deserialize_message(m.rawdata, message_class(m.msgtype)))
-        sent[m.topic] = sent.get(m.topic, 0) + 1
-        node, key = counters[m.topic]
-        if m.topic == topics.absolute(topics.CAMERA_POINTS) or sent[m.topic] % 1000 == 0:
-            g.wait_for(
-                lambda n=sent[m.topic], node=node, key=key: node.counters[key] >= n,
-                30,
-                f'{m.topic} to be taken',
-            )
-    return sent
 
 
 def test_perception_nodes_turn_simulator_streams_into_true_costs_and_features(short_yard):

@@ -336,10 +336,10 @@ RECEIVERS = {
         (FeatureNode, 'cloud', ('accepted', 'malformed', 'empty', 'unplaced', 'stale'))
     ],
     topics.ODOM: [
-        (FeatureNode, 'odom', ('accepted', 'invalid')),
-        (ProprioceptionNode, 'odom', ('accepted', 'invalid', 'late')),
-        (LearnerNode, 'odom', ('accepted', 'invalid', 'not_newer')),
-        (PlannerNode, 'odom', ('accepted', 'invalid')),
+        (FeatureNode, 'odom', ('accepted', 'invalid', 'frame')),
+        (ProprioceptionNode, 'odom', ('accepted', 'invalid', 'late', 'frame')),
+        (LearnerNode, 'odom', ('accepted', 'invalid', 'not_newer', 'frame')),
+        (PlannerNode, 'odom', ('accepted', 'invalid', 'frame')),
     ],
     topics.IMU: [(ProprioceptionNode, 'imu', ('accepted', 'invalid', 'late'))],
     topics.BATTERY: [(ProprioceptionNode, 'battery', ('accepted', 'invalid', 'late'))],

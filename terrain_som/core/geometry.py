@@ -50,6 +50,19 @@ def roll_from_quaternion(x, y, z, w) -> np.ndarray | float:
     return float(r) if r.ndim == 0 else r
 
 
+def body_orientation(q_world_sensor, R_body_sensor: np.ndarray) -> np.ndarray:
+    """Orientation (x, y, z, w) of the body in the world, from a sensor's on the body.
+
+    ``q_world_sensor``: orientation an IMU reports (its frame in the world);
+    ``R_body_sensor``: rotation of the IMU's frame in the body frame (body <- sensor, as TF
+    gives it).  R_world_body = R_world_sensor R_body_sensor^T.
+    """
+    R = quaternion_to_matrix(q_world_sensor) @ np.asarray(R_body_sensor, dtype=np.float64).T
+    T = np.eye(4)
+    T[:3, :3] = R
+    return matrix_to_translation_quaternion(T)[1]
+
+
 def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
     """Yaw [rad] in [-pi, pi] of a quaternion (x, y, z, w); need not be normalised.
 
@@ -174,7 +187,8 @@ def transform_points(xyz: np.ndarray, translation, quaternion) -> np.ndarray:
     )
 
 
-def _slerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
+def nlerp(q0: np.ndarray, q1: np.ndarray, a: float) -> np.ndarray:
+    """Rotation a of the way from unit quaternion q0 to q1 (normalised lerp, shorter arc)."""
     if np.dot(q0, q1) < 0:
         q1 = -q1
     q = (1 - a) * q0 + a * q1  # nlerp: odometry at 50 Hz rotates little between samples
@@ -258,5 +272,5 @@ class PoseBuffer:
         return Pose(
             stamp,
             (1 - a) * p0.position + a * p1.position,
-            _slerp(p0.orientation, p1.orientation, a),
+            nlerp(p0.orientation, p1.orientation, a),
         )

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from terrain_som.core.geometry import pose_matrix
+from terrain_som.core.geometry import nlerp, pose_matrix
 
 #: Timed transforms older than this [s] behind the newest sample of their edge are dropped.
 DEFAULT_CACHE_S = 10.0
@@ -118,11 +118,7 @@ class TransformTree:
         i = bisect_left(s, stamp)
         a = (stamp - s[i - 1]) / (s[i] - s[i - 1])
         t = (1 - a) * edge.translations[i - 1] + a * edge.translations[i]
-        q0, q1 = edge.rotations[i - 1], edge.rotations[i]
-        if np.dot(q0, q1) < 0:
-            q1 = -q1
-        q = (1 - a) * q0 + a * q1
-        return pose_matrix(t, q / np.linalg.norm(q)), ''
+        return pose_matrix(t, nlerp(edge.rotations[i - 1], edge.rotations[i], a)), ''
 
     def _chain(self, frame: str) -> list[str]:
         out = [frame]

@@ -131,12 +131,12 @@ def sensor_qos(depth: int = 5, reliability: str = 'best_effort'):
     )
 
 
-def latched_qos():
+def latched_qos(depth: int = 1):
     """Transient-local, reliable, depth 1: late joiners get the last model/costmap."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     return QoSProfile(
-        depth=1,
+        depth=depth,
         history=HistoryPolicy.KEEP_LAST,
         reliability=ReliabilityPolicy.RELIABLE,
         durability=DurabilityPolicy.TRANSIENT_LOCAL,

@@ -287,6 +287,7 @@ def table(r: dict) -> str:
     rows = [
         ('duration', f'{r["seconds"] / 60:.1f} min (warm-up {r["warmup"]:.0f} s excluded)'),
         ('executor / cloud QoS', f'{r["executor"]} / {r["cloud_reliability"]}'),
+        ('Fast DDS profile', os.path.basename(str(r.get('fastdds_profile', 'not recorded')))),
         ('clouds published (640 x 480, 30 Hz)', f'{r["published"]["cloud"]}'),
         (
             'clouds integrated / share dropped',
@@ -347,6 +348,14 @@ def main(argv: list[str] | None = None) -> int:
         default='best_effort',
         help='QoS of the cloud stream (default: best_effort, as camera drivers publish)',
     )
+    parser.add_argument(
+        '--fastdds-profile',
+        choices=('package', 'none'),
+        default='package',
+        help="Fast DDS profile of both processes: the package's large-data profile (default, "
+        'as terrain_som run uses it) or none (Fast DDS defaults); a profile already named '
+        'by FASTRTPS_DEFAULT_PROFILES_FILE wins',
+    )
     parser.add_argument('--publisher', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else 60.0 * args.minutes
@@ -356,7 +365,16 @@ def main(argv: list[str] | None = None) -> int:
         return publisher_main(seconds, args.cloud_reliability)
     if args.threads < 1:
         parser.error('--threads must be >= 1')
+    from terrain_som.ros.compose import FASTDDS_PROFILE_VARIABLES, use_fastdds_profile
+
+    if args.fastdds_profile == 'none':
+        for var in FASTDDS_PROFILE_VARIABLES:
+            os.environ.pop(var, None)
+        profile = None
+    else:
+        profile = use_fastdds_profile()  # before rclpy starts; the publisher inherits it
     result = run(seconds, threads=args.threads, cloud_reliability=args.cloud_reliability)
+    result['fastdds_profile'] = profile or 'none (Fast DDS defaults)'
     print(table(result))
     if args.json:
         with open(args.json, 'w') as f:

@@ -3,7 +3,11 @@
 A cloud stamped in the map frame is placed as it is.  Any other cloud is placed with the
 odometry pose of base_link interpolated at the cloud's stamp
 (:class:`terrain_som.core.geometry.PoseBuffer`) composed with the base_link -> sensor
-extrinsic.  A cloud newer than the newest odometry is held until odometry reaches its
+extrinsic.  The extrinsic comes from a transform source (TF) when one is given and knows
+the cloud's frame (the whole map <- sensor chain is taken from it when it has one), else
+from the static ``base_T_sensor``; :attr:`Placement.extrinsic` says which.
+
+A cloud newer than the newest odometry is held until odometry reaches its
 stamp, as tf2's message filter would; only the newest ``waiting`` clouds are held (an
 older one is dropped as stale to make room).  Keeping the oldest and the newest instead
 was measured in two 10-minute soaks: the same throughput (8.2 vs 8.3 clouds/s) and a
@@ -32,6 +36,7 @@ class PlaceOutcome(enum.Enum):
     WAITING = 'waiting'  # newer than the newest odometry: held
     NO_ODOMETRY = 'no_odometry'  # no odometry received yet
     OUTSIDE_BUFFER = 'outside_buffer'  # stamp outside the odometry buffer
+    NO_TRANSFORM = 'no_transform'  # the transform source knows the frame, not at this stamp
 
 
 @dataclass(frozen=True)
@@ -44,6 +49,7 @@ class Placement:
     outcome: PlaceOutcome
     transform: np.ndarray | None = None
     stale: Any = None
+    extrinsic: str = ''  # 'tf', 'parameters' or 'map frame' (PLACED); why not (NO_TRANSFORM)
 
 
 class CloudPlacer:
@@ -59,10 +65,16 @@ class CloudPlacer:
         base_T_sensor: np.ndarray,
         odom_buffer: float = 5.0,
         waiting: int = WAITING_CLOUDS,
+        base_frame: str = 'base_link',
+        transforms: Any = None,
     ) -> None:
         if int(waiting) < 1:
             raise ValueError(f'waiting must be >= 1, got {waiting}')
         self.map_frame = str(map_frame)
+        self.base_frame = str(base_frame)
+        #: A transform source: ``knows(frame)`` and ``lookup(target, source, stamp) ->
+        #: (target_T_source | None, why)`` (terrain_som.ros.tf), or None.
+        self.transforms = transforms
         self.base_T_sensor = np.asarray(base_T_sensor, dtype=np.float64).reshape(4, 4)
         self.poses = PoseBuffer(odom_buffer)
         self.waiting = int(waiting)
@@ -87,7 +99,7 @@ class CloudPlacer:
     def place(self, stamp: float, frame_id: str, item: Any) -> Placement:
         """Place a cloud (``item`` is returned later if it has to wait) stamped ``stamp`` [s]."""
         if frame_id == self.map_frame:
-            return Placement(PlaceOutcome.PLACED, np.eye(4))
+            return Placement(PlaceOutcome.PLACED, np.eye(4), extrinsic='map frame')
         latest = self.poses.latest()
         if latest is not None and latest.stamp < stamp <= latest.stamp + self.poses.span:
             stale = None
@@ -98,13 +110,23 @@ class CloudPlacer:
         return self._lookup(stamp, frame_id)
 
     def _lookup(self, stamp: float, frame_id: str) -> Placement:
+        tf = self.transforms
+        base_T_sensor, extrinsic = self.base_T_sensor, 'parameters'
+        if tf is not None and frame_id and tf.knows(frame_id):
+            map_T_sensor, _ = tf.lookup(self.map_frame, frame_id, stamp)
+            if map_T_sensor is not None:  # TF holds the robot's motion too
+                return Placement(PlaceOutcome.PLACED, map_T_sensor, extrinsic='tf')
+            base_T_sensor, why = tf.lookup(self.base_frame, frame_id, stamp)
+            if base_T_sensor is None:
+                return Placement(PlaceOutcome.NO_TRANSFORM, extrinsic=why)
+            extrinsic = 'tf'
         pose = self.poses.at(stamp)
         if pose is None:
             outcome = (
                 PlaceOutcome.NO_ODOMETRY if not len(self.poses) else PlaceOutcome.OUTSIDE_BUFFER
             )
             return Placement(outcome)
-        return Placement(PlaceOutcome.PLACED, pose.matrix() @ self.base_T_sensor)
+        return Placement(PlaceOutcome.PLACED, pose.matrix() @ base_T_sensor, extrinsic=extrinsic)
 
     @property
     def held(self) -> int:

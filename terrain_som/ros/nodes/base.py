@@ -171,7 +171,12 @@ class TerrainSomNode(LifecycleNode):
         for per in self._periodics:
             self._create_periodic(per)
         if self.bus is None and any(isinstance(s.qos, topics.AdaptiveQos) for s in self._subs):
-            self._qos_timer = self.create_timer(QOS_POLL_S, self._adapt_qos)
+            # steady clock: under use_sim_time the graph must be watched before /clock runs
+            from rclpy.clock import Clock, ClockType
+
+            self._qos_timer = self.create_timer(
+                QOS_POLL_S, self._adapt_qos, clock=Clock(clock_type=ClockType.STEADY_TIME)
+            )
         self._active_since = self._now()
         self.set_status(OK, 'active')
         result = super().on_activate(state)  # enables the lifecycle publishers
@@ -404,6 +409,23 @@ class TerrainSomNode(LifecycleNode):
             self._last_log[key] = now
             n = self.counters[key]
             self.get_logger().warning(f'{message} [{key}: {n} so far]')
+
+    def odometry_frames_ok(self, msg) -> bool:
+        """Check an Odometry's frames: header odom_frame, child base_frame (empty: as expected).
+
+        A mismatch is counted as ``odom.frame`` and warned about (throttled): the poses of
+        another frame would be used as if they were the robot's in the map frame.
+        """
+        frame, child = msg.header.frame_id.lstrip('/'), msg.child_frame_id.lstrip('/')
+        want_frame, want_child = self.params['odom_frame'], self.params['base_frame']
+        if frame not in ('', want_frame) or child not in ('', want_child):
+            self.warn_throttled(
+                'odom.frame',
+                f'odometry of {frame!r} -> {child!r} refused: this node expects '
+                f'{want_frame!r} -> {want_child!r} (parameters odom_frame, base_frame)',
+            )
+            return False
+        return True
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9

@@ -26,6 +26,7 @@ from terrain_som.ros.conversions import ConversionError, stamp_to_seconds
 from terrain_som.ros.nodes.base import OK, TerrainSomNode, run_node
 from terrain_som.ros.params import grid_geometry
 from terrain_som.ros.pointcloud import array_to_pointcloud2, cloud_xyz_rgb
+from terrain_som.ros.tf import tf_source
 
 #: The static base_frame -> camera extrinsic (used when TF does not give it).
 CAMERA_PARAMETERS = (
@@ -47,7 +48,22 @@ class FeatureNode(TerrainSomNode):
         p = self.params
         self.map_frame = p['map_frame']
         self.grid = FeatureGrid.from_geometry(grid_geometry(p), p['min_points'])
-        self.placer = CloudPlacer(self.map_frame, self._extrinsic(), p['odom_buffer'])
+        self.tf = tf_source(self)
+        self.placer = CloudPlacer(
+            self.map_frame,
+            self._extrinsic(),
+            p['odom_buffer'],
+            base_frame=p['base_frame'],
+            transforms=self.tf,
+        )
+        self._extrinsic_used = None
+        self.get_logger().info(
+            f'camera extrinsic: from TF ({self.tf.kind}) where it knows the cloud frame, else '
+            'the camera_* parameters'
+            if self.tf is not None
+            else 'camera extrinsic: the camera_* parameters (no TF here: neither tf2_ros nor '
+            'tf2_msgs can be imported)'
+        )
         self._dirty = False
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         self.subscribe(
@@ -90,6 +106,8 @@ class FeatureNode(TerrainSomNode):
         return p[name]
 
     def on_odom(self, msg: Odometry) -> None:
+        if not self.odometry_frames_ok(msg):
+            return
         pp, q = msg.pose.pose.position, msg.pose.pose.orientation
         accepted, ready = self.placer.add_odometry(
             stamp_to_seconds(msg.header.stamp), (pp.x, pp.y, pp.z), (q.x, q.y, q.z, q.w)
@@ -126,14 +144,19 @@ class FeatureNode(TerrainSomNode):
             self.warn_throttled('cloud.empty', 'cloud with no valid point in range')
             return
         if placement.outcome is not PlaceOutcome.PLACED:
-            why = (
-                'no odometry yet'
-                if placement.outcome is PlaceOutcome.NO_ODOMETRY
-                else 'stamp outside odometry buffer'
-            )
+            why = {
+                PlaceOutcome.NO_ODOMETRY: 'no odometry yet',
+                PlaceOutcome.OUTSIDE_BUFFER: 'stamp outside odometry buffer',
+            }.get(placement.outcome, f'no transform: {placement.extrinsic}')
             t = stamp_to_seconds(msg.header.stamp)
             self.warn_throttled('cloud.unplaced', f'cloud at t={t:.3f} s dropped: {why}')
             return
+        if placement.extrinsic != self._extrinsic_used:
+            self._extrinsic_used = placement.extrinsic
+            self.get_logger().info(
+                f'clouds of {msg.header.frame_id!r} placed with the extrinsic from '
+                f'{placement.extrinsic}'
+            )
         in_map = msg.header.frame_id == self.map_frame
         accepted = self.grid.integrate_cloud(
             xyz,

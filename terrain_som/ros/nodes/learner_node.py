@@ -181,6 +181,8 @@ class LearnerNode(TerrainSomNode):
         self.accept('features')
 
     def on_odom(self, msg: Odometry) -> None:
+        if not self.odometry_frames_ok(msg):
+            return
         p = msg.pose.pose.position
         t = stamp_to_seconds(msg.header.stamp)
         outcome = self.learner.observe_pose(t, float(p.x), float(p.y))

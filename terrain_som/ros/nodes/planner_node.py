@@ -76,6 +76,8 @@ class PlannerNode(TerrainSomNode):
         self.replan()
 
     def on_odom(self, msg: Odometry) -> None:
+        if not self.odometry_frames_ok(msg):
+            return
         pp = msg.pose.pose.position
         if math.isfinite(pp.x) and math.isfinite(pp.y):
             self.start_xy = (pp.x, pp.y)

@@ -14,10 +14,12 @@ from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu
 
+from terrain_som.core.geometry import body_orientation
 from terrain_som.core.proprioception import GaitCycleAggregator, SampleOutcome
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import seconds_to_stamp, stamp_to_seconds
 from terrain_som.ros.nodes.base import OK, TerrainSomNode, run_node
+from terrain_som.ros.tf import tf_source
 
 
 class ProprioceptionNode(TerrainSomNode):
@@ -40,6 +42,7 @@ class ProprioceptionNode(TerrainSomNode):
         self.subscribe(Odometry, topics.ODOM, self.on_odom, q)
         self.subscribe(Imu, topics.IMU, self.on_imu, q)
         self.watch_inputs('battery', 'odom', 'imu')
+        self.tf = tf_source(self)
 
     #: Parameters applied to the aggregator at run time (its attribute of the same name).
     RUNTIME = ('max_gap', 'min_distance', 'max_invalid_fraction')
@@ -61,6 +64,8 @@ class ProprioceptionNode(TerrainSomNode):
         )
 
     def on_odom(self, msg: Odometry) -> None:
+        if not self.odometry_frames_ok(msg):
+            return
         p = msg.pose.pose.position
         self.feed(
             'odom',
@@ -74,12 +79,25 @@ class ProprioceptionNode(TerrainSomNode):
 
     def on_imu(self, msg: Imu) -> None:
         q = msg.orientation
-        self.feed(
-            'imu',
-            self.agg.add_imu(
-                stamp_to_seconds(msg.header.stamp), float(q.x), float(q.y), float(q.z), float(q.w)
-            ),
-        )
+        quat = (float(q.x), float(q.y), float(q.z), float(q.w))
+        frame = msg.header.frame_id.lstrip('/')
+        stamp = stamp_to_seconds(msg.header.stamp)
+        if (
+            frame
+            and frame != self.params['base_frame']
+            and self.tf is not None
+            and self.tf.knows(frame)
+        ):
+            # the IMU is mounted in its own frame: roll is the body's, rotate into base_frame
+            T, why = self.tf.lookup(self.params['base_frame'], frame, stamp)
+            if T is None:
+                self.warn_throttled('imu.no_transform', f'IMU sample dropped: {why}')
+                return
+            try:
+                quat = tuple(body_orientation(quat, T[:3, :3]))
+            except ValueError:
+                pass  # a zero or non-finite quaternion: the aggregator counts it invalid
+        self.feed('imu', self.agg.add_imu(stamp, *quat))
 
     def feed(self, name: str, intake) -> None:
         """Count one sample by the aggregator's outcome and publish the cycles it completed.
