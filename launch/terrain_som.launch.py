@@ -64,9 +64,10 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument(
             'log_level', default_value='info', description='debug, info, warn or error'
         ),
+        # no ``name``: launch_ros would pass ``-r __node:=...``, which renames every node of
+        # the process; the five keep their own names
         Node(
             executable='terrain_som',
-            name='terrain_som',
             condition=IfCondition(composed),
             **{**common, 'arguments': ['run', *common['arguments']]},
         ),

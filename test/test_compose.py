@@ -122,9 +122,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         ]
         wait_for(lambda: all(p.get_subscription_count() > 0 for p in drivers), 15, 'the inputs')
         # each subscriber appears on its own, once its node has seen the publisher
-        wait_for(
-            lambda: node.count_subscribers(topics.ODOM) >= 4, 15, 'the odometry subscribers'
-        )
+        wait_for(lambda: node.count_subscribers(topics.ODOM) >= 4, 15, 'the odometry subscribers')
 
         def graph():
             return dict(node.get_topic_names_and_types())

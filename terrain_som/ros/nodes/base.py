@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -113,9 +114,12 @@ class TerrainSomNode(LifecycleNode):
         self._status = (OK, 'unconfigured')
         self._subs: list[_Subscription] = []
         self._periodics: list[_Periodic] = []
-        self._publishers: list[Any] = []
-        self._services: list[Any] = []
+        self._own_publishers: list[Any] = []
+        self._own_services: list[Any] = []
         self._qos_timer = None
+        # held while subscriptions are made or removed: the QoS timer may run in another
+        # executor thread while a lifecycle transition removes them
+        self._io_lock = threading.RLock()
         self._incompatible_logged: set[str] = set()
         self._configure_error: Exception | None = None
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
@@ -166,8 +170,9 @@ class TerrainSomNode(LifecycleNode):
         return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        for sub in self._subs:
-            self._create_subscription(sub)
+        with self._io_lock:
+            for sub in self._subs:
+                self._create_subscription(sub)
         for per in self._periodics:
             self._create_periodic(per)
         if self.bus is None and any(isinstance(s.qos, topics.AdaptiveQos) for s in self._subs):
@@ -227,6 +232,10 @@ class TerrainSomNode(LifecycleNode):
     close = shutdown  # what destroy_nodes and the tests call before destroy_node
 
     def _stop_io(self) -> None:
+        with self._io_lock:
+            self._stop_io_locked()
+
+    def _stop_io_locked(self) -> None:
         if self._qos_timer is not None:
             self.destroy_timer(self._qos_timer)
             self._qos_timer = None
@@ -245,13 +254,13 @@ class TerrainSomNode(LifecycleNode):
         try:
             self.teardown()
         finally:
-            for pub in self._publishers:
+            for pub in self._own_publishers:
                 with contextlib.suppress(Exception):  # the context may be gone already
                     self.destroy_lifecycle_publisher(getattr(pub, 'publisher', pub))
-            for srv in self._services:
+            for srv in self._own_services:
                 with contextlib.suppress(Exception):
                     self.destroy_service(srv)
-            self._publishers, self._services, self._subs, self._periodics = [], [], [], []
+            self._own_publishers, self._own_services, self._subs, self._periodics = [], [], [], []
 
     # -- what a node defines ---------------------------------------------------------
     def setup(self) -> None:
@@ -270,7 +279,16 @@ class TerrainSomNode(LifecycleNode):
         """Apply run-time parameter changes (``self.params`` is already updated)."""
 
     def effective(self, name: str) -> Any:
-        """Return the value of parameter ``name`` that the node uses now (tests prove it)."""
+        """Return the value of parameter ``name`` that the node uses now (tests prove it).
+
+        A rate parameter is read back from its running timer; nodes override this for the
+        values their core objects hold.
+        """
+        for per in self._periodics:
+            if per.rate_param == name and per.handle is not None:
+                if isinstance(per.handle, list):  # local bus entry: [period, cb, due]
+                    return 1.0 / per.handle[0]
+                return 1e9 / per.handle.timer_period_ns
         return self.params[name]
 
     def _on_parameters(self, changed: dict[str, Any]) -> None:
@@ -299,13 +317,13 @@ class TerrainSomNode(LifecycleNode):
         pub = self.create_lifecycle_publisher(msg_type, topic, qos)
         if self.bus is not None:
             pub = BusPublisher(pub, self.bus, self.resolve_topic_name(topic))
-        self._publishers.append(pub)
+        self._own_publishers.append(pub)
         return pub
 
     def service(self, srv_type: type, name: str, callback: Callable) -> Any:
         """Create a service (kept until cleanup); ``name`` is relative to the node (``~/``)."""
         srv = self.create_service(srv_type, name, callback)
-        self._services.append(srv)
+        self._own_services.append(srv)
         return srv
 
     def periodic(self, period: float, callback: Callable, rate_param: str | None = None) -> None:
@@ -364,6 +382,11 @@ class TerrainSomNode(LifecycleNode):
 
     def _adapt_qos(self) -> None:
         """Timer: subscribe adaptive topics that got publishers, re-subscribe on a change."""
+        with self._io_lock:
+            if self._qos_timer is not None:  # None: deactivated meanwhile
+                self._adapt_qos_locked()
+
+    def _adapt_qos_locked(self) -> None:
         for sub in self._subs:
             if not isinstance(sub.qos, topics.AdaptiveQos):
                 continue

@@ -96,14 +96,13 @@ class FeatureNode(TerrainSomNode):
             self.placer.base_T_sensor = self._extrinsic()
 
     def effective(self, name: str):
-        p = self.params
         if name == 'min_points':
             return self.grid.min_points
         if name == 'odom_buffer':
             return self.placer.poses.span
         if name in CAMERA_PARAMETERS:
             return self._camera[name]
-        return p[name]
+        return super().effective(name)
 
     def on_odom(self, msg: Odometry) -> None:
         if not self.odometry_frames_ok(msg):

@@ -128,7 +128,7 @@ class LearnerNode(TerrainSomNode):
             return self.learner.pairing.sweep.radius
         if name == 'max_cells_per_cycle':
             return self.learner.pairing.max_cells_per_cycle
-        return self.params[name]
+        return super().effective(name)
 
     # -- services ----------------------------------------------------------------------
     def on_set_learning(self, request: SetBool.Request, response: SetBool.Response):

@@ -53,7 +53,7 @@ class ProprioceptionNode(TerrainSomNode):
                 setattr(self.agg, name, float(changed[name]))
 
     def effective(self, name: str):
-        return getattr(self.agg, name) if name in self.RUNTIME else self.params[name]
+        return getattr(self.agg, name) if name in self.RUNTIME else super().effective(name)
 
     def on_battery(self, msg: BatteryState) -> None:
         self.feed(
@@ -119,7 +119,7 @@ class ProprioceptionNode(TerrainSomNode):
         for c in cycles:
             m = Vector3Stamped()
             m.header.stamp = seconds_to_stamp(c.end)
-            m.header.frame_id = 'base_link'
+            m.header.frame_id = self.params['base_frame']
             m.vector.x, m.vector.y, m.vector.z = float(c.c1), float(c.c2), float(c.c3)
             self.pub.publish(m)
             self.counters['gait_costs.published'] += 1
