@@ -75,14 +75,39 @@ def random_problem(rng, ny=7, nx=9, m=20, p_nan=0.2):
 # CostScale
 # ---------------------------------------------------------------------------------------
 def test_to_occupancy_hand_values():
-    scale = CostScale(10.0, 14.0)
+    scale = CostScale(10.0, 14.0)  # occupancy_max 99: 1 W is 24.75 values
     cost = np.array([10.0, 14.0, 12.0, 11.0, 9.0, 20.0, np.nan, np.inf, -np.inf, 10.02, 10.06])
-    # 11 W -> 25; 10.02 -> 0.5 rounds to even 0; 10.06 -> 1.5 -> 2.
-    expected = [0, 100, 50, 25, 0, 100, -1, 100, 0, 0, 2]
+    # 11 W -> 24.75 -> 25; 12 W -> 49.5 rounds to even 50; 10.02 -> 0.495 -> 0;
+    # 10.06 -> 1.485 -> 1; 20 W is walkable, so 99 (never 100); +inf is impassable: 100.
+    expected = [0, 99, 50, 25, 0, 99, -1, 100, 0, 0, 1]
     values = scale.to_occupancy(cost)
     assert values.dtype == np.int8
     assert values.tolist() == expected
     assert scale.to_occupancy(np.full((2, 3), 12.0)).shape == (2, 3)
+    old = CostScale(10.0, 14.0, occupancy_max=50)
+    assert old.to_occupancy(np.array([14.0, 30.0, np.inf])).tolist() == [50, 50, 100]
+
+
+def test_walkable_costs_never_reach_lethal_16_5_w():
+    """16.5 W is above the default cost_max (15 W): walkable, so 99, not Nav2's LETHAL 100."""
+    values = CostScale().to_occupancy(np.array([16.5, 15.0, 1e6, 9.0]))
+    assert values.tolist() == [99, 99, 99, 0]
+    for top in (1, 50, 98, 99):
+        v = CostScale(9.0, 15.0, top).to_occupancy(np.array([16.5, 1e9]))
+        assert v.tolist() == [top, top]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-1e6, 1e6, allow_nan=False), st.integers(1, 99))
+def test_any_finite_cost_is_walkable(cost, top):
+    v = int(CostScale(9.0, 15.0, top).to_occupancy(np.array([cost]))[0])
+    assert 0 <= v <= top < 100
+
+
+@pytest.mark.parametrize('top', [0, 100, 101, -1, 2.5, True])
+def test_occupancy_max_must_leave_100_for_impassable(top):
+    with pytest.raises(ValueError, match='occupancy_max'):
+        CostScale(9.0, 15.0, top)
 
 
 def test_default_scale_brackets_table1_c1():
@@ -90,16 +115,16 @@ def test_default_scale_brackets_table1_c1():
 
     c1 = reference_means()[:, 0]
     values = CostScale().to_occupancy(c1)
-    assert np.all((values > 0) & (values < 100))
+    assert np.all((values > 0) & (values < 99))
 
 
 def test_from_occupancy_hand_values():
     scale = CostScale(9.0, 15.0)
-    cost = scale.from_occupancy(np.array([0, 100, 50, -1], dtype=np.int8))
-    np.testing.assert_allclose(cost[:3], [9.0, 15.0, 12.0])
-    assert np.isnan(cost[3])
-    assert scale.from_occupancy(np.array([-1, 10]), unknown=15.0).tolist() == pytest.approx(
-        [15.0, 9.6]
+    cost = scale.from_occupancy(np.array([0, 99, 33, -1, 100], dtype=np.int8))
+    np.testing.assert_allclose(cost[:3], [9.0, 15.0, 11.0])
+    assert np.isnan(cost[3]) and cost[4] == np.inf  # 100 is impassable
+    assert scale.from_occupancy(np.array([-1, 11]), unknown=15.0).tolist() == pytest.approx(
+        [15.0, 9.0 + 11 * 6 / 99]
     )
 
 
@@ -127,7 +152,7 @@ def test_occupancy_round_trip_error_is_half_a_step(lo, span, fractions):
     scale = CostScale(lo, lo + span)
     cost = lo + np.array(fractions) * span
     back = scale.from_occupancy(scale.to_occupancy(cost))
-    assert np.all(np.abs(back - cost) <= span / 200 * (1 + 1e-9) + 1e-9 * abs(lo))
+    assert np.all(np.abs(back - cost) <= span / 198 * (1 + 1e-9) + 1e-9 * abs(lo))
     # Monotone: a higher cost never gets a lower value.
     order = np.argsort(cost)
     assert np.all(np.diff(scale.to_occupancy(cost)[order].astype(int)) >= 0)
@@ -195,7 +220,7 @@ def test_only_valid_cells_are_predicted():
     assert np.all(empty.occupancy() == -1)
 
 
-@pytest.mark.parametrize('policy', ['unknown', 'max'])
+@pytest.mark.parametrize('policy', ['unknown', 'max', 'lethal'])
 def test_novelty_threshold(policy):
     # Prototypes at the origin and at (10, 0, 0, 0, 0); cells at distances 0, 1, 3, 6 and
     # sqrt(3^2 + 4^2) = 5 from the nearest one.  Threshold 2.5: the last three are novel.
@@ -225,20 +250,40 @@ def test_novelty_threshold(policy):
     if policy == 'unknown':
         assert np.all(np.isnan(grid.cost[0, 2:]))
         assert grid.occupancy().tolist() == [[25, 25, -1, -1, -1]]
-    else:
+    elif policy == 'max':  # pessimistic but walkable
         assert grid.cost[0, 2:].tolist() == [14.0, 14.0, 14.0]
+        assert grid.occupancy().tolist() == [[25, 25, 99, 99, 99]]
+    else:  # impassable: Nav2's LETHAL
+        assert grid.cost[0, 2:].tolist() == [np.inf] * 3
         assert grid.occupancy().tolist() == [[25, 25, 100, 100, 100]]
     # Without a threshold nothing is novel.
     plain = predict_cost_grid(feats, protos, k=1, scale=scale, predictor=reference_knn)
     assert not plain.novel.any()
-    assert plain.occupancy().tolist() == [[25, 25, 75, 25, 25]]
+    assert plain.occupancy().tolist() == [[25, 25, 74, 25, 25]]  # 13 W: 74.25
+
+
+def test_lethal_cost_marks_impassable_cells():
+    protos = np.zeros((2, 8))
+    protos[1, 0] = 10.0
+    protos[:, 5] = [11.0, 16.5]
+    feats = np.zeros((1, 2, 5))
+    feats[0, 1, 0] = 10.0
+    scale = CostScale(9.0, 15.0)
+    kw = dict(k=1, scale=scale, predictor=reference_knn)
+    assert predict_cost_grid(feats, protos, **kw).occupancy().tolist() == [[33, 99]]
+    grid = predict_cost_grid(feats, protos, lethal_cost=16.0, **kw)
+    assert grid.cost.tolist() == [[11.0, np.inf]]
+    assert grid.occupancy().tolist() == [[33, 100]]
+    assert grid.costs[0, 1, 0] == 16.5  # the prediction itself is kept
+    with pytest.raises(ValueError, match='lethal_cost'):
+        predict_cost_grid(feats, protos, lethal_cost=np.nan, **kw)
 
 
 def test_occupancy_of_grid_uses_scale():
     protos = np.zeros((1, 8))
     protos[0, 5] = 12.0
     grid = predict_cost_grid(np.zeros((2, 2, 5)), protos, k=1, predictor=reference_knn)
-    assert grid.occupancy().tolist() == [[50, 50], [50, 50]]  # default 9..15 W
+    assert grid.occupancy().tolist() == [[50, 50], [50, 50]]  # default 9..15 W: 49.5 -> 50
     assert grid.occupancy(CostScale(12.0, 13.0)).tolist() == [[0, 0], [0, 0]]
 
 

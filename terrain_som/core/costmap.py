@@ -10,14 +10,20 @@ Novelty: a cell whose descriptor is farther than ``novelty_threshold`` (Euclidea
 SOM's d_sa input space, same units as the features) from every prototype is terrain the
 robot has never experienced; its prediction is an extrapolation.  With
 ``novelty_policy='unknown'`` such cells get an unknown planning cost (NaN, published -1),
-with ``'max'`` they get ``cost_max`` (pessimistic: the planner avoids them where it can).
-The predicted (c1, c2, c3) are kept in :attr:`CostGrid.costs` either way.
+with ``'max'`` they get ``cost_max`` (pessimistic but walkable: the planner avoids them
+where it can), with ``'lethal'`` they are impassable (+inf, published 100).  The predicted
+(c1, c2, c3) are kept in :attr:`CostGrid.costs` either way.  ``lethal_cost`` (None = off)
+makes every cell whose planning cost is at least that value impassable too.
 
-The planning cost is published as nav_msgs/OccupancyGrid values by :class:`CostScale`:
-value = round(100 * (cost - cost_min) / (cost_max - cost_min)) clipped to 0..100, -1 for
-unknown.  ``cost_min`` / ``cost_max`` are shared with the planner, which de-scales with
-:meth:`CostScale.from_occupancy`.  Grids are (row, col) = (y index, x index), the
-row-major order of OccupancyGrid.data (``values.ravel()``).
+The planning cost is published as nav_msgs/OccupancyGrid values by :class:`CostScale`,
+in the range Nav2 reads as graded costs: walkable cells get
+value = round(occupancy_max * (cost - cost_min) / (cost_max - cost_min)) clipped to
+0..occupancy_max (default 99: Nav2's StaticLayer reads at most 251 and its KeepoutFilter
+251, below INSCRIBED 253); 100 is reserved for impassable cells (+inf: LETHAL 254 in
+Nav2); -1 is unknown.  ``cost_min`` / ``cost_max`` / ``occupancy_max`` are shared with
+the planner, which de-scales with :meth:`CostScale.from_occupancy` (100 -> impassable).
+Grids are (row, col) = (y index, x index), the row-major order of OccupancyGrid.data
+(``values.ravel()``).
 
 :class:`CostGridPredictor` gives the same result incrementally: with unchanged prototypes
 only cells whose features changed since the previous call are re-predicted.
@@ -37,54 +43,78 @@ from numba import njit
 from terrain_som.core.descriptor import DIM, FEATURE_SLICE, N_COSTS, N_FEATURES
 
 #: Allowed values of ``novelty_policy``.
-NOVELTY_POLICIES: tuple[str, ...] = ('unknown', 'max')
+NOVELTY_POLICIES: tuple[str, ...] = ('unknown', 'max', 'lethal')
+#: OccupancyGrid value of an impassable cell (Nav2: LETHAL_OBSTACLE 254) and of an unknown one.
+OCCUPANCY_LETHAL, OCCUPANCY_UNKNOWN = 100, -1
+#: Default top of the walkable OccupancyGrid values: Nav2's StaticLayer (trinary_costmap
+#: false, lethal_cost_threshold 100) reads 99 as floor(254 * 99 / 100) = 251 and its
+#: KeepoutFilter as round(2.54 * 99) = 251, both below INSCRIBED_INFLATED_OBSTACLE 253.
+#: On Nav2 1.5.x (Rolling), whose ``inscribed_obstacle_cost_value`` defaults to 99, use 98.
+OCCUPANCY_MAX = 99
 
 
 @dataclass(frozen=True)
 class CostScale:
-    """Linear map between a cost [W by default] and OccupancyGrid values 0..100.
+    """Linear map between a walkable cost [W by default] and OccupancyGrid values.
 
-    Defaults 9 W .. 15 W bracket the c1 column of Table 1 (10.6 W .. 13.3 W).
+    Walkable costs cost_min .. cost_max map to 0 .. ``occupancy_max`` (1..99, default 99);
+    +inf (impassable) maps to 100, NaN (unknown) to -1.  Defaults 9 W .. 15 W bracket
+    the c1 column of Table 1 (10.6 W .. 13.3 W).
     """
 
     cost_min: float = 9.0
     cost_max: float = 15.0
+    occupancy_max: int = OCCUPANCY_MAX
 
     def __post_init__(self) -> None:
-        """Validate that the range is finite and non-empty."""
+        """Validate that the range is finite and non-empty and the scale top is 1..99."""
         lo, hi = float(self.cost_min), float(self.cost_max)
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError(f'cost_min and cost_max must be finite, got {lo}, {hi}')
         if not lo < hi:
             raise ValueError(f'cost_min must be < cost_max, got {lo} >= {hi}')
+        top = self.occupancy_max
+        if isinstance(top, bool) or int(top) != top or not 1 <= int(top) < OCCUPANCY_LETHAL:
+            raise ValueError(
+                f'occupancy_max must be an integer in 1..{OCCUPANCY_LETHAL - 1} '
+                f'({OCCUPANCY_LETHAL} is reserved for impassable cells), got {top!r}'
+            )
+        object.__setattr__(self, 'occupancy_max', int(top))
 
     def to_occupancy(self, cost: np.ndarray) -> np.ndarray:
-        """OccupancyGrid values (int8, same shape) of ``cost``: 0..100, -1 where NaN.
+        """OccupancyGrid values (int8, same shape) of planning costs ``cost``.
 
-        +inf maps to 100, -inf to 0 (clipped like any out-of-range cost).
+        Finite costs give 0..occupancy_max (clipped: a cost above cost_max is still
+        walkable and gets occupancy_max, never 100); +inf (impassable) gives 100; NaN
+        gives -1; -inf gives 0 (clipped like any cost below cost_min).
         """
         c = np.asarray(cost, dtype=np.float64)
-        scaled = (c - self.cost_min) * (100.0 / (self.cost_max - self.cost_min))
+        top = float(self.occupancy_max)
+        scaled = (c - self.cost_min) * (top / (self.cost_max - self.cost_min))
         with np.errstate(invalid='ignore'):
-            values = np.clip(np.rint(scaled), 0.0, 100.0)
-        values[np.isnan(c)] = -1.0
+            values = np.clip(np.rint(scaled), 0.0, top)
+        values[np.isposinf(c)] = OCCUPANCY_LETHAL
+        values[np.isnan(c)] = OCCUPANCY_UNKNOWN
         return values.astype(np.int8)
 
     def from_occupancy(self, values: np.ndarray, unknown: float = np.nan) -> np.ndarray:
-        """Cost (float64) of OccupancyGrid ``values``: cost_min + v/100 (cost_max - cost_min).
+        """Cost (float64) of OccupancyGrid ``values``, the reading of :meth:`to_occupancy`.
 
-        -1 gives ``unknown``; any value outside -1..100 raises ValueError.
+        0..99: cost_min + v / occupancy_max * (cost_max - cost_min) (values above
+        occupancy_max, from another publisher, extrapolate); 100: +inf (impassable);
+        -1: ``unknown``.  Any value outside -1..100 raises ValueError.
         """
         v = np.asarray(values)
         if v.dtype.kind not in 'iu':
             if not np.all(np.isfinite(v)) or not np.all(np.equal(np.mod(v, 1), 0)):
                 raise ValueError('occupancy values must be integers in -1..100')
         v = v.astype(np.int64)
-        bad = (v < -1) | (v > 100)
+        bad = (v < OCCUPANCY_UNKNOWN) | (v > OCCUPANCY_LETHAL)
         if np.any(bad):
             raise ValueError(f'occupancy values must be in -1..100, got {v[bad].flat[0]}')
-        cost = self.cost_min + v * ((self.cost_max - self.cost_min) / 100.0)
-        return np.where(v == -1, float(unknown), cost)
+        cost = self.cost_min + v * ((self.cost_max - self.cost_min) / self.occupancy_max)
+        cost = np.where(v == OCCUPANCY_LETHAL, np.inf, cost)
+        return np.where(v == OCCUPANCY_UNKNOWN, float(unknown), cost)
 
 
 @dataclass(frozen=True)
@@ -93,7 +123,8 @@ class CostGrid:
 
     ``costs`` (ny, nx, 3): predicted (c1 [W], c2 [m/s], c3 [rad^2]), NaN without features;
     ``cost`` (ny, nx): planning cost (weighted sum, NaN unknown, cost_max for novel cells
-    under policy 'max'); ``novelty`` (ny, nx): d_sa distance to the nearest prototype (NaN
+    under policy 'max', +inf impassable: novel cells under 'lethal' and costs at or above
+    ``lethal_cost``); ``novelty`` (ny, nx): d_sa distance to the nearest prototype (NaN
     without features); ``novel`` (ny, nx) bool: novelty > threshold; ``scale``: the scale
     used for 'max' and by :meth:`occupancy`.
     """
@@ -125,7 +156,8 @@ class _Settings:
     k: int
     weights: np.ndarray
     threshold: float  # inf = novelty off
-    novel_cost: float  # NaN ('unknown') or cost_max ('max')
+    novel_cost: float  # NaN ('unknown'), cost_max ('max') or +inf ('lethal')
+    lethal: float  # planning costs >= this are impassable (+inf = off)
     scale: CostScale
     knn: Predictor
 
@@ -137,6 +169,7 @@ def _settings(
     novelty_policy: str,
     scale: CostScale | None,
     predictor: Predictor | None,
+    lethal_cost: float | None = None,
 ) -> _Settings:
     if isinstance(k, bool) or int(k) != k or int(k) < 1:
         raise ValueError(f'k must be a positive integer, got {k!r}')
@@ -154,9 +187,18 @@ def _settings(
         raise ValueError(
             f'novelty_policy must be one of {NOVELTY_POLICIES}, got {novelty_policy!r}'
         )
+    lethal = math.inf
+    if lethal_cost is not None:
+        lethal = float(lethal_cost)
+        if not math.isfinite(lethal):
+            raise ValueError(f'lethal_cost must be None or finite, got {lethal_cost!r}')
     scale = scale or CostScale()
-    novel_cost = math.nan if novelty_policy == 'unknown' else float(scale.cost_max)
-    return _Settings(int(k), w, threshold, novel_cost, scale, predictor or _default_predictor())
+    novel_cost = {'unknown': math.nan, 'max': float(scale.cost_max), 'lethal': math.inf}[
+        novelty_policy
+    ]
+    return _Settings(
+        int(k), w, threshold, novel_cost, lethal, scale, predictor or _default_predictor()
+    )
 
 
 def _check_inputs(
@@ -207,6 +249,7 @@ def predict_cost_grid(
     novelty_policy: str = 'unknown',
     scale: CostScale | None = None,
     predictor: Predictor | None = None,
+    lethal_cost: float | None = None,
 ) -> CostGrid:
     """Predict (c1, c2, c3) and the planning cost of every cell of a feature image.
 
@@ -214,20 +257,19 @@ def predict_cost_grid(
     without features; ``prototypes`` is (M, 8) SOM prototypes (d_sa, c1, c2, c3); ``k``
     nearest prototypes are averaged with inverse-distance weights; ``weights`` are
     (w1, w2, w3) of the planning cost; ``novelty_threshold`` (None = off, else >= 0, d_sa
-    units) and ``novelty_policy`` ('unknown' | 'max') handle never-experienced terrain;
+    units) and ``novelty_policy`` ('unknown' | 'max' | 'lethal') handle never-experienced
+    terrain; ``lethal_cost`` (None = off) makes planning costs at or above it impassable;
     ``scale`` defaults to CostScale().  ``predictor`` replaces
     :func:`terrain_som.core.som.knn_predict` (same signature) and is only given valid rows.
     """
-    cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale, predictor)
+    cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale, predictor, lethal_cost)
     image, protos = _check_inputs(feature_image, prototypes, cfg.k)
     ny, nx, _ = image.shape
     flat = image.reshape(-1, N_FEATURES)
     valid = _valid_rows(flat)
     pred, dist = _predict_rows(cfg, protos, flat, valid)
     costs, cost, novelty, novel = _new_flat_grid(ny * nx)
-    _apply(
-        pred, dist, valid, costs, cost, novelty, novel, cfg.weights, cfg.threshold, cfg.novel_cost
-    )
+    _apply(pred, dist, valid, costs, cost, novelty, novel, *_kernel_args(cfg))
     return CostGrid(
         costs.reshape(ny, nx, N_COSTS),
         cost.reshape(ny, nx),
@@ -255,9 +297,12 @@ class CostGridPredictor:
         novelty_policy: str = 'unknown',
         scale: CostScale | None = None,
         predictor: Predictor | None = None,
+        lethal_cost: float | None = None,
     ) -> None:
         """Validate and store the parameters (see :func:`predict_cost_grid`)."""
-        self._cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale, predictor)
+        self._cfg = _settings(
+            k, weights, novelty_threshold, novelty_policy, scale, predictor, lethal_cost
+        )
         self._image: np.ndarray | None = None
         self._protos: np.ndarray | None = None
         self._flat_grid: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -286,7 +331,7 @@ class CostGridPredictor:
             grid = _new_flat_grid(ny * nx)
             todo = _valid_rows(flat)
         pred, dist = _predict_rows(cfg, protos, flat, todo)
-        _apply(pred, dist, todo, *grid, cfg.weights, cfg.threshold, cfg.novel_cost)
+        _apply(pred, dist, todo, *grid, *_kernel_args(cfg))
         self._image = image.copy()
         self._protos = protos.copy()
         self._flat_grid = grid
@@ -328,8 +373,12 @@ def _gather(flat: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return out
 
 
+def _kernel_args(cfg: _Settings) -> tuple:
+    return cfg.weights, cfg.threshold, cfg.novel_cost, cfg.lethal
+
+
 @njit(cache=True)
-def _apply(pred, dist, idx, costs, cost, novelty, novel, w, threshold, novel_cost):
+def _apply(pred, dist, idx, costs, cost, novelty, novel, w, threshold, novel_cost, lethal):
     """Write predictions of flat cells ``idx`` and their planning cost into the grid."""
     for r in range(idx.size):
         i = idx[r]
@@ -340,6 +389,8 @@ def _apply(pred, dist, idx, costs, cost, novelty, novel, w, threshold, novel_cos
         novelty[i] = dist[r]
         novel[i] = dist[r] > threshold
         cost[i] = novel_cost if novel[i] else w[0] * c1 + w[1] * c2 + w[2] * c3
+        if cost[i] >= lethal:
+            cost[i] = np.inf
 
 
 @njit(cache=True)

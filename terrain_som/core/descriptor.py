@@ -24,6 +24,17 @@ FEATURE_FIELDS: tuple[str, ...] = ('s1', 's2', 's3', 'a1', 'a2')
 COST_FIELDS: tuple[str, ...] = ('c1', 'c2', 'c3')
 #: Units of the costs.
 COST_UNITS: tuple[str, ...] = ('W', 'm/s', 'rad^2')
+#: Unit of every descriptor field ('1': dimensionless).
+FIELD_UNITS: dict[str, str] = {
+    's1': '1',
+    's2': '1',
+    's3': '1',
+    'a1': 'CIELAB a*',
+    'a2': 'CIELAB b*',
+    'c1': 'W',
+    'c2': 'm/s',
+    'c3': 'rad^2',
+}
 #: All descriptor fields: d = (d_sa, c1, c2, c3).
 FIELDS: tuple[str, ...] = FEATURE_FIELDS + COST_FIELDS
 #: Number of features (5), costs (3) and descriptor dimensions (8).

@@ -16,6 +16,13 @@ centre is ``x0 + (ix + 0.5) * resolution``.
 
 :class:`FootprintSweep` is the exact swept-disc query of the learner: the cells whose
 centres a disc of radius r covers while its centre moves along a polyline.
+
+:class:`RollingWindow` makes a grid of fixed shape follow the robot, as costmap_2d's
+rolling window does: when the robot comes within ``margin`` [m] of an edge, the window
+re-centres on the robot's cell, moving its origin by whole cells along the lattice of
+the initial origin (``x0 + k * resolution``), so every grid that follows the same poses
+has the same cells, and a consumer sees the origin change by whole cells only.
+:func:`shift_grid` moves the contents of a per-cell array with the window.
 """
 
 from __future__ import annotations
@@ -28,6 +35,9 @@ from numba import njit
 
 #: Tolerance [m] of the "cell centre within the radius" tests (disc and sweep).
 RADIUS_EPS = 1e-9
+#: A rolling window ignores positions farther than this from the map origin [m] (absurd
+#: odometry must not throw the grids to 1e300 m); the learner's pose guard uses the same.
+MAX_WINDOW_POSITION_M = 1e7
 
 
 @njit(cache=True, inline='always')
@@ -302,3 +312,102 @@ class FootprintSweep:
                     out.append((row, col))
                     seg_of.append(k)
         return (np.array(out, dtype=np.int64).reshape(-1, 2), np.array(seg_of, dtype=np.int64))
+
+
+def cell_offset(old: GridGeometry, new: GridGeometry) -> tuple[int, int]:
+    """(rows, cols) by which ``new``'s origin lies above / right of ``old``'s, in whole cells.
+
+    ValueError unless both grids have the same shape and resolution and the origins
+    differ by whole cells (to 1e-6 of a cell).
+    """
+    if old.shape != new.shape or old.resolution != new.resolution:
+        raise ValueError(
+            f'grids differ in shape or resolution: {old.shape} @ {old.resolution} m vs '
+            f'{new.shape} @ {new.resolution} m'
+        )
+    fx = (new.origin[0] - old.origin[0]) / old.resolution
+    fy = (new.origin[1] - old.origin[1]) / old.resolution
+    dcol, drow = round(fx), round(fy)
+    if abs(fx - dcol) > 1e-6 or abs(fy - drow) > 1e-6:
+        raise ValueError(f'grid origins differ by ({fx}, {fy}) cells, not whole cells')
+    return int(drow), int(dcol)
+
+
+def shift_grid(array: np.ndarray, drow: int, dcol: int, fill) -> np.ndarray:
+    """Return a copy of ``array`` (ny, nx, ...) whose cell (r, c) is its cell (r + drow, c + dcol).
+
+    The contents move with a window whose origin moved by (drow, dcol) cells; cells with
+    no counterpart get ``fill``.
+    """
+    a = np.asarray(array)
+    ny, nx = a.shape[:2]
+    out = np.full_like(a, fill)
+    r0, r1 = max(0, -drow), min(ny, ny - drow)
+    c0, c1 = max(0, -dcol), min(nx, nx - dcol)
+    if r0 < r1 and c0 < c1:
+        out[r0:r1, c0:c1] = a[r0 + drow : r1 + drow, c0 + dcol : c1 + dcol]
+    return out
+
+
+class RollingWindow:
+    """A grid of fixed shape that re-centres on the robot near its edge (see module doc).
+
+    ``initial`` is the grid at start (its origin anchors the lattice); ``margin`` [m] is
+    the distance to an edge at which the window re-centres (0 <= margin < half the
+    smaller extent minus one cell); ``enabled`` False keeps the initial grid for ever.
+    """
+
+    def __init__(self, initial: GridGeometry, margin: float, enabled: bool = True) -> None:
+        margin = float(margin)
+        half = min(initial.nx, initial.ny) * initial.resolution / 2.0 - initial.resolution
+        if not (math.isfinite(margin) and 0.0 <= margin < half):
+            raise ValueError(
+                f'recentre margin must be in [0, {half:g}) m for a '
+                f'{initial.nx} x {initial.ny} grid of {initial.resolution:g} m, got {margin}'
+            )
+        self.initial = initial
+        self.margin = margin
+        self.enabled = bool(enabled)
+        self._offset = (0, 0)  # (rows, cols) of the current origin from the initial one
+        self._geometry = initial
+        #: Number of re-centrings so far.
+        self.moves = 0
+
+    @property
+    def geometry(self) -> GridGeometry:
+        """The current grid."""
+        return self._geometry
+
+    @property
+    def offset(self) -> tuple[int, int]:
+        """(rows, cols) by which the current origin lies above / right of the initial one."""
+        return self._offset
+
+    def _axis(self, v: float, v0: float, n: int, k: int) -> int:
+        """Return the cell offset along one axis for position v (current offset k)."""
+        res = self.initial.resolution
+        lo = v0 + k * res
+        if self.margin <= v - lo <= n * res - self.margin:
+            return k
+        return math.floor((v - v0) / res) - n // 2
+
+    def update(self, x: float, y: float) -> tuple[int, int] | None:
+        """Follow the robot at (x, y) [m, map frame]: the (rows, cols) moved, or None.
+
+        A non-finite position, or one beyond MAX_WINDOW_POSITION_M, is ignored.
+        """
+        x, y = float(x), float(y)
+        if not self.enabled or not (math.isfinite(x) and math.isfinite(y)):
+            return None
+        if max(abs(x), abs(y)) > MAX_WINDOW_POSITION_M:
+            return None
+        (x0, y0), (ny, nx) = self.initial.origin, self.initial.shape
+        kr, kc = self._offset
+        nr, nc = self._axis(y, y0, ny, kr), self._axis(x, x0, nx, kc)
+        if (nr, nc) == (kr, kc):
+            return None
+        self._offset = (nr, nc)
+        res = self.initial.resolution
+        self._geometry = GridGeometry(res, (x0 + nc * res, y0 + nr * res), (ny, nx))
+        self.moves += 1
+        return nr - kr, nc - kc

@@ -9,15 +9,46 @@ prototypes of cluster ``i`` carrying label ``l`` (all entries sum to 100).
 
 Distances are Euclidean over all given dimensions, without normalisation (as in the
 paper).  The U-matrix lives in :meth:`terrain_som.core.som.SelfOrganizingMap.umatrix`.
+
+On the robot (:class:`TerrainTypes`, :func:`identify_types`, :func:`cell_types`): the
+types of the current prototypes are the DB-selected k-means clusters, numbered so that a
+number keeps meaning the same terrain from one model to the next.  The first clustering
+numbers its clusters 0..K-1 by increasing mean c1; each later one is matched to the
+previous types by prototype overlap (every new prototype votes for the type of its
+nearest previous prototype and vice versa, over all descriptor dimensions; the Hungarian
+assignment maximises the votes and keeps a pair when it holds at least half of the new
+cluster or of the old type); an unmatched cluster takes the lowest free number.  A grid
+cell's type is that of its nearest prototype on d_sa.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from sklearn.cluster import KMeans
 from sklearn.metrics import davies_bouldin_score
+
+from terrain_som.core.descriptor import DIM, FEATURE_SLICE, N_FEATURES
+
+#: Display colour (R, G, B in 0..1) of type number i: TYPE_COLOURS[i % 20] (matplotlib's
+#: tab20 reordered so that the first ten are the most distinct); the demo's picture and
+#: the RViz legend both use it, so a colour means the same type everywhere.
+TYPE_COLOURS: tuple[tuple[float, float, float], ...] = tuple(
+    (int(h[0:2], 16) / 255.0, int(h[2:4], 16) / 255.0, int(h[4:6], 16) / 255.0)
+    for h in (
+        '1f77b4 ff7f0e 2ca02c d62728 9467bd 8c564b e377c2 7f7f7f bcbd22 17becf '
+        'aec7e8 ffbb78 98df8a ff9896 c5b0d5 c49c94 f7b6d2 c7c7c7 dbdb8d 9edae5'
+    ).split()
+)
+#: k-means restarts per cluster count on the robot (the evaluation uses 10): 3 found the
+#: same cluster count as 10 on the simulator's trails in less than half the time (1.2 s
+#: vs 2.8 s for 100 prototypes, one thread, on this loaded 2-core machine).
+ROBOT_N_INIT = 3
+#: Index of c1 [W] in a descriptor.
+_C1 = N_FEATURES
 
 
 @dataclass
@@ -138,3 +169,158 @@ def terrain_ratio_table(
     table = np.zeros((int(c.max()) + 1, int(n_labels)))
     np.add.at(table, (c, p), 1.0)
     return table * (100.0 / c.size)
+
+
+# --------------------------------------------------------------------------------------
+# Terrain types on the robot: numbered clusters of the current prototypes
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TerrainTypes:
+    """Terrain type of every prototype of a model, with stable numbers (see module doc).
+
+    labels: (M,) int64 type number of each prototype (lattice row-major order); mean_c1:
+    type number -> mean c1 [W] of its prototypes; db_index: Davies-Bouldin index of the
+    clustering; version: model version it was computed for (0 unknown).
+    """
+
+    labels: np.ndarray
+    mean_c1: dict[int, float]
+    db_index: float
+    version: int = 0
+
+    @property
+    def numbers(self) -> list[int]:
+        """Type numbers in use, increasing."""
+        return sorted(self.mean_c1)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form (the ``terrain_types`` entry of /terrain_som/model_info)."""
+        return {
+            'count': len(self.mean_c1),
+            'numbers': self.numbers,
+            'prototype_types': [int(v) for v in self.labels],
+            'mean_c1_w': {str(k): round(float(v), 4) for k, v in sorted(self.mean_c1.items())},
+            'db_index': round(float(self.db_index), 6),
+            'version': int(self.version),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], n_prototypes: int | None = None) -> TerrainTypes:
+        """Inverse of :meth:`to_dict`; ValueError on a malformed entry."""
+        labels = np.asarray(d['prototype_types'], dtype=np.int64).reshape(-1)
+        if n_prototypes is not None and labels.size != n_prototypes:
+            raise ValueError(f'{labels.size} prototype types for {n_prototypes} prototypes')
+        mean_c1 = {int(k): float(v) for k, v in dict(d['mean_c1_w']).items()}
+        if labels.size == 0 or labels.min() < 0 or not set(labels.tolist()) <= set(mean_c1):
+            raise ValueError('prototype types must be >= 0 and listed in mean_c1_w')
+        return cls(labels, mean_c1, float(d.get('db_index', np.nan)), int(d.get('version', 0)))
+
+
+def _nearest(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a),) index of the nearest row of b (Euclidean) for each row of a."""
+    d2 = ((a[:, None, :] - b[None, :, :]) ** 2).sum(axis=2)
+    return np.argmin(d2, axis=1)
+
+
+def match_type_numbers(
+    clusters: np.ndarray,
+    prototypes: np.ndarray,
+    previous_labels: np.ndarray | None = None,
+    previous_prototypes: np.ndarray | None = None,
+) -> np.ndarray:
+    """Type numbers (M,) of cluster labels (M,) 0..K-1, matched to the previous types.
+
+    Without a previous model the clusters are numbered 0..K-1 by increasing mean c1 of
+    their prototypes.  Otherwise see the module doc: overlap votes, Hungarian assignment,
+    a pair kept with at least half of the new cluster or of the old type; unmatched
+    clusters get the lowest free numbers (in order of mean c1).
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    P = np.asarray(prototypes, dtype=np.float64)
+    lab = np.asarray(clusters, dtype=np.int64).reshape(-1)
+    ks = np.unique(lab)
+    c1 = {int(k): float(P[lab == k, _C1].mean()) for k in ks}
+    order = sorted(c1, key=lambda k: (c1[k], k))
+    number: dict[int, int] = {}
+    if previous_labels is not None and previous_prototypes is not None:
+        Q = np.asarray(previous_prototypes, dtype=np.float64)
+        old = np.asarray(previous_labels, dtype=np.int64).reshape(-1)
+        if len(old) != len(Q):
+            raise ValueError(f'{len(old)} previous labels for {len(Q)} previous prototypes')
+        olds = np.unique(old)
+        votes_new = np.zeros((len(ks), len(olds)))  # new prototype -> type of nearest old
+        votes_old = np.zeros((len(ks), len(olds)))  # old prototype -> cluster of nearest new
+        ki = {int(k): i for i, k in enumerate(ks)}
+        oi = {int(o): i for i, o in enumerate(olds)}
+        np.add.at(votes_new, ([ki[k] for k in lab], [oi[o] for o in old[_nearest(P, Q)]]), 1)
+        np.add.at(votes_old, ([ki[k] for k in lab[_nearest(Q, P)]], [oi[o] for o in old]), 1)
+        rows, cols = linear_sum_assignment(-(votes_new + votes_old))
+        new_size = np.bincount([ki[k] for k in lab], minlength=len(ks))
+        old_size = np.bincount([oi[o] for o in old], minlength=len(olds))
+        for r, c in zip(rows, cols):
+            if votes_new[r, c] >= 0.5 * new_size[r] or votes_old[r, c] >= 0.5 * old_size[c]:
+                number[int(ks[r])] = int(olds[c])
+    for k in order:
+        if k not in number:
+            used = set(number.values())
+            number[k] = next(n for n in itertools.count() if n not in used)
+    return np.array([number[int(k)] for k in lab], dtype=np.int64)
+
+
+def identify_types(
+    prototypes: np.ndarray,
+    previous: TerrainTypes | None = None,
+    previous_prototypes: np.ndarray | None = None,
+    seed: int = 0,
+    version: int = 0,
+    n_init: int = ROBOT_N_INIT,
+) -> TerrainTypes:
+    """Terrain types of prototypes (M, 8): DB-selected k-means, numbers matched to ``previous``.
+
+    ``previous_prototypes`` (M', 8) are the prototypes ``previous`` was computed for
+    (needed for the matching; both or neither).  ``n_init`` k-means restarts per cluster
+    count.  Deterministic for a given ``seed``.
+    """
+    from threadpoolctl import threadpool_limits
+
+    P = np.asarray(prototypes, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != DIM:
+        raise ValueError(f'prototypes must be (M, {DIM}), got {P.shape}')
+    # One thread: on the robot this runs beside the nodes, and for 100 prototypes OpenMP
+    # threads only add overhead (measured here, n_init 3: 2.3 s with 2 threads, 1.2 s with 1).
+    with threadpool_limits(1):
+        res = select_clusters(P, n_init=n_init, seed=seed)
+    prev_labels = None if previous is None else previous.labels
+    numbers = match_type_numbers(res.labels, P, prev_labels, previous_prototypes)
+    mean_c1 = {int(n): float(P[numbers == n, _C1].mean()) for n in np.unique(numbers)}
+    return TerrainTypes(numbers, mean_c1, float(res.db_scores[res.n_clusters]), int(version))
+
+
+def cell_types(
+    feature_image: np.ndarray, prototypes: np.ndarray, labels: np.ndarray
+) -> np.ndarray:
+    """(ny, nx) int16 type of each cell of a (ny, nx, 5) d_sa image; -1 without features.
+
+    A cell's type is ``labels`` of its nearest prototype (M, 8) on d_sa (Euclidean, ties
+    to the lowest index): the k = 1 case of the costmap's k-NN engine.
+    """
+    from terrain_som.core.som import knn_predict
+
+    image = np.asarray(feature_image, dtype=np.float64)
+    if image.ndim != 3 or image.shape[2] != N_FEATURES:
+        raise ValueError(f'feature_image must be (ny, nx, {N_FEATURES}), got {image.shape}')
+    P = np.asarray(prototypes, dtype=np.float64)
+    lab = np.asarray(labels, dtype=np.float64).reshape(-1)
+    if P.ndim != 2 or P.shape[1] != DIM or len(lab) != len(P):
+        raise ValueError(f'need (M, {DIM}) prototypes and M labels, got {P.shape}, {len(lab)}')
+    flat = image.reshape(-1, N_FEATURES)
+    out = np.full(flat.shape[0], -1, dtype=np.int16)
+    valid = np.flatnonzero(np.all(np.isfinite(flat), axis=1))
+    if valid.size:
+        table = np.column_stack([P[:, FEATURE_SLICE], lab])
+        pred = knn_predict(table, flat[valid], k=1, inputs=slice(0, N_FEATURES))
+        out[valid] = np.rint(np.asarray(pred).reshape(-1)).astype(np.int16)
+    return out.reshape(image.shape[:2])

@@ -20,9 +20,11 @@ Numerical stability
 Bounded memory
     The grid has a fixed extent (default 40 m x 40 m = 400 x 400 cells at 0.1 m, about
     20 MB, centred on the map origin unless an origin is given; use
-    ``FeatureGrid.centred_on`` to centre it where the robot starts).  It does not scroll:
-    points outside it are refused and counted in ``counters['outside']``.  The extent
-    is capped at ``MAX_CELLS`` cells.
+    ``FeatureGrid.centred_on`` to centre it where the robot starts).  Points outside it
+    are refused and counted in ``counters['outside']``.  :meth:`FeatureGrid.move_to`
+    moves it by whole cells (the rolling window of
+    :class:`terrain_som.core.grid.RollingWindow`), keeping the statistics of the cells
+    still inside.  The extent is capped at ``MAX_CELLS`` cells.
 
 Validity
     A cell is *valid* when it has at least ``min_points`` points and finite shape
@@ -48,7 +50,7 @@ from terrain_som.core.features.colour import (
 )
 from terrain_som.core.features.shape import CellStats, as_points
 from terrain_som.core.geometry import quaternion_to_matrix
-from terrain_som.core.grid import GridGeometry, cell_index
+from terrain_som.core.grid import GridGeometry, cell_index, cell_offset, shift_grid
 
 #: Default cell size [m]: the paper's test grid has 380 x 30 cells over 38 m x 3 m.
 DEFAULT_RESOLUTION = 0.1
@@ -506,3 +508,26 @@ class FeatureGrid:
     def combined_descriptor(self, cells) -> np.ndarray:
         """(5,) d_sa of the union of the cells' points (NaN if fewer than min_points)."""
         return self.snapshot_stats(cells).combined().descriptors(self.min_points)[0]
+
+    # -- rolling window -----------------------------------------------------------------
+    def move_to(self, geometry: GridGeometry) -> int:
+        """Move the grid onto ``geometry`` (same shape and resolution, origin moved by cells).
+
+        Cells in both grids keep their statistics (they are stored relative to the cell
+        centre, so nothing is recomputed); cells that leave are forgotten.  Returns the
+        number of cells with points that were dropped (also added to
+        ``counters['cells_dropped']``; ``counters['moves']`` counts the moves).
+        """
+        drow, dcol = cell_offset(self._geo, geometry)
+        if (drow, dcol) == (0, 0):
+            return 0
+        stats = self._stats.reshape(self._ny, self._nx, _NSTAT)
+        kept = shift_grid(stats, drow, dcol, 0.0)
+        before = int(np.count_nonzero(stats[..., _N]))
+        dropped = before - int(np.count_nonzero(kept[..., _N]))
+        self._stats = kept.reshape(-1, _NSTAT)
+        self._geo = geometry
+        c = self.counters
+        c['moves'] = c.get('moves', 0) + 1
+        c['cells_dropped'] = c.get('cells_dropped', 0) + dropped
+        return dropped

@@ -11,6 +11,13 @@ background thread; the descriptors that arrived meanwhile are then applied with
 pass during one refit, only the latest one is run next.  Once no refit is pending the
 model is ``reconstruct(trail)``.
 
+Terrain types (:func:`terrain_som.core.terrain_types.identify_types`) are clustered in the
+refit thread on every refitted model, numbered to match the previous model's types, and
+carried over the incremental updates in between (they belong to lattice nodes); a model
+loaded at start-up is clustered in the background too.  With ``recentre_margin`` the
+pairing grid is a rolling window (:class:`terrain_som.core.grid.RollingWindow`) that
+follows the robot's poses.
+
 State (:mod:`terrain_som.core.learning.state`): start-up loads the trail, then the model;
 a model that does not load is set aside and rebuilt from the trail, as is one that
 learner.json does not describe or that was made with other hyper-parameters; if the model
@@ -23,6 +30,7 @@ and relies on the background refit to reach M(T).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import os
 import threading
@@ -32,8 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.core.descriptor import DIM, FEATURE_SLICE
-from terrain_som.core.grid import GridGeometry
+from terrain_som.core.descriptor import COST_FIELDS, DIM, FEATURE_SLICE, FIELD_UNITS, FIELDS
+from terrain_som.core.grid import GridGeometry, RollingWindow
 from terrain_som.core.learning.pairing import Pairing, PoseOutcome
 from terrain_som.core.learning.schedule import (
     default_som_class,
@@ -43,6 +51,7 @@ from terrain_som.core.learning.schedule import (
 )
 from terrain_som.core.learning.state import StateDirectory
 from terrain_som.core.learning.trail import TrailStore
+from terrain_som.core.terrain_types import TerrainTypes, identify_types
 
 logger = logging.getLogger(__name__)
 
@@ -83,6 +92,7 @@ class OnlineLearner:
         history_s: float = 60.0,
         on_event: Callable[[str, dict], None] | None = None,
         som_class: Any = None,
+        recentre_margin: float | None = None,
     ) -> None:
         for name, value in (
             ('rows', rows),
@@ -113,6 +123,8 @@ class OnlineLearner:
             allow_post_contact,
             history_s,
         )
+        #: Rolling pairing grid (None: the fixed ``geometry``).
+        self.window = None if recentre_margin is None else RollingWindow(geometry, recentre_margin)
         self.state = StateDirectory(state_dir, self._som_class, self._hyper)
         self.state_dir = self.state.path
 
@@ -122,6 +134,7 @@ class OnlineLearner:
         self._refit_target = 0  # refit point being fitted in the background (0: none)
         self._closed = False
         self._version = 0
+        self._types: TerrainTypes | None = None  # types of the current model's lattice
         self._counters: dict[str, float] = {
             'samples_stored': 0,
             'cycles': 0,
@@ -133,6 +146,8 @@ class OnlineLearner:
             'saves': 0,
             'last_save_time': float('nan'),
             'last_refit_duration': float('nan'),
+            'last_refit_time': float('nan'),
+            'type_failures': 0,
         }
         self._trail = TrailStore(self.state.trail_path)
         if self._trail.recovered is not None:
@@ -145,6 +160,11 @@ class OnlineLearner:
     def counters(self) -> dict[str, float]:
         """Learning and pairing counters (a copy)."""
         return {**self._counters, **self.pairing.counters}
+
+    @property
+    def geometry(self) -> GridGeometry:
+        """The pairing grid now (it moves with the robot when rolling)."""
+        return self.pairing.geometry
 
     @property
     def sweep(self):
@@ -214,6 +234,44 @@ class OnlineLearner:
                 self._base,
             )
             self._maybe_refit()
+            self._maybe_identify()
+
+    # -- terrain types ---------------------------------------------------------------
+    def _identify(
+        self, prototypes: np.ndarray, previous: TerrainTypes | None, prev_protos: np.ndarray | None
+    ) -> TerrainTypes | None:
+        """Cluster prototypes into terrain types (no lock needed); None if it fails."""
+        try:
+            return identify_types(prototypes, previous, prev_protos, seed=self.seed)
+        except Exception:  # noqa: BLE001 - types are optional, learning goes on
+            logger.exception('terrain-type clustering failed; keeping the previous types')
+            with self._lock:
+                self._counters['type_failures'] += 1
+            return None
+
+    def _maybe_identify(self) -> None:
+        """Cluster a refitted model that has no types yet (a loaded one). Lock held."""
+        if self._closed or self._thread is not None or self._types is not None:
+            return
+        if self._base <= 0 or not getattr(self._model, 'is_fitted', False):
+            return
+        protos, base = self._model.prototypes, self._base
+
+        def run() -> None:
+            types = self._identify(protos, None, None)
+            with self._lock:
+                if types is not None and self._base == base:
+                    self._types = dataclasses.replace(types, version=self._version)
+                self._thread = None
+                self._maybe_refit()
+                self._idle.notify_all()
+
+        if self.background:
+            self._thread = threading.Thread(target=run, name='som-types', daemon=True)
+            self._thread.start()
+        else:
+            self._thread = threading.current_thread()
+            run()
 
     # -- persistence -----------------------------------------------------------------
     def _save(self) -> None:
@@ -251,6 +309,10 @@ class OnlineLearner:
             _, X = self._trail.load(0, t)
             som = self._new_som(refit_seed(self.seed, t))
             som.fit(X, epochs=self.epochs)
+            with self._lock:
+                previous = self._types
+                prev_protos = None if previous is None else self._model.prototypes
+            types = self._identify(som.prototypes, previous, prev_protos)
         except Exception as exc:  # noqa: BLE001 - reported, the live model stays
             with self._lock:
                 self._counters['refits_failed'] += 1
@@ -267,9 +329,14 @@ class OnlineLearner:
                 partial_fit_each(som, Xp)
             self._model, self._base = som, t
             self._version += 1
+            # types of the old lattice mean nothing on the new one
+            self._types = (
+                None if types is None else dataclasses.replace(types, version=self._version)
+            )
             duration = time.perf_counter() - began
             self._counters['refits_done'] += 1
             self._counters['last_refit_duration'] = duration
+            self._counters['last_refit_time'] = time.time()
             self._save()
             qe = self._qe_locked(None)
             self._refit_target = 0
@@ -312,8 +379,13 @@ class OnlineLearner:
             self.pairing.observe_features(feature_set)
 
     def observe_pose(self, stamp: float, x: float, y: float) -> PoseOutcome:
-        """Take a base_link pose (stamp [s], x, y [m] in the map frame); see Pairing."""
+        """Take a base_link pose (stamp [s], x, y [m] in the map frame); see Pairing.
+
+        A rolling pairing grid first follows the pose (the cells near the robot stay).
+        """
         with self._lock:
+            if self.window is not None and self.window.update(x, y) is not None:
+                self.pairing.move_to(self.window.geometry)
             return self.pairing.observe_pose(stamp, x, y)
 
     def form_descriptors(
@@ -401,6 +473,38 @@ class OnlineLearner:
     def version(self) -> int:
         """Counter incremented on every model change (publish when it changes)."""
         return self._version
+
+    @property
+    def terrain_types(self) -> TerrainTypes | None:
+        """Terrain types of the current model's prototypes (None before the first refit)."""
+        return self._types
+
+    def model_info(self) -> dict[str, Any]:
+        """JSON-able description of the current model (the core of /terrain_som/model_info).
+
+        version, samples learned, refit point, lattice, descriptor fields and units, the
+        last refit (wall time [s since the epoch], duration [s]) and the terrain types.
+        """
+        with self._lock:
+            c, types = self._counters, self._types
+            refit_time = c['last_refit_time']
+            return {
+                'version': int(self._version),
+                'samples': int(self._n_applied),
+                'refit_point': int(self._base),
+                'lattice': {'rows': self.rows, 'cols': self.cols},
+                'fields': list(FIELDS),
+                'units': {f: FIELD_UNITS[f] for f in FIELDS},
+                'predicted': list(COST_FIELDS),
+                'refit': {
+                    'count': int(c['refits_done']),
+                    'finished_unix_s': None if refit_time != refit_time else round(refit_time, 3),
+                    'duration_s': None
+                    if c['last_refit_duration'] != c['last_refit_duration']
+                    else round(c['last_refit_duration'], 4),
+                },
+                'terrain_types': None if types is None else types.to_dict(),
+            }
 
     @property
     def base(self) -> int:

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from terrain_som.core.descriptor import COST_SLICE, DIM, FEATURE_SLICE, N_FEATURES
-from terrain_som.core.grid import FootprintSweep, GridGeometry
+from terrain_som.core.grid import FootprintSweep, GridGeometry, cell_offset, shift_grid
 
 #: Poses closer than this share of a cell to the last kept pose are skipped ...
 POSE_STEP = 0.25
@@ -106,6 +106,28 @@ class Pairing:
     def geometry(self) -> GridGeometry:
         """The grid the cells belong to."""
         return self.sweep.geometry
+
+    def move_to(self, geometry: GridGeometry) -> None:
+        """Follow a rolling window: re-index everything onto ``geometry`` (moved by whole cells).
+
+        Cells still inside keep their features and snapshots; cells that leave are
+        forgotten; poses are map coordinates and stay as they are.
+        """
+        drow, dcol = cell_offset(self.geometry, geometry)
+        if (drow, dcol) == (0, 0):
+            return
+        ny, nx = geometry.shape
+
+        def moved(cells):
+            for r, c in cells:
+                r2, c2 = r - drow, c - dcol
+                if 0 <= r2 < ny and 0 <= c2 < nx:
+                    yield (r, c), (r2, c2)
+
+        self._dsa = shift_grid(self._dsa, drow, dcol, np.nan)
+        self._entries = {new: self._entries[old] for old, new in moved(list(self._entries))}
+        self._covered = {new for _, new in moved(self._covered)}
+        self.sweep = FootprintSweep(self.sweep.radius, geometry)
 
     def reset(self) -> None:
         """Forget features, snapshots and poses (counters are kept)."""

@@ -1,0 +1,217 @@
+"""The costmap node's core: the predicted cost grid and the terrain-type grid of the window.
+
+:class:`TerrainMap` keeps the latest cell features (map-frame cell centres and d_sa), the
+latest SOM prototypes and the terrain types of those prototypes, and a grid that follows
+the robot (:class:`terrain_som.core.grid.RollingWindow`, or a fixed grid).  Each
+:meth:`TerrainMap.update` gives :class:`MapProducts` on the current grid:
+
+- the cost grid (:class:`terrain_som.core.costmap.CostGrid`) and its OccupancyGrid values
+  (:class:`terrain_som.core.costmap.CostScale`: walkable 0..occupancy_max, 100 impassable,
+  -1 unknown);
+- the terrain type of every seen cell (its nearest prototype's type on d_sa, -1 unseen)
+  and the legend (type number, mean c1 [W] of its prototypes, cells of that type).
+
+Terrain types come with the model description (``model_info``); they are used only when
+its ``checksum`` equals the checksum of the prototypes in use, so a description never
+labels another model's prototypes.  ROS-free; the node converts messages.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from terrain_som.core.costmap import CostGrid, CostGridPredictor, CostScale
+from terrain_som.core.descriptor import DIM
+from terrain_som.core.features.cloud import feature_image, from_array
+from terrain_som.core.grid import GridGeometry, RollingWindow
+from terrain_som.core.terrain_types import TerrainTypes, cell_types
+
+
+class ModelOutcome(enum.Enum):
+    """What :meth:`TerrainMap.observe_model` / :meth:`TerrainMap.observe_model_info` did."""
+
+    ACCEPTED = 'accepted'
+    MALFORMED = 'malformed'  # wrong shape, not finite, or an unreadable description
+    OTHER_MODEL = 'other_model'  # description of prototypes other than those in use
+
+
+@dataclass(frozen=True)
+class LegendEntry:
+    """One terrain type: its number, mean c1 [W] of its prototypes, cells of it in the grid."""
+
+    number: int
+    mean_c1: float
+    cells: int
+
+
+@dataclass(frozen=True)
+class MapProducts:
+    """What one update gives, all on ``geometry`` (rows = y, cols = x, map frame).
+
+    ``occupancy`` (ny, nx) int8 costmap values; ``types`` (ny, nx) int16 type number, -1
+    unseen (None while the model has no types); ``legend`` one entry per type number in
+    use, increasing.
+    """
+
+    geometry: GridGeometry
+    grid: CostGrid
+    occupancy: np.ndarray
+    types: np.ndarray | None
+    legend: tuple[LegendEntry, ...]
+
+
+class TerrainMap:
+    """Features + model -> cost grid and terrain-type grid on a grid that follows the robot.
+
+    ``geometry`` is the initial grid; ``recentre_margin`` [m] (None: fixed grid) is the
+    distance to an edge at which it re-centres on the robot.  The prediction parameters
+    are those of :class:`terrain_som.core.costmap.CostGridPredictor`.
+    """
+
+    def __init__(
+        self,
+        geometry: GridGeometry,
+        recentre_margin: float | None = None,
+        k: int = 3,
+        weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
+        novelty_threshold: float | None = None,
+        novelty_policy: str = 'unknown',
+        scale: CostScale | None = None,
+        lethal_cost: float | None = None,
+    ) -> None:
+        margin = 0.0 if recentre_margin is None else recentre_margin
+        self.window = RollingWindow(geometry, margin, recentre_margin is not None)
+        self._settings: dict[str, Any] | None = None
+        self.configure(k, weights, novelty_threshold, novelty_policy, scale, lethal_cost)
+        self._features: np.ndarray | None = None  # latest features cloud (structured)
+        self._prototypes: np.ndarray | None = None  # (M, 8)
+        self._checksum: int | None = None
+        self._types: TerrainTypes | None = None
+        self._info_types: tuple[int, TerrainTypes] | None = None  # (checksum, types)
+        self.dirty = False
+
+    def configure(
+        self,
+        k: int = 3,
+        weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
+        novelty_threshold: float | None = None,
+        novelty_policy: str = 'unknown',
+        scale: CostScale | None = None,
+        lethal_cost: float | None = None,
+    ) -> bool:
+        """Set the prediction parameters (run-time changes); True if they changed.
+
+        ValueError on a bad value (see :func:`terrain_som.core.costmap.predict_cost_grid`).
+        """
+        settings = dict(
+            k=int(k),
+            weights=tuple(float(w) for w in weights),
+            novelty_threshold=novelty_threshold,
+            novelty_policy=novelty_policy,
+            scale=scale or CostScale(),
+            lethal_cost=lethal_cost,
+        )
+        if settings == self._settings:
+            return False
+        self._predictor = CostGridPredictor(**settings)  # validates
+        self._settings, self._pred_k = settings, settings['k']
+        self.dirty = True
+        return True
+
+    @property
+    def scale(self) -> CostScale:
+        """The OccupancyGrid scale in use."""
+        return self._settings['scale']
+
+    @property
+    def geometry(self) -> GridGeometry:
+        """The grid now."""
+        return self.window.geometry
+
+    @property
+    def prototypes(self) -> np.ndarray | None:
+        """(M, 8) prototypes in use, or None."""
+        return self._prototypes
+
+    @property
+    def terrain_types(self) -> TerrainTypes | None:
+        """Types of the prototypes in use (None until a matching description arrived)."""
+        return self._types
+
+    def observe_pose(self, x: float, y: float) -> bool:
+        """Follow the robot at (x, y) [m]; True when the grid moved (re-publish)."""
+        moved = self.window.update(x, y) is not None
+        self.dirty |= moved
+        return moved
+
+    def observe_features(self, points: np.ndarray) -> None:
+        """Take the latest features cloud (FEATURE_CLOUD_DTYPE-like structured array).
+
+        ValueError if it lacks fields; cells are placed on the grid at each update.
+        """
+        arr = np.asarray(points).reshape(-1)
+        from_array(arr[:0], self.geometry)  # checks the fields
+        self._features = arr.copy()
+        self.dirty = True
+
+    def observe_model(self, prototypes: np.ndarray, checksum: int) -> ModelOutcome:
+        """Take prototypes (rows, cols, 8) and the checksum of the message they came in."""
+        p = np.asarray(prototypes)
+        if p.ndim != 3 or p.shape[2] != DIM or p.size == 0 or not np.isfinite(p).all():
+            return ModelOutcome.MALFORMED
+        self._prototypes = p.reshape(-1, DIM).astype(np.float64)
+        self._checksum = int(checksum)
+        self._types = None
+        self._match_types()
+        self.dirty = True
+        return ModelOutcome.ACCEPTED
+
+    def observe_model_info(self, info: dict[str, Any]) -> ModelOutcome:
+        """Take a model description (``checksum`` and ``terrain_types`` entries are used)."""
+        try:
+            checksum = int(info['checksum'])
+            entry = info.get('terrain_types')
+            types = None if entry is None else TerrainTypes.from_dict(entry)
+        except (KeyError, TypeError, ValueError):
+            return ModelOutcome.MALFORMED
+        self._info_types = None if types is None else (checksum, types)
+        matched = self._match_types()
+        self.dirty = True
+        if self._checksum is not None and checksum != self._checksum:
+            return ModelOutcome.OTHER_MODEL  # kept: the model it describes may come next
+        return ModelOutcome.ACCEPTED if matched or types is None else ModelOutcome.MALFORMED
+
+    def _match_types(self) -> bool:
+        if self._info_types is None or self._prototypes is None:
+            return False
+        checksum, types = self._info_types
+        if checksum != self._checksum or types.labels.size != len(self._prototypes):
+            return False
+        self._types = types
+        return True
+
+    def update(self) -> MapProducts | None:
+        """Predict the grid now (None until features and a model arrived); clears ``dirty``."""
+        if self._features is None or self._prototypes is None:
+            return None
+        self.dirty = False
+        geometry = self.geometry
+        image = feature_image(from_array(self._features, geometry), geometry)
+        k = min(self._settings['k'], len(self._prototypes))
+        if k != self._pred_k:  # fewer prototypes than k (or back to k)
+            self._pred_k = k
+            self._predictor = CostGridPredictor(**{**self._settings, 'k': k})
+        grid = self._predictor.predict(image, self._prototypes)
+        types, legend = None, ()
+        if self._types is not None:
+            types = cell_types(image, self._prototypes, self._types.labels)
+            counts = np.bincount(types[types >= 0].ravel(), minlength=1)
+            legend = tuple(
+                LegendEntry(n, self._types.mean_c1[n], int(counts[n]) if n < len(counts) else 0)
+                for n in self._types.numbers
+            )
+        return MapProducts(geometry, grid, grid.occupancy(self.scale), types, legend)
