@@ -21,6 +21,7 @@
   <depend>builtin_interfaces</depend>
   <depend>rosgraph_msgs</depend>
   <depend>diagnostic_msgs</depend>
+  <depend>visualization_msgs</depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-sklearn</exec_depend>

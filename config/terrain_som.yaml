@@ -11,10 +11,14 @@
     resolution: 0.1          # grid cell size [m]
     grid_size_x: 40.0        # grid extent along map x [m]; points outside are refused
     grid_size_y: 40.0        # grid extent along map y [m]
-    grid_origin_x: -20.0     # map x of the corner of cell (0, 0) [m]
-    grid_origin_y: -20.0     # map y of the corner of cell (0, 0) [m]
+    grid_origin_x: -20.0     # map x of the corner of cell (0, 0) at start [m]
+    grid_origin_y: -20.0     # map y of the corner of cell (0, 0) at start [m]
+    rolling_window: true     # the grid follows the robot, moving by whole cells
+    recentre_margin: 10.0    # re-centre on the robot when it is this close to an edge [m]
     cost_min: 9.0            # planning cost mapped to OccupancyGrid value 0 [W]
-    cost_max: 15.0           # planning cost mapped to OccupancyGrid value 100 [W]
+    cost_max: 15.0           # planning cost mapped to OccupancyGrid value occupancy_max [W]
+    occupancy_max: 99        # walkable cells get 0..99 (Nav2 reads <= 251 < INSCRIBED 253);
+                             # 100 = impassable only; use 98 on Nav2 1.5.x (Rolling)
     window_length: 10.0      # one gait cycle [s]
     input_reliability: reliable  # odometry/IMU/battery subscriptions: reliable (KEEP_ALL,
                                  # lossless) or best_effort (for sensor-data QoS drivers)
@@ -67,7 +71,9 @@ costmap_node:
     weight_c2: 0.0           # weight of c2 (m/s)
     weight_c3: 0.0           # weight of c3 (rad^2)
     novelty_threshold: 0.0   # d_sa distance to the nearest prototype beyond which a cell is novel; 0 = off
-    novelty_policy: unknown  # novel cells become: unknown (-1) or max (cost_max)
+    novelty_policy: unknown  # novel cells become: unknown (-1), max (cost_max, walkable)
+                             # or lethal (100, impassable)
+    lethal_cost: 0.0         # planning cost [W] at or above which a cell is impassable (100); 0 = off
     publish_rate: 1.0        # costmap re-prediction rate when features change [Hz]
 
 planner_node:

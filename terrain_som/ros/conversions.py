@@ -1,4 +1,4 @@
-"""ROS message <-> numpy conversions: stamps, OccupancyGrid, Float32MultiArray, the common rules.
+"""ROS message <-> numpy conversions: stamps, OccupancyGrid, Float32MultiArray, Image, the rules.
 
 This is the message layer of terrain_som (with :mod:`terrain_som.ros.pointcloud` for
 PointCloud2): it imports ROS message *types* (sensor_msgs, nav_msgs, std_msgs,
@@ -35,6 +35,7 @@ from __future__ import annotations
 import array
 import math
 import sys
+import zlib
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -42,6 +43,7 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Quaternion
 from nav_msgs.msg import OccupancyGrid
+from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
 from terrain_som.core.geometry import quaternion_from_yaw, yaw_from_quaternion
@@ -338,3 +340,55 @@ def array_to_multiarray(arr: np.ndarray, labels: Sequence[str] | None = None) ->
     msg.layout.data_offset = 0
     msg.data = to_byte_array(a, 'f')
     return msg
+
+
+def data_checksum(msg: Any) -> int:
+    """CRC-32 of a message's ``data`` bytes (the model's check in /terrain_som/model_info)."""
+    return zlib.crc32(byte_buffer(msg.data).tobytes()) & 0xFFFFFFFF
+
+
+# --------------------------------------------------------------------------- Image
+
+#: Image encodings written and read here: numpy dtype of one channel.
+IMAGE_ENCODINGS: dict[str, np.dtype] = {
+    '32FC1': np.dtype('<f4'),
+    '8UC1': np.dtype('u1'),
+    'mono8': np.dtype('u1'),
+}
+
+
+def array_to_image(a: np.ndarray, encoding: str, frame_id: str = '', stamp: Any = None) -> Image:
+    """sensor_msgs/Image of a 2-D array (rows = height), little-endian, dense rows."""
+    if encoding not in IMAGE_ENCODINGS:
+        raise ConversionError(f'unsupported encoding {encoding!r}: {sorted(IMAGE_ENCODINGS)}')
+    arr = np.asarray(a)
+    if arr.ndim != 2:
+        raise ConversionError(f'image data must be 2-D (rows, cols), got shape {arr.shape}')
+    dt = IMAGE_ENCODINGS[encoding]
+    msg = Image(check_fields=True)
+    msg.header.frame_id = frame_id
+    msg.header.stamp = as_stamp(stamp)
+    msg.height, msg.width = int(arr.shape[0]), int(arr.shape[1])
+    msg.encoding = encoding
+    msg.is_bigendian = 0
+    msg.step = int(arr.shape[1] * dt.itemsize)
+    msg.data = to_byte_array(np.ascontiguousarray(arr, dtype=dt))
+    return msg
+
+
+def image_to_array(msg: Image) -> np.ndarray:
+    """(height, width) view on a one-channel Image of :data:`IMAGE_ENCODINGS` (any step)."""
+    if msg.encoding not in IMAGE_ENCODINGS:
+        raise ConversionError(f'unsupported encoding {msg.encoding!r}')
+    dt = IMAGE_ENCODINGS[msg.encoding]
+    if msg.is_bigendian and dt.itemsize > 1:
+        dt = dt.newbyteorder('>')
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    buf = byte_buffer(msg.data)
+    if step < w * dt.itemsize or buf.size < h * step:
+        raise ConversionError(
+            f'image {w}x{h} {msg.encoding} needs step >= {w * dt.itemsize} and '
+            f'{h * step} bytes, got step {step} and {buf.size} bytes'
+        )
+    rows = buf[: h * step].reshape(h, step)[:, : w * dt.itemsize]
+    return np.ascontiguousarray(rows).view(dt).reshape(h, w)

@@ -79,7 +79,15 @@ def _s(name, desc, choices=None, **kw) -> ParamSpec:
 
 _MAP_FRAME = _s('map_frame', 'frame of the feature grid, costmap and path', read_only=True)
 _COST_MIN = _f('cost_min', 'planning cost mapped to OccupancyGrid value 0 [W]', -1e6, 1e6)
-_COST_MAX = _f('cost_max', 'planning cost mapped to OccupancyGrid value 100 [W]', -1e6, 1e6)
+_COST_MAX = _f(
+    'cost_max', 'planning cost mapped to OccupancyGrid value occupancy_max [W]', -1e6, 1e6
+)
+_OCC_MAX = _i(
+    'occupancy_max',
+    'OccupancyGrid value of cost_max; walkable cells get 0..this, 100 means impassable',
+    1,
+    99,
+)
 _K = _i('k', 'prototypes averaged for a prediction', 1, 100)
 _GRID = (
     _f('resolution', 'grid cell size [m]', 0.0, 10.0, exclusive_low=True, read_only=True),
@@ -101,6 +109,19 @@ _GRID = (
     ),
     _f('grid_origin_x', 'map x of the corner of cell (0, 0) [m]', -1e6, 1e6, read_only=True),
     _f('grid_origin_y', 'map y of the corner of cell (0, 0) [m]', -1e6, 1e6, read_only=True),
+    ParamSpec(
+        'rolling_window',
+        bool,
+        'the grid follows the robot (re-centres by whole cells near its edge)',
+        read_only=True,
+    ),
+    _f(
+        'recentre_margin',
+        'robot-to-edge distance at which the rolling grid re-centres [m]',
+        0.0,
+        1000.0,
+        read_only=True,
+    ),
 )
 _INPUT_QOS = _s(
     'input_reliability',
@@ -205,15 +226,24 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _f('novelty_threshold', 'd_sa distance beyond which a cell is novel; 0 = off', 0.0, 1e9),
         _s(
             'novelty_policy',
-            'novel cells become unknown (-1) or cost_max',
-            choices=('unknown', 'max'),
+            'novel cells become unknown (-1), cost_max (walkable) or lethal (100, impassable)',
+            choices=('unknown', 'max', 'lethal'),
         ),
+        _f(
+            'lethal_cost',
+            'planning cost at or above which a cell is impassable (100) [W]; 0 = off',
+            0.0,
+            1e6,
+        ),
+        _OCC_MAX,
+        _INPUT_QOS,
         _f('publish_rate', 'costmap re-prediction rate [Hz]', 0.0, 100.0, exclusive_low=True),
     ),
     'planner_node': (
         _MAP_FRAME,
         _COST_MIN,
         _COST_MAX,
+        _OCC_MAX,
         _s(
             'unknown_policy',
             'unknown cells are impassable or cost cost_max',
@@ -224,12 +254,17 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
 
 
 def grid_geometry(p: dict[str, Any]) -> GridGeometry:
-    """Return the feature grid / costmap cells that the shared grid parameters describe."""
+    """Return the initial feature grid / costmap cells that the shared grid parameters describe."""
     return GridGeometry.from_extent(
         p['resolution'],
         (p['grid_size_x'], p['grid_size_y']),
         (p['grid_origin_x'], p['grid_origin_y']),
     )
+
+
+def recentre_margin(p: dict[str, Any]) -> float | None:
+    """Re-centring margin [m] of the rolling grid, or None for a fixed grid."""
+    return float(p['recentre_margin']) if p['rolling_window'] else None
 
 
 def config_path() -> Path:
@@ -270,6 +305,16 @@ def validate(node_name: str, values: dict[str, Any]) -> list[str]:
             f'parameters cost_min = {lo!r} and cost_max = {hi!r}: '
             'cost_min must be smaller than cost_max'
         )
+    margin = values.get('recentre_margin')
+    if margin is not None and values.get('rolling_window') and not errors:
+        sizes = (values.get('grid_size_x'), values.get('grid_size_y'), values.get('resolution'))
+        if None not in sizes:
+            half = min(sizes[0], sizes[1]) / 2.0 - sizes[2]
+            if not margin < half:
+                errors.append(
+                    f'parameter recentre_margin = {margin!r} must be smaller than half the '
+                    f'grid extent minus one cell ({half:g} m)'
+                )
     return errors
 
 

@@ -21,19 +21,48 @@ GOAL = '/goal_pose'  # geometry_msgs/PoseStamped
 FEATURES = '/terrain_som/features'  # sensor_msgs/PointCloud2, descriptor.FEATURE_CLOUD_DTYPE
 GAIT_COSTS = '/terrain_som/gait_costs'  # geometry_msgs/Vector3Stamped: x=c1 W, y=c2 m/s, z=c3
 MODEL = '/terrain_som/model'  # std_msgs/Float32MultiArray (rows, cols, dim)
+MODEL_INFO = '/terrain_som/model_info'  # std_msgs/String, JSON description of MODEL
 COSTMAP = '/terrain_som/costmap'  # nav_msgs/OccupancyGrid
+TERRAIN_TYPES = '/terrain_som/terrain_types'  # nav_msgs/OccupancyGrid: type per cell, -1
+TERRAIN_TYPES_LEGEND = '/terrain_som/terrain_types_legend'  # visualization_msgs/MarkerArray
+UMATRIX = '/terrain_som/umatrix'  # sensor_msgs/Image 32FC1 (rows x cols)
+UMATRIX_TYPES = '/terrain_som/umatrix_types'  # sensor_msgs/Image 8UC1: type per prototype
 PATH = '/terrain_som/path'  # nav_msgs/Path
 DIAGNOSTICS = '/diagnostics'  # diagnostic_msgs/DiagnosticArray
 CLOCK = '/clock'  # rosgraph_msgs/Clock (replay)
 TF = '/tf'  # tf2_msgs/TFMessage (replayed, never required)
 TF_STATIC = '/tf_static'  # tf2_msgs/TFMessage, transient local
 
+#: Nav2's costmap_filter_info_server announces /terrain_som/costmap as a filter mask on
+#: this topic (config/nav2_global_keepout.yaml); published by Nav2, not by terrain_som.
+NAV2_FILTER_INFO = '/terrain_som/costmap_filter_info'  # nav2_msgs/CostmapFilterInfo
+
 #: Topics the five nodes subscribe to from outside (what a replay delivers).
 INPUT_TOPICS: tuple[str, ...] = (CAMERA_POINTS, ODOM, IMU, BATTERY, GOAL)
 #: Topics the nodes publish (what ``--record`` writes).
-OUTPUT_TOPICS: tuple[str, ...] = (FEATURES, GAIT_COSTS, MODEL, COSTMAP, PATH)
+OUTPUT_TOPICS: tuple[str, ...] = (
+    FEATURES,
+    GAIT_COSTS,
+    MODEL,
+    MODEL_INFO,
+    COSTMAP,
+    TERRAIN_TYPES,
+    TERRAIN_TYPES_LEGEND,
+    UMATRIX,
+    UMATRIX_TYPES,
+    PATH,
+)
 #: Outputs published transient-local (latched) so late joiners get the last one.
-LATCHED_TOPICS: tuple[str, ...] = (MODEL, COSTMAP, PATH)
+LATCHED_TOPICS: tuple[str, ...] = (
+    MODEL,
+    MODEL_INFO,
+    COSTMAP,
+    TERRAIN_TYPES,
+    TERRAIN_TYPES_LEGEND,
+    UMATRIX,
+    UMATRIX_TYPES,
+    PATH,
+)
 
 #: Message type of every topic of the contract, as ROS type strings.
 TYPES: dict[str, str] = {
@@ -45,7 +74,12 @@ TYPES: dict[str, str] = {
     FEATURES: 'sensor_msgs/msg/PointCloud2',
     GAIT_COSTS: 'geometry_msgs/msg/Vector3Stamped',
     MODEL: 'std_msgs/msg/Float32MultiArray',
+    MODEL_INFO: 'std_msgs/msg/String',
     COSTMAP: 'nav_msgs/msg/OccupancyGrid',
+    TERRAIN_TYPES: 'nav_msgs/msg/OccupancyGrid',
+    TERRAIN_TYPES_LEGEND: 'visualization_msgs/msg/MarkerArray',
+    UMATRIX: 'sensor_msgs/msg/Image',
+    UMATRIX_TYPES: 'sensor_msgs/msg/Image',
     PATH: 'nav_msgs/msg/Path',
     DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
     CLOCK: 'rosgraph_msgs/msg/Clock',
@@ -53,8 +87,11 @@ TYPES: dict[str, str] = {
     TF_STATIC: 'tf2_msgs/msg/TFMessage',
 }
 
-#: Dimension labels of the /terrain_som/model Float32MultiArray layout.
+#: Dimension labels of the /terrain_som/model Float32MultiArray layout: lattice rows,
+#: lattice columns, descriptor fields (their names are in /terrain_som/model_info).
 MODEL_DIM_LABELS: tuple[str, str, str] = ('rows', 'cols', 'dim')
+#: Format tag of the /terrain_som/model_info JSON.
+MODEL_INFO_FORMAT = 'terrain_som model info v1'
 
 
 def sensor_qos(depth: int = 5, reliability: str = 'best_effort'):

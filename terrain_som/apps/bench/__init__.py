@@ -22,9 +22,10 @@ BENCHMARKS: dict[str, str] = {
     'soak': 'sustained load: 640x480 clouds at 30 Hz + IMU 200 Hz, odometry 50 Hz, battery '
     '10 Hz into the composed nodes (default 10 min)',
     'reliability': 'the README reliability figures: fuzzing, 20 SIGKILLs, soak (default 10 min)',
+    'walk': 'the rolling grid on a 500 m walk: memory and time per cloud, costmap and path',
 }
 #: Long runs that ``bench all`` leaves out (run them by name).
-LONG = ('soak', 'reliability')
+LONG = ('soak', 'reliability', 'walk')
 
 
 def median_ms(fn: Callable[[], object], runs: int) -> float:

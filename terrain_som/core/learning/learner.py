@@ -13,10 +13,11 @@ model is ``reconstruct(trail)``.
 
 Terrain types (:func:`terrain_som.core.terrain_types.identify_types`) are clustered in the
 refit thread on every refitted model, numbered to match the previous model's types, and
-carried over the incremental updates in between (they belong to lattice nodes); a model
-loaded at start-up is clustered in the background too.  With ``recentre_margin`` the
-pairing grid is a rolling window (:class:`terrain_som.core.grid.RollingWindow`) that
-follows the robot's poses.
+carried over the incremental updates in between (they belong to lattice nodes); they are
+saved beside the model (``terrain_types.json``) and reloaded with it, so the numbers
+survive a restart; a loaded model without them is clustered in the background.  With
+``recentre_margin`` the pairing grid is a rolling window
+(:class:`terrain_som.core.grid.RollingWindow`) that follows the robot's poses.
 
 State (:mod:`terrain_som.core.learning.state`): start-up loads the trail, then the model;
 a model that does not load is set aside and rebuilt from the trail, as is one that
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import logging
 import os
 import threading
@@ -40,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from terrain_som.core.atomic import write_atomic
 from terrain_som.core.descriptor import COST_FIELDS, DIM, FEATURE_SLICE, FIELD_UNITS, FIELDS
 from terrain_som.core.grid import GridGeometry, RollingWindow
 from terrain_som.core.learning.pairing import Pairing, PoseOutcome
@@ -54,6 +57,9 @@ from terrain_som.core.learning.trail import TrailStore
 from terrain_som.core.terrain_types import TerrainTypes, identify_types
 
 logger = logging.getLogger(__name__)
+
+#: File of the terrain types of the saved model, in the state directory.
+TYPES_FILE = 'terrain_types.json'
 
 #: The feature grid of the default parameters: 40 m x 40 m at 0.1 m around the origin.
 DEFAULT_GEOMETRY = GridGeometry(0.1, (-20.0, -20.0), (400, 400))
@@ -249,8 +255,32 @@ class OnlineLearner:
                 self._counters['type_failures'] += 1
             return None
 
+    @property
+    def _types_path(self):
+        return self.state.path / TYPES_FILE
+
+    def _save_types(self) -> None:
+        """Write the types with the refit point they belong to (lock held)."""
+        if self._types is None:
+            return
+        doc = {'refit_point': self._base, 'terrain_types': self._types.to_dict()}
+        write_atomic(self._types_path, json.dumps(doc).encode())
+
+    def _load_types(self) -> None:
+        """Reload the saved types if they belong to the loaded model (lock held)."""
+        try:
+            doc = json.loads(self._types_path.read_text())
+            if int(doc['refit_point']) != self._base or self._base <= 0:
+                return
+            types = TerrainTypes.from_dict(doc['terrain_types'], self.rows * self.cols)
+        except (OSError, ValueError, KeyError, TypeError):
+            return  # missing or damaged: cluster again
+        self._types = dataclasses.replace(types, version=self._version)
+
     def _maybe_identify(self) -> None:
         """Cluster a refitted model that has no types yet (a loaded one). Lock held."""
+        if self._types is None:
+            self._load_types()
         if self._closed or self._thread is not None or self._types is not None:
             return
         if self._base <= 0 or not getattr(self._model, 'is_fitted', False):
@@ -262,6 +292,7 @@ class OnlineLearner:
             with self._lock:
                 if types is not None and self._base == base:
                     self._types = dataclasses.replace(types, version=self._version)
+                    self._save_types()
                 self._thread = None
                 self._maybe_refit()
                 self._idle.notify_all()
@@ -333,6 +364,7 @@ class OnlineLearner:
             self._types = (
                 None if types is None else dataclasses.replace(types, version=self._version)
             )
+            self._save_types()
             duration = time.perf_counter() - began
             self._counters['refits_done'] += 1
             self._counters['last_refit_duration'] = duration

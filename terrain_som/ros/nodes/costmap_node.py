@@ -1,60 +1,95 @@
-"""costmap_node: the SOM's predicted cost of every seen cell as a nav_msgs/OccupancyGrid.
+"""costmap_node: the SOM's predicted cost and terrain type of every seen cell, as grids.
 
-Subscribes /terrain_som/features and /terrain_som/model; re-predicts at publish_rate when
-either changed (the core: :func:`terrain_som.core.costmap.predict_cost_grid`) and publishes
-/terrain_som/costmap (transient local, reliable, depth 1) with value =
-round(100 (cost - cost_min) / (cost_max - cost_min)) clipped to 0..100, -1 unknown.
+Subscribes /terrain_som/features, /terrain_som/model, /terrain_som/model_info (the terrain
+types of the prototypes) and /odom (the grid follows the robot: rolling_window,
+recentre_margin); re-predicts at publish_rate when one of them changed (the core:
+:class:`terrain_som.core.terrain_map.TerrainMap`) and publishes, transient local:
+
+- /terrain_som/costmap (nav_msgs/OccupancyGrid): walkable cells
+  round(occupancy_max (cost - cost_min) / (cost_max - cost_min)) clipped to
+  0..occupancy_max, 100 impassable (novelty_policy lethal, lethal_cost), -1 unknown;
+- /terrain_som/terrain_types (nav_msgs/OccupancyGrid, same geometry): the terrain type
+  number of each seen cell, -1 unseen (once the model's types are known);
+- /terrain_som/terrain_types_legend (visualization_msgs/MarkerArray): the type cells in
+  one colour per number and the legend with each type's mean c1.
 """
 
 from __future__ import annotations
 
+import json
+import math
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from nav_msgs.msg import OccupancyGrid
+from nav_msgs.msg import OccupancyGrid, Odometry
 from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import Float32MultiArray
+from std_msgs.msg import Float32MultiArray, String
+from visualization_msgs.msg import MarkerArray
 
-from terrain_som.core.costmap import CostScale, predict_cost_grid
-from terrain_som.core.descriptor import DIM
-from terrain_som.core.features import FeatureSet
-from terrain_som.core.features.cloud import feature_image, from_array
+from terrain_som.core.costmap import CostScale
+from terrain_som.core.terrain_map import ModelOutcome, TerrainMap
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import (
     ConversionError,
     array_to_occupancy_grid,
+    data_checksum,
     multiarray_to_array,
 )
+from terrain_som.ros.markers import terrain_type_markers
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
-from terrain_som.ros.params import grid_geometry
+from terrain_som.ros.params import grid_geometry, recentre_margin
 from terrain_som.ros.pointcloud import pointcloud2_to_array
 
 
 class CostmapNode(TerrainSomNode):
-    """Predicts the planning cost of the feature grid's cells with the latest model."""
+    """Predicts the planning cost and terrain type of the grid's cells with the latest model."""
 
     NODE_NAME = 'costmap_node'
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
-        self.geometry = grid_geometry(self.params)
-        self.features: FeatureSet | None = None
-        self.prototypes: np.ndarray | None = None
-        self._dirty = False
+        p = self.params
+        self.map = TerrainMap(grid_geometry(p), recentre_margin(p), **self._settings())
         self.last_grid = None
+        self.last_products = None
         self.pub = self.publisher(OccupancyGrid, topics.COSTMAP, topics.latched_qos())
+        self.types_pub = self.publisher(OccupancyGrid, topics.TERRAIN_TYPES, topics.latched_qos())
+        self.legend_pub = self.publisher(
+            MarkerArray, topics.TERRAIN_TYPES_LEGEND, topics.latched_qos()
+        )
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe(Float32MultiArray, topics.MODEL, self.on_model, topics.latched_qos())
-        self.periodic(1.0 / self.params['publish_rate'], self.update, rate_param='publish_rate')
+        self.subscribe(String, topics.MODEL_INFO, self.on_model_info, topics.latched_qos())
+        self.subscribe(
+            Odometry, topics.ODOM, self.on_odom, topics.stream_qos(p['input_reliability'])
+        )
+        self.periodic(1.0 / p['publish_rate'], self.update, rate_param='publish_rate')
         self.set_status(DiagnosticStatus.WARN, 'waiting for features and a model')
+
+    def _settings(self) -> dict:
+        """Prediction parameters now (they may change at run time)."""
+        p = self.params
+        return dict(
+            k=p['k'],
+            weights=(p['weight_c1'], p['weight_c2'], p['weight_c3']),
+            novelty_threshold=p['novelty_threshold'] or None,
+            novelty_policy=p['novelty_policy'],
+            scale=CostScale(p['cost_min'], p['cost_max'], p['occupancy_max']),
+            lethal_cost=p['lethal_cost'] or None,
+        )
+
+    @property
+    def geometry(self):
+        """The grid now (it follows the robot)."""
+        return self.map.geometry
 
     def on_features(self, msg: PointCloud2) -> None:
         try:
-            self.features = from_array(pointcloud2_to_array(msg), self.geometry)
+            self.map.observe_features(pointcloud2_to_array(msg))
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('features.malformed', f'features cloud dropped: {exc}')
             return
         self.accept('features')
-        self._dirty = True
 
     def on_model(self, msg: Float32MultiArray) -> None:
         try:
@@ -62,42 +97,60 @@ class CostmapNode(TerrainSomNode):
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('model.malformed', f'model dropped: {exc}')
             return
-        if arr.ndim != 3 or arr.shape[2] != DIM or arr.size == 0 or not np.isfinite(arr).all():
+        if self.map.observe_model(arr, data_checksum(msg)) is not ModelOutcome.ACCEPTED:
             self.warn_throttled(
                 'model.malformed',
-                f'model dropped: expected finite (rows, cols, {DIM}), got shape {arr.shape}',
+                f'model dropped: expected finite (rows, cols, 8), got shape {arr.shape}',
             )
             return
-        self.prototypes = arr.reshape(-1, DIM).astype(np.float64)
         self.accept('model')
-        self._dirty = True
+
+    def on_model_info(self, msg: String) -> None:
+        try:
+            info = json.loads(msg.data)
+        except ValueError as exc:
+            self.warn_throttled('model_info.malformed', f'model_info dropped: {exc}')
+            return
+        outcome = self.map.observe_model_info(info if isinstance(info, dict) else {})
+        if outcome is ModelOutcome.MALFORMED:
+            self.warn_throttled('model_info.malformed', 'model_info without usable types')
+            return
+        if outcome is ModelOutcome.OTHER_MODEL:
+            self.counters['model_info.other_model'] += 1  # its model comes next
+        self.accept('model_info')
+
+    def on_odom(self, msg: Odometry) -> None:
+        pp = msg.pose.pose.position
+        if not (math.isfinite(pp.x) and math.isfinite(pp.y)):
+            self.warn_throttled('odom.invalid', 'odometry with NaN/inf position dropped')
+            return
+        if self.map.observe_pose(pp.x, pp.y):
+            self.counters['grid.moves'] += 1
+        self.accept('odom')
 
     def update(self) -> None:
-        if not self._dirty or self.features is None or self.prototypes is None:
+        self.map.configure(**self._settings())
+        if not self.map.dirty:
             return
-        self._dirty = False
-        p = self.params
-        scale = CostScale(p['cost_min'], p['cost_max'])
-        grid = predict_cost_grid(
-            feature_image(self.features, self.geometry),
-            self.prototypes,
-            k=min(p['k'], len(self.prototypes)),
-            weights=(p['weight_c1'], p['weight_c2'], p['weight_c3']),
-            novelty_threshold=p['novelty_threshold'] or None,
-            novelty_policy=p['novelty_policy'],
-            scale=scale,
+        products = self.map.update()
+        if products is None:
+            return
+        self.last_products, self.last_grid = products, products.grid
+        frame, stamp = self.params['map_frame'], self.get_clock().now().to_msg()
+        geo = products.geometry
+        self.pub.publish(
+            array_to_occupancy_grid(products.occupancy, geo.resolution, geo.origin, frame, stamp)
         )
-        self.last_grid = grid
-        msg = array_to_occupancy_grid(
-            grid.occupancy(scale),
-            self.geometry.resolution,
-            self.geometry.origin,
-            frame_id=p['map_frame'],
-            stamp=self.get_clock().now().to_msg(),
-        )
-        self.pub.publish(msg)
         self.counters['costmap.published'] += 1
-        known = int(np.isfinite(grid.cost).sum())
+        if products.types is not None:
+            self.types_pub.publish(
+                array_to_occupancy_grid(products.types, geo.resolution, geo.origin, frame, stamp)
+            )
+            self.legend_pub.publish(
+                terrain_type_markers(products.types, geo, products.legend, frame, stamp)
+            )
+            self.counters['terrain_types.published'] += 1
+        known = int(np.isfinite(products.grid.cost).sum())
         self.set_status(DiagnosticStatus.OK, f'{known} cells with a predicted cost')
 
 

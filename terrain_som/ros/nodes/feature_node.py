@@ -5,7 +5,9 @@ the newest frame, DDS replaces stale ones) and /odom; places each cloud with the
 :class:`terrain_som.core.features.placement.CloudPlacer` (the odometry pose interpolated
 at the cloud's stamp and the static base_link -> camera extrinsic, parameters camera_*,
 or as it is when its frame_id equals map_frame); keeps the per-cell statistics in a
-:class:`terrain_som.core.features.FeatureGrid` and publishes /terrain_som/features (one
+:class:`terrain_som.core.features.FeatureGrid` that follows the robot's odometry
+(:class:`terrain_som.core.grid.RollingWindow`, parameters rolling_window and
+recentre_margin) and publishes /terrain_som/features (one
 point per complete cell, layout :data:`terrain_som.core.descriptor.FEATURE_CLOUD_DTYPE`)
 at publish_rate.
 """
@@ -22,10 +24,11 @@ from terrain_som.core.features import FeatureGrid
 from terrain_som.core.features.cloud import to_array
 from terrain_som.core.features.placement import CloudPlacer, Placement, PlaceOutcome
 from terrain_som.core.geometry import pose_matrix_xyz_rpy
+from terrain_som.core.grid import RollingWindow
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import ConversionError, stamp_to_seconds
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
-from terrain_som.ros.params import grid_geometry
+from terrain_som.ros.params import grid_geometry, recentre_margin
 from terrain_som.ros.pointcloud import array_to_pointcloud2, cloud_xyz_rgb
 
 
@@ -39,6 +42,8 @@ class FeatureNode(TerrainSomNode):
         p = self.params
         self.map_frame = p['map_frame']
         self.grid = FeatureGrid.from_geometry(grid_geometry(p), p['min_points'])
+        margin = recentre_margin(p)
+        self.window = RollingWindow(self.grid.geometry, margin or 0.0, margin is not None)
         self.placer = CloudPlacer(
             self.map_frame,
             pose_matrix_xyz_rpy(
@@ -70,6 +75,9 @@ class FeatureNode(TerrainSomNode):
             self.warn_throttled('odom.invalid', 'odometry with NaN/inf pose or zero quaternion')
             return
         self.accept('odom')
+        if self.window.update(pp.x, pp.y) is not None:
+            self.grid.move_to(self.window.geometry)
+            self._dirty = True
         for cloud, placement in ready:
             self.integrate(cloud, placement)
 

@@ -3,30 +3,41 @@
 Subscribes /terrain_som/features (the latest features of every cell), /odom (the robot's
 footprint position in the map frame) and /terrain_som/gait_costs.  The pairing, the
 incremental and background learning and the durable state are the core's
-(:class:`terrain_som.core.learning.OnlineLearner`): this node converts messages and
-publishes /terrain_som/model (transient local) whenever the model changes.
+(:class:`terrain_som.core.learning.OnlineLearner`): this node converts messages and,
+whenever the model changes, publishes (all transient local) /terrain_som/model, its JSON
+description /terrain_som/model_info (:func:`model_info_message`), the U-matrix
+/terrain_som/umatrix (32FC1, rows x cols) and the terrain type of every prototype
+/terrain_som/umatrix_types (8UC1, rows x cols, once the first refit has been clustered).
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
 import time
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import Float32MultiArray
+from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import Float32MultiArray, String
 
 from terrain_som.core.features.cloud import from_array
 from terrain_som.core.learning import OnlineLearner, PoseOutcome
 from terrain_som.core.learning.pairing import MAX_POSITION_M
 from terrain_som.ros import topics
-from terrain_som.ros.conversions import ConversionError, array_to_multiarray, stamp_to_seconds
+from terrain_som.ros.conversions import (
+    ConversionError,
+    array_to_image,
+    array_to_multiarray,
+    data_checksum,
+    stamp_to_seconds,
+)
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
-from terrain_som.ros.params import grid_geometry
+from terrain_som.ros.params import grid_geometry, recentre_margin
 from terrain_som.ros.pointcloud import pointcloud2_to_array
 
 #: Python loggers of the core whose records go to the node's ROS log (the trail reports
@@ -55,6 +66,25 @@ def model_message(som) -> Float32MultiArray:
     """Prototypes of a SOM as the /terrain_som/model array (rows, cols, dim)."""
     protos = som.prototypes.reshape(som.rows, som.cols, som.dim)
     return array_to_multiarray(protos.astype('float32'), labels=list(topics.MODEL_DIM_LABELS))
+
+
+def model_info_message(info: dict, model: Float32MultiArray, stamp: float) -> String:
+    """Build the /terrain_som/model_info JSON of a model message.
+
+    The core's description (:meth:`OnlineLearner.model_info`: version, samples, refit
+    point, lattice, fields and units, last refit, terrain types) plus ``format``,
+    ``layout`` (the model's dimension labels and sizes), ``checksum`` (CRC-32 of the
+    model message's data bytes: a consumer checks that this describes the model it has)
+    and ``stamp`` [s] (node clock).
+    """
+    doc = {
+        'format': topics.MODEL_INFO_FORMAT,
+        **info,
+        'layout': [{'label': d.label, 'size': int(d.size)} for d in model.layout.dim],
+        'checksum': data_checksum(model),
+        'stamp': round(float(stamp), 6),
+    }
+    return String(data=json.dumps(doc, sort_keys=True))
 
 
 class LearnerNode(TerrainSomNode):
@@ -90,9 +120,13 @@ class LearnerNode(TerrainSomNode):
             footprint_radius=p['footprint_radius'],
             max_cells_per_cycle=p['max_cells_per_cycle'],
             geometry=self.geometry,
+            recentre_margin=recentre_margin(p),
         )
         self._published_version = -1
         self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
+        self.info_pub = self.publisher(String, topics.MODEL_INFO, topics.latched_qos())
+        self.umatrix_pub = self.publisher(Image, topics.UMATRIX, topics.latched_qos())
+        self.types_pub = self.publisher(Image, topics.UMATRIX_TYPES, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe(
             Odometry, topics.ODOM, self.on_odom, topics.stream_qos(p['input_reliability'])
@@ -104,7 +138,7 @@ class LearnerNode(TerrainSomNode):
     def on_features(self, msg: PointCloud2) -> None:
         try:
             arr = pointcloud2_to_array(msg)
-            fs = from_array(arr, self.geometry)
+            fs = from_array(arr, self.learner.geometry)  # the pairing grid follows the robot
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('features.malformed', f'features cloud dropped: {exc}')
             return
@@ -153,7 +187,17 @@ class LearnerNode(TerrainSomNode):
         if self.learner.version == self._published_version:
             return
         self._published_version = self.learner.version
-        self.pub.publish(model_message(som))
+        msg = model_message(som)
+        now = self.get_clock().now()
+        info = self.learner.model_info()
+        self.pub.publish(msg)
+        self.info_pub.publish(model_info_message(info, msg, now.nanoseconds * 1e-9))
+        frame, stamp = self.params['map_frame'], now.to_msg()
+        self.umatrix_pub.publish(array_to_image(som.umatrix(), '32FC1', frame, stamp))
+        types = info['terrain_types']
+        if types is not None:
+            labels = np.asarray(types['prototype_types']).reshape(som.rows, som.cols)
+            self.types_pub.publish(array_to_image(labels, '8UC1', frame, stamp))
         self.counters['model.published'] += 1
         self.set_status(DiagnosticStatus.OK, f'{self.learner.n_samples} samples learned')
 

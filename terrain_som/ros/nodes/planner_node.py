@@ -1,6 +1,7 @@
 """planner_node: the path of least equation-(4) cost from the robot to /goal_pose.
 
-Subscribes /terrain_som/costmap (de-scaled with cost_min/cost_max), /odom (start = the
+Subscribes /terrain_som/costmap (de-scaled with cost_min/cost_max/occupancy_max; 100 is
+impassable, -1 unknown), /odom (start = the
 robot's current position) and /goal_pose; replans when a new costmap or goal arrives and
 publishes /terrain_som/path (one pose per cell centre, oriented along the motion; no
 poses when no path exists).  The search is :func:`terrain_som.core.planner.plan`.
@@ -53,7 +54,8 @@ class PlannerNode(TerrainSomNode):
             info = grid_info(msg)
             # the grid's cells; refuses an empty grid and a non-finite origin
             grid = GridGeometry(info.resolution, (info.origin_x, info.origin_y), values.shape)
-            cost = CostScale(p['cost_min'], p['cost_max']).from_occupancy(values)
+            scale = CostScale(p['cost_min'], p['cost_max'], p['occupancy_max'])
+            cost = scale.from_occupancy(values)
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('costmap.malformed', f'costmap dropped: {exc}')
             return
