@@ -99,7 +99,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         for t, ty in expected.items():
             assert g[t] == [ty], t
         assert node.count_publishers(topics.GAIT_COSTS) == 1
-        assert node.count_subscribers(topics.ODOM) == 4  # feature, proprio, learner, planner
+        assert node.count_subscribers(topics.ODOM) == 5  # every node (the grids follow it)
         assert node.count_subscribers(topics.CAMERA_POINTS) == 1
         for t in topics.OUTPUT_TOPICS:
             assert node.count_publishers(t) == 1, t

@@ -653,3 +653,49 @@ def test_quaternion_to_yaw_of_tilted_orientation():
         w=w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
     )
     assert cv.quaternion_to_yaw(q) == pytest.approx(math.pi / 2, abs=1e-12)
+
+
+# --------------------------------------------------------------------------- Image, checksum
+@settings(max_examples=40, deadline=None)
+@given(
+    st.integers(1, 12),
+    st.integers(1, 12),
+    st.sampled_from(['32FC1', '8UC1', 'mono8']),
+    st.integers(0, 7),
+)
+def test_image_round_trip_with_any_row_padding(h, w, encoding, pad):
+    rng = np.random.default_rng(h * 100 + w)
+    dt = cv.IMAGE_ENCODINGS[encoding]
+    a = (rng.uniform(0, 200, (h, w))).astype(dt)
+    msg = cv.array_to_image(a, encoding, 'odom', 1.5)
+    assert (msg.height, msg.width, msg.step, msg.is_bigendian) == (h, w, w * dt.itemsize, 0)
+    assert msg.header.frame_id == 'odom' and msg.header.stamp.sec == 1
+    np.testing.assert_array_equal(cv.image_to_array(msg), a)
+    # a publisher that pads its rows: same pixels
+    padded = np.zeros((h, w * dt.itemsize + pad), np.uint8)
+    padded[:, : w * dt.itemsize] = np.ascontiguousarray(a).view(np.uint8).reshape(h, -1)
+    msg.step = w * dt.itemsize + pad
+    msg.data = cv.to_byte_array(padded)
+    np.testing.assert_array_equal(cv.image_to_array(msg), a)
+
+
+def test_image_refuses_what_it_cannot_read():
+    msg = cv.array_to_image(np.zeros((2, 3), np.float32), '32FC1')
+    msg.step = 8  # < 3 * 4
+    with pytest.raises(cv.ConversionError, match='step'):
+        cv.image_to_array(msg)
+    with pytest.raises(cv.ConversionError, match='encoding'):
+        cv.array_to_image(np.zeros((2, 2)), 'rgb8')
+    with pytest.raises(cv.ConversionError, match='2-D'):
+        cv.array_to_image(np.zeros(4), '8UC1')
+
+
+def test_data_checksum_is_crc32_of_the_data_bytes():
+    import zlib
+
+    a = np.arange(24, dtype=np.float32).reshape(2, 3, 4)
+    msg = cv.array_to_multiarray(a, labels=['rows', 'cols', 'dim'])
+    assert cv.data_checksum(msg) == zlib.crc32(a.astype('<f4').tobytes())
+    b = a.copy()
+    b[1, 2, 3] += 1e-3
+    assert cv.data_checksum(cv.array_to_multiarray(b)) != cv.data_checksum(msg)

@@ -84,7 +84,7 @@ def test_inspect_lists_the_running_graph(tmp_path) -> None:
         assert t in rows, (t, res.stdout)
         assert rows[t][0] == topics.TYPES[t]
     assert rows[topics.GAIT_COSTS][1] == '1'  # one publisher
-    assert rows[topics.ODOM][2] == '4'  # four subscribers
+    assert rows[topics.ODOM][2] == '5'  # five subscribers (every node)
     assert float(rows[topics.DIAGNOSTICS][3]) > 1.0  # 5 nodes at ~1 Hz each
     nodes = re.search(r'^nodes: (.*)$', res.stdout, re.M)[1].split(', ')
     assert set(NODE_NAMES) <= set(nodes)

@@ -176,8 +176,33 @@ def test_path_detours_and_costs_within_two_percent_of_the_optimum(yard_demo):
     # the planned path goes around the hard patches (it may clip a corner cell or two)
     assert result.hard_cells_on_path <= 0.05 * result.hard_cells_on_straight
     assert 0.0 <= result.delta_percent < 2.0, result.delta_percent
-    for name in ('costmap.png', 'umatrix.png', 'learning.png'):
+    for name in ('costmap.png', 'terrain_types.png', 'umatrix.png', 'learning.png'):
         assert (out / name).stat().st_size > 10_000
+
+
+def test_terrain_types_one_per_material_with_the_same_numbers_refit_after_refit(yard_demo):
+    """/terrain_som/terrain_types on the yard: each terrain has one dominant type, and a
+    terrain keeps its number from one refit to the next once its cluster exists."""
+    from terrain_som.sim.world import TERRAIN_MODELS
+
+    result, _ = yard_demo
+    history = result.types_by_refit
+    assert len(history) >= 10  # one type map per refit point, at least
+    final = history[-1][1]
+    assert set(final) == set(TERRAINS)
+    for t, (_, share, cells) in final.items():
+        assert share >= 0.9 and cells > 100, (t, share, cells)
+    # the cell's material decides its type: turf, wood and floor/fabric apart
+    by_material: dict[str, set] = {}
+    for t, (n, _, _) in final.items():
+        by_material.setdefault(TERRAIN_MODELS[t][2], set()).add(n)
+    assert all(len(v) == 1 for v in by_material.values()), by_material
+    assert len({by_material[m].pop() for m in ('turf', 'wood', 'floor_grey')}) == 3
+    for t in TERRAINS:
+        seq = [s[t][0] for _, s in history if t in s]
+        assert len(seq) >= 5, (t, seq)
+        # a cluster may need a refit or two to form when its terrain is first seen
+        assert len(set(seq[2:])) == 1, (t, seq)
 
 
 def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):

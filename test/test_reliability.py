@@ -339,6 +339,7 @@ RECEIVERS = {
         (FeatureNode, 'odom', ('accepted', 'invalid')),
         (ProprioceptionNode, 'odom', ('accepted', 'invalid', 'late')),
         (LearnerNode, 'odom', ('accepted', 'invalid', 'not_newer')),
+        (CostmapNode, 'odom', ('accepted', 'invalid')),
         (PlannerNode, 'odom', ('accepted', 'invalid')),
     ],
     topics.IMU: [(ProprioceptionNode, 'imu', ('accepted', 'invalid', 'late'))],
@@ -410,7 +411,7 @@ def _quiet(g):
             and idle(learn, 'publish_model')
             and idle(learn, 'gait_costs')
             and not feat._dirty
-            and not (cost._dirty and cost.features is not None and cost.prototypes is not None)
+            and not (cost.map.dirty and cost.map.ready)
             and (
                 learn.learner.version == learn._published_version
                 or not getattr(model, 'is_fitted', False)

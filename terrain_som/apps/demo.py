@@ -5,10 +5,11 @@
 2. replays it into the five composed nodes in this process (``LocalBus``: deterministic,
    as fast as the CPU allows), with a goal across the yard;
 3. writes to the output directory: ``costmap.png`` (predicted c1 with the planned and the
-   true-optimal path over the true terrain layout), ``umatrix.png`` (the learned SOM's
-   U-matrix with the identified terrain clusters, the paper's Fig. 5), ``learning.png``
-   (samples learned and quantization error over bag time) and ``summary.md`` (also
-   printed).
+   true-optimal path over the true terrain layout), ``terrain_types.png`` (the costmap
+   beside the map of terrain types that /terrain_som/terrain_types publishes),
+   ``umatrix.png`` (the learned SOM's U-matrix with the identified terrain types, the
+   paper's Fig. 5), ``learning.png`` (samples learned and quantization error over bag
+   time) and ``summary.md`` (also printed).
 """
 
 from __future__ import annotations
@@ -72,6 +73,9 @@ class DemoResult:
     hard_cells_on_path: int = 0
     hard_cells_on_straight: int = 0
     clusters: int = 0
+    #: per refit point, the last terrain-type map's dominant type per terrain:
+    #: [(refit point, {terrain: (type number, share of its seen cells, cells)})]
+    types_by_refit: list = field(default_factory=list)
 
     @property
     def delta_percent(self) -> float:
@@ -148,7 +152,24 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
             result.cycles += 1
             result.curve.append((t, learner.n_samples, learner.quantization_error(window=500)))
 
+        refit = {'point': 0}
+        tg = TruthGrid(truth, geometry)
+
+        def on_info(msg):
+            refit['point'] = json.loads(msg.data)['refit_point']
+
+        def on_types(msg):
+            from terrain_som.ros.conversions import occupancy_grid_to_array
+
+            summary = dominant_types(occupancy_grid_to_array(msg), tg.labels)
+            if result.types_by_refit and result.types_by_refit[-1][0] == refit['point']:
+                result.types_by_refit[-1] = (refit['point'], summary)
+            else:
+                result.types_by_refit.append((refit['point'], summary))
+
         bus.subscribe(contract.GAIT_COSTS, on_cycle)
+        bus.subscribe(contract.MODEL_INFO, on_info)
+        bus.subscribe(contract.TERRAIN_TYPES, on_types)
         stats = replay_into_graph(str(bag), bus, on_message=on_message, progress=progress)
         learner.wait_for_refit()
         nodes['learner_node'].publish_model()  # the final model, refits included
@@ -161,7 +182,7 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
         result.samples = learner.n_samples
         result.bag_time, result.wall_time = stats.bag_time, stats.wall_time
         grid = nodes['costmap_node'].last_grid
-        tg = TruthGrid(truth, geometry)
+        products = nodes['costmap_node'].last_products
         for i, t in enumerate(TERRAINS):
             m = (tg.labels == i) & np.isfinite(grid.costs[..., 0])
             result.per_terrain[t] = (
@@ -182,15 +203,35 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
             result.hard_cells_on_path = int(hard[res.cells[:, 0], res.cells[:, 1]].sum())
             straight = np.linspace(start, goal_cell, 400).round().astype(int)
             result.hard_cells_on_straight = int(hard[straight[:, 0], straight[:, 1]].sum())
-        from terrain_som.apps.demo_figures import costmap_figure, learning_figure, umatrix_figure
+        from terrain_som.apps.demo_figures import (
+            costmap_figure,
+            learning_figure,
+            terrain_types_figure,
+            umatrix_figure,
+        )
 
         costmap_figure(out / 'costmap.png', grid, tg, geometry, res, true_plan, truth)
-        result.clusters = umatrix_figure(out / 'umatrix.png', learner.model, seed=seed)
+        terrain_types_figure(out / 'terrain_types.png', products, tg, geometry, truth)
+        result.clusters = umatrix_figure(
+            out / 'umatrix.png', learner.model, seed=seed, types=learner.terrain_types
+        )
         learning_figure(out / 'learning.png', result.curve)
     finally:
         destroy_nodes(list(nodes.values()))
         rclpy.shutdown(context=context)
     return result
+
+
+def dominant_types(types: np.ndarray, labels: np.ndarray) -> dict:
+    """{terrain: (most frequent type number, its share of the seen cells, seen cells)}."""
+    out = {}
+    for i, t in enumerate(TERRAINS):
+        v = types[(labels == i) & (types >= 0)]
+        if v.size:
+            numbers, counts = np.unique(v, return_counts=True)
+            k = int(np.argmax(counts))
+            out[t] = (int(numbers[k]), float(counts[k] / v.size), int(v.size))
+    return out
 
 
 def summary_markdown(r: DemoResult) -> str:
@@ -223,6 +264,21 @@ def summary_markdown(r: DemoResult) -> str:
         f'{r.hard_cells_on_straight}.',
         '',
     ]
+    if r.types_by_refit:
+        last_point, last = r.types_by_refit[-1]
+        lines += [
+            f'Terrain types of /terrain_som/terrain_types (model of refit point {last_point}; '
+            f'dominant type of each terrain over {len(r.types_by_refit)} refits):',
+            '',
+            '| terrain | dominant type | share of its seen cells | type at each refit |',
+            '|---|---:|---:|---|',
+        ]
+        for t in sorted(TERRAINS, key=lambda t: -TABLE1[t].c1):
+            if t in last:
+                history = ' '.join(str(s[t][0]) if t in s else '-' for _, s in r.types_by_refit)
+                n, share, _ = last[t]
+                lines.append(f'| {TABLE1[t].name} | {n} | {100 * share:.0f} % | {history} |')
+        lines.append('')
     return '\n'.join(lines)
 
 
@@ -245,6 +301,9 @@ def main(argv: list[str] | None = None) -> int:
     text += f'Total wall time of the demo: {time.perf_counter() - t0:.0f} s.\n'
     (out / 'summary.md').write_text(text)
     print(text)
-    print(f'pictures: {out / "costmap.png"}, {out / "umatrix.png"}, {out / "learning.png"}')
+    print(
+        f'pictures: {out / "costmap.png"}, {out / "terrain_types.png"}, '
+        f'{out / "umatrix.png"}, {out / "learning.png"}'
+    )
     sys.stdout.flush()
     return 0

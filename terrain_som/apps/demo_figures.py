@@ -1,4 +1,4 @@
-"""The demo's pictures (matplotlib, PNG): costmap with paths, U-matrix, learning curve."""
+"""The demo's pictures (matplotlib, PNG): costmap with paths, terrain types, U-matrix, learning."""
 
 from __future__ import annotations
 
@@ -94,22 +94,31 @@ def _draw_paths(ax, geometry, planned, optimum) -> None:
         ax.plot(xy[:, 0], xy[:, 1], '-', color='red', lw=1.6, label='planned on prediction')
 
 
-def umatrix_figure(path: Path, som, seed: int = 0) -> int:
-    """U-matrix of the learned SOM with the k-means + Davies-Bouldin clusters (Fig. 5)."""
-    from terrain_som.core.terrain_types import select_clusters
+def umatrix_figure(path: Path, som, seed: int = 0, types=None) -> int:
+    """U-matrix of the learned SOM with the k-means + Davies-Bouldin types (Fig. 5).
+
+    ``types`` (:class:`terrain_som.core.terrain_types.TerrainTypes`, the learner's) gives
+    the numbers the robot publishes; without it the prototypes are clustered here.
+    """
+    from terrain_som.core.terrain_types import TYPE_COLOURS, select_clusters
 
     u = som.umatrix()
-    res = select_clusters(som.prototypes, seed=seed)
+    if types is not None:
+        labels, numbers = np.asarray(types.labels), types.numbers
+    else:
+        res = select_clusters(som.prototypes, seed=seed)
+        labels, numbers = np.asarray(res.labels), list(range(res.n_clusters))
     fig, ax = plt.subplots(figsize=(6.4, 5.4), constrained_layout=True)
     im = ax.imshow(u, cmap='bone_r', origin='upper')
     fig.colorbar(im, ax=ax, label='mean distance to lattice neighbours')
-    lab = np.asarray(res.labels).reshape(som.rows, som.cols)
-    cmap = plt.get_cmap('tab20', max(res.n_clusters, 2))
+    lab = labels.reshape(som.rows, som.cols)
     rr, cc = np.mgrid[0 : som.rows, 0 : som.cols]
-    for k in range(res.n_clusters):
+    for k in numbers:
         m = lab == k
-        ax.scatter(cc[m], rr[m], marker='+', s=90, color=cmap(k), label=f'type {k + 1}')
-    ax.set_title(f'U-matrix of the {som.rows}x{som.cols} SOM, {res.n_clusters} terrain types')
+        colour = TYPE_COLOURS[k % len(TYPE_COLOURS)]
+        ax.scatter(cc[m], rr[m], marker='+', s=90, color=colour, label=f'type {k}')
+    n_types = len(numbers)
+    ax.set_title(f'U-matrix of the {som.rows}x{som.cols} SOM, {n_types} terrain types')
     ax.set_xlabel('lattice column')
     ax.set_ylabel('lattice row')
     ax.legend(
@@ -117,11 +126,77 @@ def umatrix_figure(path: Path, som, seed: int = 0) -> int:
         bbox_to_anchor=(0.5, -0.12),
         fontsize=8,
         frameon=False,
-        ncol=min(res.n_clusters, 5),
+        ncol=min(n_types, 5),
     )
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    return int(res.n_clusters)
+    return int(n_types)
+
+
+def terrain_types_figure(path: Path, products, tg, geometry, truth) -> None:
+    """Draw the predicted-c1 costmap beside the terrain-type map the robot publishes.
+
+    ``products`` is the costmap node's last :class:`terrain_som.core.terrain_map.MapProducts`;
+    the true patches are outlined on both panels.
+    """
+    from terrain_som.core.terrain_types import TYPE_COLOURS
+
+    ext = _extent(tg, geometry)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5.2), constrained_layout=True)
+    c1 = tg.crop(products.grid.costs[..., 0])
+    im = axes[0].imshow(c1, origin='lower', extent=ext, cmap='viridis', interpolation='nearest')
+    fig.colorbar(im, ax=axes[0], label='predicted c1 [W]', shrink=0.85)
+    axes[0].set_title('/terrain_som/costmap: predicted c1 (blank: not seen)')
+    ax = axes[1]
+    if products.types is not None:
+        types = tg.crop(products.types).astype(float)
+        types[types < 0] = np.nan
+        top = max(e.number for e in products.legend) + 1
+        colours = [TYPE_COLOURS[k % len(TYPE_COLOURS)] for k in range(top)]
+        ax.imshow(
+            types,
+            origin='lower',
+            extent=ext,
+            cmap=ListedColormap(colours),
+            vmin=-0.5,
+            vmax=top - 0.5,
+            interpolation='nearest',
+        )
+        ax.legend(
+            handles=[
+                Patch(
+                    color=TYPE_COLOURS[e.number % len(TYPE_COLOURS)],
+                    label=f'type {e.number}: {e.mean_c1:.1f} W ({e.cells} cells)',
+                )
+                for e in products.legend
+            ],
+            loc='upper center',
+            bbox_to_anchor=(0.5, -0.1),
+            ncol=2,
+            fontsize=8,
+            frameon=False,
+        )
+    ax.set_title('/terrain_som/terrain_types: type of the nearest prototype on d_sa')
+    for a in axes:
+        for p in truth['patches']:
+            a.add_patch(
+                plt.Rectangle(
+                    (p['x0'], p['y0']),
+                    p['x1'] - p['x0'],
+                    p['y1'] - p['y0'],
+                    fill=False,
+                    ec='white',
+                    lw=1.0,
+                    ls='--',
+                )
+            )
+            a.text(p['x0'] + 0.05, p['y1'] - 0.2, TABLE1[p['terrain']].name, fontsize=6, color='w')
+        a.set_xlabel('x [m] (odom)')
+        a.set_ylabel('y [m] (odom)')
+        a.set_xlim(ext[0], ext[1])
+        a.set_ylim(ext[2], ext[3])
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def learning_figure(path: Path, curve) -> None:

@@ -133,6 +133,11 @@ class TerrainMap:
         return self.window.geometry
 
     @property
+    def ready(self) -> bool:
+        """True once features and a model arrived (:meth:`update` gives products)."""
+        return self._features is not None and self._prototypes is not None
+
+    @property
     def prototypes(self) -> np.ndarray | None:
         """(M, 8) prototypes in use, or None."""
         return self._prototypes
@@ -196,7 +201,7 @@ class TerrainMap:
 
     def update(self) -> MapProducts | None:
         """Predict the grid now (None until features and a model arrived); clears ``dirty``."""
-        if self._features is None or self._prototypes is None:
+        if not self.ready:
             return None
         self.dirty = False
         geometry = self.geometry

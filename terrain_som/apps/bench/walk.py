@@ -103,7 +103,7 @@ def run_walk(
     from tqdm import tqdm
 
     from terrain_som.core.features import FeatureGrid
-    from terrain_som.core.features.cloud import to_array
+    from terrain_som.core.features.cloud import from_array, to_array
     from terrain_som.core.grid import GridGeometry, RollingWindow
     from terrain_som.core.learning.pairing import Pairing
     from terrain_som.core.planner import plan
@@ -166,10 +166,11 @@ def run_walk(
         seen[cells[:, 1], cells[:, 0]] = True
         if res.clouds % 4 == 0:  # a features publication every metre
             tf = time.perf_counter()
-            fs = grid.descriptors()
+            arr = to_array(grid.descriptors())
             res.features_ms = 1e3 * (time.perf_counter() - tf)
-            pairing.observe_features(fs)
-            tmap.observe_features(to_array(fs))
+            # as the learner node does: cells by map coordinates on its own window
+            pairing.observe_features(from_array(arr, pairing.geometry))
+            tmap.observe_features(arr)
         if res.clouds % costmap_every == 0:
             tc = time.perf_counter()
             products = tmap.update()
