@@ -622,17 +622,21 @@ def test_valid_data_after_fuzzing_gives_correct_outputs(graph):
     new = T[-(learner.counters['descriptors.stored'] - stored0) :]
     np.testing.assert_allclose(new[:, :5], [[0.1, 0.9, 0.0, 5.0, -5.0]] * len(new), atol=1e-6)
     np.testing.assert_allclose(new[:, 5], 11.5, rtol=1e-5)
-    # costmap: a model whose prototypes all cost 12 W -> occupancy 50 on the known cells
+    # costmap: a model whose prototypes all cost 12 W -> occupancy 50 (49.5) on the known
+    # cells; the grid follows the robot (last odometry at (14.6, 14.2) m), so the cells are
+    # placed near it and found through the message's origin
     _quiet(g)
     g.costmap.clear()
     g.pubs[topics.MODEL].publish(_model_msg(12.0))
-    g.pubs[topics.FEATURES].publish(_features_msg(-10.0, -10.0))
+    g.pubs[topics.FEATURES].publish(_features_msg(16.0, 12.0))
     _wait(lambda: any(_known(m) for m in list(g.costmap)), 20, 'costmap of 50s')
     grid = next(m for m in list(g.costmap) if _known(m))
     values = np.frombuffer(bytes(grid.data), np.int8).reshape(grid.info.height, -1)
     assert set(np.unique(values[values >= 0]).tolist()) == {50}
     assert (values >= 0).sum() == 16
-    assert values[100:104, 100:104].min() == 50  # cells of x, y in -10..-9.6 m
+    c0 = round((16.0 - grid.info.origin.position.x) / 0.1)
+    r0 = round((12.0 - grid.info.origin.position.y) / 0.1)
+    assert values[r0 : r0 + 4, c0 : c0 + 4].min() == 50  # cells of x 16..16.4, y 12..12.4 m
     # planner: a free 2 m x 1 m map, start (0.05, 0.55), goal (1.95, 0.55) in odom
     _quiet(g)
     g.path.clear()
