@@ -216,3 +216,39 @@ def test_terrain_map_follows_the_robot_by_whole_cells():
     steps = (o - np.array(GRID.origin)) / 0.1
     np.testing.assert_allclose(steps, np.rint(steps), atol=1e-6)  # whole cells only
     assert o[-1, 0] > 50.0 and len(np.unique(o[:, 0])) > 10
+
+
+def test_terrain_types_need_the_description_of_the_model_in_use():
+    from terrain_som.core.terrain_map import ModelOutcome, TerrainMap
+    from terrain_som.core.terrain_types import TerrainTypes
+
+    tm = TerrainMap(GRID, k=1)
+    protos = np.zeros((1, 2, 8))
+    protos[0, 1, 0] = 1.0  # two prototypes: s1 = 0 and s1 = 1
+    protos[..., 5] = 12.0
+    info = {
+        'checksum': 42,
+        'terrain_types': TerrainTypes(np.array([3, 5]), {3: 12.0, 5: 12.0}, 0.1).to_dict(),
+    }
+    arr = features_cloud(0.0, 0.0, n=2)
+    arr['s1'] = [0.0, 0.9, 0.1, 1.0]
+    tm.observe_features(arr)
+    # the description may come before its model ...
+    assert tm.observe_model_info(info) is ModelOutcome.ACCEPTED
+    assert tm.observe_model(protos, checksum=41) is ModelOutcome.ACCEPTED
+    assert tm.terrain_types is None and tm.update().types is None  # ... not this one's
+    assert tm.observe_model(protos, checksum=42) is ModelOutcome.ACCEPTED
+    p = tm.update()
+    r, c = GRID.cell(0.05, 0.05)
+    assert p.types[r, c : c + 2].tolist() == [3, 5] and p.types[r + 1, c : c + 2].tolist() == [
+        3,
+        5,
+    ]
+    assert [(e.number, e.cells) for e in p.legend] == [(3, 2), (5, 2)]
+    assert (p.types >= 0).sum() == 4
+    # a description of another model is kept for later; a broken one is refused
+    assert tm.observe_model_info({**info, 'checksum': 7}) is ModelOutcome.OTHER_MODEL
+    assert tm.terrain_types is not None  # the types in use stay until a model changes
+    assert tm.observe_model_info({'terrain_types': None}) is ModelOutcome.MALFORMED
+    bad = {**info, 'terrain_types': {**info['terrain_types'], 'prototype_types': [3, 5, 5]}}
+    assert tm.observe_model_info(bad) is ModelOutcome.MALFORMED

@@ -186,9 +186,11 @@ class TerrainMap:
         self._info_types = None if types is None else (checksum, types)
         matched = self._match_types()
         self.dirty = True
-        if self._checksum is not None and checksum != self._checksum:
+        if self._checksum is None or types is None or matched:
+            return ModelOutcome.ACCEPTED  # (a description ahead of its model is kept)
+        if checksum != self._checksum:
             return ModelOutcome.OTHER_MODEL  # kept: the model it describes may come next
-        return ModelOutcome.ACCEPTED if matched or types is None else ModelOutcome.MALFORMED
+        return ModelOutcome.MALFORMED  # describes this model, but not its prototypes
 
     def _match_types(self) -> bool:
         if self._info_types is None or self._prototypes is None:
