@@ -188,3 +188,63 @@ def test_five_nodes_work_60_m_from_the_odom_origin(tmp_path):
     finally:
         destroy_nodes(list(nodes.values()))
         rclpy.shutdown(context=context)
+
+
+def test_a_16_5_w_terrain_is_walkable_for_the_nodes_and_for_nav2():
+    """A model whose terrain costs 16.5 W (above cost_max 15 W): published as 99, not 100,
+    and the planner goes across it; novelty_policy lethal is what makes 100."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.parameter import Parameter
+
+    from terrain_som.core.descriptor import FEATURE_CLOUD_DTYPE
+    from terrain_som.ros.bus import LocalBus
+    from terrain_som.ros.conversions import array_to_multiarray, occupancy_grid_to_array
+    from terrain_som.ros.nodes.costmap_node import CostmapNode
+    from terrain_som.ros.nodes.planner_node import PlannerNode
+    from terrain_som.ros.pointcloud import array_to_pointcloud2
+
+    c = (np.arange(30) + 0.5) * 0.1
+    x, y = np.meshgrid(c, c)
+    arr = np.zeros(x.size, FEATURE_CLOUD_DTYPE)
+    arr['x'], arr['y'], arr['s2'], arr['count'] = x.ravel(), y.ravel(), 0.9, 50
+    arr['a1'] = np.where(arr['x'] > 1.0, 30.0, 0.0)  # x > 1 m: a terrain the SOM never saw
+    protos = np.zeros((1, 2, 8), np.float32)
+    protos[0, :, 1] = 0.9
+    protos[0, 1, 3] = 1.0
+    protos[..., 5] = 16.5
+    for threshold, policy, expect in ((0.0, 'unknown', {99}), (5.0, 'lethal', {99, 100})):
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        bus = LocalBus()
+        costmaps, paths = [], []
+        bus.subscribe(topics.COSTMAP, costmaps.append)
+        bus.subscribe(topics.PATH, paths.append)
+        kw = dict(bus=bus, context=context)
+        over = [
+            Parameter('novelty_threshold', value=threshold),  # 0: novelty off
+            Parameter('novelty_policy', value=policy),
+        ]
+        nodes = [CostmapNode(parameter_overrides=over, **kw), PlannerNode(**kw)]
+        try:
+            bus.dispatch(topics.MODEL, array_to_multiarray(protos, ['rows', 'cols', 'dim']))
+            bus.dispatch(topics.FEATURES, array_to_pointcloud2(arr, frame_id='odom'))
+            odom = Odometry()
+            odom.pose.pose.position.x, odom.pose.pose.position.y = 0.05, 1.5
+            bus.dispatch(topics.ODOM, odom)
+            nodes[0].update()
+            values = occupancy_grid_to_array(costmaps[-1])
+            assert set(np.unique(values[values >= 0]).tolist()) == expect
+            novel = values[values >= 0].reshape(30, 30)[:, 10:]  # all 900 cells known
+            assert set(np.unique(novel).tolist()) == ({100} if policy == 'lethal' else {99})
+            goal = PoseStamped()
+            goal.header.frame_id = 'odom'
+            goal.pose.position.x, goal.pose.position.y = 2.95, 1.5
+            bus.dispatch(topics.GOAL, goal)
+            # walkable 16.5 W: a path across; lethal novel terrain: no path into it
+            assert (len(paths[-1].poses) > 0) == (policy == 'unknown')
+        finally:
+            for n in nodes:
+                n.destroy_node()
+            rclpy.shutdown(context=context)

@@ -178,6 +178,7 @@ def test_path_detours_and_costs_within_two_percent_of_the_optimum(yard_demo):
     assert 0.0 <= result.delta_percent < 2.0, result.delta_percent
     for name in ('costmap.png', 'terrain_types.png', 'umatrix.png', 'learning.png'):
         assert (out / name).stat().st_size > 10_000
+    assert result.lethal_cells == 0  # no walkable cell of the yard is Nav2's LETHAL 100
 
 
 def test_terrain_types_one_per_material_with_the_same_numbers_refit_after_refit(yard_demo):

@@ -73,6 +73,8 @@ class DemoResult:
     hard_cells_on_path: int = 0
     hard_cells_on_straight: int = 0
     clusters: int = 0
+    #: cells of the final costmap published 100 (impassable; none: the yard is walkable)
+    lethal_cells: int = -1
     #: per refit point, the last terrain-type map's dominant type per terrain:
     #: [(refit point, {terrain: (type number, share of its seen cells, cells)})]
     types_by_refit: list = field(default_factory=list)
@@ -183,6 +185,7 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
         result.bag_time, result.wall_time = stats.bag_time, stats.wall_time
         grid = nodes['costmap_node'].last_grid
         products = nodes['costmap_node'].last_products
+        result.lethal_cells = int((products.occupancy == 100).sum())
         for i, t in enumerate(TERRAINS):
             m = (tg.labels == i) & np.isfinite(grid.costs[..., 0])
             result.per_terrain[t] = (
