@@ -28,6 +28,7 @@
   <depend>tf2_msgs</depend>
   <exec_depend>tf2_ros_py</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <depend>visualization_msgs</depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>

@@ -310,7 +310,9 @@ def dds_replay(
         res = cli('replay', str(bag), *speed)
         wall = time.perf_counter() - t0
         assert res.returncode == returncode, res.stderr[-3000:]
-        end = time.monotonic() + 15.0
+        # a liveness bound, not a speed test: at --max-speed the nodes work through what
+        # DDS queued for them (KEEP_ALL) long after the replay has returned
+        end = time.monotonic() + (15.0 if expected is None else 180.0)
         if expected is None:
             last = -1
             while time.monotonic() < end and (len(got) != last or not got):

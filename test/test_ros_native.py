@@ -125,7 +125,9 @@ def test_sensor_data_publishers_drive_the_whole_graph(walk, tmp_path):
             for s in n._subs
             if n.resolve_topic_name(s.topic) in drivers
         ]
-        assert len(subs) == 7  # cloud, odom x4 (feature, proprio, learner, planner), imu, battery
+        assert (
+            len(subs) == 8
+        )  # cloud, odom x5 (feature, proprio, learner, costmap, planner), imu, battery
         for name, s in subs:
             assert s.handle is not None and s.reliable is False, (name, s.topic)
             assert s.handle.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT

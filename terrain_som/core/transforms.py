@@ -58,8 +58,10 @@ class TransformTree:
     ) -> None:
         """Add ``parent_T_child`` at ``stamp`` [s] (translation [m], rotation (x, y, z, w)).
 
-        A static transform replaces the edge; a timed one is added to its samples.  A child
-        given a new parent is re-parented (its old samples are dropped).  ValueError for
+        A static transform replaces the edge; a timed one is added to its samples (one older
+        than ``cache_s`` behind the newest is a jump back in time, a bag played again: the
+        edge starts over from it, as :class:`terrain_som.core.geometry.PoseBuffer` does).  A
+        child given a new parent is re-parented (its old samples are dropped).  ValueError for
         non-finite values, a zero quaternion or a frame that would be its own ancestor.
         """
         t = np.asarray(translation, dtype=np.float64).reshape(3)
@@ -74,7 +76,13 @@ class TransformTree:
         if self._is_ancestor(child, parent):
             raise ValueError(f'transform {parent} -> {child} would make a loop')
         edge = self._edges.get(child)
-        if edge is None or edge.parent != parent or edge.static != static or static:
+        if (
+            edge is None
+            or edge.parent != parent
+            or edge.static != static
+            or static
+            or stamp < edge.stamps[-1] - self.cache_s  # time jumped back (bag restarted)
+        ):
             edge = self._edges[child] = _Edge(parent, static)
         q = q / n
         i = bisect_left(edge.stamps, stamp)

@@ -34,6 +34,17 @@ def _importable(module: str) -> bool:
         return False
 
 
+def _yaml_frames(text: str) -> set[str]:
+    """Frames of tf2's ``all_frames_as_yaml``: each child (``name:``) and its ``parent:``."""
+    frames = set()
+    for line in text.splitlines():
+        if line.startswith('  parent:'):
+            frames.add(line.split(':', 1)[1].strip().strip("'"))
+        elif line and not line[0].isspace() and line.rstrip().endswith(':'):
+            frames.add(line.rstrip()[:-1])
+    return frames
+
+
 class TreeSource:
     """A TransformTree filled from TFMessage messages (DDS) or TransformRecord lists (bus)."""
 
@@ -99,9 +110,17 @@ class Tf2Source:
         self.counters: dict[str, int] = {}
 
     def knows(self, frame: str) -> bool:
-        """Tell whether the buffer has heard of ``frame``."""
+        """Tell whether the buffer has heard of ``frame`` (as a child or a parent).
+
+        The exact name: not a substring of tf2's YAML listing ('camera' is not known
+        because 'camera_link' is).
+        """
+        frame = frame.lstrip('/')
+        exists = getattr(self.buffer, '_frameExists', None)  # tf2's BufferCore, exact
         try:
-            return frame.lstrip('/') in self.buffer.all_frames_as_yaml()
+            if exists is not None:
+                return bool(exists(frame))
+            return frame in _yaml_frames(self.buffer.all_frames_as_yaml())
         except Exception:  # noqa: BLE001 - an older tf2_ros without the call
             return False
 
@@ -109,6 +128,7 @@ class Tf2Source:
         """``target_T_source`` at ``stamp`` [s] through tf2, or (None, tf2's message)."""
         from rclpy.time import Time
 
+        target, source = target.lstrip('/'), source.lstrip('/')  # tf2 refuses a leading '/'
         try:
             ts = self.buffer.lookup_transform(target, source, Time(seconds=stamp))
         except self.tf2_ros.TransformException as exc:
