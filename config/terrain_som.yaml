@@ -1,4 +1,6 @@
 # terrain_som parameters (standard ROS 2 params file; one section per node).
+# Sections are '/**/<node>' so that they apply under any namespace (-r __ns:=/hexapod):
+# rcl matches a plain 'feature_node:' only to the node /feature_node.
 # Pass it with:  ros2 run terrain_som <node> --ros-args --params-file config/terrain_som.yaml
 # Types and allowed ranges are declared in terrain_som/ros/params.py and checked at start;
 # `ros2 param describe <node> <name>` shows them. Names here that no node has are reported.
@@ -27,7 +29,7 @@
     base_frame: base_link    # the robot's body frame (child frame of the odometry)
     odom_frame: odom         # frame of the odometry poses (their header.frame_id)
 
-feature_node:
+/**/feature_node:
   ros__parameters:
     min_points: 8            # points a cell needs before its features are published
     support_radius: 0        # >0: a cell's features are those of the (2r+1)^2 cells around it
@@ -46,13 +48,13 @@ feature_node:
     camera_pitch: 0.0        # [rad]
     camera_yaw: -1.5707963267948966    # [rad]
 
-proprioception_node:
+/**/proprioception_node:
   ros__parameters:
     max_gap: 1.0             # longest gap allowed in any stream inside a window [s]
     min_distance: 0.02       # windows travelling less than this are dropped [m]
     max_invalid_fraction: 0.05  # share of invalid samples tolerated in a window
 
-learner_node:
+/**/learner_node:
   ros__parameters:
     state_dir: ~/.ros/terrain_som   # trail and model are kept here
     rows: 10                 # SOM lattice rows
@@ -68,7 +70,7 @@ learner_node:
     footprint_radius: 0.15   # radius of the robot footprint swept in a gait cycle [m]
     max_cells_per_cycle: 20  # cap on descriptors formed from one gait cycle
 
-costmap_node:
+/**/costmap_node:
   ros__parameters:
     k: 3                     # prototypes averaged for a prediction
     weight_c1: 1.0           # planning cost = w1*c1 + w2*c2 + w3*c3 (c1 in W)
@@ -80,6 +82,6 @@ costmap_node:
     lethal_cost: 0.0         # planning cost [W] at or above which a cell is impassable (100); 0 = off
     publish_rate: 1.0        # costmap re-prediction rate when features change [Hz]
 
-planner_node:
+/**/planner_node:
   ros__parameters:
     unknown_policy: impassable   # unknown cells (-1): impassable or max (cost_max)

@@ -1,4 +1,4 @@
-"""The ``terrain_som`` command line: run, simulate, replay, bag, demo, evaluate, bench, inspect.
+"""The ``terrain_som`` command line: one subcommand per job (``terrain_som --help``).
 
 ``python -m terrain_som ...`` is the same program.  Each subcommand lives in the module
 named after what it does; this file only parses the command and dispatches.
@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'evaluate': ('terrain_som.eval.cli', "reproduce the paper's evaluation (Tables 2-6)"),
     'bench': ('terrain_som.apps.bench', 'benchmarks that print tables to compare with the paper'),
     'inspect': ('terrain_som.ros.introspect', 'list topics, rates and the latest model/costmap'),
+    'params': ('terrain_som.ros.params_doc', 'print the parameter reference of every node'),
 }
 
 

@@ -185,7 +185,9 @@ def test_sigkill_during_learning_loses_nothing_acknowledged(tmp_path, bag):
     script.write_text(CHILD)
     ref_state = tmp_path / 'reference'
     ref = _run(script, bag, ref_state)
-    assert ref['start'] == 0 and ref['done'] >= 40 and ref['refits'] >= 3
+    # a refit skips to the latest refit point: since it also clusters the terrain types
+    # (about 1 s) the uninterrupted run reaches two or three of them
+    assert ref['start'] == 0 and ref['done'] >= 40 and ref['refits'] >= 2
     ref_model = SelfOrganizingMap.load(ref_state / 'model.npz')
 
     state = tmp_path / 'killed'

@@ -46,7 +46,9 @@ def test_params_file_matches_declarations():
     doc = yaml.safe_load((ROOT / 'config' / 'terrain_som.yaml').read_text())
     shared = set(doc['/**']['ros__parameters'])
     for node, specs in params.SPECS.items():
-        own = set(doc[node]['ros__parameters'])
+        # '/**/<node>': the section applies under any namespace (-r __ns:=/hexapod)
+        assert node not in doc
+        own = set(doc[params.node_section(node)]['ros__parameters'])
         declared = {s.name for s in specs}
         # every declared parameter has a default, every node-section key is declared
         assert declared <= own | shared, (node, declared - own - shared)
@@ -169,3 +171,16 @@ def test_colcon_build_installs_a_runnable_package(tmp_path):
     assert lines[0] == __import__('terrain_som').__version__
     assert lines[1] == str(ws / 'install' / 'terrain_som' / 'share' / 'terrain_som')
     assert lines[2] == 'True'
+
+
+def test_parameter_reference_is_generated_from_the_declarations():
+    """docs/parameters.md is `terrain_som params`: regenerate it when a parameter changes."""
+    from terrain_som.ros import params_doc
+
+    text = (ROOT / 'docs' / 'parameters.md').read_text()
+    assert text == params_doc.markdown(), 'run: terrain_som params > docs/parameters.md'
+    for node, specs in params.SPECS.items():
+        section = text.split(f'## {node}\n', 1)[1].split('\n## ', 1)[0]
+        for spec in specs:
+            row = next(r for r in section.splitlines() if r.startswith(f'| `{spec.name}`'))
+            assert ('read-only' in row) == spec.read_only, (node, spec.name)

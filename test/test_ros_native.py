@@ -38,7 +38,7 @@ from terrain_som.ros.nodes.feature_node import FeatureNode
 from terrain_som.ros.nodes.learner_node import LearnerNode
 from terrain_som.ros.nodes.planner_node import PlannerNode
 from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
-from terrain_som.ros.params import SPECS
+from terrain_som.ros.params import SPECS, load_defaults
 
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parents[1]
@@ -319,10 +319,23 @@ def test_a_namespace_moves_every_topic_and_node_and_all_are_active(tmp_path, pro
     """``run --ros-args -r __ns:=/hexapod``: the contract topics live under /hexapod."""
     import rclpy
     from lifecycle_msgs.srv import GetState
+    from rcl_interfaces.srv import GetParameters
 
     from terrain_som.ros.bag import message_class
 
-    proc = run('--ros-args', '-r', '__ns:=/hexapod', '-p', f'state_dir:={tmp_path}')
+    # a params file written like config/terrain_som.yaml ('/**/<node>' sections) applies
+    # under the namespace; a plain 'learner_node:' section would not (rcl matches /learner_node)
+    own = tmp_path / 'robot.yaml'
+    own.write_text('/**/learner_node:\n  ros__parameters:\n    rows: 7\n')
+    proc = run(
+        '--ros-args',
+        '-r',
+        '__ns:=/hexapod',
+        '-p',
+        f'state_dir:={tmp_path}',
+        '--params-file',
+        str(own),
+    )
     probe = rclpy.create_node('ns_probe', namespace='/hexapod', context=probe_context)
     try:
         _wait(
@@ -336,6 +349,15 @@ def test_a_namespace_moves_every_topic_and_node_and_all_are_active(tmp_path, pro
         for name in NODE_NAMES:
             r = _service(probe, GetState, f'/hexapod/{name}/get_state')
             assert r.current_state.label == 'active', name
+        r = _service(
+            probe,
+            GetParameters,
+            '/hexapod/learner_node/get_parameters',
+            GetParameters.Request(names=['rows', 'cols']),
+        )
+        defaults = load_defaults('learner_node')
+        assert [v.integer_value for v in r.values] == [7, defaults['cols']]
+        assert defaults['rows'] != 7
         # drivers in the namespace: relative names resolve to /hexapod/...
         drivers = [
             probe.create_publisher(message_class(topics.TYPES[t]), t, topics.reliable_qos())

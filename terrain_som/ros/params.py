@@ -318,12 +318,27 @@ def config_path() -> Path:
     raise FileNotFoundError('terrain_som.yaml not found in ' + ', '.join(map(str, candidates)))
 
 
+def shared_defaults(path: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Return the ``/**`` section of the params file (shared by the nodes declaring them)."""
+    with open(path or config_path(), encoding='utf-8') as f:
+        doc = yaml.safe_load(f) or {}
+    return dict((doc.get(SHARED) or {}).get('ros__parameters') or {})
+
+
+def node_section(node_name: str) -> str:
+    """Key of a node's section in a params file that applies under any namespace."""
+    return f'{SHARED}/{node_name}'
+
+
 def load_defaults(node_name: str, path: str | os.PathLike | None = None) -> dict[str, Any]:
-    """Default values of ``node_name`` from the params file: ``/**`` merged with its section."""
+    """Default values of ``node_name`` from the params file: ``/**`` merged with its section.
+
+    The node's section is ``/**/<node_name>`` (any namespace) or ``<node_name>``.
+    """
     with open(path or config_path(), encoding='utf-8') as f:
         doc = yaml.safe_load(f) or {}
     values: dict[str, Any] = {}
-    for section in (SHARED, node_name):
+    for section in (SHARED, node_name, node_section(node_name)):
         values.update((doc.get(section) or {}).get('ros__parameters') or {})
     wanted = {s.name for s in SPECS[node_name]}
     return {k: v for k, v in values.items() if k in wanted}

@@ -410,8 +410,8 @@ def replay_dds(
     Every readable topic gets a publisher (:func:`publish_qos`, then ``qos_overrides``
     {bag or remapped topic name: normalized profile}); skipped ones one ``warn(text)``.
     Waits up to ``wait_subscribers`` [s] for every publisher to match subscriptions, and
-    for their number to settle, before the first message (discovery), and at the end for the readers to acknowledge
-    what was published (also when the bag turns out damaged).
+    for their number to settle, before the first message (discovery), and at the end for
+    the readers to acknowledge what was published (also when the bag turns out damaged).
     """
     import rclpy
     from rosgraph_msgs.msg import Clock
