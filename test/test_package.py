@@ -42,6 +42,51 @@ def test_package_xml_parses_as_ament_python():
     assert str(pkg.licenses[0]) == 'Apache-2.0'
 
 
+#: Import name -> rosdep key, for what the package imports outside the ROS message packages.
+ROSDEP_KEYS = {
+    'numpy': 'python3-numpy',
+    'scipy': 'python3-scipy',
+    'sklearn': 'python3-sklearn',
+    'yaml': 'python3-yaml',
+    'numba': 'python3-numba',
+    'skimage': 'python3-skimage',
+    'matplotlib': 'python3-matplotlib',
+    'tqdm': 'python3-tqdm',
+    'rosbags': 'python3-rosbags-pip',
+    'tf2_ros': 'tf2_ros_py',
+}
+#: Imported but not declared, and why.
+UNDECLARED = {
+    'threadpoolctl': 'installed with scikit-learn (its dependency)',
+    'compression': "Python 3.14's zstd; rosbags' own fallback order",
+    'backports': 'backports.zstd, a dependency of rosbags',
+    'lz4': 'lz4-compressed MCAP chunks only, as rosbags (a dependency of rosbags)',
+    'minisom': 'the timing peer of bench som and evaluate, a test extra; skipped without it',
+}
+
+
+def test_package_xml_declares_every_import():
+    """Every third-party and ROS module the package imports has its key in package.xml."""
+    import ast
+
+    from catkin_pkg.package import parse_package
+
+    pkg = parse_package(str(ROOT / 'package.xml'))
+    declared = {d.name for d in pkg.exec_depends + pkg.build_export_depends}
+    imported = set()
+    for path in (ROOT / 'terrain_som').rglob('*.py'):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                imported |= {a.name.split('.')[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                imported.add(node.module.split('.')[0])
+    imported -= set(sys.stdlib_module_names) | {'terrain_som'}
+    assert 'cv2' not in imported
+    missing = {m for m in imported - set(UNDECLARED) if ROSDEP_KEYS.get(m, m) not in declared}
+    assert not missing, missing
+    assert 'launch_ros' in declared  # the launch file's
+
+
 def test_params_file_matches_declarations():
     doc = yaml.safe_load((ROOT / 'config' / 'terrain_som.yaml').read_text())
     shared = set(doc['/**']['ros__parameters'])

@@ -683,8 +683,20 @@ foreach(target IN LISTS imported)
   endif()
 endforeach()
 """
-#: What building tf2_msgs needs besides cmake and a C/C++ compiler (requirements-ros.txt).
-GENERATORS = ('ament_cmake', 'ament_cmake_ros', 'rosidl_default_generators')
+#: What building tf2_msgs needs besides cmake and a C/C++ compiler (the test-only wheels of
+#: requirements-ros.txt). The wheels' metadata leave out some CMake dependencies of
+#: ament_cmake, ament_cmake_ros and rosidl_default_generators: those are listed too.
+GENERATORS = (
+    'ament_cmake',
+    'ament_cmake_include_directories',
+    'ament_cmake_ros',
+    'ament_cmake_gmock',
+    'ament_cmake_gtest',
+    'ament_cmake_pytest',
+    'rosidl_default_generators',
+    'rosidl_core_generators',
+    'python_cmake_module',
+)
 
 
 def ament_prefixes() -> list[str]:
@@ -708,11 +720,11 @@ def missing_generators() -> list[str]:
     return missing
 
 
-@pytest.fixture(scope='module')
+@pytest.fixture(scope='session')
 def tf2_msgs_env(tmp_path_factory) -> dict:
     """Environment in which ``tf2_msgs`` (TFMessage only) imports: the real one if there
-    is one, else one generated and built here with the rosidl generators (about a minute
-    on 2 cores)."""
+    is one, else one generated and built here, once per session, with the rosidl
+    generators (about 20-30 s on 2 cores)."""
     import importlib.util
     import time
 
@@ -791,7 +803,7 @@ def stamped(parent, child, t, q, sec=0):
 rclpy.init()
 probe = rclpy.create_node('tf_probe')
 latched = probe.create_publisher(TFMessage, topics.TF_STATIC, topics.latched_qos(1))
-moved = dict(h.CAMERA, camera_z=0.45)
+moved = dict(h.CAMERA, camera_y=0.1, camera_z=0.45)
 # published before the feature node exists: it gets it as a late joiner (transient local)
 static = stamped('base_link', 'camera_optical', *h.extrinsic_tf(moved))
 latched.publish(TFMessage(transforms=[static]))
@@ -816,7 +828,7 @@ def place():
     node.on_cloud(h.ground_cloud())
     arr = to_array(node.grid.descriptors(radius=0))
     node.grid.reset()
-    return {{k: np.unique(np.round(arr[k], 4)).tolist() for k in ('x', 'y', 'z')}}
+    return {{k: np.unique(np.round(arr[k].astype(float), 4)).tolist() for k in 'xyz'}}
 
 out['static'] = place()
 # /tf: the robot's own odom -> base_link (x = 10 .. 12 m): the whole chain from TF
@@ -857,15 +869,16 @@ def test_tf2_msgs_generated_tf_static_over_dds(tf2_msgs_env):
     assert (out['type'], out['kind']) == ('TreeSource', 'tf messages')
     assert out['counters'] == {'transforms': 3, 'invalid': 0}
     assert out['integrated'] == 2
-    # /tf_static: TF's camera 0.2 m higher than the parameters; odometry's pose
+    # /tf_static: TF's camera 0.1 m left of and 0.2 m higher than the parameters' (which
+    # alone give y 0.85..1.15 and z 0, test_parameters_alone_...); odometry's pose
     assert out['static'] == {
         'x': [2.95, 3.05, 3.15, 3.25],
-        'y': [0.85, 0.95, 1.05, 1.15],
+        'y': [0.95, 1.05, 1.15, 1.25],
         'z': [0.2],
     }
     # /tf as well: base_link at x = 11 m at t = 100 s (TF's, not the odometry's 2.5 m)
     assert out['chain'] == {
         'x': [11.45, 11.55, 11.65, 11.75],
-        'y': [0.85, 0.95, 1.05, 1.15],
+        'y': [0.95, 1.05, 1.15, 1.25],
         'z': [0.2],
     }

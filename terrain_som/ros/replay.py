@@ -560,8 +560,8 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         default=10.0,
         metavar='S',
-        help='DDS: wait up to S seconds for every topic to have a '
-        'subscriber before the first message (default 10)',
+        help='DDS: wait up to S seconds for every topic to have subscribers, and for '
+        'their number to settle, before the first message (default 10)',
     )
     parser.add_argument('--loop', action='store_true', help='play again and again')
     parser.add_argument('--no-clock', action='store_true', help='do not publish /clock')
