@@ -1,4 +1,4 @@
-"""The nodes as a robot integrator meets them (issue 16), over real DDS.
+"""The nodes as a robot integrator meets them, over real DDS.
 
 - fed by publishers with sensor-data QoS (best effort) on every input, the five nodes
   subscribe best effort and produce gait costs, features and a costmap;
