@@ -633,7 +633,6 @@ def test_proprioception_rotates_the_imu_into_base_link_through_tf2(
     # the same samples without the mounting: the roll is the upside-down IMU's (near pi,
     # wrapping), a variance that has nothing to do with the body's
     raw, _ = run_proprioception(context, monkeypatch, msgs)
-    print('raw c3', raw)
     assert len(raw) == 2 and np.all(np.abs(np.array(raw) - 0.005) > 0.0025)
 
 
