@@ -259,6 +259,7 @@ def run(
         'odom_received': pn.counters['odom.received'],
         'battery_received': pn.counters['battery.received'],
         'clouds_stale': fn.counters['cloud.stale'],
+        'clouds_received': fn.counters['cloud.received'],
         'max_waiting_clouds': max((s[4] for s in samples), default=0),
         'samples': samples,
         'warmup': warmup,
@@ -289,6 +290,10 @@ def table(r: dict) -> str:
         ('executor / cloud QoS', f'{r["executor"]} / {r["cloud_reliability"]}'),
         ('Fast DDS profile', os.path.basename(str(r.get('fastdds_profile', 'not recorded')))),
         ('clouds published (640 x 480, 30 Hz)', f'{r["published"]["cloud"]}'),
+        (
+            'clouds received by the feature node (depth 1: the newest)',
+            f'{r.get("clouds_received", "not recorded")}',
+        ),
         (
             'clouds integrated / share dropped',
             f'{r["clouds_integrated"]} / {100 * r["cloud_drop_share"]:.1f} %',
