@@ -1,10 +1,13 @@
 """learner_node: pairs gait-cycle costs with the features of the walked cells and learns the SOM.
 
 Subscribes /terrain_som/features (the latest features of every cell), /odom (the robot's
-footprint position in the map frame) and /terrain_som/gait_costs.  The pairing, the
+footprint position in the map frame) and /terrain_som/gait_costs.  The stamp order of
+the three streams (:mod:`terrain_som.core.learning.ordering`: a gait cost waits for the
+poses of its window, a features message is dated by its header stamp), the pairing, the
 incremental and background learning and the durable state are the core's
-(:class:`terrain_som.core.learning.OnlineLearner`): this node converts messages and
-publishes /terrain_som/model (transient local) whenever the model changes.
+(:class:`terrain_som.core.learning.OnlineLearner`): this node converts messages, ticks the
+ordering's arrival clock (bounded waits, ``pairing_wait``) and publishes
+/terrain_som/model (transient local) whenever the model changes.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray
 
 from terrain_som.core.features.cloud import from_array
-from terrain_som.core.learning import OnlineLearner, PoseOutcome
+from terrain_som.core.learning import CycleOutcome, OnlineLearner, PoseOutcome
 from terrain_som.core.learning.pairing import MAX_POSITION_M
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import ConversionError, array_to_multiarray, stamp_to_seconds
@@ -32,6 +35,8 @@ from terrain_som.ros.pointcloud import pointcloud2_to_array
 #: Python loggers of the core whose records go to the node's ROS log (the trail reports
 #: damage it repaired at start-up, the learner its refits).
 CORE_LOGGERS = ('terrain_som.core.learning',)
+#: Period of the ordering's arrival clock [s] (bounded waits of the pairing).
+TICK_S = 0.5
 
 
 class _RosLogHandler(logging.Handler):
@@ -90,6 +95,7 @@ class LearnerNode(TerrainSomNode):
             footprint_radius=p['footprint_radius'],
             max_cells_per_cycle=p['max_cells_per_cycle'],
             geometry=self.geometry,
+            pairing_wait=p['pairing_wait'],
         )
         self._published_version = -1
         self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
@@ -99,6 +105,7 @@ class LearnerNode(TerrainSomNode):
         )
         self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs, topics.stream_qos())
         self.periodic(0.5, self.publish_model)
+        self.periodic(TICK_S, self.tick)
         self.publish_model()
 
     def on_features(self, msg: PointCloud2) -> None:
@@ -108,13 +115,15 @@ class LearnerNode(TerrainSomNode):
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('features.malformed', f'features cloud dropped: {exc}')
             return
-        self.learner.observe_features(fs)
+        paired = self.learner.submit_features(fs, stamp_to_seconds(msg.header.stamp))
         self.accept('features')
+        self.stored(paired)
 
     def on_odom(self, msg: Odometry) -> None:
         p = msg.pose.pose.position
         t = stamp_to_seconds(msg.header.stamp)
-        outcome = self.learner.observe_pose(t, float(p.x), float(p.y))
+        paired = self.learner.submit_pose(t, float(p.x), float(p.y))
+        outcome = paired.outcome
         if outcome is PoseOutcome.INVALID:
             self.warn_throttled(
                 'odom.invalid',
@@ -129,6 +138,7 @@ class LearnerNode(TerrainSomNode):
                     f'odometry time jumped back to {t:.3f} s: pairing state reset',
                 )
             self.accept('odom')
+        self.stored(paired)
 
     def on_gait_costs(self, msg: Vector3Stamped) -> None:
         end = stamp_to_seconds(msg.header.stamp)
@@ -137,14 +147,30 @@ class LearnerNode(TerrainSomNode):
         if not all(map(math.isfinite, costs)):
             self.warn_throttled('gait_costs.invalid', f'gait costs {costs} not finite: dropped')
             return
-        X = self.learner.add_gait_cycle(end - self.params['window_length'], end, *costs)
+        paired = self.learner.submit_gait_cycle(end - self.params['window_length'], end, *costs)
         self.accept('gait_costs')
-        self.counters['descriptors.stored'] += len(X)
-        self.get_logger().info(
-            f'gait cycle at t={end:.1f} s: stored {len(X)} descriptors, '
-            f'{self.learner.n_samples} in the trail'
-        )
-        self.publish_model()
+        self.stored(paired)
+
+    def tick(self) -> None:
+        """Advance the pairing's arrival clock (cycles that waited too long are paired)."""
+        self.stored(self.learner.tick(TICK_S))
+
+    def stored(self, cycles) -> None:
+        """Count and log the gait cycles the learner paired and stored; publish the model."""
+        for c in cycles:
+            self.counters['descriptors.stored'] += len(c.X)
+            self.counters[f'gait_costs.{c.outcome.value}'] += 1
+            short = (
+                ' (the poses stopped before its end)'
+                if c.outcome is CycleOutcome.SHORT_OF_POSES
+                else ''
+            )
+            self.get_logger().info(
+                f'gait cycle at t={c.end:.1f} s: stored {len(c.X)} descriptors{short}, '
+                f'{self.learner.n_samples} in the trail'
+            )
+        if cycles:
+            self.publish_model()
 
     def publish_model(self) -> None:
         som = self.learner.model
@@ -166,7 +192,8 @@ class LearnerNode(TerrainSomNode):
         }
 
     def close(self) -> None:
-        """Join the background refit and save the model (called on shutdown)."""
+        """Pair what still waits, join the background refit, save (called on shutdown)."""
+        self.stored(self.learner.flush_inputs())
         self.learner.close()
         for name in CORE_LOGGERS:
             logging.getLogger(name).removeHandler(self._log_handler)
