@@ -1,6 +1,9 @@
 # terrain_som parameters (standard ROS 2 params file; one section per node).
+# Sections are '/**/<node>' so that they apply under any namespace (-r __ns:=/hexapod):
+# rcl matches a plain 'feature_node:' only to the node /feature_node.
 # Pass it with:  ros2 run terrain_som <node> --ros-args --params-file config/terrain_som.yaml
-# Types and allowed ranges are declared in terrain_som/params.py and checked at start.
+# Types and allowed ranges are declared in terrain_som/ros/params.py and checked at start;
+# `ros2 param describe <node> <name>` shows them. Names here that no node has are reported.
 
 # Shared by every node (each node declares only those it uses): the frame and geometry
 # of the feature grid (the costmap has the same cells), the c1 scaling of the costmap and
@@ -11,15 +14,22 @@
     resolution: 0.1          # grid cell size [m]
     grid_size_x: 40.0        # grid extent along map x [m]; points outside are refused
     grid_size_y: 40.0        # grid extent along map y [m]
-    grid_origin_x: -20.0     # map x of the corner of cell (0, 0) [m]
-    grid_origin_y: -20.0     # map y of the corner of cell (0, 0) [m]
+    grid_origin_x: -20.0     # map x of the corner of cell (0, 0) at start [m]
+    grid_origin_y: -20.0     # map y of the corner of cell (0, 0) at start [m]
+    rolling_window: true     # the grid follows the robot, moving by whole cells
+    recentre_margin: 10.0    # re-centre on the robot when it is this close to an edge [m]
     cost_min: 9.0            # planning cost mapped to OccupancyGrid value 0 [W]
-    cost_max: 15.0           # planning cost mapped to OccupancyGrid value 100 [W]
+    cost_max: 15.0           # planning cost mapped to OccupancyGrid value occupancy_max [W]
+    occupancy_max: 99        # walkable cells get 0..99 (Nav2 reads <= 251 < INSCRIBED 253);
+                             # 100 = impassable only; use 98 on Nav2 1.5.x (Rolling)
     window_length: 10.0      # one gait cycle [s]
-    input_reliability: reliable  # odometry/IMU/battery subscriptions: reliable (KEEP_ALL,
-                                 # lossless) or best_effort (for sensor-data QoS drivers)
+    input_reliability: auto  # odometry/IMU/battery subscriptions: auto (reliable when every
+                             # publisher offers it, else best effort), reliable, best_effort
+    autostart: true          # configure and activate at start (false: lifecycle manager)
+    base_frame: base_link    # the robot's body frame (child frame of the odometry)
+    odom_frame: odom         # frame of the odometry poses (their header.frame_id)
 
-feature_node:
+/**/feature_node:
   ros__parameters:
     min_points: 8            # points a cell needs before its features are published
     support_radius: 0        # >0: a cell's features are those of the (2r+1)^2 cells around it
@@ -28,8 +38,8 @@ feature_node:
                              # (as are NaN points and exact (0, 0, 0), RealSense's "no depth")
     publish_rate: 1.0        # rate of /terrain_som/features [Hz]
     cloud_queue_depth: 1     # clouds waiting for the callback; 1 = always the newest frame
-    cloud_reliability: best_effort  # best_effort matches every camera driver; reliable
-                             # avoids fragment loss of large frames but needs a reliable one
+    cloud_reliability: auto  # auto adapts to the camera driver (most offer best effort);
+                             # reliable / best_effort force one
     odom_buffer: 5.0         # span of the odometry buffer used to place clouds [s]
     # Static base_link -> camera optical frame extrinsic (REP-103 optical: z forward,
     # x right, y down); matches the simulator's hexapod (terrain_som/sim/camera.py).
@@ -40,7 +50,7 @@ feature_node:
     camera_pitch: 0.0        # [rad]
     camera_yaw: -1.5707963267948966    # [rad]
 
-proprioception_node:
+/**/proprioception_node:
   ros__parameters:
     max_gap: 1.0             # longest gap allowed in any stream inside a window [s]
     min_distance: 0.02       # windows travelling less than this are dropped [m]
@@ -48,7 +58,7 @@ proprioception_node:
     stream_timeout: 5.0      # a stream silent this long (arrival time) is given up for the
                              # windows the others passed: they drop as 'silent' [s]
 
-learner_node:
+/**/learner_node:
   ros__parameters:
     state_dir: ~/.ros/terrain_som   # trail and model are kept here
     rows: 10                 # SOM lattice rows
@@ -66,16 +76,18 @@ learner_node:
     pairing_wait: 10.0       # poses wait for the features stamped after them, gait costs for
                              # the poses of their window, at most this long (arrival time) [s]
 
-costmap_node:
+/**/costmap_node:
   ros__parameters:
     k: 3                     # prototypes averaged for a prediction
     weight_c1: 1.0           # planning cost = w1*c1 + w2*c2 + w3*c3 (c1 in W)
     weight_c2: 0.0           # weight of c2 (m/s)
     weight_c3: 0.0           # weight of c3 (rad^2)
     novelty_threshold: 0.0   # d_sa distance to the nearest prototype beyond which a cell is novel; 0 = off
-    novelty_policy: unknown  # novel cells become: unknown (-1) or max (cost_max)
+    novelty_policy: unknown  # novel cells become: unknown (-1), max (cost_max, walkable)
+                             # or lethal (100, impassable)
+    lethal_cost: 0.0         # planning cost [W] at or above which a cell is impassable (100); 0 = off
     publish_rate: 1.0        # costmap re-prediction rate when features change [Hz]
 
-planner_node:
+/**/planner_node:
   ros__parameters:
     unknown_policy: impassable   # unknown cells (-1): impassable or max (cost_max)

@@ -97,6 +97,7 @@ def run_node(messages: list) -> tuple[list, dict, list, dict]:
     the aggregator's counters.
     """
     import rclpy
+    from rclpy.parameter import Parameter
 
     from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
@@ -104,7 +105,9 @@ def run_node(messages: list) -> tuple[list, dict, list, dict]:
     context = rclpy.Context()
     rclpy.init(context=context)
     bus = LocalBus()
-    node = ProprioceptionNode(bus=bus, context=context)
+    # ANYmal's body frame is 'base': the odometry's child frame (checked by the node)
+    base = [Parameter('base_frame', value='base')]
+    node = ProprioceptionNode(bus=bus, context=context, parameter_overrides=base)
     costs, drops = [], []
     warn = node.agg.on_drop  # the node's throttled warning
     node.agg.on_drop = lambda reason, message: (drops.append(message), warn(reason, message))

@@ -22,9 +22,23 @@ from terrain_som.ros.compose import NODE_NAMES
 REPO = Path(__file__).resolve().parents[1]
 
 
+_RUNNING: list[subprocess.Popen] = []
+
+
+@pytest.fixture(autouse=True)
+def _no_graph_outlives_its_test():
+    """A failed test must not leave its graph running into the next one's ROS graph."""
+    yield
+    while _RUNNING:
+        proc = _RUNNING.pop()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
 def start_run(state_dir: Path, *extra: str) -> subprocess.Popen:
     """``python -m terrain_som run`` with the learner's state in ``state_dir``."""
-    return subprocess.Popen(
+    proc = subprocess.Popen(
         [
             sys.executable,
             '-m',
@@ -41,6 +55,8 @@ def start_run(state_dir: Path, *extra: str) -> subprocess.Popen:
         stderr=subprocess.PIPE,
         text=True,
     )
+    _RUNNING.append(proc)
+    return proc
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 10.0) -> tuple:
@@ -87,9 +103,26 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         assert set(NODE_NAMES) <= names()
 
         expected = {
-            t: topics.TYPES[t]
+            topics.absolute(t): topics.TYPES[t]
             for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS, topics.DIAGNOSTICS)
         }
+        # the nodes subscribe to a driver topic once a publisher of it appears (and adapt
+        # to its QoS, as rosbag2's recorder does): play the drivers
+        from rclpy.qos import qos_profile_sensor_data
+
+        from terrain_som.ros.bag import message_class
+
+        drivers = [
+            node.create_publisher(
+                message_class(topics.TYPES[t]),
+                t,
+                qos_profile_sensor_data if t == topics.CAMERA_POINTS else topics.reliable_qos(),
+            )
+            for t in topics.INPUT_TOPICS
+        ]
+        wait_for(lambda: all(p.get_subscription_count() > 0 for p in drivers), 15, 'the inputs')
+        # each subscriber appears on its own, once its node has seen the publisher
+        wait_for(lambda: node.count_subscribers(topics.ODOM) >= 5, 15, 'the odometry subscribers')
 
         def graph():
             return dict(node.get_topic_names_and_types())
@@ -99,7 +132,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         for t, ty in expected.items():
             assert g[t] == [ty], t
         assert node.count_publishers(topics.GAIT_COSTS) == 1
-        assert node.count_subscribers(topics.ODOM) == 4  # feature, proprio, learner, planner
+        assert node.count_subscribers(topics.ODOM) == 5  # every node (the grids follow it)
         assert node.count_subscribers(topics.CAMERA_POINTS) == 1
         for t in topics.OUTPUT_TOPICS:
             assert node.count_publishers(t) == 1, t
@@ -107,11 +140,11 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
             n: {t for t, _ in node.get_publisher_names_and_types_by_node(n, '/')}
             for n in NODE_NAMES
         }
-        assert topics.GAIT_COSTS in by_node['proprioception_node']
-        assert topics.MODEL in by_node['learner_node']
-        assert topics.COSTMAP in by_node['costmap_node']
-        assert topics.PATH in by_node['planner_node']
-        assert topics.FEATURES in by_node['feature_node']
+        assert topics.absolute(topics.GAIT_COSTS) in by_node['proprioception_node']
+        assert topics.absolute(topics.MODEL) in by_node['learner_node']
+        assert topics.absolute(topics.COSTMAP) in by_node['costmap_node']
+        assert topics.absolute(topics.PATH) in by_node['planner_node']
+        assert topics.absolute(topics.FEATURES) in by_node['feature_node']
 
         # the learner stores what it gets: one gait cycle (no cell features: no descriptor)
         pub = node.create_publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos())

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from geometry_msgs.msg import Vector3Stamped
-from rosgraph import RosGraph
+from rosgraph import RosGraph, feed_bag
 from sensor_msgs.msg import PointCloud2
 
 from terrain_som.core.features import cloud as feature_cloud
@@ -53,39 +53,6 @@ def interior_cells(truth, geometry, margin=0.15):
     return out
 
 
-def feed_bag(g, bag, counters):
-    """Publish a bag's input messages in bag order, paced by the nodes' receive counters.
-
-    ``counters`` maps topic -> (node, counter name).  The camera topic is best effort, so
-    each cloud waits until the feature node has taken it.
-    """
-    from rclpy.serialization import deserialize_message
-
-    from terrain_som.ros.bag import iter_bag, message_class
-
-    pubs, sent = {}, {}
-    for m in iter_bag(str(bag)):
-        if m.topic not in counters:
-            continue
-        if m.topic not in pubs:
-            qos = (
-                topics.reliable_qos(10)
-                if m.topic == topics.CAMERA_POINTS
-                else topics.reliable_qos(1000)
-            )
-            pubs[m.topic] = g.publisher(message_class(m.msgtype), m.topic, qos)
-        pubs[m.topic].publish(deserialize_message(m.rawdata, message_class(m.msgtype)))
-        sent[m.topic] = sent.get(m.topic, 0) + 1
-        node, key = counters[m.topic]
-        if m.topic == topics.CAMERA_POINTS or sent[m.topic] % 1000 == 0:
-            g.wait_for(
-                lambda n=sent[m.topic], node=node, key=key: node.counters[key] >= n,
-                30,
-                f'{m.topic} to be taken',
-            )
-    return sent
-
-
 def test_perception_nodes_turn_simulator_streams_into_true_costs_and_features(short_yard):
     truth = json.loads((short_yard / 'ground_truth.json').read_text())
     with RosGraph({FeatureNode: {'publish_rate': 5.0}, ProprioceptionNode: {}}) as g:
@@ -98,20 +65,20 @@ def test_perception_nodes_turn_simulator_streams_into_true_costs_and_features(sh
             g,
             short_yard,
             {
-                topics.CAMERA_POINTS: (fnode, 'cloud.received'),
-                topics.ODOM: (pnode, 'odom.received'),
-                topics.IMU: (pnode, 'imu.received'),
-                topics.BATTERY: (pnode, 'battery.received'),
+                topics.absolute(topics.CAMERA_POINTS): (fnode, 'cloud.received'),
+                topics.absolute(topics.ODOM): (pnode, 'odom.received'),
+                topics.absolute(topics.IMU): (pnode, 'imu.received'),
+                topics.absolute(topics.BATTERY): (pnode, 'battery.received'),
             },
         )
-        assert sent[topics.CAMERA_POINTS] >= 25
+        assert sent[topics.absolute(topics.CAMERA_POINTS)] >= 25
         end_ns = truth['stamp_origin_ns'] + int(truth['duration_s'] * 1e9)
         complete = [c for c in truth['cycles'] if c['end_ns'] < end_ns]
         g.wait_for(lambda: len(costs) >= len(complete), 60, f'{len(complete)} gait cycles')
         g.wait_for(
             lambda: (
                 fnode.counters['cloud.integrated']
-                >= sent[topics.CAMERA_POINTS] - fnode.counters['cloud.unplaced']
+                >= sent[topics.absolute(topics.CAMERA_POINTS)] - fnode.counters['cloud.unplaced']
             ),
             30,
             'clouds integrated',
@@ -176,8 +143,34 @@ def test_path_detours_and_costs_within_two_percent_of_the_optimum(yard_demo):
     # the planned path goes around the hard patches (it may clip a corner cell or two)
     assert result.hard_cells_on_path <= 0.05 * result.hard_cells_on_straight
     assert 0.0 <= result.delta_percent < 2.0, result.delta_percent
-    for name in ('costmap.png', 'umatrix.png', 'learning.png'):
+    for name in ('costmap.png', 'terrain_types.png', 'umatrix.png', 'learning.png'):
         assert (out / name).stat().st_size > 10_000
+    assert result.lethal_cells == 0  # no walkable cell of the yard is Nav2's LETHAL 100
+
+
+def test_terrain_types_one_per_material_with_the_same_numbers_refit_after_refit(yard_demo):
+    """/terrain_som/terrain_types on the yard: each terrain has one dominant type, and a
+    terrain keeps its number from one refit to the next once its cluster exists."""
+    from terrain_som.sim.world import TERRAIN_MODELS
+
+    result, _ = yard_demo
+    history = result.types_by_refit
+    assert len(history) >= 10  # one type map per refit point, at least
+    final = history[-1][1]
+    assert set(final) == set(TERRAINS)
+    for t, (_, share, cells) in final.items():
+        assert share >= 0.9 and cells > 100, (t, share, cells)
+    # the cell's material decides its type: turf, wood and floor/fabric apart
+    by_material: dict[str, set] = {}
+    for t, (n, _, _) in final.items():
+        by_material.setdefault(TERRAIN_MODELS[t][2], set()).add(n)
+    assert all(len(v) == 1 for v in by_material.values()), by_material
+    assert len({by_material[m].pop() for m in ('turf', 'wood', 'floor_grey')}) == 3
+    for t in TERRAINS:
+        seq = [s[t][0] for _, s in history if t in s]
+        assert len(seq) >= 5, (t, seq)
+        # a cluster may need a refit or two to form when its terrain is first seen
+        assert len(set(seq[2:])) == 1, (t, seq)
 
 
 def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):
@@ -191,7 +184,11 @@ def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):
     from terrain_som.ros.compose import destroy_nodes, node_classes
 
     state = tmp_path / 'state'
-    messages = [m for m in iter_bag(str(short_yard)) if m.topic in topics.INPUT_TOPICS]
+    messages = [
+        m
+        for m in iter_bag(str(short_yard))
+        if m.topic in set(map(topics.absolute, topics.INPUT_TOPICS))
+    ]
     half = len(messages) // 2
 
     def run(part):

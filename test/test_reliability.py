@@ -336,10 +336,11 @@ RECEIVERS = {
         (FeatureNode, 'cloud', ('accepted', 'malformed', 'empty', 'unplaced', 'stale'))
     ],
     topics.ODOM: [
-        (FeatureNode, 'odom', ('accepted', 'invalid')),
-        (ProprioceptionNode, 'odom', ('accepted', 'invalid', 'late')),
-        (LearnerNode, 'odom', ('accepted', 'invalid', 'not_newer')),
-        (PlannerNode, 'odom', ('accepted', 'invalid')),
+        (FeatureNode, 'odom', ('accepted', 'invalid', 'frame')),
+        (ProprioceptionNode, 'odom', ('accepted', 'invalid', 'late', 'frame')),
+        (LearnerNode, 'odom', ('accepted', 'invalid', 'not_newer', 'frame')),
+        (CostmapNode, 'odom', ('accepted', 'invalid', 'frame')),
+        (PlannerNode, 'odom', ('accepted', 'invalid', 'frame')),
     ],
     topics.IMU: [(ProprioceptionNode, 'imu', ('accepted', 'invalid', 'late'))],
     topics.BATTERY: [(ProprioceptionNode, 'battery', ('accepted', 'invalid', 'late'))],
@@ -412,7 +413,7 @@ def _quiet(g):
             and idle(learn, 'publish_model')
             and idle(learn, 'gait_costs')
             and not feat._dirty
-            and not (cost._dirty and cost.features is not None and cost.prototypes is not None)
+            and not (cost.map.dirty and cost.map.ready)
             and (
                 learn.learner.version == learn._published_version
                 or not getattr(model, 'is_fitted', False)
@@ -623,17 +624,21 @@ def test_valid_data_after_fuzzing_gives_correct_outputs(graph):
     new = T[-(learner.counters['descriptors.stored'] - stored0) :]
     np.testing.assert_allclose(new[:, :5], [[0.1, 0.9, 0.0, 5.0, -5.0]] * len(new), atol=1e-6)
     np.testing.assert_allclose(new[:, 5], 11.5, rtol=1e-5)
-    # costmap: a model whose prototypes all cost 12 W -> occupancy 50 on the known cells
+    # costmap: a model whose prototypes all cost 12 W -> occupancy 50 (49.5) on the known
+    # cells; the grid follows the robot (last odometry at (14.6, 14.2) m), so the cells are
+    # placed near it and found through the message's origin
     _quiet(g)
     g.costmap.clear()
     g.pubs[topics.MODEL].publish(_model_msg(12.0))
-    g.pubs[topics.FEATURES].publish(_features_msg(-10.0, -10.0))
+    g.pubs[topics.FEATURES].publish(_features_msg(16.0, 12.0))
     _wait(lambda: any(_known(m) for m in list(g.costmap)), 20, 'costmap of 50s')
     grid = next(m for m in list(g.costmap) if _known(m))
     values = np.frombuffer(bytes(grid.data), np.int8).reshape(grid.info.height, -1)
     assert set(np.unique(values[values >= 0]).tolist()) == {50}
     assert (values >= 0).sum() == 16
-    assert values[100:104, 100:104].min() == 50  # cells of x, y in -10..-9.6 m
+    c0 = round((16.0 - grid.info.origin.position.x) / 0.1)
+    r0 = round((12.0 - grid.info.origin.position.y) / 0.1)
+    assert values[r0 : r0 + 4, c0 : c0 + 4].min() == 50  # cells of x 16..16.4, y 12..12.4 m
     # planner: a free 2 m x 1 m map, start (0.05, 0.55), goal (1.95, 0.55) in odom
     _quiet(g)
     g.path.clear()
@@ -799,7 +804,9 @@ def test_runtime_parameter_changes_are_validated(tmp_path):
         assert not res.successful
         assert 'cost_min = 20.0 and cost_max = 15.0' in res.reason
         res = node.set_parameters([Parameter('k', value=0)])[0]
-        assert not res.successful and "'k' = 0 is outside the allowed range [1, 100]" in res.reason
+        # rclpy checks the descriptor's range itself (and names it): 'Parameter k out of range.
+        # Min: 1, Max: 100, value: 0'
+        assert not res.successful and 'k' in res.reason and 'Min: 1, Max: 100' in res.reason
         res = node.set_parameters([Parameter('novelty_policy', value='sometimes')])[0]
         assert not res.successful and 'not one of unknown, max' in res.reason
         assert node.get_parameter('k').value == 3 and node.params['k'] == 3
@@ -878,10 +885,12 @@ def _small_bag(path: Path) -> Path:
     from terrain_som.ros.bag import BagWriter
 
     with BagWriter(path, 'mcap') as bag:
-        bag.add_topic(topics.ODOM, topics.TYPES[topics.ODOM], qos='sensor')
+        bag.add_topic(
+            topics.absolute(topics.ODOM), topics.TYPES[topics.absolute(topics.ODOM)], qos='sensor'
+        )
         for k in range(400):
             bag.write(
-                topics.ODOM,
+                topics.absolute(topics.ODOM),
                 serialize_message(odom_at(100 + k / 50, k * 1e-3)),
                 int((100 + k / 50) * 1e9),
             )

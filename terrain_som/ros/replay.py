@@ -160,7 +160,9 @@ class TopicSelector:
 
 
 #: Bus topics --into-graph delivers without --topics: the nodes' inputs and tf.
-GRAPH_TOPICS = frozenset({*contract.INPUT_TOPICS, contract.TF, contract.TF_STATIC})
+GRAPH_TOPICS = frozenset(
+    {*map(contract.absolute, contract.INPUT_TOPICS), contract.TF, contract.TF_STATIC}
+)
 
 
 def plan_topic(
@@ -407,9 +409,9 @@ def replay_dds(
 
     Every readable topic gets a publisher (:func:`publish_qos`, then ``qos_overrides``
     {bag or remapped topic name: normalized profile}); skipped ones one ``warn(text)``.
-    Waits up to ``wait_subscribers`` [s] for every publisher to match a subscription
-    before the first message (discovery), and at the end for the readers to acknowledge
-    what was published (also when the bag turns out damaged).
+    Waits up to ``wait_subscribers`` [s] for every publisher to match subscriptions, and
+    for their number to settle, before the first message (discovery), and at the end for
+    the readers to acknowledge what was published (also when the bag turns out damaged).
     """
     import rclpy
     from rosgraph_msgs.msg import Clock
@@ -445,12 +447,7 @@ def replay_dds(
         for key in sorted(set(overrides) - used_overrides):
             warn(f'QoS override for {key!r}: no topic of the bag is played under that name')
         clock_pub = node.create_publisher(Clock, contract.CLOCK, 10) if publish_clock else None
-        # discovery takes a moment: without this the first messages go to nobody
-        deadline = time.monotonic() + wait_subscribers
-        while time.monotonic() < deadline and not all(
-            p.get_subscription_count() > 0 for _, p in pubs.values()
-        ):
-            time.sleep(0.05)
+        _wait_for_readers([p for _, p in pubs.values()], wait_subscribers)
         t_wall0 = time.perf_counter()
         bag_t0 = None
         try:
@@ -482,6 +479,29 @@ def replay_dds(
         if own_node:
             node.destroy_node()
     return stats
+
+
+#: A publisher's reader count must hold still this long [s] before the first message:
+#: nodes with adaptive QoS subscribe only after seeing a publisher (a poll every 0.5 s),
+#: so the first reader of /odom can match well before the fifth.
+SETTLE_S = 1.5
+
+
+def _wait_for_readers(pubs: list, timeout: float) -> None:
+    """Wait (up to ``timeout`` [s]) until every publisher has readers and none are joining.
+
+    Discovery takes a moment: without this the first messages go to nobody, or at full
+    speed to only the readers that happened to match first.
+    """
+    deadline = time.monotonic() + timeout
+    last, since = None, time.monotonic()
+    while time.monotonic() < deadline:
+        counts = [p.get_subscription_count() for p in pubs]
+        if counts != last:
+            last, since = counts, time.monotonic()
+        elif all(counts) and time.monotonic() - since >= SETTLE_S:
+            return
+        time.sleep(0.05)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -675,11 +695,12 @@ def _run_into_graph(args, remap, warn) -> ReplayStats:
             clock = {'t': 0.0}
             for topic in contract.OUTPUT_TOPICS:
                 latched = topic in contract.LATCHED_TOPICS
+                name = contract.absolute(topic)
                 writer.add_topic(
-                    topic, contract.TYPES[topic], qos='latched' if latched else 'reliable'
+                    name, contract.TYPES[topic], qos='latched' if latched else 'reliable'
                 )
                 bus.subscribe(
-                    topic, lambda msg, topic=topic: writer.write(topic, msg, int(clock['t'] * 1e9))
+                    name, lambda msg, name=name: writer.write(name, msg, int(clock['t'] * 1e9))
                 )
 
             def track(topic, msg, t):

@@ -14,6 +14,14 @@ background thread; the descriptors that arrived meanwhile are then applied with
 pass during one refit, only the latest one is run next.  Once no refit is pending the
 model is ``reconstruct(trail)``.
 
+Terrain types (:func:`terrain_som.core.terrain_types.identify_types`) are clustered in the
+refit thread on every refitted model, numbered to match the previous model's types, and
+carried over the incremental updates in between (they belong to lattice nodes); they are
+saved beside the model (``terrain_types.json``) and reloaded with it, so the numbers
+survive a restart; a loaded model without them is clustered in the background.  With
+``recentre_margin`` the pairing grid is a rolling window
+(:class:`terrain_som.core.grid.RollingWindow`) that follows the robot's poses.
+
 State (:mod:`terrain_som.core.learning.state`): start-up loads the trail, then the model;
 a model that does not load is set aside and rebuilt from the trail, as is one that
 learner.json does not describe or that was made with other hyper-parameters; if the model
@@ -26,17 +34,21 @@ and relies on the background refit to reach M(T).
 from __future__ import annotations
 
 import copy
+import dataclasses
+import json
 import logging
 import os
 import threading
 import time
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from terrain_som.core.descriptor import DIM, FEATURE_SLICE
-from terrain_som.core.grid import GridGeometry
+from terrain_som.core.atomic import fsync_dir, timestamped_path, write_atomic
+from terrain_som.core.descriptor import COST_FIELDS, DIM, FEATURE_SLICE, FIELD_UNITS, FIELDS
+from terrain_som.core.grid import GridGeometry, RollingWindow
 from terrain_som.core.learning.ordering import DEFAULT_WAIT_S, InputOrder, Released
 from terrain_som.core.learning.pairing import Pairing, PoseOutcome
 from terrain_som.core.learning.schedule import (
@@ -46,9 +58,13 @@ from terrain_som.core.learning.schedule import (
     refit_seed,
 )
 from terrain_som.core.learning.state import StateDirectory
-from terrain_som.core.learning.trail import TrailStore
+from terrain_som.core.learning.trail import TrailError, TrailStore
+from terrain_som.core.terrain_types import TerrainTypes, identify_types
 
 logger = logging.getLogger(__name__)
+
+#: File of the terrain types of the saved model, in the state directory.
+TYPES_FILE = 'terrain_types.json'
 
 #: The feature grid of the default parameters: 40 m x 40 m at 0.1 m around the origin.
 DEFAULT_GEOMETRY = GridGeometry(0.1, (-20.0, -20.0), (400, 400))
@@ -88,6 +104,7 @@ class OnlineLearner:
         pairing_wait: float = DEFAULT_WAIT_S,
         on_event: Callable[[str, dict], None] | None = None,
         som_class: Any = None,
+        recentre_margin: float | None = None,
     ) -> None:
         for name, value in (
             ('rows', rows),
@@ -118,7 +135,9 @@ class OnlineLearner:
             allow_post_contact,
             history_s,
         )
-        self.order = InputOrder(self.pairing, pairing_wait)
+        #: Rolling pairing grid (None: the fixed ``geometry``).
+        self.window = None if recentre_margin is None else RollingWindow(geometry, recentre_margin)
+        self.order = self._new_order(pairing_wait)
         self.state = StateDirectory(state_dir, self._som_class, self._hyper)
         self.state_dir = self.state.path
 
@@ -128,6 +147,7 @@ class OnlineLearner:
         self._refit_target = 0  # refit point being fitted in the background (0: none)
         self._closed = False
         self._version = 0
+        self._types: TerrainTypes | None = None  # types of the current model's lattice
         self._counters: dict[str, float] = {
             'samples_stored': 0,
             'cycles': 0,
@@ -137,9 +157,16 @@ class OnlineLearner:
             'refits_failed': 0,
             'rebuilds': 0,
             'saves': 0,
+            'save_failures': 0,
+            'resets': 0,
+            'cycles_paused': 0,
             'last_save_time': float('nan'),
             'last_refit_duration': float('nan'),
+            'last_refit_time': float('nan'),
+            'type_failures': 0,
         }
+        self.save_error: str | None = None  # the last save's error, None after a success
+        self.learning = True  # False: gait cycles are not stored (paused)
         self._trail = TrailStore(self.state.trail_path)
         if self._trail.recovered is not None:
             self._emit('trail_recovered', {'recovery': self._trail.recovered})
@@ -151,6 +178,11 @@ class OnlineLearner:
     def counters(self) -> dict[str, float]:
         """Learning, ordering and pairing counters (a copy)."""
         return {**self._counters, **self.order.counters, **self.pairing.counters}
+
+    @property
+    def geometry(self) -> GridGeometry:
+        """The pairing grid now (it moves with the robot when rolling)."""
+        return self.pairing.geometry
 
     @property
     def sweep(self):
@@ -220,16 +252,138 @@ class OnlineLearner:
                 self._base,
             )
             self._maybe_refit()
+            self._maybe_identify()
+
+    # -- terrain types ---------------------------------------------------------------
+    def _identify(
+        self, prototypes: np.ndarray, previous: TerrainTypes | None, prev_protos: np.ndarray | None
+    ) -> TerrainTypes | None:
+        """Cluster prototypes into terrain types (no lock needed); None if it fails."""
+        try:
+            return identify_types(prototypes, previous, prev_protos, seed=self.seed)
+        except Exception:  # noqa: BLE001 - types are optional, learning goes on
+            logger.exception('terrain-type clustering failed; keeping the previous types')
+            with self._lock:
+                self._counters['type_failures'] += 1
+            return None
+
+    @property
+    def _types_path(self):
+        return self.state.path / TYPES_FILE
+
+    def _save_types(self) -> None:
+        """Write the types with the refit point they belong to (lock held)."""
+        if self._types is None:
+            return
+        doc = {'refit_point': self._base, 'terrain_types': self._types.to_dict()}
+        write_atomic(self._types_path, json.dumps(doc).encode())
+
+    def _load_types(self) -> None:
+        """Reload the saved types if they belong to the loaded model (lock held)."""
+        try:
+            doc = json.loads(self._types_path.read_text())
+            if int(doc['refit_point']) != self._base or self._base <= 0:
+                return
+            types = TerrainTypes.from_dict(doc['terrain_types'], self.rows * self.cols)
+        except (OSError, ValueError, KeyError, TypeError):
+            return  # missing or damaged: cluster again
+        self._types = dataclasses.replace(types, version=self._version)
+
+    def _maybe_identify(self) -> None:
+        """Cluster a refitted model that has no types yet (a loaded one). Lock held."""
+        if self._types is None:
+            self._load_types()
+        if self._closed or self._thread is not None or self._types is not None:
+            return
+        if self._base <= 0 or not getattr(self._model, 'is_fitted', False):
+            return
+        protos, base = self._model.prototypes, self._base
+
+        def run() -> None:
+            types = self._identify(protos, None, None)
+            with self._lock:
+                if types is not None and self._base == base:
+                    self._types = dataclasses.replace(types, version=self._version)
+                    self._save_types()
+                self._thread = None
+                self._maybe_refit()
+                self._idle.notify_all()
+
+        if self.background:
+            self._thread = threading.Thread(target=run, name='som-types', daemon=True)
+            self._thread.start()
+        else:
+            self._thread = threading.current_thread()
+            run()
 
     # -- persistence -----------------------------------------------------------------
     def _save(self) -> None:
-        """Save the model and learner.json (lock held); an unfitted model has nothing to save."""
+        """Save the model and learner.json (lock held); an unfitted model has nothing to save.
+
+        A failed save (disk full, permissions) is logged and noted in :attr:`save_error`;
+        learning goes on in memory and the trail, which is written first, keeps every
+        descriptor, so the next successful save (or a rebuild) loses nothing.
+        """
         if not getattr(self._model, 'is_fitted', True):
             return
-        self._counters['last_save_time'] = self.state.save(
-            self._model, self._n_applied, self._base
-        )
+        try:
+            self._counters['last_save_time'] = self.state.save(
+                self._model, self._n_applied, self._base
+            )
+        except OSError as exc:
+            self._counters['save_failures'] += 1
+            if self.save_error is None:
+                logger.error('saving the model in %s failed: %s', self.state_dir, exc)
+            self.save_error = f'{type(exc).__name__}: {exc}'
+            return
+        self.save_error = None
         self._counters['saves'] += 1
+
+    def save(self) -> Path:
+        """Save the model now (the trail is durable already); return the state directory.
+
+        Raises OSError if the model cannot be written.
+        """
+        with self._lock:
+            self._save()
+            if self.save_error is not None:
+                raise OSError(self.save_error)
+            return self.state_dir
+
+    def reset(self) -> Path:
+        """Move the trail, the model, its types and learner.json aside, start empty; say where.
+
+        Nothing is deleted: the files go to ``<state_dir>/reset-<UTC time>/``.  A running
+        refit is waited for first (its result is discarded).
+        """
+        with self._lock:
+            self._closed = True  # no new refit starts meanwhile
+        self.wait_for_refit()
+        with self._lock:
+            self._trail.close()
+            aside = timestamped_path(self.state_dir, 'reset')
+            aside.mkdir(parents=True)
+            for path in (
+                self.state.trail_path,
+                self.state.model_path,
+                self.state.meta_path,
+                self._types_path,
+            ):
+                if path.exists():
+                    os.replace(path, aside / path.name)
+            fsync_dir(aside)
+            fsync_dir(self.state_dir)
+            self._trail = TrailStore(self.state.trail_path)
+            self._model, self._n_applied, self._base = self._new_som(self.seed), 0, 0
+            self._types = None
+            self._version += 1
+            self._counters['samples_stored'] = 0
+            self._counters['resets'] += 1
+            self.order = self._new_order(self.order.wait_s)
+            self.pairing.reset()
+            self._closed = False
+            logger.info('learner state moved to %s; learning starts empty', aside)
+            return aside
 
     # -- refit policy ----------------------------------------------------------------
     def _maybe_refit(self) -> None:
@@ -257,6 +411,10 @@ class OnlineLearner:
             _, X = self._trail.load(0, t)
             som = self._new_som(refit_seed(self.seed, t))
             som.fit(X, epochs=self.epochs)
+            with self._lock:
+                previous = self._types
+                prev_protos = None if previous is None else self._model.prototypes
+            types = self._identify(som.prototypes, previous, prev_protos)
         except Exception as exc:  # noqa: BLE001 - reported, the live model stays
             with self._lock:
                 self._counters['refits_failed'] += 1
@@ -273,9 +431,15 @@ class OnlineLearner:
                 partial_fit_each(som, Xp)
             self._model, self._base = som, t
             self._version += 1
+            # types of the old lattice mean nothing on the new one
+            self._types = (
+                None if types is None else dataclasses.replace(types, version=self._version)
+            )
+            self._save_types()
             duration = time.perf_counter() - began
             self._counters['refits_done'] += 1
             self._counters['last_refit_duration'] = duration
+            self._counters['last_refit_time'] = time.time()
             self._save()
             qe = self._qe_locked(None)
             self._refit_target = 0
@@ -306,8 +470,16 @@ class OnlineLearner:
     def reset_pairing(self) -> None:
         """Forget features, snapshots, poses and waiting inputs (the trail and model stay)."""
         with self._lock:
-            self.order = InputOrder(self.pairing, self.order.wait_s)
+            self.order = self._new_order(self.order.wait_s)
             self.pairing.reset()
+
+    def _new_order(self, wait_s: float) -> InputOrder:
+        return InputOrder(self.pairing, wait_s, on_pose=self._follow)
+
+    def _follow(self, x: float, y: float) -> None:
+        """Move a rolling pairing grid to follow the pose (x, y) [m] (the cells near it stay)."""
+        if self.window is not None and self.window.update(x, y) is not None:
+            self.pairing.move_to(self.window.geometry)
 
     def observe_features(self, feature_set: Any) -> None:
         """Take the latest feature grid (indices (K, 2) (row, col), d_sa (K, 5), complete (K,)).
@@ -319,8 +491,12 @@ class OnlineLearner:
             self.pairing.observe_features(feature_set)
 
     def observe_pose(self, stamp: float, x: float, y: float) -> PoseOutcome:
-        """Take a base_link pose (stamp [s], x, y [m] in the map frame); see Pairing."""
+        """Take a base_link pose (stamp [s], x, y [m] in the map frame); see Pairing.
+
+        A rolling pairing grid first follows the pose (the cells near the robot stay).
+        """
         with self._lock:
+            self._follow(x, y)
             return self.pairing.observe_pose(stamp, x, y)
 
     def form_descriptors(
@@ -340,6 +516,10 @@ class OnlineLearner:
         that waits for the poses of the window).  The descriptors are acknowledged
         (fsync'ed in the trail) when this returns; their stamp is ``end``.
         """
+        if not self.learning:
+            with self._lock:
+                self._counters['cycles_paused'] += 1
+            return np.empty((0, DIM))
         X = self.form_descriptors(start, end, c1, c2, c3)
         self._store_cycle(start, end, X)
         return X
@@ -359,8 +539,23 @@ class OnlineLearner:
 
     # -- public API: data in, in stamp order ------------------------------------------
     def _stored(self, released: Released) -> Released:
-        for cycle in released:
-            self._store_cycle(cycle.start, cycle.end, cycle.X)
+        """Store the released cycles; one that is not stored says why (``not_stored``).
+
+        Paused learning (:attr:`learning` False) stores nothing; a storage error
+        (TrailError, OSError: nothing acknowledged) loses that cycle only.
+        """
+        for i, cycle in enumerate(released):
+            why = None
+            if not self.learning:
+                self._counters['cycles_paused'] += 1
+                why = 'paused'
+            else:
+                try:
+                    self._store_cycle(cycle.start, cycle.end, cycle.X)
+                except (TrailError, OSError) as exc:
+                    why = f'{type(exc).__name__}: {exc}'
+            if why is not None:
+                released[i] = dataclasses.replace(cycle, not_stored=why)
         return released
 
     def submit_pose(self, stamp: float, x: float, y: float) -> Released:
@@ -456,6 +651,38 @@ class OnlineLearner:
     def version(self) -> int:
         """Counter incremented on every model change (publish when it changes)."""
         return self._version
+
+    @property
+    def terrain_types(self) -> TerrainTypes | None:
+        """Terrain types of the current model's prototypes (None before the first refit)."""
+        return self._types
+
+    def model_info(self) -> dict[str, Any]:
+        """JSON-able description of the current model (the core of /terrain_som/model_info).
+
+        version, samples learned, refit point, lattice, descriptor fields and units, the
+        last refit (wall time [s since the epoch], duration [s]) and the terrain types.
+        """
+        with self._lock:
+            c, types = self._counters, self._types
+            refit_time = c['last_refit_time']
+            return {
+                'version': int(self._version),
+                'samples': int(self._n_applied),
+                'refit_point': int(self._base),
+                'lattice': {'rows': self.rows, 'cols': self.cols},
+                'fields': list(FIELDS),
+                'units': {f: FIELD_UNITS[f] for f in FIELDS},
+                'predicted': list(COST_FIELDS),
+                'refit': {
+                    'count': int(c['refits_done']),
+                    'finished_unix_s': None if refit_time != refit_time else round(refit_time, 3),
+                    'duration_s': None
+                    if c['last_refit_duration'] != c['last_refit_duration']
+                    else round(c['last_refit_duration'], 4),
+                },
+                'terrain_types': None if types is None else types.to_dict(),
+            }
 
     @property
     def base(self) -> int:

@@ -38,6 +38,12 @@ Bounded waits (the one place where arrival time decides)
     without a stamp (0), or stamped more than ``history_s`` away from the newest pose (a
     publisher on another clock, the old time line after a restart), applies from the
     next pose on, as it arrives (``features_unordered``).
+
+Rolling grid
+    With a rolling pairing grid (the learner's ``recentre_margin``) the grid follows the
+    poses as they are *released* (``on_pose`` is called before each reaches the
+    pairing), so it moves in stamp order too; a held features message keeps the grid
+    it was indexed on and is re-indexed onto the pairing's grid when it is applied.
 """
 
 from __future__ import annotations
@@ -45,11 +51,14 @@ from __future__ import annotations
 import enum
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
+from terrain_som.core.grid import cell_offset
 from terrain_som.core.learning.pairing import MAX_POSITION_M, TIME_JUMP_S, Pairing, PoseOutcome
 
 #: Default bounded wait of the arrival clock [s]: longer than the gap between two
@@ -72,7 +81,8 @@ class CycleOutcome(enum.Enum):
 class PairedCycle:
     """A paired gait cycle: window [start, end) [s], costs, descriptors X (n, 8).
 
-    costs: c1 [W], c2 [m/s], c3 [rad^2].
+    costs: c1 [W], c2 [m/s], c3 [rad^2]; ``not_stored`` is None when the learner stored
+    X, else why it did not ('paused', or the storage error).
     """
 
     start: float
@@ -80,6 +90,7 @@ class PairedCycle:
     costs: tuple[float, float, float]
     X: np.ndarray
     outcome: CycleOutcome
+    not_stored: str | None = None
 
 
 class Released(list):
@@ -94,17 +105,24 @@ class InputOrder:
     """Stamp order of poses, features and gait cycles in front of a Pairing; see module doc.
 
     ``wait_s`` [s of arrival clock] bounds every wait; ``history_s`` [s of stamps] defaults
-    to the pairing's.  Not thread-safe (the learner holds its lock around every call).
+    to the pairing's; ``on_pose(x, y)`` is called before each pose is released to the
+    pairing (the learner moves a rolling grid there).  Not thread-safe (the learner holds
+    its lock around every call).
     """
 
     def __init__(
-        self, pairing: Pairing, wait_s: float = DEFAULT_WAIT_S, history_s: float | None = None
+        self,
+        pairing: Pairing,
+        wait_s: float = DEFAULT_WAIT_S,
+        history_s: float | None = None,
+        on_pose: Callable[[float, float], None] | None = None,
     ) -> None:
         if not (math.isfinite(wait_s) and wait_s > 0):
             raise ValueError(f'wait_s must be a positive number of seconds, got {wait_s}')
         self.pairing = pairing
         self.wait_s = float(wait_s)
         self.history_s = float(pairing.history_s if history_s is None else history_s)
+        self.on_pose = on_pose
         self.counters: dict[str, int] = {
             'poses_held_max': 0,
             'poses_released_unordered': 0,
@@ -115,7 +133,7 @@ class InputOrder:
 
     def _clear(self) -> None:
         self._poses: deque[tuple[float, float, float]] = deque()  # held (stamp, x, y)
-        self._features: deque[tuple[float, Any]] = deque()  # held (stamp, feature set)
+        self._features: deque[tuple[float, Any]] = deque()  # held (stamp, (set, its grid))
         self._cycles: list[tuple[float, float, tuple[float, float, float]]] = []
         self._newest_pose = -math.inf  # newest pose stamp submitted
         self._features_passed = -math.inf  # newest stamp of an ordered features message
@@ -175,7 +193,7 @@ class InputOrder:
         if unordered:
             self.counters['features_unordered'] += 1
             out = self._release()  # what may go before it does, then it applies from here
-            self._apply_features(feature_set, None)
+            self._apply_features((feature_set, self.pairing.geometry), None)
             return Released('unordered', out)
         stamp = float(stamp)
         out = []
@@ -185,7 +203,7 @@ class InputOrder:
                 self.counters['features_unordered'] += 1
                 self._apply_features(self._features.popleft()[1], None)
             self._features_passed = -math.inf
-        self._features.append((stamp, feature_set))
+        self._features.append((stamp, (feature_set, self.pairing.geometry)))
         self._features_passed = max(self._features_passed, stamp)
         self._quiet_features = 0.0
         return Released('ordered', out + self._release())
@@ -239,7 +257,15 @@ class InputOrder:
         self._features = keep
         self._features_passed = max((s for s, _ in keep), default=-math.inf)
 
-    def _apply_features(self, feature_set: Any, stamp: float | None) -> None:
+    def _apply_features(self, held: tuple[Any, Any], stamp: float | None) -> None:
+        """Apply a (feature set, grid it was indexed on) to the pairing, re-indexed."""
+        feature_set, geometry = held
+        if geometry != self.pairing.geometry:  # the rolling grid moved meanwhile
+            drow, dcol = cell_offset(geometry, self.pairing.geometry)
+            idx = np.asarray(feature_set.indices).reshape(-1, 2) - np.array([drow, dcol])
+            feature_set = SimpleNamespace(
+                indices=idx, d_sa=feature_set.d_sa, complete=feature_set.complete
+            )
         self.pairing.observe_features(feature_set, stamp)
 
     def _release(self, force: bool = False) -> list[PairedCycle]:
@@ -258,7 +284,10 @@ class InputOrder:
             while self._features and self._features[0][0] < t:
                 s, fs = self._features.popleft()
                 self._apply_features(fs, s)
-            self.pairing.observe_pose(*self._poses.popleft())
+            stamp, x, y = self._poses.popleft()
+            if self.on_pose is not None:
+                self.on_pose(x, y)
+            self.pairing.observe_pose(stamp, x, y)
             out += self._form_ready()
         # A features message stamped before the newest pose submitted applies before any
         # pose still to come: apply it now (the same result, less memory held).

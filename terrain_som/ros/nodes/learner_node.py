@@ -6,30 +6,41 @@ the three streams (:mod:`terrain_som.core.learning.ordering`: a gait cost waits 
 poses of its window, a features message is dated by its header stamp), the pairing, the
 incremental and background learning and the durable state are the core's
 (:class:`terrain_som.core.learning.OnlineLearner`): this node converts messages, ticks the
-ordering's arrival clock (bounded waits, ``pairing_wait``) and publishes
-/terrain_som/model (transient local) whenever the model changes.
+ordering's arrival clock (bounded waits, ``pairing_wait``) and,
+whenever the model changes, publishes (all transient local) /terrain_som/model, its JSON
+description /terrain_som/model_info (:func:`model_info_message`), the U-matrix
+/terrain_som/umatrix (32FC1, rows x cols) and the terrain type of every prototype
+/terrain_som/umatrix_types (8UC1, rows x cols, once the first refit has been clustered).
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
 import time
 
-from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
-from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import Float32MultiArray
+from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import Float32MultiArray, String
+from std_srvs.srv import SetBool, Trigger
 
 from terrain_som.core.features.cloud import from_array
 from terrain_som.core.learning import CycleOutcome, OnlineLearner, PoseOutcome
 from terrain_som.core.learning.pairing import MAX_POSITION_M
 from terrain_som.ros import topics
-from terrain_som.ros.conversions import ConversionError, array_to_multiarray, stamp_to_seconds
-from terrain_som.ros.nodes.base import TerrainSomNode, run_node
-from terrain_som.ros.params import grid_geometry
+from terrain_som.ros.conversions import (
+    ConversionError,
+    array_to_image,
+    array_to_multiarray,
+    data_checksum,
+    stamp_to_seconds,
+)
+from terrain_som.ros.nodes.base import ERROR, OK, TerrainSomNode, run_node
+from terrain_som.ros.params import grid_geometry, recentre_margin
 from terrain_som.ros.pointcloud import pointcloud2_to_array
 
 #: Python loggers of the core whose records go to the node's ROS log (the trail reports
@@ -62,13 +73,31 @@ def model_message(som) -> Float32MultiArray:
     return array_to_multiarray(protos.astype('float32'), labels=list(topics.MODEL_DIM_LABELS))
 
 
+def model_info_message(info: dict, model: Float32MultiArray, stamp: float) -> String:
+    """Build the /terrain_som/model_info JSON of a model message.
+
+    The core's description (:meth:`OnlineLearner.model_info`: version, samples, refit
+    point, lattice, fields and units, last refit, terrain types) plus ``format``,
+    ``layout`` (the model's dimension labels and sizes), ``checksum`` (CRC-32 of the
+    model message's data bytes: a consumer checks that this describes the model it has)
+    and ``stamp`` [s] (node clock).
+    """
+    doc = {
+        'format': topics.MODEL_INFO_FORMAT,
+        **info,
+        'layout': [{'label': d.label, 'size': int(d.size)} for d in model.layout.dim],
+        'checksum': data_checksum(model),
+        'stamp': round(float(stamp), 6),
+    }
+    return String(data=json.dumps(doc, sort_keys=True))
+
+
 class LearnerNode(TerrainSomNode):
     """Online SOM learner with a durable trail and model under state_dir."""
 
     NODE_NAME = 'learner_node'
 
-    def __init__(self, **kwargs) -> None:
-        super().__init__(**kwargs)
+    def setup(self) -> None:
         p = self.params
         self.geometry = grid_geometry(p)
         self._log_handler = _RosLogHandler(self.get_logger())
@@ -96,22 +125,106 @@ class LearnerNode(TerrainSomNode):
             max_cells_per_cycle=p['max_cells_per_cycle'],
             geometry=self.geometry,
             pairing_wait=p['pairing_wait'],
+            recentre_margin=recentre_margin(p),
         )
         self._published_version = -1
         self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
+        self.info_pub = self.publisher(String, topics.MODEL_INFO, topics.latched_qos())
+        self.umatrix_pub = self.publisher(Image, topics.UMATRIX, topics.latched_qos())
+        self.types_pub = self.publisher(Image, topics.UMATRIX_TYPES, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe(
-            Odometry, topics.ODOM, self.on_odom, topics.stream_qos(p['input_reliability'])
+            Odometry, topics.ODOM, self.on_odom, topics.input_qos(p['input_reliability'])
         )
         self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs, topics.stream_qos())
         self.periodic(0.5, self.publish_model)
         self.periodic(TICK_S, self.tick)
+        self.service(SetBool, '~/set_learning', self.on_set_learning)
+        self.service(Trigger, '~/save', self.on_save)
+        self.service(Trigger, '~/reset', self.on_reset)
+        self.watch_inputs('features', 'odom', 'gait_costs')
+
+    def activated(self) -> None:
         self.publish_model()
+
+    def teardown(self) -> None:
+        """Pair and store what still waits, join the background refit, save the model."""
+        self.stored(self.learner.flush_inputs(), publish=False)
+        self.learner.close()
+        for name in CORE_LOGGERS:
+            logging.getLogger(name).removeHandler(self._log_handler)
+
+    def apply_parameters(self, changed: dict) -> None:
+        if 'k' in changed:
+            self.learner.k = int(changed['k'])
+        if 'footprint_radius' in changed:
+            with self.learner._lock:
+                self.learner.pairing.sweep.radius = float(changed['footprint_radius'])
+        if 'max_cells_per_cycle' in changed:
+            self.learner.pairing.max_cells_per_cycle = int(changed['max_cells_per_cycle'])
+        if 'pairing_wait' in changed:
+            with self.learner._lock:
+                self.learner.order.wait_s = float(changed['pairing_wait'])
+
+    def effective(self, name: str):
+        if name == 'k':
+            return self.learner.k
+        if name == 'footprint_radius':
+            return self.learner.pairing.sweep.radius
+        if name == 'max_cells_per_cycle':
+            return self.learner.pairing.max_cells_per_cycle
+        if name == 'pairing_wait':
+            return self.learner.order.wait_s
+        return super().effective(name)
+
+    # -- services ----------------------------------------------------------------------
+    def on_set_learning(self, request: SetBool.Request, response: SetBool.Response):
+        """``~/set_learning``: false freezes storing and fitting, true resumes.
+
+        Nothing is stored from the call on: a gait cycle still waiting for its poses then
+        is not stored either (``gait_costs.paused_waiting``).
+        """
+        self.learner.learning = bool(request.data)
+        response.success = True
+        response.message = (
+            'learning '
+            + ('resumed' if request.data else 'paused')
+            + (f'; {self.learner.n_samples} descriptors in the trail')
+        )
+        self.get_logger().info(response.message)
+        return response
+
+    def on_save(self, request: Trigger.Request, response: Trigger.Response):
+        """``~/save``: make the model durable now (the trail always is); say where."""
+        try:
+            where = self.learner.save()
+        except OSError as exc:
+            response.success, response.message = False, f'saving failed: {exc}'
+            self.set_status(ERROR, response.message)
+            return response
+        response.success = True
+        response.message = (
+            f'saved {self.learner.n_samples} descriptors: trail and model in {where}'
+        )
+        return response
+
+    def on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        """``~/reset``: move the state aside (timestamped, nothing deleted), start empty."""
+        try:
+            aside = self.learner.reset()
+        except OSError as exc:
+            response.success, response.message = False, f'reset failed: {exc}'
+            return response
+        self._published_version = -1
+        response.success = True
+        response.message = f'previous state moved to {aside}; learning starts empty'
+        self.get_logger().info(response.message)
+        return response
 
     def on_features(self, msg: PointCloud2) -> None:
         try:
             arr = pointcloud2_to_array(msg)
-            fs = from_array(arr, self.geometry)
+            fs = from_array(arr, self.learner.geometry)  # the pairing grid follows the robot
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('features.malformed', f'features cloud dropped: {exc}')
             return
@@ -120,6 +233,8 @@ class LearnerNode(TerrainSomNode):
         self.stored(paired)
 
     def on_odom(self, msg: Odometry) -> None:
+        if not self.odometry_frames_ok(msg):
+            return
         p = msg.pose.pose.position
         t = stamp_to_seconds(msg.header.stamp)
         paired = self.learner.submit_pose(t, float(p.x), float(p.y))
@@ -147,6 +262,9 @@ class LearnerNode(TerrainSomNode):
         if not all(map(math.isfinite, costs)):
             self.warn_throttled('gait_costs.invalid', f'gait costs {costs} not finite: dropped')
             return
+        if not self.learner.learning:
+            self.counters['gait_costs.paused'] += 1  # set_learning(false): not stored
+            return
         paired = self.learner.submit_gait_cycle(end - self.params['window_length'], end, *costs)
         self.accept('gait_costs')
         self.stored(paired)
@@ -155,9 +273,18 @@ class LearnerNode(TerrainSomNode):
         """Advance the pairing's arrival clock (cycles that waited too long are paired)."""
         self.stored(self.learner.tick(TICK_S))
 
-    def stored(self, cycles) -> None:
+    def stored(self, cycles, publish: bool = True) -> None:
         """Count and log the gait cycles the learner paired and stored; publish the model."""
         for c in cycles:
+            if c.not_stored == 'paused':  # received while learning, paired after a pause
+                self.counters['gait_costs.paused_waiting'] += 1
+                continue
+            if c.not_stored is not None:  # nothing acknowledged: the cycle is lost
+                self.counters['gait_costs.store_failed'] += 1
+                message = f'storing gait cycle descriptors failed: {c.not_stored}'
+                self.set_status(ERROR, message)
+                self.get_logger().error(message)
+                continue
             self.counters['descriptors.stored'] += len(c.X)
             self.counters[f'gait_costs.{c.outcome.value}'] += 1
             short = (
@@ -169,7 +296,7 @@ class LearnerNode(TerrainSomNode):
                 f'gait cycle at t={c.end:.1f} s: stored {len(c.X)} descriptors{short}, '
                 f'{self.learner.n_samples} in the trail'
             )
-        if cycles:
+        if cycles and publish:
             self.publish_model()
 
     def publish_model(self) -> None:
@@ -179,24 +306,39 @@ class LearnerNode(TerrainSomNode):
         if self.learner.version == self._published_version:
             return
         self._published_version = self.learner.version
-        self.pub.publish(model_message(som))
+        msg = model_message(som)
+        now = self.get_clock().now()
+        info = self.learner.model_info()
+        self.pub.publish(msg)
+        self.info_pub.publish(model_info_message(info, msg, now.nanoseconds * 1e-9))
+        frame, stamp = self.params['map_frame'], now.to_msg()
+        self.umatrix_pub.publish(array_to_image(som.umatrix(), '32FC1', frame, stamp))
+        types = info['terrain_types']
+        if types is not None:
+            labels = np.asarray(types['prototype_types']).reshape(som.rows, som.cols)
+            self.types_pub.publish(array_to_image(labels, '8UC1', frame, stamp))
         self.counters['model.published'] += 1
-        self.set_status(DiagnosticStatus.OK, f'{self.learner.n_samples} samples learned')
+        self._report_status()
+
+    def _report_status(self) -> None:
+        if self.learner.save_error is not None:
+            self.set_status(ERROR, f'saving the model failed: {self.learner.save_error}')
+        else:
+            self.set_status(
+                OK,
+                f'{self.learner.n_samples} samples learned'
+                + ('' if self.learner.learning else ' (learning paused)'),
+            )
 
     def diagnostic_values(self) -> dict:
         saved = self.learner.counters.get('last_save_time', math.nan)
         return {
             'learner.samples': self.learner.n_samples,
+            'learner.learning': self.learner.learning,
+            'learner.save_error': self.learner.save_error or '',
             'learner.last_save_age_s': f'{time.time() - saved:.3f}',
             **{f'learner.{k}': v for k, v in getattr(self.learner, 'counters', {}).items()},
         }
-
-    def close(self) -> None:
-        """Pair what still waits, join the background refit, save (called on shutdown)."""
-        self.stored(self.learner.flush_inputs())
-        self.learner.close()
-        for name in CORE_LOGGERS:
-            logging.getLogger(name).removeHandler(self._log_handler)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -12,15 +12,16 @@ x = c1 [W], y = c2 [m/s], z = c3 [rad^2], stamp = end of the window).
 
 from __future__ import annotations
 
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu
 
+from terrain_som.core.geometry import body_orientation
 from terrain_som.core.proprioception import GaitCycleAggregator, SampleOutcome
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import seconds_to_stamp, stamp_to_seconds
-from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import OK, TerrainSomNode, run_node
+from terrain_som.ros.tf import tf_source
 
 #: Period of the aggregator's arrival clock [s] (silent-stream detection).
 TICK_S = 0.5
@@ -31,8 +32,7 @@ class ProprioceptionNode(TerrainSomNode):
 
     NODE_NAME = 'proprioception_node'
 
-    def __init__(self, **kwargs) -> None:
-        super().__init__(**kwargs)
+    def setup(self) -> None:
         p = self.params
         self.agg = GaitCycleAggregator(
             window_length=p['window_length'],
@@ -43,11 +43,24 @@ class ProprioceptionNode(TerrainSomNode):
             on_drop=self.on_drop,
         )
         self.pub = self.publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
-        q = topics.stream_qos(p['input_reliability'])
+        q = topics.input_qos(p['input_reliability'])
         self.subscribe(BatteryState, topics.BATTERY, self.on_battery, q)
         self.subscribe(Odometry, topics.ODOM, self.on_odom, q)
         self.subscribe(Imu, topics.IMU, self.on_imu, q)
         self.periodic(TICK_S, self.tick)
+        self.watch_inputs('battery', 'odom', 'imu')
+        self.tf = tf_source(self)
+
+    #: Parameters applied to the aggregator at run time (its attribute of the same name).
+    RUNTIME = ('max_gap', 'min_distance', 'max_invalid_fraction', 'stream_timeout')
+
+    def apply_parameters(self, changed: dict) -> None:
+        for name in self.RUNTIME:
+            if name in changed:
+                setattr(self.agg, name, float(changed[name]))
+
+    def effective(self, name: str):
+        return getattr(self.agg, name) if name in self.RUNTIME else super().effective(name)
 
     def on_battery(self, msg: BatteryState) -> None:
         self.feed(
@@ -58,6 +71,8 @@ class ProprioceptionNode(TerrainSomNode):
         )
 
     def on_odom(self, msg: Odometry) -> None:
+        if not self.odometry_frames_ok(msg):
+            return
         p = msg.pose.pose.position
         self.feed(
             'odom',
@@ -71,12 +86,25 @@ class ProprioceptionNode(TerrainSomNode):
 
     def on_imu(self, msg: Imu) -> None:
         q = msg.orientation
-        self.feed(
-            'imu',
-            self.agg.add_imu(
-                stamp_to_seconds(msg.header.stamp), float(q.x), float(q.y), float(q.z), float(q.w)
-            ),
-        )
+        quat = (float(q.x), float(q.y), float(q.z), float(q.w))
+        frame = msg.header.frame_id.lstrip('/')
+        stamp = stamp_to_seconds(msg.header.stamp)
+        if (
+            frame
+            and frame != self.params['base_frame']
+            and self.tf is not None
+            and self.tf.knows(frame)
+        ):
+            # the IMU is mounted in its own frame: roll is the body's, rotate into base_frame
+            T, why = self.tf.lookup(self.params['base_frame'], frame, stamp)
+            if T is None:
+                self.warn_throttled('imu.no_transform', f'IMU sample dropped: {why}')
+                return
+            try:
+                quat = tuple(body_orientation(quat, T[:3, :3]))
+            except ValueError:
+                pass  # a zero or non-finite quaternion: the aggregator counts it invalid
+        self.feed('imu', self.agg.add_imu(stamp, *quat))
 
     def tick(self) -> None:
         """Advance the aggregator's arrival clock; publish what closing silent streams gives."""
@@ -102,12 +130,12 @@ class ProprioceptionNode(TerrainSomNode):
         for c in cycles:
             m = Vector3Stamped()
             m.header.stamp = seconds_to_stamp(c.end)
-            m.header.frame_id = 'base_link'
+            m.header.frame_id = self.params['base_frame']
             m.vector.x, m.vector.y, m.vector.z = float(c.c1), float(c.c2), float(c.c3)
             self.pub.publish(m)
             self.counters['gait_costs.published'] += 1
             self.set_status(
-                DiagnosticStatus.OK,
+                OK,
                 f'last cycle c1={c.c1:.2f} W c2={c.c2:.4f} m/s c3={c.c3:.5f} rad^2',
             )
 
