@@ -450,10 +450,10 @@ def out_of_step_bag(tmp_path_factory) -> dict:
     )
     ref = into_graph(bag, root / 'state_ref')
     assert ref['stats'].messages == {
-        topics.CAMERA_POINTS: 12,
-        topics.IMU: 3000,
-        topics.ODOM: 1500,
-        topics.BATTERY: 600,
+        topics.absolute(topics.CAMERA_POINTS): 12,
+        topics.absolute(topics.IMU): 3000,
+        topics.absolute(topics.ODOM): 1500,
+        topics.absolute(topics.BATTERY): 600,
     }
     assert len(ref['costs']) == 5  # [50, 60) never completes: no sample stamped >= 60 s
     return {'bag': bag, 'reference': ref}
