@@ -12,9 +12,18 @@ d_sa = (s1, s2, s3, a1, a2):
 Every module that names descriptor fields, counts them or slices a descriptor uses the
 names below; the /terrain_som/features point layout (:data:`FEATURE_CLOUD_DTYPE`) is
 built from them too.
+
+Descriptor profiles (:data:`PROFILES`): ``paper`` is d = (d_sa, c1, c2, c3) exactly as
+above, unnormalised (the paper's protocol).  ``lab_scaled`` adds the mean CIELAB
+lightness L* of the cell's points (field ``l1``) to the features, d = (s1, s2, s3, a1, a2,
+l1, c1, c2, c3), and the SOM works on every dimension scaled to zero mean and unit
+variance by statistics learned from the trail
+(:class:`terrain_som.core.som.scaled.ScaledSelfOrganizingMap`).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,6 +40,7 @@ FIELD_UNITS: dict[str, str] = {
     's3': '1',
     'a1': 'CIELAB a*',
     'a2': 'CIELAB b*',
+    'l1': 'CIELAB L*',
     'c1': 'W',
     'c2': 'm/s',
     'c3': 'rad^2',
@@ -54,3 +64,101 @@ FEATURE_CLOUD_DTYPE = np.dtype(
     + [(name, '<f4') for name in FEATURE_FIELDS]
     + [('count', '<u4')]
 )
+
+#: Features the feature grid computes beyond d_sa (mean CIELAB L* of the cell's points).
+EXTRA_FEATURE_FIELDS: tuple[str, ...] = ('l1',)
+#: Every feature the feature grid computes, in this order (d_sa first).
+ALL_FEATURE_FIELDS: tuple[str, ...] = FEATURE_FIELDS + EXTRA_FEATURE_FIELDS
+
+#: Nominal (centre, spread) of every field, in its unit: the scaling of a scaled profile
+#: before it has learned statistics from a trail (the simulator's yard spans about these).
+NOMINAL_SCALE: dict[str, tuple[float, float]] = {
+    's1': (0.3, 0.2),
+    's2': (0.4, 0.25),
+    's3': (0.3, 0.2),
+    'a1': (0.0, 15.0),
+    'a2': (10.0, 15.0),
+    'l1': (50.0, 20.0),
+    'c1': (11.5, 1.0),
+    'c2': (0.05, 0.02),
+    'c3': (2e-4, 2e-4),
+}
+
+
+@dataclass(frozen=True)
+class DescriptorProfile:
+    """A descriptor layout: its feature fields (then the costs) and whether it is scaled.
+
+    ``scaled`` False: the SOM sees the raw values (the paper); True: every dimension is
+    standardised by statistics of the trail (see :mod:`terrain_som.core.som.scaled`).
+    """
+
+    name: str
+    feature_fields: tuple[str, ...]
+    scaled: bool
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """All descriptor fields: features then costs."""
+        return self.feature_fields + COST_FIELDS
+
+    @property
+    def n_features(self) -> int:
+        """Number of feature (prediction input) dimensions."""
+        return len(self.feature_fields)
+
+    @property
+    def dim(self) -> int:
+        """Descriptor dimensions (features + 3 costs)."""
+        return self.n_features + N_COSTS
+
+    @property
+    def feature_slice(self) -> slice:
+        """Slice of a descriptor holding the features."""
+        return slice(0, self.n_features)
+
+    @property
+    def cost_slice(self) -> slice:
+        """Slice of a descriptor holding the costs."""
+        return slice(self.n_features, self.dim)
+
+    @property
+    def feature_columns(self) -> list[int]:
+        """Columns of :data:`ALL_FEATURE_FIELDS` that make this profile's features."""
+        return [ALL_FEATURE_FIELDS.index(f) for f in self.feature_fields]
+
+    def select(self, features: np.ndarray) -> np.ndarray:
+        """(..., n_features) of (..., len(ALL_FEATURE_FIELDS)) features of every field."""
+        f = np.asarray(features)
+        if f.shape[-1] == self.n_features and self.feature_fields == ALL_FEATURE_FIELDS:
+            return f
+        return f[..., self.feature_columns]
+
+    def nominal(self) -> tuple[np.ndarray, np.ndarray]:
+        """(centre, spread) (dim,) of :data:`NOMINAL_SCALE` for this profile's fields."""
+        c = np.array([NOMINAL_SCALE[f][0] for f in self.fields])
+        s = np.array([NOMINAL_SCALE[f][1] for f in self.fields])
+        return c, s
+
+
+#: The descriptor profiles by name; ``paper`` is the default of every node.
+PROFILES: dict[str, DescriptorProfile] = {
+    'paper': DescriptorProfile('paper', FEATURE_FIELDS, False),
+    'lab_scaled': DescriptorProfile('lab_scaled', ALL_FEATURE_FIELDS, True),
+}
+#: The profile of the paper.
+PAPER = PROFILES['paper']
+
+
+def get_profile(profile: str | DescriptorProfile | None) -> DescriptorProfile:
+    """The profile named ``profile`` (None: ``paper``); ValueError names the known ones."""
+    if profile is None:
+        return PAPER
+    if isinstance(profile, DescriptorProfile):
+        return profile
+    try:
+        return PROFILES[profile]
+    except KeyError:
+        raise ValueError(
+            f'unknown descriptor profile {profile!r}; expected one of {", ".join(PROFILES)}'
+        ) from None
