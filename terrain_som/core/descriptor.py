@@ -151,7 +151,7 @@ PAPER = PROFILES['paper']
 
 
 def get_profile(profile: str | DescriptorProfile | None) -> DescriptorProfile:
-    """The profile named ``profile`` (None: ``paper``); ValueError names the known ones."""
+    """Return the profile named ``profile`` (None: ``paper``); ValueError names the known ones."""
     if profile is None:
         return PAPER
     if isinstance(profile, DescriptorProfile):

@@ -42,7 +42,6 @@ from numba import njit
 
 from terrain_som.core.descriptor import (
     FEATURE_FIELDS,
-    N_FEATURES,
     SHAPE_SLICE,
     DescriptorProfile,
     get_profile,
@@ -320,8 +319,7 @@ class FeatureGrid:
         ab: np.ndarray | None = None,
         lightness: np.ndarray | None = None,
     ) -> int:
-        """Add points (..., 3) [m] in the map frame with optional CIELAB a*, b* (..., 2)
-        and L* (...,).
+        """Add points (..., 3) [m] in the map frame, optional CIELAB a*, b* (..., 2), L* (...,).
 
         NaN/inf points and points outside the grid are ignored and counted; a point
         with NaN colour still counts for shape.  Returns the number of points accepted.
@@ -569,8 +567,10 @@ class FeatureGrid:
         return m.reshape(self._ny, self._nx)
 
     def feature_image(self, profile: str | DescriptorProfile | None = None) -> np.ndarray:
-        """(ny, nx, n_features) float32 features of ``profile`` (default d_sa), NaN where a
-        cell is not valid (colour features NaN without colour)."""
+        """(ny, nx, n_features) float32 features of ``profile`` (default d_sa).
+
+        NaN where a cell is not valid (colour features NaN without colour).
+        """
         prof = get_profile(profile)
         img = np.full((self._ny, self._nx, prof.n_features), np.nan, dtype=np.float32)
         fs = self.descriptors()
