@@ -14,10 +14,11 @@ names below; the /terrain_som/features point layout (:data:`FEATURE_CLOUD_DTYPE`
 built from them too.
 
 Descriptor profiles (:data:`PROFILES`): ``paper`` is d = (d_sa, c1, c2, c3) exactly as
-above, unnormalised (the paper's protocol).  ``lab_scaled`` adds the mean CIELAB
-lightness L* of the cell's points (field ``l1``) to the features, d = (s1, s2, s3, a1, a2,
-l1, c1, c2, c3), and the SOM works on every dimension scaled to zero mean and unit
-variance by statistics learned from the trail
+above, unnormalised (the paper's protocol).  ``extended`` adds three features the
+feature grid computes from the same points (:data:`EXTRA_FEATURE_FIELDS`: mean CIELAB
+lightness l1, roughness r1, inclination n1), d = (s1, s2, s3, a1, a2, l1, r1, n1, c1, c2,
+c3), and its SOM works on every dimension scaled to zero mean and unit variance by
+statistics learned from the trail, with prototype costs calibrated on the trail
 (:class:`terrain_som.core.som.scaled.ScaledSelfOrganizingMap`).
 """
 
@@ -41,6 +42,8 @@ FIELD_UNITS: dict[str, str] = {
     'a1': 'CIELAB a*',
     'a2': 'CIELAB b*',
     'l1': 'CIELAB L*',
+    'r1': 'm',
+    'n1': 'rad',
     'c1': 'W',
     'c2': 'm/s',
     'c3': 'rad^2',
@@ -65,8 +68,12 @@ FEATURE_CLOUD_DTYPE = np.dtype(
     + [('count', '<u4')]
 )
 
-#: Features the feature grid computes beyond d_sa (mean CIELAB L* of the cell's points).
-EXTRA_FEATURE_FIELDS: tuple[str, ...] = ('l1',)
+#: Features the feature grid computes beyond d_sa: l1 the mean CIELAB L* of the cell's
+#: points, r1 [m] their roughness sqrt(l3) (the spread across the best-fitting plane:
+#: unlike s1..s3 it keeps the scale, so steps of blocks differ from a smooth slope), n1
+#: [rad] the inclination of that plane (angle of its normal from the map's z axis:
+#: s1..s3 are rotation invariant, so a slope looks flat to them).
+EXTRA_FEATURE_FIELDS: tuple[str, ...] = ('l1', 'r1', 'n1')
 #: Every feature the feature grid computes, in this order (d_sa first).
 ALL_FEATURE_FIELDS: tuple[str, ...] = FEATURE_FIELDS + EXTRA_FEATURE_FIELDS
 
@@ -79,6 +86,8 @@ NOMINAL_SCALE: dict[str, tuple[float, float]] = {
     'a1': (0.0, 15.0),
     'a2': (10.0, 15.0),
     'l1': (50.0, 20.0),
+    'r1': (0.005, 0.005),
+    'n1': (0.1, 0.1),
     'c1': (11.5, 1.0),
     'c2': (0.05, 0.02),
     'c3': (2e-4, 2e-4),
@@ -144,7 +153,7 @@ class DescriptorProfile:
 #: The descriptor profiles by name; ``paper`` is the default of every node.
 PROFILES: dict[str, DescriptorProfile] = {
     'paper': DescriptorProfile('paper', FEATURE_FIELDS, False),
-    'lab_scaled': DescriptorProfile('lab_scaled', ALL_FEATURE_FIELDS, True),
+    'extended': DescriptorProfile('extended', ALL_FEATURE_FIELDS, True),
 }
 #: The profile of the paper.
 PAPER = PROFILES['paper']

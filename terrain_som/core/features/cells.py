@@ -81,7 +81,8 @@ class FeatureSet:
 
     indices (K, 2) int (row = iy, col = ix); centres (K, 3) [m] cell centre x, y and mean
     z in the map frame; d_sa (K, 5); count (K,) points; complete (K,) bool (all 5 finite);
-    lightness (K,) mean CIELAB L* (feature l1; None when not computed).
+    lightness (K,) mean CIELAB L* (feature l1) and plane (K, 2) roughness [m] and
+    inclination [rad] (features r1, n1; None when not computed).
     """
 
     indices: np.ndarray
@@ -90,6 +91,7 @@ class FeatureSet:
     count: np.ndarray
     complete: np.ndarray
     lightness: np.ndarray | None = None
+    plane: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.indices.shape[0])
@@ -100,7 +102,8 @@ class FeatureSet:
         if prof.feature_fields == FEATURE_FIELDS:
             return self.d_sa
         lum = np.full(len(self), np.nan) if self.lightness is None else self.lightness
-        return prof.select(np.column_stack([self.d_sa, lum]))
+        plane = np.full((len(self), 2), np.nan) if self.plane is None else self.plane
+        return prof.select(np.column_stack([self.d_sa, lum, plane]))
 
 
 # --------------------------------------------------------------------------------------
@@ -557,6 +560,7 @@ class FeatureGrid:
             st.count.astype(np.int64),
             np.all(np.isfinite(d), axis=1),
             st.lightness(self.min_points),
+            st.plane(self.min_points),
         )
 
     def valid_mask(self) -> np.ndarray:

@@ -177,11 +177,27 @@ class CellStats:
         out[ok] = self.sum_l[ok] / self.count_l[ok]
         return out
 
+    def plane(self, min_points: int = 1) -> np.ndarray:
+        """(K, 2) r1 = sqrt(l3) [m] (the points' sd across their best plane) and n1 [rad]
+        (that plane's inclination: angle of its normal from the z axis); NaN below
+        min_points points.
+        """
+        out = np.full((len(self), 2), np.nan)
+        enough = np.flatnonzero(self.count >= max(min_points, 1))
+        cov = self.covariance()[enough]
+        ok = np.all(np.isfinite(cov), axis=(-2, -1))
+        if np.any(ok):
+            lam, vec = np.linalg.eigh(cov[ok])
+            out[enough[ok], 0] = np.sqrt(np.maximum(lam[:, 0], 0.0))
+            out[enough[ok], 1] = np.arccos(np.clip(np.abs(vec[:, 2, 0]), 0.0, 1.0))
+        return out
+
     def features(self, min_points: int = 1) -> np.ndarray:
-        """(K, 6) every feature of :data:`ALL_FEATURE_FIELDS`: d_sa, then l1."""
+        """(K, 8) every feature of :data:`ALL_FEATURE_FIELDS`: d_sa, then l1, r1, n1."""
         out = np.empty((len(self), len(ALL_FEATURE_FIELDS)))
         out[:, :N_FEATURES] = self.descriptors(min_points)
         out[:, N_FEATURES] = self.lightness(min_points)
+        out[:, N_FEATURES + 1 :] = self.plane(min_points)
         return out
 
 

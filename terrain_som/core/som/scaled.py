@@ -17,6 +17,16 @@ Where the statistics come from
     ``reconstruct(trail)`` (:mod:`terrain_som.core.learning.schedule`) yields the same
     scaler as the online learner.  They are saved in the model file.
 
+Cost calibration
+    After the paper's training schedule, ``fit`` sets the cost dimensions of every
+    prototype to the mean costs of the training descriptors whose nearest prototype *in
+    the feature dimensions* it is (:func:`calibrate_costs`).  The SOM fits the costs as
+    well as the features, so without this a prototype's cost is pulled by its lattice
+    neighbours and by the cost noise of the gait cycles; prediction looks prototypes up by
+    features only, and on the simulated yard the calibration halves the largest
+    per-terrain error of the predicted c1 and the spread within a terrain (README).  It
+    is a function of the fitted data, so ``reconstruct(trail)`` still holds.
+
 Prototypes
     :attr:`prototypes` are in the scaled space (what the engine trains);
     :attr:`raw_prototypes` are in descriptor units; :attr:`prediction_table` has the
@@ -98,15 +108,43 @@ class FeatureScaler:
         }
 
 
+def calibrate_costs(prototypes: np.ndarray, Z: np.ndarray, n_features: int) -> np.ndarray:
+    """Prototypes (M, dim) whose costs are the mean costs of the samples they win on features.
+
+    ``Z`` (n, dim) are the (scaled) training descriptors; each sample goes to the prototype
+    nearest in the first ``n_features`` dimensions (ties to the lowest index), and every
+    prototype that wins at least one sample takes the mean of their cost dimensions (the
+    others keep theirs).  Prediction is by features alone, so this makes each
+    prototype predict what was measured where it answers, instead of a cost pulled by
+    the lattice neighbourhood and by the cost noise the SOM also fits.
+    """
+    P = np.array(prototypes, dtype=np.float64)
+    Z = np.asarray(Z, dtype=np.float64)
+    pf = P[:, :n_features]
+    best = np.empty(len(Z), dtype=np.int64)
+    for start in range(0, len(Z), 4096):  # bounded memory: 4096 x M distances at a time
+        z = Z[start : start + 4096, :n_features]
+        d = (z * z).sum(1)[:, None] - 2.0 * z @ pf.T + (pf * pf).sum(1)[None, :]
+        best[start : start + len(z)] = np.argmin(d, axis=1)
+    count = np.bincount(best, minlength=len(P))
+    won = count > 0
+    for j in range(n_features, P.shape[1]):
+        sums = np.bincount(best, weights=Z[:, j], minlength=len(P))
+        P[won, j] = sums[won] / count[won]
+    return P
+
+
 class ScaledSelfOrganizingMap(SelfOrganizingMap):
     """The SOM of a scaled profile: the engine on standardised descriptors (module doc).
 
     Same constructor as :class:`SelfOrganizingMap`; ``dim`` defaults to the profile's
-    (9 for ``lab_scaled``: s1 s2 s3 a1 a2 l1 c1 c2 c3).  Every method takes and returns
-    descriptors and costs in their units.
+    (11 for ``extended``: s1 s2 s3 a1 a2 l1 r1 n1 c1 c2 c3).  Every method takes and
+    returns descriptors and costs in their units.  ``fit`` ends with
+    :func:`calibrate_costs` (module doc) unless ``calibrate`` is False.
     """
 
-    profile: DescriptorProfile = PROFILES['lab_scaled']
+    profile: DescriptorProfile = PROFILES['extended']
+    calibrate: bool = True
 
     def __init__(self, *args: Any, dim: int | None = None, **kwargs: Any) -> None:
         dim = self.profile.dim if dim is None else dim
@@ -123,7 +161,10 @@ class ScaledSelfOrganizingMap(SelfOrganizingMap):
         X = np.asarray(X, dtype=np.float64)
         if X.ndim == 2 and X.shape[1] == self.dim and X.shape[0] > 0:
             self.scaler_ = FeatureScaler.from_data(X, self.profile)
-        super().fit(self.scaler_.transform(X) if X.ndim == 2 else X, epochs=epochs)
+        Z = self.scaler_.transform(X) if X.ndim == 2 else X
+        super().fit(Z, epochs=epochs)
+        if self.calibrate and epochs:
+            self._set_prototypes(calibrate_costs(self.prototypes, Z, self.profile.n_features))
         return self
 
     def partial_fit(self, X: np.ndarray) -> ScaledSelfOrganizingMap:
