@@ -178,9 +178,10 @@ class CellStats:
         return out
 
     def plane(self, min_points: int = 1) -> np.ndarray:
-        """(K, 2) r1 = sqrt(l3) [m] (the points' sd across their best plane) and n1 [rad]
-        (that plane's inclination: angle of its normal from the z axis); NaN below
-        min_points points.
+        """(K, 2) roughness r1 [m] and inclination n1 [rad] of the points' best plane.
+
+        r1 = sqrt(l3), the points' sd across the plane; n1 the angle of the plane's normal
+        from the z axis.  NaN below min_points points.
         """
         out = np.full((len(self), 2), np.nan)
         enough = np.flatnonzero(self.count >= max(min_points, 1))
