@@ -213,8 +213,8 @@ def _check_inputs(
     protos = np.asarray(prototypes, dtype=np.float64)
     if protos.ndim != 2 or protos.shape[1] != nf + N_COSTS or protos.shape[0] == 0:
         raise ValueError(
-            f'prototypes must be (M, {nf + N_COSTS}) with M >= 1 for {nf} features '
-            f'({DIM} for d_sa), got {protos.shape}'
+            f'prototypes must be (M, {nf + N_COSTS}) with M >= 1 for a feature_image of '
+            f'{nf} features ({DIM} for d_sa), got {protos.shape}'
         )
     if not np.all(np.isfinite(protos)):
         raise ValueError('prototypes must be finite')
