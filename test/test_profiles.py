@@ -225,3 +225,31 @@ def test_mats_extended_profile_ranks_the_mat_and_detours_it(mats_scores):
     assert s.path_share.get('black_fabric_floor', 0.0) == 0.0
     assert s.delta_percent < 1.0
     assert abs(s.online_vs_batch_percent) < 1.0
+
+
+def test_simulate_mats_writes_the_lightness_bag(tmp_path):
+    pytest.importorskip('rclpy')
+    import json
+
+    from terrain_som.core.terrains import terrain_index
+    from terrain_som.ros import topics
+    from terrain_som.ros.bag import bag_info
+    from terrain_som.sim.cli import main
+    from terrain_som.sim.mats import MATS_DEMO_GOAL, MATS_DEMO_START, mats_world
+
+    out = tmp_path / 'mats'
+    assert main(['mats', '--out', str(out), '--duration', '20', '--no-progress']) == 0
+    info = bag_info(out)
+    assert info['topics'][topics.absolute(topics.CAMERA_POINTS)]['count'] == 20 * 0.2
+    truth = json.loads((out / 'ground_truth.json').read_text())
+    assert truth['scenario'] == 'mats'
+    assert truth['demo']['start'] == list(MATS_DEMO_START)
+    assert truth['demo']['goal'] == list(MATS_DEMO_GOAL)
+    world = mats_world(0)
+    # the mat: flat, the floor's a*, b*, far darker; on the start-goal line
+    mat = world.terrain == terrain_index('black_fabric_floor')
+    assert world.terrain_at(3.0, 2.0) == terrain_index('black_fabric_floor')
+    lab = world.lab.reshape(-1, 3)
+    on, off = lab[mat.ravel()].mean(axis=0), lab[~mat.ravel()].mean(axis=0)
+    assert off[0] - on[0] > 40.0 and np.allclose(on[1:], off[1:], atol=0.5)
+    assert np.ptp(world.height[mat]) < 0.01
