@@ -128,7 +128,13 @@ def compare_profiles(ds, zz: dict, cfg, simulated: bool = True) -> dict:
             cfg.seed, cfg.n_trail, cfg.n_test, cfg.n_test_labelled, profile='extended'
         )
         ds_ext = validate_dataset(
-            ext.T, ext.T_labels, ext.G, ext.G_labels, ext.G_true, 'simulator (extended)'
+            ext.T,
+            ext.T_labels,
+            ext.G,
+            ext.G_labels,
+            ext.G_true,
+            'simulator (extended)',
+            'extended',
         )
         trails = TrailsDataset(
             ds_ext.T, ds_ext.T_labels, ds_ext.G, ds_ext.G_labels, ds_ext.G_true, cfg.seed, 0.1
