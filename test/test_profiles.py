@@ -253,3 +253,28 @@ def test_simulate_mats_writes_the_lightness_bag(tmp_path):
     on, off = lab[mat.ravel()].mean(axis=0), lab[~mat.ravel()].mean(axis=0)
     assert off[0] - on[0] > 40.0 and np.allclose(on[1:], off[1:], atol=0.5)
     assert np.ptp(world.height[mat]) < 0.01
+
+
+def test_evaluation_reports_both_profiles_on_the_same_cells():
+    from terrain_som.eval.datasets import simulated_dataset, zigzag_grids
+    from terrain_som.eval.profiles import compare_profiles, profiles_markdown, scores_to_json
+    from terrain_som.eval.protocol import quick_config
+
+    cfg = quick_config(
+        trials=2, n_grids=2, n_trail=700, n_test=700, n_test_labelled=140, epochs=30
+    )
+    ds = simulated_dataset(cfg.seed, cfg.n_trail, cfg.n_test, cfg.n_test_labelled, None)
+    scores = compare_profiles(ds, zigzag_grids(ds, cfg.n_grids, cfg.seed), cfg)
+    paper, ext = scores['paper'], scores['extended']
+    assert (paper.dim, ext.dim) == (8, 11) and len(ext.per_terrain) == 7
+    assert len(ext.rank_correlation_trials) == len(ext.delta_trials) == 2
+    # measured: largest error 1.65 W (paper) vs 0.67 W (extended); the dark fabric floor
+    # 11.55 vs 12.53 W (true 13.2)
+    assert ext.max_abs_error < paper.max_abs_error
+    assert ext.per_terrain['black_fabric_floor'][0] > paper.per_terrain['black_fabric_floor'][0]
+    assert ext.rank_correlation >= paper.rank_correlation
+    md = profiles_markdown(scores)
+    assert f'| {ext.max_abs_error:.2f} |' in md and '## Descriptor profiles' in md
+    assert scores_to_json(scores)['extended']['per_terrain']['flat_floor'] == [
+        pytest.approx(v) for v in ext.per_terrain['flat_floor']
+    ]
