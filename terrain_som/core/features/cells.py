@@ -35,7 +35,7 @@ Validity
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
@@ -82,7 +82,9 @@ class FeatureSet:
     indices (K, 2) int (row = iy, col = ix); centres (K, 3) [m] cell centre x, y and mean
     z in the map frame; d_sa (K, 5); count (K,) points; complete (K,) bool (all 5 finite);
     lightness (K,) mean CIELAB L* (feature l1) and plane (K, 2) roughness [m] and
-    inclination [rad] (features r1, n1; None when not computed).
+    inclination [rad] (features r1, n1); when None they are computed on demand from
+    ``stats`` (the cells' statistics, ``min_points`` as for d_sa), so the paper's
+    profile pays nothing for them.
     """
 
     indices: np.ndarray
@@ -92,6 +94,8 @@ class FeatureSet:
     complete: np.ndarray
     lightness: np.ndarray | None = None
     plane: np.ndarray | None = None
+    stats: CellStats | None = field(default=None, repr=False, compare=False)
+    min_points: int = 1
 
     def __len__(self) -> int:
         return int(self.indices.shape[0])
@@ -101,8 +105,17 @@ class FeatureSet:
         prof = get_profile(profile)
         if prof.feature_fields == FEATURE_FIELDS:
             return self.d_sa
-        lum = np.full(len(self), np.nan) if self.lightness is None else self.lightness
-        plane = np.full((len(self), 2), np.nan) if self.plane is None else self.plane
+        lum, plane = self.lightness, self.plane
+        if lum is None:
+            lum = (
+                np.full(len(self), np.nan)
+                if self.stats is None
+                else self.stats.lightness(self.min_points)
+            )
+        if plane is None and any(f in prof.feature_fields for f in ('r1', 'n1')):
+            plane = None if self.stats is None else self.stats.plane(self.min_points)
+        if plane is None:
+            plane = np.full((len(self), 2), np.nan)
         return prof.select(np.column_stack([self.d_sa, lum, plane]))
 
 
@@ -560,7 +573,9 @@ class FeatureGrid:
             st.count.astype(np.int64),
             np.all(np.isfinite(d), axis=1),
             st.lightness(self.min_points),
-            st.plane(self.min_points),
+            None,
+            st,
+            self.min_points,
         )
 
     def valid_mask(self) -> np.ndarray:
