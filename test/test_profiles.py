@@ -278,3 +278,27 @@ def test_evaluation_reports_both_profiles_on_the_same_cells():
     assert scores_to_json(scores)['extended']['per_terrain']['flat_floor'] == [
         pytest.approx(v) for v in ext.per_terrain['flat_floor']
     ]
+
+
+def test_features_cloud_carries_the_extra_fields_by_name():
+    from terrain_som.core.descriptor import FEATURE_CLOUD_DTYPE, feature_cloud_dtype
+    from terrain_som.core.features import cloud
+
+    rng = np.random.default_rng(3)
+    grid = FeatureGrid(0.1, (1.0, 1.0), origin=(0.0, 0.0))
+    xyz = np.column_stack([rng.uniform(0, 1, (20000, 2)), 0.002 * rng.random(20000)])
+    rgb = rng.integers(0, 256, (20000, 3)).astype(np.uint8)
+    grid.integrate_cloud(xyz.astype(np.float32), rgb)
+    fs = grid.descriptors()
+    assert feature_cloud_dtype('paper') is FEATURE_CLOUD_DTYPE
+    paper_arr, ext_arr = cloud.to_array(fs), cloud.to_array(fs, 'extended')
+    assert paper_arr.dtype == FEATURE_CLOUD_DTYPE
+    names = ext_arr.dtype.names
+    assert names[:8] == FEATURE_CLOUD_DTYPE.names[:8] and names[8:] == ('l1', 'r1', 'n1', 'count')
+    for name in FEATURE_CLOUD_DTYPE.names:  # a reader of the paper's fields sees no change
+        assert np.array_equal(ext_arr[name], paper_arr[name])
+    back = cloud.from_array(ext_arr, grid.geometry)
+    assert np.allclose(back.features('extended'), fs.features('extended'), rtol=1e-6, atol=1e-6)
+    old = cloud.from_array(paper_arr, grid.geometry)
+    assert np.array_equal(old.d_sa, back.d_sa)
+    assert np.all(np.isnan(old.features('extended')[:, 5:]))

@@ -171,3 +171,21 @@ def get_profile(profile: str | DescriptorProfile | None) -> DescriptorProfile:
         raise ValueError(
             f'unknown descriptor profile {profile!r}; expected one of {", ".join(PROFILES)}'
         ) from None
+
+
+def feature_cloud_dtype(profile: str | DescriptorProfile | None = None) -> np.dtype:
+    """Point layout of /terrain_som/features for ``profile``.
+
+    ``paper``: :data:`FEATURE_CLOUD_DTYPE` itself; another profile adds its extra
+    feature fields by name after the d_sa fields (before ``count``), so a consumer that
+    reads the paper's fields by name reads either layout.
+    """
+    prof = get_profile(profile)
+    extra = [f for f in prof.feature_fields if f not in FEATURE_FIELDS]
+    if not extra:
+        return FEATURE_CLOUD_DTYPE
+    return np.dtype(
+        [('x', '<f4'), ('y', '<f4'), ('z', '<f4')]
+        + [(name, '<f4') for name in FEATURE_FIELDS + tuple(extra)]
+        + [('count', '<u4')]
+    )
