@@ -259,7 +259,6 @@ def run(
         'odom_received': pn.counters['odom.received'],
         'battery_received': pn.counters['battery.received'],
         'clouds_stale': fn.counters['cloud.stale'],
-        'clouds_received': fn.counters['cloud.received'],
         'max_waiting_clouds': max((s[4] for s in samples), default=0),
         'samples': samples,
         'warmup': warmup,
