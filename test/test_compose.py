@@ -59,7 +59,7 @@ def start_run(state_dir: Path, *extra: str) -> subprocess.Popen:
     return proc
 
 
-def stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 10.0) -> tuple:
+def stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 30.0) -> tuple:
     proc.send_signal(sig)
     try:
         out, err = proc.communicate(timeout=timeout)
@@ -97,7 +97,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
             return {n for n, _ in node.get_node_names_and_namespaces()}
 
         wait_for(
-            lambda: set(NODE_NAMES) <= names() or proc.poll() is not None, 30, 'the five nodes'
+            lambda: set(NODE_NAMES) <= names() or proc.poll() is not None, 60, 'the five nodes'
         )
         assert proc.poll() is None, proc.stderr.read()[-2000:]
         assert set(NODE_NAMES) <= names()
@@ -120,14 +120,15 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
             )
             for t in topics.INPUT_TOPICS
         ]
-        wait_for(lambda: all(p.get_subscription_count() > 0 for p in drivers), 15, 'the inputs')
-        # each subscriber appears on its own, once its node has seen the publisher
-        wait_for(lambda: node.count_subscribers(topics.ODOM) >= 5, 15, 'the odometry subscribers')
+        wait_for(lambda: all(p.get_subscription_count() > 0 for p in drivers), 60, 'the inputs')
+        # each subscriber appears on its own, once its node has seen the publisher (the
+        # bounds are liveness bounds: a loaded machine compiling kernels takes tens of s)
+        wait_for(lambda: node.count_subscribers(topics.ODOM) >= 5, 60, 'the odometry subscribers')
 
         def graph():
             return dict(node.get_topic_names_and_types())
 
-        wait_for(lambda: all(t in graph() for t in expected), 10, 'the contract topics')
+        wait_for(lambda: all(t in graph() for t in expected), 60, 'the contract topics')
         g = graph()
         for t, ty in expected.items():
             assert g[t] == [ty], t
@@ -148,7 +149,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
 
         # the learner stores what it gets: one gait cycle (no cell features: no descriptor)
         pub = node.create_publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos())
-        wait_for(lambda: pub.get_subscription_count() >= 1, 10, 'the learner to match')
+        wait_for(lambda: pub.get_subscription_count() >= 1, 60, 'the learner to match')
         m = Vector3Stamped()
         m.header.stamp = seconds_to_stamp(1.7e9)
         m.vector.x, m.vector.y, m.vector.z = 10.0, 0.02, 0.001
@@ -184,7 +185,7 @@ def test_run_subset_and_sigint(tmp_path) -> None:
 
         wait_for(
             lambda: {'proprioception_node', 'learner_node'} <= names() or proc.poll() is not None,
-            30,
+            60,
             'two nodes',
         )
         time.sleep(0.5)
