@@ -34,8 +34,6 @@
     min_points: 8            # points a cell needs before its features are published
     support_radius: 0        # >0: a cell's features are those of the (2r+1)^2 cells around it
     max_range: 3.0           # points farther than this from the camera are ignored [m]
-    min_range: 0.1           # points closer than this to the camera are invalid [m]
-                             # (as are NaN points and exact (0, 0, 0), RealSense's "no depth")
     publish_rate: 1.0        # rate of /terrain_som/features [Hz]
     cloud_queue_depth: 1     # clouds waiting for the callback; 1 = always the newest frame
     cloud_reliability: auto  # auto adapts to the camera driver (most offer best effort);
@@ -55,8 +53,6 @@
     max_gap: 1.0             # longest gap allowed in any stream inside a window [s]
     min_distance: 0.02       # windows travelling less than this are dropped [m]
     max_invalid_fraction: 0.05  # share of invalid samples tolerated in a window
-    stream_timeout: 5.0      # a stream silent this long (arrival time) is given up for the
-                             # windows the others passed: they drop as 'silent' [s]
 
 /**/learner_node:
   ros__parameters:
@@ -73,8 +69,6 @@
     seed: 0                  # seed of every random choice of the learner
     footprint_radius: 0.15   # radius of the robot footprint swept in a gait cycle [m]
     max_cells_per_cycle: 20  # cap on descriptors formed from one gait cycle
-    pairing_wait: 10.0       # poses wait for the features stamped after them, gait costs for
-                             # the poses of their window, at most this long (arrival time) [s]
 
 /**/costmap_node:
   ros__parameters:
