@@ -34,6 +34,8 @@
     min_points: 8            # points a cell needs before its features are published
     support_radius: 0        # >0: a cell's features are those of the (2r+1)^2 cells around it
     max_range: 3.0           # points farther than this from the camera are ignored [m]
+    min_range: 0.1           # points closer than this to the camera are invalid [m]
+                             # (as are NaN points and exact (0, 0, 0), RealSense's "no depth")
     publish_rate: 1.0        # rate of /terrain_som/features [Hz]
     cloud_queue_depth: 1     # clouds waiting for the callback; 1 = always the newest frame
     cloud_reliability: auto  # auto adapts to the camera driver (most offer best effort);
@@ -53,6 +55,8 @@
     max_gap: 1.0             # longest gap allowed in any stream inside a window [s]
     min_distance: 0.02       # windows travelling less than this are dropped [m]
     max_invalid_fraction: 0.05  # share of invalid samples tolerated in a window
+    stream_timeout: 5.0      # a stream silent this long (arrival time) is given up for the
+                             # windows the others passed: they drop as 'silent' [s]
 
 /**/learner_node:
   ros__parameters:
@@ -69,6 +73,12 @@
     seed: 0                  # seed of every random choice of the learner
     footprint_radius: 0.15   # radius of the robot footprint swept in a gait cycle [m]
     max_cells_per_cycle: 20  # cap on descriptors formed from one gait cycle
+    pairing_wait: 10.0       # gait costs wait for the poses of their window (and, with
+                             # features_by_stamp, poses for the features stamped after
+                             # them) at most this long (arrival time) [s]
+    features_by_stamp: false # true: a features message applies to the poses stamped after
+                             # it, whatever the delivery order; false: from its arrival on
+                             # (on the yard the demo's path was better so; README)
 
 /**/costmap_node:
   ros__parameters:

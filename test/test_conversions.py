@@ -242,7 +242,10 @@ def test_cloud_xyz_rgb_standard_layouts(
         end += colour_gap + 4
     msg = make_cloud(fields, end + tail, big, height, width, row_pad, seed)
     msg = roundtrip(msg)
-    xyz, rgb = pc.cloud_xyz_rgb(msg)
+    if big:  # refused by default: no driver publishes big-endian clouds
+        with pytest.raises(ConversionError, match='big-endian'):
+            pc.cloud_xyz_rgb(msg)
+    xyz, rgb = pc.cloud_xyz_rgb(msg, allow_big_endian=True)
     order = '>' if big else '<'
     for k in range(height * width):
         i, j = divmod(k, width)
@@ -273,9 +276,9 @@ def test_cloud_xyz_rgb_any_field_types(layout, height, width, row_pad, seed):
     colour = next((byname[n] for n in ('rgb', 'rgba') if n in byname), None)
     if colour is not None and (STRUCT[colour.datatype][1] != 4 or colour.count != 1):
         with pytest.raises(ConversionError, match=f"'{colour.name}'"):
-            pc.cloud_xyz_rgb(msg)
+            pc.cloud_xyz_rgb(msg, allow_big_endian=True)
         return
-    xyz, rgb = pc.cloud_xyz_rgb(msg)
+    xyz, rgb = pc.cloud_xyz_rgb(msg, allow_big_endian=True)
     for k in range(height * width):
         i, j = divmod(k, width)
         with np.errstate(over='ignore'):  # float64 beyond float32 -> inf

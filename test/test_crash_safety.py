@@ -7,7 +7,8 @@ saved).  The parent SIGKILLs it at seeded random moments (a random delay, right 
 acknowledgement, or as a background refit starts) at least 20 times and restarts it on the
 same state directory.  A restart replays the bag from the start; gait cycles already in the
 trail are de-duplicated by their end stamp (a cycle whose stamp is the trail's last one
-stores only the descriptors missing from the trail, so a torn batch is completed).  At the
+stores, once the learner has paired it, only the descriptors missing from the trail, so
+a torn batch is completed).  At the
 end the trail must equal the uninterrupted run's, and the model must equal
 learning.reconstruct(trail) (and the uninterrupted run's model) once no refit is pending.
 """
@@ -67,16 +68,18 @@ CHILD = textwrap.dedent("""
     callbacks = bus.callbacks[topics.absolute(topics.GAIT_COSTS)]
     store = callbacks[0]
 
-    def dedup(msg):
-        end = stamp_to_seconds(msg.header.stamp)
-        if end > last:
+    def dedup(msg):  # cycles already in the trail are not paired again
+        if stamp_to_seconds(msg.header.stamp) >= last:
             store(msg)
-        elif end == last:   # the batch being stored when killed: complete it
-            c, wl = msg.vector, node.params['window_length']
-            X = learner.form_descriptors(end - wl, end, c.x, c.y, c.z)
-            if len(X) > n_last:
-                learner.add_descriptors(np.full(len(X) - n_last, end), X[n_last:])
     callbacks[0] = dedup
+    store_cycle = learner._store_cycle
+
+    def complete(start, end, X):  # the batch being stored when killed: complete it
+        if end > last:
+            store_cycle(start, end, X)
+        elif end == last and len(X) > n_last:
+            learner.add_descriptors(np.full(len(X) - n_last, end), X[n_last:])
+    learner._store_cycle = complete
     names = {'stored': 'ACK', 'refit_started': 'REFIT', 'refit_done': 'REFIT_DONE'}
     learner.on_event = lambda name, info: name in names and print(
         names[name], info.get('n_samples', info.get('target')), flush=True)

@@ -582,3 +582,267 @@ def test_pose_decimation_gives_the_same_descriptors(tmp_path, monkeypatch):
     fast, skipped_fast = run(0.25, 'fast')
     assert skipped_exact == 0 and skipped_fast > 1000
     np.testing.assert_array_equal(fast, exact)
+
+
+# ------------------------------------------------------------------ stamp order of the inputs
+
+T0 = 100.0  # stamps of the ordering tests start here (0 means "not stamped")
+
+
+def _scenario(shape=(10, 40), seconds=30.0, rate=50.0, speed=0.1):
+    """Streams of a walk along y = 0.55 m: poses, feature grids every 2.5 s, gait cycles.
+
+    Features: d_sa (r, c, k, 1, 2) of message k for every cell, 999 under the footprint
+    at the message's stamp (legs occlude them), and row 6 only from message 6 on (its
+    cells entered the footprint without features: the post-contact fallback).
+    Returns {'pose': [...], 'features': [...], 'cycle': [...]} of (kind, stamp, payload).
+    """
+    sweep = FootprintSweep(0.15, GridGeometry(0.1, (0.0, 0.0), shape))
+    ts = T0 + np.arange(0.0, seconds + 1.0, 1.0 / rate)
+    xs = 0.25 + speed * (ts - T0)
+    poses = [('pose', float(t), (float(x), 0.55)) for t, x in zip(ts, xs)]
+    features = []
+    for k, s in enumerate(T0 + np.arange(0.0, seconds, 2.5) + 0.3):
+        x = 0.25 + speed * (s - T0)
+        under = set(map(tuple, sweep.disc(x, 0.55).tolist()))
+        cells = [(r, c) for r in range(shape[0]) for c in range(shape[1]) if r != 6 or k >= 6]
+
+        def value(r, c, k=k, under=under):
+            return [999.0] * 5 if (r, c) in under else [r, c, k, 1.0, 2.0]
+
+        features.append(('features', float(s), _grid_features(shape, value, cells)))
+    cycles = [
+        ('cycle', T0 + e, (T0 + e - 10.0, T0 + e, 10.0 + e, 0.1, 0.001)) for e in (10, 20, 30)
+    ]
+    return {'pose': poses, 'features': features, 'cycle': cycles}
+
+
+def _by_stamp(streams):
+    return sorted((e for s in streams.values() for e in s), key=lambda e: e[1])
+
+
+def _interleave(streams, seed):
+    """A random arrival order that keeps each stream's own order (one DDS topic each)."""
+    rng = np.random.default_rng(seed)
+    lists = [list(s) for s in streams.values()]
+    pos = [0] * len(lists)
+    out = []
+    while any(p < len(s) for p, s in zip(pos, lists)):
+        left = np.array([len(s) - p for p, s in zip(pos, lists)], dtype=float)
+        j = rng.choice(len(lists), p=left / left.sum())
+        out.append(lists[j][pos[j]])
+        pos[j] += 1
+    return out
+
+
+def _deliver(order, events, ticks=0.0):
+    """Feed ``events`` to an InputOrder; return the paired cycles (flushed at the end)."""
+    out = []
+    for kind, stamp, payload in events:
+        if kind == 'pose':
+            out += order.submit_pose(stamp, *payload)
+        elif kind == 'features':
+            out += order.submit_features(payload, stamp)
+        elif kind == 'cycle':
+            out += order.submit_cycle(*payload)
+        if ticks:
+            out += order.tick(ticks)
+    return out + order.flush()
+
+
+def _ordered(shape=(10, 40), wait_s=10.0, by_stamp=True):
+    from terrain_som.core.learning import InputOrder, Pairing
+
+    pairing = Pairing(GridGeometry(0.1, (0.0, 0.0), shape), 0.15, 1000)
+    return InputOrder(pairing, wait_s, features_by_stamp=by_stamp)
+
+
+def _cycles_key(cycles):
+    return [(c.start, c.end, c.outcome.value, c.X.tobytes()) for c in cycles]
+
+
+def test_ordered_pairing_by_stamp():
+    """In stamp order: pre-contact snapshots, the fallback for row 6, the whole window."""
+    from terrain_som.core.learning import CycleOutcome
+
+    s = _scenario()
+    cycles = _deliver(_ordered(), _by_stamp(s))
+    assert [(c.start, c.end) for c in cycles] == [
+        (T0, T0 + 10),
+        (T0 + 10, T0 + 20),
+        (T0 + 20, T0 + 30),
+    ]
+    assert all(c.outcome is CycleOutcome.PAIRED for c in cycles)
+    first = cycles[0].X
+    assert not np.any(cycles[0].X[:, :5] == 999.0)  # never the occluded values
+    assert sorted({(int(r), int(c)) for r, c in first[:, :2]}) == [
+        (r, c) for r in (4, 5) for c in range(1, 14)
+    ]  # x from 0.25 to 1.25 m exactly (interpolated at the end); row 6: see below
+    for r, c, k in first[:, :3]:
+        if c <= 3:  # in the footprint at the first pose, before any features: the
+            # fallback, the latest features before the first pose at or after 110 s
+            assert k == 3, (r, c, k)
+        elif r == 5:  # pre-contact: entered at t = c - 3.5 s, messages at 2.5 k + 0.3 s
+            assert k == np.floor((c - 3.5 - 0.3) / 2.5), (r, c, k)
+    # row 6 has features only from message 6 (115.3 s) on: none before 110 s for the
+    # first cycle; in the second, the cells that entered the footprint before 115.3 s
+    # (0.112 m ahead of their centre: t = c - 3.12 s) fall back on message 7 (the last
+    # before the first pose at or after 120 s), the later ones have pre-contact features
+    second = cycles[1].X
+    row6 = {int(c): k for r, c, k in second[:, :3] if r == 6}
+    assert sorted(row6) == list(range(11, 24))
+    for c, k in row6.items():
+        assert k == (7 if c - 3.12 < 15.3 else np.floor((c - 3.12 - 0.3) / 2.5)), (c, k)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1))
+def test_ordered_pairing_does_not_depend_on_the_delivery_order(seed):
+    """Any interleaving of the three streams (each in its own order) pairs the same."""
+    s = _scenario()
+    ref = _cycles_key(_deliver(_ordered(), _by_stamp(s)))
+    got = _cycles_key(_deliver(_ordered(), _interleave(s, seed)))
+    assert got == ref
+
+
+def test_gait_costs_before_their_poses_and_features_last():
+    s = _scenario()
+    ref = _cycles_key(_deliver(_ordered(), _by_stamp(s)))
+    early = s['cycle'] + s['pose'] + s['features']  # costs first, features after all poses
+    assert _cycles_key(_deliver(_ordered(), early)) == ref
+    late = s['pose'] + s['features'] + s['cycle']  # costs long after (within 60 s)
+    assert _cycles_key(_deliver(_ordered(), late)) == ref
+
+
+def test_bounded_waits_release_poses_and_short_cycles():
+    """No features for wait_s: poses go on without them; no poses for wait_s: the cycle
+    is paired with the poses there are (arrival clock from tick())."""
+    from terrain_som.core.learning import CycleOutcome
+
+    order = _ordered(wait_s=2.0)
+    s = _scenario()
+    for kind, stamp, payload in _by_stamp(s):
+        if kind == 'features' and stamp > T0 + 5:
+            break
+        if kind == 'pose':
+            order.submit_pose(stamp, *payload)
+        elif kind == 'features':
+            order.submit_features(payload, stamp)
+    held = order.held['poses']
+    assert held > 0  # poses after the last features message wait for the next one
+    assert order.tick(1.0) == [] and order.held['poses'] == held
+    order.tick(1.5)  # 2.5 s without features > wait_s
+    assert order.held['poses'] == 0 and order.counters['poses_released_unordered'] == held
+    got = order.submit_cycle(T0, T0 + 10.0, 1.0, 2.0, 3.0)  # its poses will never come
+    assert got == [] and order.held['cycles'] == 1
+    got = order.tick(2.5)
+    assert len(got) == 1 and got[0].outcome is CycleOutcome.SHORT_OF_POSES
+    assert len(got[0].X) > 0 and order.counters['cycles_short_of_poses'] == 1
+
+
+def test_unstamped_and_foreign_clock_features_apply_on_arrival():
+    order = _ordered()
+    shape = (10, 40)
+    order.submit_pose(T0, 0.25, 0.55)
+    order.submit_features(_grid_features(shape, _pre), 0.0)  # not stamped
+    order.submit_features(_grid_features(shape, _pre), 1.7e9)  # wall clock vs bag time
+    assert order.counters['features_unordered'] == 2 and order.held['features'] == 0
+    for k in range(1, 300):
+        order.submit_pose(T0 + 0.02 * k, 0.25 + 0.002 * k, 0.55)
+    assert order.held['poses'] == 300  # they wait for stamped features, up to wait_s ...
+    order.tick(10.5)
+    assert order.held['poses'] == 0
+    for k in range(300, 600):  # ... and go on without them while none comes
+        order.submit_pose(T0 + 0.02 * k, 0.25 + 0.002 * k, 0.55)
+        assert order.held['poses'] == 0
+    (c,) = order.submit_cycle(T0, T0 + 10.0, 1.0, 2.0, 3.0)
+    np.testing.assert_array_equal(c.X[:, 2], 0.5)  # the _pre features
+
+
+def test_learner_submit_stores_in_stamp_order(tmp_path):
+    """OnlineLearner.submit_*: the cycles paired by the ordering land in the trail."""
+    s = _scenario()
+    ref = _deliver(_ordered(), _by_stamp(s))
+    with _learner(tmp_path, (10, 40), features_by_stamp=True) as learner:
+        stored = []
+        for kind, stamp, payload in _interleave(s, 11):
+            if kind == 'pose':
+                stored += learner.submit_pose(stamp, *payload)
+            elif kind == 'features':
+                stored += learner.submit_features(payload, stamp)
+            else:
+                stored += learner.submit_gait_cycle(*payload)
+        stored += learner.flush_inputs()
+        assert _cycles_key(stored) == _cycles_key(ref)
+        stamps, T = learner.trail()
+        np.testing.assert_array_equal(T, np.concatenate([c.X for c in ref]))
+        np.testing.assert_array_equal(
+            stamps, np.repeat([c.end for c in ref], [len(c.X) for c in ref])
+        )
+        assert learner.counters['cycles'] == 3
+
+
+def test_features_held_while_odometry_lags_are_bounded():
+    from terrain_som.core.learning.ordering import MAX_HELD_FEATURES
+
+    order, shape = _ordered(), (10, 40)
+    order.submit_pose(T0, 0.25, 0.55)
+    for k in range(40):  # the features run ahead of a stalled odometry
+        order.submit_features(_grid_features(shape, _pre), T0 + 1.0 + k)
+        assert order.held['features'] <= MAX_HELD_FEATURES
+    assert order.counters['features_unordered'] == 40 - MAX_HELD_FEATURES
+    order.submit_pose(T0 + 30.5, 0.3, 0.55)  # odometry resumes: what precedes it applies
+    assert order.held['features'] == 10 and order.held['poses'] == 0  # T0 + 31 .. 40 wait
+    order.submit_pose(T0 + 45.0, 0.35, 0.55)  # waits for features stamped after it
+    assert order.held == {'poses': 1, 'features': 10, 'cycles': 0}
+    order.submit_features(_grid_features(shape, _pre), T0 + 46.0)
+    assert order.held == {'poses': 0, 'features': 1, 'cycles': 0}
+
+
+def _arrival_reference(events):
+    """The direct Pairing (no ordering): observe in the given order, pair each cost on arrival."""
+    from terrain_som.core.learning import Pairing
+
+    pairing = Pairing(GridGeometry(0.1, (0.0, 0.0), (10, 40)), 0.15, 1000)
+    out = []
+    for kind, stamp, payload in events:
+        if kind == 'pose':
+            pairing.observe_pose(stamp, *payload)
+        elif kind == 'features':
+            pairing.observe_features(payload)
+        else:
+            out.append((payload[0], payload[1], pairing.form_descriptors(*payload).tobytes()))
+    return out
+
+
+def test_arrival_mode_gait_costs_wait_for_their_poses():
+    """Default mode: features apply as they arrive, nothing is held but the gait costs; a
+    cost delivered before the poses of its window pairs as if it had come after them."""
+    s = _scenario()
+    ref = _arrival_reference(_by_stamp(s))
+    assert len(ref) == 3 and all(len(X) > 0 for _, _, X in ref)
+    in_step = _deliver(_ordered(by_stamp=False), _by_stamp(s))
+    assert [(c.start, c.end, c.X.tobytes()) for c in in_step] == ref
+    early = sorted(_by_stamp(s), key=lambda e: e[1] - (15.0 if e[0] == 'cycle' else 0.0))
+    for cycle in s['cycle']:  # each cost comes 15 s before the last poses of its window
+        last = next(e for e in s['pose'] if e[1] >= cycle[2][1])
+        assert early.index(cycle) < early.index(last)
+    order = _ordered(by_stamp=False)
+    got = []
+    for event in early:
+        got += _deliver_one(order, event)
+        assert order.held['poses'] == 0 and order.held['features'] == 0
+    got += order.flush()
+    assert [(c.start, c.end, c.X.tobytes()) for c in got] == ref
+    # the direct pairing of a cost that came early misses the rest of its window
+    short = _arrival_reference(early)
+    assert [len(X) for _, _, X in short] != [len(X) for _, _, X in ref]
+
+
+def _deliver_one(order, event):
+    kind, stamp, payload = event
+    if kind == 'pose':
+        return order.submit_pose(stamp, *payload)
+    if kind == 'features':
+        return order.submit_features(payload, stamp)
+    return order.submit_cycle(*payload)

@@ -112,6 +112,10 @@ def test_params_file_matches_declarations():
         ('proprioception_node', {'window_length': 0.0}, "'window_length'"),
         ('costmap_node', {'novelty_policy': 'ignore'}, 'not one of unknown, max'),
         ('planner_node', {'cost_min': float('nan')}, 'must be finite'),
+        ('feature_node', {'min_range': 3.0}, 'min_range must be smaller than max_range'),
+        ('feature_node', {'min_range': -0.1}, "'min_range' = -0.1 is outside"),
+        ('proprioception_node', {'stream_timeout': 0.0}, "'stream_timeout' = 0.0 is outside"),
+        ('learner_node', {'pairing_wait': 0.0}, "'pairing_wait' = 0.0 is outside"),
     ],
 )
 def test_bad_parameters_are_refused_with_their_name(node, values, needle):

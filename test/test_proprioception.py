@@ -264,6 +264,8 @@ def test_drop_invalid_beyond_tolerance(stream, bad):
     assert [c.start for c in cycles] == [0, 20, 30]
     assert agg.counters['dropped_invalid'] == 1 and reasons == ['invalid']
     assert stream.replace('odom', 'odometry') in agg.last_drop_reason
+    if stream == 'power':
+        assert 'power samples unknown' in agg.last_drop_reason
 
 
 def test_invalid_within_tolerance_left_out():
@@ -349,31 +351,100 @@ def test_flush_and_truncated_last_window():
     assert [c.start for c in out2] == [0, 10] and agg2.counters['dropped_gap'] == 1
 
 
-def test_silent_stream_force_closes_and_memory_bounded():
-    s = make_streams(duration=200.0)
-    s['power'] = [e for e in s['power'] if e[0] < 20.0]
-    agg = GaitCycleAggregator(max_lag=30.0)
-    peak = 0
-    out = []
-    for e in by_stamp(s):
+def feed_at_1x(agg, events, tick=0.5):
+    """Feed events in stamp order with the arrival clock ticking as at a 1x replay."""
+    out, peak, clock = [], 0, None
+    for e in events:
+        if clock is None:
+            clock = e[0]
+        while e[0] - clock >= tick:
+            out += agg.tick(tick)
+            clock += tick
         out += feed(agg, [e])
         peak = max(peak, sum(agg.buffered().values()))
+    return out, peak
+
+
+def test_silent_stream_closes_windows_as_silent_and_memory_bounded():
+    s = make_streams(duration=200.0)
+    s['power'] = [e for e in s['power'] if e[0] < 20.0]
+    agg = GaitCycleAggregator(stream_timeout=5.0)
+    reasons = []
+    agg.on_drop = lambda r, m: reasons.append(r)
+    out, peak = feed_at_1x(agg, by_stamp(s))
     assert [c.start for c in out] == [0, 10]
-    assert agg.counters['forced_closures'] > 0
-    assert agg.counters['dropped_gap'] >= 14
-    assert peak <= (10 + 30 + 1) * (20 + 50) + 100  # L + max_lag of odom + imu, not 200 s
+    # every later window is closed without the power stream, each one named 'silent'
+    assert agg.counters['dropped_silent'] >= 17 and set(reasons) == {'silent'}
+    assert 'power silent for' in agg.last_drop_reason
+    assert 'last sample at 19.9' in agg.last_drop_reason
+    assert agg.counters['silent_closures'] == 18  # [10, 20) .. [180, 190)
+    assert peak <= (10 + 5 + 1) * (20 + 50) + 100  # L + stream_timeout of odom + imu
+    # without the arrival clock nothing is given up: from [10, 20) on (power ends at
+    # 19.91 s, inside it) the windows wait for the power, whatever the others' lead
+    agg2 = GaitCycleAggregator()
+    assert feed(agg2, by_stamp(s)) == out[:1] and agg2.counters['windows_dropped'] == 0
 
 
 def test_missing_stream_never_started_bounded():
     s = make_streams(duration=200.0)
     s['power'] = []
     agg = GaitCycleAggregator()
-    peak = 0
-    for e in by_stamp(s):
-        feed(agg, [e])
-        peak = max(peak, sum(agg.buffered().values()))
-    assert peak <= (10 + 30 + 1) * (20 + 50) + 100
+    out, peak = feed_at_1x(agg, by_stamp(s))
+    assert out == [] and peak <= (10 + 5 + 1) * (20 + 50) + 100
     assert agg.counters['windows_published'] == 0
+    assert agg.counters['dropped_silent'] >= 18
+    assert 'power silent' in agg.last_drop_reason and 'never started' in agg.last_drop_reason
+
+
+def test_buffer_cap_bounds_memory_without_a_clock():
+    s = make_streams(duration=100.0)
+    s['power'] = []
+    agg = GaitCycleAggregator(max_buffered=2000)
+    _, peak = feed_at_1x(agg, by_stamp(s), tick=math.inf)  # the clock never ticks
+    assert peak <= 2000 + 10 * 70 and agg.counters['overflow_closures'] > 0
+    assert agg.counters['windows_published'] == 0
+
+
+def executor_order(streams, turns_per_tick=None):
+    """Arrival order of rclpy's executor on a full-speed replay: one message per stream
+    and turn, so the 10 Hz stream runs 5x ahead of the 50 Hz one in stamp time.
+    With ``turns_per_tick`` an ('tick',) event is inserted every so many turns."""
+    lists = [list(v) for v in streams.values()]
+    out, turn = [], 0
+    while any(lists):
+        for lst in lists:
+            if lst:
+                out.append(lst.pop(0))
+        turn += 1
+        if turns_per_tick and turn % turns_per_tick == 0:
+            out.append((None, 'tick', 0.5))
+    return out
+
+
+def feed_with_ticks(agg, events):
+    out = []
+    for e in events:
+        out += agg.tick(e[2]) if e[1] == 'tick' else feed(agg, [e])
+    return out
+
+
+def test_streams_out_of_step_give_the_same_cycles():
+    """The battery 150 s of stamps ahead of the IMU (a --max-speed replay over DDS): the
+    windows wait for the IMU, none closes on the lead of another stream."""
+    s = make_streams(duration=200.0, power_hz=10, odom_hz=25, imu_hz=50)
+    ref = feed(GaitCycleAggregator(), by_stamp(s))
+    assert len(ref) == 19
+    order = executor_order(s, turns_per_tick=200)
+    power_at = {id(e): k for k, e in enumerate(order)}
+    lead = max(
+        e[0] - max((f[0] for f in order[: power_at[id(e)]] if f[1] == 'imu'), default=0)
+        for e in order
+        if e[1] == 'power'
+    )
+    assert lead > 150.0
+    agg = GaitCycleAggregator()
+    assert feed_with_ticks(agg, order) == ref
+    assert agg.counters['windows_dropped'] == 0 and agg.counters['late_samples'] == 0
 
 
 def test_forward_jump_skips_empty_windows_fast():
@@ -395,6 +466,8 @@ def test_invalid_stamp_and_bad_parameters():
         {'min_distance': -0.1},
         {'max_invalid_fraction': 1.5},
         {'time_jump': float('nan')},
+        {'stream_timeout': 0.0},
+        {'max_buffered': 0},
     ):
         with pytest.raises(ValueError):
             GaitCycleAggregator(**kw)

@@ -371,7 +371,9 @@ def graph(tmp_path_factory):
     # keeps only the newest: DDS would drop the others before the node can count them)
     params = {
         FeatureNode: {'publish_rate': 10.0, 'cloud_queue_depth': 10},
-        ProprioceptionNode: {},
+        # streams silent for 0.5 s (between the fuzz batches of other topics) are given up
+        # for the open windows, so windows close and late samples are exercised too
+        ProprioceptionNode: {'stream_timeout': 0.5},
         LearnerNode: {'state_dir': str(state), 'min_samples': 10**9},
         CostmapNode: {'publish_rate': 10.0},
         PlannerNode: {},

@@ -5,7 +5,10 @@ plus a copy whose topics have other names (/robot/...) and an MCAP file cut in t
 The reference is the in-process (``--into-graph``) replay: deterministic, so the DDS
 replays must give exactly its gait costs, and a second in-process replay exactly its
 model.  The learner refits every 30 descriptors here (min_samples = retrain_every = 30)
-so that several background refits run during one replay.  Timings are printed (pytest -s).
+so that several background refits run during one replay.  A 60 s bag at other stream
+rates (IMU 50 Hz, odometry 25 Hz, battery 10 Hz, a 640 x 480 cloud every 5 s) is replayed
+over DDS at full speed, 5x and 1x: the streams reach the nodes out of step, the gait
+costs must still be the in-process ones.  Timings are printed (pytest -s).
 """
 
 from __future__ import annotations
@@ -113,6 +116,7 @@ def into_graph(bag: Path, state_dir: Path, remap: dict | None = None) -> dict:
             'costs': cost_rows(costs),
             'protos': learner.model.prototypes.copy() if fitted else None,
             'samples': learner.n_samples,
+            'trail': learner.trail()[1],
             'refits': learner.counters['refits_done'],
             'stats': stats,
         }
@@ -289,20 +293,41 @@ def test_into_graph_truncated_bag_delivers_then_fails(bags, reference, tmp_path)
 
 
 def dds_replay(
-    bag: Path, state_dir: Path, expected: int | None, *speed: str, returncode: int = 0
+    bag: Path,
+    state_dir: Path,
+    expected: int | None,
+    *speed: str,
+    returncode: int = 0,
+    inspect=None,
+    node_params: dict | None = None,
 ) -> tuple[np.ndarray, float, subprocess.CompletedProcess]:
     """Composed nodes here, ``terrain_som replay`` in a subprocess; gait costs received.
 
-    Waits (up to 15 s after the replay ended) for ``expected`` gait costs, then 0.3 s more
-    so that extra ones would be seen too; ``expected=None``: until no new cost came for
-    3 s.  The replay must exit with ``returncode``.
+    After the replay, waits until the proprioception node has taken every battery, odom
+    and IMU message of the bag from its queues, or has taken none for 5 s (up to 120 s:
+    on this shared machine the nodes can lag the replay by tens of seconds), then up to
+    10 s for ``expected`` gait costs and 0.3 s more so that extra ones would be seen too;
+    ``expected=None``: until no new cost came for 3 s.  The replay must exit with ``returncode``.
+    ``inspect(graph)`` is called last, before the nodes stop; ``node_params`` adds
+    parameters by node name.
     """
     from geometry_msgs.msg import Vector3Stamped
     from rosgraph import RosGraph
 
+    from terrain_som.ros.bag import bag_info
     from terrain_som.ros.compose import node_classes
+    from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
 
     params = {'learner_node': {'state_dir': str(state_dir), **LEARNER}}
+    for name, extra in (node_params or {}).items():
+        params[name] = {**params.get(name, {}), **extra}
+    by_type = {'sensor_msgs/msg/BatteryState': 'battery', 'nav_msgs/msg/Odometry': 'odom'}
+    by_type['sensor_msgs/msg/Imu'] = 'imu'
+    inputs = {}
+    if returncode == 0:
+        for t in bag_info(bag)['topics'].values():
+            if t['type'] in by_type:
+                inputs[by_type[t['type']]] = t['count']
     with RosGraph({cls: params.get(name, {}) for name, cls in node_classes().items()}) as g:
         got = g.collect(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(1000))
         g.wait_matched_publishers(topics.GAIT_COSTS)
@@ -310,6 +335,24 @@ def dds_replay(
         res = cli('replay', str(bag), *speed)
         wall = time.perf_counter() - t0
         assert res.returncode == returncode, res.stderr[-3000:]
+        proprio = g.node(ProprioceptionNode)
+
+        def taken() -> tuple[int, ...]:
+            return tuple(proprio.counters[f'{k}.received'] for k in inputs)
+
+        # until every input message is taken, or none was for 5 s (the replay's writers
+        # give the readers 5 s to acknowledge the tail before it exits)
+        deadline, last, since = time.monotonic() + 120.0, None, time.monotonic()
+
+        def missing() -> bool:
+            return any(n < want for n, want in zip(taken(), inputs.values()))
+
+        while missing() and time.monotonic() < deadline:
+            if taken() != last:
+                last, since = taken(), time.monotonic()
+            elif time.monotonic() - since > 5.0:
+                break
+            time.sleep(0.05)
         # a liveness bound, not a speed test: at --max-speed the nodes work through what
         # DDS queued for them (KEEP_ALL) long after the replay has returned
         end = time.monotonic() + (15.0 if expected is None else 180.0)
@@ -322,6 +365,8 @@ def dds_replay(
             while len(got) < expected and time.monotonic() < end:
                 time.sleep(0.05)
             time.sleep(0.3)
+        if inspect is not None:
+            inspect(g)
         return cost_rows(list(got)), wall, res
 
 
@@ -377,6 +422,94 @@ def test_dds_max_speed_gives_the_reference_gait_costs(dds_bags, tmp_path) -> Non
         f'(process included); {res.stdout.strip()}'
     )
     assert np.array_equal(costs, ref)
+
+
+OUT_OF_STEP_SECONDS = 60.0
+
+
+@pytest.fixture(scope='session')
+def out_of_step_bag(tmp_path_factory) -> dict:
+    """A 60 s yard bag at rates other than the simulator's, and its in-process reference.
+
+    IMU 50 Hz, odometry 25 Hz, battery 10 Hz and a 640 x 480 cloud (4.4 MB) every 5 s:
+    replayed at full speed, the executor takes one message per subscription and turn,
+    so the battery runs up to 0.8 x 60 s ahead of the IMU in stamp time.
+    """
+    from terrain_som.sim.camera import CameraModel
+    from terrain_som.sim.cli import write_yard_bag
+    from terrain_som.sim.robot import RobotModel
+
+    root = tmp_path_factory.mktemp('out_of_step')
+    bag = root / 'yard_out_of_step'
+    write_yard_bag(
+        bag,
+        seed=2,
+        duration_s=OUT_OF_STEP_SECONDS,
+        camera=CameraModel(width=640, height=480, rate=0.2),
+        robot=RobotModel(imu_rate=50.0, odom_rate=25.0, battery_rate=10.0),
+    )
+    ref = into_graph(bag, root / 'state_ref')
+    assert ref['stats'].messages == {
+        topics.absolute(topics.CAMERA_POINTS): 12,
+        topics.absolute(topics.IMU): 3000,
+        topics.absolute(topics.ODOM): 1500,
+        topics.absolute(topics.BATTERY): 600,
+    }
+    assert len(ref['costs']) == 5  # [50, 60) never completes: no sample stamped >= 60 s
+    return {'bag': bag, 'reference': ref}
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize(
+    'speed', [('--max-speed',), ('--rate', '5'), ('--rate', '1')], ids=['max', '5x', '1x']
+)
+def test_out_of_step_bag_gives_the_reference_at_every_speed(
+    out_of_step_bag, tmp_path, speed
+) -> None:
+    """The gait costs of a --max-speed, 5x and 1x DDS replay equal the in-process ones,
+    and the learner pairs every one of them with the poses of its window."""
+    from rosgraph import RosGraph
+
+    from terrain_som.ros.nodes.feature_node import FeatureNode
+    from terrain_som.ros.nodes.learner_node import LearnerNode
+    from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
+
+    kinds = ('imu', 'odom', 'battery')
+    ref = out_of_step_bag['reference']['costs']
+    seen = {}
+
+    def learner_paired_all(g) -> None:
+        learner = g.node(LearnerNode)
+        RosGraph.wait_for(
+            lambda: learner.counters['gait_costs.paired'] >= len(ref), 30.0, 'the pairing'
+        )
+        seen.update(learner.counters)
+        seen['integrated'] = g.node(FeatureNode).counters['cloud.integrated']
+        seen['trail'] = learner.learner.trail()[1]
+        seen['taken'] = {k: g.node(ProprioceptionNode).counters[f'{k}.received'] for k in kinds}
+
+    costs, wall, res = dds_replay(
+        out_of_step_bag['bag'],
+        tmp_path / 'state',
+        len(ref),
+        *speed,
+        inspect=learner_paired_all,
+        # reliable: Fast DDS loses most 4.4 MB frames sent best effort (README, Reliability)
+        node_params={'feature_node': {'cloud_reliability': 'reliable'}},
+    )
+    print(
+        f'[replay] out-of-step bag, DDS {" ".join(speed)}: {OUT_OF_STEP_SECONDS:.0f} s of bag '
+        f'time in {wall:.1f} s (process included); {res.stdout.strip()}; '
+        f'proprioception took {seen["taken"]}; '
+        f'{seen["integrated"]} of 12 clouds integrated; learner: '
+        f'{seen["descriptors.stored"]} descriptors from {seen["gait_costs.paired"]} cycles, '
+        f'trail equal to the in-process one: '
+        f'{np.array_equal(seen["trail"], out_of_step_bag["reference"]["trail"])}'
+    )
+    assert np.array_equal(costs, ref)
+    assert seen['gait_costs.accepted'] == len(ref)
+    assert seen['gait_costs.paired'] == len(ref)
+    assert seen.get('gait_costs.short_of_poses', 0) == 0
 
 
 @pytest.mark.ros

@@ -183,6 +183,61 @@ def test_moved_pairing_forms_the_descriptors_of_a_fixed_one():
     np.testing.assert_array_equal(X_rolling, X_fixed)
 
 
+def test_rolling_pairing_in_stamp_order_pairs_like_a_fixed_one():
+    """Through the learner's stamp order (InputOrder), a pairing that follows the released
+    poses pairs every cycle like a fixed grid, however early the features arrive (a held
+    features message is re-indexed onto the grid that moved meanwhile)."""
+    from terrain_som.core.learning.ordering import InputOrder
+
+    rng = np.random.default_rng(3)
+    big = GridGeometry.from_extent(0.1, (20.0, 6.0), (-4.0, -3.0))
+    base = Features(big, rng)
+    messages = []  # (stamp [s], d_sa of every cell of the big grid)
+    for k in range(40):
+        messages.append((2.0 * k + 0.05, rng.normal(size=base.d_sa.shape)))
+    poses = [(0.1 * (i + 1), -3.0 + 0.02 * i, 0.0) for i in range(750)]
+
+    def view(geometry, d_sa):  # the map-frame features on ``geometry``
+        xy = big.centres(base.indices)
+        r, c, ok = geometry.cell_of(xy[:, 0], xy[:, 1])
+        v = Features.__new__(Features)
+        v.indices, v.d_sa, v.complete = np.stack([r, c], 1)[ok], d_sa[ok], base.complete[ok]
+        return v
+
+    def run(geometry, rolling, features_early):
+        pairing = Pairing(geometry, footprint_radius=0.15, max_cells_per_cycle=50)
+        w = RollingWindow(geometry, margin=1.0)
+
+        def follow(x, y):
+            if w.update(x, y) is not None:
+                pairing.move_to(w.geometry)
+
+        order = InputOrder(pairing, on_pose=follow if rolling else None, features_by_stamp=True)
+        lead = 2.0 if features_early else -1.0  # features this long before / after their poses
+        events = [(t - lead, 0, ('features', t, d)) for t, d in messages]
+        events += [(t, 1, ('pose', t, (x, y))) for t, x, y in poses]
+        events += [(10.0 * j + 10.5, 2, ('cycle', 10.0 * j, None)) for j in range(7)]
+        out = []
+        for _, _, (kind, t, payload) in sorted(events, key=lambda e: (e[0], e[1])):
+            if kind == 'features':
+                out += order.submit_features(view(pairing.geometry, payload), t)
+            elif kind == 'pose':
+                out += order.submit_pose(t, *payload)
+            else:
+                out += order.submit_cycle(t, t + 10.0, 11.0, 0.02, 0.01)
+        out += order.flush()
+        return [c.X for c in out], w.moves
+
+    fixed, _ = run(big, False, False)
+    assert len(fixed) == 7 and all(len(X) == 50 for X in fixed)
+    for early in (False, True):
+        got, moves = run(GRID, True, early)
+        assert moves >= 3
+        assert len(got) == len(fixed)
+        for X_rolling, X_fixed in zip(got, fixed):
+            np.testing.assert_array_equal(X_rolling, X_fixed)
+
+
 # ------------------------------------------------------------------ TerrainMap
 def features_cloud(x0, y0, n=20):
     c = (np.arange(n) + 0.5) * 0.1

@@ -18,17 +18,37 @@ Windows
     stream's first message arrives first.  The first window considered is the one that
     holds the earliest first stamp of the three streams, fixed once every stream has
     delivered a sample.  A window is *complete* when every stream has delivered a
-    sample stamped at or after its end; it is then published or dropped.  If one stream
-    falls silent, a window is force-closed once another stream is ``max_lag`` seconds
-    past its end (it is then dropped for the gap), which keeps memory bounded.
+    sample stamped at or after its end; only then is it published or dropped, so its
+    result is the same whatever the order in which the streams arrive (a replay at full
+    speed over DDS delivers a slow stream's samples long after the others': the
+    executor takes one message per subscription and turn, so the 10 Hz battery runs
+    ahead of the 50 Hz IMU in stamp time; the windows wait for the IMU).
+
+Silent streams
+    Waiting is bounded by *arrival* time, never by how far another stream's stamps are
+    ahead (that lead is what out-of-step delivery produces).  :meth:`tick` advances the
+    arrival clock (the node calls it periodically: wall time over DDS, bag time in the
+    in-process replay, so that one stays deterministic); a stream that has delivered
+    nothing for more than ``stream_timeout`` seconds of it is *silent*, and the windows
+    that every other stream has passed are closed without it (``silent_closures``): one
+    it leaves a gap in is dropped with the reason ``silent`` (``dropped_silent``, the
+    message names the stream and its last stamp).  A stream that never started is
+    silent ``stream_timeout`` after the first sample of any stream.  Memory stays
+    bounded by ``max_buffered`` samples: beyond it the oldest window is closed with
+    what it holds (``overflow_closures``).
 
 Drops (each with a counter, ``last_drop_reason`` and a log line)
     - ``dropped_invalid``: in some stream more than ``max_invalid_fraction`` of the
       samples are invalid (NaN/inf values, zero-norm quaternion, NaN current or
-      voltage).  Below the tolerance, invalid samples are simply left out.
+      voltage).  Below the tolerance, invalid samples are simply left out.  A
+      BatteryState whose current is unknown (NaN, as the message defines it) gives
+      "power samples unknown": no power is ever made up.
     - ``dropped_gap``: some stream has a gap longer than ``max_gap`` seconds between
       consecutive valid samples, or between a window edge and its first/last valid
-      sample (so a stream that starts or ends inside a window drops it).
+      sample (so a stream that starts or ends inside a window drops it; samples
+      sparser than ``max_gap``, e.g. a 0.5 Hz battery, drop every window: power is
+      never interpolated).
+    - ``dropped_silent``: the gap above is left by a silent stream (see above).
     - ``dropped_still``: the straight-line distance between the first and last valid
       odometry positions of the window is below ``min_distance`` (the robot stood
       still).  Net displacement rather than path length, because odometry jitter of a
@@ -70,11 +90,19 @@ DEFAULT_MIN_DISTANCE = 0.02
 DEFAULT_MAX_INVALID_FRACTION = 0.05
 #: Default backwards step of a stream's stamps treated as a time reset [s].
 DEFAULT_TIME_JUMP = 1.0
-#: Default lead of one stream past a window end that force-closes the window [s].
-DEFAULT_MAX_LAG = 30.0
+#: Default arrival-time silence after which a stream is given up for the open windows [s].
+DEFAULT_STREAM_TIMEOUT = 5.0
+#: Default cap on the samples buffered over all streams (about 30 MB).
+DEFAULT_MAX_BUFFERED = 200_000
 
 #: Stream names, also used in drop reasons.
 STREAMS: tuple[str, str, str] = ('power', 'odometry', 'imu')
+#: What an invalid sample of each stream is, for the drop reasons.
+INVALID_WHAT: dict[str, str] = {
+    'power': 'power samples unknown (BatteryState voltage or current NaN/inf: not measured)',
+    'odometry': 'odometry samples with NaN/inf position or velocity',
+    'imu': 'imu samples with NaN/inf or zero-norm orientation',
+}
 
 
 class SampleOutcome(enum.Enum):
@@ -122,8 +150,9 @@ class GaitCycleAggregator:
     """Cut power, odometry and IMU streams into gait-cycle windows by stamp; see module doc.
 
     Parameters [s, m, fraction]: ``window_length``, ``max_gap``, ``min_distance``,
-    ``max_invalid_fraction``, ``time_jump``, ``max_lag``; ``on_drop(reason, message)``
-    is called for each dropped window (reason: 'gap', 'still' or 'invalid').
+    ``max_invalid_fraction``, ``time_jump``, ``stream_timeout`` (arrival time, see
+    :meth:`tick`); ``max_buffered`` samples; ``on_drop(reason, message)`` is called for
+    each dropped window (reason: 'gap', 'silent', 'still' or 'invalid').
     """
 
     def __init__(
@@ -133,20 +162,23 @@ class GaitCycleAggregator:
         min_distance: float = DEFAULT_MIN_DISTANCE,
         max_invalid_fraction: float = DEFAULT_MAX_INVALID_FRACTION,
         time_jump: float = DEFAULT_TIME_JUMP,
-        max_lag: float = DEFAULT_MAX_LAG,
+        stream_timeout: float = DEFAULT_STREAM_TIMEOUT,
+        max_buffered: int = DEFAULT_MAX_BUFFERED,
         on_drop: Callable[[str, str], None] | None = None,
     ) -> None:
         checks = {
             'window_length': window_length,
             'max_gap': max_gap,
             'time_jump': time_jump,
-            'max_lag': max_lag,
+            'stream_timeout': stream_timeout,
         }
         for name, v in checks.items():
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f'{name} must be a positive number of seconds, got {v}')
         if not (math.isfinite(min_distance) and min_distance >= 0):
             raise ValueError(f'min_distance must be >= 0 m, got {min_distance}')
+        if int(max_buffered) != max_buffered or max_buffered < 1:
+            raise ValueError(f'max_buffered must be a positive integer, got {max_buffered}')
         if not (0.0 <= max_invalid_fraction <= 1.0):
             raise ValueError(f'max_invalid_fraction must be in [0, 1], got {max_invalid_fraction}')
         self.window_length = float(window_length)
@@ -154,7 +186,8 @@ class GaitCycleAggregator:
         self.min_distance = float(min_distance)
         self.max_invalid_fraction = float(max_invalid_fraction)
         self.time_jump = float(time_jump)
-        self.max_lag = float(max_lag)
+        self.stream_timeout = float(stream_timeout)
+        self.max_buffered = int(max_buffered)
         self.on_drop = on_drop
         self.counters: dict[str, int] = {
             'windows_published': 0,
@@ -162,10 +195,12 @@ class GaitCycleAggregator:
             'dropped_gap': 0,
             'dropped_still': 0,
             'dropped_invalid': 0,
+            'dropped_silent': 0,
             'late_samples': 0,
             'time_resets': 0,
             'invalid_stamps': 0,
-            'forced_closures': 0,
+            'silent_closures': 0,
+            'overflow_closures': 0,
             'samples_power': 0,
             'samples_odometry': 0,
             'samples_imu': 0,
@@ -185,6 +220,9 @@ class GaitCycleAggregator:
         self._first: dict[str, float | None] = {s: None for s in STREAMS}
         self._last: dict[str, float | None] = {s: None for s in STREAMS}
         self._k: int | None = None
+        # arrival time [s of tick()] since each stream's last sample (None: nothing yet)
+        self._quiet: dict[str, float] | None = None
+        self._n_buffered = 0
 
     @property
     def open_window(self) -> tuple[float, float] | None:
@@ -220,6 +258,9 @@ class GaitCycleAggregator:
             self.counters['invalid_stamps'] += 1
             return Intake(SampleOutcome.BAD_STAMP)
         self.counters['samples_' + stream] += 1
+        if self._quiet is None:
+            self._quiet = {s: 0.0 for s in STREAMS}
+        self._quiet[stream] = 0.0
         stale = self._stale.get(stream)
         if stale is not None:
             if stamp >= stale - self.time_jump:
@@ -235,27 +276,54 @@ class GaitCycleAggregator:
             return Intake(SampleOutcome.LATE)
         outcome = SampleOutcome.ACCEPTED if valid else SampleOutcome.INVALID
         self._buf[stream].append((stamp, values, valid))
+        self._n_buffered += 1
         if last is None or stamp > last:
             self._last[stream] = stamp
         first = self._first[stream]
         if first is None or stamp < first:
             self._first[stream] = stamp
-        if self._k is None:
-            firsts = [f for f in self._first.values() if f is not None]
-            lasts = [t for t in self._last.values() if t is not None]
-            # Start when every stream has started, or (a stream is missing) once the
-            # others span max_lag, so that buffers stay bounded.
-            if len(firsts) < len(STREAMS) and max(lasts) - min(firsts) <= self.max_lag:
-                return Intake(outcome)
-            self._k = math.floor(min(firsts) / self.window_length)
+        if self._k is None and not self._start():
+            return Intake(outcome)
         return Intake(outcome, self._advance(force_all=False))
+
+    def _start(self) -> bool:
+        """Fix the first window once every stream has started or the missing ones are silent."""
+        firsts = [f for f in self._first.values() if f is not None]
+        if not firsts:
+            return False
+        missing = [s for s in STREAMS if self._first[s] is None]
+        if any(not self._silent(s) for s in missing) and self._n_buffered <= self.max_buffered:
+            return False
+        self._k = math.floor(min(firsts) / self.window_length)
+        return True
+
+    def tick(self, elapsed: float) -> list[GaitCycle]:
+        """Advance the arrival clock by ``elapsed`` seconds; return the cycles this closes.
+
+        Called periodically by the node (every 0.5 s of wall time, or of bag time in the
+        in-process replay); see "Silent streams" in the module docstring.
+        """
+        elapsed = float(elapsed)
+        if not (math.isfinite(elapsed) and elapsed >= 0):
+            raise ValueError(f'elapsed must be a non-negative number of seconds, got {elapsed}')
+        if self._quiet is None:
+            return []
+        for s in STREAMS:
+            self._quiet[s] += elapsed
+        if self._k is None and not self._start():
+            return []
+        return self._advance(force_all=False)
+
+    def _silent(self, stream: str) -> bool:
+        return self._quiet is not None and self._quiet[stream] > self.stream_timeout
 
     def _time_reset(self, stream: str, stamp: float, last: float) -> None:
         self.counters['time_resets'] += 1
         _LOG.info('time jumped back on %s from %.3f to %.3f s: windows reset', stream, last, stamp)
         stale = {s: t for s, t in self._last.items() if t is not None and s != stream}
+        quiet = self._quiet  # the arrival clock is not stamp time: it goes on
         self._clear()
-        self._stale = stale
+        self._stale, self._quiet = stale, quiet
 
     # -- windows ----------------------------------------------------------------------
     def flush(self) -> list[GaitCycle]:
@@ -266,26 +334,26 @@ class GaitCycleAggregator:
         self.reset()
         return out
 
-    def _lasts(self) -> list[float]:
-        return [-math.inf if t is None else t for t in self._last.values()]
+    def _horizon(self) -> float:
+        """Stamp [s] up to which windows may close: every stream passed it, or is silent."""
+        lasts = [-math.inf if t is None else t for t in self._last.values()]
+        heard = [t for s, t in zip(STREAMS, lasts) if not self._silent(s)]
+        return min(min(heard, default=math.inf), max(lasts))
 
     def _ready(self, end: float) -> bool:
-        lasts = self._lasts()
-        if min(lasts) >= end:
+        if end <= self._horizon():
+            if any(t is None or t < end for t in self._last.values()):
+                self.counters['silent_closures'] += 1  # a silent stream did not pass it
             return True
-        if max(lasts) >= end + self.max_lag:
-            self.counters['forced_closures'] += 1
+        if self._n_buffered > self.max_buffered:
+            self.counters['overflow_closures'] += 1
             return True
         return False
 
     def _ready_until(self) -> int:
-        """Index one past the last window that is ready (complete or force-closed)."""
-        lasts = self._lasts()
-        L = self.window_length
-        k = math.floor((max(lasts) - self.max_lag) / L)
-        if math.isfinite(min(lasts)):
-            k = max(k, math.floor(min(lasts) / L))
-        return k
+        """Index one past the last window that is ready (complete or closed by silence)."""
+        h = self._horizon()
+        return math.floor(h / self.window_length) if math.isfinite(h) else self._k + 1
 
     def _advance(self, force_all: bool) -> list[GaitCycle]:
         out: list[GaitCycle] = []
@@ -317,6 +385,7 @@ class GaitCycleAggregator:
         buf = self._buf[stream]
         inside = [s for s in buf if s[0] < end]
         self._buf[stream] = [s for s in buf if s[0] >= end]
+        self._n_buffered -= len(inside)
         inside.sort(key=lambda s: (s[0], s[1]))
         return inside
 
@@ -328,20 +397,37 @@ class GaitCycleAggregator:
             if smp and n_bad / len(smp) > self.max_invalid_fraction:
                 self._drop(
                     'invalid',
-                    f'{where}: {n_bad}/{len(smp)} invalid {s} samples '
+                    f'{where}: {n_bad}/{len(smp)} {INVALID_WHAT[s]} '
                     f'> {self.max_invalid_fraction:.0%}',
                 )
                 return None
         valid = {s: [(t, v) for t, v, ok in smp if ok] for s, smp in samples.items()}
         for s, smp in valid.items():
-            if not smp:
-                self._drop('gap', f'{where}: no valid {s} samples')
-                return None
             stamps = [start] + [t for t, _ in smp] + [end]
             gap = max(b - a for a, b in zip(stamps[:-1], stamps[1:]))
-            if gap > self.max_gap:
-                self._drop('gap', f'{where}: {s} gap {gap:.3f} s > max_gap {self.max_gap:.3f} s')
-                return None
+            if smp and gap <= self.max_gap:
+                continue
+            last = self._last[s]
+            if self._silent(s) and (last is None or last < end):
+                since = 'never started' if last is None else f'last sample at {last:.3f} s'
+                self._drop(
+                    'silent',
+                    f'{where}: {s} silent for {self._quiet[s]:.1f} s ({since}); the '
+                    'other streams passed the window',
+                )
+            elif not smp:
+                self._drop('gap', f'{where}: no valid {s} samples')
+            else:
+                self._drop(
+                    'gap',
+                    f'{where}: {s} gap {gap:.3f} s > max_gap {self.max_gap:.3f} s'
+                    + (
+                        ' (samples too sparse: power is never interpolated)'
+                        if s == 'power'
+                        else ''
+                    ),
+                )
+            return None
         odo = np.array([v for _, v in valid['odometry']], dtype=np.float64)
         distance = float(math.hypot(odo[-1, 0] - odo[0, 0], odo[-1, 1] - odo[0, 1]))
         if distance < self.min_distance:

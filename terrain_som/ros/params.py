@@ -163,6 +163,7 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
             100.0,
             exclusive_low=True,
         ),
+        _f('min_range', 'points closer than this to the camera are invalid [m]', 0.0, 10.0),
         _f('publish_rate', 'rate of /terrain_som/features [Hz]', 0.0, 100.0, exclusive_low=True),
         _i(
             'cloud_queue_depth',
@@ -206,6 +207,13 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         ),
         _f('min_distance', 'windows travelling less than this are dropped [m]', 0.0, 1000.0),
         _f('max_invalid_fraction', 'share of invalid samples tolerated in a window', 0.0, 1.0),
+        _f(
+            'stream_timeout',
+            'arrival-time silence after which a stream is given up for the open windows [s]',
+            0.0,
+            3600.0,
+            exclusive_low=True,
+        ),
     ),
     'learner_node': (
         _AUTOSTART,
@@ -240,6 +248,20 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
             exclusive_low=True,
         ),
         _i('max_cells_per_cycle', 'cap on descriptors formed from one gait cycle', 1, 100000),
+        _f(
+            'pairing_wait',
+            'longest wait [s] for features or poses before pairing goes on without them',
+            0.0,
+            3600.0,
+            exclusive_low=True,
+        ),
+        ParamSpec(
+            'features_by_stamp',
+            bool,
+            'features apply to the poses stamped after them (independent of the delivery '
+            'order) instead of from their arrival on',
+            read_only=True,
+        ),
     ),
     'costmap_node': (
         _AUTOSTART,
@@ -348,6 +370,12 @@ def validate(node_name: str, values: dict[str, Any]) -> list[str]:
     """Messages for every value of ``values`` that its spec refuses, plus cross-checks."""
     specs = {s.name: s for s in SPECS[node_name]}
     errors = [m for k, v in values.items() if k in specs and (m := specs[k].check(v))]
+    near, far = values.get('min_range'), values.get('max_range')
+    if near is not None and far is not None and not errors and not near < far:
+        errors.append(
+            f'parameters min_range = {near!r} and max_range = {far!r}: '
+            'min_range must be smaller than max_range'
+        )
     lo, hi = values.get('cost_min'), values.get('cost_max')
     if lo is not None and hi is not None and not errors and not lo < hi:
         errors.append(

@@ -310,18 +310,40 @@ def _colour_view(
     return None
 
 
-def cloud_xyz_rgb(msg: Any) -> tuple[np.ndarray, np.ndarray | None]:
+#: Point layouts of real RGB-D drivers (the fixtures README's table): point_step [bytes],
+#: offsets of x, y, z and of the packed colour word (bytes B, G, R, A), invalid points.
+DRIVER_LAYOUTS: dict[str, tuple[int, int, str]] = {
+    'depth_image_proc / Azure Kinect': (32, 16, 'NaN, organised'),
+    'RealSense': (20, 16, 'dropped: height 1, dense'),
+    'RealSense ordered_pc': (20, 16, '(0, 0, 0), organised'),
+    'ZED': (16, 12, 'NaN, organised; alpha 255: the packed float is NaN or below -1.7e38'),
+}
+
+
+def cloud_xyz_rgb(
+    msg: Any, allow_big_endian: bool = False
+) -> tuple[np.ndarray, np.ndarray | None]:
     """(N, 3) float32 x, y, z [m] and (N, 3) uint8 R, G, B (or None) of a PointCloud2.
 
-    N = height * width in row-major order; NaN points are kept (the caller filters).
-    Colour comes from a packed float32 ``rgb`` or uint32 ``rgba`` field (0x00RRGGBB,
-    alpha ignored), else from uint8 ``r``, ``g``, ``b`` fields, else is None.  Both
-    outputs are fresh C-contiguous arrays.  x, y, z of another type are cast to float32
-    (float64 beyond the float32 range gives +-inf).  The common layout (float32 x y z
-    consecutive, little-endian, aligned) takes one numba pass; anything else numpy.
-    Raises ConversionError without x, y or z, or with a colour field that is not 4 bytes.
+    N = height * width in row-major order; invalid points (NaN, or (0, 0, 0) in ordered
+    RealSense clouds) are kept (the feature grid filters them).  Colour comes from a
+    packed float32 ``rgb`` or uint32 ``rgba`` field (0xAARRGGBB, alpha ignored, the bits
+    read as they are: with alpha 255 the float is NaN or below -1.7e38), else from uint8
+    ``r``, ``g``, ``b`` fields, else is None.  Every driver layout of
+    :data:`DRIVER_LAYOUTS` is read, organised or not (any point_step, offsets by field
+    name).  Both outputs are fresh C-contiguous arrays.  x, y, z of another type are
+    cast to float32 (float64 beyond the float32 range gives +-inf).  The common layout
+    (float32 x y z consecutive, little-endian, aligned) takes one numba pass; anything
+    else numpy.  Raises ConversionError without x, y or z, with a colour field that is
+    not 4 bytes, or for a big-endian cloud unless ``allow_big_endian`` (no RGB-D driver
+    publishes one, and what its packed colour word holds is not defined anywhere).
     """
     height, width, point_step, row_step, buf = _check_cloud_geometry(msg)
+    if bool(msg.is_bigendian) and not allow_big_endian:
+        raise ConversionError(
+            'PointCloud2 is big-endian (is_bigendian true): no RGB-D driver publishes that '
+            'and its packed colour is undefined; refused (publish little-endian clouds)'
+        )
     arr = pointcloud2_to_array(msg)
     dts = [_scalar_field(arr.dtype, n) for n in ('x', 'y', 'z')]
     n = height * width

@@ -27,9 +27,13 @@ Bounded memory
     still inside.  The extent is capped at ``MAX_CELLS`` cells.
 
 Validity
-    A cell is *valid* when it has at least ``min_points`` points and finite shape
-    features; it is *complete* when additionally at least ``min_points`` of its points
-    had colour (so a1, a2 are defined).  Only complete cells give a full d_sa.
+    A point is invalid with a NaN/inf coordinate or at exactly (0, 0, 0) (what ordered
+    RealSense clouds put for "no depth"); :meth:`FeatureGrid.integrate_cloud` also
+    leaves out points closer than ``min_range`` or farther than ``max_range`` from the
+    sensor.  Each is counted.  A cell is *valid* when it has at least ``min_points``
+    points and finite shape features; it is *complete* when additionally at least
+    ``min_points`` of its points had colour (so a1, a2 are defined).  Only complete
+    cells give a full d_sa.
 """
 
 from __future__ import annotations
@@ -144,16 +148,19 @@ def _integrate_map_points(xyz, ab, has_ab, stats, x0, y0, res, nx, ny):
 
 @njit(cache=True)
 def _integrate_cloud(
-    xyz, mode, packed, rgb8, R, t, lut, cbrt_lut, m_lab, stats, x0, y0, res, nx, ny, range2
+    xyz, mode, packed, rgb8, R, t, lut, cbrt_lut, m_lab, stats, x0, y0, res, nx, ny, min2, range2
 ):
-    """Fuse range filter, transform, colour -> CIELAB, accumulation.
+    """Fuse validity and range filter, transform, colour -> CIELAB, accumulation.
 
-    mode 0: no colour, 1: packed uint32 0x??RRGGBB, 2: (N, 3) uint8 RGB; ``range2`` is the
-    largest squared sensor-frame range [m^2] kept.  Returns (accepted, invalid, outside,
-    beyond range).
+    mode 0: no colour, 1: packed uint32 0x??RRGGBB, 2: (N, 3) uint8 RGB; sensor-frame
+    points with a NaN/inf coordinate or exactly (0, 0, 0) are invalid, then those whose
+    squared range [m^2] is below ``min2`` or above ``range2`` are left out.  Returns
+    (accepted, invalid, zero, too close, outside, beyond range).
     """
     acc = 0
     bad = 0
+    zero = 0
+    close = 0
     out = 0
     far = 0
     for i in range(xyz.shape[0]):
@@ -163,8 +170,14 @@ def _integrate_cloud(
         if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)):
             bad += 1
             continue
-        if px * px + py * py + pz * pz > range2:
-            far += 1
+        r2 = px * px + py * py + pz * pz
+        if r2 < min2 or r2 > range2 or r2 == 0.0:
+            if r2 == 0.0:  # exactly (0, 0, 0): RealSense's invalid point when ordered
+                zero += 1
+            elif r2 < min2:
+                close += 1
+            else:
+                far += 1
             continue
         x = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
         y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
@@ -183,7 +196,7 @@ def _integrate_cloud(
             a, b = lab_ab(lut[rgb8[i, 0]], lut[rgb8[i, 1]], lut[rgb8[i, 2]], cbrt_lut, m_lab)
         _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, mode != 0)
         acc += 1
-    return acc, bad, out, far
+    return acc, bad, zero, close, out, far
 
 
 # --------------------------------------------------------------------------------------
@@ -274,16 +287,22 @@ class FeatureGrid:
             'points': 0,
             'accepted': 0,
             'invalid': 0,
+            'zero': 0,
+            'too_close': 0,
             'outside': 0,
             'beyond_range': 0,
         }
 
-    def _count(self, n: int, acc: int, bad: int, out: int, far: int = 0) -> int:
+    def _count(
+        self, n: int, acc: int, bad: int, out: int, far: int = 0, zero: int = 0, close: int = 0
+    ) -> int:
         c = self.counters
         c['frames'] += 1
         c['points'] += n
         c['accepted'] += int(acc)
         c['invalid'] += int(bad)
+        c['zero'] += int(zero)
+        c['too_close'] += int(close)
         c['outside'] += int(out)
         c['beyond_range'] += int(far)
         return int(acc)
@@ -318,6 +337,7 @@ class FeatureGrid:
         quaternion=(0.0, 0.0, 0.0, 1.0),
         transform: np.ndarray | None = None,
         max_range: float = math.inf,
+        min_range: float = 0.0,
     ) -> int:
         """Fast path: sensor-frame points + colour + pose of the sensor in the map frame.
 
@@ -325,14 +345,19 @@ class FeatureGrid:
         ``rgb`` is the packed float32 ``rgb`` / uint32 ``rgba`` field (...,)
         (0x00RRGGBB / 0xAARRGGBB), or (..., 3) uint8 R, G, B, or None; the pose is
         ``translation`` [m] + ``quaternion`` (x, y, z, w), or a 4x4 ``transform``
-        (map_T_sensor).  Points farther than ``max_range`` [m] from the sensor are
-        ignored (counted in ``counters['beyond_range']``).  Range filter, transform,
-        colour conversion and accumulation are one fused pass without per-point
-        temporaries.  Returns the number of points accepted.
+        (map_T_sensor).  Invalid points are left out: a NaN/inf coordinate
+        (``counters['invalid']``) or exactly (0, 0, 0), the invalid point of ordered
+        RealSense clouds (``counters['zero']``); so are points closer than ``min_range``
+        [m] to the sensor (``counters['too_close']``) or farther than ``max_range``
+        (``counters['beyond_range']``).  Validity, range filter, transform, colour
+        conversion and accumulation are one fused pass without per-point temporaries.
+        Returns the number of points accepted.
         """
-        max_range = float(max_range)
+        max_range, min_range = float(max_range), float(min_range)
         if not max_range > 0.0:
             raise ValueError(f'max_range must be > 0 [m], got {max_range}')
+        if not 0.0 <= min_range < max_range:
+            raise ValueError(f'min_range must be in [0, max_range) [m], got {min_range}')
         p = as_points(xyz)
         if transform is not None:
             T = np.asarray(transform, dtype=np.float64)
@@ -363,7 +388,7 @@ class FeatureGrid:
             if n_col != p.shape[0]:
                 raise ValueError(f'colour has {n_col} values for {p.shape[0]} points')
         x0, y0 = self._geo.origin
-        acc, bad, out, far = _integrate_cloud(
+        acc, bad, zero, close, out, far = _integrate_cloud(
             p,
             mode,
             u,
@@ -379,9 +404,10 @@ class FeatureGrid:
             self._geo.resolution,
             self._nx,
             self._ny,
+            min_range * min_range,
             max_range * max_range,
         )
-        return self._count(p.shape[0], acc, bad, out, far)
+        return self._count(p.shape[0], acc, bad, out, far, zero, close)
 
     # -- statistics and features -------------------------------------------------------
     def snapshot_stats(self, cells=None) -> CellStats:

@@ -2,7 +2,10 @@
 
 ROS-free core of the learner node.  It turns the stream of feature grids, poses and gait
 cycle costs into training descriptors d = (s1, s2, s3, a1, a2, c1, c2, c3)
-(:mod:`terrain_som.core.learning.pairing`), stores them durably
+(:mod:`terrain_som.core.learning.pairing`; the ``submit_*`` methods first put the three
+streams into one stamp order, :mod:`terrain_som.core.learning.ordering`, so that the
+delivery order does not matter; the ``observe_*`` / ``add_gait_cycle`` methods are the
+direct, arrival-order form), stores them durably
 (:class:`terrain_som.core.learning.trail.TrailStore`) and keeps a SOM learned from them
 with the schedule of :mod:`terrain_som.core.learning.schedule`: ``partial_fit`` of every
 new descriptor, and a full refit with the paper's schedule at every refit point, in a
@@ -46,6 +49,7 @@ import numpy as np
 from terrain_som.core.atomic import fsync_dir, timestamped_path, write_atomic
 from terrain_som.core.descriptor import COST_FIELDS, DIM, FEATURE_SLICE, FIELD_UNITS, FIELDS
 from terrain_som.core.grid import GridGeometry, RollingWindow
+from terrain_som.core.learning.ordering import DEFAULT_WAIT_S, InputOrder, Released
 from terrain_som.core.learning.pairing import Pairing, PoseOutcome
 from terrain_som.core.learning.schedule import (
     default_som_class,
@@ -54,7 +58,7 @@ from terrain_som.core.learning.schedule import (
     refit_seed,
 )
 from terrain_som.core.learning.state import StateDirectory
-from terrain_som.core.learning.trail import TrailStore
+from terrain_som.core.learning.trail import TrailError, TrailStore
 from terrain_som.core.terrain_types import TerrainTypes, identify_types
 
 logger = logging.getLogger(__name__)
@@ -97,6 +101,8 @@ class OnlineLearner:
         geometry: GridGeometry = DEFAULT_GEOMETRY,
         allow_post_contact: bool = True,
         history_s: float = 60.0,
+        pairing_wait: float = DEFAULT_WAIT_S,
+        features_by_stamp: bool = False,
         on_event: Callable[[str, dict], None] | None = None,
         som_class: Any = None,
         recentre_margin: float | None = None,
@@ -132,6 +138,8 @@ class OnlineLearner:
         )
         #: Rolling pairing grid (None: the fixed ``geometry``).
         self.window = None if recentre_margin is None else RollingWindow(geometry, recentre_margin)
+        self.features_by_stamp = bool(features_by_stamp)
+        self.order = self._new_order(pairing_wait)
         self.state = StateDirectory(state_dir, self._som_class, self._hyper)
         self.state_dir = self.state.path
 
@@ -170,8 +178,8 @@ class OnlineLearner:
     # -- helpers ---------------------------------------------------------------------
     @property
     def counters(self) -> dict[str, float]:
-        """Learning and pairing counters (a copy)."""
-        return {**self._counters, **self.pairing.counters}
+        """Learning, ordering and pairing counters (a copy)."""
+        return {**self._counters, **self.order.counters, **self.pairing.counters}
 
     @property
     def geometry(self) -> GridGeometry:
@@ -373,6 +381,7 @@ class OnlineLearner:
             self._version += 1
             self._counters['samples_stored'] = 0
             self._counters['resets'] += 1
+            self.order = self._new_order(self.order.wait_s)
             self.pairing.reset()
             self._closed = False
             logger.info('learner state moved to %s; learning starts empty', aside)
@@ -461,9 +470,20 @@ class OnlineLearner:
 
     # -- public API: data in ---------------------------------------------------------
     def reset_pairing(self) -> None:
-        """Forget features, snapshots and poses (the trail and the model stay)."""
+        """Forget features, snapshots, poses and waiting inputs (the trail and model stay)."""
         with self._lock:
+            self.order = self._new_order(self.order.wait_s)
             self.pairing.reset()
+
+    def _new_order(self, wait_s: float) -> InputOrder:
+        return InputOrder(
+            self.pairing, wait_s, on_pose=self._follow, features_by_stamp=self.features_by_stamp
+        )
+
+    def _follow(self, x: float, y: float) -> None:
+        """Move a rolling pairing grid to follow the pose (x, y) [m] (the cells near it stay)."""
+        if self.window is not None and self.window.update(x, y) is not None:
+            self.pairing.move_to(self.window.geometry)
 
     def observe_features(self, feature_set: Any) -> None:
         """Take the latest feature grid (indices (K, 2) (row, col), d_sa (K, 5), complete (K,)).
@@ -480,8 +500,7 @@ class OnlineLearner:
         A rolling pairing grid first follows the pose (the cells near the robot stay).
         """
         with self._lock:
-            if self.window is not None and self.window.update(x, y) is not None:
-                self.pairing.move_to(self.window.geometry)
+            self._follow(x, y)
             return self.pairing.observe_pose(stamp, x, y)
 
     def form_descriptors(
@@ -496,14 +515,20 @@ class OnlineLearner:
     ) -> np.ndarray:
         """Pair the cycle's costs with the swept cells, store and learn; return d (n, 8).
 
-        c1 [W], c2 [m/s], c3 [rad^2] over the window [start, end) [s].  The descriptors are
-        acknowledged (fsync'ed in the trail) when this returns; their stamp is ``end``.
+        c1 [W], c2 [m/s], c3 [rad^2] over the window [start, end) [s], paired now with
+        what has been observed (arrival order; :meth:`submit_gait_cycle` is the form
+        that waits for the poses of the window).  The descriptors are acknowledged
+        (fsync'ed in the trail) when this returns; their stamp is ``end``.
         """
         if not self.learning:
             with self._lock:
                 self._counters['cycles_paused'] += 1
             return np.empty((0, DIM))
         X = self.form_descriptors(start, end, c1, c2, c3)
+        self._store_cycle(start, end, X)
+        return X
+
+    def _store_cycle(self, start: float, end: float, X: np.ndarray) -> None:
         with self._lock:
             self._counters['cycles'] += 1
             if len(X) == 0:
@@ -513,9 +538,66 @@ class OnlineLearner:
                     start,
                     end,
                 )
-                return X
+                return
         self.add_descriptors(np.full(len(X), float(end)), X)
-        return X
+
+    # -- public API: data in, in stamp order ------------------------------------------
+    def _stored(self, released: Released) -> Released:
+        """Store the released cycles; one that is not stored says why (``not_stored``).
+
+        Paused learning (:attr:`learning` False) stores nothing; a storage error
+        (TrailError, OSError: nothing acknowledged) loses that cycle only.
+        """
+        for i, cycle in enumerate(released):
+            why = None
+            if not self.learning:
+                self._counters['cycles_paused'] += 1
+                why = 'paused'
+            else:
+                try:
+                    self._store_cycle(cycle.start, cycle.end, cycle.X)
+                except (TrailError, OSError) as exc:
+                    why = f'{type(exc).__name__}: {exc}'
+            if why is not None:
+                released[i] = dataclasses.replace(cycle, not_stored=why)
+        return released
+
+    def submit_pose(self, stamp: float, x: float, y: float) -> Released:
+        """Take a base_link pose (stamp [s], x, y [m], map frame) into the stamp order.
+
+        Returns the gait cycles it let pair and store (PairedCycle list) with
+        ``.outcome`` the PoseOutcome.
+        """
+        with self._lock:
+            return self._stored(self.order.submit_pose(stamp, x, y))
+
+    def submit_features(self, feature_set: Any, stamp: float | None) -> Released:
+        """Take a feature grid stamped with its data time [s] (None: not stamped); see ordering."""
+        with self._lock:
+            return self._stored(self.order.submit_features(feature_set, stamp))
+
+    def submit_gait_cycle(
+        self, start: float, end: float, c1: float, c2: float, c3: float
+    ) -> Released:
+        """Take a gait cycle's costs; it is paired and stored once its poses are there.
+
+        c1 [W], c2 [m/s], c3 [rad^2] over [start, end) [s]; returns the cycles paired and
+        stored now (this one, once a pose at or after ``end`` has been released).
+        """
+        with self._lock:
+            return self._stored(self.order.submit_cycle(start, end, c1, c2, c3))
+
+    def tick(self, elapsed: float) -> Released:
+        """Advance the ordering's arrival clock by ``elapsed`` [s] (bounded waits)."""
+        with self._lock:
+            return self._stored(self.order.tick(elapsed))
+
+    def flush_inputs(self) -> Released:
+        """End of input: pair and store every cycle still waiting (called by close)."""
+        with self._lock:
+            if self._closed:
+                return Released()
+            return self._stored(self.order.flush())
 
     def add_descriptors(self, stamps: Iterable[float] | np.ndarray, X: np.ndarray) -> int:
         """Store descriptors X (n, 8) with stamps (n,) [s] and learn them; return the count.
@@ -655,7 +737,8 @@ class OnlineLearner:
             return True
 
     def close(self, timeout: float | None = None) -> None:
-        """Let a running refit finish (no new one starts), save, close the trail."""
+        """Pair what still waits, let a running refit finish (no new one starts), save, close."""
+        self.flush_inputs()
         with self._lock:
             if self._closed:
                 return

@@ -23,6 +23,14 @@ subsample of the cells in order of first contact (stride n/m with a random offse
 from a generator seeded by (seed, cycle start stamp)), so a cycle with a large swept area
 does not dominate the trail.
 
+Arrival order: :meth:`Pairing.observe_pose` and :meth:`Pairing.observe_features` take
+effect in the order they are called, and :meth:`Pairing.form_descriptors` pairs with
+what has been observed so far.  The learner node feeds them through
+:class:`terrain_som.core.learning.ordering.InputOrder`, which calls them in stamp order
+and pairs a cycle with :meth:`Pairing.form_cycle` once a pose at or after its end has
+been swept: the window is then complete (interpolated at ``end``) and the post-contact
+fallback takes the features stamped before that pose, whenever the cycle is formed.
+
 Training descriptors and the costmap's prediction inputs thus share one feature
 definition (the feature grid's per-cell d_sa) and one spatial scale (one grid cell).
 
@@ -125,13 +133,28 @@ class Pairing:
                     yield (r, c), (r2, c2)
 
         self._dsa = shift_grid(self._dsa, drow, dcol, np.nan)
+        self._dsa_seq = shift_grid(self._dsa_seq, drow, dcol, 0)
+        self._unresolved = {new for _, new in moved(self._unresolved)}
+        self._late = {new: self._late[old] for old, new in moved(list(self._late))}
         self._entries = {new: self._entries[old] for old, new in moved(list(self._entries))}
         self._covered = {new for _, new in moved(self._covered)}
         self.sweep = FootprintSweep(self.sweep.radius, geometry)
 
-    def reset(self) -> None:
-        """Forget features, snapshots and poses (counters are kept)."""
+    def reset(self, forget_time: bool = False) -> None:
+        """Forget features, snapshots and poses (counters are kept).
+
+        ``forget_time`` also forgets the last pose stamp (a new time line begins, so the
+        next pose is not taken for a jump back in time).
+        """
+        if forget_time:
+            self._last_stamp = None
         self._dsa = np.full((*self.geometry.shape, N_FEATURES), np.nan)  # latest complete
+        self._dsa_seq = np.zeros(self.geometry.shape, dtype=np.int64)  # features call that set it
+        # Cells whose snapshot at some entry was None (no features at contact), and the
+        # complete features they got afterwards: [(stamp [s], d_sa)], for the
+        # post-contact fallback of cycles formed later than their end (form_cycle).
+        self._unresolved: set[tuple[int, int]] = set()
+        self._late: dict[tuple[int, int], list[tuple[float, np.ndarray]]] = {}
         self._entries: dict[tuple[int, int], list[tuple[float, np.ndarray | None]]] = {}
         self._covered: set[tuple[int, int]] = set()
         self._poses: list[tuple[float, float, float]] = []  # (stamp [s], x [m], y [m])
@@ -141,11 +164,13 @@ class Pairing:
         self._pending = (-math.inf, 0.0, 0.0)  # newest pose skipped by decimation
 
     # -- features -------------------------------------------------------------------
-    def observe_features(self, feature_set: Any) -> None:
+    def observe_features(self, feature_set: Any, stamp: float | None = None) -> None:
         """Take the latest feature grid (indices (K, 2) (row, col), d_sa (K, 5), complete (K,)).
 
         Complete cells replace the stored d_sa of the cell; cells missing from the set or
-        incomplete keep their last complete d_sa.
+        incomplete keep their last complete d_sa.  They apply to the poses observed from
+        now on; ``stamp`` [s] (the features' data time, default: the newest pose's) only
+        dates them for the post-contact fallback of :meth:`form_cycle`.
         """
         idx = np.asarray(feature_set.indices).reshape(-1, 2)
         dsa = np.asarray(feature_set.d_sa, dtype=np.float64).reshape(-1, N_FEATURES)
@@ -159,6 +184,14 @@ class Pairing:
         self._flush_pending()  # cells touched so far see the features before this
         self._dsa[idx[ok, 0], idx[ok, 1]] = dsa[ok]
         self._features_seen += 1
+        if self._unresolved:
+            self._dsa_seq[idx[ok, 0], idx[ok, 1]] = self._features_seen
+            if stamp is None:
+                stamp = self._poses[-1][0] if self._poses else -math.inf
+                stamp = max(stamp, self._pending[0])
+            for cell in self._unresolved:
+                if self._dsa_seq[cell] == self._features_seen:
+                    self._late.setdefault(cell, []).append((float(stamp), self._dsa[cell].copy()))
 
     def _feature(self, cell: tuple[int, int]) -> np.ndarray | None:
         d = self._dsa[cell]
@@ -223,7 +256,10 @@ class Pairing:
             touched = self.sweep.disc(x, y)
         for cell in map(tuple, touched.tolist()):
             if cell not in self._covered:
-                self._entries.setdefault(cell, []).append((stamp, self._feature(cell)))
+                snap = self._feature(cell)
+                self._entries.setdefault(cell, []).append((stamp, snap))
+                if snap is None:
+                    self._unresolved.add(cell)
         self._covered = set(map(tuple, self.sweep.disc(x, y).tolist()))
         self._poses.append((stamp, x, y))
         self._pending = (-math.inf, 0.0, 0.0)
@@ -240,6 +276,14 @@ class Pairing:
             for entries in self._entries.values():
                 while len(entries) > 1 and entries[1][0] < cutoff:
                     entries.pop(0)
+            for cell in list(self._unresolved):
+                if all(snap is not None for _, snap in self._entries.get(cell, ())):
+                    self._unresolved.discard(cell)
+                    self._late.pop(cell, None)
+                    continue
+                late = self._late.get(cell)
+                while late and len(late) > 1 and late[1][0] < cutoff:
+                    late.pop(0)
 
     def _window(self, start: float, end: float) -> tuple[np.ndarray, np.ndarray]:
         """Polyline (P, 2) [m] of the window [start, end) and, per segment, its end pose stamp.
@@ -277,24 +321,60 @@ class Pairing:
         return None
 
     # -- descriptors ------------------------------------------------------------------
+    @property
+    def newest_kept(self) -> float:
+        """Stamp [s] of the newest pose swept (-inf before the first); see form_cycle."""
+        return self._poses[-1][0] if self._poses else -math.inf
+
+    def flush_pending(self) -> None:
+        """Sweep up to the newest pose if decimation skipped it (end of the pose stream)."""
+        self._flush_pending()
+
     def form_descriptors(
         self, start: float, end: float, c1: float, c2: float, c3: float
     ) -> np.ndarray:
-        """Training descriptors (n, 8) of the gait cycle [start, end) [s] (nothing stored)."""
+        """Training descriptors (n, 8) of the gait cycle [start, end) [s] (nothing stored).
+
+        Formed now from what has been observed (a pose skipped by decimation is swept
+        first; the post-contact fallback takes the latest features).  See form_cycle for
+        the form that does not depend on when it is called.
+        """
+        return self._form(start, end, (c1, c2, c3), ordered=False)
+
+    def form_cycle(self, start: float, end: float, c1: float, c2: float, c3: float) -> np.ndarray:
+        """Training descriptors (n, 8) of [start, end) [s], the same whenever it is called.
+
+        For the stamp-ordered input of :class:`terrain_som.core.learning.ordering.InputOrder`:
+        call it once a pose at or after ``end`` has been swept (:attr:`newest_kept` >=
+        ``end``).  It only reads the history (poses, entry snapshots, and for the
+        post-contact fallback the features stamped before the first swept pose at or
+        after ``end``), so the result is the same right after that pose or many poses
+        later (within ``history_s``).  Nothing stored; the state is not changed.
+        """
+        return self._form(start, end, (c1, c2, c3), ordered=True)
+
+    def _form(self, start: float, end: float, costs_in: tuple, ordered: bool) -> np.ndarray:
         start, end = float(start), float(end)
-        costs = np.array([c1, c2, c3], dtype=np.float64)
+        costs = np.array(costs_in, dtype=np.float64)
         if not (math.isfinite(start) and math.isfinite(end) and start < end):
             raise ValueError(f'gait cycle needs finite start < end [s], got [{start}, {end})')
         if not np.all(np.isfinite(costs)):
             raise ValueError(f'gait cycle costs must be finite, got {costs}')
-        self._flush_pending()
+        if not ordered:
+            self._flush_pending()
         xy, seg_end = self._window(start, end)
+        ref = math.inf
+        if ordered and self._poses:
+            t = [p[0] for p in self._poses]
+            i1 = int(np.searchsorted(t, end, side='left'))
+            ref = t[i1] if i1 < len(t) else math.inf
         cells, seg = self.sweep.path(xy)
         rows: list[np.ndarray] = []
         for (row, col), k in zip(cells.tolist(), seg.tolist()):
             snap = self._snapshot((row, col), float(seg_end[k]))
             if snap is None and self.allow_post_contact:
-                snap = self._feature((row, col))
+                cell = (row, col)
+                snap = self._late_feature(cell, ref) if ordered else self._feature(cell)
                 if snap is not None:
                     self.counters['post_contact_cells'] += 1
             if snap is not None:
@@ -310,3 +390,10 @@ class Pairing:
             X[:, FEATURE_SLICE] = np.array(rows)
             X[:, COST_SLICE] = costs
         return X
+
+    def _late_feature(self, cell: tuple[int, int], ref: float) -> np.ndarray | None:
+        """Return the latest complete features stamped before ``ref`` [s] after a None entry."""
+        for stamp, d in reversed(self._late.get(cell, ())):
+            if stamp < ref:
+                return d.copy()
+        return None

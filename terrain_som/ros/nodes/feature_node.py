@@ -9,7 +9,8 @@ or as it is when its frame_id equals map_frame); keeps the per-cell statistics i
 (:class:`terrain_som.core.grid.RollingWindow`, parameters rolling_window and
 recentre_margin) and publishes /terrain_som/features (one
 point per complete cell, layout :data:`terrain_som.core.descriptor.FEATURE_CLOUD_DTYPE`)
-at publish_rate.
+at publish_rate, stamped with the newest cloud stamp it holds (its data time: the learner
+applies a features message to the poses after that stamp).
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ class FeatureNode(TerrainSomNode):
             'tf2_msgs can be imported)'
         )
         self._dirty = False
+        self._data_stamp = None  # header stamp of the newest cloud integrated
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         self.subscribe(
             PointCloud2,
@@ -136,9 +138,10 @@ class FeatureNode(TerrainSomNode):
     def integrate(self, msg: PointCloud2, placement: Placement) -> None:
         """Convert and integrate one placed cloud (every outcome is counted).
 
-        One fused pass (FeatureGrid.integrate_cloud) filters NaN points and points beyond
-        max_range from the camera, transforms into the map frame and accumulates shape and
-        CIELAB statistics.
+        One fused pass (FeatureGrid.integrate_cloud) filters invalid points (NaN, or exactly
+        (0, 0, 0)) and points closer than min_range or beyond max_range from the camera,
+        transforms into the map frame and accumulates shape and CIELAB statistics.  Any
+        driver layout of :func:`~terrain_som.ros.pointcloud.cloud_xyz_rgb` is read.
         """
         try:
             xyz, rgb = cloud_xyz_rgb(msg)
@@ -170,6 +173,7 @@ class FeatureNode(TerrainSomNode):
             rgb,
             transform=placement.transform,
             max_range=math.inf if in_map else self.params['max_range'],
+            min_range=0.0 if in_map else self.params['min_range'],
         )
         if accepted == 0:
             self.warn_throttled('cloud.empty', 'cloud with no valid point in range')
@@ -177,6 +181,9 @@ class FeatureNode(TerrainSomNode):
         self.counters['cloud.integrated'] += 1
         self.accept('cloud')
         self._dirty = True
+        t = stamp_to_seconds(msg.header.stamp)
+        if self._data_stamp is None or t > stamp_to_seconds(self._data_stamp):
+            self._data_stamp = msg.header.stamp
 
     def publish(self) -> None:
         if not self._dirty:
@@ -184,9 +191,7 @@ class FeatureNode(TerrainSomNode):
         self._dirty = False
         arr = to_array(self.grid.descriptors(radius=self.params['support_radius']))
         self.pub.publish(
-            array_to_pointcloud2(
-                arr, frame_id=self.map_frame, stamp=self.get_clock().now().to_msg()
-            )
+            array_to_pointcloud2(arr, frame_id=self.map_frame, stamp=self._data_stamp)
         )
         self.counters['features.published'] += 1
         self.set_status(OK, f'{len(arr)} cells with features')

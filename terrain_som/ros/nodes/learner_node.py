@@ -1,9 +1,12 @@
 """learner_node: pairs gait-cycle costs with the features of the walked cells and learns the SOM.
 
 Subscribes /terrain_som/features (the latest features of every cell), /odom (the robot's
-footprint position in the map frame) and /terrain_som/gait_costs.  The pairing, the
+footprint position in the map frame) and /terrain_som/gait_costs.  The stamp order of
+the three streams (:mod:`terrain_som.core.learning.ordering`: a gait cost waits for the
+poses of its window, a features message is dated by its header stamp), the pairing, the
 incremental and background learning and the durable state are the core's
-(:class:`terrain_som.core.learning.OnlineLearner`): this node converts messages and,
+(:class:`terrain_som.core.learning.OnlineLearner`): this node converts messages, ticks the
+ordering's arrival clock (bounded waits, ``pairing_wait``) and,
 whenever the model changes, publishes (all transient local) /terrain_som/model, its JSON
 description /terrain_som/model_info (:func:`model_info_message`), the U-matrix
 /terrain_som/umatrix (32FC1, rows x cols) and the terrain type of every prototype
@@ -26,7 +29,7 @@ from std_msgs.msg import Float32MultiArray, String
 from std_srvs.srv import SetBool, Trigger
 
 from terrain_som.core.features.cloud import from_array
-from terrain_som.core.learning import OnlineLearner, PoseOutcome, TrailError
+from terrain_som.core.learning import CycleOutcome, OnlineLearner, PoseOutcome
 from terrain_som.core.learning.pairing import MAX_POSITION_M
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import (
@@ -43,6 +46,8 @@ from terrain_som.ros.pointcloud import pointcloud2_to_array
 #: Python loggers of the core whose records go to the node's ROS log (the trail reports
 #: damage it repaired at start-up, the learner its refits).
 CORE_LOGGERS = ('terrain_som.core.learning',)
+#: Period of the ordering's arrival clock [s] (bounded waits of the pairing).
+TICK_S = 0.5
 
 
 class _RosLogHandler(logging.Handler):
@@ -119,6 +124,8 @@ class LearnerNode(TerrainSomNode):
             footprint_radius=p['footprint_radius'],
             max_cells_per_cycle=p['max_cells_per_cycle'],
             geometry=self.geometry,
+            pairing_wait=p['pairing_wait'],
+            features_by_stamp=p['features_by_stamp'],
             recentre_margin=recentre_margin(p),
         )
         self._published_version = -1
@@ -132,6 +139,7 @@ class LearnerNode(TerrainSomNode):
         )
         self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs, topics.stream_qos())
         self.periodic(0.5, self.publish_model)
+        self.periodic(TICK_S, self.tick)
         self.service(SetBool, '~/set_learning', self.on_set_learning)
         self.service(Trigger, '~/save', self.on_save)
         self.service(Trigger, '~/reset', self.on_reset)
@@ -141,7 +149,8 @@ class LearnerNode(TerrainSomNode):
         self.publish_model()
 
     def teardown(self) -> None:
-        """Join the background refit and save the model."""
+        """Pair and store what still waits, join the background refit, save the model."""
+        self.stored(self.learner.flush_inputs(), publish=False)
         self.learner.close()
         for name in CORE_LOGGERS:
             logging.getLogger(name).removeHandler(self._log_handler)
@@ -154,6 +163,9 @@ class LearnerNode(TerrainSomNode):
                 self.learner.pairing.sweep.radius = float(changed['footprint_radius'])
         if 'max_cells_per_cycle' in changed:
             self.learner.pairing.max_cells_per_cycle = int(changed['max_cells_per_cycle'])
+        if 'pairing_wait' in changed:
+            with self.learner._lock:
+                self.learner.order.wait_s = float(changed['pairing_wait'])
 
     def effective(self, name: str):
         if name == 'k':
@@ -162,11 +174,17 @@ class LearnerNode(TerrainSomNode):
             return self.learner.pairing.sweep.radius
         if name == 'max_cells_per_cycle':
             return self.learner.pairing.max_cells_per_cycle
+        if name == 'pairing_wait':
+            return self.learner.order.wait_s
         return super().effective(name)
 
     # -- services ----------------------------------------------------------------------
     def on_set_learning(self, request: SetBool.Request, response: SetBool.Response):
-        """``~/set_learning``: false freezes storing and fitting, true resumes."""
+        """``~/set_learning``: false freezes storing and fitting, true resumes.
+
+        Nothing is stored from the call on: a gait cycle still waiting for its poses then
+        is not stored either (``gait_costs.paused_waiting``).
+        """
         self.learner.learning = bool(request.data)
         response.success = True
         response.message = (
@@ -211,15 +229,17 @@ class LearnerNode(TerrainSomNode):
         except (ConversionError, ValueError) as exc:
             self.warn_throttled('features.malformed', f'features cloud dropped: {exc}')
             return
-        self.learner.observe_features(fs)
+        paired = self.learner.submit_features(fs, stamp_to_seconds(msg.header.stamp))
         self.accept('features')
+        self.stored(paired)
 
     def on_odom(self, msg: Odometry) -> None:
         if not self.odometry_frames_ok(msg):
             return
         p = msg.pose.pose.position
         t = stamp_to_seconds(msg.header.stamp)
-        outcome = self.learner.observe_pose(t, float(p.x), float(p.y))
+        paired = self.learner.submit_pose(t, float(p.x), float(p.y))
+        outcome = paired.outcome
         if outcome is PoseOutcome.INVALID:
             self.warn_throttled(
                 'odom.invalid',
@@ -234,6 +254,7 @@ class LearnerNode(TerrainSomNode):
                     f'odometry time jumped back to {t:.3f} s: pairing state reset',
                 )
             self.accept('odom')
+        self.stored(paired)
 
     def on_gait_costs(self, msg: Vector3Stamped) -> None:
         end = stamp_to_seconds(msg.header.stamp)
@@ -245,20 +266,39 @@ class LearnerNode(TerrainSomNode):
         if not self.learner.learning:
             self.counters['gait_costs.paused'] += 1  # set_learning(false): not stored
             return
-        try:
-            X = self.learner.add_gait_cycle(end - self.params['window_length'], end, *costs)
-        except (TrailError, OSError) as exc:  # nothing acknowledged: the cycle is lost
-            self.counters['gait_costs.store_failed'] += 1
-            self.set_status(ERROR, f'storing gait cycle descriptors failed: {exc}')
-            self.get_logger().error(f'storing gait cycle descriptors failed: {exc}')
-            return
+        paired = self.learner.submit_gait_cycle(end - self.params['window_length'], end, *costs)
         self.accept('gait_costs')
-        self.counters['descriptors.stored'] += len(X)
-        self.get_logger().info(
-            f'gait cycle at t={end:.1f} s: stored {len(X)} descriptors, '
-            f'{self.learner.n_samples} in the trail'
-        )
-        self.publish_model()
+        self.stored(paired)
+
+    def tick(self) -> None:
+        """Advance the pairing's arrival clock (cycles that waited too long are paired)."""
+        self.stored(self.learner.tick(TICK_S))
+
+    def stored(self, cycles, publish: bool = True) -> None:
+        """Count and log the gait cycles the learner paired and stored; publish the model."""
+        for c in cycles:
+            if c.not_stored == 'paused':  # received while learning, paired after a pause
+                self.counters['gait_costs.paused_waiting'] += 1
+                continue
+            if c.not_stored is not None:  # nothing acknowledged: the cycle is lost
+                self.counters['gait_costs.store_failed'] += 1
+                message = f'storing gait cycle descriptors failed: {c.not_stored}'
+                self.set_status(ERROR, message)
+                self.get_logger().error(message)
+                continue
+            self.counters['descriptors.stored'] += len(c.X)
+            self.counters[f'gait_costs.{c.outcome.value}'] += 1
+            short = (
+                ' (the poses stopped before its end)'
+                if c.outcome is CycleOutcome.SHORT_OF_POSES
+                else ''
+            )
+            self.get_logger().info(
+                f'gait cycle at t={c.end:.1f} s: stored {len(c.X)} descriptors{short}, '
+                f'{self.learner.n_samples} in the trail'
+            )
+        if cycles and publish:
+            self.publish_model()
 
     def publish_model(self) -> None:
         som = self.learner.model

@@ -4,7 +4,9 @@ Subscribes /battery_state (power = |voltage * current|), /odom (twist.linear.x, 
 forward velocity in base_link, and the travelled distance) and /imu/data (roll from the
 orientation quaternion); the windows are cut by header stamps in the core
 (:class:`terrain_som.core.proprioception.GaitCycleAggregator`), so replay speed and arrival
-order do not change the result.  Publishes /terrain_som/gait_costs (Vector3Stamped:
+order do not change the result; a stream silent for ``stream_timeout`` seconds (of wall
+time, or of bag time in the in-process replay: :meth:`tick`) is given up for the open
+windows.  Publishes /terrain_som/gait_costs (Vector3Stamped:
 x = c1 [W], y = c2 [m/s], z = c3 [rad^2], stamp = end of the window).
 """
 
@@ -21,6 +23,9 @@ from terrain_som.ros.conversions import seconds_to_stamp, stamp_to_seconds
 from terrain_som.ros.nodes.base import OK, TerrainSomNode, run_node
 from terrain_som.ros.tf import tf_source
 
+#: Period of the aggregator's arrival clock [s] (silent-stream detection).
+TICK_S = 0.5
+
 
 class ProprioceptionNode(TerrainSomNode):
     """Aggregates the proprioceptive streams into gait-cycle costs."""
@@ -34,6 +39,7 @@ class ProprioceptionNode(TerrainSomNode):
             max_gap=p['max_gap'],
             min_distance=p['min_distance'],
             max_invalid_fraction=p['max_invalid_fraction'],
+            stream_timeout=p['stream_timeout'],
             on_drop=self.on_drop,
         )
         self.pub = self.publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
@@ -41,11 +47,12 @@ class ProprioceptionNode(TerrainSomNode):
         self.subscribe(BatteryState, topics.BATTERY, self.on_battery, q)
         self.subscribe(Odometry, topics.ODOM, self.on_odom, q)
         self.subscribe(Imu, topics.IMU, self.on_imu, q)
+        self.periodic(TICK_S, self.tick)
         self.watch_inputs('battery', 'odom', 'imu')
         self.tf = tf_source(self)
 
     #: Parameters applied to the aggregator at run time (its attribute of the same name).
-    RUNTIME = ('max_gap', 'min_distance', 'max_invalid_fraction')
+    RUNTIME = ('max_gap', 'min_distance', 'max_invalid_fraction', 'stream_timeout')
 
     def apply_parameters(self, changed: dict) -> None:
         for name in self.RUNTIME:
@@ -99,6 +106,10 @@ class ProprioceptionNode(TerrainSomNode):
                 pass  # a zero or non-finite quaternion: the aggregator counts it invalid
         self.feed('imu', self.agg.add_imu(stamp, *quat))
 
+    def tick(self) -> None:
+        """Advance the aggregator's arrival clock; publish what closing silent streams gives."""
+        self.emit(self.agg.tick(TICK_S))
+
     def feed(self, name: str, intake) -> None:
         """Count one sample by the aggregator's outcome and publish the cycles it completed.
 
@@ -129,7 +140,7 @@ class ProprioceptionNode(TerrainSomNode):
             )
 
     def on_drop(self, reason: str, message: str) -> None:
-        """Warn (throttled) about a window the aggregator dropped ('gap', 'still', 'invalid')."""
+        """Warn (throttled) about a dropped window ('gap', 'silent', 'still', 'invalid')."""
         self.warn_throttled('window.dropped', f'gait window dropped: {reason}: {message}')
 
     def diagnostic_values(self) -> dict:
