@@ -598,6 +598,11 @@ def test_valid_data_after_fuzzing_gives_correct_outputs(graph):
     # feature node: a plane in a region no fuzzed value reaches (x, y in 12..12.4 m)
     _quiet(g)
     g.features.clear()
+    # the robot at the plane first: fuzzed odometry may have left the rolling grid anywhere
+    feat = g.node(FeatureNode)
+    n_odom = feat.counters['odom.accepted']
+    g.pubs[topics.ODOM].publish(odom_at(4999.0, 12.2, 12.2))
+    _wait(lambda: feat.counters['odom.accepted'] > n_odom, 10, 'odometry at the plane')
     g.pubs[topics.CAMERA_POINTS].publish(plane_cloud(12.0, 12.0, t=5000.0))
     _wait(lambda: any(len(_cells_near(m, 12.0)) for m in list(g.features)), 20, 'features')
     arr = next(a for m in list(g.features) if len(a := _cells_near(m, 12.0)))
