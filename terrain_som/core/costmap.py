@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from terrain_som.core.descriptor import DIM, FEATURE_SLICE, N_COSTS, N_FEATURES
+from terrain_som.core.descriptor import DIM, N_COSTS, N_FEATURES
 
 #: Allowed values of ``novelty_policy``.
 NOVELTY_POLICIES: tuple[str, ...] = ('unknown', 'max', 'lethal')
@@ -205,11 +205,17 @@ def _check_inputs(
     feature_image: np.ndarray, prototypes: np.ndarray, k: int
 ) -> tuple[np.ndarray, np.ndarray]:
     image = np.asarray(feature_image, dtype=np.float64)
-    if image.ndim != 3 or image.shape[2] != N_FEATURES:
-        raise ValueError(f'feature_image must be (ny, nx, {N_FEATURES}), got {image.shape}')
+    if image.ndim != 3 or image.shape[2] < 1:
+        raise ValueError(
+            f'feature_image must be (ny, nx, n_features) ({N_FEATURES}: d_sa), got {image.shape}'
+        )
+    nf = image.shape[2]
     protos = np.asarray(prototypes, dtype=np.float64)
-    if protos.ndim != 2 or protos.shape[1] != DIM or protos.shape[0] == 0:
-        raise ValueError(f'prototypes must be (M, {DIM}) with M >= 1, got {protos.shape}')
+    if protos.ndim != 2 or protos.shape[1] != nf + N_COSTS or protos.shape[0] == 0:
+        raise ValueError(
+            f'prototypes must be (M, {nf + N_COSTS}) with M >= 1 for a feature_image of '
+            f'{nf} features ({DIM} for d_sa), got {protos.shape}'
+        )
     if not np.all(np.isfinite(protos)):
         raise ValueError('prototypes must be finite')
     if k > protos.shape[0]:
@@ -224,7 +230,8 @@ def _predict_rows(
     if idx.size == 0:
         return np.empty((0, N_COSTS)), np.empty(0)
     rows = flat if idx.size == flat.shape[0] else _gather(flat, idx)
-    pred, dist = cfg.knn(protos, rows, k=cfg.k, inputs=FEATURE_SLICE, return_distance=True)
+    inputs = slice(0, flat.shape[1])
+    pred, dist = cfg.knn(protos, rows, k=cfg.k, inputs=inputs, return_distance=True)
     return (
         np.asarray(pred, dtype=np.float64).reshape(idx.size, N_COSTS),
         np.asarray(dist, dtype=np.float64).reshape(idx.size),
@@ -254,7 +261,9 @@ def predict_cost_grid(
     """Predict (c1, c2, c3) and the planning cost of every cell of a feature image.
 
     ``feature_image`` is (ny, nx, 5) d_sa per cell with NaN (in any feature) for cells
-    without features; ``prototypes`` is (M, 8) SOM prototypes (d_sa, c1, c2, c3); ``k``
+    without features; ``prototypes`` is (M, 8) SOM prototypes (d_sa, c1, c2, c3); any
+    other profile's features work the same way (n features, prototypes (M, n + 3)); for a
+    scaled profile pass the scaled image and the model's ``prediction_table``; ``k``
     nearest prototypes are averaged with inverse-distance weights; ``weights`` are
     (w1, w2, w3) of the planning cost; ``novelty_threshold`` (None = off, else >= 0, d_sa
     units) and ``novelty_policy`` ('unknown' | 'max' | 'lethal') handle never-experienced
@@ -265,7 +274,7 @@ def predict_cost_grid(
     cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale, predictor, lethal_cost)
     image, protos = _check_inputs(feature_image, prototypes, cfg.k)
     ny, nx, _ = image.shape
-    flat = image.reshape(-1, N_FEATURES)
+    flat = image.reshape(-1, image.shape[2])
     valid = _valid_rows(flat)
     pred, dist = _predict_rows(cfg, protos, flat, valid)
     costs, cost, novelty, novel = _new_flat_grid(ny * nx)
@@ -277,6 +286,20 @@ def predict_cost_grid(
         novel.reshape(ny, nx),
         cfg.scale,
     )
+
+
+def model_inputs(feature_image: np.ndarray, model) -> tuple[np.ndarray, np.ndarray]:
+    """(image, prototype table) for :func:`predict_cost_grid` of a fitted SOM ``model``.
+
+    ``feature_image`` (ny, nx, n_features) holds the model's profile's features in their
+    units.  A scaled model (:class:`terrain_som.core.som.scaled.ScaledSelfOrganizingMap`)
+    gives the scaled image and its ``prediction_table`` (novelty distances are then in
+    the scaled space); the paper's SOM gives the image and its prototypes unchanged.
+    """
+    table = getattr(model, 'prediction_table', None)
+    if table is None:
+        return np.asarray(feature_image, dtype=np.float64), model.prototypes
+    return model.scaler_.transform_features(feature_image), table
 
 
 class CostGridPredictor:
@@ -314,7 +337,7 @@ class CostGridPredictor:
         cfg = self._cfg
         image, protos = _check_inputs(feature_image, prototypes, cfg.k)
         ny, nx, _ = image.shape
-        flat = image.reshape(-1, N_FEATURES)
+        flat = image.reshape(-1, image.shape[2])
         reuse = (
             self._image is not None
             and self._image.shape == image.shape
@@ -324,7 +347,7 @@ class CostGridPredictor:
         )
         if reuse:
             grid = self._flat_grid
-            changed = _changed_rows(flat, self._image.reshape(-1, N_FEATURES))
+            changed = _changed_rows(flat, self._image.reshape(-1, image.shape[2]))
             _clear(changed, *grid)
             todo = changed[_valid_mask(flat, changed)]
         else:

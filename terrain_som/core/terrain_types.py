@@ -31,7 +31,7 @@ import numpy as np
 from sklearn.cluster import KMeans
 from sklearn.metrics import davies_bouldin_score
 
-from terrain_som.core.descriptor import DIM, FEATURE_SLICE, N_FEATURES
+from terrain_som.core.descriptor import DIM, FEATURE_SLICE, N_COSTS, N_FEATURES
 
 #: Display colour (R, G, B in 0..1) of type number i: TYPE_COLOURS[i % 20] (matplotlib's
 #: tab20 reordered so that the first ten are the most distinct); the demo's picture and
@@ -47,8 +47,6 @@ TYPE_COLOURS: tuple[tuple[float, float, float], ...] = tuple(
 #: same cluster count as 10 on the simulator's trails in less than half the time (1.2 s
 #: vs 2.8 s for 100 prototypes, one thread, on this loaded 2-core machine).
 ROBOT_N_INIT = 3
-#: Index of c1 [W] in a descriptor.
-_C1 = N_FEATURES
 
 
 @dataclass
@@ -242,7 +240,8 @@ def match_type_numbers(
     P = np.asarray(prototypes, dtype=np.float64)
     lab = np.asarray(clusters, dtype=np.int64).reshape(-1)
     ks = np.unique(lab)
-    c1 = {int(k): float(P[lab == k, _C1].mean()) for k in ks}
+    j = P.shape[1] - N_COSTS  # c1 (a positive scaling keeps the order of a scaled c1)
+    c1 = {int(k): float(P[lab == k, j].mean()) for k in ks}
     order = sorted(c1, key=lambda k: (c1[k], k))
     number: dict[int, int] = {}
     if previous_labels is not None and previous_prototypes is not None:
@@ -277,25 +276,31 @@ def identify_types(
     seed: int = 0,
     version: int = 0,
     n_init: int = ROBOT_N_INIT,
+    c1: np.ndarray | None = None,
 ) -> TerrainTypes:
-    """Terrain types of prototypes (M, 8): DB-selected k-means, numbers matched to ``previous``.
+    """Terrain types of prototypes (M, dim): DB-selected k-means, numbers matched to ``previous``.
 
-    ``previous_prototypes`` (M', 8) are the prototypes ``previous`` was computed for
+    ``dim`` is a profile's (features then c1, c2, c3; 8 for the paper's).
+    ``previous_prototypes`` (M', dim) are the prototypes ``previous`` was computed for
     (needed for the matching; both or neither).  ``n_init`` k-means restarts per cluster
-    count.  Deterministic for a given ``seed``.
+    count.  ``c1`` (M,) [W]: the prototypes' c1 when they are scaled (default: their
+    c1 column).  Deterministic for a given ``seed``.
     """
     from threadpoolctl import threadpool_limits
 
     P = np.asarray(prototypes, dtype=np.float64)
-    if P.ndim != 2 or P.shape[1] != DIM:
-        raise ValueError(f'prototypes must be (M, {DIM}), got {P.shape}')
+    if P.ndim != 2 or P.shape[1] <= N_COSTS:
+        raise ValueError(f'prototypes must be (M, dim > {N_COSTS}), got {P.shape}')
+    c1v = P[:, P.shape[1] - N_COSTS] if c1 is None else np.asarray(c1, dtype=np.float64)
+    if c1v.shape != (len(P),):
+        raise ValueError(f'c1 must be ({len(P)},), got {c1v.shape}')
     # One thread: on the robot this runs beside the nodes, and for 100 prototypes OpenMP
     # threads only add overhead (measured here, n_init 3: 2.3 s with 2 threads, 1.2 s with 1).
     with threadpool_limits(1):
         res = select_clusters(P, n_init=n_init, seed=seed)
     prev_labels = None if previous is None else previous.labels
     numbers = match_type_numbers(res.labels, P, prev_labels, previous_prototypes)
-    mean_c1 = {int(n): float(P[numbers == n, _C1].mean()) for n in np.unique(numbers)}
+    mean_c1 = {int(n): float(c1v[numbers == n].mean()) for n in np.unique(numbers)}
     return TerrainTypes(numbers, mean_c1, float(res.db_scores[res.n_clusters]), int(version))
 
 

@@ -4,7 +4,8 @@ Data: the simulator's descriptor-level data sets (cached under ``OUT/data``) or 
 set in the documented layout (``--trails PATH``, see :mod:`terrain_som.eval.datasets`);
 ``--zigzag FILE`` takes a ``zigzag.npz``, else the grids are drawn from the given trail.
 Models and metrics: :mod:`terrain_som.eval.protocol`.  Outputs under ``--out``:
-``report.md`` (tables beside the paper's values), ``report.json`` (every number),
+``report.md`` (tables beside the paper's values, then the descriptor profiles side by
+side, :mod:`terrain_som.eval.profiles`), ``report.json`` (every number),
 ``fig2_predicted_c2.png``, ``fig4_paths.png``, ``fig5_umatrix.png``.  Exit status: 0 when
 the sanity checks pass, 1 when one fails, 2 on bad input.
 
@@ -81,6 +82,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--n-test-labelled', type=_positive, help='labelled part of G (1153)')
     ap.add_argument('--no-progress', action='store_true', help='no progress bars')
     ap.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
+    ap.add_argument(
+        '--no-profiles',
+        action='store_true',
+        help='skip the side-by-side section of the descriptor profiles (paper, extended)',
+    )
     return ap
 
 
@@ -111,6 +117,23 @@ def config_from_args(args: argparse.Namespace) -> EvalConfig:
     return cfg
 
 
+def add_profiles(out: Path, text: str, scores: dict) -> str:
+    """Append the profiles section to report.md and a 'profiles' key to report.json.
+
+    The paper's tables above it are unchanged (the runtime line counts them only).
+    """
+    import json
+
+    from terrain_som.eval.profiles import profiles_markdown, scores_to_json
+
+    text = text.rstrip('\n') + '\n\n' + profiles_markdown(scores)
+    (out / 'report.md').write_text(text)
+    data = json.loads((out / 'report.json').read_text())
+    data['profiles'] = scores_to_json(scores)
+    (out / 'report.json').write_text(json.dumps(data, indent=1, allow_nan=True))
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``terrain_som evaluate``; 0 if all sanity checks pass, 1 otherwise, 2 on bad input."""
     args = build_parser().parse_args(argv)
@@ -125,12 +148,20 @@ def main(argv: list[str] | None = None) -> int:
             )
         zz = zigzag_grids(ds, cfg.n_grids, cfg.seed, args.zigzag)
         res, art = run_evaluation(ds, zz, cfg)
+        res.runtime_s = time.perf_counter() - t0  # including data generation / loading
+        scores = None
+        if not args.no_profiles:
+            from terrain_som.eval.profiles import compare_profiles
+
+            scores = compare_profiles(ds, zz, cfg, simulated=args.trails is None)
     except ValueError as exc:
         print(f'terrain_som evaluate: {exc}', file=sys.stderr)
         return 2
-    res.runtime_s = time.perf_counter() - t0  # including data generation / loading
     paths = write_report(res, art, args.out, cfg.figures)
-    print(render_markdown(res))
+    text = render_markdown(res)
+    if scores is not None:
+        text = add_profiles(args.out, text, scores)
+    print(text)
     print(f'wrote {", ".join(str(p) for p in paths)}', file=sys.stderr)
     failed = [k for k, ok in res.checks.items() if not ok]
     if failed:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from terrain_som.core.descriptor import DIM, FEATURE_SLICE
+from terrain_som.core.descriptor import DIM, get_profile
 from terrain_som.core.planner import PAPER_GRID_SHAPE
 from terrain_som.core.terrains import TERRAINS
 
@@ -35,21 +35,27 @@ class Dataset:
     source: str
 
 
-def validate_dataset(T, T_labels, G, G_labels, G_true, source: str) -> Dataset:
-    """Check shapes, finiteness and label ranges of a trails data set; return a Dataset."""
+def validate_dataset(
+    T, T_labels, G, G_labels, G_true, source: str, profile: str | None = None
+) -> Dataset:
+    """Check shapes, finiteness and label ranges of a trails data set; return a Dataset.
+
+    ``profile`` (default ``paper``) gives the descriptor layout of T and G.
+    """
+    prof = get_profile(profile)
     T = np.asarray(T, dtype=np.float64)
     G = np.asarray(G, dtype=np.float64)
     n_lab = len(TERRAINS)
     arrays = {}
     for name, d in (('T', T), ('G', G)):
-        if d.ndim != 2 or d.shape[1] != DIM or d.shape[0] == 0:
+        if d.ndim != 2 or d.shape[1] != prof.dim or d.shape[0] == 0:
             raise ValueError(
-                f'{source}: {name} must be a non-empty (n, {DIM}) array of '
-                f's1,s2,s3,a1,a2,c1,c2,c3, got shape {d.shape}'
+                f'{source}: {name} must be a non-empty (n, {prof.dim}) array of '
+                f'{",".join(prof.fields)}, got shape {d.shape}'
             )
         if name == 'T' and not np.all(np.isfinite(d)):
             raise ValueError(f'{source}: the trail contains NaN or inf descriptors')
-        if name == 'G' and not np.all(np.isfinite(d[:, FEATURE_SLICE])):
+        if name == 'G' and not np.all(np.isfinite(d[:, prof.feature_slice])):
             raise ValueError(f'{source}: the test set contains NaN or inf features')
     for name, lab, n in (
         ('T_labels', T_labels, T.shape[0]),

@@ -1,10 +1,13 @@
-"""``terrain_som simulate yard|trails|zigzag --out PATH [--seed N] [--storage mcap|sqlite3]``.
+"""``terrain_som simulate yard|mats|trails|zigzag --out PATH [--seed N] [--storage ...]``.
 
 yard
     Writes a rosbag2 directory PATH (metadata version 9, MCAP with zstd chunk compression
     by default, sqlite3 on request) with /camera/points, /imu/data, /odom and
     /battery_state (offered QoS: sensor data, volatile) and the ground-truth sidecar
     PATH/ground_truth.json.
+mats
+    The same for the lightness scenario (:mod:`terrain_som.sim.mats`: a flat dark mat,
+    13.2 W, of the floor's hue across a light floor, 10.6 W).
 trails / zigzag
     Write the descriptor datasets into the directory PATH (see
     ``terrain_som.sim.scenarios``).
@@ -32,6 +35,20 @@ def write_yard_bag(
 ) -> dict:
     """Generate the yard scenario into the bag ``out``; return a summary dict.
 
+    See :func:`write_scenario_bag` for the summary.
+    """
+    from terrain_som.sim.scenarios import generate_yard
+
+    return write_scenario_bag(
+        out, generate_yard(seed, duration_s, camera, robot), storage, progress
+    )
+
+
+def write_scenario_bag(
+    out: str | Path, sim, storage: str = 'mcap', progress: bool = False
+) -> dict:
+    """Write the walk ``sim`` (yard, mats, ...) into the bag ``out``; return a summary dict.
+
     Summary keys: path, size_bytes, messages (per topic), cycles (per terrain),
     pure_cycles (per terrain), duration_s, seconds (wall time).
     """
@@ -43,10 +60,9 @@ def write_yard_bag(
         imu_message,
         odometry_message,
     )
-    from terrain_som.sim.scenarios import generate_yard, write_ground_truth
+    from terrain_som.sim.scenarios import write_ground_truth
 
     t0 = time.perf_counter()
-    sim = generate_yard(seed, duration_s, camera, robot)
     build = {
         CloudRecord: cloud_message,
         ImuRecord: imu_message,
@@ -57,7 +73,7 @@ def write_yard_bag(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(sim.cycles), unit='cycle', desc='yard', file=sys.stderr)
+        bar = tqdm(total=len(sim.cycles), unit='cycle', desc=sim.scenario, file=sys.stderr)
         sim.on_cycle = lambda _k: bar.update(1)
     from rclpy.serialization import serialize_message
 
@@ -89,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog='terrain_som simulate', description="Generate the simulator's datasets."
     )
-    p.add_argument('scenario', choices=('yard', 'trails', 'zigzag'))
+    p.add_argument('scenario', choices=('yard', 'mats', 'trails', 'zigzag'))
     p.add_argument('--out', required=True, help='output bag (yard) or directory')
     p.add_argument('--seed', type=int, default=0)
     p.add_argument(
@@ -108,13 +124,19 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     out = Path(args.out)
     t0 = time.perf_counter()
-    if args.scenario == 'yard':
+    if args.scenario in ('yard', 'mats'):
         if out.exists():
             print(f'error: {out} exists; the bag is written to a new path', file=sys.stderr)
             return 2
-        s = write_yard_bag(
-            out, args.seed, args.storage, args.duration, progress=not args.no_progress
-        )
+        if args.scenario == 'yard':
+            s = write_yard_bag(
+                out, args.seed, args.storage, args.duration, progress=not args.no_progress
+            )
+        else:
+            from terrain_som.sim.mats import generate_mats
+
+            sim = generate_mats(args.seed, args.duration)
+            s = write_scenario_bag(out, sim, args.storage, progress=not args.no_progress)
         print(
             f'bag: {out} ({args.storage}), {s["size_bytes"] / 1e6:.1f} MB, '
             f'{s["duration_s"]:.0f} s of bag time'

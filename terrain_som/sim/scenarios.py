@@ -482,27 +482,38 @@ def terrain_descriptors(
     patch_size: float = 0.1,
     cost_model: CostModel | None = None,
     range_m: tuple[float, float] = (0.5, 1.5),
+    profile: str | None = None,
 ) -> np.ndarray:
-    """(n, 8) descriptors of consecutive cells along one simulated trail of ``terrain``."""
-    from terrain_som.core.features import points_descriptor
+    """(n, dim) descriptors of consecutive cells along one simulated trail of ``terrain``.
 
+    ``profile`` (default ``paper``: (n, 8) d_sa + costs) chooses the features; the random
+    draws do not depend on it, so every profile describes the same cells and costs.
+    """
+    from terrain_som.core.descriptor import get_profile
+    from terrain_som.core.features import points_descriptor, points_features
+
+    prof = get_profile(profile)
     if n < 0 or patch_size <= 0:
         raise ValueError(f'need n >= 0 and patch_size > 0, got {n}, {patch_size}')
     cost_model = cost_model or CostModel()
-    out = np.empty((n, 8))
+    nf = prof.n_features
+    out = np.empty((n, prof.dim))
     if n == 0:
         return out
     margin = 0.1
     strip = make_terrain_patch(
         terrain, 0.0, 0.0, patch_size + 2 * margin, n * patch_size + 2 * margin, rng
     )
-    out[:, 5:] = cost_model.draw(terrain, rng, n)
+    out[:, nf:] = cost_model.draw(terrain, rng, n)
     for i in range(n):
         r = rng.uniform(*range_m)
         xyz, rgb = sample_cell_points(
             strip, margin + (i + 0.5) * patch_size, margin + 0.5 * patch_size, patch_size, r, rng
         )
-        out[i, :5] = points_descriptor(xyz, rgb)
+        if prof.name == 'paper':
+            out[i, :5] = points_descriptor(xyz, rgb)
+        else:
+            out[i, :nf] = prof.select(points_features(xyz, rgb))
     return out
 
 
@@ -530,8 +541,11 @@ def generate_trails(
     n_test: int = 4355,
     n_test_labelled: int = 1153,
     patch_size: float = 0.1,
+    profile: str | None = None,
 ) -> TrailsDataset:
     """T_all (the seven terrains' trails concatenated in Table 1 order) and the test set G.
+
+    ``profile`` (default ``paper``) chooses the descriptor layout (same cells and costs).
 
     G holds ``n_test`` descriptors (terrain blocks in Table 1 order, from trails distinct
     from T_all) of which ``n_test_labelled`` (random, split evenly per terrain) keep
@@ -542,7 +556,7 @@ def generate_trails(
     rng = np.random.default_rng([seed, 10])
     t_parts, t_labels = [], []
     for t, n in zip(TERRAINS, _split(n_trail, len(TERRAINS))):
-        t_parts.append(terrain_descriptors(t, n, rng, patch_size))
+        t_parts.append(terrain_descriptors(t, n, rng, patch_size, profile=profile))
         t_labels.append(np.full(n, terrain_index(t)))
     g_parts, g_true, g_labels = [], [], []
     for t, n, m in zip(
@@ -550,7 +564,7 @@ def generate_trails(
     ):
         if m > n:
             raise ValueError('too many labelled test descriptors for the per-terrain split')
-        g_parts.append(terrain_descriptors(t, n, rng, patch_size))
+        g_parts.append(terrain_descriptors(t, n, rng, patch_size, profile=profile))
         g_true.append(np.full(n, terrain_index(t)))
         lab = np.full(n, -1)
         lab[rng.choice(n, m, replace=False)] = terrain_index(t)
@@ -662,13 +676,17 @@ def zigzag_terrain() -> np.ndarray:
 def generate_zigzag(
     seed: int = 0, trails: TrailsDataset | None = None, n_grids: int = 20
 ) -> dict[str, np.ndarray]:
-    """``n_grids`` descriptor grids (n, 30, 380, 8) float32 sampled from T_all per terrain."""
+    """``n_grids`` descriptor grids (n, 30, 380, dim) float32 sampled from T_all per terrain.
+
+    ``dim`` is the trail's (8 for the paper's descriptors); the cells drawn do not depend
+    on it, so trails of two profiles of the same cells give the same grids.
+    """
     if n_grids < 1:
         raise ValueError(f'n_grids must be >= 1, got {n_grids}')
     trails = trails if trails is not None else generate_trails(seed)
     terrain = zigzag_terrain()
     rng = np.random.default_rng([seed, 20])
-    out = np.empty((n_grids,) + ZIGZAG_SHAPE + (8,), dtype=np.float32)
+    out = np.empty((n_grids,) + ZIGZAG_SHAPE + (trails.T.shape[1],), dtype=np.float32)
     for k in range(len(TERRAINS)):
         pool = trails.T[trails.T_labels == k]
         mask = terrain == k

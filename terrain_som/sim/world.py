@@ -71,6 +71,9 @@ MATERIALS: dict[str, Material] = {
     'black_fabric': Material((13.0, 0.8, -1.5), (1.5, 0.5, 0.6), (1.2, 0.8, 0.8), 0.04),
     'turf': Material((44.0, -32.0, 30.0), (5.0, 4.0, 4.0), (4.0, 3.0, 3.0)),
     'wood': Material((64.0, 8.0, 27.0), (3.0, 1.5, 2.5), (1.5, 1.0, 1.2)),
+    # The lightness scenario's dark mat: the grey floor's hue (a*, b*) and texture at the
+    # black fabric's lightness, so that only L* tells the two apart.
+    'dark_mat': Material((13.0, 0.5, 3.0), (1.5, 0.6, 1.0), (1.2, 0.8, 0.8)),
 }
 
 BLOCK_SIZE = 0.12  # [m] side of one wooden block
@@ -178,16 +181,21 @@ def make_terrain_patch(
     length: float,
     rng: np.random.Generator,
     res: float = FINE_RES,
+    model: tuple[str, str | None, str] | None = None,
 ) -> TerrainPatch:
     """Generate one terrain's geometry and appearance over [x0, x0+length] x [y0, y0+width].
 
-    ``length`` is along x, ``width`` along y [m]; ``rng`` draws every random detail.
+    ``length`` is along x, ``width`` along y [m]; ``rng`` draws every random detail;
+    ``model`` (base, cover, material) replaces the terrain's :data:`TERRAIN_MODELS` entry
+    (the terrain still gives the costs).
     """
     if terrain not in TERRAIN_MODELS:
         raise ValueError(f'unknown terrain {terrain!r}; expected one of {TERRAINS}')
     if width <= 0 or length <= 0 or res <= 0:
         raise ValueError(f'width, length and res must be positive, got {width}, {length}, {res}')
-    base, cover, material = TERRAIN_MODELS[terrain]
+    base, cover, material = TERRAIN_MODELS[terrain] if model is None else model
+    if material not in MATERIALS:
+        raise ValueError(f'unknown material {material!r}; expected one of {tuple(MATERIALS)}')
     nx = max(1, int(round(length / res)))
     ny = max(1, int(round(width / res)))
     block_id = None
@@ -224,13 +232,17 @@ def make_terrain_patch(
 
 @dataclass(frozen=True)
 class PatchSpec:
-    """A rectangular terrain patch [m] in the world (odom) frame: x0 <= x < x1, y0 <= y < y1."""
+    """A rectangular terrain patch [m] in the world (odom) frame: x0 <= x < x1, y0 <= y < y1.
+
+    ``model`` (base, cover, material) overrides the terrain's look (see make_terrain_patch).
+    """
 
     terrain: str
     x0: float
     y0: float
     x1: float
     y1: float
+    model: tuple[str, str | None, str] | None = None
 
 
 @dataclass
@@ -358,6 +370,7 @@ def build_world(
             (ix1 - ix0) * res,
             rng,
             res,
+            p.model,
         )
         height[iy0:iy1, ix0:ix1] = patch.height
         lab[iy0:iy1, ix0:ix1] = patch.lab

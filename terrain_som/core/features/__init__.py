@@ -8,7 +8,12 @@
 
 from terrain_som.core.features.cells import FeatureGrid, FeatureSet
 from terrain_som.core.features.colour import pack_rgb, rgb_to_ab, unpack_rgb
-from terrain_som.core.features.shape import CellStats, points_descriptor, shape_features
+from terrain_som.core.features.shape import (
+    CellStats,
+    points_descriptor,
+    points_features,
+    shape_features,
+)
 
 __all__ = [
     'CellStats',
@@ -16,6 +21,7 @@ __all__ = [
     'FeatureSet',
     'pack_rgb',
     'points_descriptor',
+    'points_features',
     'rgb_to_ab',
     'shape_features',
     'unpack_rgb',

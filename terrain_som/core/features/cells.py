@@ -39,17 +39,22 @@ Validity
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
 
-from terrain_som.core.descriptor import N_FEATURES, SHAPE_SLICE
+from terrain_som.core.descriptor import (
+    FEATURE_FIELDS,
+    SHAPE_SLICE,
+    DescriptorProfile,
+    get_profile,
+)
 from terrain_som.core.features.colour import (
     CBRT_LUT,
     LINEAR_LUT,
     M_LAB,
-    lab_ab,
+    lab_lab,
     unpack_word,
 )
 from terrain_som.core.features.shape import CellStats, as_points
@@ -67,8 +72,10 @@ DEFAULT_MIN_POINTS = 10
 MAX_CELLS = 10_000_000
 
 # Statistic columns of the grid's (ncells, _NSTAT) float64 array.
-_N, _ZREF, _SX, _SY, _SZ, _SXX, _SXY, _SXZ, _SYY, _SYZ, _SZZ, _NAB, _SA, _SB = range(14)
-_NSTAT = 16  # padded to 128 bytes per cell
+(_N, _ZREF, _SX, _SY, _SZ, _SXX, _SXY, _SXZ, _SYY, _SYZ, _SZZ, _NAB, _SA, _SB, _NL, _SL) = range(
+    16
+)
+_NSTAT = 16  # 128 bytes per cell
 _SECOND = [_SXX, _SXY, _SXZ, _SXY, _SYY, _SYZ, _SXZ, _SYZ, _SZZ]
 
 
@@ -77,7 +84,11 @@ class FeatureSet:
     """Features of K grid cells.
 
     indices (K, 2) int (row = iy, col = ix); centres (K, 3) [m] cell centre x, y and mean
-    z in the map frame; d_sa (K, 5); count (K,) points; complete (K,) bool (all 5 finite).
+    z in the map frame; d_sa (K, 5); count (K,) points; complete (K,) bool (all 5 finite);
+    lightness (K,) mean CIELAB L* (feature l1) and plane (K, 2) roughness [m] and
+    inclination [rad] (features r1, n1); when None they are computed on demand from
+    ``stats`` (the cells' statistics, ``min_points`` as for d_sa), so the paper's
+    profile pays nothing for them.
     """
 
     indices: np.ndarray
@@ -85,9 +96,31 @@ class FeatureSet:
     d_sa: np.ndarray
     count: np.ndarray
     complete: np.ndarray
+    lightness: np.ndarray | None = None
+    plane: np.ndarray | None = None
+    stats: CellStats | None = field(default=None, repr=False, compare=False)
+    min_points: int = 1
 
     def __len__(self) -> int:
         return int(self.indices.shape[0])
+
+    def features(self, profile: str | DescriptorProfile | None = None) -> np.ndarray:
+        """(K, n_features) features of ``profile`` (default ``paper``: d_sa itself)."""
+        prof = get_profile(profile)
+        if prof.feature_fields == FEATURE_FIELDS:
+            return self.d_sa
+        lum, plane = self.lightness, self.plane
+        if lum is None:
+            lum = (
+                np.full(len(self), np.nan)
+                if self.stats is None
+                else self.stats.lightness(self.min_points)
+            )
+        if plane is None and any(f in prof.feature_fields for f in ('r1', 'n1')):
+            plane = None if self.stats is None else self.stats.plane(self.min_points)
+        if plane is None:
+            plane = np.full((len(self), 2), np.nan)
+        return prof.select(np.column_stack([self.d_sa, lum, plane]))
 
 
 # --------------------------------------------------------------------------------------
@@ -96,7 +129,7 @@ class FeatureSet:
 
 
 @njit(cache=True, inline='always')
-def _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, has_ab):
+def _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, has_ab, lum, has_l):
     row = stats[c]
     if row[_N] == 0.0:
         row[_ZREF] = z
@@ -117,10 +150,13 @@ def _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, has_ab):
         row[_NAB] += 1.0
         row[_SA] += a
         row[_SB] += b
+    if has_l and np.isfinite(lum):
+        row[_NL] += 1.0
+        row[_SL] += lum
 
 
 @njit(cache=True)
-def _integrate_map_points(xyz, ab, has_ab, stats, x0, y0, res, nx, ny):
+def _integrate_map_points(xyz, ab, has_ab, lum, has_l, stats, x0, y0, res, nx, ny):
     """Accumulate map-frame points; returns (accepted, invalid, outside)."""
     acc = 0
     bad = 0
@@ -138,10 +174,13 @@ def _integrate_map_points(xyz, ab, has_ab, stats, x0, y0, res, nx, ny):
             continue
         a = 0.0
         b = 0.0
+        li = 0.0
         if has_ab:
             a = np.float64(ab[i, 0])
             b = np.float64(ab[i, 1])
-        _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, has_ab)
+        if has_l:
+            li = np.float64(lum[i])
+        _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, has_ab, li, has_l)
         acc += 1
     return acc, bad, out
 
@@ -188,13 +227,14 @@ def _integrate_cloud(
             continue
         a = 0.0
         b = 0.0
+        li = 0.0
         if mode == 1:
             u = packed[i]
             r8, g8, b8 = unpack_word(u)
-            a, b = lab_ab(lut[r8], lut[g8], lut[b8], cbrt_lut, m_lab)
+            li, a, b = lab_lab(lut[r8], lut[g8], lut[b8], cbrt_lut, m_lab)
         elif mode == 2:
-            a, b = lab_ab(lut[rgb8[i, 0]], lut[rgb8[i, 1]], lut[rgb8[i, 2]], cbrt_lut, m_lab)
-        _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, mode != 0)
+            li, a, b = lab_lab(lut[rgb8[i, 0]], lut[rgb8[i, 1]], lut[rgb8[i, 2]], cbrt_lut, m_lab)
+        _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, mode != 0, li, mode != 0)
         acc += 1
     return acc, bad, zero, close, out, far
 
@@ -308,8 +348,13 @@ class FeatureGrid:
         return int(acc)
 
     # -- integration ------------------------------------------------------------------
-    def integrate(self, xyz_map: np.ndarray, ab: np.ndarray | None = None) -> int:
-        """Add points (..., 3) [m] in the map frame with optional CIELAB (..., 2).
+    def integrate(
+        self,
+        xyz_map: np.ndarray,
+        ab: np.ndarray | None = None,
+        lightness: np.ndarray | None = None,
+    ) -> int:
+        """Add points (..., 3) [m] in the map frame, optional CIELAB a*, b* (..., 2), L* (...,).
 
         NaN/inf points and points outside the grid are ignored and counted; a point
         with NaN colour still counts for shape.  Returns the number of points accepted.
@@ -323,9 +368,25 @@ class FeatureGrid:
                 raise ValueError(f'ab has {abv.shape[0]} rows for {p.shape[0]} points')
             if not np.issubdtype(abv.dtype, np.floating):
                 abv = abv.astype(np.float32)
+        if lightness is None:
+            lum = np.zeros(1)
+        else:
+            lum = np.asarray(lightness, dtype=np.float64).reshape(-1)
+            if lum.shape[0] != p.shape[0]:
+                raise ValueError(f'lightness has {lum.shape[0]} values for {p.shape[0]} points')
         x0, y0 = self._geo.origin
         acc, bad, out = _integrate_map_points(
-            p, abv, ab is not None, self._stats, x0, y0, self._geo.resolution, self._nx, self._ny
+            p,
+            abv,
+            ab is not None,
+            lum,
+            lightness is not None,
+            self._stats,
+            x0,
+            y0,
+            self._geo.resolution,
+            self._nx,
+            self._ny,
         )
         return self._count(p.shape[0], acc, bad, out)
 
@@ -431,7 +492,15 @@ class FeatureGrid:
         scatter = S2 - n[:, None, None] * d[:, :, None] * d[:, None, :]
         mean = ref + d
         mean[n == 0] = np.nan
-        return CellStats(n.copy(), mean, scatter, s[:, _NAB].copy(), s[:, [_SA, _SB]].copy())
+        return CellStats(
+            n.copy(),
+            mean,
+            scatter,
+            s[:, _NAB].copy(),
+            s[:, [_SA, _SB]].copy(),
+            s[:, _NL].copy(),
+            s[:, _SL].copy(),
+        )
 
     def count_image(self) -> np.ndarray:
         """(ny, nx) int64 points per cell."""
@@ -455,7 +524,7 @@ class FeatureGrid:
         res = self._geo.resolution
         rows, cols = c[:, 0], c[:, 1]
         k = len(c)
-        n, nab = np.zeros(k), np.zeros(k)
+        n, nab, nl, sl = np.zeros(k), np.zeros(k), np.zeros(k), np.zeros(k)
         sums, sab = np.zeros((k, 3)), np.zeros((k, 2))
         S2 = np.zeros((k, 3, 3))
         zc = S[rows, cols, _ZREF]
@@ -484,6 +553,8 @@ class FeatureGrid:
                 )
                 nab[ok] += s[:, _NAB]
                 sab[ok] += s[:, [_SA, _SB]]
+                nl[ok] += s[:, _NL]
+                sl[ok] += s[:, _SL]
         ref = np.column_stack([self._geo.centres(c) if k else np.zeros((0, 2)), zc])
         with np.errstate(invalid='ignore', divide='ignore'):
             d = sums / n[:, None]
@@ -491,7 +562,7 @@ class FeatureGrid:
         scatter = S2 - n[:, None, None] * d[:, :, None] * d[:, None, :]
         mean = ref + d
         mean[n == 0] = np.nan
-        return CellStats(n, mean, scatter, nab, sab)
+        return CellStats(n, mean, scatter, nab, sab, nl, sl)
 
     def descriptors(self, cells=None, radius: int = 0) -> FeatureSet:
         """Features of the given cells (K, 2) (iy, ix), or of all valid cells if None.
@@ -510,12 +581,28 @@ class FeatureGrid:
             keep = np.all(np.isfinite(d[:, SHAPE_SLICE]), axis=1)
             c, d = c[keep], d[keep]
             st = CellStats(
-                st.count[keep], st.mean[keep], st.scatter[keep], st.count_ab[keep], st.sum_ab[keep]
+                st.count[keep],
+                st.mean[keep],
+                st.scatter[keep],
+                st.count_ab[keep],
+                st.sum_ab[keep],
+                st.count_l[keep],
+                st.sum_l[keep],
             )
         centres = np.empty((len(c), 3))
         centres[:, :2] = self._geo.centres(c) if len(c) else np.zeros((0, 2))
         centres[:, 2] = st.mean[:, 2]
-        return FeatureSet(c, centres, d, st.count.astype(np.int64), np.all(np.isfinite(d), axis=1))
+        return FeatureSet(
+            c,
+            centres,
+            d,
+            st.count.astype(np.int64),
+            np.all(np.isfinite(d), axis=1),
+            st.lightness(self.min_points),
+            None,
+            st,
+            self.min_points,
+        )
 
     def valid_mask(self) -> np.ndarray:
         """(ny, nx) bool: cell has >= min_points points and finite shape features."""
@@ -524,11 +611,15 @@ class FeatureGrid:
         m[fs.indices[:, 0] * self._nx + fs.indices[:, 1]] = True
         return m.reshape(self._ny, self._nx)
 
-    def feature_image(self) -> np.ndarray:
-        """(ny, nx, 5) float32 d_sa, NaN where a cell is not valid (a1/a2 NaN without colour)."""
-        img = np.full((self._ny, self._nx, N_FEATURES), np.nan, dtype=np.float32)
+    def feature_image(self, profile: str | DescriptorProfile | None = None) -> np.ndarray:
+        """(ny, nx, n_features) float32 features of ``profile`` (default d_sa).
+
+        NaN where a cell is not valid (colour features NaN without colour).
+        """
+        prof = get_profile(profile)
+        img = np.full((self._ny, self._nx, prof.n_features), np.nan, dtype=np.float32)
         fs = self.descriptors()
-        img[fs.indices[:, 0], fs.indices[:, 1]] = fs.d_sa
+        img[fs.indices[:, 0], fs.indices[:, 1]] = fs.features(prof)
         return img
 
     def combined_descriptor(self, cells) -> np.ndarray:

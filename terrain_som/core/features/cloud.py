@@ -11,19 +11,34 @@ from __future__ import annotations
 
 import numpy as np
 
-from terrain_som.core.descriptor import FEATURE_CLOUD_DTYPE, FEATURE_FIELDS, N_FEATURES
+from terrain_som.core.descriptor import (
+    EXTRA_FEATURE_FIELDS,
+    FEATURE_FIELDS,
+    N_FEATURES,
+    DescriptorProfile,
+    feature_cloud_dtype,
+    get_profile,
+)
 from terrain_som.core.features.cells import FeatureSet
 from terrain_som.core.grid import GridGeometry
 
 
-def to_array(fs: FeatureSet) -> np.ndarray:
-    """Pack the complete cells of a FeatureSet into FEATURE_CLOUD_DTYPE points."""
+def to_array(fs: FeatureSet, profile: str | DescriptorProfile | None = None) -> np.ndarray:
+    """Pack the complete cells of a FeatureSet into the points of ``profile``'s layout.
+
+    ``paper`` (default): FEATURE_CLOUD_DTYPE; another profile adds its extra features by
+    name (:func:`terrain_som.core.descriptor.feature_cloud_dtype`).
+    """
+    prof = get_profile(profile)
     keep = np.asarray(fs.complete, dtype=bool)
-    out = np.zeros(int(keep.sum()), dtype=FEATURE_CLOUD_DTYPE)
+    out = np.zeros(int(keep.sum()), dtype=feature_cloud_dtype(prof))
     c = np.asarray(fs.centres)[keep]
-    d = np.asarray(fs.d_sa)[keep]
     out['x'], out['y'], out['z'] = c[:, 0], c[:, 1], c[:, 2]
-    for j, name in enumerate(FEATURE_FIELDS):
+    if prof.feature_fields == FEATURE_FIELDS:
+        d, names = np.asarray(fs.d_sa)[keep], FEATURE_FIELDS
+    else:
+        d, names = np.asarray(fs.features(prof))[keep], prof.feature_fields
+    for j, name in enumerate(names):
         out[name] = d[:, j]
     out['count'] = np.asarray(fs.count)[keep]
     return out
@@ -33,7 +48,8 @@ def from_array(arr: np.ndarray, geometry: GridGeometry) -> FeatureSet:
     """Unpack a features cloud (any shape, at least x, y, z and the d_sa fields).
 
     Fields are found by name (others are ignored); points outside ``geometry`` or with
-    non-finite d_sa are left out.  A missing ``count`` field gives counts of 0.
+    non-finite d_sa are left out.  A missing ``count`` field gives counts of 0.  The extra
+    features (l1, r1, n1) are read when present (NaN otherwise).
     """
     arr = np.asarray(arr).reshape(-1)
     missing = [n for n in ('x', 'y', 'z', *FEATURE_FIELDS) if n not in (arr.dtype.names or ())]
@@ -44,12 +60,20 @@ def from_array(arr: np.ndarray, geometry: GridGeometry) -> FeatureSet:
     keep = inside & np.isfinite(d).all(axis=1)
     count = arr['count'] if 'count' in arr.dtype.names else np.zeros(len(arr), np.uint32)
     centres = np.stack([arr['x'], arr['y'], arr['z']], axis=1).astype(np.float64)
+    names = arr.dtype.names or ()
+    extra = np.full((int(keep.sum()), len(EXTRA_FEATURE_FIELDS)), np.nan)
+    for j, name in enumerate(EXTRA_FEATURE_FIELDS):
+        if name in names:
+            extra[:, j] = arr[name][keep]
+    present = any(name in names for name in EXTRA_FEATURE_FIELDS)
     return FeatureSet(
         indices=np.stack([row, col], axis=1)[keep],
         centres=centres[keep],
         d_sa=d[keep],
         count=np.asarray(count)[keep],
         complete=np.ones(int(keep.sum()), dtype=bool),
+        lightness=extra[:, 0] if present else None,
+        plane=extra[:, 1:3] if present else None,
     )
 
 

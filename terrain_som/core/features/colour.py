@@ -1,4 +1,4 @@
-"""Colour: packed PCL/ROS colours and sRGB -> CIELAB a*, b* (the appearance features a1, a2).
+"""Colour: packed PCL/ROS colours and sRGB -> CIELAB a*, b* (features a1, a2) and L* (l1).
 
 Packed colours
     ROS and PCL pack a point's colour into 32 bits 0xAARRGGBB, stored in a float32
@@ -181,6 +181,28 @@ def lab_ab(lr, lg, lb, cbrt_lut, m_lab):
     fy = fast_cbrt(fy, cbrt_lut) if fy > eps else fy * k + c0
     fz = fast_cbrt(fz, cbrt_lut) if fz > eps else fz * k + c0
     return 500.0 * (fx - fy), 200.0 * (fy - fz)
+
+
+@njit(cache=True, inline='always')
+def lab_lab(lr, lg, lb, cbrt_lut, m_lab):
+    """Linear RGB -> (L*, a*, b*); a*, b* are exactly those of :func:`lab_ab`."""
+    eps = (6.0 / 29.0) ** 3
+    k = 1.0 / (3.0 * (6.0 / 29.0) ** 2)
+    c0 = 4.0 / 29.0
+    fx = m_lab[0, 0] * lr + m_lab[0, 1] * lg + m_lab[0, 2] * lb
+    fy = m_lab[1, 0] * lr + m_lab[1, 1] * lg + m_lab[1, 2] * lb
+    fz = m_lab[2, 0] * lr + m_lab[2, 1] * lg + m_lab[2, 2] * lb
+    fx = fast_cbrt(fx, cbrt_lut) if fx > eps else fx * k + c0
+    fy = fast_cbrt(fy, cbrt_lut) if fy > eps else fy * k + c0
+    fz = fast_cbrt(fz, cbrt_lut) if fz > eps else fz * k + c0
+    return 116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)
+
+
+def rgb_to_lightness(rgb: np.ndarray) -> np.ndarray:
+    """(N, 3) sRGB (uint8, or float in [0, 1]) -> (N,) float32 CIELAB L* (0..100), D65."""
+    lin = _linear_rgb(np.asarray(rgb))
+    y = lin @ M_LAB[1]
+    return (116.0 * _lab_f(y) - 16.0).astype(np.float32)
 
 
 @njit(cache=True)

@@ -47,7 +47,12 @@ from typing import Any
 import numpy as np
 
 from terrain_som.core.atomic import fsync_dir, timestamped_path, write_atomic
-from terrain_som.core.descriptor import COST_FIELDS, DIM, FEATURE_SLICE, FIELD_UNITS, FIELDS
+from terrain_som.core.descriptor import (
+    COST_FIELDS,
+    FIELD_UNITS,
+    DescriptorProfile,
+    get_profile,
+)
 from terrain_som.core.grid import GridGeometry, RollingWindow
 from terrain_som.core.learning.ordering import DEFAULT_WAIT_S, InputOrder, Released
 from terrain_som.core.learning.pairing import Pairing, PoseOutcome
@@ -106,7 +111,10 @@ class OnlineLearner:
         on_event: Callable[[str, dict], None] | None = None,
         som_class: Any = None,
         recentre_margin: float | None = None,
+        profile: str | DescriptorProfile | None = None,
     ) -> None:
+        #: The descriptor profile learned (default ``paper``).
+        self.profile = get_profile(profile)
         for name, value in (
             ('rows', rows),
             ('cols', cols),
@@ -127,7 +135,7 @@ class OnlineLearner:
         self.retrain_every, self.seed = int(retrain_every), int(seed)
         self.background = bool(background)
         self.on_event = on_event
-        self._som_class = som_class or default_som_class()
+        self._som_class = som_class or default_som_class(self.profile)
         self.pairing = Pairing(
             geometry,
             footprint_radius,
@@ -135,6 +143,7 @@ class OnlineLearner:
             self.seed,
             allow_post_contact,
             history_s,
+            self.profile,
         )
         #: Rolling pairing grid (None: the fixed ``geometry``).
         self.window = None if recentre_margin is None else RollingWindow(geometry, recentre_margin)
@@ -169,7 +178,7 @@ class OnlineLearner:
         }
         self.save_error: str | None = None  # the last save's error, None after a success
         self.learning = True  # False: gait cycles are not stored (paused)
-        self._trail = TrailStore(self.state.trail_path)
+        self._trail = TrailStore(self.state.trail_path, self.profile.dim)
         if self._trail.recovered is not None:
             self._emit('trail_recovered', {'recovery': self._trail.recovered})
         self._counters['samples_stored'] = len(self._trail)
@@ -193,7 +202,9 @@ class OnlineLearner:
 
     @property
     def _hyper(self) -> dict[str, Any]:
+        extra = {} if self.profile.name == 'paper' else {'descriptor': self.profile.name}
         return dict(
+            **extra,
             rows=self.rows,
             cols=self.cols,
             gain=self.gain,
@@ -209,12 +220,16 @@ class OnlineLearner:
         return self._som_class(
             rows=self.rows,
             cols=self.cols,
-            dim=DIM,
+            dim=self.profile.dim,
             gain=self.gain,
             learning_rate=self.learning_rate,
             gain_decay=self.gain_decay,
             seed=seed,
         )
+
+    def _c1_of(self, som: Any) -> np.ndarray:
+        """(M,) c1 [W] of a model's prototypes (in watts also when the model is scaled)."""
+        return getattr(som, 'raw_prototypes', som.prototypes)[:, self.profile.n_features]
 
     def _emit(self, name: str, info: dict) -> None:
         if self.on_event is not None:
@@ -258,11 +273,18 @@ class OnlineLearner:
 
     # -- terrain types ---------------------------------------------------------------
     def _identify(
-        self, prototypes: np.ndarray, previous: TerrainTypes | None, prev_protos: np.ndarray | None
+        self,
+        prototypes: np.ndarray,
+        previous: TerrainTypes | None,
+        prev_protos: np.ndarray | None,
+        c1: np.ndarray | None = None,
     ) -> TerrainTypes | None:
-        """Cluster prototypes into terrain types (no lock needed); None if it fails."""
+        """Cluster prototypes into terrain types (no lock needed); None if it fails.
+
+        ``c1`` (M,) [W] the prototypes' c1 when ``prototypes`` are scaled.
+        """
         try:
-            return identify_types(prototypes, previous, prev_protos, seed=self.seed)
+            return identify_types(prototypes, previous, prev_protos, seed=self.seed, c1=c1)
         except Exception:  # noqa: BLE001 - types are optional, learning goes on
             logger.exception('terrain-type clustering failed; keeping the previous types')
             with self._lock:
@@ -299,10 +321,10 @@ class OnlineLearner:
             return
         if self._base <= 0 or not getattr(self._model, 'is_fitted', False):
             return
-        protos, base = self._model.prototypes, self._base
+        protos, base, c1 = self._model.prototypes, self._base, self._c1_of(self._model)
 
         def run() -> None:
-            types = self._identify(protos, None, None)
+            types = self._identify(protos, None, None, c1)
             with self._lock:
                 if types is not None and self._base == base:
                     self._types = dataclasses.replace(types, version=self._version)
@@ -375,7 +397,7 @@ class OnlineLearner:
                     os.replace(path, aside / path.name)
             fsync_dir(aside)
             fsync_dir(self.state_dir)
-            self._trail = TrailStore(self.state.trail_path)
+            self._trail = TrailStore(self.state.trail_path, self.profile.dim)
             self._model, self._n_applied, self._base = self._new_som(self.seed), 0, 0
             self._types = None
             self._version += 1
@@ -416,7 +438,7 @@ class OnlineLearner:
             with self._lock:
                 previous = self._types
                 prev_protos = None if previous is None else self._model.prototypes
-            types = self._identify(som.prototypes, previous, prev_protos)
+            types = self._identify(som.prototypes, previous, prev_protos, self._c1_of(som))
         except Exception as exc:  # noqa: BLE001 - reported, the live model stays
             with self._lock:
                 self._counters['refits_failed'] += 1
@@ -523,7 +545,7 @@ class OnlineLearner:
         if not self.learning:
             with self._lock:
                 self._counters['cycles_paused'] += 1
-            return np.empty((0, DIM))
+            return np.empty((0, self.profile.dim))
         X = self.form_descriptors(start, end, c1, c2, c3)
         self._store_cycle(start, end, X)
         return X
@@ -607,8 +629,8 @@ class OnlineLearner:
         """
         stamps = np.asarray(stamps, dtype=np.float64).reshape(-1)
         X = np.asarray(X, dtype=np.float64)
-        if X.ndim == 1 and X.size == DIM:
-            X = X.reshape(1, DIM)
+        if X.ndim == 1 and X.size == self.profile.dim:
+            X = X.reshape(1, self.profile.dim)
         with self._lock:
             if self._closed:
                 raise RuntimeError('learner is closed')
@@ -675,8 +697,8 @@ class OnlineLearner:
                 'samples': int(self._n_applied),
                 'refit_point': int(self._base),
                 'lattice': {'rows': self.rows, 'cols': self.cols},
-                'fields': list(FIELDS),
-                'units': {f: FIELD_UNITS[f] for f in FIELDS},
+                'fields': list(self.profile.fields),
+                'units': {f: FIELD_UNITS[f] for f in self.profile.fields},
                 'predicted': list(COST_FIELDS),
                 'refit': {
                     'count': int(c['refits_done']),
@@ -723,7 +745,7 @@ class OnlineLearner:
 
     def predict(self, F: np.ndarray) -> np.ndarray:
         """Predict (c1, c2, c3) for d_sa rows F (m, 5) with the current model and k."""
-        return self._model.predict(F, k=self.k, inputs=FEATURE_SLICE)
+        return self._model.predict(F, k=self.k, inputs=self.profile.feature_slice)
 
     def wait_for_refit(self, timeout: float | None = None) -> bool:
         """Block until no refit is running or due; return False on timeout."""

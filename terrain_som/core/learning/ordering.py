@@ -57,6 +57,7 @@ Rolling grid
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from collections import deque
@@ -277,9 +278,12 @@ class InputOrder:
         if geometry != self.pairing.geometry:  # the rolling grid moved meanwhile
             drow, dcol = cell_offset(geometry, self.pairing.geometry)
             idx = np.asarray(feature_set.indices).reshape(-1, 2) - np.array([drow, dcol])
-            feature_set = SimpleNamespace(
-                indices=idx, d_sa=feature_set.d_sa, complete=feature_set.complete
-            )
+            if dataclasses.is_dataclass(feature_set):  # a FeatureSet: keeps every profile
+                feature_set = dataclasses.replace(feature_set, indices=idx)
+            else:
+                feature_set = SimpleNamespace(
+                    indices=idx, d_sa=feature_set.d_sa, complete=feature_set.complete
+                )
         self.pairing.observe_features(feature_set, stamp)
 
     def _release(self, force: bool = False) -> list[PairedCycle]:

@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.core.descriptor import COST_SLICE, DIM, FEATURE_SLICE, N_FEATURES
+from terrain_som.core.descriptor import FEATURE_FIELDS, DescriptorProfile, get_profile
 from terrain_som.core.grid import FootprintSweep, GridGeometry, cell_offset, shift_grid
 
 #: Poses closer than this share of a cell to the last kept pose are skipped ...
@@ -77,7 +77,8 @@ class Pairing:
     """Snapshots of cell features at first contact, and the descriptors of a gait cycle.
 
     ``geometry`` is the feature grid's (cells are (row, col)); ``history_s`` [s] is how
-    long poses and superseded snapshots are kept.
+    long poses and superseded snapshots are kept; ``profile`` the descriptor profile
+    whose features are paired (default ``paper``: d_sa).
     """
 
     def __init__(
@@ -88,7 +89,9 @@ class Pairing:
         seed: int = 0,
         allow_post_contact: bool = True,
         history_s: float = 60.0,
+        profile: str | DescriptorProfile | None = None,
     ) -> None:
+        self.profile = get_profile(profile)
         if int(max_cells_per_cycle) != max_cells_per_cycle or max_cells_per_cycle < 1:
             raise ValueError(
                 f'max_cells_per_cycle must be a positive integer, got {max_cells_per_cycle}'
@@ -148,7 +151,8 @@ class Pairing:
         """
         if forget_time:
             self._last_stamp = None
-        self._dsa = np.full((*self.geometry.shape, N_FEATURES), np.nan)  # latest complete
+        nf = self.profile.n_features
+        self._dsa = np.full((*self.geometry.shape, nf), np.nan)  # latest complete
         self._dsa_seq = np.zeros(self.geometry.shape, dtype=np.int64)  # features call that set it
         # Cells whose snapshot at some entry was None (no features at contact), and the
         # complete features they got afterwards: [(stamp [s], d_sa)], for the
@@ -173,7 +177,11 @@ class Pairing:
         dates them for the post-contact fallback of :meth:`form_cycle`.
         """
         idx = np.asarray(feature_set.indices).reshape(-1, 2)
-        dsa = np.asarray(feature_set.d_sa, dtype=np.float64).reshape(-1, N_FEATURES)
+        if self.profile.feature_fields == FEATURE_FIELDS:
+            feats = feature_set.d_sa
+        else:
+            feats = feature_set.features(self.profile)
+        dsa = np.asarray(feats, dtype=np.float64).reshape(-1, self.profile.n_features)
         complete = np.asarray(feature_set.complete, dtype=bool).reshape(-1)
         if not (len(idx) == len(dsa) == len(complete)):
             raise ValueError(
@@ -385,10 +393,10 @@ class Pairing:
             stride = n / m
             pick = np.floor(rng.uniform(0.0, stride) + stride * np.arange(m)).astype(int)
             rows = [rows[i] for i in np.minimum(pick, n - 1)]
-        X = np.empty((len(rows), DIM))
+        X = np.empty((len(rows), self.profile.dim))
         if rows:
-            X[:, FEATURE_SLICE] = np.array(rows)
-            X[:, COST_SLICE] = costs
+            X[:, self.profile.feature_slice] = np.array(rows)
+            X[:, self.profile.cost_slice] = costs
         return X
 
     def _late_feature(self, cell: tuple[int, int], ref: float) -> np.ndarray | None:

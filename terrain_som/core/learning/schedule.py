@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.core.descriptor import DIM
+from terrain_som.core.descriptor import DescriptorProfile, get_profile
 
 
 def refit_seed(seed: int, t: int) -> int:
@@ -36,15 +36,20 @@ def last_refit_point(n: int, min_samples: int, retrain_every: int) -> int:
     return min_samples + ((n - min_samples) // retrain_every) * retrain_every
 
 
-def default_som_class() -> type:
-    """Return the SOM engine used unless another is given (imported on first use)."""
-    from terrain_som.core.som import SelfOrganizingMap
+def default_som_class(profile: str | DescriptorProfile | None = None) -> type:
+    """Return the SOM engine of ``profile`` used unless another is given (imported on use).
 
-    return SelfOrganizingMap
+    ``paper``: :class:`terrain_som.core.som.SelfOrganizingMap`; a scaled profile:
+    :class:`terrain_som.core.som.scaled.ScaledSelfOrganizingMap` (its scaler is learned
+    by ``fit`` from the trail prefix, so it too is a function of the trail).
+    """
+    from terrain_som.core.som.scaled import som_class_for
+
+    return som_class_for(profile)
 
 
 def partial_fit_each(som: Any, X: np.ndarray) -> None:
-    """Apply the descriptors X (n, 8) in order with partial_fit.
+    """Apply the descriptors X (n, dim) in order with partial_fit.
 
     The engine's partial_fit is batching-invariant (a sequence gives the same model as its
     samples one by one; test_learning checks it), so one call is used.
@@ -65,19 +70,22 @@ def reconstruct(
     retrain_every: int = 100,
     seed: int = 0,
     som_class: Any = None,
+    profile: str | DescriptorProfile | None = None,
 ) -> Any:
-    """Return the model M(T) the learner converges to for trail descriptors X (n, 8).
+    """Return the model M(T) the learner converges to for trail descriptors X (n, dim).
 
     Fit at the last refit point, then ``partial_fit`` of the rest, one descriptor at a
-    time; pure ``partial_fit`` below ``min_samples``.
+    time; pure ``partial_fit`` below ``min_samples``.  ``profile`` (default ``paper``)
+    gives the descriptor layout and the engine.
     """
-    som_class = som_class or default_som_class()
-    X = np.asarray(X, dtype=np.float64).reshape(-1, DIM)
+    prof = get_profile(profile)
+    som_class = som_class or default_som_class(prof)
+    X = np.asarray(X, dtype=np.float64).reshape(-1, prof.dim)
     t = last_refit_point(len(X), min_samples, retrain_every)
     hyper = dict(
         rows=rows,
         cols=cols,
-        dim=DIM,
+        dim=prof.dim,
         gain=gain,
         learning_rate=learning_rate,
         gain_decay=gain_decay,

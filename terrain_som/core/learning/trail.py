@@ -52,9 +52,16 @@ MAGIC = b'TSOMTRAL'
 FORMAT_VERSION = 1
 _HEADER = struct.Struct('<8sHHII8s')  # 28 bytes, followed by the CRC32 (u32)
 HEADER_SIZE = _HEADER.size + 4
-RECORD_DTYPE = np.dtype([('stamp', '<f8'), ('d', '<f8', (DIM,)), ('seq', '<u8'), ('crc', '<u4')])
+
+
+def record_dtype(dim: int = DIM) -> np.dtype:
+    """Layout of one record holding a ``dim``-dimensional descriptor."""
+    return np.dtype([('stamp', '<f8'), ('d', '<f8', (int(dim),)), ('seq', '<u8'), ('crc', '<u4')])
+
+
+#: Record of the paper's 8-D descriptors (84 bytes); other profiles' records differ in dim.
+RECORD_DTYPE = record_dtype(DIM)
 RECORD_SIZE = RECORD_DTYPE.itemsize  # 84 bytes
-_CRC_SPAN = RECORD_SIZE - 4
 
 
 class TrailError(RuntimeError):
@@ -79,36 +86,42 @@ class TrailRecovery:
     backup: Path
 
 
-def _header_bytes() -> bytes:
-    head = _HEADER.pack(MAGIC, FORMAT_VERSION, HEADER_SIZE, RECORD_SIZE, DIM, bytes(8))
+def _header_bytes(dim: int = DIM) -> bytes:
+    head = _HEADER.pack(
+        MAGIC, FORMAT_VERSION, HEADER_SIZE, record_dtype(dim).itemsize, int(dim), bytes(8)
+    )
     return head + struct.pack('<I', zlib.crc32(head))
 
 
 def encode_records(stamps: np.ndarray, X: np.ndarray, first_seq: int) -> bytes:
-    """Encode n records (stamps [s], descriptors (n, 8)) with sequence numbers and CRCs."""
+    """Encode n records (stamps [s], descriptors (n, dim)) with sequence numbers and CRCs."""
     n = len(stamps)
-    rec = np.zeros(n, dtype=RECORD_DTYPE)
+    dt = record_dtype(np.asarray(X).reshape(n, -1).shape[1] if n else DIM)
+    size, span = dt.itemsize, dt.itemsize - 4
+    rec = np.zeros(n, dtype=dt)
     rec['stamp'] = stamps
     rec['d'] = X
     rec['seq'] = np.arange(first_seq, first_seq + n, dtype=np.uint64)
     raw = bytearray(rec.tobytes())
     for i in range(n):
-        start = i * RECORD_SIZE
-        crc = zlib.crc32(raw[start : start + _CRC_SPAN])
-        raw[start + _CRC_SPAN : start + RECORD_SIZE] = struct.pack('<I', crc)
+        start = i * size
+        crc = zlib.crc32(raw[start : start + span])
+        raw[start + span : start + size] = struct.pack('<I', crc)
     return bytes(raw)
 
 
-def _first_invalid(body: bytes) -> tuple[int, str]:
+def _first_invalid(body: bytes, dim: int = DIM) -> tuple[int, str]:
     """Index of the first damaged record in ``body`` (whole records) and why; n if none."""
-    n = len(body) // RECORD_SIZE
-    rec = np.frombuffer(body, dtype=RECORD_DTYPE, count=n)
+    dt = record_dtype(dim)
+    size, span = dt.itemsize, dt.itemsize - 4
+    n = len(body) // size
+    rec = np.frombuffer(body, dtype=dt, count=n)
     seq = rec['seq']
     crc = rec['crc']
     view = memoryview(body)
     for i in range(n):
-        start = i * RECORD_SIZE
-        if zlib.crc32(view[start : start + _CRC_SPAN]) != int(crc[i]):
+        start = i * size
+        if zlib.crc32(view[start : start + span]) != int(crc[i]):
             return i, f'CRC mismatch in record {i}'
         if int(seq[i]) != i:
             return i, f'record {i} carries sequence number {int(seq[i])}'
@@ -123,8 +136,12 @@ class TrailStore:
     records in memory for fast snapshots.  Thread-safe; one process at a time.
     """
 
-    def __init__(self, path: str | os.PathLike) -> None:
+    def __init__(self, path: str | os.PathLike, dim: int = DIM) -> None:
         self.path = Path(path)
+        #: Descriptor dimensions of the records (8: the paper's profile).
+        self.dim = int(dim)
+        self._rdtype = record_dtype(self.dim)
+        self._rsize = self._rdtype.itemsize
         self.recovered: TrailRecovery | None = None
         self._lock = threading.Lock()
         self._fd: int | None = None
@@ -149,7 +166,7 @@ class TrailStore:
     # -- opening --------------------------------------------------------------------
     def _create(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic(self.path, _header_bytes())
+        write_atomic(self.path, _header_bytes(self.dim))
 
     def _check_header(self, head: bytes) -> None:
         if len(head) < HEADER_SIZE:
@@ -170,11 +187,11 @@ class TrailStore:
         (crc,) = struct.unpack('<I', head[_HEADER.size : HEADER_SIZE])
         if crc != zlib.crc32(head[: _HEADER.size]):
             raise TrailError(f'{self.path}: trail header is corrupted (CRC mismatch)')
-        if (hsize, rsize, dim) != (HEADER_SIZE, RECORD_SIZE, DIM):
+        if (hsize, rsize, dim) != (HEADER_SIZE, self._rsize, self.dim):
             raise TrailError(
                 f'{self.path}: unexpected trail layout (header {hsize} B, '
                 f'record {rsize} B, dim {dim}); expected '
-                f'({HEADER_SIZE}, {RECORD_SIZE}, {DIM})'
+                f'({HEADER_SIZE}, {self._rsize}, {self.dim})'
             )
 
     def _open_existing(self) -> None:
@@ -183,20 +200,20 @@ class TrailStore:
         data = os.pread(self._fd, size, 0) if size else b''
         self._check_header(data[:HEADER_SIZE])
         body = data[HEADER_SIZE:]
-        n_whole = len(body) // RECORD_SIZE
-        n_valid, reason = _first_invalid(body[: n_whole * RECORD_SIZE])
-        if n_valid == n_whole and len(body) % RECORD_SIZE:
+        n_whole = len(body) // self._rsize
+        n_valid, reason = _first_invalid(body[: n_whole * self._rsize], self.dim)
+        if n_valid == n_whole and len(body) % self._rsize:
             reason = (
-                f'torn tail: {len(body) % RECORD_SIZE} bytes of a partial record '
+                f'torn tail: {len(body) % self._rsize} bytes of a partial record '
                 f'after record {n_whole - 1}'
             )
-        valid_end = HEADER_SIZE + n_valid * RECORD_SIZE
+        valid_end = HEADER_SIZE + n_valid * self._rsize
         if valid_end < size:
             self._recover(data, valid_end, n_valid, reason)
-        rec = np.frombuffer(body, dtype=RECORD_DTYPE, count=n_valid)
+        rec = np.frombuffer(body, dtype=self._rdtype, count=n_valid)
         cap = max(1024, n_valid * 2)
         self._stamps = np.empty(cap)
-        self._X = np.empty((cap, DIM))
+        self._X = np.empty((cap, self.dim))
         self._stamps[:n_valid] = rec['stamp']
         self._X[:n_valid] = rec['d']
         self._n = n_valid
@@ -212,7 +229,7 @@ class TrailStore:
         os.ftruncate(self._fd, offset)
         os.fsync(self._fd)
         fsync_dir(self.path.parent)
-        slots = -(-len(dropped) // RECORD_SIZE)
+        slots = -(-len(dropped) // self._rsize)
         self.recovered = TrailRecovery(
             offset=offset,
             records_kept=n_valid,
@@ -245,10 +262,10 @@ class TrailStore:
         """
         stamps = np.asarray(stamps, dtype=np.float64).reshape(-1)
         X = np.asarray(X, dtype=np.float64)
-        if X.ndim == 1 and X.size == DIM:
-            X = X.reshape(1, DIM)
-        if X.ndim != 2 or X.shape[1] != DIM:
-            raise ValueError(f'descriptors must have shape (n, {DIM}), got {X.shape}')
+        if X.ndim == 1 and X.size == self.dim:
+            X = X.reshape(1, self.dim)
+        if X.ndim != 2 or X.shape[1] != self.dim:
+            raise ValueError(f'descriptors must have shape (n, {self.dim}), got {X.shape}')
         if len(stamps) != len(X):
             raise ValueError(f'got {len(stamps)} stamps for {len(X)} descriptors')
         if not (np.all(np.isfinite(stamps)) and np.all(np.isfinite(X))):
@@ -260,7 +277,7 @@ class TrailStore:
             if n == 0:
                 return self._n
             raw = encode_records(stamps, X, self._n)
-            offset = HEADER_SIZE + self._n * RECORD_SIZE
+            offset = HEADER_SIZE + self._n * self._rsize
             try:
                 view = memoryview(raw)
                 written = 0
@@ -276,7 +293,7 @@ class TrailStore:
             if self._n + n > len(self._stamps):
                 cap = max(2 * len(self._stamps), self._n + n)
                 stamps_new = np.empty(cap)
-                X_new = np.empty((cap, DIM))
+                X_new = np.empty((cap, self.dim))
                 stamps_new[: self._n] = self._stamps[: self._n]
                 X_new[: self._n] = self._X[: self._n]
                 self._stamps, self._X = stamps_new, X_new

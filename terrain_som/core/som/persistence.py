@@ -83,6 +83,9 @@ def checksum(arrays: dict[str, np.ndarray]) -> np.ndarray:
 def save_model(som: Any, path: str | os.PathLike) -> Path:
     """Write ``som`` to the .npz ``path`` atomically; return the path."""
     arrays = state_arrays(som)
+    extra = getattr(som, 'extra_state_arrays', None)
+    if extra is not None:  # e.g. the scaler of a ScaledSelfOrganizingMap
+        arrays.update({key: np.asarray(v) for key, v in extra().items()})
     arrays['checksum'] = checksum(arrays)
     return write_atomic(path, lambda fh: np.savez(fh, **arrays))
 
@@ -130,6 +133,9 @@ def load_model(cls: type, path: str | os.PathLike) -> Any:
             seed=None if seed < 0 else seed,
             **hyper,
         )
+        restore = getattr(som, 'restore_extra_state', None)
+        if restore is not None:
+            restore(arrays)
     except ValueError as exc:
         raise ModelFileError(f'{path}: invalid model contents: {exc}') from exc
     som.n_epochs_, som.n_samples_seen_, som.epoch_size_, som.epoch_pos_ = (
