@@ -221,3 +221,24 @@ def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):
     assert stopped[0] > 0
     assert restarted == stopped  # every stored descriptor is back, model continues
     assert final[0] > stopped[0] and final[1] > stopped[1]  # and learning went on
+
+
+def test_extended_profile_through_the_nodes(short_yard, tmp_path):
+    """descriptor: extended in the feature, learner and costmap nodes: the features carry
+    L*, roughness and inclination, the learner learns 11-D descriptors with a scaler that
+    travels in model_info, and the costmap predicts every seen terrain from them."""
+    from terrain_som.apps.demo import run_demo
+    from terrain_som.core.descriptor import get_profile
+    from terrain_som.core.learning.trail import TrailStore
+
+    result = run_demo(tmp_path, short_yard, progress=False, descriptor='extended')
+    prof = get_profile('extended')
+    with TrailStore(tmp_path / 'state' / 'trail.bin', prof.dim) as trail:
+        _, T = trail.load()
+    assert T.shape[1] == 11 and len(T) == result.samples > 100
+    lum = T[:, prof.feature_fields.index('l1')]
+    assert np.all((lum > 0) & (lum < 100)), (lum.min(), lum.max())  # CIELAB L*
+    info = json.loads((tmp_path / 'state' / 'learner.json').read_text())
+    assert 'extended' in json.dumps(info)
+    seen = {t: v for t, (v, n) in result.per_terrain.items() if n > 20}
+    assert len(seen) >= 2 and all(8.0 < v < 16.0 for v in seen.values()), seen

@@ -302,3 +302,39 @@ def test_features_cloud_carries_the_extra_fields_by_name():
     old = cloud.from_array(paper_arr, grid.geometry)
     assert np.array_equal(old.d_sa, back.d_sa)
     assert np.all(np.isnan(old.features('extended')[:, 5:]))
+
+
+def test_terrain_map_predicts_a_scaled_model_from_its_message_and_scaler():
+    """The costmap node's core with descriptor extended: raw prototypes (the model message)
+    plus the scaler of model_info give the in-process prediction (model_inputs)."""
+    from terrain_som.core.costmap import model_inputs, predict_cost_grid
+    from terrain_som.core.features import cloud
+    from terrain_som.core.terrain_map import ModelOutcome, TerrainMap
+
+    rng = np.random.default_rng(4)
+    grid = FeatureGrid(0.1, (1.0, 1.0), origin=(0.0, 0.0))
+    xyz = np.column_stack([rng.uniform(0, 1, (20000, 2)), 0.01 * rng.random(20000)])
+    rgb = rng.integers(0, 256, (20000, 3)).astype(np.uint8)
+    grid.integrate_cloud(xyz.astype(np.float32), rgb)
+    fs = grid.descriptors()
+    som = ScaledSelfOrganizingMap(rows=4, cols=4, seed=2).fit(_trail(200), epochs=5)
+    raw = som.raw_prototypes.reshape(4, 4, 11).astype(np.float32)  # the message's floats
+    info = {'checksum': 7, 'terrain_types': None, 'scaler': som.scaler_.to_dict()}
+
+    tmap = TerrainMap(grid.geometry, profile='extended')
+    with pytest.raises(ValueError, match='l1, r1, n1'):  # a paper-layout features cloud
+        tmap.observe_features(cloud.to_array(fs))
+    tmap.observe_features(cloud.to_array(fs, 'extended'))
+    assert tmap.observe_model(raw[..., :8], 7) is ModelOutcome.MALFORMED  # a paper model
+    assert tmap.observe_model(raw, 7) is ModelOutcome.ACCEPTED
+    assert not tmap.ready and tmap.update() is None  # no scaler yet
+    bad = {**info, 'scaler': {**info['scaler'], 'scale': [0.0] * 11}}
+    assert tmap.observe_model_info(bad) is ModelOutcome.MALFORMED
+    assert tmap.observe_model_info(info) is ModelOutcome.ACCEPTED and tmap.ready
+    got = tmap.update().grid
+    image, table = model_inputs(grid.feature_image('extended'), som)
+    want = predict_cost_grid(image, table)
+    known = np.isfinite(want.costs[..., 0])
+    assert known.sum() == 100 and np.array_equal(np.isfinite(got.costs[..., 0]), known)
+    np.testing.assert_allclose(got.costs[known], want.costs[known], rtol=1e-5, atol=1e-5)
+    assert np.unique(got.costs[known][:, 0]).size > 10  # per-cell predictions, not one value

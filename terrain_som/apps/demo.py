@@ -107,8 +107,13 @@ class TruthGrid:
         return a[self.rows[0] : self.rows[-1] + 1, self.cols[0] : self.cols[-1] + 1]
 
 
-def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> DemoResult:
-    """Replay ``bag`` into the composed nodes and evaluate against its ground truth."""
+def run_demo(
+    out: Path, bag: Path, seed: int = 0, progress: bool = True, descriptor: str = 'paper'
+) -> DemoResult:
+    """Replay ``bag`` into the composed nodes and evaluate against its ground truth.
+
+    ``descriptor`` is the descriptor profile of the feature, learner and costmap nodes.
+    """
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from rclpy.parameter import Parameter
@@ -123,9 +128,9 @@ def run_demo(out: Path, bag: Path, seed: int = 0, progress: bool = True) -> Demo
     if state.exists():
         shutil.rmtree(state)
     overrides = {
-        'learner_node': {'state_dir': str(state), 'seed': seed},
-        'feature_node': {'publish_rate': 0.5},
-        'costmap_node': {'publish_rate': 0.2},
+        'learner_node': {'state_dir': str(state), 'seed': seed, 'descriptor': descriptor},
+        'feature_node': {'publish_rate': 0.5, 'descriptor': descriptor},
+        'costmap_node': {'publish_rate': 0.2, 'descriptor': descriptor},
     }
     context = rclpy.Context()
     rclpy.init(context=context, args=['terrain_som_demo'])
@@ -285,6 +290,48 @@ def summary_markdown(r: DemoResult) -> str:
     return '\n'.join(lines)
 
 
+def profiles_markdown(results: dict[str, DemoResult]) -> str:
+    """Both descriptor profiles side by side: per-terrain predicted c1, errors, ranks, path."""
+    from scipy.stats import spearmanr
+
+    names = list(results)
+    order = sorted(TERRAINS, key=lambda t: -TABLE1[t].c1)
+    lines = [
+        '## Descriptor profiles side by side (the same bag)',
+        '',
+        '| terrain | true c1 [W] (Table 1) | '
+        + ' | '.join(f'{n}: predicted c1 [W]' for n in names)
+        + ' |',
+        '|---|---:|' + '---:|' * len(names),
+    ]
+    for t in order:
+        cells = [f'{results[n].per_terrain.get(t, (float("nan"), 0))[0]:.2f}' for n in names]
+        lines.append(f'| {TABLE1[t].name} | {TABLE1[t].c1:.1f} | ' + ' | '.join(cells) + ' |')
+
+    def row(label: str, values: list[str]) -> None:
+        lines.append(f'| {label} | | ' + ' | '.join(values) + ' |')
+
+    errors, ranks = [], []
+    for n in names:
+        pred = np.array([results[n].per_terrain.get(t, (np.nan, 0))[0] for t in order])
+        true = np.array([TABLE1[t].c1 for t in order])
+        ok = np.isfinite(pred)
+        errors.append(f'{np.max(np.abs(pred[ok] - true[ok])):.2f}' if ok.any() else 'nan')
+        rho = spearmanr(pred[ok], true[ok]).statistic if ok.sum() > 2 else float('nan')
+        ranks.append(f'{rho:.2f}')
+    row('largest abs. error vs Table 1 [W]', errors)
+    row('rank correlation (Spearman, seen terrains)', ranks)
+    deltas = [results[n].delta_percent for n in names]
+    row(
+        'path Delta vs the true optimum [%]',
+        [f'{d + 0.0 if abs(d) >= 5e-3 else 0.0:.2f}' for d in deltas],
+    )
+    row('hard cells on the planned path', [str(results[n].hard_cells_on_path) for n in names])
+    row('terrain types (k-means + DB)', [str(results[n].clusters) for n in names])
+    lines.append('')
+    return '\n'.join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line of ``terrain_som demo``."""
     parser = argparse.ArgumentParser(prog='terrain_som demo', description=__doc__.split('\n')[0])
@@ -294,13 +341,32 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--duration', type=float, help='cut the simulated route [s] (tests)')
     parser.add_argument('--no-progress', action='store_true')
+    parser.add_argument(
+        '--descriptor',
+        default='both',
+        choices=('paper', 'extended', 'both'),
+        help='descriptor profile of the nodes; both (default): paper in OUT, extended in '
+        'OUT/extended, and a side-by-side table in the summary',
+    )
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     bag = Path(args.bag) if args.bag else yard_bag(Path(args.data), args.seed, args.duration)
-    result = run_demo(out, bag, seed=args.seed, progress=not args.no_progress)
-    text = summary_markdown(result)
+    profiles = ('paper', 'extended') if args.descriptor == 'both' else (args.descriptor,)
+    results = {}
+    for i, profile in enumerate(profiles):
+        where = out if i == 0 else out / profile
+        where.mkdir(parents=True, exist_ok=True)
+        results[profile] = run_demo(
+            where, bag, seed=args.seed, progress=not args.no_progress, descriptor=profile
+        )
+        if i > 0:
+            (where / 'summary.md').write_text(summary_markdown(results[profile]))
+    text = summary_markdown(results[profiles[0]])
+    if len(profiles) > 1:
+        text += '\n' + profiles_markdown(results)
+        text += f"\nThe `extended` run's own summary and pictures: {out / 'extended'}.\n\n"
     text += f'Total wall time of the demo: {time.perf_counter() - t0:.0f} s.\n'
     (out / 'summary.md').write_text(text)
     print(text)

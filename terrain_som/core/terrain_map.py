@@ -13,7 +13,16 @@ the robot (:class:`terrain_som.core.grid.RollingWindow`, or a fixed grid).  Each
 
 Terrain types come with the model description (``model_info``); they are used only when
 its ``checksum`` equals the checksum of the prototypes in use, so a description never
-labels another model's prototypes.  ROS-free; the node converts messages.
+labels another model's prototypes.
+
+Descriptor profiles: the map is built for one profile (:mod:`terrain_som.core.descriptor`);
+its model has ``profile.dim`` values per prototype, in descriptor units.  A scaled profile
+(``extended``) also needs the model's scaler, which comes in the description (``scaler``:
+centre and scale of every dimension, the learner's
+:class:`terrain_som.core.som.scaled.FeatureScaler`), again matched by checksum: the map
+predicts once both are there, with the features and the prototypes' features scaled and
+the costs in W (what :func:`terrain_som.core.costmap.model_inputs` does in process).
+ROS-free; the node converts messages.
 """
 
 from __future__ import annotations
@@ -25,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from terrain_som.core.costmap import CostGrid, CostGridPredictor, CostScale
-from terrain_som.core.descriptor import DIM
+from terrain_som.core.descriptor import DescriptorProfile, get_profile
 from terrain_som.core.features.cloud import feature_image, from_array
 from terrain_som.core.grid import GridGeometry, RollingWindow
 from terrain_som.core.terrain_types import TerrainTypes, cell_types
@@ -82,14 +91,19 @@ class TerrainMap:
         novelty_policy: str = 'unknown',
         scale: CostScale | None = None,
         lethal_cost: float | None = None,
+        profile: str | DescriptorProfile | None = None,
     ) -> None:
+        #: The descriptor profile of the features and the model (default ``paper``).
+        self.profile = get_profile(profile)
         margin = 0.0 if recentre_margin is None else recentre_margin
         self.window = RollingWindow(geometry, margin, recentre_margin is not None)
         self._settings: dict[str, Any] | None = None
         self.configure(k, weights, novelty_threshold, novelty_policy, scale, lethal_cost)
         self._features: np.ndarray | None = None  # latest features cloud (structured)
-        self._prototypes: np.ndarray | None = None  # (M, 8)
+        self._prototypes: np.ndarray | None = None  # (M, profile.dim), descriptor units
         self._checksum: int | None = None
+        self._scaler: tuple[np.ndarray, np.ndarray] | None = None  # of the model in use
+        self._info_scaler: tuple[int, tuple[np.ndarray, np.ndarray]] | None = None
         self._types: TerrainTypes | None = None
         self._info_types: tuple[int, TerrainTypes] | None = None  # (checksum, types)
         self.dirty = False
@@ -134,12 +148,16 @@ class TerrainMap:
 
     @property
     def ready(self) -> bool:
-        """True once features and a model arrived (:meth:`update` gives products)."""
-        return self._features is not None and self._prototypes is not None
+        """True once features and a model (with its scaler, if scaled) arrived."""
+        return (
+            self._features is not None
+            and self._prototypes is not None
+            and (self._scaler is not None or not self.profile.scaled)
+        )
 
     @property
     def prototypes(self) -> np.ndarray | None:
-        """(M, 8) prototypes in use, or None."""
+        """(M, profile.dim) prototypes in use (descriptor units), or None."""
         return self._prototypes
 
     @property
@@ -160,37 +178,71 @@ class TerrainMap:
         """
         arr = np.asarray(points).reshape(-1)
         from_array(arr[:0], self.geometry)  # checks the fields
+        missing = [f for f in self.profile.feature_fields if f not in (arr.dtype.names or ())]
+        if missing:
+            raise ValueError(
+                f'features cloud lacks the fields {", ".join(missing)} of the descriptor '
+                f'profile {self.profile.name!r} (is the feature node on another profile?)'
+            )
         self._features = arr.copy()
         self.dirty = True
 
     def observe_model(self, prototypes: np.ndarray, checksum: int) -> ModelOutcome:
-        """Take prototypes (rows, cols, 8) and the checksum of the message they came in."""
+        """Take prototypes (rows, cols, profile.dim) and the checksum of their message."""
         p = np.asarray(prototypes)
-        if p.ndim != 3 or p.shape[2] != DIM or p.size == 0 or not np.isfinite(p).all():
+        dim = self.profile.dim
+        if p.ndim != 3 or p.shape[2] != dim or p.size == 0 or not np.isfinite(p).all():
             return ModelOutcome.MALFORMED
-        self._prototypes = p.reshape(-1, DIM).astype(np.float64)
+        self._prototypes = p.reshape(-1, dim).astype(np.float64)
         self._checksum = int(checksum)
         self._types = None
+        self._scaler = None
         self._match_types()
+        self._match_scaler()
         self.dirty = True
         return ModelOutcome.ACCEPTED
 
     def observe_model_info(self, info: dict[str, Any]) -> ModelOutcome:
-        """Take a model description (``checksum`` and ``terrain_types`` entries are used)."""
+        """Take a model description (``checksum``, ``terrain_types`` and ``scaler`` are used)."""
         try:
             checksum = int(info['checksum'])
             entry = info.get('terrain_types')
             types = None if entry is None else TerrainTypes.from_dict(entry)
+            scaler = self._read_scaler(info.get('scaler'))
         except (KeyError, TypeError, ValueError):
             return ModelOutcome.MALFORMED
         self._info_types = None if types is None else (checksum, types)
+        if scaler is not None:
+            self._info_scaler = (checksum, scaler)
         matched = self._match_types()
+        self._match_scaler()
         self.dirty = True
-        if self._checksum is None or types is None or matched:
+        if self._checksum is None or (types is None and scaler is None) or matched:
             return ModelOutcome.ACCEPTED  # (a description ahead of its model is kept)
         if checksum != self._checksum:
             return ModelOutcome.OTHER_MODEL  # kept: the model it describes may come next
+        if types is None:
+            return ModelOutcome.ACCEPTED  # this model's scaler
         return ModelOutcome.MALFORMED  # describes this model, but not its prototypes
+
+    def _read_scaler(self, entry: Any) -> tuple[np.ndarray, np.ndarray] | None:
+        """(centre, scale) (dim,) of a description's ``scaler``; None for an unscaled profile."""
+        if not self.profile.scaled:
+            return None
+        if entry is None:
+            raise ValueError('a scaled profile needs the scaler in the description')
+        centre = np.asarray(entry['centre'], dtype=np.float64)
+        scale = np.asarray(entry['scale'], dtype=np.float64)
+        dim = self.profile.dim
+        if centre.shape != (dim,) or scale.shape != (dim,):
+            raise ValueError(f'scaler must have {dim} centres and scales')
+        if not (np.isfinite(centre).all() and np.isfinite(scale).all() and (scale > 0).all()):
+            raise ValueError('scaler must be finite with positive scales')
+        return centre, scale
+
+    def _match_scaler(self) -> None:
+        if self._info_scaler is not None and self._info_scaler[0] == self._checksum:
+            self._scaler = self._info_scaler[1]
 
     def _match_types(self) -> bool:
         if self._info_types is None or self._prototypes is None:
@@ -207,15 +259,22 @@ class TerrainMap:
             return None
         self.dirty = False
         geometry = self.geometry
-        image = feature_image(from_array(self._features, geometry), geometry)
-        k = min(self._settings['k'], len(self._prototypes))
+        image = feature_image(from_array(self._features, geometry), geometry, self.profile)
+        table = self._prototypes
+        if self._scaler is not None:  # features scaled, costs in their units
+            centre, scale = self._scaler
+            nf = self.profile.n_features
+            image = (image.astype(np.float64) - centre[:nf]) / scale[:nf]
+            table = table.copy()
+            table[:, :nf] = (table[:, :nf] - centre[:nf]) / scale[:nf]
+        k = min(self._settings['k'], len(table))
         if k != self._pred_k:  # fewer prototypes than k (or back to k)
             self._pred_k = k
             self._predictor = CostGridPredictor(**{**self._settings, 'k': k})
-        grid = self._predictor.predict(image, self._prototypes)
+        grid = self._predictor.predict(image, table)
         types, legend = None, ()
         if self._types is not None:
-            types = cell_types(image, self._prototypes, self._types.labels)
+            types = cell_types(image, table, self._types.labels)
             counts = np.bincount(types[types >= 0].ravel(), minlength=1)
             legend = tuple(
                 LegendEntry(n, self._types.mean_c1[n], int(counts[n]) if n < len(counts) else 0)

@@ -31,7 +31,7 @@ import numpy as np
 from sklearn.cluster import KMeans
 from sklearn.metrics import davies_bouldin_score
 
-from terrain_som.core.descriptor import DIM, FEATURE_SLICE, N_COSTS, N_FEATURES
+from terrain_som.core.descriptor import N_COSTS, N_FEATURES
 
 #: Display colour (R, G, B in 0..1) of type number i: TYPE_COLOURS[i % 20] (matplotlib's
 #: tab20 reordered so that the first ten are the most distinct); the demo's picture and
@@ -307,25 +307,32 @@ def identify_types(
 def cell_types(
     feature_image: np.ndarray, prototypes: np.ndarray, labels: np.ndarray
 ) -> np.ndarray:
-    """(ny, nx) int16 type of each cell of a (ny, nx, 5) d_sa image; -1 without features.
+    """(ny, nx) int16 type of each cell of a (ny, nx, n) feature image; -1 without features.
 
-    A cell's type is ``labels`` of its nearest prototype (M, 8) on d_sa (Euclidean, ties
-    to the lowest index): the k = 1 case of the costmap's k-NN engine.
+    A cell's type is ``labels`` of its nearest prototype (M, n + 3) on the n features
+    (Euclidean, ties to the lowest index): the k = 1 case of the costmap's k-NN engine.
+    For the paper's profile n = 5 (d_sa); a scaled profile passes its scaled image and
+    prediction table.
     """
     from terrain_som.core.som import knn_predict
 
     image = np.asarray(feature_image, dtype=np.float64)
-    if image.ndim != 3 or image.shape[2] != N_FEATURES:
-        raise ValueError(f'feature_image must be (ny, nx, {N_FEATURES}), got {image.shape}')
+    if image.ndim != 3 or image.shape[2] < 1:
+        raise ValueError(
+            f'feature_image must be (ny, nx, n) ({N_FEATURES}: d_sa), got {image.shape}'
+        )
+    nf = image.shape[2]
     P = np.asarray(prototypes, dtype=np.float64)
     lab = np.asarray(labels, dtype=np.float64).reshape(-1)
-    if P.ndim != 2 or P.shape[1] != DIM or len(lab) != len(P):
-        raise ValueError(f'need (M, {DIM}) prototypes and M labels, got {P.shape}, {len(lab)}')
-    flat = image.reshape(-1, N_FEATURES)
+    if P.ndim != 2 or P.shape[1] != nf + N_COSTS or len(lab) != len(P):
+        raise ValueError(
+            f'need (M, {nf + N_COSTS}) prototypes and M labels, got {P.shape}, {len(lab)}'
+        )
+    flat = image.reshape(-1, nf)
     out = np.full(flat.shape[0], -1, dtype=np.int16)
     valid = np.flatnonzero(np.all(np.isfinite(flat), axis=1))
     if valid.size:
-        table = np.column_stack([P[:, FEATURE_SLICE], lab])
-        pred = knn_predict(table, flat[valid], k=1, inputs=slice(0, N_FEATURES))
+        table = np.column_stack([P[:, :nf], lab])
+        pred = knn_predict(table, flat[valid], k=1, inputs=slice(0, nf))
         out[valid] = np.rint(np.asarray(pred).reshape(-1)).astype(np.int16)
     return out.reshape(image.shape[:2])

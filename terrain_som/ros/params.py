@@ -20,6 +20,7 @@ from typing import Any
 
 import yaml
 
+from terrain_som.core.descriptor import PROFILES
 from terrain_som.core.grid import GridGeometry
 
 PACKAGE = 'terrain_som'
@@ -124,6 +125,13 @@ _GRID = (
         read_only=True,
     ),
 )
+_DESCRIPTOR = _s(
+    'descriptor',
+    'descriptor profile: paper (d_sa, raw) or extended (+ L*, roughness, inclination, '
+    'scaled); the feature, learner and costmap nodes must agree',
+    choices=tuple(PROFILES),
+    read_only=True,
+)
 _INPUT_QOS = _s(
     'input_reliability',
     'QoS reliability of the driver-stream subscriptions (odometry, IMU, battery): auto '
@@ -149,6 +157,7 @@ _WINDOW = _f(
 SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'feature_node': (
         _AUTOSTART,
+        _DESCRIPTOR,
         _INPUT_QOS,
         _MAP_FRAME,
         _BASE_FRAME,
@@ -217,6 +226,7 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
     ),
     'learner_node': (
         _AUTOSTART,
+        _DESCRIPTOR,
         _INPUT_QOS,
         _MAP_FRAME,
         _BASE_FRAME,
@@ -265,6 +275,7 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
     ),
     'costmap_node': (
         _AUTOSTART,
+        _DESCRIPTOR,
         _MAP_FRAME,
         _BASE_FRAME,
         _ODOM_FRAME,

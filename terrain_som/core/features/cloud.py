@@ -14,7 +14,6 @@ import numpy as np
 from terrain_som.core.descriptor import (
     EXTRA_FEATURE_FIELDS,
     FEATURE_FIELDS,
-    N_FEATURES,
     DescriptorProfile,
     feature_cloud_dtype,
     get_profile,
@@ -77,9 +76,12 @@ def from_array(arr: np.ndarray, geometry: GridGeometry) -> FeatureSet:
     )
 
 
-def feature_image(fs: FeatureSet, geometry: GridGeometry) -> np.ndarray:
-    """(ny, nx, 5) float32 d_sa image of the grid, NaN where a cell has no features."""
-    img = np.full((*geometry.shape, N_FEATURES), np.nan, dtype=np.float32)
+def feature_image(
+    fs: FeatureSet, geometry: GridGeometry, profile: str | DescriptorProfile | None = None
+) -> np.ndarray:
+    """(ny, nx, n_features) float32 image of ``profile``'s features (default d_sa), NaN unseen."""
+    prof = get_profile(profile)
+    img = np.full((*geometry.shape, prof.n_features), np.nan, dtype=np.float32)
     if len(fs.indices):
-        img[fs.indices[:, 0], fs.indices[:, 1]] = fs.d_sa
+        img[fs.indices[:, 0], fs.indices[:, 1]] = fs.features(prof)
     return img

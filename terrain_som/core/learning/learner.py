@@ -687,10 +687,13 @@ class OnlineLearner:
         """JSON-able description of the current model (the core of /terrain_som/model_info).
 
         version, samples learned, refit point, lattice, descriptor fields and units, the
-        last refit (wall time [s since the epoch], duration [s]) and the terrain types.
+        last refit (wall time [s since the epoch], duration [s]), the terrain types, the
+        descriptor profile and, for a scaled one, the scaler of every dimension (centre,
+        scale: what a consumer of the model needs to predict).
         """
         with self._lock:
             c, types = self._counters, self._types
+            scaler = getattr(self._model, 'scaler_', None)
             refit_time = c['last_refit_time']
             return {
                 'version': int(self._version),
@@ -708,6 +711,8 @@ class OnlineLearner:
                     else round(c['last_refit_duration'], 4),
                 },
                 'terrain_types': None if types is None else types.to_dict(),
+                'descriptor': self.profile.name,
+                'scaler': None if scaler is None else scaler.to_dict(),
             }
 
     @property

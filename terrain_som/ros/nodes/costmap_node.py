@@ -47,7 +47,9 @@ class CostmapNode(TerrainSomNode):
 
     def setup(self) -> None:
         p = self.params
-        self.map = TerrainMap(grid_geometry(p), recentre_margin(p), **self._settings())
+        self.map = TerrainMap(
+            grid_geometry(p), recentre_margin(p), profile=p['descriptor'], **self._settings()
+        )
         self.last_grid = None
         self.last_products = None
         self.pub = self.publisher(OccupancyGrid, topics.COSTMAP, topics.latched_qos())
@@ -99,7 +101,8 @@ class CostmapNode(TerrainSomNode):
         if self.map.observe_model(arr, data_checksum(msg)) is not ModelOutcome.ACCEPTED:
             self.warn_throttled(
                 'model.malformed',
-                f'model dropped: expected finite (rows, cols, 8), got shape {arr.shape}',
+                f'model dropped: expected finite (rows, cols, {self.map.profile.dim}) '
+                f'(descriptor {self.map.profile.name!r}), got shape {arr.shape}',
             )
             return
         self.accept('model')
@@ -112,7 +115,11 @@ class CostmapNode(TerrainSomNode):
             return
         outcome = self.map.observe_model_info(info if isinstance(info, dict) else {})
         if outcome is ModelOutcome.MALFORMED:
-            self.warn_throttled('model_info.malformed', 'model_info without usable types')
+            self.warn_throttled(
+                'model_info.malformed',
+                'model_info without usable types'
+                + (' or scaler' if self.map.profile.scaled else ''),
+            )
             return
         if outcome is ModelOutcome.OTHER_MODEL:
             self.counters['model_info.other_model'] += 1  # its model comes next

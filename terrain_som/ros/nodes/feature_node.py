@@ -189,7 +189,9 @@ class FeatureNode(TerrainSomNode):
         if not self._dirty:
             return
         self._dirty = False
-        arr = to_array(self.grid.descriptors(radius=self.params['support_radius']))
+        arr = to_array(
+            self.grid.descriptors(radius=self.params['support_radius']), self.params['descriptor']
+        )
         self.pub.publish(
             array_to_pointcloud2(arr, frame_id=self.map_frame, stamp=self._data_stamp)
         )

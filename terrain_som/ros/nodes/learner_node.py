@@ -68,8 +68,11 @@ class _RosLogHandler(logging.Handler):
 
 
 def model_message(som) -> Float32MultiArray:
-    """Prototypes of a SOM as the /terrain_som/model array (rows, cols, dim)."""
-    protos = som.prototypes.reshape(som.rows, som.cols, som.dim)
+    """Prototypes of a SOM as the /terrain_som/model array (rows, cols, dim).
+
+    In descriptor units: a scaled SOM's ``raw_prototypes`` (its scaler goes in model_info).
+    """
+    protos = getattr(som, 'raw_prototypes', som.prototypes).reshape(som.rows, som.cols, -1)
     return array_to_multiarray(protos.astype('float32'), labels=list(topics.MODEL_DIM_LABELS))
 
 
@@ -126,6 +129,7 @@ class LearnerNode(TerrainSomNode):
             geometry=self.geometry,
             pairing_wait=p['pairing_wait'],
             features_by_stamp=p['features_by_stamp'],
+            profile=p['descriptor'],
             recentre_margin=recentre_margin(p),
         )
         self._published_version = -1
