@@ -93,6 +93,8 @@
     novelty_policy: unknown  # novel cells become: unknown (-1), max (cost_max, walkable)
                              # or lethal (100, impassable)
     lethal_cost: 0.0         # planning cost [W] at or above which a cell is impassable (100); 0 = off
+    smoothing_radius: 1      # a cell's costs: median over the predicted cells within this
+                             # many cells (spatial consistency; 0 = off; README)
     publish_rate: 1.0        # costmap re-prediction rate when features change [Hz]
 
 /**/planner_node:

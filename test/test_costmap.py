@@ -394,3 +394,62 @@ def test_incremental_predictor_returns_independent_copies():
     # A different grid shape is a full prediction.
     inc.predict(image[:3], protos)
     assert inc.last_predicted == int(np.isfinite(image[:3]).all(axis=2).sum())
+
+
+# ------------------------------------------------------------------ spatial consistency
+def _grid_of(c1, novel=None):
+    from terrain_som.core.costmap import CostGrid
+
+    c1 = np.asarray(c1, dtype=np.float64)
+    costs = np.stack(
+        [c1, np.where(np.isnan(c1), np.nan, 0.02), np.where(np.isnan(c1), np.nan, 0.01)], -1
+    )
+    nov = np.zeros(c1.shape, bool) if novel is None else novel
+    return CostGrid(costs, c1.copy(), np.zeros_like(c1), nov, CostScale())
+
+
+def test_median_smoothing_removes_speckle_and_keeps_patch_edges():
+    from terrain_som.core.costmap import smooth_cost_grid
+
+    c1 = np.full((10, 12), 10.6)
+    c1[:, 6:] = 13.2  # two patches, the edge between columns 5 and 6
+    c1[2, 2], c1[7, 9] = 12.0, 10.0  # one speckle in each
+    c1[5, 0] = np.nan  # unknown: stays unknown, does not vote
+    novel = np.zeros(c1.shape, bool)
+    novel[0, 11] = True  # novel: keeps its cost, does not vote
+    g = _grid_of(c1, novel)
+    g.cost[0, 11] = 15.0
+    out = smooth_cost_grid(g, 1, weights=(1.0, 0.0, 0.0))
+    c = out.costs[..., 0]
+    assert c[2, 2] == 10.6 and c[7, 9] == 13.2  # speckles gone
+    assert np.all(c[:, :6][np.isfinite(c[:, :6])] == 10.6) and np.all(
+        c[:, 6:][~novel[:, 6:]] == 13.2
+    )
+    assert np.isnan(c[5, 0]) and out.cost[0, 11] == 15.0
+    np.testing.assert_array_equal(out.cost[~novel], out.costs[..., 0][~novel])  # cost = w . c
+    assert smooth_cost_grid(g, 0) is g
+    lethal = smooth_cost_grid(g, 1, lethal_cost=13.0)
+    assert np.all(np.isinf(lethal.cost[:, 6:][~novel[:, 6:]]))  # re-applied after smoothing
+    with pytest.raises(ValueError, match='radius'):
+        smooth_cost_grid(g, -1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), radius=st.integers(1, 3), holes=st.floats(0.0, 0.6))
+def test_median_smoothing_stays_within_each_neighbourhood(seed, radius, holes):
+    """Each smoothed cost lies between the min and max of the known cells around it."""
+    from terrain_som.core.costmap import smooth_cost_grid
+
+    rng = np.random.default_rng(seed)
+    c1 = rng.normal(11.0, 1.5, (15, 17))
+    c1[rng.random(c1.shape) < holes] = np.nan
+    out = smooth_cost_grid(_grid_of(c1), radius).costs[..., 0]
+    assert np.array_equal(np.isnan(out), np.isnan(c1))
+    pad = np.pad(c1, radius, constant_values=np.nan)
+    win = np.lib.stride_tricks.sliding_window_view(pad, (2 * radius + 1,) * 2)
+    known = np.isfinite(c1)
+    with np.errstate(all='ignore'):
+        lo, hi = np.nanmin(win, axis=(2, 3)), np.nanmax(win, axis=(2, 3))
+        ref = np.nanmedian(win.reshape(*c1.shape, -1), axis=-1)
+    assert np.all(out[known] >= lo[known]) and np.all(out[known] <= hi[known])
+    np.testing.assert_allclose(out[known], ref[known])  # numpy's NaN-aware median

@@ -16,13 +16,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import yaml
 
 from terrain_som.core.grid import GridGeometry
 from terrain_som.core.terrains import TABLE1, TERRAINS
@@ -66,7 +69,9 @@ class DemoResult:
     bag_time: float = 0.0
     wall_time: float = 0.0
     curve: list = field(default_factory=list)  # (bag t [s], samples, quantization error)
-    per_terrain: dict = field(default_factory=dict)
+    per_terrain: dict = field(default_factory=dict)  # terrain: (mean predicted c1 [W], cells)
+    #: terrain: standard deviation of the predicted c1 over its seen cells [W] (spread)
+    per_terrain_sd: dict = field(default_factory=dict)
     path_cost_true: float = float('nan')
     optimum_cost_true: float = float('nan')
     path_cells: int = 0
@@ -107,12 +112,39 @@ class TruthGrid:
         return a[self.rows[0] : self.rows[-1] + 1, self.cols[0] : self.cols[-1] + 1]
 
 
+def _save_prediction(path: Path, tmap, grid, tg: TruthGrid, start, goal) -> None:
+    """Save the final prediction for analysis (``prediction.npz`` of the demo's output).
+
+    ``predicted_c1`` (ny, nx) [W] (NaN unseen), ``features`` (ny, nx, n) in the profile's
+    units, ``labels`` (ny, nx) index into TERRAINS (-1 outside the yard), ``true_c1``
+    (ny, nx) [W], ``fields``, the demo's ``start`` and ``goal`` cells (row, col) and the
+    cell size ``resolution`` [m].
+    """
+    np.savez_compressed(
+        path,
+        predicted_c1=grid.costs[..., 0],
+        features=tmap.feature_image(),
+        labels=tg.labels,
+        true_c1=tg.c1,
+        fields=np.array(tmap.profile.feature_fields),
+        start=np.array(start),
+        goal=np.array(goal),
+        resolution=tmap.geometry.resolution,
+    )
+
+
 def run_demo(
-    out: Path, bag: Path, seed: int = 0, progress: bool = True, descriptor: str = 'paper'
+    out: Path,
+    bag: Path,
+    seed: int = 0,
+    progress: bool = True,
+    descriptor: str = 'paper',
+    params: dict[str, dict[str, Any]] | None = None,
 ) -> DemoResult:
     """Replay ``bag`` into the composed nodes and evaluate against its ground truth.
 
-    ``descriptor`` is the descriptor profile of the feature, learner and costmap nodes.
+    ``descriptor`` is the descriptor profile of the feature, learner and costmap nodes;
+    ``params`` {node name: {parameter: value}} overrides further parameters.
     """
     import rclpy
     from geometry_msgs.msg import PoseStamped
@@ -132,6 +164,8 @@ def run_demo(
         'feature_node': {'publish_rate': 0.5, 'descriptor': descriptor},
         'costmap_node': {'publish_rate': 0.2, 'descriptor': descriptor},
     }
+    for node, values in (params or {}).items():
+        overrides.setdefault(node, {}).update(values)
     context = rclpy.Context()
     rclpy.init(context=context, args=['terrain_som_demo'])
     bus = LocalBus()
@@ -197,7 +231,13 @@ def run_demo(
                 float(np.mean(grid.costs[..., 0][m])) if m.any() else float('nan'),
                 int(m.sum()),
             )
+            result.per_terrain_sd[t] = (
+                float(np.std(grid.costs[..., 0][m])) if m.any() else math.nan
+            )
         goal_cell = geometry.cell(*truth['demo']['goal'])
+        _save_prediction(
+            out / 'prediction.npz', nodes['costmap_node'].map, grid, tg, start, goal_cell
+        )
         true_plan = plan(tg.c1, start, goal_cell, resolution=geometry.resolution)
         res = planner.last_result
         result.optimum_cost_true = true_plan.cost
@@ -253,12 +293,14 @@ def summary_markdown(r: DemoResult) -> str:
         f'- terrain types identified on the SOM prototypes (k-means + Davies-Bouldin): '
         f'{r.clusters}',
         '',
-        '| terrain | true c1 [W] (Table 1) | predicted c1 [W] (mean, seen cells) | cells |',
-        '|---|---:|---:|---:|',
+        '| terrain | true c1 [W] (Table 1) | predicted c1 [W] (mean, seen cells) | sd [W] '
+        '| cells |',
+        '|---|---:|---:|---:|---:|',
     ]
     for t in sorted(TERRAINS, key=lambda t: -TABLE1[t].c1):
         pred, n = r.per_terrain.get(t, (float('nan'), 0))
-        lines.append(f'| {TABLE1[t].name} | {TABLE1[t].c1:.1f} | {pred:.2f} | {n} |')
+        sd = r.per_terrain_sd.get(t, float('nan'))
+        lines.append(f'| {TABLE1[t].name} | {TABLE1[t].c1:.1f} | {pred:.2f} | {sd:.2f} | {n} |')
     lines += [
         '',
         '| path | cost under the true c1, eq. (4) [W m] |',
@@ -300,12 +342,16 @@ def profiles_markdown(results: dict[str, DemoResult]) -> str:
         '## Descriptor profiles side by side (the same bag)',
         '',
         '| terrain | true c1 [W] (Table 1) | '
-        + ' | '.join(f'{n}: predicted c1 [W]' for n in names)
+        + ' | '.join(f'{n}: predicted c1, mean (sd) [W]' for n in names)
         + ' |',
         '|---|---:|' + '---:|' * len(names),
     ]
     for t in order:
-        cells = [f'{results[n].per_terrain.get(t, (float("nan"), 0))[0]:.2f}' for n in names]
+        cells = [
+            f'{results[n].per_terrain.get(t, (math.nan, 0))[0]:.2f} '
+            f'({results[n].per_terrain_sd.get(t, math.nan):.2f})'
+            for n in names
+        ]
         lines.append(f'| {TABLE1[t].name} | {TABLE1[t].c1:.1f} | ' + ' | '.join(cells) + ' |')
 
     def row(label: str, values: list[str]) -> None:
@@ -348,7 +394,21 @@ def main(argv: list[str] | None = None) -> int:
         help='descriptor profile of the nodes; both (default): paper in OUT, extended in '
         'OUT/extended, and a side-by-side table in the summary',
     )
+    parser.add_argument(
+        '--param',
+        action='append',
+        default=[],
+        metavar='NODE:NAME=VALUE',
+        help='override a node parameter (repeatable), e.g. feature_node:support_radius=1',
+    )
     args = parser.parse_args(argv)
+    params: dict[str, dict[str, Any]] = {}
+    for item in args.param:
+        node, sep, rest = item.partition(':')
+        name, eq, value = rest.partition('=')
+        if not (sep and eq and node and name):
+            parser.error(f'--param wants NODE:NAME=VALUE, got {item!r}')
+        params.setdefault(node, {})[name] = yaml.safe_load(value)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -359,7 +419,12 @@ def main(argv: list[str] | None = None) -> int:
         where = out if i == 0 else out / profile
         where.mkdir(parents=True, exist_ok=True)
         results[profile] = run_demo(
-            where, bag, seed=args.seed, progress=not args.no_progress, descriptor=profile
+            where,
+            bag,
+            seed=args.seed,
+            progress=not args.no_progress,
+            descriptor=profile,
+            params=params,
         )
         if i > 0:
             (where / 'summary.md').write_text(summary_markdown(results[profile]))

@@ -455,3 +455,54 @@ def _valid_mask(flat, idx):
                 out[r] = False
                 break
     return out
+
+
+def smooth_cost_grid(
+    grid: CostGrid,
+    radius: int,
+    weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
+    lethal_cost: float | None = None,
+) -> CostGrid:
+    """Median of each predicted cost over the known cells of a (2r+1)^2 window.
+
+    Spatial consistency: a cell's (c1, c2, c3) become the medians over the predicted,
+    non-novel cells within ``radius`` cells (itself included); unknown and novel cells are
+    left as they are and do not vote.  The planning cost is recomputed with ``weights``
+    (costs at or above ``lethal_cost`` impassable), as :func:`predict_cost_grid` does.
+    ``radius`` 0 returns ``grid`` itself.  A median keeps a patch's edge where a mean
+    would blur it (README: measured on the yard).
+    """
+    if isinstance(radius, bool) or int(radius) != radius or radius < 0:
+        raise ValueError(f'radius must be a non-negative integer, got {radius!r}')
+    if radius == 0:
+        return grid
+    w = np.asarray(weights, dtype=np.float64)
+    if w.shape != (N_COSTS,) or not np.all(np.isfinite(w)):
+        raise ValueError(f'weights must be three finite numbers (w1, w2, w3), got {weights!r}')
+    lethal = math.inf if lethal_cost is None else float(lethal_cost)
+    voting = np.isfinite(grid.costs[..., 0]) & ~grid.novel
+    costs, cost = _median_costs(grid.costs, grid.cost, voting, int(radius), w, lethal)
+    return CostGrid(costs, cost, grid.novelty, grid.novel, grid.scale)
+
+
+@njit(cache=True)
+def _median_costs(costs, cost, voting, r, w, lethal):
+    ny, nx, nc = costs.shape
+    out_costs = costs.copy()
+    out_cost = cost.copy()
+    buf = np.empty((2 * r + 1) * (2 * r + 1))
+    for y in range(ny):
+        for x in range(nx):
+            if not voting[y, x]:
+                continue
+            for c in range(nc):
+                m = 0
+                for yy in range(max(0, y - r), min(ny, y + r + 1)):
+                    for xx in range(max(0, x - r), min(nx, x + r + 1)):
+                        if voting[yy, xx]:
+                            buf[m] = costs[yy, xx, c]
+                            m += 1
+                out_costs[y, x, c] = np.median(buf[:m])
+            v = w[0] * out_costs[y, x, 0] + w[1] * out_costs[y, x, 1] + w[2] * out_costs[y, x, 2]
+            out_cost[y, x] = np.inf if v >= lethal else v
+    return out_costs, out_cost

@@ -5,7 +5,9 @@ latest SOM prototypes and the terrain types of those prototypes, and a grid that
 the robot (:class:`terrain_som.core.grid.RollingWindow`, or a fixed grid).  Each
 :meth:`TerrainMap.update` gives :class:`MapProducts` on the current grid:
 
-- the cost grid (:class:`terrain_som.core.costmap.CostGrid`) and its OccupancyGrid values
+- the cost grid (:class:`terrain_som.core.costmap.CostGrid`; with ``smoothing_radius``
+  r > 0 each cost is the median over the predicted cells within r cells,
+  :func:`terrain_som.core.costmap.smooth_cost_grid`) and its OccupancyGrid values
   (:class:`terrain_som.core.costmap.CostScale`: walkable 0..occupancy_max, 100 impassable,
   -1 unknown);
 - the terrain type of every seen cell (its nearest prototype's type on d_sa, -1 unseen)
@@ -33,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.core.costmap import CostGrid, CostGridPredictor, CostScale
+from terrain_som.core.costmap import CostGrid, CostGridPredictor, CostScale, smooth_cost_grid
 from terrain_som.core.descriptor import DescriptorProfile, get_profile
 from terrain_som.core.features.cloud import feature_image, from_array
 from terrain_som.core.grid import GridGeometry, RollingWindow
@@ -92,13 +94,17 @@ class TerrainMap:
         scale: CostScale | None = None,
         lethal_cost: float | None = None,
         profile: str | DescriptorProfile | None = None,
+        smoothing_radius: int = 0,
     ) -> None:
         #: The descriptor profile of the features and the model (default ``paper``).
         self.profile = get_profile(profile)
         margin = 0.0 if recentre_margin is None else recentre_margin
         self.window = RollingWindow(geometry, margin, recentre_margin is not None)
         self._settings: dict[str, Any] | None = None
-        self.configure(k, weights, novelty_threshold, novelty_policy, scale, lethal_cost)
+        self._smoothing = 0
+        self.configure(
+            k, weights, novelty_threshold, novelty_policy, scale, lethal_cost, smoothing_radius
+        )
         self._features: np.ndarray | None = None  # latest features cloud (structured)
         self._prototypes: np.ndarray | None = None  # (M, profile.dim), descriptor units
         self._checksum: int | None = None
@@ -116,11 +122,17 @@ class TerrainMap:
         novelty_policy: str = 'unknown',
         scale: CostScale | None = None,
         lethal_cost: float | None = None,
+        smoothing_radius: int = 0,
     ) -> bool:
         """Set the prediction parameters (run-time changes); True if they changed.
 
-        ValueError on a bad value (see :func:`terrain_som.core.costmap.predict_cost_grid`).
+        ValueError on a bad value (see :func:`terrain_som.core.costmap.predict_cost_grid`;
+        ``smoothing_radius`` [cells]: :func:`terrain_som.core.costmap.smooth_cost_grid`).
         """
+        if isinstance(smoothing_radius, bool) or int(smoothing_radius) != smoothing_radius:
+            raise ValueError(f'smoothing_radius must be an integer, got {smoothing_radius!r}')
+        if smoothing_radius < 0:
+            raise ValueError(f'smoothing_radius must be >= 0, got {smoothing_radius!r}')
         settings = dict(
             k=int(k),
             weights=tuple(float(w) for w in weights),
@@ -129,10 +141,11 @@ class TerrainMap:
             scale=scale or CostScale(),
             lethal_cost=lethal_cost,
         )
-        if settings == self._settings:
+        if settings == self._settings and smoothing_radius == self._smoothing:
             return False
         self._predictor = CostGridPredictor(**settings)  # validates
         self._settings, self._pred_k = settings, settings['k']
+        self._smoothing = int(smoothing_radius)
         self.dirty = True
         return True
 
@@ -253,13 +266,20 @@ class TerrainMap:
         self._types = types
         return True
 
+    def feature_image(self) -> np.ndarray | None:
+        """(ny, nx, n) features of the profile on the grid now (NaN unseen), or None."""
+        if self._features is None:
+            return None
+        geometry = self.geometry
+        return feature_image(from_array(self._features, geometry), geometry, self.profile)
+
     def update(self) -> MapProducts | None:
         """Predict the grid now (None until features and a model arrived); clears ``dirty``."""
         if not self.ready:
             return None
         self.dirty = False
         geometry = self.geometry
-        image = feature_image(from_array(self._features, geometry), geometry, self.profile)
+        image = self.feature_image()
         table = self._prototypes
         if self._scaler is not None:  # features scaled, costs in their units
             centre, scale = self._scaler
@@ -272,6 +292,9 @@ class TerrainMap:
             self._pred_k = k
             self._predictor = CostGridPredictor(**{**self._settings, 'k': k})
         grid = self._predictor.predict(image, table)
+        grid = smooth_cost_grid(
+            grid, self._smoothing, self._settings['weights'], self._settings['lethal_cost']
+        )
         types, legend = None, ()
         if self._types is not None:
             types = cell_types(image, table, self._types.labels)

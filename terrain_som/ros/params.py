@@ -298,6 +298,13 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
             0.0,
             1e6,
         ),
+        _i(
+            'smoothing_radius',
+            'each predicted cost is the median over the predicted cells within this many '
+            'cells (0 = off)',
+            0,
+            10,
+        ),
         _OCC_MAX,
         _INPUT_QOS,
         _f('publish_rate', 'costmap re-prediction rate [Hz]', 0.0, 100.0, exclusive_low=True),

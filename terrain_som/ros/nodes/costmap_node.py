@@ -77,6 +77,7 @@ class CostmapNode(TerrainSomNode):
             novelty_policy=p['novelty_policy'],
             scale=CostScale(p['cost_min'], p['cost_max'], p['occupancy_max']),
             lethal_cost=p['lethal_cost'] or None,
+            smoothing_radius=p['smoothing_radius'],
         )
 
     @property
