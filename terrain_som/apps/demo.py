@@ -73,6 +73,8 @@ class DemoResult:
     #: terrain: standard deviation of the predicted c1 over its seen cells [W] (spread)
     per_terrain_sd: dict = field(default_factory=dict)
     path_cost_true: float = float('nan')
+    #: the same, for the path planned with a batch model of the final trail
+    batch_path_cost_true: float = float('nan')
     optimum_cost_true: float = float('nan')
     path_cells: int = 0
     hard_cells_on_path: int = 0
@@ -87,6 +89,11 @@ class DemoResult:
     @property
     def delta_percent(self) -> float:
         return 100.0 * (self.path_cost_true / self.optimum_cost_true - 1.0)
+
+    @property
+    def online_vs_batch_percent(self) -> float:
+        """Online model's path cost relative to the batch model's, both under the truth [%]."""
+        return 100.0 * (self.path_cost_true / self.batch_path_cost_true - 1.0)
 
 
 class TruthGrid:
@@ -110,6 +117,40 @@ class TruthGrid:
     def crop(self, a: np.ndarray) -> np.ndarray:
         """Cut a full-grid array down to the cells that cover the yard."""
         return a[self.rows[0] : self.rows[-1] + 1, self.cols[0] : self.cols[-1] + 1]
+
+
+def _batch_path_cost(nodes: dict, start, goal, true_cost: np.ndarray) -> float:
+    """Return the true eq. (4) cost [W m] of the path planned with a batch model of the trail.
+
+    One fit of a fresh SOM (the learner's hyper-parameters and engine, seed 0) on the whole
+    trail, then the costmap node's own prediction (its TerrainMap and settings, smoothing
+    included), the planner's reading of the occupancy values and its unknown policy: the
+    online model's path is scored the same way.
+    Run after the results are taken: it leaves the batch model in the costmap core.
+    """
+    from terrain_som.core.costmap import CostScale
+    from terrain_som.core.learning.schedule import default_som_class
+    from terrain_som.core.planner import path_cost, plan
+
+    ln, cn, pn = nodes['learner_node'], nodes['costmap_node'], nodes['planner_node']
+    prof, p = ln.learner.profile, ln.params
+    _, T = ln.learner.trail()
+    hyper = {k: p[k] for k in ('rows', 'cols', 'gain', 'learning_rate', 'gain_decay')}
+    batch = default_som_class(prof)(seed=0, dim=prof.dim, **hyper).fit(T, epochs=p['epochs'])
+    protos = getattr(batch, 'raw_prototypes', batch.prototypes)
+    tmap = cn.map
+    tmap.observe_model(protos.reshape(p['rows'], p['cols'], prof.dim), checksum=-1)
+    scaler = getattr(batch, 'scaler_', None)
+    if scaler is not None:
+        tmap.observe_model_info({'checksum': -1, 'scaler': scaler.to_dict()})
+    products = tmap.update()
+    pp = pn.params
+    cost = CostScale(pp['cost_min'], pp['cost_max']).from_occupancy(products.occupancy)
+    unknown = 'impassable' if pp['unknown_policy'] == 'impassable' else pp['cost_max']
+    res = plan(cost, start, goal, resolution=products.geometry.resolution, unknown=unknown)
+    if not res.ok:
+        return math.nan
+    return path_cost(true_cost, res.cells, products.geometry.resolution)
 
 
 def _save_prediction(path: Path, tmap, grid, tg: TruthGrid, start, goal) -> None:
@@ -251,6 +292,7 @@ def run_demo(
             result.hard_cells_on_path = int(hard[res.cells[:, 0], res.cells[:, 1]].sum())
             straight = np.linspace(start, goal_cell, 400).round().astype(int)
             result.hard_cells_on_straight = int(hard[straight[:, 0], straight[:, 1]].sum())
+            result.batch_path_cost_true = _batch_path_cost(nodes, start, goal_cell, unknown)
         from terrain_som.apps.demo_figures import (
             costmap_figure,
             learning_figure,
@@ -308,6 +350,8 @@ def summary_markdown(r: DemoResult) -> str:
         f'| planned on the predicted costmap | {r.path_cost_true:.2f} |',
         f'| true optimum | {r.optimum_cost_true:.2f} |',
         f'| Delta | {r.delta_percent:.2f} % |',
+        f'| planned with a batch model of the same trail | {r.batch_path_cost_true:.2f} |',
+        f'| online vs batch | {r.online_vs_batch_percent:+.2f} % |',
         '',
         f'Hard-terrain cells (black-fabric floor, slope) on the planned path: '
         f'{r.hard_cells_on_path}; on the straight line start-goal: '
@@ -373,6 +417,10 @@ def profiles_markdown(results: dict[str, DemoResult]) -> str:
         [f'{d + 0.0 if abs(d) >= 5e-3 else 0.0:.2f}' for d in deltas],
     )
     row('hard cells on the planned path', [str(results[n].hard_cells_on_path) for n in names])
+    row(
+        'online vs batch model (same trail), path cost [%]',
+        [f'{results[n].online_vs_batch_percent:+.2f}' for n in names],
+    )
     row('terrain types (k-means + DB)', [str(results[n].clusters) for n in names])
     lines.append('')
     return '\n'.join(lines)
