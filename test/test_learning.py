@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from streams import random_interleave
 
 from terrain_som.core.grid import FootprintSweep, GridGeometry
 from terrain_som.core.learning import (
@@ -621,20 +622,6 @@ def _by_stamp(streams):
     return sorted((e for s in streams.values() for e in s), key=lambda e: e[1])
 
 
-def _interleave(streams, seed):
-    """A random arrival order that keeps each stream's own order (one DDS topic each)."""
-    rng = np.random.default_rng(seed)
-    lists = [list(s) for s in streams.values()]
-    pos = [0] * len(lists)
-    out = []
-    while any(p < len(s) for p, s in zip(pos, lists)):
-        left = np.array([len(s) - p for p, s in zip(pos, lists)], dtype=float)
-        j = rng.choice(len(lists), p=left / left.sum())
-        out.append(lists[j][pos[j]])
-        pos[j] += 1
-    return out
-
-
 def _deliver(order, events, ticks=0.0):
     """Feed ``events`` to an InputOrder; return the paired cycles (flushed at the end)."""
     out = []
@@ -701,7 +688,7 @@ def test_ordered_pairing_does_not_depend_on_the_delivery_order(seed):
     """Any interleaving of the three streams (each in its own order) pairs the same."""
     s = _scenario()
     ref = _cycles_key(_deliver(_ordered(), _by_stamp(s)))
-    got = _cycles_key(_deliver(_ordered(), _interleave(s, seed)))
+    got = _cycles_key(_deliver(_ordered(), random_interleave(s, seed)))
     assert got == ref
 
 
@@ -765,7 +752,7 @@ def test_learner_submit_stores_in_stamp_order(tmp_path):
     ref = _deliver(_ordered(), _by_stamp(s))
     with _learner(tmp_path, (10, 40), features_by_stamp=True) as learner:
         stored = []
-        for kind, stamp, payload in _interleave(s, 11):
+        for kind, stamp, payload in random_interleave(s, 11):
             if kind == 'pose':
                 stored += learner.submit_pose(stamp, *payload)
             elif kind == 'features':

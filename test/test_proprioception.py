@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from streams import random_interleave
 
 from terrain_som.core.geometry import roll_from_quaternion, rpy_to_quaternion
 from terrain_som.core.proprioception import GaitCycle, GaitCycleAggregator
@@ -78,20 +79,6 @@ def feed(agg, events):
 
 def by_stamp(streams):
     return sorted((e for s in streams.values() for e in s), key=lambda e: e[0])
-
-
-def random_interleave(streams, seed):
-    """Arbitrary interleaving of the streams, each stream's own order kept."""
-    rng = np.random.default_rng(seed)
-    lists = [list(s) for s in streams.values()]
-    pos = [0] * len(lists)
-    out = []
-    while any(p < len(s) for p, s in zip(pos, lists)):
-        left = np.array([len(s) - p for p, s in zip(pos, lists)], dtype=float)
-        j = rng.choice(len(lists), p=left / left.sum())
-        out.append(lists[j][pos[j]])
-        pos[j] += 1
-    return out
 
 
 def replay(streams, speed, seed, max_latency=0.05, burst=None):

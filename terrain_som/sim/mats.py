@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from terrain_som.sim.camera import ODOM_FRAME, CameraModel
+from terrain_som.sim.camera import CameraModel
 from terrain_som.sim.robot import CostModel, RobotModel, Route
 from terrain_som.sim.scenarios import WalkSimulation, _densify
 from terrain_som.sim.world import PatchSpec, World, build_world
@@ -63,16 +63,7 @@ class MatsSimulation(WalkSimulation):
     """The lightness scenario: the mats world, its serpentine route, the RGB-D camera."""
 
     scenario = 'mats'
-
-    def ground_truth(self) -> dict:
-        """Return the sidecar, with the demo start/goal pair."""
-        out = super().ground_truth()
-        out['demo'] = {
-            'start': list(MATS_DEMO_START),
-            'goal': list(MATS_DEMO_GOAL),
-            'frame': ODOM_FRAME,
-        }
-        return out
+    demo_pair = (MATS_DEMO_START, MATS_DEMO_GOAL)
 
 
 def generate_mats(

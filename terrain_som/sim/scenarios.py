@@ -163,6 +163,8 @@ class WalkSimulation:
     """
 
     scenario = 'walk'
+    #: The demo's (start, goal) pair [m] in the odom frame, written to the sidecar; or None.
+    demo_pair: tuple[tuple[float, float], tuple[float, float]] | None = None
 
     def __init__(
         self,
@@ -297,6 +299,13 @@ class WalkSimulation:
 
     def ground_truth(self) -> dict:
         """Return the JSON-able ground-truth sidecar (see :func:`write_ground_truth`)."""
+        out = self._ground_truth()
+        if self.demo_pair is not None:
+            start, goal = self.demo_pair
+            out['demo'] = {'start': list(start), 'goal': list(goal), 'frame': ODOM_FRAME}
+        return out
+
+    def _ground_truth(self) -> dict:
         layout = self.world.layout(LAYOUT_RES)
         return {
             'format': 'terrain_som ground truth v1',
@@ -351,6 +360,7 @@ class YardSimulation(WalkSimulation):
     """The yard scenario: the yard world, the serpentine route, the RGB-D camera."""
 
     scenario = 'yard'
+    demo_pair = (YARD_DEMO_START, YARD_DEMO_GOAL)
 
     def __init__(
         self,
@@ -369,16 +379,6 @@ class YardSimulation(WalkSimulation):
             robot,
             cost_model,
         )
-
-    def ground_truth(self) -> dict:
-        """Return the sidecar, with the demo start/goal pair."""
-        out = super().ground_truth()
-        out['demo'] = {
-            'start': list(YARD_DEMO_START),
-            'goal': list(YARD_DEMO_GOAL),
-            'frame': ODOM_FRAME,
-        }
-        return out
 
 
 def generate_yard(

@@ -169,23 +169,8 @@ def fast_cbrt(t, table):
 
 
 @njit(cache=True, inline='always')
-def lab_ab(lr, lg, lb, cbrt_lut, m_lab):
-    """Linear RGB -> (a*, b*)."""
-    eps = (6.0 / 29.0) ** 3
-    k = 1.0 / (3.0 * (6.0 / 29.0) ** 2)
-    c0 = 4.0 / 29.0
-    fx = m_lab[0, 0] * lr + m_lab[0, 1] * lg + m_lab[0, 2] * lb
-    fy = m_lab[1, 0] * lr + m_lab[1, 1] * lg + m_lab[1, 2] * lb
-    fz = m_lab[2, 0] * lr + m_lab[2, 1] * lg + m_lab[2, 2] * lb
-    fx = fast_cbrt(fx, cbrt_lut) if fx > eps else fx * k + c0
-    fy = fast_cbrt(fy, cbrt_lut) if fy > eps else fy * k + c0
-    fz = fast_cbrt(fz, cbrt_lut) if fz > eps else fz * k + c0
-    return 500.0 * (fx - fy), 200.0 * (fy - fz)
-
-
-@njit(cache=True, inline='always')
 def lab_lab(lr, lg, lb, cbrt_lut, m_lab):
-    """Linear RGB -> (L*, a*, b*); a*, b* are exactly those of :func:`lab_ab`."""
+    """Linear RGB -> (L*, a*, b*) (the one CIELAB conversion of the kernels)."""
     eps = (6.0 / 29.0) ** 3
     k = 1.0 / (3.0 * (6.0 / 29.0) ** 2)
     c0 = 4.0 / 29.0
@@ -196,6 +181,13 @@ def lab_lab(lr, lg, lb, cbrt_lut, m_lab):
     fy = fast_cbrt(fy, cbrt_lut) if fy > eps else fy * k + c0
     fz = fast_cbrt(fz, cbrt_lut) if fz > eps else fz * k + c0
     return 116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)
+
+
+@njit(cache=True, inline='always')
+def lab_ab(lr, lg, lb, cbrt_lut, m_lab):
+    """Linear RGB -> (a*, b*): :func:`lab_lab` without L*."""
+    _, a, b = lab_lab(lr, lg, lb, cbrt_lut, m_lab)
+    return a, b
 
 
 def rgb_to_lightness(rgb: np.ndarray) -> np.ndarray:

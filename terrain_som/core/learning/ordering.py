@@ -135,6 +135,8 @@ class InputOrder:
         self.history_s = float(pairing.history_s if history_s is None else history_s)
         self.on_pose = on_pose
         self.features_by_stamp = bool(features_by_stamp)
+        if self.features_by_stamp:
+            pairing.track_late = True  # form_cycle's post-contact fallback reads it
         self.counters: dict[str, int] = {
             'poses_held_max': 0,
             'poses_released_unordered': 0,

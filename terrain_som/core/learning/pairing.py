@@ -103,6 +103,11 @@ class Pairing:
         self.seed = int(seed)
         self.allow_post_contact = bool(allow_post_contact)
         self.history_s = float(history_s)
+        #: Keep, for cells entered without features, the features they got later, dated
+        #: (what :meth:`form_cycle`'s post-contact fallback reads); off unless the stamp
+        #: order asks for it (InputOrder with ``features_by_stamp``), so that the features
+        #: callback does no bookkeeping nobody reads.
+        self.track_late = False
         self.counters: dict[str, int] = {
             'post_contact_cells': 0,
             'poses_ignored': 0,
@@ -266,7 +271,7 @@ class Pairing:
             if cell not in self._covered:
                 snap = self._feature(cell)
                 self._entries.setdefault(cell, []).append((stamp, snap))
-                if snap is None:
+                if snap is None and self.track_late:
                     self._unresolved.add(cell)
         self._covered = set(map(tuple, self.sweep.disc(x, y).tolist()))
         self._poses.append((stamp, x, y))
@@ -357,7 +362,8 @@ class Pairing:
         ``end``).  It only reads the history (poses, entry snapshots, and for the
         post-contact fallback the features stamped before the first swept pose at or
         after ``end``), so the result is the same right after that pose or many poses
-        later (within ``history_s``).  Nothing stored; the state is not changed.
+        later (within ``history_s``).  Nothing stored; the state is not changed.  The
+        fallback needs :attr:`track_late` (InputOrder sets it).
         """
         return self._form(start, end, (c1, c2, c3), ordered=True)
 
