@@ -176,7 +176,7 @@ def terrain_types_figure(path: Path, products, tg, geometry, truth) -> None:
             fontsize=8,
             frameon=False,
         )
-    ax.set_title('/terrain_som/terrain_types: type of the nearest prototype on d_sa')
+    ax.set_title('/terrain_som/terrain_types: type of the nearest prototype on the features')
     for a in axes:
         for p in truth['patches']:
             a.add_patch(

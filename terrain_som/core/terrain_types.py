@@ -18,7 +18,7 @@ previous types by prototype overlap (every new prototype votes for the type of i
 nearest previous prototype and vice versa, over all descriptor dimensions; the Hungarian
 assignment maximises the votes and keeps a pair when it holds at least half of the new
 cluster or of the old type); an unmatched cluster takes the lowest free number.  A grid
-cell's type is that of its nearest prototype on d_sa.
+cell's type is that of its nearest prototype on the profile's features (d_sa for the paper's).
 """
 
 from __future__ import annotations
