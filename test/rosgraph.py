@@ -11,8 +11,9 @@ import threading
 import time
 
 import rclpy
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.parameter import Parameter
+
+from terrain_som.ros.compose import executor_for
 
 
 def overrides(values: dict) -> list[Parameter]:
@@ -22,14 +23,17 @@ def overrides(values: dict) -> list[Parameter]:
 class RosGraph:
     """Start nodes (class -> parameter overrides) plus a 'probe' node for the test."""
 
-    def __init__(self, nodes: dict, threads: int = 2) -> None:
+    def __init__(self, nodes: dict, threads: int = 1) -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.nodes = [
             cls(context=self.context, parameter_overrides=overrides(p)) for cls, p in nodes.items()
         ]
         self.probe = rclpy.create_node('probe', context=self.context)
-        self.executor = MultiThreadedExecutor(num_threads=threads, context=self.context)
+        # One thread, as terrain_som compose runs by default: rclpy's MultiThreadedExecutor
+        # holds the GIL long enough that the test's own publishing loop slowed 30-fold
+        # (a 2 ms sleep took 60-90 ms), so a test paced by it took minutes on a loaded machine.
+        self.executor = executor_for(threads, context=self.context)
         for n in [*self.nodes, self.probe]:
             self.executor.add_node(n)
         self.received: dict[str, list] = {}

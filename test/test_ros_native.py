@@ -586,25 +586,39 @@ def test_a_silent_imu_is_reported_on_diagnostics_by_name():
                         return s
             return None
 
+        def sim_stamped(after: float):
+            # the node's latest status in a message stamped at or after ``after`` (sim s)
+            for msg in reversed(diags):
+                if msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 < after:
+                    continue
+                for s in msg.status:
+                    if s.name == 'terrain_som: proprioception_node':
+                        return s
+            return None
+
         t = t0
-        n = len(diags)
         for _ in range(10 * 20):  # 10 s at 20 Hz, all streams
             t += 0.05
             step(t, imu=True)
             time.sleep(0.002)
         g.wait_for(lambda: node.counters['imu.accepted'] >= 150, 20, 'the IMU samples')
         g.wait_for(lambda: node._now() >= t - 0.1, 20, 'the node clock to reach /clock')
-        assert len(diags) - n >= 5  # the diagnostics timer runs on sim time
+        # The diagnostics timer runs on sim time: its messages carry /clock stamps. How many
+        # fire is not asserted: a timer that misses periods while the executor is starved (a
+        # loaded machine) skips them, as rcl timers do.
+        g.wait_for(lambda: sim_stamped(t0 + 5.0) is not None, 30, 'sim-time diagnostics')
         s = status()
         assert int.from_bytes(s.level, 'little') == OK, s.message
-        n = len(diags)
         for _ in range(45 * 20):  # 45 s: the IMU is silent, the rest goes on
             t += 0.05
             step(t, imu=False)
             time.sleep(0.002)
+        t_silent = t
         g.wait_for(lambda: node._now() >= t - 0.1, 30, 'the node clock to reach /clock')
-        g.wait_for(lambda: len(diags) - n >= 40, 30, 'diagnostics of the silent IMU')
-        s = status()
+        g.wait_for(
+            lambda: sim_stamped(t_silent - 1.0) is not None, 30, 'diagnostics of the silent IMU'
+        )
+        s = sim_stamped(t_silent - 1.0)
     level = int.from_bytes(s.level, 'little')
     values = {kv.key: kv.value for kv in s.values}
     assert level >= WARN, s.message
