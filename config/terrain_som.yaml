@@ -23,9 +23,9 @@
     occupancy_max: 99        # walkable cells get 0..99 (Nav2 reads <= 251 < INSCRIBED 253);
                              # 100 = impassable only; use 98 on Nav2 1.5.x (Rolling)
     window_length: 10.0      # one gait cycle [s]
-    descriptor: paper        # descriptor profile of the feature, learner and costmap nodes:
-                             # paper (d_sa, raw, as in the paper) or extended (+ L*,
-                             # roughness, inclination, every dimension scaled); README
+    descriptor: extended     # descriptor profile of the feature, learner and costmap nodes:
+                             # extended (d_sa + L*, roughness, inclination, every dimension
+                             # scaled) or paper (d_sa, raw, as in the paper); README
     input_reliability: auto  # odometry/IMU/battery subscriptions: auto (reliable when every
                              # publisher offers it, else best effort), reliable, best_effort
     autostart: true          # configure and activate at start (false: lifecycle manager)

@@ -12,3 +12,21 @@ os.environ['ROS_DOMAIN_ID'] = str(10 + os.getpid() % 90)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='terrain_som_roslog_'))
 os.environ.pop('ROS_LOCALHOST_ONLY', None)
+
+import gc  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope='module')
+def _free_ros_graphs():
+    """Collect a module's finished ROS graphs before the next module starts.
+
+    A Fast DDS participant lives until its rclpy Context is garbage-collected, not when
+    the context is shut down; graphs held in reference cycles (an exception's traceback
+    and its frames, a fixture's closures) would otherwise stay visible to the next
+    module's graph checks (seen: the five node names of test_reliability's graph in
+    test_compose's `ros2 node list` equivalent).
+    """
+    yield
+    gc.collect()

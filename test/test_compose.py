@@ -137,15 +137,27 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         assert node.count_subscribers(topics.CAMERA_POINTS) == 1
         for t in topics.OUTPUT_TOPICS:
             assert node.count_publishers(t) == 1, t
-        by_node = {
-            n: {t for t, _ in node.get_publisher_names_and_types_by_node(n, '/')}
-            for n in NODE_NAMES
+        owners = {
+            'proprioception_node': topics.GAIT_COSTS,
+            'learner_node': topics.MODEL,
+            'costmap_node': topics.COSTMAP,
+            'planner_node': topics.PATH,
+            'feature_node': topics.FEATURES,
         }
-        assert topics.absolute(topics.GAIT_COSTS) in by_node['proprioception_node']
-        assert topics.absolute(topics.MODEL) in by_node['learner_node']
-        assert topics.absolute(topics.COSTMAP) in by_node['costmap_node']
-        assert topics.absolute(topics.PATH) in by_node['planner_node']
-        assert topics.absolute(topics.FEATURES) in by_node['feature_node']
+
+        def by_node():
+            return {
+                n: {t for t, _ in node.get_publisher_names_and_types_by_node(n, '/')}
+                for n in NODE_NAMES
+            }
+
+        # the per-node view of the graph fills in after the per-topic counts (seen here:
+        # only /proprioception_node/transition_event listed while the count was already 1)
+        wait_for(
+            lambda: all(topics.absolute(t) in by_node()[n] for n, t in owners.items()),
+            60,
+            'each output under its node',
+        )
 
         # the learner stores what it gets: one gait cycle (no cell features: no descriptor)
         pub = node.create_publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos())

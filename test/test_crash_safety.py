@@ -27,14 +27,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from terrain_som.core.descriptor import get_profile
 from terrain_som.core.learning import reconstruct
 from terrain_som.core.learning.trail import TrailStore
-from terrain_som.core.som import SelfOrganizingMap
+from terrain_som.core.som.scaled import som_class_for
+from terrain_som.ros.params import shared_defaults
 
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parent.parent
 KILLS = 20
 LEARNING = dict(min_samples=10, retrain_every=10, epochs=300, seed=0)
+#: the child runs the nodes' default descriptor profile (config/terrain_som.yaml)
+PROFILE = get_profile(shared_defaults()['descriptor'])
+SelfOrganizingMap = som_class_for(PROFILE)
 
 CHILD = textwrap.dedent("""
     import sys
@@ -178,7 +183,7 @@ def _run(script, bag, state, policy=None, rng=None) -> dict:
 
 
 def _load_trail(state: Path):
-    with TrailStore(state / 'trail.bin') as trail:
+    with TrailStore(state / 'trail.bin', dim=PROFILE.dim) as trail:
         assert trail.recovered is None
         return trail.load()
 
@@ -221,7 +226,7 @@ def test_sigkill_during_learning_loses_nothing_acknowledged(tmp_path, bag):
     ref_stamps, ref_T = _load_trail(ref_state)
     np.testing.assert_array_equal(stamps, ref_stamps)
     np.testing.assert_array_equal(T, ref_T)
-    expected = reconstruct(T, **LEARNING)
+    expected = reconstruct(T, profile=PROFILE, **LEARNING)
     np.testing.assert_array_equal(model.prototypes, expected.prototypes)
     assert model.n_samples_seen_ == expected.n_samples_seen_
     np.testing.assert_array_equal(model.prototypes, ref_model.prototypes)

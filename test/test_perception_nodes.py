@@ -10,14 +10,14 @@ from nav_msgs.msg import Odometry
 from rosgraph import RosGraph
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2, PointField
 
-from terrain_som.core.descriptor import FEATURE_CLOUD_DTYPE
+from terrain_som.core.descriptor import FEATURE_CLOUD_DTYPE, feature_cloud_dtype
 from terrain_som.core.features import cloud as feature_cloud
 from terrain_som.core.features import rgb_to_ab
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import seconds_to_stamp
 from terrain_som.ros.nodes.feature_node import FeatureNode
 from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
-from terrain_som.ros.params import grid_geometry
+from terrain_som.ros.params import grid_geometry, shared_defaults
 from terrain_som.ros.pointcloud import pointcloud2_to_array, xyz_rgb_to_pointcloud2
 
 pytestmark = pytest.mark.ros
@@ -93,12 +93,19 @@ def test_feature_node_survives_bad_clouds_and_publishes_valid_features():
         pub.publish(plane_cloud(colour=(0, 200, 0)))
         g.wait_for(lambda: len(out) > 0, 20, 'features after valid cloud')
         arr = pointcloud2_to_array(out[-1]).reshape(-1)
-        assert arr.dtype.names == FEATURE_CLOUD_DTYPE.names
+        # the nodes' default profile's layout: the paper's fields by name, then its extras
+        default = shared_defaults()['descriptor']
+        assert arr.dtype.names == feature_cloud_dtype(default).names
+        assert (
+            arr.dtype.names[: len(FEATURE_CLOUD_DTYPE.names) - 1] == FEATURE_CLOUD_DTYPE.names[:-1]
+        )
         assert len(arr) == 16  # 4 x 4 cells of 0.1 m, 100 points each
         assert np.all(arr['count'] == 100)
         np.testing.assert_allclose(arr['z'], 0.05, atol=1e-6)
         s2 = arr['s2']
         assert np.all(s2 > 0.9) and np.all(arr['s3'] < 1e-3)  # a plane
+        if 'r1' in arr.dtype.names:  # extended: a smooth (m) and level (rad) plane
+            assert np.all(arr['r1'] < 1e-3) and np.all(arr['n1'] < 1e-2)
         ab = rgb_to_ab(np.array([[0, 200, 0]], np.uint8))[0]
         np.testing.assert_allclose(arr['a1'], ab[0], atol=0.05)
         np.testing.assert_allclose(arr['a2'], ab[1], atol=0.05)

@@ -142,15 +142,37 @@ def test_path_detours_and_costs_within_two_percent_of_the_optimum(yard_demo):
     assert result.hard_cells_on_straight > 100  # the straight line crosses hard ground
     # the planned path goes around the hard patches (it may clip a corner cell or two)
     assert result.hard_cells_on_path <= 0.05 * result.hard_cells_on_straight
-    assert 0.0 <= result.delta_percent < 2.0, result.delta_percent
+    assert -1e-9 <= result.delta_percent < 2.0, result.delta_percent  # (0 up to rounding)
     for name in ('costmap.png', 'terrain_types.png', 'umatrix.png', 'learning.png'):
         assert (out / name).stat().st_size > 10_000
     assert result.lethal_cells == 0  # no walkable cell of the yard is Nav2's LETHAL 100
 
 
-def test_terrain_types_one_per_material_with_the_same_numbers_refit_after_refit(yard_demo):
-    """/terrain_som/terrain_types on the yard: each terrain has one dominant type, and a
-    terrain keeps its number from one refit to the next once its cluster exists."""
+def test_default_profile_meets_the_yard_targets(yard_demo):
+    """Issue 18's targets for the nodes' default profile on the yard: every terrain's mean
+    predicted c1 within 0.4 W of Table 1 over its interior cells (a cell on a boundary
+    holds two surfaces), the seven terrains ranked as Table 1 ranks them (Spearman >= 0.9)
+    and the planned path within 1 % of the true optimum, and the online model's path
+    within 1 % of a batch model's."""
+    from scipy.stats import spearmanr
+
+    from terrain_som.core.terrains import TABLE1
+
+    result, _ = yard_demo
+    true = np.array([TABLE1[t].c1 for t in TERRAINS])
+    inner = np.array([result.per_terrain_interior[t][0] for t in TERRAINS])
+    assert all(result.per_terrain_interior[t][1] > 100 for t in TERRAINS)
+    assert np.max(np.abs(inner - true)) <= 0.4, dict(zip(TERRAINS, inner.round(2)))
+    seen = np.array([result.per_terrain[t][0] for t in TERRAINS])
+    assert spearmanr(seen, true).statistic >= 0.9 - 1e-9, dict(zip(TERRAINS, seen.round(2)))
+    assert result.delta_percent <= 1.0, result.delta_percent
+    assert abs(result.online_vs_batch_percent) <= 1.0, result.online_vs_batch_percent
+
+
+def test_terrain_types_one_per_material_with_stable_numbers(yard_demo):
+    """/terrain_som/terrain_types on the yard (default profile): each terrain has one
+    dominant type, one type per material with the black fabric apart from the grey floor
+    (its lightness), and a terrain's number settles once its cluster has formed."""
     from terrain_som.sim.world import TERRAIN_MODELS
 
     result, _ = yard_demo
@@ -160,17 +182,18 @@ def test_terrain_types_one_per_material_with_the_same_numbers_refit_after_refit(
     assert set(final) == set(TERRAINS)
     for t, (_, share, cells) in final.items():
         assert share >= 0.9 and cells > 100, (t, share, cells)
-    # the cell's material decides its type: turf, wood and floor/fabric apart
     by_material: dict[str, set] = {}
     for t, (n, _, _) in final.items():
         by_material.setdefault(TERRAIN_MODELS[t][2], set()).add(n)
     assert all(len(v) == 1 for v in by_material.values()), by_material
-    assert len({by_material[m].pop() for m in ('turf', 'wood', 'floor_grey')}) == 3
+    assert len({v.pop() for v in by_material.values()}) == len(by_material) >= 4
     for t in TERRAINS:
         seq = [s[t][0] for _, s in history if t in s]
         assert len(seq) >= 5, (t, seq)
-        # a cluster may need a refit or two to form when its terrain is first seen
-        assert len(set(seq[2:])) == 1, (t, seq)
+        # a terrain first shares a cluster (a mixed one: fabric on blocks) until enough
+        # of it was walked for one of its own; then its number stays
+        changes = sum(a != b for a, b in zip(seq[:-1], seq[1:]))
+        assert changes <= 3 and len(set(seq[-5:])) == 1, (t, seq)
 
 
 def test_learner_restart_loses_no_descriptor(short_yard, tmp_path):

@@ -195,7 +195,8 @@ def test_extended_online_learner_is_reconstruct_of_its_trail(tmp_path):
         assert np.array_equal(again.model.prototypes, ref.prototypes)
     from terrain_som.core.learning.trail import TrailError
 
-    with pytest.raises(TrailError, match='dim 11'):
+    refused = r"holds descriptors of 11 values \(descriptor 'extended'\).*set the descriptor"
+    with pytest.raises(TrailError, match=refused):
         OnlineLearner(tmp_path / 's', background=False, **kw)
 
 

@@ -26,7 +26,12 @@ from rosgraph import RosGraph
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2, PointField
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
-from terrain_som.core.descriptor import FEATURE_CLOUD_DTYPE
+from terrain_som.core.descriptor import (
+    FEATURE_CLOUD_DTYPE,
+    PROFILES,
+    feature_cloud_dtype,
+    get_profile,
+)
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import (
     array_to_multiarray,
@@ -100,11 +105,13 @@ def bad_clouds(draw):
         msg = xyz_rgb_to_pointcloud2(xyz, rgb)
     elif kind == 'features':  # the features layout with absurd values
         n = draw(st.integers(0, 30))
-        arr = np.zeros(n, FEATURE_CLOUD_DTYPE)
-        vals = _float_array(draw, 8 * n)
+        dtype = feature_cloud_dtype(draw(st.sampled_from(sorted(PROFILES))))
+        names = [f for f in dtype.names if f != 'count']
+        arr = np.zeros(n, dtype)
+        vals = _float_array(draw, len(names) * n)
         with np.errstate(over='ignore'):
-            for j, name in enumerate(FEATURE_CLOUD_DTYPE.names[:8]):
-                arr[name] = vals[j::8] if n else []
+            for j, name in enumerate(names):
+                arr[name] = vals[j :: len(names)] if n else []
         arr['count'] = draw(st.integers(0, 2**32 - 1))
         msg = array_to_pointcloud2(arr)
     elif kind == 'empty':
@@ -369,13 +376,16 @@ def graph(tmp_path_factory):
     state = tmp_path_factory.mktemp('learner_state')
     # clouds come in bursts of 4 that must all reach the callback (depth 1, the default,
     # keeps only the newest: DDS would drop the others before the node can count them)
+    # The paper's profile: the hand-made valid messages below (features, 8-D model) are
+    # in its layout; the fuzzed features use either profile's layout.
+    paper = {'descriptor': 'paper'}
     params = {
-        FeatureNode: {'publish_rate': 10.0, 'cloud_queue_depth': 10},
+        FeatureNode: {'publish_rate': 10.0, 'cloud_queue_depth': 10, **paper},
         # streams silent for 0.5 s (between the fuzz batches of other topics) are given up
         # for the open windows, so windows close and late samples are exercised too
         ProprioceptionNode: {'stream_timeout': 0.5},
-        LearnerNode: {'state_dir': str(state), 'min_samples': 10**9},
-        CostmapNode: {'publish_rate': 10.0},
+        LearnerNode: {'state_dir': str(state), 'min_samples': 10**9, **paper},
+        CostmapNode: {'publish_rate': 10.0, **paper},
         PlannerNode: {},
     }
     with RosGraph(params) as g:
@@ -387,7 +397,23 @@ def graph(tmp_path_factory):
         g.pubs = {t: g.publisher(cls, t, qos) for t, (cls, _, qos, _) in FUZZED.items()}
         for t in (topics.PATH, topics.COSTMAP, topics.FEATURES, topics.MODEL):
             g.wait_matched_publishers(t)
+        _late_odometry(g)
         yield g
+
+
+def _late_odometry(g):
+    """Make the proprioception node file one odometry sample as late, deterministically.
+
+    Odometry alone from 50 to 70.5 s, then quiet: the IMU and battery, never heard, are
+    silent after stream_timeout (0.5 s of arrival time), so the windows up to 70 s close;
+    a sample stamped 69.8 s (within time_jump of the last) is then late.  (The fuzzing
+    alone reaches this only when its batches happen to be slow enough.)
+    """
+    node = g.node(ProprioceptionNode)
+    _publish_batch(g, topics.ODOM, [odom_at(50.0 + 0.5 * i, 0.5, 0.5) for i in range(42)])
+    _wait(lambda: node.agg.open_window == (70.0, 80.0), 10, 'the windows to 70 s closed')
+    _publish_batch(g, topics.ODOM, [odom_at(69.8, 0.5, 0.5)])
+    assert node.counters['odom.late'] == 1
 
 
 def _wait(predicate, timeout, what):
@@ -826,12 +852,20 @@ def test_runtime_parameter_changes_are_validated(tmp_path):
 
 
 # ------------------------------------------------------------------ corrupted files
+def _default_profile():
+    from terrain_som.ros.params import shared_defaults
+
+    return get_profile(shared_defaults()['descriptor'])
+
+
 def _make_state(state: Path, n: int = 60) -> np.ndarray:
+    """A state directory of the nodes' default profile with n random descriptors."""
     from terrain_som.core.learning import OnlineLearner
 
+    prof = _default_profile()
     rng = np.random.default_rng(5)
-    X = rng.normal(size=(n, 8))
-    with OnlineLearner(state, min_samples=10**9, background=False) as learner:
+    X = rng.normal(size=(n, prof.dim))
+    with OnlineLearner(state, min_samples=10**9, background=False, profile=prof) as learner:
         learner.add_descriptors(np.arange(n, dtype=float), X)
     return X
 
@@ -857,23 +891,25 @@ def test_learner_node_rebuilds_a_corrupted_model_and_says_which_file(tmp_path, c
         assert node.learner.counters['rebuilds'] == 1
         out = g.collect(Float32MultiArray, topics.MODEL, topics.latched_qos())
         # (the fuzzing graph of this module may still hold latched fuzzed models)
-        g.wait_for(lambda: any(len(m.data) == 10 * 10 * 8 for m in out), 20, 'the rebuilt model')
+        dim = _default_profile().dim
+        g.wait_for(lambda: any(len(m.data) == 10 * 10 * dim for m in out), 20, 'the rebuilt model')
     err = capfd.readouterr().err
     assert f'model file {model} does not load' in err
     assert list(state.glob('model.npz.corrupt-*'))
-    from terrain_som.core.som import SelfOrganizingMap
+    from terrain_som.core.som.scaled import som_class_for
 
-    SelfOrganizingMap.load(model)  # the rebuilt model was saved and loads
+    som_class_for(_default_profile()).load(model)  # the rebuilt model was saved and loads
 
 
 def test_learner_node_keeps_trail_records_before_the_damage(tmp_path, capfd):
-    from terrain_som.core.learning.trail import HEADER_SIZE, RECORD_SIZE
+    from terrain_som.core.learning.trail import HEADER_SIZE, record_dtype
 
     state = tmp_path / 'state'
     X = _make_state(state, 60)
     trail = state / 'trail.bin'
     data = bytearray(trail.read_bytes())
-    data[HEADER_SIZE + 41 * RECORD_SIZE + 20] ^= 0x10  # damage record 41
+    size = record_dtype(_default_profile().dim).itemsize
+    data[HEADER_SIZE + 41 * size + 20] ^= 0x10  # damage record 41
     trail.write_bytes(bytes(data))
     with RosGraph({LearnerNode: {'state_dir': str(state), 'min_samples': 10**9}}) as g:
         node = g.node(LearnerNode)

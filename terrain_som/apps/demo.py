@@ -72,6 +72,10 @@ class DemoResult:
     per_terrain: dict = field(default_factory=dict)  # terrain: (mean predicted c1 [W], cells)
     #: terrain: standard deviation of the predicted c1 over its seen cells [W] (spread)
     per_terrain_sd: dict = field(default_factory=dict)
+    #: terrain: (mean predicted c1 [W], cells) over its interior cells only (the cells
+    #: whose 3 x 3 neighbourhood is all that terrain: a boundary cell holds two surfaces,
+    #: e.g. the slope's top and its side wall, and has no single true cost)
+    per_terrain_interior: dict = field(default_factory=dict)
     path_cost_true: float = float('nan')
     #: the same, for the path planned with a batch model of the final trail
     batch_path_cost_true: float = float('nan')
@@ -96,6 +100,13 @@ class DemoResult:
         return 100.0 * (self.path_cost_true / self.batch_path_cost_true - 1.0)
 
 
+def default_descriptor() -> str:
+    """Return the nodes' default descriptor profile (``descriptor`` in the params file)."""
+    from terrain_som.ros.params import shared_defaults
+
+    return str(shared_defaults()['descriptor'])
+
+
 class TruthGrid:
     """The yard's true terrain per cell and true c1 [W], resampled to the costmap grid."""
 
@@ -113,6 +124,20 @@ class TruthGrid:
         self.c1 = np.where(self.labels >= 0, c1[np.clip(self.labels, 0, None)], np.nan)
         self.rows = np.flatnonzero(rin)
         self.cols = np.flatnonzero(cin)
+
+    def interior(self, i: int) -> np.ndarray:
+        """(ny, nx) bool: cells of terrain ``i`` with no other terrain in their 3 x 3 cells.
+
+        Cells outside the yard (label -1) do not count as another terrain.
+        """
+        lab = np.pad(self.labels, 1, constant_values=-1)
+        ny, nx = self.labels.shape
+        out = self.labels == i
+        for dy in (0, 1, 2):
+            for dx in (0, 1, 2):
+                n = lab[dy : dy + ny, dx : dx + nx]
+                out &= (n == i) | (n < 0)
+        return out
 
     def crop(self, a: np.ndarray) -> np.ndarray:
         """Cut a full-grid array down to the cells that cover the yard."""
@@ -179,13 +204,14 @@ def run_demo(
     bag: Path,
     seed: int = 0,
     progress: bool = True,
-    descriptor: str = 'paper',
+    descriptor: str | None = None,
     params: dict[str, dict[str, Any]] | None = None,
 ) -> DemoResult:
     """Replay ``bag`` into the composed nodes and evaluate against its ground truth.
 
-    ``descriptor`` is the descriptor profile of the feature, learner and costmap nodes;
-    ``params`` {node name: {parameter: value}} overrides further parameters.
+    ``descriptor`` is the descriptor profile of the feature, learner and costmap nodes
+    (None: the nodes' default, :func:`default_descriptor`); ``params`` {node name:
+    {parameter: value}} overrides further parameters.
     """
     import rclpy
     from geometry_msgs.msg import PoseStamped
@@ -196,6 +222,7 @@ def run_demo(
     from terrain_som.ros.compose import destroy_nodes, node_classes
     from terrain_som.ros.replay import replay_into_graph
 
+    descriptor = descriptor or default_descriptor()
     truth = json.loads((bag / 'ground_truth.json').read_text())
     state = out / 'state'
     if state.exists():
@@ -275,6 +302,11 @@ def run_demo(
             result.per_terrain_sd[t] = (
                 float(np.std(grid.costs[..., 0][m])) if m.any() else math.nan
             )
+            m &= tg.interior(i)
+            result.per_terrain_interior[t] = (
+                float(np.mean(grid.costs[..., 0][m])) if m.any() else float('nan'),
+                int(m.sum()),
+            )
         goal_cell = geometry.cell(*truth['demo']['goal'])
         _save_prediction(
             out / 'prediction.npz', nodes['costmap_node'].map, grid, tg, start, goal_cell
@@ -336,13 +368,17 @@ def summary_markdown(r: DemoResult) -> str:
         f'{r.clusters}',
         '',
         '| terrain | true c1 [W] (Table 1) | predicted c1 [W] (mean, seen cells) | sd [W] '
-        '| cells |',
-        '|---|---:|---:|---:|---:|',
+        '| cells | mean, interior cells [W] | interior cells |',
+        '|---|---:|---:|---:|---:|---:|---:|',
     ]
     for t in sorted(TERRAINS, key=lambda t: -TABLE1[t].c1):
         pred, n = r.per_terrain.get(t, (float('nan'), 0))
         sd = r.per_terrain_sd.get(t, float('nan'))
-        lines.append(f'| {TABLE1[t].name} | {TABLE1[t].c1:.1f} | {pred:.2f} | {sd:.2f} | {n} |')
+        inner, n_inner = r.per_terrain_interior.get(t, (float('nan'), 0))
+        lines.append(
+            f'| {TABLE1[t].name} | {TABLE1[t].c1:.1f} | {pred:.2f} | {sd:.2f} | {n} '
+            f'| {inner:.2f} | {n_inner} |'
+        )
     lines += [
         '',
         '| path | cost under the true c1, eq. (4) [W m] |',
@@ -401,15 +437,21 @@ def profiles_markdown(results: dict[str, DemoResult]) -> str:
     def row(label: str, values: list[str]) -> None:
         lines.append(f'| {label} | | ' + ' | '.join(values) + ' |')
 
-    errors, ranks = [], []
+    errors, errors_inner, ranks = [], [], []
+    true = np.array([TABLE1[t].c1 for t in order])
     for n in names:
         pred = np.array([results[n].per_terrain.get(t, (np.nan, 0))[0] for t in order])
-        true = np.array([TABLE1[t].c1 for t in order])
         ok = np.isfinite(pred)
         errors.append(f'{np.max(np.abs(pred[ok] - true[ok])):.2f}' if ok.any() else 'nan')
+        inner = np.array([results[n].per_terrain_interior.get(t, (np.nan, 0))[0] for t in order])
+        ok_in = np.isfinite(inner)
+        errors_inner.append(
+            f'{np.max(np.abs(inner[ok_in] - true[ok_in])):.2f}' if ok_in.any() else 'nan'
+        )
         rho = spearmanr(pred[ok], true[ok]).statistic if ok.sum() > 2 else float('nan')
         ranks.append(f'{rho:.2f}')
     row('largest abs. error vs Table 1 [W]', errors)
+    row('the same over interior cells [W]', errors_inner)
     row('rank correlation (Spearman, seen terrains)', ranks)
     deltas = [results[n].delta_percent for n in names]
     row(
@@ -439,8 +481,9 @@ def main(argv: list[str] | None = None) -> int:
         '--descriptor',
         default='both',
         choices=('paper', 'extended', 'both'),
-        help='descriptor profile of the nodes; both (default): paper in OUT, extended in '
-        'OUT/extended, and a side-by-side table in the summary',
+        help="descriptor profile of the nodes; both (default): the nodes' default "
+        '(config/terrain_som.yaml) in OUT, the other in OUT/<profile>, and a side-by-side '
+        'table in the summary',
     )
     parser.add_argument(
         '--param',
@@ -461,7 +504,11 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     bag = Path(args.bag) if args.bag else yard_bag(Path(args.data), args.seed, args.duration)
-    profiles = ('paper', 'extended') if args.descriptor == 'both' else (args.descriptor,)
+    first = default_descriptor()
+    if args.descriptor == 'both':
+        profiles = (first, *(p for p in ('paper', 'extended') if p != first))
+    else:
+        profiles = (args.descriptor,)
     results = {}
     for i, profile in enumerate(profiles):
         where = out if i == 0 else out / profile
@@ -479,7 +526,8 @@ def main(argv: list[str] | None = None) -> int:
     text = summary_markdown(results[profiles[0]])
     if len(profiles) > 1:
         text += '\n' + profiles_markdown(results)
-        text += f"\nThe `extended` run's own summary and pictures: {out / 'extended'}.\n\n"
+        other = profiles[1]
+        text += f"\nThe `{other}` run's own summary and pictures: {out / other}.\n\n"
     text += f'Total wall time of the demo: {time.perf_counter() - t0:.0f} s.\n'
     (out / 'summary.md').write_text(text)
     print(text)

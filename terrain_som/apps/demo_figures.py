@@ -100,13 +100,13 @@ def umatrix_figure(path: Path, som, seed: int = 0, types=None) -> int:
     ``types`` (:class:`terrain_som.core.terrain_types.TerrainTypes`, the learner's) gives
     the numbers the robot publishes; without it the prototypes are clustered here.
     """
-    from terrain_som.core.terrain_types import TYPE_COLOURS, select_clusters
+    from terrain_som.core.terrain_types import TYPE_COLOURS, clustering_space, select_clusters
 
     u = som.umatrix()
     if types is not None:
         labels, numbers = np.asarray(types.labels), types.numbers
     else:
-        res = select_clusters(som.prototypes, seed=seed)
+        res = select_clusters(clustering_space(som), seed=seed)
         labels, numbers = np.asarray(res.labels), list(range(res.n_clusters))
     fig, ax = plt.subplots(figsize=(6.4, 5.4), constrained_layout=True)
     im = ax.imshow(u, cmap='bone_r', origin='upper')

@@ -19,6 +19,15 @@ nearest previous prototype and vice versa, over all descriptor dimensions; the H
 assignment maximises the votes and keeps a pair when it holds at least half of the new
 cluster or of the old type); an unmatched cluster takes the lowest free number.  A grid
 cell's type is that of its nearest prototype on the profile's features (d_sa for the paper's).
+
+Prototypes are clustered in descriptor units (:func:`clustering_space`), unnormalised as
+the paper does, for every profile: a scaled profile's prototypes are unscaled first.  In
+its standardised space the SOM spreads its prototypes evenly (measured on the yard's
+extended model: the DB index falls with every added cluster up to 27-30, so each terrain
+is split over several types); in descriptor units, where a*, b* and L* (tens of units)
+dominate, the same prototypes give 4 types with 98-100 % of each terrain's cells in one
+of them, the black fabric apart from the grey floor (the paper's profile: 3 types, the
+fabric in the floor's).
 """
 
 from __future__ import annotations
@@ -267,6 +276,15 @@ def match_type_numbers(
             used = set(number.values())
             number[k] = next(n for n in itertools.count() if n not in used)
     return np.array([number[int(k)] for k in lab], dtype=np.int64)
+
+
+def clustering_space(som: Any) -> np.ndarray:
+    """(M, dim) prototypes of a fitted SOM in descriptor units: what the types cluster.
+
+    A scaled SOM's ``raw_prototypes`` (features and costs unscaled); the paper's SOM's
+    ``prototypes`` as they are.  See the module docstring for why not the scaled space.
+    """
+    return np.asarray(getattr(som, 'raw_prototypes', som.prototypes), dtype=np.float64)
 
 
 def identify_types(

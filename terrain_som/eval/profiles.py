@@ -60,7 +60,7 @@ def profile_score(
 
     from terrain_som.core.planner import evaluate_on_reference
     from terrain_som.core.som.scaled import som_class_for
-    from terrain_som.core.terrain_types import identify_types
+    from terrain_som.core.terrain_types import clustering_space, identify_types
     from terrain_som.eval.metrics import reference_model
 
     prof = get_profile(profile)
@@ -87,8 +87,7 @@ def profile_score(
         out.rank_correlation_trials.append(
             float(spearmanr(means[trial, ok], table1[ok]).statistic)
         )
-        c1_protos = getattr(som, 'raw_prototypes', som.prototypes)[:, prof.n_features]
-        types = identify_types(som.prototypes, seed=seed, n_init=n_init, c1=c1_protos)
+        types = identify_types(clustering_space(som), seed=seed, n_init=n_init)
         out.n_types_trials.append(int(len(np.unique(types.labels))))
     for i, t in enumerate(TERRAINS):
         if np.isfinite(means[:, i]).any():
@@ -177,7 +176,11 @@ def profiles_markdown(scores: dict) -> str:
     lines += [
         row('largest abs. error vs Table 1 [W]', lambda v: f'{v:.2f}', 'max_abs_error'),
         row('rank correlation (Spearman, 7 terrains)', lambda v: f'{v:.2f}', 'rank_correlation'),
-        row('terrain types (prototypes, k-means + DB)', lambda v: f'{v:.1f}', 'n_types'),
+        row(
+            'terrain types (prototypes in descriptor units, k-means + DB)',
+            lambda v: f'{v:.1f}',
+            'n_types',
+        ),
         row('zig-zag path Delta [%]', lambda v: f'{v:.2f}', 'delta_percent'),
         '',
     ]

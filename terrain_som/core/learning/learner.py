@@ -14,8 +14,9 @@ background thread; the descriptors that arrived meanwhile are then applied with
 pass during one refit, only the latest one is run next.  Once no refit is pending the
 model is ``reconstruct(trail)``.
 
-Terrain types (:func:`terrain_som.core.terrain_types.identify_types`) are clustered in the
-refit thread on every refitted model, numbered to match the previous model's types, and
+Terrain types (:func:`terrain_som.core.terrain_types.identify_types`, on the prototypes in
+descriptor units: :func:`~terrain_som.core.terrain_types.clustering_space`) are clustered in
+the refit thread on every refitted model, numbered to match the previous model's types, and
 carried over the incremental updates in between (they belong to lattice nodes); they are
 saved beside the model (``terrain_types.json``) and reloaded with it, so the numbers
 survive a restart; a loaded model without them is clustered in the background.  With
@@ -64,7 +65,7 @@ from terrain_som.core.learning.schedule import (
 )
 from terrain_som.core.learning.state import StateDirectory
 from terrain_som.core.learning.trail import TrailError, TrailStore
-from terrain_som.core.terrain_types import TerrainTypes, identify_types
+from terrain_som.core.terrain_types import TerrainTypes, clustering_space, identify_types
 
 logger = logging.getLogger(__name__)
 
@@ -227,10 +228,6 @@ class OnlineLearner:
             seed=seed,
         )
 
-    def _c1_of(self, som: Any) -> np.ndarray:
-        """(M,) c1 [W] of a model's prototypes (in watts also when the model is scaled)."""
-        return getattr(som, 'raw_prototypes', som.prototypes)[:, self.profile.n_features]
-
     def _emit(self, name: str, info: dict) -> None:
         if self.on_event is not None:
             try:
@@ -277,14 +274,10 @@ class OnlineLearner:
         prototypes: np.ndarray,
         previous: TerrainTypes | None,
         prev_protos: np.ndarray | None,
-        c1: np.ndarray | None = None,
     ) -> TerrainTypes | None:
-        """Cluster prototypes into terrain types (no lock needed); None if it fails.
-
-        ``c1`` (M,) [W] the prototypes' c1 when ``prototypes`` are scaled.
-        """
+        """Cluster prototypes (descriptor units) into terrain types (no lock); None if it fails."""
         try:
-            return identify_types(prototypes, previous, prev_protos, seed=self.seed, c1=c1)
+            return identify_types(prototypes, previous, prev_protos, seed=self.seed)
         except Exception:  # noqa: BLE001 - types are optional, learning goes on
             logger.exception('terrain-type clustering failed; keeping the previous types')
             with self._lock:
@@ -321,10 +314,10 @@ class OnlineLearner:
             return
         if self._base <= 0 or not getattr(self._model, 'is_fitted', False):
             return
-        protos, base, c1 = self._model.prototypes, self._base, self._c1_of(self._model)
+        protos, base = clustering_space(self._model), self._base
 
         def run() -> None:
-            types = self._identify(protos, None, None, c1)
+            types = self._identify(protos, None, None)
             with self._lock:
                 if types is not None and self._base == base:
                     self._types = dataclasses.replace(types, version=self._version)
@@ -437,8 +430,8 @@ class OnlineLearner:
             som.fit(X, epochs=self.epochs)
             with self._lock:
                 previous = self._types
-                prev_protos = None if previous is None else self._model.prototypes
-            types = self._identify(som.prototypes, previous, prev_protos, self._c1_of(som))
+                prev_protos = None if previous is None else clustering_space(self._model)
+            types = self._identify(clustering_space(som), previous, prev_protos)
         except Exception as exc:  # noqa: BLE001 - reported, the live model stays
             with self._lock:
                 self._counters['refits_failed'] += 1

@@ -187,6 +187,18 @@ class TrailStore:
         (crc,) = struct.unpack('<I', head[_HEADER.size : HEADER_SIZE])
         if crc != zlib.crc32(head[: _HEADER.size]):
             raise TrailError(f'{self.path}: trail header is corrupted (CRC mismatch)')
+        if hsize == HEADER_SIZE and dim != self.dim:
+            from terrain_som.core.descriptor import PROFILES
+
+            def named(d: int) -> str:
+                names = [n for n, p in PROFILES.items() if p.dim == d]
+                return f'{d} values' + (f" (descriptor '{names[0]}')" if names else '')
+
+            raise TrailError(
+                f'{self.path}: the trail holds descriptors of {named(dim)}, this learner '
+                f"learns {named(self.dim)}: set the descriptor parameter to the trail's "
+                'profile, or give a new state_dir (profiles are never mixed)'
+            )
         if (hsize, rsize, dim) != (HEADER_SIZE, self._rsize, self.dim):
             raise TrailError(
                 f'{self.path}: unexpected trail layout (header {hsize} B, '

@@ -130,7 +130,14 @@ class TerrainSomNode(LifecycleNode):
             bool(load_defaults(self.NODE_NAME).get('autostart', True)),
         )
         if autostart:
-            self.start()
+            try:
+                self.start()
+            except BaseException:
+                # A node that cannot start is not left in the graph: without this, its
+                # rcl node (and its context's DDS participant) lives on for as long as the
+                # exception is referenced, and other processes still see its name.
+                self.destroy_node()
+                raise
 
     # -- lifecycle -----------------------------------------------------------------
     def start(self) -> None:
