@@ -265,3 +265,37 @@ def test_extended_profile_through_the_nodes(short_yard, tmp_path):
     assert 'extended' in json.dumps(info)
     seen = {t: v for t, (v, n) in result.per_terrain.items() if n > 20}
     assert len(seen) >= 2 and all(8.0 < v < 16.0 for v in seen.values()), seen
+
+
+@pytest.fixture(scope='session')
+def mats_demo(tmp_path_factory):
+    """The demo pipeline (default profile) on the lightness world's bag."""
+    from terrain_som.apps.demo import run_demo
+    from terrain_som.sim.cli import write_scenario_bag
+    from terrain_som.sim.mats import generate_mats
+
+    bag = tmp_path_factory.mktemp('bags') / 'mats'
+    write_scenario_bag(bag, generate_mats(0))
+    out = tmp_path_factory.mktemp('mats_demo')
+    return run_demo(out, bag, progress=False), out
+
+
+def test_default_profile_tells_the_dark_mat_from_the_floor_through_the_nodes(mats_demo):
+    """Issue 18's lightness target through the five nodes: with the default profile the
+    dark mat (13.2 W) is predicted at least 1.5 W above the light floor (10.6 W), which
+    the paper's a*, b* cannot see, and the path goes round it."""
+    result, out = mats_demo
+    assert result.scenario == 'mats'
+    mat, n_mat = result.per_terrain['black_fabric_floor']
+    floor, n_floor = result.per_terrain['flat_floor']
+    assert n_mat > 100 and n_floor > 1000
+    assert mat - floor >= 1.5, (mat, floor)
+    assert result.hard_cells_on_straight > 100  # the straight line crosses the mat
+    assert result.hard_cells_on_path <= 0.05 * result.hard_cells_on_straight
+    assert -1e-9 <= result.delta_percent <= 1.0, result.delta_percent
+    from terrain_som.apps.demo import summary_markdown
+
+    text = summary_markdown(result)
+    assert text.startswith('# terrain_som demo: the simulated mats')
+    assert 'wooden blocks' not in text  # only the world's terrains are listed
+    assert (out / 'costmap.png').stat().st_size > 10_000

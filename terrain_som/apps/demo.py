@@ -1,5 +1,8 @@
 """``terrain_som demo`` (``make demo``): the whole mission on the simulated yard, with pictures.
 
+Any scenario bag of the simulator with its ``ground_truth.json`` replays with ``--bag``
+(e.g. ``terrain_som simulate mats``: the lightness world).
+
 1. generates the simulator's ``yard`` bag once (cached under ``data/``, keyed by
    SIM_VERSION and the seed);
 2. replays it into the five composed nodes in this process (``LocalBus``: deterministic,
@@ -64,6 +67,7 @@ def yard_bag(data_dir: Path, seed: int = 0, duration_s: float | None = None) -> 
 class DemoResult:
     """Everything the demo measured (numbers in SI units)."""
 
+    scenario: str = 'yard'  # the bag's simulated world (ground_truth.json)
     samples: int = 0
     cycles: int = 0
     bag_time: float = 0.0
@@ -238,7 +242,7 @@ def run_demo(
     rclpy.init(context=context, args=['terrain_som_demo'])
     bus = LocalBus()
     nodes = {}
-    result = DemoResult()
+    result = DemoResult(scenario=str(truth.get('scenario', 'yard')))
     try:
         for name, cls in node_classes().items():
             params = [Parameter(k, value=v) for k, v in overrides.get(name, {}).items()]
@@ -359,7 +363,7 @@ def dominant_types(types: np.ndarray, labels: np.ndarray) -> dict:
 def summary_markdown(r: DemoResult) -> str:
     """Write the demo's summary as Markdown (also printed)."""
     lines = [
-        '# terrain_som demo: the simulated yard',
+        f'# terrain_som demo: the simulated {r.scenario}',
         '',
         f'- gait cycles: {r.cycles}; training descriptors learned: {r.samples}',
         f'- bag time {r.bag_time:.0f} s replayed in {r.wall_time:.1f} s '
@@ -373,6 +377,8 @@ def summary_markdown(r: DemoResult) -> str:
     ]
     for t in sorted(TERRAINS, key=lambda t: -TABLE1[t].c1):
         pred, n = r.per_terrain.get(t, (float('nan'), 0))
+        if n == 0 and r.scenario != 'yard':
+            continue  # not in this world
         sd = r.per_terrain_sd.get(t, float('nan'))
         inner, n_inner = r.per_terrain_interior.get(t, (float('nan'), 0))
         lines.append(
@@ -417,7 +423,11 @@ def profiles_markdown(results: dict[str, DemoResult]) -> str:
     from scipy.stats import spearmanr
 
     names = list(results)
-    order = sorted(TERRAINS, key=lambda t: -TABLE1[t].c1)
+    order = [
+        t
+        for t in sorted(TERRAINS, key=lambda t: -TABLE1[t].c1)
+        if any(r.per_terrain.get(t, (0, 0))[1] for r in results.values())
+    ]
     lines = [
         '## Descriptor profiles side by side (the same bag)',
         '',
@@ -473,7 +483,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='terrain_som demo', description=__doc__.split('\n')[0])
     parser.add_argument('--out', default='out/demo', help='output directory (out/demo)')
     parser.add_argument('--data', default=str(DATA_DIR), help='cache of generated bags')
-    parser.add_argument('--bag', help='replay this yard bag instead of the generated one')
+    parser.add_argument(
+        '--bag',
+        help='replay this simulator bag (yard or mats, with its ground_truth.json) '
+        'instead of the generated yard',
+    )
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--duration', type=float, help='cut the simulated route [s] (tests)')
     parser.add_argument('--no-progress', action='store_true')
