@@ -30,3 +30,12 @@ def _free_ros_graphs():
     """
     yield
     gc.collect()
+
+
+@pytest.fixture(autouse=True)
+def _no_run_outlives_its_test():
+    """A failed test must not leave a ``terrain_som run`` child in the next test's graph."""
+    yield
+    from runproc import kill_leftovers
+
+    kill_leftovers()

@@ -15,68 +15,12 @@ import time
 from pathlib import Path
 
 import pytest
+from runproc import start_run, stop_run, wait_until
 
 from terrain_som.ros import topics
 from terrain_som.ros.compose import NODE_NAMES
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-_RUNNING: list[subprocess.Popen] = []
-
-
-@pytest.fixture(autouse=True)
-def _no_graph_outlives_its_test():
-    """A failed test must not leave its graph running into the next one's ROS graph."""
-    yield
-    while _RUNNING:
-        proc = _RUNNING.pop()
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-
-
-def start_run(state_dir: Path, *extra: str) -> subprocess.Popen:
-    """``python -m terrain_som run`` with the learner's state in ``state_dir``."""
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            '-m',
-            'terrain_som',
-            'run',
-            *extra,
-            '--ros-args',
-            '-p',
-            f'learner_node:state_dir:={state_dir}',
-        ],
-        cwd=REPO,
-        env=dict(os.environ),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    _RUNNING.append(proc)
-    return proc
-
-
-def stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 30.0) -> tuple:
-    proc.send_signal(sig)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, err = proc.communicate()
-        pytest.fail(f'terrain_som run did not stop within {timeout} s: {err[-2000:]}')
-    return proc.returncode, out, err
-
-
-def wait_for(predicate, timeout: float, what: str) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return
-        time.sleep(0.1)
-    raise AssertionError(f'timed out after {timeout} s waiting for {what}')
 
 
 @pytest.mark.ros
@@ -87,7 +31,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
     from terrain_som.ros.conversions import seconds_to_stamp
 
     state = tmp_path / 'state'
-    proc = start_run(state)
+    proc = start_run(state_dir=state)
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('compose_probe', context=context)
@@ -96,7 +40,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         def names():
             return {n for n, _ in node.get_node_names_and_namespaces()}
 
-        wait_for(
+        wait_until(
             lambda: set(NODE_NAMES) <= names() or proc.poll() is not None, 60, 'the five nodes'
         )
         assert proc.poll() is None, proc.stderr.read()[-2000:]
@@ -120,15 +64,17 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
             )
             for t in topics.INPUT_TOPICS
         ]
-        wait_for(lambda: all(p.get_subscription_count() > 0 for p in drivers), 60, 'the inputs')
+        wait_until(lambda: all(p.get_subscription_count() > 0 for p in drivers), 60, 'the inputs')
         # each subscriber appears on its own, once its node has seen the publisher (the
         # bounds are liveness bounds: a loaded machine compiling kernels takes tens of s)
-        wait_for(lambda: node.count_subscribers(topics.ODOM) >= 5, 60, 'the odometry subscribers')
+        wait_until(
+            lambda: node.count_subscribers(topics.ODOM) >= 5, 60, 'the odometry subscribers'
+        )
 
         def graph():
             return dict(node.get_topic_names_and_types())
 
-        wait_for(lambda: all(t in graph() for t in expected), 60, 'the contract topics')
+        wait_until(lambda: all(t in graph() for t in expected), 60, 'the contract topics')
         g = graph()
         for t, ty in expected.items():
             assert g[t] == [ty], t
@@ -153,7 +99,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
 
         # the per-node view of the graph fills in after the per-topic counts (seen here:
         # only /proprioception_node/transition_event listed while the count was already 1)
-        wait_for(
+        wait_until(
             lambda: all(topics.absolute(t) in by_node()[n] for n, t in owners.items()),
             60,
             'each output under its node',
@@ -161,7 +107,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
 
         # the learner stores what it gets: one gait cycle (no cell features: no descriptor)
         pub = node.create_publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos())
-        wait_for(lambda: pub.get_subscription_count() >= 1, 60, 'the learner to match')
+        wait_until(lambda: pub.get_subscription_count() >= 1, 60, 'the learner to match')
         m = Vector3Stamped()
         m.header.stamp = seconds_to_stamp(1.7e9)
         m.vector.x, m.vector.y, m.vector.z = 10.0, 0.02, 0.001
@@ -172,7 +118,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         node.destroy_node()
         rclpy.shutdown(context=context)
     t0 = time.monotonic()
-    rc, out, err = stop(proc)
+    rc, out, err = stop_run(proc)
     took = time.monotonic() - t0
     print(f'\n[compose] SIGTERM to exit: {took:.2f} s')
     assert rc == 0, err[-3000:]
@@ -186,7 +132,9 @@ def test_run_subset_and_sigint(tmp_path) -> None:
     """--nodes runs only those; Ctrl-C (SIGINT) also stops with exit code 0."""
     import rclpy
 
-    proc = start_run(tmp_path / 'state', '--nodes', 'proprioception_node', 'learner_node')
+    proc = start_run(
+        '--nodes', 'proprioception_node', 'learner_node', state_dir=tmp_path / 'state'
+    )
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('compose_probe2', context=context)
@@ -195,7 +143,7 @@ def test_run_subset_and_sigint(tmp_path) -> None:
         def names():
             return {n for n, _ in node.get_node_names_and_namespaces()}
 
-        wait_for(
+        wait_until(
             lambda: {'proprioception_node', 'learner_node'} <= names() or proc.poll() is not None,
             60,
             'two nodes',
@@ -205,7 +153,7 @@ def test_run_subset_and_sigint(tmp_path) -> None:
     finally:
         node.destroy_node()
         rclpy.shutdown(context=context)
-    rc, _, err = stop(proc, signal.SIGINT)
+    rc, _, err = stop_run(proc, signal.SIGINT)
     assert rc == 0, err[-3000:]
     assert (tmp_path / 'state' / 'trail.bin').is_file()
 

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -29,6 +27,7 @@ import pytest
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import OccupancyGrid
 from rosgraph import RosGraph, feed_bag
+from runproc import start_run, stop_run, wait_until
 from sensor_msgs.msg import PointCloud2
 
 from terrain_som.ros import topics
@@ -240,36 +239,6 @@ def test_nodes_wait_unconfigured_without_autostart_and_follow_change_state():
 
 
 # -- terrain_som run as a subprocess -------------------------------------------------------
-_RUNNING: list[subprocess.Popen] = []
-
-
-@pytest.fixture(autouse=True)
-def _no_process_outlives_its_test():
-    yield
-    while _RUNNING:
-        proc = _RUNNING.pop()
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-
-
-def run(*args: str) -> subprocess.Popen:
-    proc = subprocess.Popen(
-        [sys.executable, '-m', 'terrain_som', 'run', *args],
-        cwd=REPO,
-        env=dict(os.environ),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    _RUNNING.append(proc)
-    return proc
-
-
-def stop(proc: subprocess.Popen) -> tuple[int, str]:
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=20)
-    return proc.returncode, err
 
 
 @pytest.fixture
@@ -304,17 +273,6 @@ def _service(node, srv_type, name: str, request=None):
         node.destroy_client(client)
 
 
-def _wait(predicate, timeout: float, what: str, proc: subprocess.Popen | None = None) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return
-        if proc is not None and proc.poll() is not None:
-            raise AssertionError(f'terrain_som run exited: {proc.stderr.read()[-3000:]}')
-        time.sleep(0.1)
-    raise AssertionError(f'timed out after {timeout} s waiting for {what}')
-
-
 def test_a_namespace_moves_every_topic_and_node_and_all_are_active(tmp_path, probe_context):
     """``run --ros-args -r __ns:=/hexapod``: the contract topics live under /hexapod."""
     import rclpy
@@ -327,7 +285,7 @@ def test_a_namespace_moves_every_topic_and_node_and_all_are_active(tmp_path, pro
     # under the namespace; a plain 'learner_node:' section would not (rcl matches /learner_node)
     own = tmp_path / 'robot.yaml'
     own.write_text('/**/learner_node:\n  ros__parameters:\n    rows: 7\n')
-    proc = run(
+    proc = start_run(
         '--ros-args',
         '-r',
         '__ns:=/hexapod',
@@ -338,7 +296,7 @@ def test_a_namespace_moves_every_topic_and_node_and_all_are_active(tmp_path, pro
     )
     probe = rclpy.create_node('ns_probe', namespace='/hexapod', context=probe_context)
     try:
-        _wait(
+        wait_until(
             lambda: (
                 {(n, '/hexapod') for n in NODE_NAMES} <= set(probe.get_node_names_and_namespaces())
             ),
@@ -364,7 +322,9 @@ def test_a_namespace_moves_every_topic_and_node_and_all_are_active(tmp_path, pro
             for t in topics.INPUT_TOPICS
         ]
         assert drivers[0].topic_name == '/hexapod/camera/points'
-        _wait(lambda: all(p.get_subscription_count() > 0 for p in drivers), 30, 'inputs', proc)
+        wait_until(
+            lambda: all(p.get_subscription_count() > 0 for p in drivers), 30, 'inputs', proc
+        )
         wanted = {
             topics.absolute(t, '/hexapod'): topics.TYPES[t]
             for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS)
@@ -373,7 +333,7 @@ def test_a_namespace_moves_every_topic_and_node_and_all_are_active(tmp_path, pro
         def graph():
             return dict(probe.get_topic_names_and_types())
 
-        _wait(lambda: set(wanted) <= set(graph()), 20, 'the contract topics', proc)
+        wait_until(lambda: set(wanted) <= set(graph()), 20, 'the contract topics', proc)
         g = graph()
         for t, ty in wanted.items():
             assert g[t] == [ty], t
@@ -385,7 +345,7 @@ def test_a_namespace_moves_every_topic_and_node_and_all_are_active(tmp_path, pro
         assert '/hexapod/learner_node/reset' in services
     finally:
         probe.destroy_node()
-    rc, err = stop(proc)
+    rc, _, err = stop_run(proc, timeout=20)
     assert rc == 0, err[-3000:]
     assert (tmp_path / 'trail.bin').is_file()  # -p state_dir reached the namespaced learner
 
@@ -398,7 +358,7 @@ def test_an_integer_for_a_float_parameter_starts_and_typos_are_reported(tmp_path
 
     params = tmp_path / 'typo.yaml'
     params.write_text('feature_node:\n  ros__parameters:\n    max_rnage: 2.0\n')
-    proc = run(
+    proc = start_run(
         '--nodes',
         'feature_node',
         '--ros-args',
@@ -409,7 +369,7 @@ def test_an_integer_for_a_float_parameter_starts_and_typos_are_reported(tmp_path
     )
     probe = rclpy.create_node('param_probe', context=probe_context)
     try:
-        _wait(
+        wait_until(
             lambda: ('feature_node', '/') in probe.get_node_names_and_namespaces(),
             30,
             'feature_node',
@@ -438,7 +398,7 @@ def test_an_integer_for_a_float_parameter_starts_and_typos_are_reported(tmp_path
         assert by_name['resolution'].read_only and not by_name['max_range'].read_only
     finally:
         probe.destroy_node()
-    rc, err = stop(proc)
+    rc, _, err = stop_run(proc, timeout=20)
     assert rc == 0, err[-3000:]
     assert 'unknown parameter(s) for feature_node, ignored: max_rnage' in err
     assert 'Traceback' not in err
