@@ -85,6 +85,7 @@ def test_five_nodes_work_60_m_from_the_odom_origin(tmp_path):
     from geometry_msgs.msg import PoseStamped
     from rclpy.parameter import Parameter
 
+    from terrain_som.core.descriptor import get_profile
     from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.compose import destroy_nodes, node_classes
     from terrain_som.ros.conversions import (
@@ -94,6 +95,7 @@ def test_five_nodes_work_60_m_from_the_odom_origin(tmp_path):
         multiarray_to_array,
         occupancy_grid_to_array,
     )
+    from terrain_som.ros.params import shared_defaults
     from terrain_som.sim.long_walk import LongWalk
 
     overrides = {
@@ -166,7 +168,9 @@ def test_five_nodes_work_60_m_from_the_odom_origin(tmp_path):
         um = image_to_array(got[topics.UMATRIX][-1])
         assert um.shape == (10, 10) and np.all(um >= 0) and um.max() > 0
         ut = image_to_array(got[topics.UMATRIX_TYPES][-1])
-        assert set(np.unique(ut)) == set(np.unique(types[types >= 0]))
+        # every cell's type is a prototype's (a type whose prototypes are nobody's nearest
+        # on the features of the cells in view need not be on the map)
+        assert set(np.unique(types[types >= 0])) <= set(np.unique(ut))
         legend = got[topics.TERRAIN_TYPES_LEGEND][-1]
         texts = [m.text for m in legend.markers if m.ns == 'legend_text']
         assert len(texts) == len(set(ut.ravel().tolist())) and all(' W (' in s for s in texts)
@@ -174,8 +178,9 @@ def test_five_nodes_work_60_m_from_the_odom_origin(tmp_path):
         model, desc = got[topics.MODEL][-1], json.loads(got[topics.MODEL_INFO][-1].data)
         assert desc['checksum'] == data_checksum(model)
         assert [d.label for d in model.layout.dim] == list(topics.MODEL_DIM_LABELS)
-        assert multiarray_to_array(model).shape == (10, 10, 8)
-        assert desc['fields'] == ['s1', 's2', 's3', 'a1', 'a2', 'c1', 'c2', 'c3']
+        prof = get_profile(shared_defaults()['descriptor'])  # the nodes' default profile
+        assert multiarray_to_array(model).shape == (10, 10, prof.dim)
+        assert desc['fields'] == list(prof.fields)
         assert desc['samples'] == len(X) and desc['format'] == topics.MODEL_INFO_FORMAT
         assert desc['terrain_types']['prototype_types'] == ut.ravel().tolist()
         # and a path there, from the robot to the goal
@@ -225,6 +230,7 @@ def test_a_16_5_w_terrain_is_walkable_for_the_nodes_and_for_nav2():
         over = [
             Parameter('novelty_threshold', value=threshold),  # 0: novelty off
             Parameter('novelty_policy', value=policy),
+            Parameter('descriptor', value='paper'),  # the hand-made d_sa cells and model
         ]
         nodes = [CostmapNode(parameter_overrides=over, **kw), PlannerNode(**kw)]
         try:
