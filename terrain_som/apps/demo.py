@@ -360,6 +360,11 @@ def dominant_types(types: np.ndarray, labels: np.ndarray) -> dict:
     return out
 
 
+def _percent(v: float) -> str:
+    """Format a percentage with 2 decimals; a rounding residue shows as 0.00, not -0.00."""
+    return f'{v if abs(v) >= 5e-3 else 0.0:.2f}'
+
+
 def summary_markdown(r: DemoResult) -> str:
     """Write the demo's summary as Markdown (also printed)."""
     lines = [
@@ -391,7 +396,7 @@ def summary_markdown(r: DemoResult) -> str:
         '|---|---:|',
         f'| planned on the predicted costmap | {r.path_cost_true:.2f} |',
         f'| true optimum | {r.optimum_cost_true:.2f} |',
-        f'| Delta | {r.delta_percent:.2f} % |',
+        f'| Delta | {_percent(r.delta_percent)} % |',
         f'| planned with a batch model of the same trail | {r.batch_path_cost_true:.2f} |',
         f'| online vs batch | {r.online_vs_batch_percent:+.2f} % |',
         '',
@@ -466,7 +471,7 @@ def profiles_markdown(results: dict[str, DemoResult]) -> str:
     deltas = [results[n].delta_percent for n in names]
     row(
         'path Delta vs the true optimum [%]',
-        [f'{d + 0.0 if abs(d) >= 5e-3 else 0.0:.2f}' for d in deltas],
+        [_percent(d) for d in deltas],
     )
     row('hard cells on the planned path', [str(results[n].hard_cells_on_path) for n in names])
     row(
