@@ -181,6 +181,50 @@ def test_run_rejects_a_bad_parameter(tmp_path) -> None:
     assert 'rows' in proc.stderr
 
 
+def test_run_refuses_a_state_directory_of_the_other_profile_clearly(tmp_path) -> None:
+    """A state directory learned with one descriptor profile (here the paper's, 8 values per
+    trail record) and a learner of the other: exit 2 with one message naming both profiles
+    and the ways out, no traceback, and the trail untouched (nothing learned is lost)."""
+    import numpy as np
+
+    from terrain_som.core.descriptor import PROFILES
+    from terrain_som.core.learning import OnlineLearner
+    from terrain_som.ros.params import shared_defaults
+
+    default = shared_defaults()['descriptor']
+    other = next(p for p in PROFILES if p != default)
+    state = tmp_path / 'state'
+    with OnlineLearner(state, min_samples=10**9, background=False, profile=other) as learner:
+        learner.add_descriptors(
+            np.arange(5.0), np.random.default_rng(0).random((5, PROFILES[other].dim))
+        )
+    before = (state / 'trail.bin').read_bytes()
+    proc = subprocess.run(
+        [
+            sys.executable,
+            '-m',
+            'terrain_som',
+            'run',
+            '--nodes',
+            'learner_node',
+            '--ros-args',
+            '-p',
+            f'learner_node:state_dir:={state}',
+        ],
+        cwd=REPO,
+        env=dict(os.environ),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert 'Traceback' not in proc.stderr
+    assert f'learner_node did not start: TrailError: {state / "trail.bin"}' in proc.stderr
+    assert f"(descriptor '{other}')" in proc.stderr and f"(descriptor '{default}')" in proc.stderr
+    assert 'set the descriptor parameter' in proc.stderr
+    assert (state / 'trail.bin').read_bytes() == before
+
+
 def test_executor_choice_and_cloud_qos():
     import rclpy
     from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor

@@ -138,6 +138,7 @@ def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from terrain_som.ros.nodes.base import NodeStartError
     from terrain_som.ros.params import ParameterValidationError
 
     rclpy.init(args=['terrain_som', *ros_args])
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             nodes = create_nodes(args.nodes, autostart=not args.no_autostart)
-        except ParameterValidationError as exc:
+        except (ParameterValidationError, NodeStartError) as exc:
             rclpy.logging.get_logger('terrain_som').error(str(exc))
             return 2
         executor = executor_for(args.threads)

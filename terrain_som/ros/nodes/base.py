@@ -143,10 +143,13 @@ class TerrainSomNode(LifecycleNode):
     def start(self) -> None:
         """Configure and activate now; a configure failure is raised (bad parameters)."""
         if self.trigger_configure() != SUCCESS:
-            error = self._configure_error or RuntimeError(f'{self.NODE_NAME}: configure failed')
-            raise error
+            error = self._configure_error
+            if isinstance(error, ParameterValidationError):
+                raise error
+            what = f'{type(error).__name__}: {error}' if error else 'configure failed'
+            raise NodeStartError(f'{self.NODE_NAME} did not start: {what}') from error
         if self.trigger_activate() != SUCCESS:
-            raise RuntimeError(f'{self.NODE_NAME}: activate failed')
+            raise NodeStartError(f'{self.NODE_NAME} did not start: activate failed')
 
     @property
     def lifecycle_state(self) -> str:
@@ -567,6 +570,14 @@ class TerrainSomNode(LifecycleNode):
         self._diag_pub.publish(msg)
 
 
+class NodeStartError(RuntimeError):
+    """A node could not start for a reason other than a bad parameter.
+
+    E.g. a state directory of another descriptor profile; the message names the node and
+    the cause, and the executables exit with code 2 after logging it (no traceback).
+    """
+
+
 def run_node(node_cls: type[TerrainSomNode], args: list[str] | None = None) -> int:
     """Entry point of a node executable: init, spin until Ctrl-C/SIGTERM, clean shutdown."""
     import rclpy
@@ -577,7 +588,7 @@ def run_node(node_cls: type[TerrainSomNode], args: list[str] | None = None) -> i
     try:
         try:
             node = node_cls()
-        except ParameterValidationError as exc:
+        except (ParameterValidationError, NodeStartError) as exc:
             rclpy.logging.get_logger(node_cls.NODE_NAME).error(str(exc))
             return 2
         executor = SingleThreadedExecutor()
