@@ -37,6 +37,18 @@ def start_run(*args: str, state_dir: Path | None = None) -> subprocess.Popen:
     return proc
 
 
+def run_to_exit(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    """Run ``terrain_som run *args`` to its exit (a start that must fail); output as text."""
+    return subprocess.run(
+        [sys.executable, '-m', 'terrain_som', 'run', *args],
+        cwd=REPO,
+        env=dict(os.environ),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
 def stop_run(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 30.0) -> tuple:
     """Send ``sig`` and wait; return (exit code, stdout, stderr); fail if it hangs."""
     proc.send_signal(sig)

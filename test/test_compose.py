@@ -7,20 +7,14 @@ cycle's worth of input, and stops it with SIGTERM.
 
 from __future__ import annotations
 
-import os
 import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
-from runproc import start_run, stop_run, wait_until
+from runproc import run_to_exit, start_run, stop_run, wait_until
 
 from terrain_som.ros import topics
 from terrain_som.ros.compose import NODE_NAMES
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.ros
@@ -159,23 +153,8 @@ def test_run_subset_and_sigint(tmp_path) -> None:
 
 
 def test_run_rejects_a_bad_parameter(tmp_path) -> None:
-    proc = subprocess.run(
-        [
-            sys.executable,
-            '-m',
-            'terrain_som',
-            'run',
-            '--ros-args',
-            '-p',
-            f'learner_node:state_dir:={tmp_path}',
-            '-p',
-            'learner_node:rows:=0',
-        ],
-        cwd=REPO,
-        env=dict(os.environ),
-        capture_output=True,
-        text=True,
-        timeout=60,
+    proc = run_to_exit(
+        '--ros-args', '-p', f'learner_node:state_dir:={tmp_path}', '-p', 'learner_node:rows:=0'
     )
     assert proc.returncode == 2
     assert 'rows' in proc.stderr
@@ -189,9 +168,9 @@ def test_run_refuses_a_state_directory_of_the_other_profile_clearly(tmp_path) ->
 
     from terrain_som.core.descriptor import PROFILES
     from terrain_som.core.learning import OnlineLearner
-    from terrain_som.ros.params import shared_defaults
+    from terrain_som.ros.params import default_descriptor
 
-    default = shared_defaults()['descriptor']
+    default = default_descriptor()
     other = next(p for p in PROFILES if p != default)
     state = tmp_path / 'state'
     with OnlineLearner(state, min_samples=10**9, background=False, profile=other) as learner:
@@ -199,23 +178,8 @@ def test_run_refuses_a_state_directory_of_the_other_profile_clearly(tmp_path) ->
             np.arange(5.0), np.random.default_rng(0).random((5, PROFILES[other].dim))
         )
     before = (state / 'trail.bin').read_bytes()
-    proc = subprocess.run(
-        [
-            sys.executable,
-            '-m',
-            'terrain_som',
-            'run',
-            '--nodes',
-            'learner_node',
-            '--ros-args',
-            '-p',
-            f'learner_node:state_dir:={state}',
-        ],
-        cwd=REPO,
-        env=dict(os.environ),
-        capture_output=True,
-        text=True,
-        timeout=60,
+    proc = run_to_exit(
+        '--nodes', 'learner_node', '--ros-args', '-p', f'learner_node:state_dir:={state}'
     )
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert 'Traceback' not in proc.stderr

@@ -31,14 +31,14 @@ from terrain_som.core.descriptor import get_profile
 from terrain_som.core.learning import reconstruct
 from terrain_som.core.learning.trail import TrailStore
 from terrain_som.core.som.scaled import som_class_for
-from terrain_som.ros.params import shared_defaults
+from terrain_som.ros.params import default_descriptor
 
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parent.parent
 KILLS = 20
 LEARNING = dict(min_samples=10, retrain_every=10, epochs=300, seed=0)
 #: the child runs the nodes' default descriptor profile (config/terrain_som.yaml)
-PROFILE = get_profile(shared_defaults()['descriptor'])
+PROFILE = get_profile(default_descriptor())
 SelfOrganizingMap = som_class_for(PROFILE)
 
 CHILD = textwrap.dedent("""

@@ -95,7 +95,7 @@ def test_five_nodes_work_60_m_from_the_odom_origin(tmp_path):
         multiarray_to_array,
         occupancy_grid_to_array,
     )
-    from terrain_som.ros.params import shared_defaults
+    from terrain_som.ros.params import default_descriptor
     from terrain_som.sim.long_walk import LongWalk
 
     overrides = {
@@ -178,7 +178,7 @@ def test_five_nodes_work_60_m_from_the_odom_origin(tmp_path):
         model, desc = got[topics.MODEL][-1], json.loads(got[topics.MODEL_INFO][-1].data)
         assert desc['checksum'] == data_checksum(model)
         assert [d.label for d in model.layout.dim] == list(topics.MODEL_DIM_LABELS)
-        prof = get_profile(shared_defaults()['descriptor'])  # the nodes' default profile
+        prof = get_profile(default_descriptor())  # the nodes' default profile
         assert multiarray_to_array(model).shape == (10, 10, prof.dim)
         assert desc['fields'] == list(prof.fields)
         assert desc['samples'] == len(X) and desc['format'] == topics.MODEL_INFO_FORMAT

@@ -17,7 +17,7 @@ from terrain_som.ros import topics
 from terrain_som.ros.conversions import seconds_to_stamp
 from terrain_som.ros.nodes.feature_node import FeatureNode
 from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
-from terrain_som.ros.params import grid_geometry, shared_defaults
+from terrain_som.ros.params import default_descriptor, grid_geometry
 from terrain_som.ros.pointcloud import pointcloud2_to_array, xyz_rgb_to_pointcloud2
 
 pytestmark = pytest.mark.ros
@@ -94,7 +94,7 @@ def test_feature_node_survives_bad_clouds_and_publishes_valid_features():
         g.wait_for(lambda: len(out) > 0, 20, 'features after valid cloud')
         arr = pointcloud2_to_array(out[-1]).reshape(-1)
         # the nodes' default profile's layout: the paper's fields by name, then its extras
-        default = shared_defaults()['descriptor']
+        default = default_descriptor()
         assert arr.dtype.names == feature_cloud_dtype(default).names
         assert (
             arr.dtype.names[: len(FEATURE_CLOUD_DTYPE.names) - 1] == FEATURE_CLOUD_DTYPE.names[:-1]

@@ -23,6 +23,7 @@ from nav_msgs.msg import OccupancyGrid, Odometry
 from nav_msgs.msg import Path as PathMsg
 from rclpy.parameter import Parameter
 from rosgraph import RosGraph
+from runproc import run_to_exit
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2, PointField
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
@@ -785,23 +786,7 @@ def test_bad_parameters_are_refused_at_start(tmp_path, cls, values, text):
 
 
 def test_run_refuses_a_bad_parameter_with_a_clear_message(tmp_path):
-    proc = subprocess.run(
-        [
-            sys.executable,
-            '-m',
-            'terrain_som',
-            'run',
-            '--nodes',
-            'costmap_node',
-            '--ros-args',
-            '-p',
-            'cost_min:=20.0',
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        cwd=REPO,
-    )
+    proc = run_to_exit('--nodes', 'costmap_node', '--ros-args', '-p', 'cost_min:=20.0')
     assert proc.returncode == 2
     assert (
         'cost_min = 20.0 and cost_max = 15.0: cost_min must be smaller than cost_max'
@@ -853,9 +838,9 @@ def test_runtime_parameter_changes_are_validated(tmp_path):
 
 # ------------------------------------------------------------------ corrupted files
 def _default_profile():
-    from terrain_som.ros.params import shared_defaults
+    from terrain_som.ros.params import default_descriptor
 
-    return get_profile(shared_defaults()['descriptor'])
+    return get_profile(default_descriptor())
 
 
 def _make_state(state: Path, n: int = 60) -> np.ndarray:

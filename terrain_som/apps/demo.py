@@ -104,13 +104,6 @@ class DemoResult:
         return 100.0 * (self.path_cost_true / self.batch_path_cost_true - 1.0)
 
 
-def default_descriptor() -> str:
-    """Return the nodes' default descriptor profile (``descriptor`` in the params file)."""
-    from terrain_som.ros.params import shared_defaults
-
-    return str(shared_defaults()['descriptor'])
-
-
 class TruthGrid:
     """The yard's true terrain per cell and true c1 [W], resampled to the costmap grid."""
 
@@ -214,7 +207,8 @@ def run_demo(
     """Replay ``bag`` into the composed nodes and evaluate against its ground truth.
 
     ``descriptor`` is the descriptor profile of the feature, learner and costmap nodes
-    (None: the nodes' default, :func:`default_descriptor`); ``params`` {node name:
+    (None: the nodes' default,
+    :func:`terrain_som.ros.params.default_descriptor`); ``params`` {node name:
     {parameter: value}} overrides further parameters.
     """
     import rclpy
@@ -224,6 +218,7 @@ def run_demo(
     from terrain_som.core.planner import path_cost, plan
     from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.compose import destroy_nodes, node_classes
+    from terrain_som.ros.params import default_descriptor
     from terrain_som.ros.replay import replay_into_graph
 
     descriptor = descriptor or default_descriptor()
@@ -523,6 +518,8 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     bag = Path(args.bag) if args.bag else yard_bag(Path(args.data), args.seed, args.duration)
+    from terrain_som.ros.params import default_descriptor
+
     first = default_descriptor()
     if args.descriptor == 'both':
         profiles = (first, *(p for p in ('paper', 'extended') if p != first))

@@ -365,6 +365,11 @@ def shared_defaults(path: str | os.PathLike | None = None) -> dict[str, Any]:
     return dict((doc.get(SHARED) or {}).get('ros__parameters') or {})
 
 
+def default_descriptor() -> str:
+    """Return the nodes' default descriptor profile (``descriptor`` in the params file)."""
+    return str(shared_defaults()['descriptor'])
+
+
 def node_section(node_name: str) -> str:
     """Key of a node's section in a params file that applies under any namespace."""
     return f'{SHARED}/{node_name}'

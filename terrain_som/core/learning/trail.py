@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from terrain_som.core.atomic import fsync_dir, unique_backup_path, write_atomic
-from terrain_som.core.descriptor import DIM
+from terrain_som.core.descriptor import DIM, PROFILES
 
 logger = logging.getLogger(__name__)
 
@@ -62,6 +62,12 @@ def record_dtype(dim: int = DIM) -> np.dtype:
 #: Record of the paper's 8-D descriptors (84 bytes); other profiles' records differ in dim.
 RECORD_DTYPE = record_dtype(DIM)
 RECORD_SIZE = RECORD_DTYPE.itemsize  # 84 bytes
+
+
+def _named(dim: int) -> str:
+    """'8 values (descriptor 'paper')': a descriptor dimension and the profile that has it."""
+    names = [n for n, p in PROFILES.items() if p.dim == dim]
+    return f'{dim} values' + (f" (descriptor '{names[0]}')" if names else '')
 
 
 class TrailError(RuntimeError):
@@ -188,15 +194,9 @@ class TrailStore:
         if crc != zlib.crc32(head[: _HEADER.size]):
             raise TrailError(f'{self.path}: trail header is corrupted (CRC mismatch)')
         if hsize == HEADER_SIZE and dim != self.dim:
-            from terrain_som.core.descriptor import PROFILES
-
-            def named(d: int) -> str:
-                names = [n for n, p in PROFILES.items() if p.dim == d]
-                return f'{d} values' + (f" (descriptor '{names[0]}')" if names else '')
-
             raise TrailError(
-                f'{self.path}: the trail holds descriptors of {named(dim)}, this learner '
-                f"learns {named(self.dim)}: set the descriptor parameter to the trail's "
+                f'{self.path}: the trail holds descriptors of {_named(dim)}, this learner '
+                f"learns {_named(self.dim)}: set the descriptor parameter to the trail's "
                 'profile, or give a new state_dir (profiles are never mixed)'
             )
         if (hsize, rsize, dim) != (HEADER_SIZE, self._rsize, self.dim):
