@@ -1,7 +1,8 @@
 """Sustained load: 640 x 480 clouds at 30 Hz, IMU 200 Hz, odometry 50 Hz, battery 10 Hz.
 
-``terrain_som bench soak [--minutes M]`` (default 10 min; ``--seconds S`` for a short run)
-runs the five composed nodes in this process (2 executor threads, as ``terrain_som run``)
+``terrain_som bench soak [--minutes M]`` (default 10 min; ``--seconds S`` for a short run;
+``--imu-hz``, ``--odom-hz``, ``--cloud-hz``, ``--battery-hz`` set the rates)
+runs the five composed nodes in this process (one executor thread, as ``terrain_som run``)
 and a publisher in a child process that sends the streams with wall-clock stamps: a
 640 x 480 RGB-D cloud of the ground in front of the robot in the camera optical frame
 (placed by the feature node with odometry and the camera extrinsic) and a robot walking
@@ -9,7 +10,9 @@ at 0.02 m/s.  Reports feature-node throughput and the share of frames dropped (t
 subscription keeps only the newest frames: stale ones are dropped by DDS, not queued),
 latency from a cloud's stamp to its integration into the feature grid, resident memory
 over time, costmap publication rate and lost gait costs (published by proprioception_node
-but not received by learner_node).  Figures, not pass/fail thresholds.
+but not received by learner_node), the samples each node took of each stream, the
+gait windows against those the stamps span, the longest gap between two costmaps, and
+the CPU [cores] of each process.  Figures, not pass/fail thresholds.
 """
 
 from __future__ import annotations
@@ -60,8 +63,15 @@ def ground_cloud_xyz_rgb() -> tuple[np.ndarray, np.ndarray]:
     return cam.astype(np.float32), rgb
 
 
-def publisher_main(seconds: float, cloud_reliability: str = 'best_effort') -> int:
-    """Child process: publish the four streams for ``seconds``; print counts as JSON."""
+def publisher_main(
+    seconds: float, cloud_reliability: str = 'best_effort', rates: dict | None = None
+) -> int:
+    """Child process: publish the four streams for ``seconds``; print counts as JSON.
+
+    ``rates`` [Hz] per stream (default :data:`RATES`); the JSON also holds the first and
+    last stamp [s] sent (``t_first``, ``t_last``) and this process's CPU time [s].
+    """
+    rates = dict(RATES if rates is None else rates)
     import rclpy
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import BatteryState, Imu
@@ -87,9 +97,10 @@ def publisher_main(seconds: float, cloud_reliability: str = 'best_effort') -> in
     end = time.monotonic() + 30.0
     while time.monotonic() < end and any(p.get_subscription_count() == 0 for p in pubs.values()):
         time.sleep(0.05)
-    counts = dict.fromkeys(RATES, 0)
+    counts = dict.fromkeys(rates, 0)
+    failed = dict.fromkeys(rates, 0)
     t_start = time.time()
-    due = dict.fromkeys(RATES, time.monotonic())
+    due = {k: time.monotonic() for k, hz in rates.items() if hz > 0}
     m0 = time.monotonic()
     while time.monotonic() - m0 < seconds:
         now_m = time.monotonic()
@@ -116,9 +127,13 @@ def publisher_main(seconds: float, cloud_reliability: str = 'best_effort') -> in
         else:
             msg = BatteryState(voltage=12.0, current=11.5 / 12.0)
             msg.header.stamp = stamp
-        pubs[kind].publish(msg)
-        counts[kind] += 1
-        due[kind] += 1.0 / RATES[kind]
+        try:
+            pubs[kind].publish(msg)
+        except RuntimeError:  # rclpy's RCLError: a reliable writer's history stays full
+            failed[kind] += 1
+        else:
+            counts[kind] += 1
+        due[kind] += 1.0 / rates[kind]
         if due[kind] < time.monotonic() - 1.0:  # fell behind by a second: do not burst
             due[kind] = time.monotonic()
     for kind, pub in pubs.items():  # a reliable sample still unacknowledged dies with us
@@ -127,10 +142,30 @@ def publisher_main(seconds: float, cloud_reliability: str = 'best_effort') -> in
             # delivers it, so this one waits for it, bounded)
             pub.wait_for_all_acked(rclpy.duration.Duration(seconds=ACK_WAIT_S))
     time.sleep(1.0)
-    print(json.dumps(counts), flush=True)
+    out = dict(counts, t_first=t_start, t_last=t, cpu_s=time.process_time(), failed=failed)
+    print(json.dumps(out), flush=True)
     node.destroy_node()
     rclpy.shutdown()
     return 0
+
+
+class _TimedPublisher:
+    """A publisher that notes the monotonic time [s] of every publish (costmap gaps)."""
+
+    def __init__(self, pub, times: list[float]) -> None:
+        self._pub, self._times = pub, times
+
+    def publish(self, msg) -> None:
+        self._times.append(time.monotonic())
+        self._pub.publish(msg)
+
+    def __getattr__(self, name: str):
+        return getattr(self._pub, name)
+
+
+def expected_windows(t_first: float, t_last: float, window_length: float = 10.0) -> int:
+    """Gait windows [kL, (k+1)L) that lie wholly inside the stamps [t_first, t_last] [s]."""
+    return max(math.floor(t_last / window_length) - math.ceil(t_first / window_length), 0)
 
 
 def run(
@@ -139,13 +174,18 @@ def run(
     sample_s: float = 1.0,
     threads: int = 1,
     cloud_reliability: str = 'best_effort',
+    rates: dict | None = None,
+    profile: str | None = None,
 ) -> dict:
     """Run the soak for ``seconds``; return the figures (see the module docstring).
 
     ``threads`` selects the executor as ``terrain_som run --threads`` does;
     ``cloud_reliability`` is the QoS of the cloud stream (publisher and feature_node's
-    subscription): 'best_effort' as camera drivers publish, or 'reliable'.
+    subscription): 'best_effort' as camera drivers publish, or 'reliable'; ``rates``
+    [Hz] overrides :data:`RATES` per stream (0: not published); ``profile``: write the
+    executor thread's cProfile statistics to this file (``python -m pstats FILE``).
     """
+    rates = {**RATES, **(rates or {})}
     import rclpy
     from rclpy.parameter import Parameter
 
@@ -184,8 +224,17 @@ def run(
     def spin_until_stopped() -> None:
         # a stop flag and short spins: Executor.shutdown() racing spin() can leave the
         # spinning thread waiting forever (and destroy_node hanging on its node)
+        profiler = None
+        if profile:
+            import cProfile
+
+            profiler = cProfile.Profile()
+            profiler.enable()
         while not stop.is_set() and context.ok():
             executor.spin_once(timeout_sec=0.05)
+        if profiler is not None:
+            profiler.disable()
+            profiler.dump_stats(profile)
 
     spin = threading.Thread(target=spin_until_stopped, daemon=True)
     spin.start()
@@ -207,6 +256,8 @@ def run(
             str(seconds),
             '--cloud-reliability',
             cloud_reliability,
+            '--rates',
+            json.dumps(rates),
         ],
         stdout=subprocess.PIPE,
         text=True,
@@ -214,20 +265,30 @@ def run(
     )
     samples = []  # (t [s], rss [MB], clouds accepted, costmaps published, waiting clouds)
     fn, cn = by_name['feature_node'], by_name['costmap_node']
+    pn, ln = by_name['proprioception_node'], by_name['learner_node']
+    costmap_times: list[float] = []
+    cn.pub = _TimedPublisher(cn.pub, costmap_times)  # this instance only
     t0 = time.monotonic()
+    cpu0 = time.process_time()
+    imu_on_time = None  # IMU samples taken by the end of publishing (before any backlog)
     while child.poll() is None:
+        now = time.monotonic() - t0
         samples.append(
             (
-                time.monotonic() - t0,
+                now,
                 rss_mb(),
                 fn.counters['cloud.accepted'],
                 cn.counters['costmap.published'],
                 fn.placer.held,
             )
         )
+        if imu_on_time is None and now >= seconds + 1.0:
+            imu_on_time = pn.counters['imu.received']
         time.sleep(sample_s)
+    cpu_nodes = time.process_time() - cpu0
+    wall = time.monotonic() - t0
     counts = json.loads(child.stdout.read().strip().splitlines()[-1])
-    pn, ln = by_name['proprioception_node'], by_name['learner_node']
+    timing = {k: counts.pop(k) for k in ('t_first', 't_last', 'cpu_s', 'failed')}
     end = time.monotonic() + ACK_WAIT_S + 10.0  # reliable streams still queued arrive late
     while time.monotonic() < end and any(
         pn.counters[f'{k}.received'] < counts[k] for k in ('imu', 'odom', 'battery')
@@ -258,6 +319,27 @@ def run(
         'imu_received': pn.counters['imu.received'],
         'odom_received': pn.counters['odom.received'],
         'battery_received': pn.counters['battery.received'],
+        'imu_received_on_time': pn.counters['imu.received']
+        if imu_on_time is None
+        else imu_on_time,
+        'taken_per_node': {
+            n.get_name(): {
+                k: n.counters[f'{k}.received']
+                for k in ('cloud', 'imu', 'odom', 'battery')
+                if f'{k}.received' in n.counters
+            }
+            for n in nodes
+        },
+        'gait_windows_expected': expected_windows(timing['t_first'], timing['t_last']),
+        'costmap_max_gap_s': max(np.diff(costmap_times), default=math.nan)
+        if len(costmap_times) > 1
+        else math.nan,
+        'costmap_period_s': 1.0 / float(cn.params['publish_rate']),
+        # CPU [cores] over the run: this process (the nodes), the driver child process
+        'cpu_nodes': cpu_nodes / wall,
+        'cpu_driver': timing['cpu_s'] / max(timing['t_last'] - timing['t_first'], 1e-9),
+        'rates': rates,
+        'publish_failed': timing['failed'],
         'clouds_stale': fn.counters['cloud.stale'],
         'max_waiting_clouds': max((s[4] for s in samples), default=0),
         'samples': samples,
@@ -281,6 +363,10 @@ def run(
     return result
 
 
+def _percent(part: float, whole: float) -> str:
+    return f'{100.0 * part / whole:.2f} %' if whole else 'n/a'
+
+
 def table(r: dict) -> str:
     """Markdown table of a soak result."""
     lat = r['latency_ms']
@@ -288,7 +374,11 @@ def table(r: dict) -> str:
         ('duration', f'{r["seconds"] / 60:.1f} min (warm-up {r["warmup"]:.0f} s excluded)'),
         ('executor / cloud QoS', f'{r["executor"]} / {r["cloud_reliability"]}'),
         ('Fast DDS profile', os.path.basename(str(r.get('fastdds_profile', 'not recorded')))),
-        ('clouds published (640 x 480, 30 Hz)', f'{r["published"]["cloud"]}'),
+        (
+            'rates cloud / IMU / odometry / battery',
+            '{cloud:g} / {imu:g} / {odom:g} / {battery:g} Hz'.format(**r.get('rates', RATES)),
+        ),
+        ('clouds published (640 x 480)', f'{r["published"]["cloud"]}'),
         (
             'clouds received by the feature node (depth 1: the newest)',
             f'{r.get("clouds_received", "not recorded")}',
@@ -313,11 +403,38 @@ def table(r: dict) -> str:
             f'{r["battery_received"]}/{r["published"]["battery"]}',
         ),
         (
+            'IMU samples taken by the end of publishing',
+            f'{r.get("imu_received_on_time", math.nan)}/{r["published"]["imu"]} '
+            f'({_percent(r.get("imu_received_on_time", math.nan), r["published"]["imu"])})',
+        ),
+        (
+            'odometry taken per node',
+            ', '.join(
+                f'{n.removesuffix("_node")} {c["odom"]}'
+                for n, c in r.get('taken_per_node', {}).items()
+                if 'odom' in c
+            ),
+        ),
+        (
+            'gait windows published / spanned by the stamps',
+            f'{r["gait_costs_published"]} / {r.get("gait_windows_expected", "?")}',
+        ),
+        (
             'gait costs published / received by the learner',
             f'{r["gait_costs_published"]} / {r["gait_costs_received"]} '
             f'(lost {r["gait_costs_published"] - r["gait_costs_received"]})',
         ),
         ('costmap publication rate', f'{r.get("costmap_rate_hz", math.nan):.2f} Hz'),
+        (
+            'longest costmap gap',
+            f'{r.get("costmap_max_gap_s", math.nan):.2f} s '
+            f'({r.get("costmap_max_gap_s", math.nan) / r.get("costmap_period_s", 1.0):.1f} '
+            'publish periods)',
+        ),
+        (
+            'CPU: nodes process / driver process',
+            f'{r.get("cpu_nodes", math.nan):.2f} / {r.get("cpu_driver", math.nan):.2f} cores',
+        ),
         (
             'resident memory after warm-up (min..max)',
             '{:.0f}..{:.0f} MB'.format(*r.get('rss_after_warmup', (math.nan, math.nan))),
@@ -360,13 +477,27 @@ def main(argv: list[str] | None = None) -> int:
         'as terrain_som run uses it) or none (Fast DDS defaults); a profile already named '
         'by FASTRTPS_DEFAULT_PROFILES_FILE wins',
     )
+    for stream, hz in RATES.items():
+        parser.add_argument(
+            f'--{stream}-hz',
+            type=float,
+            default=hz,
+            metavar='HZ',
+            help=f'rate of the {stream} stream (default {hz:g} Hz; 0: not published)',
+        )
+    parser.add_argument(
+        '--profile',
+        metavar='FILE',
+        help="write cProfile statistics of the nodes' executor thread to FILE",
+    )
     parser.add_argument('--publisher', action='store_true', help=argparse.SUPPRESS)
+    parser.add_argument('--rates', default='{}', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else 60.0 * args.minutes
     if not seconds > 0:
         parser.error('the duration must be > 0')
     if args.publisher:
-        return publisher_main(seconds, args.cloud_reliability)
+        return publisher_main(seconds, args.cloud_reliability, json.loads(args.rates))
     if args.threads < 1:
         parser.error('--threads must be >= 1')
     from terrain_som.ros.compose import FASTDDS_PROFILE_VARIABLES, use_fastdds_profile
@@ -377,7 +508,16 @@ def main(argv: list[str] | None = None) -> int:
         profile = None
     else:
         profile = use_fastdds_profile()  # before rclpy starts; the publisher inherits it
-    result = run(seconds, threads=args.threads, cloud_reliability=args.cloud_reliability)
+    rates = {k: getattr(args, f'{k}_hz') for k in RATES}
+    if any(not (hz >= 0 and math.isfinite(hz)) for hz in rates.values()):
+        parser.error('rates must be finite and >= 0 Hz')
+    result = run(
+        seconds,
+        threads=args.threads,
+        cloud_reliability=args.cloud_reliability,
+        rates=rates,
+        profile=args.profile,
+    )
     result['fastdds_profile'] = profile or 'none (Fast DDS defaults)'
     print(table(result))
     if args.json:
