@@ -39,6 +39,8 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- imufusion (x-io Fusion AHRS, PyPI wheels only): pip key, like rosbags -->
+  <exec_depend>python3-imufusion-pip</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>

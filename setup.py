@@ -19,6 +19,7 @@ PIP_RUNTIME = [
     'matplotlib>=3.8',
     'tqdm>=4.60',
     'pyyaml>=6',
+    'imufusion>=1.3,<2',  # raw-IMU attitude for c3 (docs/raw_imu.md)
 ]
 TEST = [
     'pytest>=8',

@@ -60,6 +60,9 @@
     max_invalid_fraction: 0.05  # share of invalid samples tolerated in a window
     stream_timeout: 5.0      # a stream silent this long (arrival time) is given up for the
                              # windows the others passed: they drop as 'silent' [s]
+    imu_orientation: auto    # roll from: auto (the Imu's orientation if it has one, else
+                             # estimated from gyro + accelerometer), message, estimate
+    attitude_gain: 0.5       # gain of that estimate's filter (docs/raw_imu.md)
 
 /**/learner_node:
   ros__parameters:

@@ -53,6 +53,7 @@ ROSDEP_KEYS = {
     'matplotlib': 'python3-matplotlib',
     'tqdm': 'python3-tqdm',
     'rosbags': 'python3-rosbags-pip',
+    'imufusion': 'python3-imufusion-pip',
     'tf2_ros': 'tf2_ros_py',
 }
 #: Imported but not declared, and why.

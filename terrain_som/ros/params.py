@@ -20,6 +20,7 @@ from typing import Any
 
 import yaml
 
+from terrain_som.core.attitude import ORIENTATION_SOURCES
 from terrain_som.core.descriptor import PROFILES
 from terrain_som.core.grid import GridGeometry
 
@@ -222,6 +223,24 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
             0.0,
             3600.0,
             exclusive_low=True,
+        ),
+        _s(
+            'imu_orientation',
+            "where the roll of an Imu comes from: auto = the message's orientation when it "
+            'has one (orientation_covariance[0] != -1 and a non-zero quaternion), else '
+            'estimated from gyro + accelerometer; message = always the orientation; '
+            'estimate = always the gyro + accelerometer filter',
+            choices=ORIENTATION_SOURCES,
+            read_only=True,
+        ),
+        _f(
+            'attitude_gain',
+            'gain of the gyro + accelerometer attitude filter (higher follows the '
+            'accelerometer, and its vibration, more closely; see docs/raw_imu.md)',
+            0.0,
+            100.0,
+            exclusive_low=True,
+            read_only=True,
         ),
     ),
     'learner_node': (

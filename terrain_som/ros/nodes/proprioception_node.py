@@ -2,7 +2,9 @@
 
 Subscribes /battery_state (power = |voltage * current|), /odom (twist.linear.x, the
 forward velocity in base_link, and the travelled distance) and /imu/data (roll from the
-orientation quaternion); the windows are cut by header stamps in the core
+orientation quaternion, or, for a raw IMU without one, from gyro + accelerometer fused by
+:class:`terrain_som.core.attitude.AttitudeEstimator`: parameter ``imu_orientation``); the
+windows are cut by header stamps in the core
 (:class:`terrain_som.core.proprioception.GaitCycleAggregator`), so replay speed and arrival
 order do not change the result; a stream silent for ``stream_timeout`` seconds (of wall
 time, or of bag time in the in-process replay: :meth:`tick`) is given up for the open
@@ -16,6 +18,7 @@ from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu
 
+from terrain_som.core.attitude import AttitudeEstimator, estimates_attitude
 from terrain_som.core.geometry import body_orientation
 from terrain_som.core.proprioception import GaitCycleAggregator, SampleOutcome
 from terrain_som.ros import topics
@@ -42,6 +45,8 @@ class ProprioceptionNode(TerrainSomNode):
             stream_timeout=p['stream_timeout'],
             on_drop=self.on_drop,
         )
+        # one filter per IMU frame; it restarts on a gap the aggregator would drop anyway
+        self.attitude = AttitudeEstimator(gain=p['attitude_gain'], max_dt=p['max_gap'])
         self.pub = self.publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
         q = topics.input_qos(p['input_reliability'])
         self.subscribe(BatteryState, topics.BATTERY, self.on_battery, q)
@@ -58,6 +63,8 @@ class ProprioceptionNode(TerrainSomNode):
         for name in self.RUNTIME:
             if name in changed:
                 setattr(self.agg, name, float(changed[name]))
+        if 'max_gap' in changed:
+            self.attitude.max_dt = float(changed['max_gap'])
 
     def effective(self, name: str):
         return getattr(self.agg, name) if name in self.RUNTIME else super().effective(name)
@@ -89,6 +96,10 @@ class ProprioceptionNode(TerrainSomNode):
         quat = (float(q.x), float(q.y), float(q.z), float(q.w))
         frame = msg.header.frame_id.lstrip('/')
         stamp = stamp_to_seconds(msg.header.stamp)
+        estimate = estimates_attitude(
+            self.params['imu_orientation'], float(msg.orientation_covariance[0]), quat
+        )
+        R = None
         if (
             frame
             and frame != self.params['base_frame']
@@ -100,8 +111,17 @@ class ProprioceptionNode(TerrainSomNode):
             if T is None:
                 self.warn_throttled('imu.no_transform', f'IMU sample dropped: {why}')
                 return
+            R = T[:3, :3]
+        if estimate:
+            # no orientation in the message: fuse gyro + accelerometer, rotated into the body
+            w, a = msg.angular_velocity, msg.linear_acceleration
+            quat = self.attitude.update(
+                frame, stamp, (w.x, w.y, w.z), (a.x, a.y, a.z), R_body_sensor=R
+            )
+            self.counters['imu.estimated'] += 1
+        elif R is not None:
             try:
-                quat = tuple(body_orientation(quat, T[:3, :3]))
+                quat = tuple(body_orientation(quat, R))
             except ValueError:
                 pass  # a zero or non-finite quaternion: the aggregator counts it invalid
         self.feed('imu', self.agg.add_imu(stamp, *quat))
@@ -144,7 +164,9 @@ class ProprioceptionNode(TerrainSomNode):
         self.warn_throttled('window.dropped', f'gait window dropped: {reason}: {message}')
 
     def diagnostic_values(self) -> dict:
-        return {f'aggregator.{k}': v for k, v in self.agg.counters.items()}
+        values = {f'aggregator.{k}': v for k, v in self.agg.counters.items()}
+        values['attitude.restarts'] = self.attitude.restarts
+        return values
 
 
 def main(args: list[str] | None = None) -> int:
