@@ -21,6 +21,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'bench': ('terrain_som.apps.bench', 'benchmarks that print tables to compare with the paper'),
     'inspect': ('terrain_som.ros.introspect', 'list topics, rates and the latest model/costmap'),
     'params': ('terrain_som.ros.params_doc', 'print the parameter reference of every node'),
+    'borealtc': (
+        'terrain_som.eval.borealtc',
+        "a real Husky's raw IMU, currents, wheel speeds through the proprioception node",
+    ),
 }
 
 
