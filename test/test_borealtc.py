@@ -57,6 +57,11 @@ def expected(runs) -> dict:
     dropped for gaps (with data), dropped as still, and windows without any sample."""
     published, gap, still, moving_gap = {}, 0, 0, 0
     ks = set()
+    # the bag's last window never completes (no sample at or after its end): left open
+    last = runs[-1]
+    k_open = math.floor(
+        seconds(np.r_[last.start + last.imu[-1, 0], last.start + last.pro[-1, 0]]).max() / L
+    )
     for run in runs:
         ti = seconds(run.start + run.imu[:, 0])
         tp = seconds(run.start + run.pro[:, 0])
@@ -68,6 +73,8 @@ def expected(runs) -> dict:
         roll = complementary_roll(run.imu)
         for k in range(math.floor(min(ti[0], tp[0]) / L), math.floor(max(ti[-1], tp[-1]) / L) + 1):
             ks.add(k)
+            if k == k_open:
+                continue
             a, b = k * L, (k + 1) * L
             ii, ip = (ti >= a) & (ti < b), (tp >= a) & (tp < b)
 
@@ -105,7 +112,8 @@ def test_every_moving_window_gives_the_csv_costs(replayed):
     assert ends == sorted(round(e, 6) for e in exp['published'])
     got = {round(r[0], 6): r for r in costs}
     for end, (c1, c2, _) in exp['published'].items():
-        assert got[round(end, 6)][1] == pytest.approx(c1, rel=1e-9)  # c1 [W]
+        # c1 [W]: BatteryState's voltage and current are float32
+        assert got[round(end, 6)][1] == pytest.approx(c1, rel=1e-6)
         assert got[round(end, 6)][2] == pytest.approx(c2, rel=1e-9, abs=1e-12)  # c2 [m/s]
     agg = {k.split('.', 1)[1]: v for k, v in counters.items() if k.startswith('aggregator.')}
     # the rules, counted here: partial windows at the runs' ends drop for the gap, like

@@ -61,7 +61,7 @@ def estimates_attitude(source: str, covariance0: float, quaternion) -> bool:
     return source == 'estimate'
 
 
-def _quaternion_from_gravity(accel: np.ndarray) -> np.ndarray:
+def _quaternion_from_gravity(accel: tuple[float, float, float]) -> np.ndarray:
     """(w, x, y, z) with the roll and pitch of the measured gravity, yaw 0 (Fusion's order)."""
     ax, ay, az = accel
     roll = math.atan2(ay, az)
@@ -103,12 +103,13 @@ class AttitudeFilter:
         Unusable: a non-finite stamp, gyro or accelerometer, or a zero accelerometer;
         such a sample leaves the filter as it was.
         """
+        gx, gy, gz = (float(v) for v in gyro)
+        ax, ay, az = (float(v) for v in accel)
         stamp = float(stamp)
-        g = np.asarray(gyro, dtype=np.float64)
-        a = np.asarray(accel, dtype=np.float64)
-        if not (math.isfinite(stamp) and np.isfinite(g).all() and np.isfinite(a).all()):
+        # plain floats, not numpy: this runs for every sample of a 400 Hz IMU
+        if not math.isfinite(stamp + gx + gy + gz + ax + ay + az):
             return _NAN_QUATERNION
-        if not a.any():
+        if ax == 0.0 and ay == 0.0 and az == 0.0:
             return _NAN_QUATERNION
         last = self._last
         if last is not None and stamp == last:
@@ -117,16 +118,16 @@ class AttitudeFilter:
             if last is not None:
                 self.restarts += 1
             self._ahrs.restart()
-            self._ahrs.set_quaternion(_quaternion_from_gravity(a))
-            self._last = stamp
-            w, x, y, z = self._ahrs.get_quaternion()
-            self._q = (float(x), float(y), float(z), float(w))
-            return self._q
-        self._ahrs.set_sample_period(stamp - last)
-        self._ahrs.update_no_magnetometer(g * _DEG, a / STANDARD_GRAVITY)
+            self._ahrs.set_quaternion(_quaternion_from_gravity((ax, ay, az)))
+        else:
+            self._ahrs.set_sample_period(stamp - last)
+            self._ahrs.update_no_magnetometer(
+                np.array((gx * _DEG, gy * _DEG, gz * _DEG)),
+                np.array((ax / STANDARD_GRAVITY, ay / STANDARD_GRAVITY, az / STANDARD_GRAVITY)),
+            )
         self._last = stamp
-        w, x, y, z = self._ahrs.get_quaternion()
-        self._q = (float(x), float(y), float(z), float(w))
+        w, x, y, z = self._ahrs.get_quaternion().tolist()
+        self._q = (x, y, z, w)
         return self._q
 
     @property
@@ -160,9 +161,11 @@ class AttitudeEstimator:
             f = self.filters[frame] = AttitudeFilter(self.gain, self.max_dt)
         f.max_dt = self.max_dt
         if R_body_sensor is not None:
-            R = np.asarray(R_body_sensor, dtype=np.float64)
-            gyro = R @ np.asarray(gyro, dtype=np.float64)
-            accel = R @ np.asarray(accel, dtype=np.float64)
+            (a, b, c), (d, e, g), (h, i, j) = np.asarray(R_body_sensor, dtype=np.float64).tolist()
+            x, y, z = (float(v) for v in gyro)
+            gyro = (a * x + b * y + c * z, d * x + e * y + g * z, h * x + i * y + j * z)
+            x, y, z = (float(v) for v in accel)
+            accel = (a * x + b * y + c * z, d * x + e * y + g * z, h * x + i * y + j * z)
         return f.update(stamp, gyro, accel)
 
     @property

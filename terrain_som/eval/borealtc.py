@@ -138,7 +138,8 @@ def write_borealtc_bag(root: str | Path, out: str | Path, storage: str = 'mcap')
     from terrain_som.ros.bag import BagWriter
 
     runs = load_runs(root)
-    with BagWriter(out, storage) as bag:
+    # canonical=False: 80k messages, byte-identical payloads are not needed to replay them
+    with BagWriter(out, storage, canonical=False) as bag:
         for name in (topics.IMU, topics.ODOM, topics.BATTERY):
             bag.add_topic(topics.absolute(name), topics.TYPES[name], qos='sensor')
         for run in runs:
