@@ -132,6 +132,7 @@ def test_c3_is_the_roll_variance_of_a_fused_attitude(replayed):
     reference = np.array([exp['published'][e][2] for e in costs[:, 0]])
     assert np.all(c3 > 0)
     rho = spearmanr(c3, reference).statistic
+    print(f'\nSpearman(c3, complementary filter) = {rho:.3f}')
     assert rho >= 0.9, rho
     table = borealtc.terrain_table(runs, costs)
     print('\n' + borealtc.format_table(table))
