@@ -20,8 +20,6 @@ from terrain_som.eval import borealtc
 
 L, MAX_GAP, MIN_DISTANCE, TRACK = 10.0, 1.0, 0.02, 0.555
 
-pytestmark = pytest.mark.slow
-
 
 @pytest.fixture(scope='module')
 def replayed(tmp_path_factory):
@@ -104,6 +102,7 @@ def expected(runs) -> dict:
     }
 
 
+@pytest.mark.slow
 def test_every_moving_window_gives_the_csv_costs(replayed):
     runs, costs, counters = replayed
     exp = expected(runs)
@@ -125,6 +124,7 @@ def test_every_moving_window_gives_the_csv_costs(replayed):
     assert counters['attitude.restarts'] == len(runs) - 1  # one per run after the first
 
 
+@pytest.mark.slow
 def test_c3_is_the_roll_variance_of_a_fused_attitude(replayed):
     runs, costs, _ = replayed
     exp = expected(runs)
@@ -147,3 +147,19 @@ def test_c3_is_the_roll_variance_of_a_fused_attitude(replayed):
     for row in table:
         # the accelerometer's roll alone is vibration: far above the fused roll's variance
         assert row['c3_accelerometer'] > 20 * row['c3'], row
+
+
+def test_wheel_odometry_straight_and_turning_in_place():
+    t = np.arange(0.0, 10.0, 0.1)
+    straight = np.c_[t, t * 0, t * 0, np.full_like(t, 0.5), np.full_like(t, 0.5)]
+    x, y, yaw, vx = borealtc.odometry_pose(straight)
+    assert x[-1] == pytest.approx(0.5 * t[-1]) and np.allclose(y, 0) and np.allclose(yaw, 0)
+    spin = np.c_[t, t * 0, t * 0, np.full_like(t, -0.2), np.full_like(t, 0.2)]
+    x, y, yaw, vx = borealtc.odometry_pose(spin)
+    assert np.allclose(vx, 0) and np.allclose(x, 0) and np.allclose(y, 0)
+    assert yaw[-1] == pytest.approx(0.4 / TRACK * t[-1])  # (vR - vL) / track
+
+
+def test_cli_refuses_a_missing_fixture_folder(tmp_path, capsys):
+    assert borealtc.main([str(tmp_path / 'nothing')]) == 2
+    assert 'no such folder' in capsys.readouterr().err
