@@ -38,8 +38,12 @@ def seconds(t: np.ndarray) -> np.ndarray:
     return ns // 10**9 + (ns % 10**9) * 1e-9
 
 
-def complementary_roll(imu: np.ndarray, tau: float = 1.0) -> np.ndarray:
-    """Roll [rad] of a first-order complementary filter (gyro wx, accelerometer roll)."""
+def complementary_roll(imu: np.ndarray, tau: float = 2.0) -> np.ndarray:
+    """Roll [rad] of a first-order complementary filter (gyro wx, accelerometer roll).
+
+    tau = 2 s is 1 / attitude_gain (0.5), the time constant of the node's filter's
+    proportional feedback; with tau = 1 s the Spearman below is 0.92, with 2 s 0.935.
+    """
     dt = np.diff(imu[:, 0], prepend=imu[0, 0])
     acc = np.arctan2(imu[:, 5], imu[:, 6])
     out, r = np.empty(len(imu)), acc[0]
