@@ -512,6 +512,86 @@ def test_out_of_step_bag_gives_the_reference_at_every_speed(
     assert seen.get('gait_costs.short_of_poses', 0) == 0
 
 
+#: A reader process like the nodes' IMU subscription (reliable, KEEP_ALL): prints READY,
+#: FIRST at its first message, and at the end (8 s without one) the stamps it missed.
+STALLED_READER = """
+import sys, time
+import rclpy
+from sensor_msgs.msg import Imu
+from terrain_som.ros import topics
+rclpy.init()
+node = rclpy.create_node('stalled_reader')
+got = set()
+node.create_subscription(Imu, '/imu/data', lambda m: got.add(m.header.stamp.sec * 10**9
+    + m.header.stamp.nanosec), topics.stream_qos('reliable'))
+print('READY', flush=True)
+last, since = 0, time.monotonic()
+while not got or time.monotonic() - since < 8.0:
+    rclpy.spin_once(node, timeout_sec=0.05)
+    if len(got) != last:
+        if not last:
+            print('FIRST', flush=True)
+        last, since = len(got), time.monotonic()
+want = [int(sys.argv[1]) + k * int(sys.argv[2]) for k in range(int(sys.argv[3]))]
+print('MISSED', [k for k, ns in enumerate(want) if ns not in got], flush=True)
+"""
+
+
+@pytest.mark.ros
+def test_dds_replay_repairs_what_a_stalled_reader_missed(tmp_path) -> None:
+    """A reader process stalled for 4 s (SIGSTOP: what a loaded machine does to a node)
+    while a 200 Hz IMU stream plays at 1x still gets every sample, and the replay exits 0.
+
+    800 samples arrive during the stall, more than Fast DDS's shared-memory port queue
+    holds (512): the rest must be repaired after the stall.  With the replay's former
+    KEEP_LAST 100 writers they were overwritten first and lost (docs/replay_lossless.md).
+    """
+    import signal
+
+    from sensor_msgs.msg import Imu
+
+    t0, period, n = 1_000 * 10**9, 5 * 10**6, 2000
+    bag = tmp_path / 'imu_200hz'
+    with BagWriter(bag) as w:
+        w.add_topic('/imu/data', topics.TYPES[topics.IMU], qos='sensor')
+        for k in range(n):
+            msg = Imu()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t0 + k * period, 10**9)
+            w.write('/imu/data', msg, t0 + k * period)
+    reader = subprocess.Popen(
+        [sys.executable, '-c', STALLED_READER, str(t0), str(period), str(n)],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    replay = None
+    try:
+        assert reader.stdout.readline().strip() == 'READY'
+        replay = subprocess.Popen(
+            [sys.executable, '-m', 'terrain_som', 'replay', str(bag)],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert reader.stdout.readline().strip() == 'FIRST'
+        time.sleep(1.0)
+        reader.send_signal(signal.SIGSTOP)
+        time.sleep(4.0)
+        reader.send_signal(signal.SIGCONT)
+        out, err = replay.communicate(timeout=120)
+        missed = reader.communicate(timeout=120)[0].strip().splitlines()[-1]
+    finally:
+        for proc in (reader, replay):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGCONT)
+                proc.kill()
+                proc.wait()
+    print(f'[replay] stalled reader: {out.strip()}; {missed}')
+    assert replay.returncode == 0, err[-2000:]
+    assert missed == 'MISSED []'
+
+
 @pytest.mark.ros
 def test_dds_truncated_bag_fails_naming_the_file_and_offset(bags) -> None:
     """`terrain_som replay` over DDS on a cut bag plays up to the damage, then exits 1."""
@@ -796,7 +876,7 @@ def test_dds_publishers_skips_and_qos_overrides(mixed_bag, tmp_path) -> None:
     bag, topics_ = mixed_bag
     path = tmp_path / 'overrides.yaml'
     path.write_text(
-        '/odom:\n  reliability: best_effort\n  history: keep_all\n'
+        '/odom:\n  reliability: best_effort\n  history: keep_last\n  depth: 7\n'
         '  deadline:\n    sec: 2\n    nsec: 500\n'
         '/imu/not_there:\n  reliability: reliable\n'
     )
@@ -826,7 +906,9 @@ def test_dds_publishers_skips_and_qos_overrides(mixed_bag, tmp_path) -> None:
         assert odom.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
         # the graph API reports no history (rmw says UNKNOWN): ask the publisher itself
         (pub,) = [p for p in node.publishers if p.topic_name == '/odom']
-        assert pub.qos_profile.history == HistoryPolicy.KEEP_ALL
+        assert (pub.qos_profile.history, pub.qos_profile.depth) == (HistoryPolicy.KEEP_LAST, 7)
+        (pub,) = [p for p in node.publishers if p.topic_name == topics.absolute(topics.BATTERY)]
+        assert pub.qos_profile.history == HistoryPolicy.KEEP_ALL  # the lossless default
         assert odom.qos_profile.deadline.nanoseconds == 2 * 10**9 + 500
         (battery,) = node.get_publishers_info_by_topic(topics.BATTERY)
         assert battery.qos_profile.reliability == ReliabilityPolicy.RELIABLE

@@ -5,14 +5,20 @@ Two ways to replay:
 - over DDS (default): every message is published with its recorded QoS on its (possibly
   remapped) topic, /clock (rosgraph_msgs/Clock) follows bag time so nodes with
   ``use_sim_time`` follow it; ``--rate R`` scales time, ``--max-speed`` publishes as fast
-  as the readers acknowledge: reliable QoS and ``wait_for_all_acked`` on every publisher
-  after each batch of ``ack_every`` messages, so that no reader falls more than a batch
-  behind.  Fast DDS acknowledges only on its writer heartbeat (3 s by default), so the
-  command line gives the replay's writers a 1 ms heartbeat (an XML profile, unless
-  ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set already).  Acknowledged is not processed:
-  a subscriber whose callbacks are slower than this (KEEP_LAST queues) still loses
-  messages, so ``--max-speed`` is lossless only for bags short enough, or graphs fast
-  enough; ``--into-graph`` is the lossless fast replay;
+  as the readers acknowledge: ``wait_for_all_acked`` on every publisher after each batch
+  of ``ack_every`` messages, so that no reader falls more than a batch behind.  Every
+  publisher is reliable and KEEP_ALL (:func:`publish_qos`): a sample a reader has not
+  acknowledged is never dropped from the writer's history, so a reader that missed it
+  (a node process stalled on a loaded machine, a full shared-memory queue) gets it
+  repaired; with KEEP_LAST a burst of newer samples overwrote it first
+  (docs/replay_lossless.md).  Fast DDS repairs and acknowledges on its writer heartbeat
+  (3 s by default), so the command line gives the replay's writers a 1 ms heartbeat (an
+  XML profile, unless ``FASTRTPS_DEFAULT_PROFILES_FILE`` is set already).  At the end the
+  replay waits for every reader to acknowledge everything; the topics whose readers did
+  not (or that had no reader, or got one after the start) are named in a warning and
+  the exit status is 3.  Acknowledged is not processed: a subscriber with a KEEP_LAST
+  queue and slower callbacks still drops what it has not taken (the nodes subscribe their
+  streams KEEP_ALL); ``--into-graph`` is the deterministic fast replay;
 - ``--into-graph``: the five nodes run in this process on a :class:`LocalBus` and each
   message is handed straight to their callbacks in bag order, with their periodic work
   fired by bag time: deterministic (same bag, same result) and as fast as the CPU allows.
@@ -243,6 +249,8 @@ class ReplayStats:
     error: str | None = None
     skipped: dict[str, str] = field(default_factory=dict)  # bag topic -> why
     unused: list[str] = field(default_factory=list)  # bag topics no node reads
+    not_delivered: dict[str, str] = field(default_factory=dict)  # DDS: topic -> why
+    no_reader: list[str] = field(default_factory=list)  # DDS: topics nobody subscribed to
 
     def plan(self, plan: TopicPlan, warn: Callable[[str], None]) -> None:
         """Record a topic plan; one warning for each skipped topic."""
@@ -364,7 +372,10 @@ def publish_qos(recorded: list[dict] | None, max_speed: bool, override: dict | N
     By default reliable, with the recorded durability (transient local if a recorded
     publisher offered it): a reliable publisher matches best-effort *and* reliable
     subscriptions (the nodes subscribe /odom, /imu/data and /battery_state reliably; a
-    best-effort replay would reach none).  Keep last 1000 (``max_speed``) or 100.
+    best-effort replay would reach none).  KEEP_ALL: a volatile writer frees a sample
+    once every reader acknowledged it, and never drops one that a reader still needs
+    (KEEP_LAST 100 did: a reader that missed a sample for 100 newer ones lost it).
+    ``max_speed`` is accepted for the callers and changes nothing.
     """
     import rclpy.qos as q
     from rclpy.duration import Duration
@@ -373,8 +384,8 @@ def publish_qos(recorded: list[dict] | None, max_speed: bool, override: dict | N
     if any(p.get('durability') == 'transient_local' for p in recorded or ()):
         durability = q.DurabilityPolicy.TRANSIENT_LOCAL
     profile = q.QoSProfile(
-        history=q.HistoryPolicy.KEEP_LAST,
-        depth=1000 if max_speed else 100,
+        history=q.HistoryPolicy.KEEP_ALL,
+        depth=0,
         reliability=q.ReliabilityPolicy.RELIABLE,
         durability=durability,
     )
@@ -389,6 +400,10 @@ def publish_qos(recorded: list[dict] | None, max_speed: bool, override: dict | N
         else:
             setattr(profile, key, value)
     return profile
+
+
+#: Seconds the end of a DDS replay waits for every reader to acknowledge everything.
+ACK_TIMEOUT_S = 30.0
 
 
 def replay_dds(
@@ -410,8 +425,11 @@ def replay_dds(
     Every readable topic gets a publisher (:func:`publish_qos`, then ``qos_overrides``
     {bag or remapped topic name: normalized profile}); skipped ones one ``warn(text)``.
     Waits up to ``wait_subscribers`` [s] for every publisher to match subscriptions, and
-    for their number to settle, before the first message (discovery), and at the end for
-    the readers to acknowledge what was published (also when the bag turns out damaged).
+    for their number to settle, before the first message (discovery), and at the end up
+    to :data:`ACK_TIMEOUT_S` for the readers to acknowledge what was published (also when
+    the bag turns out damaged).  ``stats.not_delivered`` names the topics some reader may
+    lack messages of (a reader that matched after the start, readers that did not
+    acknowledge everything) with the reason; ``stats.no_reader`` the topics nobody read.
     """
     import rclpy
     from rosgraph_msgs.msg import Clock
@@ -448,6 +466,8 @@ def replay_dds(
             warn(f'QoS override for {key!r}: no topic of the bag is played under that name')
         clock_pub = node.create_publisher(Clock, contract.CLOCK, 10) if publish_clock else None
         _wait_for_readers([p for _, p in pubs.values()], wait_subscribers)
+        readers = {out: p.get_subscription_count() for out, p in pubs.values()}
+        stats.no_reader = sorted(out for out, n in readers.items() if not n)
         t_wall0 = time.perf_counter()
         bag_t0 = None
         try:
@@ -472,8 +492,7 @@ def replay_dds(
         finally:
             # what was published (also before a damaged part of the bag) reaches the readers
             if node.context.ok():
-                for _, pub in pubs.values():
-                    pub.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
+                stats.not_delivered = _check_delivery(pubs.values(), readers, stats.messages)
             stats.wall_time = time.perf_counter() - t_wall0
     finally:
         if own_node:
@@ -485,6 +504,33 @@ def replay_dds(
 #: nodes with adaptive QoS subscribe only after seeing a publisher (a poll every 0.5 s),
 #: so the first reader of /odom can match well before the fifth.
 SETTLE_S = 1.5
+
+
+def _check_delivery(pubs, readers: dict[str, int], sent: dict[str, int]) -> dict[str, str]:
+    """Wait up to ACK_TIMEOUT_S for all acknowledgements; {topic: why not all delivered}.
+
+    ``pubs`` are (topic, publisher), ``readers`` their reader counts at the first message.
+    """
+    import rclpy
+
+    out = {}
+    deadline = time.monotonic() + ACK_TIMEOUT_S
+    for topic, pub in pubs:
+        if not sent.get(topic):
+            continue
+        left = max(deadline - time.monotonic(), 0.01)
+        acked = pub.wait_for_all_acked(rclpy.duration.Duration(seconds=left))
+        now = pub.get_subscription_count()
+        if now > readers[topic]:
+            out[topic] = (
+                f'{now - readers[topic]} reader(s) matched after the replay started '
+                '(they missed what came before)'
+            )
+        if not acked:
+            out[topic] = (
+                f'not every reader acknowledged every message within {ACK_TIMEOUT_S:.0f} s'
+            )
+    return out
 
 
 def _wait_for_readers(pubs: list, timeout: float) -> None:
@@ -509,7 +555,8 @@ def main(argv: list[str] | None = None) -> int:
 
     With ``--into-graph`` those set the in-process nodes' parameters, e.g.
     ``--ros-args -p learner_node:state_dir:=/tmp/state``.  Exit status 0 (skipped topics
-    only warn), 1 if the bag cannot be read or is damaged, 2 for a usage error.
+    only warn), 1 if the bag cannot be read or is damaged, 2 for a usage error, 3 if a
+    DDS replay could not make sure that every reader got every message (warned per topic).
     """
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_args = argv[argv.index('--ros-args') :] if '--ros-args' in argv else []
@@ -597,7 +644,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from terrain_som.ros.bag import BagError
 
-    if args.max_speed and not args.into_graph:
+    if not args.into_graph:
         _fast_acknowledgements()
     rclpy.init(args=['terrain_som_replay', *ros_args])
     warned: set[str] = set()
@@ -607,6 +654,7 @@ def main(argv: list[str] | None = None) -> int:
             warned.add(text)
             _warn_stderr(text)
 
+    status = 0
     try:
         while True:
             if args.into_graph:
@@ -633,6 +681,16 @@ def main(argv: list[str] | None = None) -> int:
                 f'replayed {total} messages over {stats.bag_time:.1f} s of bag time in '
                 f'{stats.wall_time:.1f} s ({stats.bag_time / max(stats.wall_time, 1e-9):.1f}x)'
             )
+            for topic, why in stats.not_delivered.items():
+                status = 3
+                _warn_stderr(f'{topic}: not every message may have reached every reader: {why}')
+            if stats.no_reader and 'no_reader' not in warned:
+                warned.add('no_reader')
+                print(
+                    f'terrain_som replay: note: {len(stats.no_reader)} topic(s) had no reader '
+                    f'when the replay started: {", ".join(stats.no_reader)}',
+                    file=sys.stderr,
+                )
             if stats.unused and 'unused' not in warned:
                 warned.add('unused')
                 print(
@@ -651,7 +709,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if rclpy.ok():
             rclpy.shutdown()
-    return 0
+    return status
 
 
 _FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
