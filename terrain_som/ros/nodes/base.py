@@ -85,6 +85,7 @@ class _Subscription:
     name: str
     handle: Any = None  # the rclpy Subscription (DDS) or True (bus)
     reliable: bool | None = None  # adaptive: what the current subscription is
+    raw: bool = False  # DDS: the callback gets the serialized CDR bytes
 
 
 @dataclass
@@ -313,14 +314,24 @@ class TerrainSomNode(LifecycleNode):
 
     # -- wiring: DDS, or the local bus -------------------------------------------------
     def subscribe(
-        self, msg_type: type, topic: str, callback: Callable, qos, name: str | None = None
+        self,
+        msg_type: type,
+        topic: str,
+        callback: Callable,
+        qos,
+        name: str | None = None,
+        raw: bool = False,
     ) -> None:
         """Ask for a guarded subscription, made on activation (counted as ``name``).
 
-        ``qos`` is a QoSProfile or a :class:`terrain_som.ros.topics.AdaptiveQos`.
+        ``qos`` is a QoSProfile or a :class:`terrain_som.ros.topics.AdaptiveQos`.  With
+        ``raw`` a DDS subscription hands the callback the serialized CDR bytes (no
+        deserialization); the local bus still hands it message objects.
         """
         name = name or callback.__name__.removeprefix('on_')
-        self._subs.append(_Subscription(msg_type, topic, self.guarded(name)(callback), qos, name))
+        self._subs.append(
+            _Subscription(msg_type, topic, self.guarded(name)(callback), qos, name, raw=raw)
+        )
 
     def publisher(self, msg_type: type, topic: str, qos):
         """Create a lifecycle publisher (that also feeds the local bus when there is one)."""
@@ -370,6 +381,7 @@ class TerrainSomNode(LifecycleNode):
             sub.callback,
             qos,
             event_callbacks=self._event_callbacks(sub.topic, qos),
+            raw=sub.raw,
         )
 
     def _destroy_subscription(self, sub: _Subscription) -> None:
