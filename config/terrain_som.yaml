@@ -41,6 +41,8 @@
                              # (as are NaN points and exact (0, 0, 0), RealSense's "no depth")
     publish_rate: 1.0        # rate of /terrain_som/features [Hz]
     cloud_queue_depth: 1     # clouds waiting for the callback; 1 = always the newest frame
+    integrate_rate: 0.0      # most clouds integrated per second, by stamp [Hz]; 0 = as many
+                             # as the node keeps up with (a busy node takes the newest)
     cloud_reliability: auto  # auto adapts to the camera driver (most offer best effort);
                              # reliable / best_effort force one
     odom_buffer: 5.0         # span of the odometry buffer used to place clouds [s]

@@ -76,6 +76,7 @@ def test_feature_node_survives_bad_clouds_and_publishes_valid_features():
         for i, msg in enumerate(malformed_clouds()):  # one at a time: the queue is depth 5
             pub.publish(msg)
             g.wait_for(lambda i=i: node.counters['cloud.received'] >= i + 1, 60, f'cloud {i}')
+        assert node.wait_integrated(30.0)  # the worker thread has finished the last one
         c = node.counters
         assert c['cloud.malformed'] >= 4  # short, small step, no z, overlap
         assert c['cloud.empty'] >= 2  # empty, all-NaN

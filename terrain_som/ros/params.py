@@ -181,6 +181,13 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
             100,
             read_only=True,
         ),
+        _f(
+            'integrate_rate',
+            'most clouds integrated per second, chosen by stamp (0: as many as it keeps up '
+            'with) [Hz]',
+            0.0,
+            1000.0,
+        ),
         _s(
             'cloud_reliability',
             'QoS reliability of the cloud subscription: auto adapts to the camera driver',

@@ -19,6 +19,13 @@ from numba import njit
 from sensor_msgs.msg import PointCloud2, PointField
 
 from terrain_som.core.features.colour import RGB_BYTES, as_uint8_colours, pack_rgb
+from terrain_som.ros.cdr_pointcloud import (
+    CdrCloud,
+    CdrError,
+    Header,
+    read_cloud,
+    read_cloud_header,
+)
 from terrain_som.ros.conversions import (
     ConversionError,
     as_stamp,
@@ -318,6 +325,56 @@ DRIVER_LAYOUTS: dict[str, tuple[int, int, str]] = {
     'RealSense ordered_pc': (20, 16, '(0, 0, 0), organised'),
     'ZED': (16, 12, 'NaN, organised; alpha 255: the packed float is NaN or below -1.7e38'),
 }
+
+
+def serialized_cloud_header(data: Any) -> Header:
+    """Stamp and frame_id of a serialized (CDR) PointCloud2 without reading the rest."""
+    try:
+        return read_cloud_header(data)
+    except CdrError as exc:
+        raise ConversionError(f'serialized PointCloud2 unreadable: {exc}') from None
+
+
+def serialized_cloud(data: Any) -> CdrCloud:
+    """Read a serialized (CDR) PointCloud2 as a message-like object; points a view (no copy).
+
+    What rclpy's raw subscription gives (``bytes``) is read by
+    :func:`terrain_som.ros.cdr_pointcloud.read_cloud`: microseconds where
+    ``deserialize_message`` copies the points (about 10 ms for 640 x 480).  Every reader
+    of this module takes the result.
+    """
+    try:
+        return read_cloud(data)
+    except CdrError as exc:
+        raise ConversionError(f'serialized PointCloud2 unreadable: {exc}') from None
+
+
+def check_cloud(msg: Any, allow_big_endian: bool = False) -> bool:
+    """Refuse what :func:`cloud_xyz_rgb` would refuse, without reading the points.
+
+    Returns whether the cloud has colour.  Microseconds (views only), so a node can
+    refuse a bad cloud before handing the gather to another thread.
+    """
+    height, width, point_step, row_step, buf = _check_cloud_geometry(msg)
+    if bool(msg.is_bigendian) and not allow_big_endian:
+        raise ConversionError(
+            'PointCloud2 is big-endian (is_bigendian true): no RGB-D driver publishes that '
+            'and its packed colour is undefined; refused (publish little-endian clouds)'
+        )
+    arr = pointcloud2_to_array(msg)
+    for n in ('x', 'y', 'z'):
+        _scalar_field(arr.dtype, n)
+    names = arr.dtype.names or ()
+    if 'rgb' in names or 'rgba' in names:
+        _colour_view(arr[:0], buf, row_step, point_step)  # checks the colour field's type
+        return True
+    if all(c in names for c in 'rgb'):
+        for c in 'rgb':
+            fdt, _ = _scalar_field(arr.dtype, c)
+            if fdt != np.uint8:
+                raise ConversionError(f"colour field '{c}' has type {fdt}; expected UINT8")
+        return True
+    return False
 
 
 def cloud_xyz_rgb(

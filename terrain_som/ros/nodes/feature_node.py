@@ -11,11 +11,30 @@ recentre_margin) and publishes /terrain_som/features (one
 point per complete cell, layout :data:`terrain_som.core.descriptor.FEATURE_CLOUD_DTYPE`)
 at publish_rate, stamped with the newest cloud stamp it holds (its data time: the learner
 applies a features message to the poses after that stamp).
+
+Over DDS the clouds come as serialized bytes (a raw subscription: rclpy's
+deserialize_message would copy every point, ~10 ms for 640 x 480, on the executor
+thread that also serves the IMU); the header and fields are read from the CDR bytes
+(:func:`terrain_som.ros.pointcloud.serialized_cloud`), the points stay a view on them.
+A cloud is checked and placed on the executor thread (microseconds) and integrated in a
+worker thread that holds only the newest pending frame (the numba kernels release the
+GIL): a frame replaced before the worker took it is counted as ``cloud.superseded``;
+integrate_rate [Hz] > 0 drops frames by stamp before their points are read
+(``cloud.rate_limited``).  Under the in-process replay's local bus the clouds are
+message objects and are integrated in the callback (deterministic); so are clouds given
+to :meth:`FeatureNode.on_cloud` directly.  /diagnostics WARNs when the publisher's
+transport loses frames (:class:`terrain_som.core.frame_rate.FrameLossCheck`: the stream's
+rate from its DDS sequence numbers or stamps against the frames that arrive).
 """
 
 from __future__ import annotations
 
 import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import PointCloud2
@@ -23,13 +42,20 @@ from sensor_msgs.msg import PointCloud2
 from terrain_som.core.features import FeatureGrid
 from terrain_som.core.features.cloud import to_array
 from terrain_som.core.features.placement import CloudPlacer, Placement, PlaceOutcome
+from terrain_som.core.frame_rate import FrameLossCheck, StampThrottle
 from terrain_som.core.geometry import pose_matrix_xyz_rpy
 from terrain_som.core.grid import RollingWindow
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import ConversionError, stamp_to_seconds
-from terrain_som.ros.nodes.base import OK, TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import OK, WARN, TerrainSomNode, run_node
 from terrain_som.ros.params import grid_geometry, recentre_margin
-from terrain_som.ros.pointcloud import array_to_pointcloud2, cloud_xyz_rgb
+from terrain_som.ros.pointcloud import (
+    array_to_pointcloud2,
+    check_cloud,
+    cloud_xyz_rgb,
+    serialized_cloud,
+    serialized_cloud_header,
+)
 from terrain_som.ros.tf import tf_source
 
 #: The static base_frame -> camera extrinsic (used when TF does not give it).
@@ -41,6 +67,80 @@ CAMERA_PARAMETERS = (
     'camera_pitch',
     'camera_yaw',
 )
+
+#: A frame-loss warning is kept this long [s, node clock] after the last cloud arrived.
+LOSS_REPORT_S = 10.0
+#: What the driver of a lossy cloud stream needs (docs/camera_transport.md).
+LOSS_REMEDY = (
+    "the publisher's transport drops frames; give the driver config/fastdds_large_data.xml "
+    'or set FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA (docs/camera_transport.md)'
+)
+
+
+@dataclass
+class _Frame:
+    """A checked cloud on its way to the grid; ``background``: integrate in the worker."""
+
+    msg: Any
+    background: bool
+
+
+class NewestFrameWorker:
+    """A thread that runs ``work(item)`` on the newest item submitted, one at a time.
+
+    :meth:`submit` returns at once; an item still pending when a newer one comes is
+    replaced and handed to ``superseded`` (to be counted).  ``work`` must not raise.
+    """
+
+    def __init__(self, work: Callable[[Any], None], superseded: Callable[[Any], None]) -> None:
+        self.work, self.superseded = work, superseded
+        self._cond = threading.Condition()
+        self._pending: Any = None
+        self._busy = False
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name='cloud_integration', daemon=True)
+        self._thread.start()
+
+    def submit(self, item: Any) -> None:
+        with self._cond:
+            old, self._pending = self._pending, item
+            self._cond.notify_all()
+        if old is not None:
+            self.superseded(old)
+
+    @property
+    def pending(self) -> int:
+        """Items submitted and not finished (0, 1 or 2)."""
+        return int(self._pending is not None) + int(self._busy)
+
+    def wait_idle(self, timeout: float) -> bool:
+        """Wait until nothing is pending or running; False on timeout [s]."""
+        with self._cond:
+            return self._cond.wait_for(
+                lambda: self._pending is None and not self._busy, timeout=timeout
+            )
+
+    def stop(self) -> None:
+        """Finish the running item, drop a pending one, end the thread."""
+        with self._cond:
+            self._stop, self._pending = True, None
+            self._cond.notify_all()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending is not None or self._stop)
+                if self._stop:
+                    return
+                item, self._pending, self._busy = self._pending, None, True
+            try:
+                self.work(item)
+            finally:
+                with self._cond:
+                    self._busy = False
+                    self._cond.notify_all()
 
 
 class FeatureNode(TerrainSomNode):
@@ -72,13 +172,21 @@ class FeatureNode(TerrainSomNode):
         )
         self._dirty = False
         self._data_stamp = None  # header stamp of the newest cloud integrated
+        # the grid is integrated in the worker and moved / read here
+        self._grid_lock = threading.Lock()
+        self.throttle = StampThrottle(p['integrate_rate'])
+        self.loss = FrameLossCheck()
+        self._last_cloud_arrival: float | None = None  # node clock [s]
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
-        self.subscribe(
-            PointCloud2,
-            topics.CAMERA_POINTS,
-            self.on_cloud,
-            topics.cloud_qos(p['cloud_queue_depth'], p['cloud_reliability']),
-        )
+        qos = topics.cloud_qos(p['cloud_queue_depth'], p['cloud_reliability'])
+        if self.bus is None:  # DDS: serialized bytes, integrated in the worker
+            self.worker = NewestFrameWorker(self._integrate_frame, self._superseded)
+            self.subscribe(
+                PointCloud2, topics.CAMERA_POINTS, self.on_cloud_bytes, qos, 'cloud', raw=True
+            )
+        else:  # the local bus hands message objects: integrated in the callback
+            self.worker = None
+            self.subscribe(PointCloud2, topics.CAMERA_POINTS, self.on_cloud, qos)
         self.subscribe(
             Odometry, topics.ODOM, self.on_odom, topics.input_qos(p['input_reliability'])
         )
@@ -94,9 +202,20 @@ class FeatureNode(TerrainSomNode):
             (p['camera_roll'], p['camera_pitch'], p['camera_yaw']),
         )
 
+    def teardown(self) -> None:
+        if self.worker is not None:
+            self.worker.stop()
+
+    def deactivated(self) -> None:
+        self.loss.reset()
+        self._last_cloud_arrival = None
+
     def apply_parameters(self, changed: dict) -> None:
         if 'min_points' in changed:
-            self.grid.min_points = int(changed['min_points'])
+            with self._grid_lock:
+                self.grid.min_points = int(changed['min_points'])
+        if 'integrate_rate' in changed:
+            self.throttle.rate = float(changed['integrate_rate'])
         if 'odom_buffer' in changed:
             self.placer.poses.span = float(changed['odom_buffer'])
         if any(name.startswith('camera_') for name in changed):
@@ -107,6 +226,8 @@ class FeatureNode(TerrainSomNode):
             return self.grid.min_points
         if name == 'odom_buffer':
             return self.placer.poses.span
+        if name == 'integrate_rate':
+            return self.throttle.rate
         if name in CAMERA_PARAMETERS:
             return self._camera[name]
         return super().effective(name)
@@ -123,43 +244,111 @@ class FeatureNode(TerrainSomNode):
             return
         self.accept('odom')
         if self.window.update(pp.x, pp.y) is not None:
-            self.grid.move_to(self.window.geometry)
-            self._dirty = True
-        for cloud, placement in ready:
-            self.integrate(cloud, placement)
+            with self._grid_lock:
+                self.grid.move_to(self.window.geometry)
+                self._dirty = True
+        for frame, placement in ready:
+            self._hand_over(frame, placement)
 
-    def on_cloud(self, msg: PointCloud2) -> None:
-        placement = self.placer.place(stamp_to_seconds(msg.header.stamp), msg.header.frame_id, msg)
+    def on_cloud_bytes(self, data: bytes, info: dict) -> None:
+        """DDS callback (raw): a serialized cloud and its DDS sample info."""
+        self.take_cloud(data, info.get('publication_sequence_number'), background=True)
+
+    def on_cloud(self, msg: PointCloud2 | bytes) -> None:
+        """Take a cloud (message or serialized bytes), integrated before this returns."""
+        self.take_cloud(msg, None, background=False)
+
+    def take_cloud(self, msg: Any, sequence: int | None, background: bool) -> None:
+        """Note, throttle, check and place a cloud; integrate it now or in the worker.
+
+        ``msg``: a PointCloud2 (or alike) or its serialized bytes; ``sequence``: its DDS
+        publication sequence number (for the frame-loss check) or None.
+        """
+        serialized = isinstance(msg, (bytes, bytearray, memoryview))
+        try:
+            header = serialized_cloud_header(msg) if serialized else msg.header
+        except ConversionError as exc:
+            self.warn_throttled('cloud.malformed', f'malformed cloud dropped: {exc}')
+            return
+        t = stamp_to_seconds(header.stamp)
+        self.loss.add(t, sequence)
+        self._last_cloud_arrival = self._now()
+        if not self.throttle.accept(t):
+            self.counters['cloud.rate_limited'] += 1  # integrate_rate: before reading points
+            return
+        try:
+            if serialized:
+                msg = serialized_cloud(msg)
+            has_colour = check_cloud(msg)
+        except ConversionError as exc:
+            self.warn_throttled('cloud.malformed', f'malformed cloud dropped: {exc}')
+            return
+        if not has_colour:
+            self.warn_throttled('cloud.no_colour', 'cloud without rgb/rgba: shape features only')
+        if int(msg.height) * int(msg.width) == 0:
+            self.warn_throttled('cloud.empty', 'cloud with no valid point in range')
+            return
+        frame = _Frame(msg, background and self.worker is not None)
+        placement = self.placer.place(t, header.frame_id, frame)
         if placement.stale is not None:
             self.warn_throttled('cloud.stale', 'cloud dropped: newer ones wait for odometry')
         if placement.outcome is not PlaceOutcome.WAITING:
-            self.integrate(msg, placement)
+            self._hand_over(frame, placement)
 
-    def integrate(self, msg: PointCloud2, placement: Placement) -> None:
-        """Convert and integrate one placed cloud (every outcome is counted).
+    def _hand_over(self, frame: _Frame, placement: Placement) -> None:
+        """Refuse an unplaced cloud; integrate a placed one now or in the worker."""
+        if placement.outcome is not PlaceOutcome.PLACED:
+            why = {
+                PlaceOutcome.NO_ODOMETRY: 'no odometry yet',
+                PlaceOutcome.OUTSIDE_BUFFER: 'stamp outside odometry buffer',
+            }.get(placement.outcome, f'no transform: {placement.extrinsic}')
+            t = stamp_to_seconds(frame.msg.header.stamp)
+            self.warn_throttled('cloud.unplaced', f'cloud at t={t:.3f} s dropped: {why}')
+            return
+        if frame.background:
+            self.worker.submit((frame.msg, placement))
+        else:
+            self.integrate(frame.msg, placement)
+
+    def _superseded(self, item: tuple) -> None:
+        self.counters['cloud.superseded'] += 1  # a newer frame came before the worker was free
+
+    def _integrate_frame(self, item: tuple) -> None:
+        """Worker thread: integrate one cloud, timed as ``integrate``; never raises."""
+        t0 = time.perf_counter()
+        try:
+            self.integrate(*item)
+        except Exception as exc:  # noqa: BLE001 - a node never dies on a message
+            self.warn_throttled(
+                'cloud.error', f'cloud: dropped a message: {type(exc).__name__}: {exc}'
+            )
+        finally:
+            dt = time.perf_counter() - t0
+            st = self.timing.setdefault('integrate', [0, 0.0, 0.0])
+            st[0] += 1
+            st[1] += dt
+            st[2] = max(st[2], dt)
+
+    def wait_integrated(self, timeout: float = 10.0) -> bool:
+        """Wait until the worker has integrated every cloud handed to it (tests)."""
+        return self.worker is None or self.worker.wait_idle(timeout)
+
+    def integrate(self, msg: Any, placement: Placement) -> None:
+        """Gather and integrate one checked, placed cloud (every outcome is counted).
 
         One fused pass (FeatureGrid.integrate_cloud) filters invalid points (NaN, or exactly
         (0, 0, 0)) and points closer than min_range or beyond max_range from the camera,
         transforms into the map frame and accumulates shape and CIELAB statistics.  Any
         driver layout of :func:`~terrain_som.ros.pointcloud.cloud_xyz_rgb` is read.
         """
+        with self._grid_lock:
+            self._integrate_locked(msg, placement)
+
+    def _integrate_locked(self, msg: Any, placement: Placement) -> None:
         try:
             xyz, rgb = cloud_xyz_rgb(msg)
-        except ConversionError as exc:
+        except ConversionError as exc:  # check_cloud refused these already
             self.warn_throttled('cloud.malformed', f'malformed cloud dropped: {exc}')
-            return
-        if rgb is None:
-            self.warn_throttled('cloud.no_colour', 'cloud without rgb/rgba: shape features only')
-        if xyz.shape[0] == 0:
-            self.warn_throttled('cloud.empty', 'cloud with no valid point in range')
-            return
-        if placement.outcome is not PlaceOutcome.PLACED:
-            why = {
-                PlaceOutcome.NO_ODOMETRY: 'no odometry yet',
-                PlaceOutcome.OUTSIDE_BUFFER: 'stamp outside odometry buffer',
-            }.get(placement.outcome, f'no transform: {placement.extrinsic}')
-            t = stamp_to_seconds(msg.header.stamp)
-            self.warn_throttled('cloud.unplaced', f'cloud at t={t:.3f} s dropped: {why}')
             return
         if placement.extrinsic != self._extrinsic_used:
             self._extrinsic_used = placement.extrinsic
@@ -186,20 +375,48 @@ class FeatureNode(TerrainSomNode):
             self._data_stamp = msg.header.stamp
 
     def publish(self) -> None:
-        if not self._dirty:
-            return
-        self._dirty = False
-        arr = to_array(
-            self.grid.descriptors(radius=self.params['support_radius']), self.params['descriptor']
-        )
-        self.pub.publish(
-            array_to_pointcloud2(arr, frame_id=self.map_frame, stamp=self._data_stamp)
-        )
+        with self._grid_lock:
+            if not self._dirty:
+                return
+            self._dirty = False
+            descriptors = self.grid.descriptors(radius=self.params['support_radius'])
+            stamp = self._data_stamp
+        arr = to_array(descriptors, self.params['descriptor'])
+        self.pub.publish(array_to_pointcloud2(arr, frame_id=self.map_frame, stamp=stamp))
         self.counters['features.published'] += 1
         self.set_status(OK, f'{len(arr)} cells with features')
 
+    def frame_loss(self) -> str | None:
+        """Return a WARN text naming the cloud topic and both rates [Hz] while frames are lost."""
+        arrived = self._last_cloud_arrival
+        if arrived is None or self._now() - arrived > LOSS_REPORT_S:
+            return None
+        r = self.loss.losing()
+        if r is None:
+            return None
+        return (
+            f'{topics.CAMERA_POINTS}: {r.received:.1f} Hz received, stamps {r.stamps:.1f} Hz: '
+            + LOSS_REMEDY
+        )
+
+    def health(self) -> tuple[int, str]:
+        level, message = super().health()
+        if self.lifecycle_state == 'active':
+            lost = self.frame_loss()
+            if lost is not None:  # counted per diagnostics period, logged throttled
+                self.warn_throttled('cloud.transport_loss', lost)
+                return max(level, WARN), f'{lost} ({message})'
+        return level, message
+
     def diagnostic_values(self) -> dict:
-        return {f'grid.{k}': v for k, v in getattr(self.grid, 'counters', {}).items()}
+        values = {f'grid.{k}': v for k, v in getattr(self.grid, 'counters', {}).items()}
+        r = self.loss.rates()
+        if r is not None:
+            values['cloud.received_hz'] = f'{r.received:.2f}'
+            values['cloud.stamps_hz'] = f'{r.stamps:.2f}'
+        if self.worker is not None:
+            values['cloud.pending'] = self.worker.pending
+        return values
 
 
 def main(args: list[str] | None = None) -> int:
