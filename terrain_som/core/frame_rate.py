@@ -12,7 +12,8 @@ says nothing (measured: 30 of 1,800 clouds in 60 s reached the feature node).
 - the rate the publisher produces, from the DDS publication sequence numbers (each
   writer numbers its samples 1, 2, 3 ...: (last - first) samples over the stamps' span),
   or without them (in-process replay) from the short end of the stamp gaps (the 10th
-  percentile: with moderate loss many consecutive frames still arrive);
+  percentile: with moderate loss many consecutive frames still arrive; it needs stamps
+  that jitter by less than about 10 % of the period, and misses heavy loss);
 - the rate received: frames that arrived over the same span of *stamps*.
 
 Both are counted in the data's own time (the header stamps), not on an arrival clock,
@@ -27,6 +28,9 @@ from collections import deque
 from typing import NamedTuple
 
 import numpy as np
+
+#: Frames the stamp gaps need before they tell a rate (no sequence numbers).
+GAP_FRAMES = 10
 
 
 class FrameRates(NamedTuple):
@@ -51,17 +55,17 @@ class FrameRates(NamedTuple):
 class FrameLossCheck:
     """Rates of one stream from (stamp [s], publication sequence number or None) pairs.
 
-    ``window`` [s of stamps]: the span the rates are taken over (older frames are dropped
-    once at least ``min_frames`` newer ones are held).  :meth:`losing` needs at least
-    ``min_expected`` produced frames in the span and tells whether fewer than
-    ``min_share`` of them were received.
+    ``window`` [s of stamps]: the span the rates are taken over (at least; older frames
+    are dropped once ``min_frames`` are held and the rest still span it).
+    :meth:`losing` needs at least ``min_expected`` produced frames in the span and tells
+    whether fewer than ``min_share`` of them were received.
     """
 
     def __init__(
         self,
         window: float = 5.0,
         min_frames: int = 3,
-        min_expected: int = 10,
+        min_expected: int = 5,
         min_share: float = 0.75,
         max_age: float = 60.0,
     ) -> None:
@@ -95,8 +99,8 @@ class FrameLossCheck:
                 self.resets += 1
         self._frames.append((stamp, sequence))
         f = self._frames
-        while len(f) > self.min_frames and f[0][0] < stamp - self.window:
-            f.popleft()
+        while len(f) > self.min_frames and f[1][0] <= stamp - self.window:
+            f.popleft()  # the oldest frame kept is at or before (newest - window)
         while len(f) > 1 and f[0][0] < stamp - self.max_age:
             f.popleft()
 
@@ -120,7 +124,7 @@ class FrameLossCheck:
         r = self.rates()
         if r is None or r.stamps * r.span < self.min_expected:
             return None
-        if not r.from_sequence and r.frames < self.min_expected:
+        if not r.from_sequence and r.frames < GAP_FRAMES:
             return None  # the stamp gaps say little with few of them
         return r if r.share < self.min_share else None
 
