@@ -63,7 +63,9 @@ def test_lost_frames_are_reported_with_both_rates_from_the_sequence_numbers(
     assert r.received * r.span == pytest.approx(r.frames - 1)
     expected = r.stamps * r.span
     lost = check.losing()
-    assert (lost is not None) == (r.share < check.min_share and expected >= check.min_expected)
+    assert (lost is not None) == (
+        r.share < check.min_share and expected >= check.min_expected and r.span >= check.min_span
+    )
     if kept <= 0.3 and rate >= 5 and len(arrived) >= 4:
         assert lost is not None and lost.received < 0.75 * lost.stamps
 

@@ -57,8 +57,10 @@ class FrameLossCheck:
 
     ``window`` [s of stamps]: the span the rates are taken over (at least; older frames
     are dropped once ``min_frames`` are held and the rest still span it).
-    :meth:`losing` needs at least ``min_expected`` produced frames in the span and tells
-    whether fewer than ``min_share`` of them were received.
+    :meth:`losing` needs at least ``min_expected`` produced frames and ``min_span`` [s]
+    of stamps (the first frames after a writer matches are often lost while the reader
+    settles: no warning for that) and tells whether fewer than ``min_share`` of them
+    were received.
     """
 
     def __init__(
@@ -68,12 +70,14 @@ class FrameLossCheck:
         min_expected: int = 5,
         min_share: float = 0.75,
         max_age: float = 60.0,
+        min_span: float = 2.0,
     ) -> None:
         self.window = float(window)
         self.min_frames = int(min_frames)
         self.min_expected = int(min_expected)
         self.min_share = float(min_share)
         self.max_age = float(max_age)
+        self.min_span = float(min_span)
         self._frames: deque[tuple[float, int | None]] = deque()
         self.resets = 0
 
@@ -122,7 +126,7 @@ class FrameLossCheck:
     def losing(self) -> FrameRates | None:
         """Return the rates while fewer than ``min_share`` of the frames arrive, else None."""
         r = self.rates()
-        if r is None or r.stamps * r.span < self.min_expected:
+        if r is None or r.stamps * r.span < self.min_expected or r.span < self.min_span:
             return None
         if not r.from_sequence and r.frames < GAP_FRAMES:
             return None  # the stamp gaps say little with few of them
