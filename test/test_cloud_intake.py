@@ -129,7 +129,7 @@ def test_lost_frames_raise_a_warn_naming_the_topic_and_both_rates():
             node.on_cloud_bytes(
                 serialize_message(plane(50.0 + 2.0 * k)), {'publication_sequence_number': 60 * k}
             )
-        node.wait_integrated(20.0)
+            assert node.wait_integrated(20.0)  # frames 2 s apart: none waits for another
         level, message = node.health()
         assert level == WARN
         assert message.startswith(
