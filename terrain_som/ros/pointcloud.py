@@ -241,7 +241,7 @@ def array_to_pointcloud2(
 # --------------------------------------------------------------------------- colour
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _gather_xyz(xyzv, xyz):  # pragma: no cover - numba
     """Copy a strided (H, W, 3) float32 view into a C-contiguous (H*W, 3) array."""
     k = 0
@@ -253,7 +253,7 @@ def _gather_xyz(xyzv, xyz):  # pragma: no cover - numba
             k += 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _gather_xyz_rgb(xyzv, rgbv, xyz, rgb):  # pragma: no cover - numba
     """One pass over the cloud: strided xyz and R, G, B byte views -> contiguous copies."""
     k = 0
@@ -434,7 +434,7 @@ def cloud_xyz_rgb(
     return xyz, rgb
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fill_xyz(xyz, out_xyz):  # pragma: no cover - numba
     """Copy (N, 3) xyz into the strided x y z view; return whether all are finite."""
     finite = True
@@ -447,7 +447,7 @@ def _fill_xyz(xyz, out_xyz):  # pragma: no cover - numba
     return finite
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fill_xyz_rgb(xyz, rgb, out_xyz, out_rgb):  # pragma: no cover - numba
     """Copy xyz and R, G, B bytes into strided views of the cloud; return all-finite."""
     finite = True

@@ -155,7 +155,7 @@ def _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, has_ab, lum, has_l)
         row[_SL] += lum
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _integrate_map_points(xyz, ab, has_ab, lum, has_l, stats, x0, y0, res, nx, ny):
     """Accumulate map-frame points; returns (accepted, invalid, outside)."""
     acc = 0
@@ -185,7 +185,7 @@ def _integrate_map_points(xyz, ab, has_ab, lum, has_l, stats, x0, y0, res, nx, n
     return acc, bad, out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _integrate_cloud(
     xyz, mode, packed, rgb8, R, t, lut, cbrt_lut, m_lab, stats, x0, y0, res, nx, ny, min2, range2
 ):
