@@ -23,9 +23,11 @@ BENCHMARKS: dict[str, str] = {
     '10 Hz into the composed nodes (default 10 min)',
     'reliability': 'the README reliability figures: fuzzing, 20 SIGKILLs, soak (default 10 min)',
     'walk': 'the rolling grid on a 500 m walk: memory and time per cloud, costmap and path',
+    'camera_transport': '640x480 clouds at 30 Hz from a driver process with and without the '
+    'Fast DDS large-data remedies: frames received and integrated (default 60 s each)',
 }
 #: Long runs that ``bench all`` leaves out (run them by name).
-LONG = ('soak', 'reliability', 'walk')
+LONG = ('soak', 'reliability', 'walk', 'camera_transport')
 
 
 def median_ms(fn: Callable[[], object], runs: int) -> float:
