@@ -134,8 +134,7 @@ def test_lost_frames_raise_a_warn_naming_the_topic_and_both_rates():
         assert level == WARN
         assert message.startswith(
             "camera/points: 0.5 Hz received, stamps 30.0 Hz: the publisher's transport drops "
-            'frames; give the driver config/fastdds_large_data.xml or set '
-            'FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA'
+            'frames; give the driver config/fastdds_large_data.xml (docs/camera_transport.md)'
         )
         assert node.counters['cloud.integrated'] == 4
         values = node.diagnostic_values()
@@ -168,8 +167,7 @@ def test_a_driver_on_fast_dds_defaults_gets_the_transport_warn_within_10_s():
             first = time.monotonic()
             pattern = re.compile(
                 r'camera/points: ([0-9.]+) Hz received, stamps ([0-9.]+) Hz: the publisher\'s '
-                r'transport drops frames; give the driver config/fastdds_large_data.xml or '
-                r'set FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA'
+                r'transport drops frames; give the driver config/fastdds_large_data\.xml'
             )
 
             def warned():

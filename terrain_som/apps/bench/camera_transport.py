@@ -164,6 +164,7 @@ def measure(seconds: float, remedy: str) -> dict:
         'integrated': c['cloud.integrated'],
         'superseded': c['cloud.superseded'],
         'unplaced': c['cloud.unplaced'],
+        'stale': c['cloud.stale'],
         'integrated_per_s': c['cloud.integrated'] / seconds,
         'warning': warning,
         'warning_after_first_cloud_s': None
@@ -191,8 +192,8 @@ def table(results: list[dict]) -> str:
     """Markdown table of :func:`measure` results."""
     out = [
         '| driver Fast DDS set-up | published | received | integrated (/s) | superseded '
-        '| WARN (after first cloud) |',
-        '|---|---|---|---|---|---|',
+        '| stale | integration [ms] | WARN (after first cloud) |',
+        '|---|---|---|---|---|---|---|---|',
     ]
     names = {
         'none': 'defaults (no profile)',
@@ -207,7 +208,8 @@ def table(results: list[dict]) -> str:
         )
         out.append(
             f'| {names[r["remedy"]]} | {r["published"]} | {r["received"]} | '
-            f'{r["integrated"]} ({r["integrated_per_s"]:.1f}) | {r["superseded"]} | {warn} |'
+            f'{r["integrated"]} ({r["integrated_per_s"]:.1f}) | {r["superseded"]} | '
+            f'{r["stale"]} | {r["integrate_ms_mean"]:.0f} | {warn} |'
         )
     return '\n'.join(out)
 

@@ -70,10 +70,11 @@ CAMERA_PARAMETERS = (
 
 #: A frame-loss warning is kept this long [s, node clock] after the last cloud arrived.
 LOSS_REPORT_S = 10.0
-#: What the driver of a lossy cloud stream needs (docs/camera_transport.md).
+#: What the driver of a lossy cloud stream needs (docs/camera_transport.md: on one machine
+#: FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA let as few frames through as the defaults).
 LOSS_REMEDY = (
     "the publisher's transport drops frames; give the driver config/fastdds_large_data.xml "
-    'or set FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA (docs/camera_transport.md)'
+    '(docs/camera_transport.md)'
 )
 
 
