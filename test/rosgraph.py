@@ -14,6 +14,7 @@ import rclpy
 from rclpy.parameter import Parameter
 
 from terrain_som.ros.compose import executor_for
+from terrain_som.ros.shared_input import SHARED_INPUTS
 
 
 def overrides(values: dict) -> list[Parameter]:
@@ -57,14 +58,21 @@ class RosGraph:
         return box
 
     def subscribers_of(self, topic: str) -> int:
-        """How many of the graph's nodes subscribe to ``topic`` (while active)."""
+        """How many DDS readers of ``topic`` the graph's nodes make (while active)."""
         name = self.probe.resolve_topic_name(topic)
-        return sum(
+        own = sum(
             1
+            for n in self.nodes
+            for s in getattr(n, '_subs', ())
+            if n.resolve_topic_name(s.topic) == name and not s.shared
+        )
+        shared = any(
+            s.shared
             for n in self.nodes
             for s in getattr(n, '_subs', ())
             if n.resolve_topic_name(s.topic) == name
         )
+        return own + int(shared)  # the nodes that share a subscription share one reader
 
     def publisher(self, msg_type, topic: str, qos, wait: bool = True):
         """A probe publisher; waits until every node that subscribes to ``topic`` matched.
@@ -76,6 +84,19 @@ class RosGraph:
         if wait:
             n = max(1, self.subscribers_of(topic))
             self.wait_for(lambda: pub.get_subscription_count() >= n, 20.0, f'{topic} to match')
+            # nodes that share a reader join it each on its own QoS poll
+            name = self.probe.resolve_topic_name(topic)
+            sharing = sum(
+                1
+                for nd in self.nodes
+                for s in getattr(nd, '_subs', ())
+                if nd.resolve_topic_name(s.topic) == name and s.shared
+            )
+            self.wait_for(
+                lambda: SHARED_INPUTS.listeners(self.context, name) >= sharing,
+                20.0,
+                f'{sharing} node(s) to share {topic}',
+            )
         return pub
 
     def wait_matched_publishers(self, topic: str, n: int = 1, timeout: float = 20.0) -> None:

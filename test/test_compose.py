@@ -61,9 +61,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         wait_until(lambda: all(p.get_subscription_count() > 0 for p in drivers), 60, 'the inputs')
         # each subscriber appears on its own, once its node has seen the publisher (the
         # bounds are liveness bounds: a loaded machine compiling kernels takes tens of s)
-        wait_until(
-            lambda: node.count_subscribers(topics.ODOM) >= 5, 60, 'the odometry subscribers'
-        )
+        wait_until(lambda: node.count_subscribers(topics.ODOM) >= 1, 60, 'the odometry subscriber')
 
         def graph():
             return dict(node.get_topic_names_and_types())
@@ -73,7 +71,8 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         for t, ty in expected.items():
             assert g[t] == [ty], t
         assert node.count_publishers(topics.GAIT_COSTS) == 1
-        assert node.count_subscribers(topics.ODOM) == 5  # every node (the grids follow it)
+        # five nodes take odometry (the grids follow it) through one shared subscription
+        assert node.count_subscribers(topics.ODOM) == 1
         assert node.count_subscribers(topics.CAMERA_POINTS) == 1
         for t in topics.OUTPUT_TOPICS:
             assert node.count_publishers(t) == 1, t
@@ -199,10 +198,13 @@ def test_executor_choice_and_cloud_qos():
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:
-        assert type(executor_for(1, context=ctx)) is SingleThreadedExecutor
+        assert type(executor_for(1, context=ctx)).__name__ == 'EventsExecutor'
+        assert type(executor_for(1, context=ctx, kind='single')) is SingleThreadedExecutor
         assert type(executor_for(3, context=ctx)) is MultiThreadedExecutor
         with pytest.raises(ValueError, match='threads'):
             executor_for(0, context=ctx)
+        with pytest.raises(ValueError, match='executor must be one of'):
+            executor_for(1, context=ctx, kind='fast')
     finally:
         rclpy.shutdown(context=ctx)
     newest = topics.sensor_qos(1)

@@ -76,23 +76,55 @@ def use_fastdds_profile(environ=None) -> str | None:
     return path
 
 
-def executor_for(threads: int = 1, context=None):
-    """Executor of the composed graph: single-threaded for 1 thread, else multi-threaded.
+#: Executors of the composed graph (``terrain_som run --executor``).
+EXECUTORS = ('single', 'multi', 'events')
+#: The default executor of one thread (``terrain_som run``, the node executables).
+DEFAULT_EXECUTOR = 'events'
 
+
+def executor_for(threads: int = 1, context=None, kind: str | None = None):
+    """Executor of the composed graph: ``kind`` single, multi (``threads``) or events.
+
+    Without ``kind``: :data:`DEFAULT_EXECUTOR` for 1 thread, else multi-threaded.
     rclpy's MultiThreadedExecutor rebuilds its wait set in Python for every callback; on
     the 2-core machine it spent about half of the process's time there under the soak
     load (py-spy), and the stamp-to-grid latency of clouds was 180-250 ms at the median
     against 26 ms with the SingleThreadedExecutor (terrain_som bench soak, 1 min each).
-    The numba kernels release the GIL, but the callbacks themselves are short; the
-    learner's full refit runs in its own thread either way.
+    The SingleThreadedExecutor rebuilds it too, once per callback (about half of the
+    executor thread under the soak at IMU 400 Hz, cProfile); rclpy's EventsExecutor
+    (rclpy.experimental, C++) does not.  Spin it with :func:`spin`: its ``spin()`` holds
+    the GIL while it waits, so every other Python thread (the learner's refit) starves.
     """
     from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
     if threads < 1:
         raise ValueError(f'threads must be >= 1, got {threads}')
-    if threads == 1:
+    if kind is None:
+        kind = DEFAULT_EXECUTOR if threads == 1 else 'multi'
+    if kind == 'single':
         return SingleThreadedExecutor(context=context)
-    return MultiThreadedExecutor(num_threads=threads, context=context)
+    if kind == 'multi':
+        return MultiThreadedExecutor(num_threads=max(threads, 2), context=context)
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    raise ValueError(f'executor must be one of {", ".join(EXECUTORS)}, got {kind!r}')
+
+
+#: Longest wait [s] of one turn of :func:`spin` (how soon a stop request is seen).
+SPIN_TURN_S = 0.1
+
+
+def spin(executor, context, stop=None) -> None:
+    """Spin ``executor`` until ``context`` shuts down (or ``stop``, an Event, is set).
+
+    Short ``spin_once`` turns, never ``executor.spin()``: the EventsExecutor's spin holds
+    the GIL while it waits (seen here: a publisher thread beside it never ran again), and
+    Executor.shutdown() racing spin() can leave the spinning thread waiting forever.
+    """
+    while context.ok() and (stop is None or not stop.is_set()):
+        executor.spin_once(timeout_sec=SPIN_TURN_S)
 
 
 def destroy_nodes(nodes) -> None:
@@ -121,8 +153,15 @@ def main(argv: list[str] | None = None) -> int:
         '--threads',
         type=int,
         default=1,
-        help='executor threads (1: SingleThreadedExecutor, the default; '
+        help='executor threads (1: the --executor, by default events; '
         'more: MultiThreadedExecutor)',
+    )
+    parser.add_argument(
+        '--executor',
+        choices=EXECUTORS,
+        help='executor: events (rclpy EventsExecutor, the default), single '
+        '(SingleThreadedExecutor) or multi (MultiThreadedExecutor, --threads; the default '
+        'with --threads > 1)',
     )
     parser.add_argument(
         '--no-autostart',
@@ -149,15 +188,16 @@ def main(argv: list[str] | None = None) -> int:
         except (ParameterValidationError, NodeStartError) as exc:
             rclpy.logging.get_logger('terrain_som').error(str(exc))
             return 2
-        executor = executor_for(args.threads)
+        executor = executor_for(args.threads, kind=args.executor)
         for n in nodes:
             executor.add_node(n)
         rclpy.logging.get_logger('terrain_som').info(
             'running '
             + ', '.join(f'{n.get_fully_qualified_name()} ({n.lifecycle_state})' for n in nodes)
+            + f'; {type(executor).__name__}'
             + (f'; Fast DDS profile {profile}' if profile else '')
         )
-        executor.spin()
+        spin(executor, rclpy.get_default_context())
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

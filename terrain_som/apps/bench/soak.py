@@ -176,6 +176,7 @@ def run(
     cloud_reliability: str = 'best_effort',
     rates: dict | None = None,
     profile: str | None = None,
+    executor_kind: str | None = None,
 ) -> dict:
     """Run the soak for ``seconds``; return the figures (see the module docstring).
 
@@ -189,6 +190,7 @@ def run(
     import rclpy
     from rclpy.parameter import Parameter
 
+    from terrain_som.ros import compose
     from terrain_som.ros.compose import destroy_nodes, executor_for, node_classes
     from terrain_som.ros.conversions import stamp_to_seconds
 
@@ -216,22 +218,19 @@ def run(
         nodes.append(cls(context=context, parameter_overrides=over))
     nodes[0].integrate = timed_integrate.__get__(nodes[0])  # this instance only
     by_name = {n.get_name(): n for n in nodes}
-    executor = executor_for(threads, context=context)
+    executor = executor_for(threads, context=context, kind=executor_kind)
     for n in nodes:
         executor.add_node(n)
     stop = threading.Event()
 
     def spin_until_stopped() -> None:
-        # a stop flag and short spins: Executor.shutdown() racing spin() can leave the
-        # spinning thread waiting forever (and destroy_node hanging on its node)
         profiler = None
         if profile:
             import cProfile
 
             profiler = cProfile.Profile()
             profiler.enable()
-        while not stop.is_set() and context.ok():
-            executor.spin_once(timeout_sec=0.05)
+        compose.spin(executor, context, stop)
         if profiler is not None:
             profiler.disable()
             profiler.dump_stats(profile)
@@ -486,6 +485,11 @@ def main(argv: list[str] | None = None) -> int:
             help=f'rate of the {stream} stream (default {hz:g} Hz; 0: not published)',
         )
     parser.add_argument(
+        '--executor',
+        choices=('single', 'multi', 'events'),
+        help='executor, as terrain_som run --executor (default: single)',
+    )
+    parser.add_argument(
         '--profile',
         metavar='FILE',
         help="write cProfile statistics of the nodes' executor thread to FILE",
@@ -517,6 +521,7 @@ def main(argv: list[str] | None = None) -> int:
         cloud_reliability=args.cloud_reliability,
         rates=rates,
         profile=args.profile,
+        executor_kind=args.executor,
     )
     result['fastdds_profile'] = profile or 'none (Fast DDS defaults)'
     print(table(result))

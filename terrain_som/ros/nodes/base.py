@@ -49,6 +49,7 @@ from terrain_som.ros.params import (
     spec_of,
     unknown_overrides,
 )
+from terrain_som.ros.shared_input import SHARED_INPUTS
 
 #: Seconds between two log lines of the same kind (warnings about bad input).
 THROTTLE_S = 5.0
@@ -86,6 +87,7 @@ class _Subscription:
     handle: Any = None  # the rclpy Subscription (DDS) or True (bus)
     reliable: bool | None = None  # adaptive: what the current subscription is
     raw: bool = False  # DDS: the callback gets the serialized CDR bytes
+    shared: bool = False  # DDS: one subscription for the process (shared_input)
 
 
 @dataclass
@@ -272,6 +274,12 @@ class TerrainSomNode(LifecycleNode):
                 with contextlib.suppress(Exception):
                     self.destroy_service(srv)
             self._own_publishers, self._own_services, self._subs, self._periodics = [], [], [], []
+            SHARED_INPUTS.release(self)
+
+    def destroy_node(self) -> None:
+        """Destroy the node; a shared subscription it hosts moves to another node first."""
+        SHARED_INPUTS.release(self)
+        super().destroy_node()
 
     # -- what a node defines ---------------------------------------------------------
     def setup(self) -> None:
@@ -321,16 +329,27 @@ class TerrainSomNode(LifecycleNode):
         qos,
         name: str | None = None,
         raw: bool = False,
+        shared: bool = False,
     ) -> None:
         """Ask for a guarded subscription, made on activation (counted as ``name``).
 
         ``qos`` is a QoSProfile or a :class:`terrain_som.ros.topics.AdaptiveQos`.  With
         ``raw`` a DDS subscription hands the callback the serialized CDR bytes (no
-        deserialization); the local bus still hands it message objects.
+        deserialization); the local bus still hands it message objects.  With ``shared``
+        the nodes of the process that take ``topic`` with the same type and QoS share one
+        DDS subscription (:mod:`terrain_som.ros.shared_input`).
         """
         name = name or callback.__name__.removeprefix('on_')
         self._subs.append(
-            _Subscription(msg_type, topic, self.guarded(name)(callback), qos, name, raw=raw)
+            _Subscription(
+                msg_type,
+                topic,
+                self.guarded(name)(callback),
+                qos,
+                name,
+                raw=raw,
+                shared=shared and not raw,
+            )
         )
 
     def publisher(self, msg_type: type, topic: str, qos):
@@ -375,6 +394,16 @@ class TerrainSomNode(LifecycleNode):
                 return  # no publisher yet: subscribe once one appears (_adapt_qos)
             sub.reliable = offered
             qos = qos.reliable if offered else qos.best_effort
+        if sub.shared:
+            sub.handle = SHARED_INPUTS.join(
+                self,
+                sub.msg_type,
+                sub.topic,
+                qos,
+                sub.callback,
+                self._event_callbacks(sub.topic, qos),
+            )
+            return
         sub.handle = self.create_subscription(
             sub.msg_type,
             sub.topic,
@@ -389,6 +418,8 @@ class TerrainSomNode(LifecycleNode):
             return
         if self.bus is not None:
             self.bus.unsubscribe(self.resolve_topic_name(sub.topic), sub.callback)
+        elif sub.shared:
+            SHARED_INPUTS.leave(self, sub.handle, sub.callback)
         else:
             self.destroy_subscription(sub.handle)
         sub.handle, sub.reliable = None, None
@@ -593,7 +624,9 @@ class NodeStartError(RuntimeError):
 def run_node(node_cls: type[TerrainSomNode], args: list[str] | None = None) -> int:
     """Entry point of a node executable: init, spin until Ctrl-C/SIGTERM, clean shutdown."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
+
+    from terrain_som.ros.compose import executor_for, spin
 
     rclpy.init(args=args)
     node = None
@@ -603,9 +636,9 @@ def run_node(node_cls: type[TerrainSomNode], args: list[str] | None = None) -> i
         except (ParameterValidationError, NodeStartError) as exc:
             rclpy.logging.get_logger(node_cls.NODE_NAME).error(str(exc))
             return 2
-        executor = SingleThreadedExecutor()
+        executor = executor_for(1)
         executor.add_node(node)
-        executor.spin()
+        spin(executor, rclpy.get_default_context())
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -189,7 +189,11 @@ class FeatureNode(TerrainSomNode):
             self.worker = None
             self.subscribe(PointCloud2, topics.CAMERA_POINTS, self.on_cloud, qos)
         self.subscribe(
-            Odometry, topics.ODOM, self.on_odom, topics.input_qos(p['input_reliability'])
+            Odometry,
+            topics.ODOM,
+            self.on_odom,
+            topics.input_qos(p['input_reliability']),
+            shared=True,
         )
         self.periodic(1.0 / p['publish_rate'], self.publish, rate_param='publish_rate')
         self.watch_inputs('cloud', 'odom')

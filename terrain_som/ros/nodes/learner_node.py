@@ -139,7 +139,11 @@ class LearnerNode(TerrainSomNode):
         self.types_pub = self.publisher(Image, topics.UMATRIX_TYPES, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe(
-            Odometry, topics.ODOM, self.on_odom, topics.input_qos(p['input_reliability'])
+            Odometry,
+            topics.ODOM,
+            self.on_odom,
+            topics.input_qos(p['input_reliability']),
+            shared=True,
         )
         self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs, topics.stream_qos())
         self.periodic(0.5, self.publish_model)

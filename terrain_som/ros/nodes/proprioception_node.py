@@ -50,7 +50,7 @@ class ProprioceptionNode(TerrainSomNode):
         self.pub = self.publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
         q = topics.input_qos(p['input_reliability'])
         self.subscribe(BatteryState, topics.BATTERY, self.on_battery, q)
-        self.subscribe(Odometry, topics.ODOM, self.on_odom, q)
+        self.subscribe(Odometry, topics.ODOM, self.on_odom, q, shared=True)
         self.subscribe(Imu, topics.IMU, self.on_imu, q)
         self.periodic(TICK_S, self.tick)
         self.watch_inputs('battery', 'odom', 'imu')
