@@ -86,6 +86,9 @@ class OnlineLearner:
     prediction); ``geometry`` must be the feature grid's.  ``on_event(name, info)`` is
     called for 'stored', 'refit_started', 'refit_done', 'refit_failed', 'rebuilt',
     'model_corrupt', 'trail_recovered' (from the thread where it happens; keep it cheap).
+
+    Pause (:meth:`set_learning`): once ``set_learning(False)`` has returned nothing is
+    stored (trail, model, sample count) until ``set_learning(True)``; see the method.
     """
 
     def __init__(
@@ -172,13 +175,15 @@ class OnlineLearner:
             'save_failures': 0,
             'resets': 0,
             'cycles_paused': 0,
+            'cycles_discarded_at_pause': 0,
+            'descriptors_paused': 0,
             'last_save_time': float('nan'),
             'last_refit_duration': float('nan'),
             'last_refit_time': float('nan'),
             'type_failures': 0,
         }
         self.save_error: str | None = None  # the last save's error, None after a success
-        self.learning = True  # False: gait cycles are not stored (paused)
+        self._learning = True  # False: paused, nothing is stored (set_learning)
         self._trail = TrailStore(self.state.trail_path, self.profile.dim)
         if self._trail.recovered is not None:
             self._emit('trail_recovered', {'recovery': self._trail.recovered})
@@ -483,6 +488,56 @@ class OnlineLearner:
             self._maybe_refit()
             self._idle.notify_all()
 
+    # -- pause -----------------------------------------------------------------------
+    @property
+    def learning(self) -> bool:
+        """False while paused (:meth:`set_learning`); assigning it calls set_learning."""
+        return self._learning
+
+    @learning.setter
+    def learning(self, value: bool) -> None:
+        self.set_learning(value)
+
+    def set_learning(self, learning: bool) -> int:
+        """Pause (False) or resume (True) storing; return the cycles the pause discarded.
+
+        The rule: once ``set_learning(False)`` has returned, nothing is stored (no
+        descriptor in the trail or the model, the sample count stays) until
+        ``set_learning(True)``.  It takes the learner's lock, so a store in progress in
+        another thread finishes *before* it returns, never after.  What the pause does
+        with the gait cycles in flight:
+
+        - a cycle already received but still waiting for the poses of its window
+          (``pairing_wait``) is discarded at the pause (``cycles_discarded_at_pause``),
+          also one whose window ended before the pause: storing it later would make the
+          count after the pause depend on when its poses arrive;
+        - a cycle whose window was open at the pause (its costs come after it), and
+          every cycle received while paused, is discarded on receipt (``cycles_paused``);
+        - poses and features keep flowing into the pairing (the cells swept while paused
+          keep their pre-contact snapshots), so the first cycle after resuming pairs as
+          usual; a refit running at the pause finishes (it refits descriptors stored
+          before it: the model may change, the sample count does not) and no new one
+          starts, as no descriptor arrives.
+
+        On resume the cycles received from then on are stored, one whose window began
+        while paused included.
+        """
+        learning = bool(learning)
+        with self._lock:
+            discarded = 0
+            if self._learning and not learning:
+                discarded = self.order.discard_cycles()
+                self._counters['cycles_discarded_at_pause'] += discarded
+            if learning != self._learning:
+                logger.info(
+                    'learning %s; %d descriptors in the trail%s',
+                    'resumed' if learning else 'paused',
+                    self._n_applied,
+                    f'; {discarded} gait cycles waiting for poses discarded' if discarded else '',
+                )
+            self._learning = learning
+            return discarded
+
     # -- public API: data in ---------------------------------------------------------
     def reset_pairing(self) -> None:
         """Forget features, snapshots, poses and waiting inputs (the trail and model stay)."""
@@ -535,13 +590,13 @@ class OnlineLearner:
         that waits for the poses of the window).  The descriptors are acknowledged
         (fsync'ed in the trail) when this returns; their stamp is ``end``.
         """
-        if not self.learning:
-            with self._lock:
+        with self._lock:
+            if not self._learning:
                 self._counters['cycles_paused'] += 1
-            return np.empty((0, self.profile.dim))
-        X = self.form_descriptors(start, end, c1, c2, c3)
-        self._store_cycle(start, end, X)
-        return X
+                return np.empty((0, self.profile.dim))
+            X = self.form_descriptors(start, end, c1, c2, c3)
+            self._store_cycle(start, end, X)
+            return X
 
     def _store_cycle(self, start: float, end: float, X: np.ndarray) -> None:
         with self._lock:
@@ -560,12 +615,12 @@ class OnlineLearner:
     def _stored(self, released: Released) -> Released:
         """Store the released cycles; one that is not stored says why (``not_stored``).
 
-        Paused learning (:attr:`learning` False) stores nothing; a storage error
+        Paused (:meth:`set_learning`) stores nothing; a storage error
         (TrailError, OSError: nothing acknowledged) loses that cycle only.
         """
         for i, cycle in enumerate(released):
             why = None
-            if not self.learning:
+            if not self._learning:
                 self._counters['cycles_paused'] += 1
                 why = 'paused'
             else:
@@ -597,9 +652,14 @@ class OnlineLearner:
         """Take a gait cycle's costs; it is paired and stored once its poses are there.
 
         c1 [W], c2 [m/s], c3 [rad^2] over [start, end) [s]; returns the cycles paired and
-        stored now (this one, once a pose at or after ``end`` has been released).
+        stored now (this one, once a pose at or after ``end`` has been released).  Paused
+        (:meth:`set_learning`), the cycle is discarded at once (``cycles_paused``) and
+        the outcome is ``'paused'``.
         """
         with self._lock:
+            if not self._learning:
+                self._counters['cycles_paused'] += 1
+                return Released('paused')
             return self._stored(self.order.submit_cycle(start, end, c1, c2, c3))
 
     def tick(self, elapsed: float) -> Released:
@@ -618,7 +678,9 @@ class OnlineLearner:
         """Store descriptors X (n, 8) with stamps (n,) [s] and learn them; return the count.
 
         Order: trail append + fsync (acknowledged), ``partial_fit`` one at a time on a copy
-        of the model, swap, refit policy, atomic model save.
+        of the model, swap, refit policy, atomic model save.  Paused
+        (:meth:`set_learning`) nothing is stored (``descriptors_paused`` counts them) and
+        the count returned is the trail's, unchanged: this is where every path stores.
         """
         stamps = np.asarray(stamps, dtype=np.float64).reshape(-1)
         X = np.asarray(X, dtype=np.float64)
@@ -627,6 +689,9 @@ class OnlineLearner:
         with self._lock:
             if self._closed:
                 raise RuntimeError('learner is closed')
+            if not self._learning:
+                self._counters['descriptors_paused'] += len(X)
+                return len(self._trail)
             n_total = self._trail.append(stamps, X)  # validates shapes and finiteness
             if len(X) == 0:
                 return n_total

@@ -261,6 +261,12 @@ class InputOrder:
         out += self._form_short()
         return Released(None, out)
 
+    def discard_cycles(self) -> int:
+        """Forget the gait cycles waiting for their poses (a pause); return how many."""
+        n = len(self._cycles)
+        self._cycles.clear()
+        return n
+
     # -- ordering -------------------------------------------------------------------
     def _reclassify(self, first_pose: float) -> None:
         """At the first pose: features held before it from another clock apply now."""

@@ -184,19 +184,23 @@ class LearnerNode(TerrainSomNode):
 
     # -- services ----------------------------------------------------------------------
     def on_set_learning(self, request: SetBool.Request, response: SetBool.Response):
-        """``~/set_learning``: false freezes storing and fitting, true resumes.
+        """``~/set_learning``: false pauses storing, true resumes (the core's rule).
 
-        Nothing is stored from the call on: a gait cycle still waiting for its poses then
-        is not stored either (``gait_costs.paused_waiting``).
+        Once this has answered false nothing is stored until true
+        (:meth:`OnlineLearner.set_learning`): gait cycles still waiting for their poses
+        are discarded at the pause (``gait_costs.paused_waiting``), those received while
+        paused on receipt (``gait_costs.paused``).
         """
-        self.learner.learning = bool(request.data)
+        discarded = self.learner.set_learning(bool(request.data))
+        self.counters['gait_costs.paused_waiting'] += discarded
         response.success = True
         response.message = (
             'learning '
             + ('resumed' if request.data else 'paused')
-            + (f'; {self.learner.n_samples} descriptors in the trail')
+            + f'; {self.learner.n_samples} descriptors in the trail'
+            + (f'; {discarded} gait cycles waiting for poses discarded' if discarded else '')
         )
-        self.get_logger().info(response.message)
+        self._report_status()
         return response
 
     def on_save(self, request: Trigger.Request, response: Trigger.Response):
@@ -267,11 +271,11 @@ class LearnerNode(TerrainSomNode):
         if not all(map(math.isfinite, costs)):
             self.warn_throttled('gait_costs.invalid', f'gait costs {costs} not finite: dropped')
             return
-        if not self.learner.learning:
-            self.counters['gait_costs.paused'] += 1  # set_learning(false): not stored
-            return
         paired = self.learner.submit_gait_cycle(end - self.params['window_length'], end, *costs)
         self.accept('gait_costs')
+        if paired.outcome == 'paused':
+            self.counters['gait_costs.paused'] += 1  # set_learning(false): discarded
+            return
         self.stored(paired)
 
     def tick(self) -> None:
@@ -281,7 +285,7 @@ class LearnerNode(TerrainSomNode):
     def stored(self, cycles, publish: bool = True) -> None:
         """Count and log the gait cycles the learner paired and stored; publish the model."""
         for c in cycles:
-            if c.not_stored == 'paused':  # received while learning, paired after a pause
+            if c.not_stored == 'paused':  # not expected: the pause discards waiting cycles
                 self.counters['gait_costs.paused_waiting'] += 1
                 continue
             if c.not_stored is not None:  # nothing acknowledged: the cycle is lost
