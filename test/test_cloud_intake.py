@@ -60,7 +60,7 @@ def test_bytes_and_messages_give_the_same_grid_and_bytes_go_through_the_worker()
         node.on_cloud(serialize_message(plane(10.1)))  # bytes given directly: the same
         assert node.counters['cloud.integrated'] == 2
         assert_same_cells(cells(node), direct)
-        node.on_cloud_bytes(serialize_message(plane(10.2)), {'publication_sequence_number': 1})
+        node.on_cloud_bytes(serialize_message(plane(10.2)))
         assert node.wait_integrated(20.0)
         assert node.counters['cloud.integrated'] == 3
         assert_same_cells(cells(node), direct)
@@ -79,7 +79,7 @@ def test_a_busy_worker_keeps_the_newest_frame_and_counts_the_replaced_ones():
 
         node.integrate = slow
         for i in range(5):
-            node.on_cloud_bytes(serialize_message(plane(20.0 + i)), {})
+            node.on_cloud_bytes(serialize_message(plane(20.0 + i)))
             if i == 0:  # the worker has taken the first one and waits on the gate
                 g.wait_for(lambda: node.worker.pending == 1 and node.worker._busy, 10, 'busy')
         assert node.counters['cloud.superseded'] == 3  # 2 and 3 and 4 waited, 4 is kept
@@ -93,11 +93,11 @@ def test_malformed_bytes_are_refused_before_the_worker_and_counted():
     with RosGraph({FeatureNode: {}}) as g:
         node = g.node(FeatureNode)
         good = serialize_message(plane(30.0))
-        node.on_cloud_bytes(good[:100], {})  # cut inside the fields
-        node.on_cloud_bytes(b'\x00\x07\x00\x00' + good[4:], {})  # XCDR2
+        node.on_cloud_bytes(good[:100])  # cut inside the fields
+        node.on_cloud_bytes(b'\x00\x07\x00\x00' + good[4:])  # XCDR2
         bad = plane(30.1)
         bad.point_step = 8  # too small for the fields
-        node.on_cloud_bytes(serialize_message(bad), {})
+        node.on_cloud_bytes(serialize_message(bad))
         assert node.counters['cloud.malformed'] == 3
         assert node.worker.pending == 0 and node.counters['cloud.error'] == 0
 
@@ -126,9 +126,9 @@ def test_lost_frames_raise_a_warn_naming_the_topic_and_both_rates():
     with RosGraph({FeatureNode: {}}) as g:
         node = g.node(FeatureNode)
         for k in range(4):
-            node.on_cloud_bytes(
-                serialize_message(plane(50.0 + 2.0 * k)), {'publication_sequence_number': 60 * k}
-            )
+            if k:
+                node.input_lost('cloud', 59)  # DDS's message_lost event: 59 frames between
+            node.on_cloud_bytes(serialize_message(plane(50.0 + 2.0 * k)))
             assert node.wait_integrated(20.0)  # frames 2 s apart: none waits for another
         level, message = node.health()
         assert level == WARN
@@ -141,16 +141,15 @@ def test_lost_frames_raise_a_warn_naming_the_topic_and_both_rates():
         assert float(values['cloud.received_hz']) == pytest.approx(0.5)
         assert float(values['cloud.stamps_hz']) == pytest.approx(30.0)
         for i in range(1, 181):  # 6 s at 30 Hz, none lost
-            node.on_cloud_bytes(
-                serialize_message(plane(56.0 + i / 30)), {'publication_sequence_number': 180 + i}
-            )
+            node.on_cloud_bytes(serialize_message(plane(56.0 + i / 30)))
         node.wait_integrated(20.0)
         assert node.frame_loss() is None and 'camera/points' not in node.health()[1]
 
 
 def test_a_driver_on_fast_dds_defaults_gets_the_transport_warn_within_10_s():
     """A driver child process with no Fast DDS profile (defaults) publishing 640 x 480
-    clouds at 30 Hz best effort: /diagnostics WARNs within 10 s of the first cloud."""
+    clouds at 30 Hz best effort: /diagnostics WARNs within 10 s of the first cloud sent
+    (received, or reported lost by DDS: on defaults often none at all arrives)."""
     from terrain_som.apps.bench.camera_transport import driver_command, driver_environment
 
     with RosGraph({FeatureNode: {}}) as g:
@@ -163,10 +162,15 @@ def test_a_driver_on_fast_dds_defaults_gets_the_transport_warn_within_10_s():
             driver_command(40.0), cwd=REPO, env=env, stdout=subprocess.DEVNULL
         )
         try:
-            g.wait_for(lambda: node.counters['cloud.received'] > 0, 60, 'the first cloud')
+            g.wait_for(
+                lambda: node.counters['cloud.received'] + node.counters['cloud.lost'] > 0,
+                60,
+                'the first cloud',
+            )
             first = time.monotonic()
             pattern = re.compile(
-                r'camera/points: ([0-9.]+) Hz received, stamps ([0-9.]+) Hz: the publisher\'s '
+                r'camera/points: ([0-9.]+) Hz received, (?:stamps )?([0-9.]+) Hz'
+                r"(?: lost in transport)?: the publisher's "
                 r'transport drops frames; give the driver config/fastdds_large_data\.xml'
             )
 

@@ -136,8 +136,14 @@ def test_run_subset_and_sigint(tmp_path) -> None:
         def names():
             return {n for n, _ in node.get_node_names_and_namespaces()}
 
+        # the learner's name is in the graph before it has configured (opened its trail):
+        # a SIGINT then would stop a start, not a running learner (seen on a loaded machine)
+        trail = tmp_path / 'state' / 'trail.bin'
         wait_until(
-            lambda: {'proprioception_node', 'learner_node'} <= names() or proc.poll() is not None,
+            lambda: (
+                ({'proprioception_node', 'learner_node'} <= names() and trail.is_file())
+                or proc.poll() is not None
+            ),
             60,
             'two nodes',
         )

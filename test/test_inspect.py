@@ -100,7 +100,8 @@ def test_inspect_lists_the_running_graph(tmp_path) -> None:
         assert rows[t][0] == topics.TYPES[t]
     assert topics.DIAGNOSTICS in rows
     assert rows[topics.absolute(topics.GAIT_COSTS)][1] == '1'  # one publisher
-    assert rows[topics.absolute(topics.ODOM)][2] == '5'  # five subscribers (every node)
+    # five nodes take odometry through one shared reader (terrain_som/ros/shared_input.py)
+    assert rows[topics.absolute(topics.ODOM)][2] == '1'
     assert float(rows[topics.DIAGNOSTICS][3]) > 1.0  # 5 nodes at ~1 Hz each
     nodes = re.search(r'^nodes: (.*)$', res.stdout, re.M)[1].split(', ')
     assert set(NODE_NAMES) <= set(nodes)

@@ -73,14 +73,17 @@ class SharedInputs:
                 del self._entries[key]
 
     def release(self, node: Any) -> None:
-        """``node`` goes away: move the subscriptions it hosts to one of their listeners."""
+        """``node`` goes away: move the subscriptions it hosts to one of their listeners.
+
+        Once the context is shut down (SIGTERM, Ctrl-C) nothing is moved: every node goes.
+        """
         with self._lock:
             for key, entry in list(self._entries.items()):
                 if entry.host is not node:
                     continue
                 others = [n for n, _ in entry.listeners if n is not node]
                 self._unhost(entry)
-                if not others:
+                if not others or not node.context.ok():
                     del self._entries[key]
                     continue
                 self._host(entry, others[0])
@@ -88,6 +91,12 @@ class SharedInputs:
                     f'{entry.topic}: the shared subscription moved here from '
                     f'{node.get_name()} (samples published meanwhile may be missed)'
                 )
+
+    def subscription(self, key: tuple) -> Any:
+        """Return the rclpy subscription of the shared input ``key`` now (or None)."""
+        with self._lock:
+            entry = self._entries.get(key)
+            return None if entry is None else entry.handle
 
     def readers(self, context: Any, topic: str) -> int:
         """How many DDS readers of the resolved ``topic`` the shared inputs hold."""

@@ -88,6 +88,7 @@ class _Subscription:
     reliable: bool | None = None  # adaptive: what the current subscription is
     raw: bool = False  # DDS: the callback gets the serialized CDR bytes
     shared: bool = False  # DDS: one subscription for the process (shared_input)
+    shared_key: Any = None  # the shared subscription joined (handle: its rclpy one)
 
 
 @dataclass
@@ -395,21 +396,22 @@ class TerrainSomNode(LifecycleNode):
             sub.reliable = offered
             qos = qos.reliable if offered else qos.best_effort
         if sub.shared:
-            sub.handle = SHARED_INPUTS.join(
+            sub.shared_key = SHARED_INPUTS.join(
                 self,
                 sub.msg_type,
                 sub.topic,
                 qos,
                 sub.callback,
-                self._event_callbacks(sub.topic, qos),
+                self._event_callbacks(sub.topic, qos, sub.name),
             )
+            sub.handle = SHARED_INPUTS.subscription(sub.shared_key)
             return
         sub.handle = self.create_subscription(
             sub.msg_type,
             sub.topic,
             sub.callback,
             qos,
-            event_callbacks=self._event_callbacks(sub.topic, qos),
+            event_callbacks=self._event_callbacks(sub.topic, qos, sub.name),
             raw=sub.raw,
         )
 
@@ -419,7 +421,8 @@ class TerrainSomNode(LifecycleNode):
         if self.bus is not None:
             self.bus.unsubscribe(self.resolve_topic_name(sub.topic), sub.callback)
         elif sub.shared:
-            SHARED_INPUTS.leave(self, sub.handle, sub.callback)
+            SHARED_INPUTS.leave(self, sub.shared_key, sub.callback)
+            sub.shared_key = None
         else:
             self.destroy_subscription(sub.handle)
         sub.handle, sub.reliable = None, None
@@ -456,8 +459,18 @@ class TerrainSomNode(LifecycleNode):
             kind = 'reliable' if offered else 'best effort'
             self.counters[f'{sub.name}.qos_{kind.replace(" ", "_")}'] += 1
 
-    def _event_callbacks(self, topic: str, qos) -> Any:
+    def input_lost(self, name: str, count: int) -> None:
+        """React to ``count`` samples of input ``name`` that DDS reports lost in transport."""
+
+    def _event_callbacks(self, topic: str, qos, name: str = '') -> Any:
         from rclpy.event_handler import SubscriptionEventCallbacks
+
+        def lost(event) -> None:
+            # DDS saw a gap in the writer's sequence numbers (best effort): never delivered
+            n = int(event.total_count_change)
+            if n > 0:
+                self.counters[f'{name or topic}.lost'] += n
+                self.input_lost(name or topic, n)
 
         def incompatible(event) -> None:
             self.counters[f'qos.incompatible.{topic}'] += 1
@@ -474,7 +487,7 @@ class TerrainSomNode(LifecycleNode):
                 f'offer {", ".join(offered) or "?"} (set the reliability parameter to auto)'
             )
 
-        return SubscriptionEventCallbacks(incompatible_qos=incompatible)
+        return SubscriptionEventCallbacks(incompatible_qos=incompatible, message_lost=lost)
 
     # -- logging, counting, health -----------------------------------------------------
     def warn_throttled(self, key: str, message: str) -> None:

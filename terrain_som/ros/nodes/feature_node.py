@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -177,6 +178,9 @@ class FeatureNode(TerrainSomNode):
         self._grid_lock = threading.Lock()
         self.throttle = StampThrottle(p['integrate_rate'])
         self.loss = FrameLossCheck()
+        self._cloud_frames = 0  # raw frames received over DDS
+        self._cloud_lost = 0  # frames DDS reported lost in transport
+        self._lost_log: deque[tuple[float, int]] = deque(maxlen=1000)  # (node clock [s], n)
         self._last_cloud_arrival: float | None = None  # node clock [s]
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         qos = topics.cloud_qos(p['cloud_queue_depth'], p['cloud_reliability'])
@@ -255,9 +259,20 @@ class FeatureNode(TerrainSomNode):
         for frame, placement in ready:
             self._hand_over(frame, placement)
 
-    def on_cloud_bytes(self, data: bytes, info: dict) -> None:
-        """DDS callback (raw): a serialized cloud and its DDS sample info."""
-        self.take_cloud(data, info.get('publication_sequence_number'), background=True)
+    def on_cloud_bytes(self, data: bytes) -> None:
+        """DDS callback (raw): a serialized cloud.
+
+        Its place in the writer's stream is counted here: the frames received plus those
+        DDS reports lost (``message_lost``). The EventsExecutor hands no sample info, so
+        the writer's own sequence number is not at hand.
+        """
+        self._cloud_frames += 1
+        self.take_cloud(data, self._cloud_frames + self._cloud_lost, background=True)
+
+    def input_lost(self, name: str, count: int) -> None:
+        if name == 'cloud':
+            self._cloud_lost += count
+            self._lost_log.append((self._now(), count))
 
     def on_cloud(self, msg: PointCloud2 | bytes) -> None:
         """Take a cloud (message or serialized bytes), integrated before this returns."""
@@ -393,9 +408,18 @@ class FeatureNode(TerrainSomNode):
 
     def frame_loss(self) -> str | None:
         """Return a WARN text naming the cloud topic and both rates [Hz] while frames are lost."""
-        arrived = self._last_cloud_arrival
-        if arrived is None or self._now() - arrived > LOSS_REPORT_S:
-            return None
+        arrived, now = self._last_cloud_arrival, self._now()
+        if arrived is None or now - arrived > LOSS_REPORT_S:
+            # nothing arrives, yet DDS reports frames lost: the whole stream is lost
+            recent = [(t, n) for t, n in self._lost_log if now - LOSS_REPORT_S <= t <= now]
+            lost = sum(n for _, n in recent)
+            span = now - recent[0][0] if recent else 0.0
+            if lost < self.loss.min_expected or span < self.loss.min_span:
+                return None
+            return (
+                f'{topics.CAMERA_POINTS}: 0.0 Hz received, '
+                f'{lost / span:.1f} Hz lost in transport: ' + LOSS_REMEDY
+            )
         r = self.loss.losing()
         if r is None:
             return None
