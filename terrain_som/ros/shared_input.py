@@ -67,7 +67,9 @@ class SharedInputs:
             entry = self._entries.get(key)
             if entry is None:
                 return
-            entry.listeners = [(n, c) for n, c in entry.listeners if c is not callback]
+            entry.listeners = [
+                (n, c) for n, c in entry.listeners if not (n is node and c is callback)
+            ]
             if not entry.listeners:
                 self._unhost(entry)
                 del self._entries[key]

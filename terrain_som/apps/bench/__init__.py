@@ -25,9 +25,10 @@ BENCHMARKS: dict[str, str] = {
     'walk': 'the rolling grid on a 500 m walk: memory and time per cloud, costmap and path',
     'camera_transport': '640x480 clouds at 30 Hz from a driver process with and without the '
     'Fast DDS large-data remedies: frames received and integrated (default 60 s each)',
+    'executors': "CPU per small-message callback of rclpy's executors (1 and 5 subscriptions)",
 }
 #: Long runs that ``bench all`` leaves out (run them by name).
-LONG = ('soak', 'reliability', 'walk', 'camera_transport')
+LONG = ('soak', 'reliability', 'walk', 'camera_transport', 'executors')
 
 
 def median_ms(fn: Callable[[], object], runs: int) -> float:
