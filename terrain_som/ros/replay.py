@@ -4,7 +4,10 @@ Two ways to replay:
 
 - over DDS (default): every message is published with its recorded QoS on its (possibly
   remapped) topic, /clock (rosgraph_msgs/Clock) follows bag time so nodes with
-  ``use_sim_time`` follow it; ``--rate R`` scales time, ``--max-speed`` publishes as fast
+  ``use_sim_time`` follow it: ``--clock-hz`` times per wall second (40, as ``ros2 bag
+  play --clock``), with the bag time of the newest message (one /clock per message at a
+  fast rate was more callbacks than the nodes' /clock subscriptions could take:
+  docs/fast_replay.md); ``--rate R`` scales time, ``--max-speed`` publishes as fast
   as the readers acknowledge: ``wait_for_all_acked`` on every publisher after each batch
   of ``ack_every`` messages, so that no reader falls more than a batch behind.  Every
   publisher is reliable and KEEP_ALL (:func:`publish_qos`): a sample a reader has not
@@ -251,6 +254,7 @@ class ReplayStats:
     unused: list[str] = field(default_factory=list)  # bag topics no node reads
     not_delivered: dict[str, str] = field(default_factory=dict)  # DDS: topic -> why
     no_reader: list[str] = field(default_factory=list)  # DDS: topics nobody subscribed to
+    stalls: int = 0  # DDS: publishes that waited for the readers to make room
 
     def plan(self, plan: TopicPlan, warn: Callable[[str], None]) -> None:
         """Record a topic plan; one warning for each skipped topic."""
@@ -404,6 +408,36 @@ def publish_qos(recorded: list[dict] | None, max_speed: bool, override: dict | N
 
 #: Seconds the end of a DDS replay waits for every reader to acknowledge everything.
 ACK_TIMEOUT_S = 30.0
+#: /clock messages per wall second of a DDS replay (``ros2 bag play --clock``'s default).
+CLOCK_HZ = 40.0
+#: Seconds a publish may wait for the readers to make room in a writer's history.
+STALL_TIMEOUT_S = 60.0
+
+
+def _publish(pub, data: bytes, stats: 'ReplayStats') -> None:
+    """Publish ``data``; while the writer's history is full, wait for the readers.
+
+    A KEEP_ALL writer holds every sample some reader has not acknowledged, up to Fast
+    DDS's resource limit (5,000 samples): a reader that falls that far behind makes
+    ``publish`` fail.  The replay then waits for acknowledgements and tries again (it
+    falls behind its rate instead of losing the sample or dying); ``stats.stalls`` counts
+    the waits.  Raises RuntimeError after :data:`STALL_TIMEOUT_S` without room.
+    """
+    from rclpy.duration import Duration
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    deadline = time.monotonic() + STALL_TIMEOUT_S
+    while True:
+        try:
+            pub.publish(data)
+            return
+        except _rclpy.RCLError:
+            if time.monotonic() > deadline:
+                raise RuntimeError(
+                    f'{pub.topic_name}: the readers took nothing for {STALL_TIMEOUT_S:.0f} s'
+                ) from None
+            stats.stalls += 1
+            pub.wait_for_all_acked(Duration(seconds=0.5))
 
 
 def replay_dds(
@@ -419,6 +453,7 @@ def replay_dds(
     exclude: Iterable[str] | None = None,
     qos_overrides: dict[str, dict] | None = None,
     warn: Callable[[str], None] | None = None,
+    clock_hz: float = CLOCK_HZ,
 ) -> ReplayStats:
     """Publish a bag over DDS (rclpy must be initialised). See the module docstring.
 
@@ -430,6 +465,9 @@ def replay_dds(
     the bag turns out damaged).  ``stats.not_delivered`` names the topics some reader may
     lack messages of (a reader that matched after the start, readers that did not
     acknowledge everything) with the reason; ``stats.no_reader`` the topics nobody read.
+    With ``publish_clock``, /clock is published at most ``clock_hz`` times per wall second
+    (0: before every message), each time just before a message and with its bag time, and
+    once more at the end with the last message's time.
     """
     import rclpy
     from rosgraph_msgs.msg import Clock
@@ -470,6 +508,8 @@ def replay_dds(
         stats.no_reader = sorted(out for out, n in readers.items() if not n)
         t_wall0 = time.perf_counter()
         bag_t0 = None
+        clock_period = 1.0 / clock_hz if clock_hz > 0 else 0.0
+        next_clock, last_clock = t_wall0, None
         try:
             for m in iter_bag(bag_path):
                 out, pub = pubs.get(m.topic, (None, None))
@@ -482,14 +522,21 @@ def replay_dds(
                     delay = (t - bag_t0) / rate - (time.perf_counter() - t_wall0)
                     if delay > 0:
                         time.sleep(delay)
-                if clock_pub is not None:
+                now = time.perf_counter()
+                if clock_pub is not None and (clock_period == 0.0 or now >= next_clock):
+                    # the newest message's bag time, just before it is published
                     clock_pub.publish(Clock(clock=seconds_to_stamp(t)))
-                pub.publish(bytes(m.rawdata))
+                    last_clock = t
+                    next_clock = max(next_clock + clock_period, now)
+                _publish(pub, bytes(m.rawdata), stats)
                 stats.count(out, t)
                 if max_speed and sum(stats.messages.values()) % ack_every == 0:
                     for _, p in pubs.values():
                         p.wait_for_all_acked(rclpy.duration.Duration(seconds=5.0))
         finally:
+            if clock_pub is not None and stats.last_stamp is not None and node.context.ok():
+                if last_clock != stats.last_stamp:  # /clock ends at the last message
+                    clock_pub.publish(Clock(clock=seconds_to_stamp(stats.last_stamp)))
             # what was published (also before a damaged part of the bag) reaches the readers
             if node.context.ok():
                 stats.not_delivered = _check_delivery(pubs.values(), readers, stats.messages)
@@ -613,6 +660,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--loop', action='store_true', help='play again and again')
     parser.add_argument('--no-clock', action='store_true', help='do not publish /clock')
     parser.add_argument(
+        '--clock-hz',
+        type=float,
+        default=CLOCK_HZ,
+        metavar='HZ',
+        help=f'DDS: /clock messages per wall second (default {CLOCK_HZ:g}, as ros2 bag play '
+        '--clock); each carries the bag time of the newest message; 0: one before every '
+        'message',
+    )
+    parser.add_argument(
         '--into-graph',
         action='store_true',
         help='run the five nodes here and feed them directly (deterministic)',
@@ -627,6 +683,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error('--rate must be > 0')
     if args.wait_for_subscribers < 0:
         parser.error('--wait-for-subscribers must be >= 0')
+    if not args.clock_hz >= 0:
+        parser.error('--clock-hz must be >= 0')
     try:
         remap = parse_remaps(args.remap)
         compile_excludes(args.exclude)
@@ -672,15 +730,24 @@ def main(argv: list[str] | None = None) -> int:
                         exclude=args.exclude,
                         qos_overrides=overrides,
                         warn=warn_once,
+                        clock_hz=args.clock_hz,
                     )
                 except ValueError as exc:  # a QoS override this rclpy cannot take
                     print(f'terrain_som replay: {exc}', file=sys.stderr)
                     return 2
+                except RuntimeError as exc:  # readers that stopped taking messages
+                    print(f'terrain_som replay: {exc}', file=sys.stderr)
+                    return 3
             total = sum(stats.messages.values())
             print(
                 f'replayed {total} messages over {stats.bag_time:.1f} s of bag time in '
                 f'{stats.wall_time:.1f} s ({stats.bag_time / max(stats.wall_time, 1e-9):.1f}x)'
             )
+            if stats.stalls:
+                _warn_stderr(
+                    f'the readers held the replay back {stats.stalls} time(s): their queues '
+                    'were full, so it fell behind --rate (nothing was lost)'
+                )
             for topic, why in stats.not_delivered.items():
                 status = 3
                 _warn_stderr(f'{topic}: not every message may have reached every reader: {why}')

@@ -23,9 +23,11 @@ BENCHMARKS: dict[str, str] = {
     '10 Hz into the composed nodes (default 10 min)',
     'reliability': 'the README reliability figures: fuzzing, 20 SIGKILLs, soak (default 10 min)',
     'walk': 'the rolling grid on a 500 m walk: memory and time per cloud, costmap and path',
+    'replay': 'a DDS replay of the demo yard at --rate R (default 15) into terrain_som run '
+    'under use_sim_time: gait cycles vs the in-process replay, the path start vs the robot',
 }
 #: Long runs that ``bench all`` leaves out (run them by name).
-LONG = ('soak', 'reliability', 'walk')
+LONG = ('soak', 'reliability', 'walk', 'replay')
 
 
 def median_ms(fn: Callable[[], object], runs: int) -> float:
