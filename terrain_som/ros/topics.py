@@ -139,6 +139,17 @@ def input_qos(reliability: str = 'auto'):
     return stream_qos(reliability)
 
 
+def pose_qos(reliability: str = 'auto'):
+    """QoS of odometry for a consumer of the robot's current pose (planner, costmap).
+
+    Keep the newest sample only (depth 1): a node that falls behind (a fast replay, a
+    CPU spike) takes the robot's latest pose instead of working through a backlog of
+    old ones (with KEEP_ALL the planner planned from where the robot was minutes of bag
+    time earlier: docs/fast_replay.md).  auto (adaptive), reliable or best_effort.
+    """
+    return cloud_qos(1, reliability)
+
+
 def cloud_qos(depth: int = 1, reliability: str = 'auto'):
     """QoS of the camera cloud: keep the newest ``depth`` frames; auto, reliable or best_effort."""
     if reliability == 'auto':

@@ -11,7 +11,8 @@
 3. once the outputs settle (every reference cycle arrived, or nothing new came for
    :data:`SETTLE_S`), the last path is taken, then /clock is nudged past the bag's end so
    that the nodes' sim-time timers publish /diagnostics once more with their final
-   counters (with the bag over, /clock stands still and so would the timers).
+   counters (with the bag over, /clock stands still and so would the timers); a path
+   planned then (the costmap's timer fires too) is reported apart.
 
 Reports gait cycles published by proprioception_node (the probe's count of
 /terrain_som/gait_costs and the node's counter) against the reference, the gait costs the
@@ -293,12 +294,24 @@ def measure(
         time.sleep(0.5)
         with probe.lock:
             diag = dict(probe.diagnostics)
+            after = probe.path
+        if after is not None and after.poses and after is not path:
+            p = after.poses[0].pose.position
+            out['path_after_nudge_error_m'] = math.hypot(p.x - odom_x, p.y - odom_y)
         prop, learner = diag.get('proprioception_node', {}), diag.get('learner_node', {})
         out['cycles_counter'] = int(prop.get('gait_costs.published', -1))
         out['learner_received'] = int(learner.get('gait_costs.received', -1))
         for key in ('odom', 'imu', 'battery'):
             out[f'proprio_{key}'] = int(prop.get(f'{key}.received', -1))
-        out['planner_odom'] = int(diag.get('planner_node', {}).get('odom.received', -1))
+        planner = diag.get('planner_node', {})
+        out['planner_odom'] = int(planner.get('odom.received', -1))
+        out['planner_odom_ms'] = float(planner.get('odom.time_mean_ms', 'nan'))
+        out['paths_published'] = int(planner.get('path.published', -1))
+        costmap = diag.get('costmap_node', {})
+        out['costmap_odom'] = int(costmap.get('odom.received', -1))
+        out['costmaps_published'] = int(costmap.get('costmap.published', -1))
+        out['models_published'] = int(learner.get('model.published', -1))
+        out['descriptors_stored'] = int(learner.get('descriptors.stored', -1))
     finally:
         if probe is not None:
             probe.close()
@@ -338,12 +351,19 @@ def table(r: dict) -> str:
         ('last path starts at (x, y) [m]', f('path_start_xy', '({0[0]:.2f}, {0[1]:.2f})')),
         ('robot last odometry (x, y) [m]', f('robot_last_xy', '({0[0]:.2f}, {0[1]:.2f})')),
         ('path start to robot [m]', f('path_start_error_m', '{:.2f}')),
+        (
+            'path after the /clock nudge: start to robot [m]',
+            f('path_after_nudge_error_m', '{:.2f}'),
+        ),
         ('last path stamp before the bag end [s]', f('path_stamp_behind_s', '{:.1f}')),
         (
             'proprioception took odom / imu / battery',
             f'{f("proprio_odom")} / {f("proprio_imu")} / {f("proprio_battery")}',
         ),
-        ('planner took odom', f('planner_odom')),
+        (
+            'planner / costmap took odom (planner: mean ms per message)',
+            f'{f("planner_odom")} / {f("costmap_odom")} ({f("planner_odom_ms", "{:.2f}")})',
+        ),
         (
             'replay wall time [s] (exit status)',
             f'{f("replay_wall_s", "{:.1f}")} ({f("replay_status")})',

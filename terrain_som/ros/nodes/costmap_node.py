@@ -61,7 +61,7 @@ class CostmapNode(TerrainSomNode):
         self.subscribe(Float32MultiArray, topics.MODEL, self.on_model, topics.latched_qos())
         self.subscribe(String, topics.MODEL_INFO, self.on_model_info, topics.latched_qos())
         self.subscribe(
-            Odometry, topics.ODOM, self.on_odom, topics.input_qos(p['input_reliability'])
+            Odometry, topics.ODOM, self.on_odom, topics.pose_qos(p['input_reliability'])
         )
         self.periodic(1.0 / p['publish_rate'], self.update, rate_param='publish_rate')
         self.watch_inputs('features', 'model', 'odom')

@@ -48,7 +48,7 @@ class PlannerNode(TerrainSomNode):
         self.pub = self.publisher(Path, topics.PATH, topics.latched_qos())
         self.subscribe(OccupancyGrid, topics.COSTMAP, self.on_costmap, topics.latched_qos())
         self.subscribe(
-            Odometry, topics.ODOM, self.on_odom, topics.input_qos(self.params['input_reliability'])
+            Odometry, topics.ODOM, self.on_odom, topics.pose_qos(self.params['input_reliability'])
         )
         self.subscribe(PoseStamped, topics.GOAL, self.on_goal, topics.reliable_qos(10))
         self.watch_inputs('costmap', 'odom')
