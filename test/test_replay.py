@@ -304,7 +304,8 @@ def dds_replay(
     """Composed nodes here, ``terrain_som replay`` in a subprocess; gait costs received.
 
     After the replay, waits until the proprioception node has taken every battery, odom
-    and IMU message of the bag from its queues, or has taken none for 5 s (up to 120 s:
+    and IMU message of the bag (of a damaged bag: those before the damage) from its
+    queues, or has taken none for 5 s (up to 120 s:
     on this shared machine the nodes can lag the replay by tens of seconds), then up to
     10 s for ``expected`` gait costs and 0.3 s more so that extra ones would be seen too;
     ``expected=None``: until no new cost came for 3 s.  The replay must exit with ``returncode``.
@@ -324,10 +325,10 @@ def dds_replay(
     by_type = {'sensor_msgs/msg/BatteryState': 'battery', 'nav_msgs/msg/Odometry': 'odom'}
     by_type['sensor_msgs/msg/Imu'] = 'imu'
     inputs = {}
-    if returncode == 0:
-        for t in bag_info(bag)['topics'].values():
-            if t['type'] in by_type:
-                inputs[by_type[t['type']]] = t['count']
+    # a damaged bag: the messages before the damage, which the replay plays
+    for t in bag_info(bag, tolerant=returncode != 0)['topics'].values():
+        if t['type'] in by_type:
+            inputs[by_type[t['type']]] = t['count']
     with RosGraph({cls: params.get(name, {}) for name, cls in node_classes().items()}) as g:
         got = g.collect(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(1000))
         g.wait_matched_publishers(topics.GAIT_COSTS)

@@ -414,6 +414,10 @@ CLOCK_HZ = 40.0
 STALL_TIMEOUT_S = 60.0
 
 
+class ReplayStalledError(RuntimeError):
+    """The readers of a DDS replay took nothing for :data:`STALL_TIMEOUT_S`."""
+
+
 def _publish(pub, data: bytes, stats: 'ReplayStats') -> None:
     """Publish ``data``; while the writer's history is full, wait for the readers.
 
@@ -421,7 +425,7 @@ def _publish(pub, data: bytes, stats: 'ReplayStats') -> None:
     DDS's resource limit (5,000 samples): a reader that falls that far behind makes
     ``publish`` fail.  The replay then waits for acknowledgements and tries again (it
     falls behind its rate instead of losing the sample or dying); ``stats.stalls`` counts
-    the waits.  Raises RuntimeError after :data:`STALL_TIMEOUT_S` without room.
+    the waits.  Raises :class:`ReplayStalledError` after :data:`STALL_TIMEOUT_S` without room.
     """
     from rclpy.duration import Duration
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -433,7 +437,7 @@ def _publish(pub, data: bytes, stats: 'ReplayStats') -> None:
             return
         except _rclpy.RCLError:
             if time.monotonic() > deadline:
-                raise RuntimeError(
+                raise ReplayStalledError(
                     f'{pub.topic_name}: the readers took nothing for {STALL_TIMEOUT_S:.0f} s'
                 ) from None
             stats.stalls += 1
@@ -735,7 +739,7 @@ def main(argv: list[str] | None = None) -> int:
                 except ValueError as exc:  # a QoS override this rclpy cannot take
                     print(f'terrain_som replay: {exc}', file=sys.stderr)
                     return 2
-                except RuntimeError as exc:  # readers that stopped taking messages
+                except ReplayStalledError as exc:  # readers that stopped taking messages
                     print(f'terrain_som replay: {exc}', file=sys.stderr)
                     return 3
             total = sum(stats.messages.values())

@@ -285,11 +285,13 @@ def measure(
             st = path.header.stamp
             out['path_stamp_behind_s'] = t_end - (st.sec + st.nanosec * 1e-9)
         probe.nudge_clock(t_end)
-        wait_end = time.monotonic() + 10.0
+        wait_end = time.monotonic() + 20.0
         while time.monotonic() < wait_end:
             with probe.lock:
-                if {'proprioception_node', 'learner_node'} <= set(probe.diagnostics):
-                    break
+                diagnosed = {'proprioception_node', 'learner_node'} <= set(probe.diagnostics)
+                planned = path is not None or probe.path is not None  # a path, if none yet
+            if diagnosed and planned:
+                break
             time.sleep(0.1)
         time.sleep(0.5)
         with probe.lock:
