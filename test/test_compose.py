@@ -71,8 +71,9 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         for t, ty in expected.items():
             assert g[t] == [ty], t
         assert node.count_publishers(topics.GAIT_COSTS) == 1
-        # five nodes take odometry (the grids follow it) through one shared subscription
-        assert node.count_subscribers(topics.ODOM) == 1
+        # five nodes take odometry (the grids follow it) through two shared readers: every
+        # sample (feature, proprioception, learner), the newest (costmap, planner)
+        assert node.count_subscribers(topics.ODOM) == 2
         assert node.count_subscribers(topics.CAMERA_POINTS) == 1
         for t in topics.OUTPUT_TOPICS:
             assert node.count_publishers(t) == 1, t

@@ -26,9 +26,11 @@ BENCHMARKS: dict[str, str] = {
     'camera_transport': '640x480 clouds at 30 Hz from a driver process with and without the '
     'Fast DDS large-data remedies: frames received and integrated (default 60 s each)',
     'executors': "CPU per small-message callback of rclpy's executors (1 and 5 subscriptions)",
+    'replay': 'a DDS replay of the demo yard at --rate R (default 15) into terrain_som run '
+    'under use_sim_time: gait cycles vs the in-process replay, the path start vs the robot',
 }
 #: Long runs that ``bench all`` leaves out (run them by name).
-LONG = ('soak', 'reliability', 'walk', 'camera_transport', 'executors')
+LONG = ('soak', 'reliability', 'walk', 'camera_transport', 'executors', 'replay')
 
 
 def median_ms(fn: Callable[[], object], runs: int) -> float:

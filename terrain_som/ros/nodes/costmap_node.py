@@ -64,7 +64,7 @@ class CostmapNode(TerrainSomNode):
             Odometry,
             topics.ODOM,
             self.on_odom,
-            topics.input_qos(p['input_reliability']),
+            topics.pose_qos(p['input_reliability']),
             shared=True,
         )
         self.periodic(1.0 / p['publish_rate'], self.update, rate_param='publish_rate')

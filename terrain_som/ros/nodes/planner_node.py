@@ -51,7 +51,7 @@ class PlannerNode(TerrainSomNode):
             Odometry,
             topics.ODOM,
             self.on_odom,
-            topics.input_qos(self.params['input_reliability']),
+            topics.pose_qos(self.params['input_reliability']),
             shared=True,
         )
         self.subscribe(PoseStamped, topics.GOAL, self.on_goal, topics.reliable_qos(10))
