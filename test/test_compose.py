@@ -61,7 +61,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         wait_until(lambda: all(p.get_subscription_count() > 0 for p in drivers), 60, 'the inputs')
         # each subscriber appears on its own, once its node has seen the publisher (the
         # bounds are liveness bounds: a loaded machine compiling kernels takes tens of s)
-        wait_until(lambda: node.count_subscribers(topics.ODOM) >= 1, 60, 'the odometry subscriber')
+        wait_until(lambda: node.count_subscribers(topics.ODOM) >= 2, 60, 'the odometry readers')
 
         def graph():
             return dict(node.get_topic_names_and_types())
