@@ -14,7 +14,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     'run': ('terrain_som.ros.compose', 'run all five nodes in one process'),
     'simulate': ('terrain_som.sim.cli', 'generate simulated data: yard bag, trails, zigzag'),
-    'replay': ('terrain_som.ros.replay', 'replay a rosbag2 bag (MCAP or sqlite3) with /clock'),
+    'replay': ('terrain_som.ros.replay_cli', 'replay a rosbag2 bag (MCAP or sqlite3) with /clock'),
     'bag': ('terrain_som.ros.bag_cli', 'look into a rosbag2 bag: bag info PATH [--json]'),
     'demo': ('terrain_som.apps.demo', 'learn from the simulated yard bag and draw the results'),
     'evaluate': ('terrain_som.eval.cli', "reproduce the paper's evaluation (Tables 2-6)"),

@@ -47,7 +47,6 @@ after everything before the damage was played.
 
 from __future__ import annotations
 
-import argparse
 import re
 import sys
 import time
@@ -218,7 +217,8 @@ def plan_topic(
     return plan
 
 
-def _warn_stderr(text: str) -> None:
+def warn_stderr(text: str) -> None:
+    """Print a replay warning on its own line on stderr."""
     print(f'terrain_som replay: warning: {text}', file=sys.stderr, flush=True)
 
 
@@ -301,7 +301,7 @@ def replay_into_graph(
     from terrain_som.ros.bag import BagError, decode_tf_message, iter_bag
 
     selector = TopicSelector(topics, exclude, remap)
-    warn = warn or _warn_stderr
+    warn = warn or warn_stderr
     stats = ReplayStats()
     plans: dict[str, TopicPlan] = {}
     bar = None
@@ -480,7 +480,7 @@ def replay_dds(
     from terrain_som.ros.conversions import seconds_to_stamp
 
     selector = TopicSelector(topics, exclude, remap)
-    warn = warn or _warn_stderr
+    warn = warn or warn_stderr
     overrides = dict(qos_overrides or {})
     stats = ReplayStats()
     own_node = node is None
@@ -599,259 +599,3 @@ def _wait_for_readers(pubs: list, timeout: float) -> None:
         elif all(counts) and time.monotonic() - since >= SETTLE_S:
             return
         time.sleep(0.05)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Command line of ``terrain_som replay``; ``--ros-args ...`` at the end go to rclpy.
-
-    With ``--into-graph`` those set the in-process nodes' parameters, e.g.
-    ``--ros-args -p learner_node:state_dir:=/tmp/state``.  Exit status 0 (skipped topics
-    only warn), 1 if the bag cannot be read or is damaged, 2 for a usage error, 3 if a
-    DDS replay could not make sure that every reader got every message (warned per topic).
-    """
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args = argv[argv.index('--ros-args') :] if '--ros-args' in argv else []
-    argv = argv[: len(argv) - len(ros_args)]
-    parser = argparse.ArgumentParser(prog='terrain_som replay', description=__doc__.split('\n')[0])
-    parser.add_argument('bag', help='bag directory (or one .mcap / .db3 file)')
-    speed = parser.add_mutually_exclusive_group()
-    speed.add_argument('--rate', type=float, default=1.0, help='time scale (default 1.0)')
-    speed.add_argument(
-        '--max-speed',
-        action='store_true',
-        help='as fast as subscribers acknowledge, without losing messages',
-    )
-    parser.add_argument(
-        '--topics',
-        nargs='+',
-        action='extend',
-        metavar='TOPIC',
-        help='only these topics (bag or remapped names)',
-    )
-    parser.add_argument(
-        '--exclude',
-        '--exclude-regex',
-        nargs='+',
-        action='extend',
-        default=[],
-        metavar='TOPIC_OR_REGEX',
-        help='leave these topics out: a plain name matches exactly, '
-        'anything else is a regular expression searched in the name',
-    )
-    parser.add_argument(
-        '--remap',
-        '-m',
-        nargs='+',
-        action='extend',
-        default=[],
-        metavar='FROM:=TO',
-        help='rename bag topics, e.g. /robot/points:=/camera/points '
-        '(several after one --remap, or --remap repeated)',
-    )
-    parser.add_argument(
-        '--qos-profile-overrides-path',
-        metavar='FILE',
-        help="QoS per topic for the DDS publishers, ros2 bag play's YAML",
-    )
-    parser.add_argument(
-        '--wait-for-subscribers',
-        type=float,
-        default=10.0,
-        metavar='S',
-        help='DDS: wait up to S seconds for every topic to have subscribers, and for '
-        'their number to settle, before the first message (default 10)',
-    )
-    parser.add_argument('--loop', action='store_true', help='play again and again')
-    parser.add_argument('--no-clock', action='store_true', help='do not publish /clock')
-    parser.add_argument(
-        '--clock-hz',
-        type=float,
-        default=CLOCK_HZ,
-        metavar='HZ',
-        help=f'DDS: /clock messages per wall second (default {CLOCK_HZ:g}, as ros2 bag play '
-        '--clock); each carries the bag time of the newest message; 0: one before every '
-        'message',
-    )
-    parser.add_argument(
-        '--into-graph',
-        action='store_true',
-        help='run the five nodes here and feed them directly (deterministic)',
-    )
-    parser.add_argument(
-        '--record',
-        metavar='OUT',
-        help='with --into-graph: write the /terrain_som/* outputs to this bag',
-    )
-    args = parser.parse_args(argv)
-    if not args.rate > 0:
-        parser.error('--rate must be > 0')
-    if args.wait_for_subscribers < 0:
-        parser.error('--wait-for-subscribers must be >= 0')
-    if not args.clock_hz >= 0:
-        parser.error('--clock-hz must be >= 0')
-    try:
-        remap = parse_remaps(args.remap)
-        compile_excludes(args.exclude)
-        overrides = (
-            load_qos_overrides(args.qos_profile_overrides_path)
-            if args.qos_profile_overrides_path
-            else {}
-        )
-    except ValueError as exc:
-        parser.error(str(exc))
-    if overrides and args.into_graph:
-        _warn_stderr('--qos-profile-overrides-path is for DDS replay; no QoS with --into-graph')
-
-    import rclpy
-
-    from terrain_som.ros.bag import BagError
-
-    if not args.into_graph:
-        _fast_acknowledgements()
-    rclpy.init(args=['terrain_som_replay', *ros_args])
-    warned: set[str] = set()
-
-    def warn_once(text: str) -> None:  # --loop: the warnings of the first pass only
-        if text not in warned:
-            warned.add(text)
-            _warn_stderr(text)
-
-    status = 0
-    try:
-        while True:
-            if args.into_graph:
-                stats = _run_into_graph(args, remap, warn_once)
-            else:
-                try:
-                    stats = replay_dds(
-                        args.bag,
-                        rate=args.rate,
-                        max_speed=args.max_speed,
-                        topics=args.topics,
-                        remap=remap,
-                        publish_clock=not args.no_clock,
-                        wait_subscribers=args.wait_for_subscribers,
-                        exclude=args.exclude,
-                        qos_overrides=overrides,
-                        warn=warn_once,
-                        clock_hz=args.clock_hz,
-                    )
-                except ValueError as exc:  # a QoS override this rclpy cannot take
-                    print(f'terrain_som replay: {exc}', file=sys.stderr)
-                    return 2
-                except ReplayStalledError as exc:  # readers that stopped taking messages
-                    print(f'terrain_som replay: {exc}', file=sys.stderr)
-                    return 3
-            total = sum(stats.messages.values())
-            print(
-                f'replayed {total} messages over {stats.bag_time:.1f} s of bag time in '
-                f'{stats.wall_time:.1f} s ({stats.bag_time / max(stats.wall_time, 1e-9):.1f}x)'
-            )
-            if stats.stalls:
-                _warn_stderr(
-                    f'the readers held the replay back {stats.stalls} time(s): their queues '
-                    'were full, so it fell behind --rate (nothing was lost)'
-                )
-            for topic, why in stats.not_delivered.items():
-                status = 3
-                _warn_stderr(f'{topic}: not every message may have reached every reader: {why}')
-            if stats.no_reader and 'no_reader' not in warned:
-                warned.add('no_reader')
-                print(
-                    f'terrain_som replay: note: {len(stats.no_reader)} topic(s) had no reader '
-                    f'when the replay started: {", ".join(stats.no_reader)}',
-                    file=sys.stderr,
-                )
-            if stats.unused and 'unused' not in warned:
-                warned.add('unused')
-                print(
-                    f'terrain_som replay: note: no node reads {len(stats.unused)} topic(s) '
-                    f'of the bag: {", ".join(stats.unused)} (remap them with --remap '
-                    f"FROM:=TO if they are the nodes' inputs)",
-                    file=sys.stderr,
-                )
-            if not args.loop:
-                break
-    except BagError as exc:
-        print(f'terrain_som replay: {exc}', file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if rclpy.ok():
-            rclpy.shutdown()
-    return status
-
-
-_FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<dds xmlns="http://www.eprosima.com"><profiles>
-  <data_writer profile_name="terrain_som_replay_writer" is_default_profile="true">
-    <times><heartbeatPeriod><sec>0</sec><nanosec>1000000</nanosec></heartbeatPeriod></times>
-  </data_writer>
-</profiles></dds>
-"""
-
-
-def _fast_acknowledgements() -> None:
-    """Give this process's Fast DDS writers a 1 ms heartbeat (acks within ms, not 3 s)."""
-    import os
-    import tempfile
-
-    if (
-        os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp'
-        or 'FASTRTPS_DEFAULT_PROFILES_FILE' in os.environ
-        or 'FASTDDS_DEFAULT_PROFILES_FILE' in os.environ
-    ):
-        return
-    fd, path = tempfile.mkstemp(prefix='terrain_som_replay_', suffix='.xml')
-    with os.fdopen(fd, 'w') as f:
-        f.write(_FASTDDS_PROFILE)
-    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
-
-
-def _run_into_graph(args, remap, warn) -> ReplayStats:
-    from terrain_som.ros.bus import LocalBus
-    from terrain_som.ros.compose import destroy_nodes, node_classes
-
-    bus = LocalBus()
-    nodes = [cls(bus=bus) for cls in node_classes().values()]
-    writer = None
-    try:
-        if args.record:
-            from terrain_som.ros.bag import BagWriter
-
-            writer = BagWriter(args.record).__enter__()
-            clock = {'t': 0.0}
-            for topic in contract.OUTPUT_TOPICS:
-                latched = topic in contract.LATCHED_TOPICS
-                name = contract.absolute(topic)
-                writer.add_topic(
-                    name, contract.TYPES[topic], qos='latched' if latched else 'reliable'
-                )
-                bus.subscribe(
-                    name, lambda msg, name=name: writer.write(name, msg, int(clock['t'] * 1e9))
-                )
-
-            def track(topic, msg, t):
-                clock['t'] = t
-
-        stats = replay_into_graph(
-            args.bag,
-            bus,
-            topics=args.topics,
-            remap=remap,
-            on_message=track if args.record else None,
-            progress=True,
-            exclude=args.exclude,
-            warn=warn,
-        )
-        for node in nodes:
-            # a refit due at the end must run, or the final model would depend on timing
-            wait = getattr(getattr(node, 'learner', None), 'wait_for_refit', None)
-            if wait:
-                wait()
-        return stats
-    finally:
-        if writer is not None:
-            writer.__exit__(None, None, None)
-        destroy_nodes(nodes)

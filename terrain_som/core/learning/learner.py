@@ -1,35 +1,11 @@
 """Online learning of the traversal-cost SOM: pairing, durable trail, incremental + refit.
 
-ROS-free core of the learner node.  It turns the stream of feature grids, poses and gait
-cycle costs into training descriptors d = (s1, s2, s3, a1, a2, c1, c2, c3)
-(:mod:`terrain_som.core.learning.pairing`; the ``submit_*`` methods first put the three
-streams into one stamp order, :mod:`terrain_som.core.learning.ordering`, so that the
-delivery order does not matter; the ``observe_*`` / ``add_gait_cycle`` methods are the
-direct, arrival-order form), stores them durably
-(:class:`terrain_som.core.learning.trail.TrailStore`) and keeps a SOM learned from them
-with the schedule of :mod:`terrain_som.core.learning.schedule`: ``partial_fit`` of every
-new descriptor, and a full refit with the paper's schedule at every refit point, in a
-background thread; the descriptors that arrived meanwhile are then applied with
-``partial_fit`` and the new model is swapped in under a lock.  If several refit points
-pass during one refit, only the latest one is run next.  Once no refit is pending the
-model is ``reconstruct(trail)``.
-
-Terrain types (:func:`terrain_som.core.terrain_types.identify_types`, on the prototypes in
-descriptor units: :func:`~terrain_som.core.terrain_types.clustering_space`) are clustered in
-the refit thread on every refitted model, numbered to match the previous model's types, and
-carried over the incremental updates in between (they belong to lattice nodes); they are
-saved beside the model (``terrain_types.json``) and reloaded with it, so the numbers
-survive a restart; a loaded model without them is clustered in the background.  With
-``recentre_margin`` the pairing grid is a rolling window
-(:class:`terrain_som.core.grid.RollingWindow`) that follows the robot's poses.
-
-State (:mod:`terrain_som.core.learning.state`): start-up loads the trail, then the model;
-a model that does not load is set aside and rebuilt from the trail, as is one that
-learner.json does not describe or that was made with other hyper-parameters; if the model
-is behind the trail (crash between the trail append and the model save) the missing
-descriptors are applied with ``partial_fit``; a due refit is started.  A rebuild starts
-from ``SOM(seed)`` fed the whole trail with ``partial_fit`` (a usable interim model, fast)
-and relies on the background refit to reach M(T).
+ROS-free core of the learner node: feature grids, poses and gait-cycle costs become
+descriptors d = (d_sa, c1, c2, c3) (pairing, put into one stamp order by ordering), are
+stored durably (trail) and learned by a SOM: ``partial_fit`` of every new descriptor and
+a full refit with the paper's schedule at every refit point, in a background thread;
+terrain types are clustered on every refitted model and kept with it.  The whole
+specification (refits, types, start-up and state): docs/design/learner.md.
 """
 
 from __future__ import annotations
@@ -501,26 +477,10 @@ class OnlineLearner:
     def set_learning(self, learning: bool) -> int:
         """Pause (False) or resume (True) storing; return the cycles the pause discarded.
 
-        The rule: once ``set_learning(False)`` has returned, nothing is stored (no
-        descriptor in the trail or the model, the sample count stays) until
-        ``set_learning(True)``.  It takes the learner's lock, so a store in progress in
-        another thread finishes *before* it returns, never after.  What the pause does
-        with the gait cycles in flight:
-
-        - a cycle already received but still waiting for the poses of its window
-          (``pairing_wait``) is discarded at the pause (``cycles_discarded_at_pause``),
-          also one whose window ended before the pause: storing it later would make the
-          count after the pause depend on when its poses arrive;
-        - a cycle whose window was open at the pause (its costs come after it), and
-          every cycle received while paused, is discarded on receipt (``cycles_paused``);
-        - poses and features keep flowing into the pairing (the cells swept while paused
-          keep their pre-contact snapshots), so the first cycle after resuming pairs as
-          usual; a refit running at the pause finishes (it refits descriptors stored
-          before it: the model may change, the sample count does not) and no new one
-          starts, as no descriptor arrives.
-
-        On resume the cycles received from then on are stored, one whose window began
-        while paused included.
+        Once it has returned False, nothing is stored until True (it takes the lock: a
+        store in progress finishes first).  Cycles waiting for poses are discarded at the
+        pause (``cycles_discarded_at_pause``), those received while paused on receipt
+        (``cycles_paused``); poses and features keep flowing.  docs/learning_pause.md.
         """
         learning = bool(learning)
         with self._lock:
