@@ -341,7 +341,12 @@ FUZZED = {
 #: topic -> receivers: (node class, counter prefix, outcome counters)
 RECEIVERS = {
     topics.CAMERA_POINTS: [
-        (FeatureNode, 'cloud', ('accepted', 'malformed', 'empty', 'unplaced', 'stale'))
+        # 'superseded': a newer frame replaced it while the integration worker was busy
+        (
+            FeatureNode,
+            'cloud',
+            ('accepted', 'malformed', 'empty', 'unplaced', 'stale', 'superseded'),
+        )
     ],
     topics.ODOM: [
         (FeatureNode, 'odom', ('accepted', 'invalid', 'frame')),
@@ -436,6 +441,7 @@ def _quiet(g):
         model = learn.learner.model
         return (
             idle(feat, 'publish')
+            and feat.wait_integrated(0.0)  # the cloud worker has nothing left
             and idle(cost, 'update')
             and idle(learn, 'publish_model')
             and idle(learn, 'gait_costs')
@@ -449,6 +455,15 @@ def _quiet(g):
 
     _wait(quiet, 10, 'the nodes to settle')
     time.sleep(0.03)  # a publication decided just before the check reaches its readers
+
+
+#: Consumers of the current pose take the newest odometry only (topics.pose_qos, keep last
+#: 1): a burst reaches them as at least its last message, never more than was sent.
+NEWEST_ONLY = {(CostmapNode, 'odom'), (PlannerNode, 'odom')}
+
+
+def _enough(cls, name, got: int, sent: int) -> bool:
+    return got >= min(sent, 1) if (cls, name) in NEWEST_ONLY else got >= sent
 
 
 def _received(g, topic):
@@ -473,7 +488,10 @@ def _publish_batch(g, topic, msgs):
         def caught_up(sent=sent):
             now = _received(g, topic)
             extra = now[-1] - before[-1] if topic in PRODUCERS else 0
-            return all(n - b >= sent + extra for n, b in zip(now[: len(RECEIVERS[topic])], before))
+            return all(
+                _enough(cls, name, n - b, sent + extra)
+                for (cls, name, _), n, b in zip(RECEIVERS[topic], now, before)
+            )
 
         _wait(caught_up, 30, f'{topic} receivers to get {sent} messages')
     _wait(
@@ -484,10 +502,15 @@ def _publish_batch(g, topic, msgs):
         30,
         'callbacks to end',
     )
+    if topic == topics.CAMERA_POINTS:  # over DDS clouds are integrated in a worker thread
+        assert g.node(FeatureNode).wait_integrated(30.0), 'the cloud worker to finish'
     now = _received(g, topic)
     extra = now[-1] - before[-1] if topic in PRODUCERS else 0
     for (cls, name, outcomes), n, b in zip(RECEIVERS[topic], now, before):
-        assert n - b == len(msgs) + extra, (cls.__name__, name)  # nothing lost, no extra
+        if (cls, name) in NEWEST_ONLY:
+            assert 1 <= n - b <= len(msgs) + extra, (cls.__name__, name)  # the newest, no extra
+        else:
+            assert n - b == len(msgs) + extra, (cls.__name__, name)  # nothing lost, no extra
         c = g.node(cls).counters
         assert c[f'{name}.error'] == 0, (cls.__name__, name, 'raised')
         filed = sum(c[f'{name}.{o}'] for o in outcomes)
@@ -719,13 +742,14 @@ def _walk(g, t0, seconds, x0, y, speed=0.02, power=11.5):
         )
     msgs.sort(key=lambda m: m[0])
     prop = g.node(ProprioceptionNode)
-    planner = g.node(PlannerNode)
 
     def handled():
         return sum(prop.counters[f'{k}.received'] for k in ('battery', 'odom', 'imu'))
 
-    def odom_done():
-        return planner.counters['odom.received']
+    learner = g.node(LearnerNode)
+
+    def odom_done():  # the planner takes the newest pose only: pace by a node taking all
+        return learner.counters['odom.received']
 
     h0, o0, n_odom = handled(), odom_done(), 0
     for i, (_, topic, m) in enumerate(msgs):
