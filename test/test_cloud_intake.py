@@ -146,6 +146,27 @@ def test_lost_frames_raise_a_warn_naming_the_topic_and_both_rates():
         assert node.frame_loss() is None and 'camera/points' not in node.health()[1]
 
 
+def test_dds_lost_sample_reports_warn_when_too_few_frames_arrive_to_count_stamps():
+    """One frame in 2 s and DDS reporting 60 lost (Fast DDS defaults): WARN from the
+    reports, with both rates; a node that sees no report does not warn."""
+    with RosGraph({FeatureNode: {}}) as g:
+        node = g.node(FeatureNode)
+        node.on_cloud_bytes(serialize_message(plane(70.0)))
+        assert node.wait_integrated(20.0)
+        assert node.frame_loss() is None  # one frame, nothing reported lost
+        for _ in range(6):
+            node.input_lost('cloud', 10)  # DDS's message_lost event
+            time.sleep(0.4)
+        m = re.match(
+            r'camera/points: ([0-9.]+) Hz received, ([0-9.]+) Hz lost in transport: ',
+            node.frame_loss() or '',
+        )
+        assert m, node.frame_loss()
+        received, lost = float(m.group(1)), float(m.group(2))
+        assert 0 < received < lost and lost == pytest.approx(60 / 2.0, rel=0.3)
+        assert node.counters['cloud.lost'] == 0  # input_lost is the hook; base counts events
+
+
 def test_a_driver_on_fast_dds_defaults_gets_the_transport_warn_within_10_s():
     """A driver child process with no Fast DDS profile (defaults) publishing 640 x 480
     clouds at 30 Hz best effort: /diagnostics WARNs within 10 s of the first cloud sent

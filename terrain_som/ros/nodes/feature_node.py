@@ -181,6 +181,7 @@ class FeatureNode(TerrainSomNode):
         self._cloud_frames = 0  # raw frames received over DDS
         self._cloud_lost = 0  # frames DDS reported lost in transport
         self._lost_log: deque[tuple[float, int]] = deque(maxlen=1000)  # (node clock [s], n)
+        self._arrivals: deque[float] = deque(maxlen=1000)  # node clock [s] of each cloud
         self._last_cloud_arrival: float | None = None  # node clock [s]
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         qos = topics.cloud_qos(p['cloud_queue_depth'], p['cloud_reliability'])
@@ -218,6 +219,8 @@ class FeatureNode(TerrainSomNode):
     def deactivated(self) -> None:
         self.loss.reset()
         self._last_cloud_arrival = None
+        self._lost_log.clear()
+        self._arrivals.clear()
 
     def apply_parameters(self, changed: dict) -> None:
         if 'min_points' in changed:
@@ -293,6 +296,7 @@ class FeatureNode(TerrainSomNode):
         t = stamp_to_seconds(header.stamp)
         self.loss.add(t, sequence)
         self._last_cloud_arrival = self._now()
+        self._arrivals.append(self._last_cloud_arrival)
         if not self.throttle.accept(t):
             self.counters['cloud.rate_limited'] += 1  # integrate_rate: before reading points
             return
@@ -407,25 +411,32 @@ class FeatureNode(TerrainSomNode):
         self.set_status(OK, f'{len(arr)} cells with features')
 
     def frame_loss(self) -> str | None:
-        """Return a WARN text naming the cloud topic and both rates [Hz] while frames are lost."""
+        """Return a WARN text naming the cloud topic and both rates [Hz] while frames are lost.
+
+        From the frames' stamps and numbers (:class:`FrameLossCheck`) while frames arrive;
+        else, or with too few of them, from DDS's lost-sample reports over the last
+        LOSS_REPORT_S: on Fast DDS defaults often no frame, or one in seconds, arrives.
+        """
         arrived, now = self._last_cloud_arrival, self._now()
-        if arrived is None or now - arrived > LOSS_REPORT_S:
-            # nothing arrives, yet DDS reports frames lost: the whole stream is lost
-            recent = [(t, n) for t, n in self._lost_log if now - LOSS_REPORT_S <= t <= now]
-            lost = sum(n for _, n in recent)
-            span = now - recent[0][0] if recent else 0.0
-            if lost < self.loss.min_expected or span < self.loss.min_span:
-                return None
-            return (
-                f'{topics.CAMERA_POINTS}: 0.0 Hz received, '
-                f'{lost / span:.1f} Hz lost in transport: ' + LOSS_REMEDY
-            )
-        r = self.loss.losing()
-        if r is None:
+        if arrived is not None and now - arrived <= LOSS_REPORT_S:
+            r = self.loss.losing()
+            if r is not None:
+                return (
+                    f'{topics.CAMERA_POINTS}: {r.received:.1f} Hz received, '
+                    f'stamps {r.stamps:.1f} Hz: ' + LOSS_REMEDY
+                )
+        since = now - LOSS_REPORT_S
+        recent = [(t, n) for t, n in self._lost_log if since <= t <= now]
+        arrivals = [t for t in self._arrivals if since <= t <= now]
+        lost, received = sum(n for _, n in recent), len(arrivals)
+        span = now - min([t for t, _ in recent[:1]] + arrivals[:1], default=now)
+        if lost < self.loss.min_expected or span < self.loss.min_span:
+            return None
+        if received >= self.loss.min_share * (received + lost):
             return None
         return (
-            f'{topics.CAMERA_POINTS}: {r.received:.1f} Hz received, stamps {r.stamps:.1f} Hz: '
-            + LOSS_REMEDY
+            f'{topics.CAMERA_POINTS}: {received / span:.1f} Hz received, '
+            f'{lost / span:.1f} Hz lost in transport: ' + LOSS_REMEDY
         )
 
     def health(self) -> tuple[int, str]:
