@@ -5,7 +5,7 @@ from nav_msgs.msg import Odometry
 from rosgraph import RosGraph
 
 from terrain_som.ros import topics
-from terrain_som.ros.nodes.planner_node import PlannerNode
+from terrain_som.ros.nodes.feature_node import FeatureNode
 from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
 from terrain_som.ros.shared_input import SHARED_INPUTS
 
@@ -23,8 +23,8 @@ def _send(g: RosGraph, pub, n: int, start: int) -> None:
 
 
 def test_nodes_share_one_odometry_reader_that_moves_when_its_host_goes():
-    with RosGraph({ProprioceptionNode: {}, PlannerNode: {}}) as g:
-        proprio, planner = g.node(ProprioceptionNode), g.node(PlannerNode)
+    with RosGraph({ProprioceptionNode: {}, FeatureNode: {}}) as g:
+        proprio, feature = g.node(ProprioceptionNode), g.node(FeatureNode)
         pub = g.publisher(Odometry, topics.ODOM, topics.stream_qos())
         odom = g.probe.resolve_topic_name(topics.ODOM)
         assert pub.get_subscription_count() == 1  # two nodes, one DDS reader
@@ -35,11 +35,11 @@ def test_nodes_share_one_odometry_reader_that_moves_when_its_host_goes():
             return node.counters['odom.received']
 
         _send(g, pub, 50, 0)
-        g.wait_for(lambda: taken(proprio) == 50 and taken(planner) == 50, 20, '50 each')
+        g.wait_for(lambda: taken(proprio) == 50 and taken(feature) == 50, 20, '50 each')
 
         # the first node to activate hosts the reader; deactivated, it hosts on for the other
         [host] = SHARED_INPUTS.hosts(g.context, odom)
-        other = planner if host is proprio else proprio
+        other = feature if host is proprio else proprio
         host.trigger_deactivate()
         assert host.lifecycle_state == 'inactive'
         _send(g, pub, 20, 50)

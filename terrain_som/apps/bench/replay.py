@@ -181,6 +181,14 @@ class Probe:
             self.clock_pub.publish(Clock(clock=seconds_to_stamp(t_end + 1.01 * k)))
             time.sleep(0.5)
 
+    def clock_step(self, t: float) -> None:
+        """Publish /clock at ``t`` [s of sim time] (keeps the diagnostics already seen)."""
+        from rosgraph_msgs.msg import Clock
+
+        from terrain_som.ros.conversions import seconds_to_stamp
+
+        self.clock_pub.publish(Clock(clock=seconds_to_stamp(t)))
+
     def close(self) -> None:
         import rclpy
 
@@ -286,13 +294,18 @@ def measure(
             out['path_stamp_behind_s'] = t_end - (st.sec + st.nanosec * 1e-9)
         probe.nudge_clock(t_end)
         wait_end = time.monotonic() + 20.0
+        step = 3
         while time.monotonic() < wait_end:
             with probe.lock:
                 diagnosed = {'proprioception_node', 'learner_node'} <= set(probe.diagnostics)
                 planned = path is not None or probe.path is not None  # a path, if none yet
             if diagnosed and planned:
                 break
-            time.sleep(0.1)
+            # /clock on, 1 s of sim time a step: a lost best-effort step, or a timer that
+            # a single jump did not wake, must not leave the final counters unread
+            step += 1
+            probe.clock_step(t_end + 1.01 * step)
+            time.sleep(0.5)
         time.sleep(0.5)
         with probe.lock:
             diag = dict(probe.diagnostics)
