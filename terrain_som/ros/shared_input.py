@@ -7,7 +7,8 @@ message to every node that asked, in the order they asked; nodes with another Qo
 message type get their own.  Nodes that are deactivated leave; the subscription goes
 when the last one leaves, and moves to another node when its host is cleaned up
 (samples published during the move may be missed; it is logged).  Callbacks run on the
-host's executor: all the nodes of a process must be in one executor.
+host's executor: all the nodes of a process must be in one executor.  DDS events (an
+incompatible QoS, samples lost) are counted by the node that made the subscription.
 """
 
 from __future__ import annotations
@@ -19,8 +20,7 @@ from typing import Any
 
 
 def qos_key(qos: Any) -> tuple:
-    """Return what makes two subscriptions interchangeable: reliability, history, depth."""
-    # (and durability)
+    """Return what makes two subscriptions interchangeable: reliability, history, depth..."""
     return (int(qos.reliability), int(qos.history), int(qos.depth), int(qos.durability))
 
 
