@@ -349,6 +349,14 @@ def serialized_cloud(data: Any) -> CdrCloud:
         raise ConversionError(f'serialized PointCloud2 unreadable: {exc}') from None
 
 
+def _refuse_big_endian(msg: Any, allow: bool) -> None:
+    if bool(msg.is_bigendian) and not allow:
+        raise ConversionError(
+            'PointCloud2 is big-endian (is_bigendian true): no RGB-D driver publishes that '
+            'and its packed colour is undefined; refused (publish little-endian clouds)'
+        )
+
+
 def check_cloud(msg: Any, allow_big_endian: bool = False) -> bool:
     """Refuse what :func:`cloud_xyz_rgb` would refuse, without reading the points.
 
@@ -356,11 +364,7 @@ def check_cloud(msg: Any, allow_big_endian: bool = False) -> bool:
     refuse a bad cloud before handing the gather to another thread.
     """
     height, width, point_step, row_step, buf = _check_cloud_geometry(msg)
-    if bool(msg.is_bigendian) and not allow_big_endian:
-        raise ConversionError(
-            'PointCloud2 is big-endian (is_bigendian true): no RGB-D driver publishes that '
-            'and its packed colour is undefined; refused (publish little-endian clouds)'
-        )
+    _refuse_big_endian(msg, allow_big_endian)
     arr = pointcloud2_to_array(msg)
     for n in ('x', 'y', 'z'):
         _scalar_field(arr.dtype, n)
@@ -396,11 +400,7 @@ def cloud_xyz_rgb(
     publishes one, and what its packed colour word holds is not defined anywhere).
     """
     height, width, point_step, row_step, buf = _check_cloud_geometry(msg)
-    if bool(msg.is_bigendian) and not allow_big_endian:
-        raise ConversionError(
-            'PointCloud2 is big-endian (is_bigendian true): no RGB-D driver publishes that '
-            'and its packed colour is undefined; refused (publish little-endian clouds)'
-        )
+    _refuse_big_endian(msg, allow_big_endian)
     arr = pointcloud2_to_array(msg)
     dts = [_scalar_field(arr.dtype, n) for n in ('x', 'y', 'z')]
     n = height * width
