@@ -38,5 +38,18 @@
         <useBuiltinTransports>false</useBuiltinTransports>
       </rtps>
     </participant>
+    <!-- KEEP_ALL readers (every odometry, IMU and battery sample) queue at most 1000 samples,
+         as the best-effort inputs keep the last 1000: a node that falls behind a reliable
+         publisher (a replay faster than the nodes) pushes back after 1000 samples instead
+         of Fast DDS's default 5000 (100 s of 50 Hz odometry: the nodes then worked on poses
+         that old while the clouds were current). -->
+    <data_reader profile_name="terrain_som_reader" is_default_profile="true">
+      <topic>
+        <resourceLimitsQos>
+          <max_samples>1000</max_samples>
+          <max_samples_per_instance>1000</max_samples_per_instance>
+        </resourceLimitsQos>
+      </topic>
+    </data_reader>
   </profiles>
 </dds>

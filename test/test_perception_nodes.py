@@ -142,8 +142,8 @@ def test_feature_node_places_camera_clouds_with_odometry():
             m.header.stamp = seconds_to_stamp(99.0 + 0.2 * k)
             m.pose.pose.position.x = 2.0 + 0.1 * k
             m.pose.pose.orientation.w = 1.0
-            odom.publish(m)
-        g.wait_for(lambda: len(node.placer.poses) == 11, 20, 'odometry buffered')
+            odom.publish(m)  # one at a time: the node keeps the newest pose (depth 1)
+            g.wait_for(lambda n=k + 1: len(node.placer.poses) == n, 20, 'odometry buffered')
         cloud = plane_cloud(frame='base_link', t=100.0)  # plane at x in 1..1.4 of base_link
         pub.publish(cloud)
         g.wait_for(lambda: len(out) > 0, 20, 'features')

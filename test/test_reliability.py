@@ -459,7 +459,7 @@ def _quiet(g):
 
 #: Consumers of the current pose take the newest odometry only (topics.pose_qos, keep last
 #: 1): a burst reaches them as at least its last message, never more than was sent.
-NEWEST_ONLY = {(CostmapNode, 'odom'), (PlannerNode, 'odom')}
+NEWEST_ONLY = {(CostmapNode, 'odom'), (PlannerNode, 'odom'), (FeatureNode, 'odom')}
 
 
 def _enough(cls, name, got: int, sent: int) -> bool:

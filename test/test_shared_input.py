@@ -5,7 +5,7 @@ from nav_msgs.msg import Odometry
 from rosgraph import RosGraph
 
 from terrain_som.ros import topics
-from terrain_som.ros.nodes.feature_node import FeatureNode
+from terrain_som.ros.nodes.learner_node import LearnerNode
 from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
 from terrain_som.ros.shared_input import SHARED_INPUTS
 
@@ -22,9 +22,10 @@ def _send(g: RosGraph, pub, n: int, start: int) -> None:
         pub.publish(m)
 
 
-def test_nodes_share_one_odometry_reader_that_moves_when_its_host_goes():
-    with RosGraph({ProprioceptionNode: {}, FeatureNode: {}}) as g:
-        proprio, feature = g.node(ProprioceptionNode), g.node(FeatureNode)
+def test_nodes_share_one_odometry_reader_that_moves_when_its_host_goes(tmp_path):
+    # two aggregators (every sample): the same QoS, so one reader
+    with RosGraph({ProprioceptionNode: {}, LearnerNode: {'state_dir': str(tmp_path)}}) as g:
+        proprio, learner = g.node(ProprioceptionNode), g.node(LearnerNode)
         pub = g.publisher(Odometry, topics.ODOM, topics.stream_qos())
         odom = g.probe.resolve_topic_name(topics.ODOM)
         assert pub.get_subscription_count() == 1  # two nodes, one DDS reader
@@ -35,11 +36,11 @@ def test_nodes_share_one_odometry_reader_that_moves_when_its_host_goes():
             return node.counters['odom.received']
 
         _send(g, pub, 50, 0)
-        g.wait_for(lambda: taken(proprio) == 50 and taken(feature) == 50, 20, '50 each')
+        g.wait_for(lambda: taken(proprio) == 50 and taken(learner) == 50, 20, '50 each')
 
         # the first node to activate hosts the reader; deactivated, it hosts on for the other
         [host] = SHARED_INPUTS.hosts(g.context, odom)
-        other = feature if host is proprio else proprio
+        other = learner if host is proprio else proprio
         host.trigger_deactivate()
         assert host.lifecycle_state == 'inactive'
         _send(g, pub, 20, 50)

@@ -140,7 +140,7 @@ def input_qos(reliability: str = 'auto'):
 
 
 def pose_qos(reliability: str = 'auto'):
-    """QoS of odometry for a consumer of the robot's current pose (planner, costmap).
+    """QoS of odometry for a consumer of the robot's current pose (planner, costmap, features).
 
     Keep the newest sample only (depth 1): a node that falls behind (a fast replay, a
     CPU spike) takes the robot's latest pose instead of working through a backlog of

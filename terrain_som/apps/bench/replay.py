@@ -34,6 +34,8 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from terrain_som.ros import topics
 
 #: [s] after the replay, the outputs count as settled when nothing new came for this long.
@@ -95,9 +97,19 @@ def reference_cycles(bag: Path, work: Path) -> dict:
     wall = time.perf_counter() - t0
     if res.returncode != 0:
         raise RuntimeError(f'in-process reference replay failed: {res.stderr[-2000:]}')
-    gait = topics.absolute(topics.GAIT_COSTS)
-    cycles = sum(1 for m in iter_bag(str(out)) if m.topic == gait)
-    return {'cycles': cycles, 'wall_s': wall}
+    gait, costmap = topics.absolute(topics.GAIT_COSTS), topics.absolute(topics.COSTMAP)
+    cycles, last_costmap = 0, None
+    for m in iter_bag(str(out)):
+        cycles += m.topic == gait
+        last_costmap = m if m.topic == costmap else last_costmap
+    known = None
+    if last_costmap is not None:
+        from nav_msgs.msg import OccupancyGrid
+        from rclpy.serialization import deserialize_message
+
+        grid = deserialize_message(bytes(last_costmap.rawdata), OccupancyGrid)
+        known = int((np.asarray(grid.data) >= 0).sum())
+    return {'cycles': cycles, 'wall_s': wall, 'known_cells': known}
 
 
 class Probe:
@@ -107,6 +119,7 @@ class Probe:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped, Vector3Stamped
+        from nav_msgs.msg import OccupancyGrid
         from nav_msgs.msg import Path as PathMsg
         from rclpy.executors import SingleThreadedExecutor
         from rosgraph_msgs.msg import Clock
@@ -121,6 +134,10 @@ class Probe:
         self.path = None
         self.last_path_wall = math.nan
         self.diagnostics: dict[str, dict[str, str]] = {}
+        self.costmap = None  # the last nav_msgs/OccupancyGrid
+        self.node.create_subscription(
+            OccupancyGrid, topics.COSTMAP, self._on_costmap, topics.latched_qos()
+        )
         self.node.create_subscription(
             Vector3Stamped, topics.GAIT_COSTS, self._on_cycle, topics.stream_qos('reliable')
         )
@@ -145,6 +162,10 @@ class Probe:
             self.paths += 1
             self.path = msg
             self.last_path_wall = time.monotonic()
+
+    def _on_costmap(self, msg) -> None:
+        with self.lock:
+            self.costmap = msg
 
     def _on_diagnostics(self, msg) -> None:
         with self.lock:
@@ -221,11 +242,15 @@ def measure(
     if reference is None:
         ref = reference_cycles(bag, work)
         out['reference_cycles'], out['reference_wall_s'] = ref['cycles'], ref['wall_s']
+        out['reference_known_cells'] = ref['known_cells']
     else:
         out['reference_cycles'] = reference
     truth = json.loads((bag / 'ground_truth.json').read_text())
     odom_x, odom_y, t_end = last_odometry(bag)
     out['robot_last_xy'] = (odom_x, odom_y)
+    # the run's log goes to a file: a pipe nobody reads fills (64 KiB) and then blocks the
+    # nodes' logging calls, and with them the executor: the replay stalls, counters vanish
+    run_log = open(work / 'run.stderr', 'w+')
     run = subprocess.Popen(
         _terrain_som(
             'run',
@@ -238,7 +263,7 @@ def measure(
         ),
         cwd=REPO,
         stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
+        stderr=run_log,
         text=True,
     )
     probe = None
@@ -293,7 +318,7 @@ def measure(
             st = path.header.stamp
             out['path_stamp_behind_s'] = t_end - (st.sec + st.nanosec * 1e-9)
         probe.nudge_clock(t_end)
-        wait_end = time.monotonic() + 20.0
+        wait_end = time.monotonic() + 90.0  # a backlog may still be worked through
         step = 3
         while time.monotonic() < wait_end:
             with probe.lock:
@@ -327,6 +352,18 @@ def measure(
         out['costmaps_published'] = int(costmap.get('costmap.published', -1))
         out['models_published'] = int(learner.get('model.published', -1))
         out['descriptors_stored'] = int(learner.get('descriptors.stored', -1))
+        feature = diag.get('feature_node', {})
+        for key in ('received', 'integrated', 'superseded', 'unplaced'):
+            out[f'clouds_{key}'] = int(feature.get(f'cloud.{key}', -1))
+        with probe.lock:
+            grid = probe.costmap
+        if grid is not None:
+            out['known_cells'] = int((np.asarray(grid.data) >= 0).sum())
+            gx, gy = truth['demo']['goal']
+            o, res = grid.info.origin.position, grid.info.resolution
+            row, col = int((gy - o.y) // res), int((gx - o.x) // res)
+            inside = 0 <= row < grid.info.height and 0 <= col < grid.info.width
+            out['goal_known'] = inside and grid.data[row * grid.info.width + col] >= 0
     finally:
         if probe is not None:
             probe.close()
@@ -337,6 +374,9 @@ def measure(
             except subprocess.TimeoutExpired:
                 run.kill()
                 run.wait()
+        run_log.seek(0)
+        out['run_stderr'] = run_log.read().strip()[-2000:]
+        run_log.close()
         if own_tmp is not None:
             own_tmp.cleanup()
     return out
@@ -371,6 +411,17 @@ def table(r: dict) -> str:
             f('path_after_nudge_error_m', '{:.2f}'),
         ),
         ('last path stamp before the bag end [s]', f('path_stamp_behind_s', '{:.1f}')),
+        (
+            'clouds received / integrated / superseded / unplaced',
+            ' / '.join(
+                f(f'clouds_{k}') for k in ('received', 'integrated', 'superseded', 'unplaced')
+            ),
+        ),
+        ('descriptors the learner stored', f('descriptors_stored')),
+        (
+            'costmap known cells (reference), goal known',
+            f'{f("known_cells")} ({f("reference_known_cells")}), {f("goal_known")}',
+        ),
         (
             'proprioception took odom / imu / battery',
             f'{f("proprio_odom")} / {f("proprio_imu")} / {f("proprio_battery")}',
@@ -424,5 +475,5 @@ def main(argv: list[str] | None = None) -> int:
         if r.get('replay_status'):
             print(f'replay exit {r["replay_status"]}: {r["replay_stderr"]}')
         if args.json:
-            print(json.dumps({k: v for k, v in r.items() if k != 'replay_stderr'}))
+            print(json.dumps({k: v for k, v in r.items() if not k.endswith('_stderr')}))
     return 0

@@ -1,7 +1,10 @@
 """feature_node: RGB-D clouds -> per-cell shape and CIELAB features in the map frame.
 
 Subscribes /camera/points (cloud_reliability, keep last cloud_queue_depth, by default 1:
-the newest frame, DDS replaces stale ones) and /odom; places each cloud with the core's
+the newest frame, DDS replaces stale ones) and /odom (keep last 1 as well: a node that
+falls behind takes the newest pose with the newest cloud; with every sample its poses
+lagged the clouds by up to 100 s of bag time in a 15x replay and clouds went unplaced,
+docs/fast_replay.md); places each cloud with the core's
 :class:`terrain_som.core.features.placement.CloudPlacer` (the odometry pose interpolated
 at the cloud's stamp and the static base_link -> camera extrinsic, parameters camera_*,
 or as it is when its frame_id equals map_frame); keeps the per-cell statistics in a
@@ -197,7 +200,7 @@ class FeatureNode(TerrainSomNode):
             Odometry,
             topics.ODOM,
             self.on_odom,
-            topics.input_qos(p['input_reliability']),
+            topics.pose_qos(p['input_reliability']),  # the newest, as the clouds are
             shared=True,
         )
         self.periodic(1.0 / p['publish_rate'], self.publish, rate_param='publish_rate')
