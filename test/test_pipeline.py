@@ -169,12 +169,6 @@ def test_default_profile_meets_the_yard_targets(yard_demo):
     assert abs(result.online_vs_batch_percent) <= 1.0, result.online_vs_batch_percent
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason='failed 1 of 3 fresh-clone runs on 2026-12-20 (a type number changed between '
-    'refits): the background refit may now overlap more of the in-process replay since the '
-    "feature kernels release the GIL; open, see the session's closing note",
-)
 def test_terrain_types_one_per_material_with_stable_numbers(yard_demo):
     """/terrain_som/terrain_types on the yard (default profile): each terrain has one
     dominant type, one type per material with the black fabric apart from the grey floor

@@ -225,3 +225,34 @@ def test_learner_clusters_refitted_models_and_describes_them(tmp_path):
     ) as again:
         assert again.terrain_types is not None
         np.testing.assert_array_equal(again.terrain_types.labels, types.labels)
+
+
+def test_every_refit_point_gives_the_types_of_a_synchronous_learner(tmp_path):
+    """every_refit_point (the in-process replay): descriptors arriving faster than the
+    background refits wait for them, so every refit point is refitted and the type
+    numbers are those of a learner that refits in the caller's thread."""
+    from terrain_som.core.learning import OnlineLearner
+    from terrain_som.core.terrain_types import clustering_space
+    from terrain_som.sim.scenarios import generate_trails
+
+    ds = generate_trails(1, n_trail=560, n_test=0, n_test_labelled=0)
+    runs = {}
+    for name, kw in (('sync', {'background': False}), ('waits', {'every_refit_point': True})):
+        targets: list[int] = []
+
+        def on_event(event, info, targets=targets):
+            if event == 'refit_started':
+                targets.append(info['target'])
+
+        with OnlineLearner(
+            tmp_path / name, min_samples=50, retrain_every=100, on_event=on_event, **kw
+        ) as learner:
+            for i in range(0, 560, 20):  # 20 at a time, as fast as the caller can
+                learner.add_descriptors(np.zeros(20), ds.T[i : i + 20])
+            assert learner.wait_for_refit(120)
+            protos = np.array(clustering_space(learner.model))
+            runs[name] = (targets, learner.terrain_types.labels.copy(), learner.base, protos)
+    assert runs['sync'][0] == runs['waits'][0] == [50, 150, 250, 350, 450, 550]
+    assert runs['sync'][2] == runs['waits'][2] == 550
+    np.testing.assert_array_equal(runs['waits'][1], runs['sync'][1])
+    np.testing.assert_array_equal(runs['waits'][3], runs['sync'][3])  # the same model

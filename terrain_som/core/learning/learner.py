@@ -83,6 +83,7 @@ class OnlineLearner:
         footprint_radius: float = 0.15,
         max_cells_per_cycle: int = 20,
         background: bool = True,
+        every_refit_point: bool = False,
         geometry: GridGeometry = DEFAULT_GEOMETRY,
         allow_post_contact: bool = True,
         history_s: float = 60.0,
@@ -114,6 +115,11 @@ class OnlineLearner:
         self.epochs, self.min_samples = int(epochs), int(min_samples)
         self.retrain_every, self.seed = int(retrain_every), int(seed)
         self.background = bool(background)
+        #: Refit every point and adopt each refit as the trail reaches the next point
+        #: (waiting for it if need be), so that models and type numbers do not depend on
+        #: timing (the in-process replay); otherwise a refit is adopted when done and a
+        #: point passed meanwhile is skipped.
+        self.every_refit_point = bool(every_refit_point)
         self.on_event = on_event
         self._som_class = som_class or default_som_class(self.profile)
         self.pairing = Pairing(
@@ -136,28 +142,19 @@ class OnlineLearner:
         self._idle = threading.Condition(self._lock)
         self._thread: threading.Thread | None = None
         self._refit_target = 0  # refit point being fitted in the background (0: none)
+        self._refit_protos: np.ndarray | None = None  # the lattice the types were found on
+        self._finished: tuple | None = None  # a refit done, not adopted yet (every_refit_point)
         self._closed = False
         self._version = 0
         self._types: TerrainTypes | None = None  # types of the current model's lattice
-        self._counters: dict[str, float] = {
-            'samples_stored': 0,
-            'cycles': 0,
-            'cycles_without_cells': 0,
-            'refits_started': 0,
-            'refits_done': 0,
-            'refits_failed': 0,
-            'rebuilds': 0,
-            'saves': 0,
-            'save_failures': 0,
-            'resets': 0,
-            'cycles_paused': 0,
-            'cycles_discarded_at_pause': 0,
-            'descriptors_paused': 0,
-            'last_save_time': float('nan'),
-            'last_refit_duration': float('nan'),
-            'last_refit_time': float('nan'),
-            'type_failures': 0,
-        }
+        self._counters: dict[str, float] = dict.fromkeys(
+            'samples_stored cycles cycles_without_cells refits_started refits_done refits_failed '
+            'rebuilds saves save_failures resets cycles_paused cycles_discarded_at_pause '
+            'descriptors_paused type_failures'.split(),
+            0,
+        )
+        for key in ('last_save_time', 'last_refit_duration', 'last_refit_time'):
+            self._counters[key] = float('nan')
         self.save_error: str | None = None  # the last save's error, None after a success
         self._learning = True  # False: paused, nothing is stored (set_learning)
         self._trail = TrailStore(self.state.trail_path, self.profile.dim)
@@ -302,6 +299,7 @@ class OnlineLearner:
             with self._lock:
                 if types is not None and self._base == base:
                     self._types = dataclasses.replace(types, version=self._version)
+                    self._refit_protos = protos
                     self._save_types()
                 self._thread = None
                 self._maybe_refit()
@@ -361,19 +359,15 @@ class OnlineLearner:
             self._trail.close()
             aside = timestamped_path(self.state_dir, 'reset')
             aside.mkdir(parents=True)
-            for path in (
-                self.state.trail_path,
-                self.state.model_path,
-                self.state.meta_path,
-                self._types_path,
-            ):
+            st = self.state
+            for path in (st.trail_path, st.model_path, st.meta_path, self._types_path):
                 if path.exists():
                     os.replace(path, aside / path.name)
             fsync_dir(aside)
             fsync_dir(self.state_dir)
             self._trail = TrailStore(self.state.trail_path, self.profile.dim)
             self._model, self._n_applied, self._base = self._new_som(self.seed), 0, 0
-            self._types = None
+            self._types = self._refit_protos = None
             self._version += 1
             self._counters['samples_stored'] = 0
             self._counters['resets'] += 1
@@ -386,7 +380,7 @@ class OnlineLearner:
     # -- refit policy ----------------------------------------------------------------
     def _maybe_refit(self) -> None:
         """Start (or, if not background, run) the refit due at the current count. Lock held."""
-        if self._closed or self._thread is not None:
+        if self._closed or self._thread is not None or self._finished is not None:
             return
         t = last_refit_point(self._n_applied, self.min_samples, self.retrain_every)
         if t <= self._base:
@@ -409,10 +403,12 @@ class OnlineLearner:
             _, X = self._trail.load(0, t)
             som = self._new_som(refit_seed(self.seed, t))
             som.fit(X, epochs=self.epochs)
-            with self._lock:
-                previous = self._types
-                prev_protos = None if previous is None else clustering_space(self._model)
-            types = self._identify(clustering_space(som), previous, prev_protos)
+            fresh = np.array(clustering_space(som))
+            with self._lock:  # match with the lattice the previous types came from
+                previous, prev_protos = self._types, self._refit_protos
+                if previous is not None and prev_protos is None:
+                    prev_protos = clustering_space(self._model)
+            types = self._identify(fresh, previous, prev_protos)
         except Exception as exc:  # noqa: BLE001 - reported, the live model stays
             with self._lock:
                 self._counters['refits_failed'] += 1
@@ -423,46 +419,39 @@ class OnlineLearner:
             self._emit('refit_failed', {'target': t, 'error': str(exc)})
             return
         with self._lock:
-            pending = self._n_applied - t
-            if pending:
-                _, Xp = self._trail.load(t, self._n_applied)
-                partial_fit_each(som, Xp)
-            self._model, self._base = som, t
-            self._version += 1
-            # types of the old lattice mean nothing on the new one
-            self._types = (
-                None if types is None else dataclasses.replace(types, version=self._version)
-            )
-            self._save_types()
-            duration = time.perf_counter() - began
-            self._counters['refits_done'] += 1
-            self._counters['last_refit_duration'] = duration
-            self._counters['last_refit_time'] = time.time()
-            self._save()
-            qe = self._qe_locked(None)
-            self._refit_target = 0
-            self._thread = None
-            logger.info(
-                'refit on %d descriptors done in %.2f s (+%d applied incrementally); '
-                '%d samples, quantization error %.4g',
-                t,
-                duration,
-                pending,
-                self._n_applied,
-                qe,
-            )
-            self._emit(
-                'refit_done',
-                {
-                    'target': t,
-                    'pending': pending,
-                    'duration': duration,
-                    'quantization_error': qe,
-                    'version': self._version,
-                },
-            )
-            self._maybe_refit()
-            self._idle.notify_all()
+            if self.every_refit_point:  # adopted when the trail reaches the next point
+                self._finished = (som, t, fresh, types, began)
+                self._thread = None
+                self._idle.notify_all()
+            else:
+                self._adopt(som, t, fresh, types, began)
+
+    def _adopt(self, som: Any, t: int, fresh: np.ndarray, types: Any, began: float) -> None:
+        """Make a refitted SOM the model: descriptors after t applied, types, save. Lock held."""
+        pending = self._n_applied - t
+        if pending:
+            partial_fit_each(som, self._trail.load(t, self._n_applied)[1])
+        self._model, self._base, self._refit_protos = som, t, fresh
+        self._version += 1
+        # types of the old lattice mean nothing on the new one
+        self._types = None if types is None else dataclasses.replace(types, version=self._version)
+        self._save_types()
+        duration = time.perf_counter() - began
+        self._counters['refits_done'] += 1
+        self._counters['last_refit_duration'] = duration
+        self._counters['last_refit_time'] = time.time()
+        self._save()
+        qe = self._qe_locked(None)
+        self._refit_target, self._thread, self._finished = 0, None, None
+        logger.info(
+            'refit on %d descriptors done in %.2f s (+%d applied incrementally); '
+            '%d samples, quantization error %.4g',
+            *(t, duration, pending, self._n_applied, qe),
+        )
+        info = {'target': t, 'pending': pending, 'duration': duration}
+        self._emit('refit_done', {**info, 'quantization_error': qe, 'version': self._version})
+        self._maybe_refit()
+        self._idle.notify_all()
 
     # -- pause -----------------------------------------------------------------------
     @property
@@ -652,6 +641,17 @@ class OnlineLearner:
             if not self._learning:
                 self._counters['descriptors_paused'] += len(X)
                 return len(self._trail)
+            while (  # every_refit_point: the refit is adopted as the next point is reached
+                self.every_refit_point
+                and self._refit_target
+                and len(self._trail) + len(X) >= self._refit_target + self.retrain_every
+            ):
+                if self._finished is not None:
+                    self._adopt(*self._finished)
+                elif self._thread is not None and self._thread.is_alive():
+                    self._idle.wait(1.0)  # releases the lock for the refit to finish
+                else:
+                    break
             n_total = self._trail.append(stamps, X)  # validates shapes and finiteness
             if len(X) == 0:
                 return n_total
@@ -669,15 +669,8 @@ class OnlineLearner:
                 n_total,
                 qe,
             )
-            self._emit(
-                'stored',
-                {
-                    'n': len(X),
-                    'n_samples': n_total,
-                    'version': self._version,
-                    'quantization_error': qe,
-                },
-            )
+            info = {'n': len(X), 'n_samples': n_total, 'version': self._version}
+            self._emit('stored', {**info, 'quantization_error': qe})
             return n_total
 
     # -- public API: model out -------------------------------------------------------
@@ -774,7 +767,10 @@ class OnlineLearner:
         """Block until no refit is running or due; return False on timeout."""
         deadline = None if timeout is None else time.monotonic() + timeout
         with self._idle:
-            while self._thread is not None:
+            while self._thread is not None or self._finished is not None:
+                if self._finished is not None:
+                    self._adopt(*self._finished)
+                    continue
                 remaining = None if deadline is None else deadline - time.monotonic()
                 if remaining is not None and remaining <= 0:
                     return False

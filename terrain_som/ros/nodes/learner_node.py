@@ -131,6 +131,7 @@ class LearnerNode(TerrainSomNode):
             features_by_stamp=p['features_by_stamp'],
             profile=p['descriptor'],
             recentre_margin=recentre_margin(p),
+            every_refit_point=self.bus is not None,  # in-process replay: same refits each run
         )
         self._published_version = -1
         self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
