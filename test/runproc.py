@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -25,16 +26,29 @@ def start_run(*args: str, state_dir: Path | None = None) -> subprocess.Popen:
     ros = ['--ros-args', '-p', f'learner_node:state_dir:={state_dir}'] if state_dir else []
     if ros and '--ros-args' in args:
         ros = ros[1:]  # add the parameter to the caller's --ros-args
+    # files, not pipes: a pipe nobody reads fills (64 KiB) and blocks the nodes' logging
+    logs = (tempfile.TemporaryFile('w+'), tempfile.TemporaryFile('w+'))
     proc = subprocess.Popen(
         [sys.executable, '-m', 'terrain_som', 'run', *args, *ros],
         cwd=REPO,
         env=dict(os.environ),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        stdout=logs[0],
+        stderr=logs[1],
         text=True,
     )
+    proc.logs = logs
     _RUNNING.append(proc)
     return proc
+
+
+def run_output(proc: subprocess.Popen) -> tuple[str, str]:
+    """(stdout, stderr) of a process of :func:`start_run` so far."""
+    texts = []
+    for log in proc.logs:
+        log.flush()
+        log.seek(0)
+        texts.append(log.read())
+    return texts[0], texts[1]
 
 
 def run_to_exit(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
@@ -53,11 +67,14 @@ def stop_run(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 30.0) 
     """Send ``sig`` and wait; return (exit code, stdout, stderr); fail if it hangs."""
     proc.send_signal(sig)
     try:
-        out, err = proc.communicate(timeout=timeout)
+        proc.wait(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.kill()
-        out, err = proc.communicate()
-        pytest.fail(f'terrain_som run did not stop within {timeout} s: {err[-2000:]}')
+        proc.wait()
+        pytest.fail(
+            f'terrain_som run did not stop within {timeout} s: {run_output(proc)[1][-2000:]}'
+        )
+    out, err = run_output(proc)
     return proc.returncode, out, err
 
 
@@ -68,7 +85,7 @@ def wait_until(predicate, timeout: float, what: str, proc: subprocess.Popen | No
         if predicate():
             return
         if proc is not None and proc.poll() is not None:
-            raise AssertionError(f'terrain_som run exited: {proc.stderr.read()[-3000:]}')
+            raise AssertionError(f'terrain_som run exited: {run_output(proc)[1][-3000:]}')
         time.sleep(0.1)
     raise AssertionError(f'timed out after {timeout} s waiting for {what}')
 
@@ -79,4 +96,4 @@ def kill_leftovers() -> None:
         proc = _RUNNING.pop()
         if proc.poll() is None:
             proc.kill()
-            proc.communicate()
+            proc.wait()

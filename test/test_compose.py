@@ -11,7 +11,7 @@ import signal
 import time
 
 import pytest
-from runproc import run_to_exit, start_run, stop_run, wait_until
+from runproc import run_output, run_to_exit, start_run, stop_run, wait_until
 
 from terrain_som.ros import topics
 from terrain_som.ros.compose import NODE_NAMES
@@ -37,7 +37,7 @@ def test_run_graph_is_visible_and_stops_cleanly_on_sigterm(tmp_path) -> None:
         wait_until(
             lambda: set(NODE_NAMES) <= names() or proc.poll() is not None, 60, 'the five nodes'
         )
-        assert proc.poll() is None, proc.stderr.read()[-2000:]
+        assert proc.poll() is None, run_output(proc)[1][-2000:]
         assert set(NODE_NAMES) <= names()
 
         expected = {
