@@ -24,6 +24,8 @@ from terrain_som.core.geometry import rpy_to_quaternion
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import stamp_to_seconds
 
+pytestmark = pytest.mark.ros  # the node runs on rclpy (a LocalBus, no DDS traffic)
+
 CSV = ('proprioception', 'wild_visual_navigation', 'current_robot_twist_short.csv')
 
 

@@ -318,7 +318,8 @@ def test_bad_shapes_raise():
 
 
 def test_default_predictor_is_som_knn_predict():
-    som = pytest.importorskip('terrain_som.core.som')
+    from terrain_som.core import som
+
     rng = np.random.default_rng(8)
     image, protos, _ = random_problem(rng)
     default = predict_cost_grid(image, protos, k=3)

@@ -374,7 +374,6 @@ PRODUCERS = {
     topics.COSTMAP: (CostmapNode, 'costmap.published'),
 }
 NODES = (FeatureNode, ProprioceptionNode, LearnerNode, CostmapNode, PlannerNode)
-STATS = {'published': 0, 'valid': 0, 'batches': 0}
 
 
 @pytest.fixture(scope='module')
@@ -528,7 +527,8 @@ def _publish_batch(g, topic, msgs):
     suppress_health_check=list(HealthCheck),
 )
 @given(data=st.data())
-def test_fuzzed_messages_on_every_topic_are_counted_and_survived(graph, data):
+def _fuzz(graph, stats: dict, data) -> None:
+    """One hypothesis example: a batch of fuzzed (and some valid) messages on every topic."""
     for topic, (_, strategy, _, _) in FUZZED.items():
         n = data.draw(st.integers(8, 16), label='batch')
         msgs = [
@@ -536,8 +536,25 @@ def test_fuzzed_messages_on_every_topic_are_counted_and_survived(graph, data):
             for _ in range(n)
         ]
         _publish_batch(graph, topic, msgs)
-        STATS['published'] += len(msgs)
-    STATS['batches'] += 1
+        stats['published'] += len(msgs)
+    stats['batches'] += 1
+
+
+@pytest.fixture(scope='module')
+def fuzzed(graph) -> dict:
+    """The module's graph after 25 fuzz batches; what was sent (each test may run alone)."""
+    stats = {'published': 0, 'batches': 0}
+    _fuzz(graph, stats)
+    # settled: every node has published diagnostics since (its timers ran, backlogs done)
+    graph.diag.clear()
+    names = {f'terrain_som: {cls.NODE_NAME}' for cls in NODES}
+    _wait(lambda: names <= {s.name for m in list(graph.diag) for s in m.status}, 10, 'settling')
+    return stats
+
+
+def test_fuzzed_messages_on_every_topic_are_counted_and_survived(graph, fuzzed):
+    assert fuzzed['batches'] == 25
+    assert all(graph.node(cls).lifecycle_state == 'active' for cls in NODES)
 
 
 def record_figure(name: str, value) -> None:
@@ -552,8 +569,8 @@ def record_figure(name: str, value) -> None:
         Path(path).write_text(json.dumps(figures, indent=1))
 
 
-def test_after_fuzzing_every_reason_was_exercised_and_no_node_stopped(graph):
-    assert STATS['published'] >= 2000
+def test_after_fuzzing_every_reason_was_exercised_and_no_node_stopped(graph, fuzzed):
+    assert fuzzed['published'] >= 2000
     c = {cls: graph.node(cls).counters for cls in NODES}
     for key in (
         'cloud.malformed',
@@ -639,11 +656,16 @@ def test_after_fuzzing_every_reason_was_exercised_and_no_node_stopped(graph):
     )
     record_figure(
         'fuzz',
-        {'messages': STATS['published'], 'rejected': rejected, 'topics': len(FUZZED), 'errors': 0},
+        {
+            'messages': fuzzed['published'],
+            'rejected': rejected,
+            'topics': len(FUZZED),
+            'errors': 0,
+        },
     )
 
 
-def test_valid_data_after_fuzzing_gives_correct_outputs(graph):
+def test_valid_data_after_fuzzing_gives_correct_outputs(graph, fuzzed):
     g = graph
     # feature node: a plane in a region no fuzzed value reaches (x, y in 12..12.4 m)
     _quiet(g)
