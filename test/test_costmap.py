@@ -10,29 +10,18 @@ from hypothesis import strategies as st
 from terrain_som.core.costmap import CostScale, predict_cost_grid
 
 
-# ---------------------------------------------------------------------------------------
-# Local reference k-NN prediction (test double of terrain_som.core.som.knn_predict): per row,
-# inverse-distance weights 1 / (d + 1e-12) over the k nearest prototypes in input space;
-# an exact match returns that prototype's outputs.  Deliberately a plain Python loop.
-# ---------------------------------------------------------------------------------------
 def reference_knn(prototypes, F, k=3, inputs=slice(0, 5), return_distance=False):
+    """The project's one reference k-NN (terrain_som.core.som.reference.knn_predict, brute
+    force in float64) as a costmap predictor: rows with a NaN get NaN."""
+    from terrain_som.core.som import reference
+
     protos = np.asarray(prototypes, dtype=float)
-    X = protos[:, inputs]
-    out_cols = [j for j in range(protos.shape[1]) if j not in range(protos.shape[1])[inputs]]
-    Y = protos[:, out_cols]
-    pred = np.full((len(F), len(out_cols)), np.nan)
-    dist = np.full(len(F), np.nan)
-    for i, f in enumerate(np.asarray(F, dtype=float)):
-        if np.any(np.isnan(f)):
-            continue
-        d = np.sqrt(((X - f) ** 2).sum(axis=1))
-        order = np.argsort(d, kind='stable')[:k]
-        dist[i] = d[order[0]]
-        if d[order[0]] == 0.0:
-            pred[i] = Y[order[0]]
-            continue
-        wts = 1.0 / (d[order] + 1e-12)
-        pred[i] = (wts[:, None] * Y[order]).sum(axis=0) / wts.sum()
+    F = np.asarray(F, dtype=float)
+    n_out = protos.shape[1] - len(range(protos.shape[1])[inputs])
+    pred, dist = np.full((len(F), n_out), np.nan), np.full(len(F), np.nan)
+    ok = ~np.isnan(F).any(axis=1)
+    if ok.any():
+        pred[ok], dist[ok] = reference.knn_predict(protos, F[ok], k=k, inputs=inputs)
     return (pred, dist) if return_distance else pred
 
 
