@@ -39,3 +39,23 @@ def _no_run_outlives_its_test():
     from runproc import kill_leftovers
 
     kill_leftovers()
+
+
+# -- how long each group took (printed at the end of every run) -------------------------
+_GROUP_SECONDS: dict[str, float] = {}
+
+
+def pytest_runtest_logreport(report) -> None:
+    """Sum setup + call + teardown time per test module (a group)."""
+    group = report.nodeid.split('::', 1)[0]
+    _GROUP_SECONDS[group] = _GROUP_SECONDS.get(group, 0.0) + report.duration
+
+
+def pytest_terminal_summary(terminalreporter) -> None:
+    if not _GROUP_SECONDS:
+        return
+    total = sum(_GROUP_SECONDS.values())
+    terminalreporter.section('time per test module')
+    for group, seconds in sorted(_GROUP_SECONDS.items(), key=lambda kv: -kv[1]):
+        terminalreporter.write_line(f'{seconds:8.1f} s  {100 * seconds / total:5.1f} %  {group}')
+    terminalreporter.write_line(f'{total:8.1f} s  total in tests')
