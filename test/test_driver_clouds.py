@@ -209,9 +209,9 @@ def test_feature_node_gives_the_same_features_for_every_driver_layout_over_dds(k
             g.wait_matched_publishers(topics.FEATURES)
             odom = g.publisher(odom_type(), topics.ODOM, topics.reliable_qos(10))
             points = g.publisher(PointCloud2, topics.CAMERA_POINTS, topics.reliable_qos(2))
-            for t in (10.0, 10.2):
+            for k, t in enumerate((10.0, 10.2)):  # one at a time: it keeps the newest pose
                 odom.publish(_odom(t, 1.0, 2.0))
-            g.wait_for(lambda n=node: n.counters['odom.accepted'] == 2, 20, 'odometry')
+                g.wait_for(lambda n=node, k=k: n.counters['odom.accepted'] == k + 1, 20, 'odom')
             msg = driver_cloud(
                 xyz,
                 words,
