@@ -10,6 +10,7 @@
   (FASTRTPS_DEFAULT_PROFILES_FILE=.../fastdds_large_data.xml).  `terrain_som run` uses it
   unless FASTRTPS_DEFAULT_PROFILES_FILE (or FASTDDS_DEFAULT_PROFILES_FILE) is set already.
   Segments live in /dev/shm; `fastdds shm clean` removes those of crashed processes.
+  It also caps what a reader queues (the data_reader profile below): 1,000 samples.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
