@@ -34,8 +34,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
-
 from terrain_som.ros import topics
 
 #: [s] after the replay, the outputs count as settled when nothing new came for this long.
@@ -108,8 +106,18 @@ def reference_cycles(bag: Path, work: Path) -> dict:
         from rclpy.serialization import deserialize_message
 
         grid = deserialize_message(bytes(last_costmap.rawdata), OccupancyGrid)
-        known = int((np.asarray(grid.data) >= 0).sum())
+        known = costmap_cells(grid, (math.nan, math.nan))[0]
     return {'cycles': cycles, 'wall_s': wall, 'known_cells': known}
+
+
+def costmap_cells(grid, xy: tuple[float, float]) -> tuple[int, bool]:
+    """(known cells, whether the cell at map point ``xy`` [m] is known) of an OccupancyGrid."""
+    from terrain_som.core.grid import GridGeometry
+    from terrain_som.ros.conversions import grid_info, occupancy_grid_to_array
+
+    values, info = occupancy_grid_to_array(grid), grid_info(grid)
+    cell = GridGeometry(info.resolution, (info.origin_x, info.origin_y), values.shape).cell(*xy)
+    return int((values >= 0).sum()), cell is not None and bool(values[cell] >= 0)
 
 
 class Probe:
@@ -192,14 +200,10 @@ class Probe:
 
     def nudge_clock(self, t_end: float, steps: int = 3) -> None:
         """/clock past the bag's end, 1 s of sim time a step, so sim-time timers fire."""
-        from rosgraph_msgs.msg import Clock
-
-        from terrain_som.ros.conversions import seconds_to_stamp
-
         with self.lock:
             self.diagnostics.clear()
         for k in range(1, steps + 1):
-            self.clock_pub.publish(Clock(clock=seconds_to_stamp(t_end + 1.01 * k)))
+            self.clock_step(t_end + 1.01 * k)
             time.sleep(0.5)
 
     def clock_step(self, t: float) -> None:
@@ -358,12 +362,7 @@ def measure(
         with probe.lock:
             grid = probe.costmap
         if grid is not None:
-            out['known_cells'] = int((np.asarray(grid.data) >= 0).sum())
-            gx, gy = truth['demo']['goal']
-            o, res = grid.info.origin.position, grid.info.resolution
-            row, col = int((gy - o.y) // res), int((gx - o.x) // res)
-            inside = 0 <= row < grid.info.height and 0 <= col < grid.info.width
-            out['goal_known'] = inside and grid.data[row * grid.info.width + col] >= 0
+            out['known_cells'], out['goal_known'] = costmap_cells(grid, truth['demo']['goal'])
     finally:
         if probe is not None:
             probe.close()
