@@ -40,12 +40,16 @@
     min_range: 0.1           # points closer than this to the camera are invalid [m]
                              # (as are NaN points and exact (0, 0, 0), RealSense's "no depth")
     publish_rate: 1.0        # rate of /terrain_som/features [Hz]
-    cloud_queue_depth: 1     # clouds waiting for the callback; 1 = always the newest frame
+    cloud_queue_depth: 4     # clouds waiting for the callback (the integration worker still
+                             # takes the newest); 1 loses every cloud a newer one replaces
+                             # before its turn (a quarter of them in a 15x replay)
     integrate_rate: 0.0      # most clouds integrated per second, by stamp [Hz]; 0 = as many
                              # as the node keeps up with (a busy node takes the newest)
     cloud_reliability: auto  # auto adapts to the camera driver (most offer best effort);
                              # reliable / best_effort force one
-    odom_buffer: 5.0         # span of the odometry buffer used to place clouds [s]
+    odom_buffer: 30.0        # span of the odometry buffer used to place clouds [s]; it must
+                             # span the lag of a cloud behind the newest odometry (up to
+                             # 15 s of bag time in a 15x replay of a saturated process)
     # Static base_link -> camera optical frame extrinsic (REP-103 optical: z forward,
     # x right, y down); matches the simulator's hexapod (terrain_som/sim/camera.py).
     camera_x: 0.12           # [m]

@@ -279,3 +279,26 @@ def test_input_reliability_matches_sensor_data_publishers(reliability, matches):
         else:
             time.sleep(2.0)  # discovery has long happened; the QoS are incompatible
             assert pub.get_subscription_count() == 0
+
+
+@pytest.mark.parametrize('name', ['proprioception', 'learner'])
+def test_arrival_clocks_tick_on_wall_time_under_use_sim_time(name, tmp_path):
+    """The silent-stream and pairing waits count wall seconds, whatever /clock does.
+
+    Under use_sim_time a timer of the node's clock runs at the replay's speed: in a 15x
+    replay a 0.4 s hiccup of the IMU was 5.5 s of /clock and dropped three gait windows
+    as "imu silent".  Here no /clock is published (the node's clock stays at 0), so the
+    arrival clock advances only if its tick runs on the steady clock.
+    """
+    from terrain_som.ros.nodes.learner_node import LearnerNode
+
+    cls, extra = {
+        'proprioception': (ProprioceptionNode, {}),
+        'learner': (LearnerNode, {'state_dir': str(tmp_path / 'state')}),
+    }[name]
+    with RosGraph({cls: {'use_sim_time': True, **extra}}) as g:
+        node = g.node(cls)
+        # TICK_S = 0.5 s of wall time: two ticks within a few seconds even on a busy
+        # machine; on /clock's time, none ever
+        g.wait_for(lambda: node.timing.get('tick', [0])[0] >= 2, 10, 'two arrival ticks')
+        assert node.get_clock().now().nanoseconds == 0  # sim time stood still

@@ -177,7 +177,8 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _f('publish_rate', 'rate of /terrain_som/features [Hz]', 0.0, 100.0, exclusive_low=True),
         _i(
             'cloud_queue_depth',
-            'clouds kept waiting for the callback (1: newest only)',
+            'clouds kept waiting for the callback (1: the newest only; a busy node loses '
+            'the others)',
             1,
             100,
             read_only=True,

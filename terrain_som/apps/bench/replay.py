@@ -35,6 +35,7 @@ import time
 from pathlib import Path
 
 from terrain_som.ros import topics
+from terrain_som.ros.compose import NODE_NAMES
 
 #: [s] after the replay, the outputs count as settled when nothing new came for this long.
 SETTLE_S = 10.0
@@ -326,7 +327,7 @@ def measure(
         step = 3
         while time.monotonic() < wait_end:
             with probe.lock:
-                diagnosed = {'proprioception_node', 'learner_node'} <= set(probe.diagnostics)
+                diagnosed = set(NODE_NAMES) <= set(probe.diagnostics)  # every node's last word
                 planned = path is not None or probe.path is not None  # a path, if none yet
             if diagnosed and planned:
                 break

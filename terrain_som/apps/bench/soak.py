@@ -379,7 +379,7 @@ def table(r: dict) -> str:
         ),
         ('clouds published (640 x 480)', f'{r["published"]["cloud"]}'),
         (
-            'clouds received by the feature node (depth 1: the newest)',
+            'clouds received by the feature node (reader cloud_queue_depth deep)',
             f'{r.get("clouds_received", "not recorded")}',
         ),
         (

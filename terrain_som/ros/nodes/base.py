@@ -97,6 +97,7 @@ class _Periodic:
     callback: Callable
     rate_param: str | None
     handle: Any = None  # rclpy Timer or a LocalBus entry
+    steady: bool = False  # DDS: on the steady clock, whatever use_sim_time says
 
 
 class TerrainSomNode(LifecycleNode):
@@ -367,19 +368,33 @@ class TerrainSomNode(LifecycleNode):
         self._own_services.append(srv)
         return srv
 
-    def periodic(self, period: float, callback: Callable, rate_param: str | None = None) -> None:
+    def periodic(
+        self,
+        period: float,
+        callback: Callable,
+        rate_param: str | None = None,
+        steady: bool = False,
+    ) -> None:
         """Call ``callback`` every ``period`` s while active (of bag time under a local bus).
 
         With ``rate_param`` the period follows ``1 / params[rate_param]`` [Hz] when that
-        parameter is changed at run time.
+        parameter is changed at run time.  Over DDS the period is of the node's clock (bag
+        time under ``use_sim_time``), or with ``steady`` of the steady clock: an arrival
+        clock (a stream silent for so many seconds) must not run 15 times faster in a 15x
+        replay, where a 0.4 s hiccup of one stream was 5.5 s of /clock.
         """
         self._periodics.append(
-            _Periodic(period, self.guarded(callback.__name__)(callback), rate_param)
+            _Periodic(period, self.guarded(callback.__name__)(callback), rate_param, steady=steady)
         )
 
     def _create_periodic(self, per: _Periodic) -> None:
         if self.bus is not None:
             per.handle = self.bus.add_periodic(per.period, per.callback)
+        elif per.steady:
+            from rclpy.clock import Clock, ClockType
+
+            clock = Clock(clock_type=ClockType.STEADY_TIME)
+            per.handle = self.create_timer(per.period, per.callback, clock=clock)
         else:
             per.handle = self.create_timer(per.period, per.callback)
 

@@ -1,10 +1,12 @@
 """feature_node: RGB-D clouds -> per-cell shape and CIELAB features in the map frame.
 
-Subscribes /camera/points (cloud_reliability, keep last cloud_queue_depth, by default 1:
-the newest frame, DDS replaces stale ones) and /odom (keep last 1 as well: a node that
-falls behind takes the newest pose with the newest cloud; with every sample its poses
-lagged the clouds by up to 100 s of bag time in a 15x replay and clouds went unplaced,
-docs/fast_replay.md); places each cloud with the core's
+Subscribes /camera/points (cloud_reliability, keep last cloud_queue_depth, by default 4:
+a cloud waits behind the process's queued IMU and odometry, and at depth 1 a newer one
+replaced it meanwhile, a quarter of the clouds of a 15x replay; the worker below still
+integrates the newest) and /odom (keep last 1: a node that falls behind takes the newest
+pose; with every sample its poses lagged the clouds by up to 100 s of bag time in a 15x
+replay and clouds went unplaced; odom_buffer, 30 s, covers a cloud's lag behind the
+newest pose, docs/fast_replay.md); places each cloud with the core's
 :class:`terrain_som.core.features.placement.CloudPlacer` (the odometry pose interpolated
 at the cloud's stamp and the static base_link -> camera extrinsic, parameters camera_*,
 or as it is when its frame_id equals map_frame); keeps the per-cell statistics in a

@@ -148,7 +148,7 @@ class LearnerNode(TerrainSomNode):
         )
         self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs, topics.stream_qos())
         self.periodic(0.5, self.publish_model)
-        self.periodic(TICK_S, self.tick)
+        self.periodic(TICK_S, self.tick, steady=True)  # arrival time: wall, not /clock
         self.service(SetBool, '~/set_learning', self.on_set_learning)
         self.service(Trigger, '~/save', self.on_save)
         self.service(Trigger, '~/reset', self.on_reset)

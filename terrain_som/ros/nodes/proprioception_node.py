@@ -52,7 +52,7 @@ class ProprioceptionNode(TerrainSomNode):
         self.subscribe(BatteryState, topics.BATTERY, self.on_battery, q)
         self.subscribe(Odometry, topics.ODOM, self.on_odom, q, shared=True)
         self.subscribe(Imu, topics.IMU, self.on_imu, q)
-        self.periodic(TICK_S, self.tick)
+        self.periodic(TICK_S, self.tick, steady=True)  # arrival time: wall, not /clock
         self.watch_inputs('battery', 'odom', 'imu')
         self.tf = tf_source(self)
 
