@@ -61,3 +61,17 @@ def test_few_flat_modules_and_none_too_long():
         if (n := len(p.read_text().splitlines())) > 800
     }
     assert long == {}
+
+
+def test_no_module_probes_which_som_class_it_holds():
+    """Both SOM classes have the model interface: no getattr with a default for it."""
+    import re
+
+    names = ('raw_prototypes', 'prediction_table', 'scaler_', 'is_fitted', 'feature_space')
+    probe = re.compile(r"getattr\([^)]*'(" + '|'.join(names) + r")'")
+    found = [
+        f'{p.relative_to(PACKAGE)}: {m.group(0)}'
+        for p in PACKAGE.rglob('*.py')
+        for m in probe.finditer(p.read_text())
+    ]
+    assert not found, found

@@ -350,3 +350,34 @@ def test_terrain_map_predicts_a_scaled_model_from_its_message_and_scaler():
     assert not np.allclose(smooth.costs[known], got.costs[known])
     with pytest.raises(ValueError, match='smoothing_radius'):
         tmap.configure(smoothing_radius=-1)
+
+
+@pytest.mark.parametrize('name', ['paper', 'extended'])
+def test_both_som_classes_answer_one_model_interface(name):
+    """raw_prototypes, prediction_table, feature_space and scaler_ on either SOM class.
+
+    Callers (costmap, terrain types, learner, the model message) use these without
+    asking which class they hold: the k-NN over ``prediction_table`` of the features in
+    ``feature_space`` is the model's own ``predict``, and ``raw_prototypes`` are in
+    descriptor units (the scaler's inverse of the engine's prototypes, or those).
+    """
+    from terrain_som.core.som import knn_predict
+    from terrain_som.core.som.scaled import som_class_for
+
+    prof = get_profile(name)
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(120, prof.dim)) * np.linspace(0.1, 10.0, prof.dim) + 5.0
+    som = som_class_for(prof)(rows=4, cols=4, dim=prof.dim, seed=1).fit(X, epochs=20)
+    nf = prof.n_features
+    F = X[:15, :nf] + 0.01
+    ours = knn_predict(som.prediction_table, som.feature_space(F), k=3, inputs=slice(0, nf))
+    np.testing.assert_array_equal(ours, som.predict(F, k=3, inputs=slice(0, nf)))
+    if som.scaler_ is None:
+        assert type(som) is SelfOrganizingMap
+        np.testing.assert_array_equal(som.raw_prototypes, som.prototypes)
+        np.testing.assert_array_equal(som.prediction_table, som.prototypes)
+    else:
+        np.testing.assert_allclose(som.raw_prototypes, som.scaler_.inverse(som.prototypes))
+        np.testing.assert_allclose(som.feature_space(F), som.scaler_.transform_features(F))
+    # costs in their units in both tables: the prediction's costs come from there
+    np.testing.assert_allclose(som.prediction_table[:, nf:], som.raw_prototypes[:, nf:])

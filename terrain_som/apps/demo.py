@@ -159,10 +159,10 @@ def _batch_path_cost(nodes: dict, start, goal, true_cost: np.ndarray) -> float:
     _, T = ln.learner.trail()
     hyper = {k: p[k] for k in ('rows', 'cols', 'gain', 'learning_rate', 'gain_decay')}
     batch = default_som_class(prof)(seed=0, dim=prof.dim, **hyper).fit(T, epochs=p['epochs'])
-    protos = getattr(batch, 'raw_prototypes', batch.prototypes)
+    protos = batch.raw_prototypes
     tmap = cn.map
     tmap.observe_model(protos.reshape(p['rows'], p['cols'], prof.dim), checksum=-1)
-    scaler = getattr(batch, 'scaler_', None)
+    scaler = batch.scaler_
     if scaler is not None:
         tmap.observe_model_info({'checksum': -1, 'scaler': scaler.to_dict()})
     products = tmap.update()

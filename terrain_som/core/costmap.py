@@ -296,10 +296,7 @@ def model_inputs(feature_image: np.ndarray, model) -> tuple[np.ndarray, np.ndarr
     gives the scaled image and its ``prediction_table`` (novelty distances are then in
     the scaled space); the paper's SOM gives the image and its prototypes unchanged.
     """
-    table = getattr(model, 'prediction_table', None)
-    if table is None:
-        return np.asarray(feature_image, dtype=np.float64), model.prototypes
-    return model.scaler_.transform_features(feature_image), table
+    return model.feature_space(feature_image), model.prediction_table
 
 
 class CostGridPredictor:

@@ -284,7 +284,7 @@ def clustering_space(som: Any) -> np.ndarray:
     A scaled SOM's ``raw_prototypes`` (features and costs unscaled); the paper's SOM's
     ``prototypes`` as they are.  See the module docstring for why not the scaled space.
     """
-    return np.asarray(getattr(som, 'raw_prototypes', som.prototypes), dtype=np.float64)
+    return np.asarray(som.raw_prototypes, dtype=np.float64)
 
 
 def identify_types(

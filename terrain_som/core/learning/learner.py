@@ -290,7 +290,7 @@ class OnlineLearner:
             self._load_types()
         if self._closed or self._thread is not None or self._types is not None:
             return
-        if self._base <= 0 or not getattr(self._model, 'is_fitted', False):
+        if self._base <= 0 or not self._model.is_fitted:
             return
         protos, base = clustering_space(self._model), self._base
 
@@ -320,7 +320,7 @@ class OnlineLearner:
         learning goes on in memory and the trail, which is written first, keeps every
         descriptor, so the next successful save (or a rebuild) loses nothing.
         """
-        if not getattr(self._model, 'is_fitted', True):
+        if not self._model.is_fitted:
             return
         try:
             self._counters['last_save_time'] = self.state.save(
@@ -704,7 +704,7 @@ class OnlineLearner:
         """
         with self._lock:
             c, types = self._counters, self._types
-            scaler = getattr(self._model, 'scaler_', None)
+            scaler = self._model.scaler_
             refit_time = c['last_refit_time']
             return {
                 'version': int(self._version),
@@ -748,7 +748,7 @@ class OnlineLearner:
     def _qe_locked(self, X: np.ndarray | None) -> float:
         if X is None:
             X = self._trail.load()[1]
-        if len(X) == 0 or not getattr(self._model, 'is_fitted', True):
+        if len(X) == 0 or not self._model.is_fitted:
             return float('nan')
         return float(self._model.quantization_error(X))
 

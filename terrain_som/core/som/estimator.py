@@ -157,6 +157,25 @@ class SelfOrganizingMap:
         """(rows, cols, dim) copy of the prototypes (the shape sent over ROS)."""
         return self.prototypes.reshape(self.rows, self.cols, self.dim)
 
+    # -- the model interface every SOM class has (the scaled one overrides these) ----
+    #: The descriptor scaler of a scaled profile; None: the engine learns in descriptor
+    #: units (this class, the paper's SOM).
+    scaler_ = None
+
+    @property
+    def raw_prototypes(self) -> np.ndarray:
+        """(rows*cols, dim) prototypes in descriptor units (W, m/s, rad^2 for the costs)."""
+        return self.prototypes
+
+    @property
+    def prediction_table(self) -> np.ndarray:
+        """(rows*cols, dim) k-NN table: features as feature_space gives them, costs in units."""
+        return self.prototypes
+
+    def feature_space(self, F: np.ndarray) -> np.ndarray:
+        """Features (..., n_features) in their units -> the space of prediction_table."""
+        return np.asarray(F, dtype=np.float64)
+
     def _require_fitted(self, what: str) -> None:
         if self._wt is None:
             raise ValueError(f'{what}: the SOM is not fitted yet; call fit or partial_fit')

@@ -189,6 +189,10 @@ class ScaledSelfOrganizingMap(SelfOrganizingMap):
         P[:, nf:] = self.raw_prototypes[:, nf:]
         return P
 
+    def feature_space(self, F: np.ndarray) -> np.ndarray:
+        """Features (..., n_features) in their units, scaled as prediction_table's."""
+        return self.scaler_.transform_features(F)
+
     def predict(
         self,
         F: np.ndarray,

@@ -72,7 +72,7 @@ def model_message(som) -> Float32MultiArray:
 
     In descriptor units: a scaled SOM's ``raw_prototypes`` (its scaler goes in model_info).
     """
-    protos = getattr(som, 'raw_prototypes', som.prototypes).reshape(som.rows, som.cols, -1)
+    protos = som.raw_prototypes.reshape(som.rows, som.cols, -1)
     return array_to_multiarray(protos.astype('float32'), labels=list(topics.MODEL_DIM_LABELS))
 
 
@@ -315,7 +315,7 @@ class LearnerNode(TerrainSomNode):
 
     def publish_model(self) -> None:
         som = self.learner.model
-        if som is None or not getattr(som, 'is_fitted', False):
+        if som is None or not som.is_fitted:
             return
         if self.learner.version == self._published_version:
             return
