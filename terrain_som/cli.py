@@ -13,7 +13,7 @@ import sys
 #: Subcommand -> (module with ``main(argv) -> int``, one-line help).
 COMMANDS: dict[str, tuple[str, str]] = {
     'run': ('terrain_som.ros.compose', 'run all five nodes in one process'),
-    'simulate': ('terrain_som.sim.cli', 'generate simulated data: yard bag, trails, zigzag'),
+    'simulate': ('terrain_som.ros.simulate', 'generate simulated data: yard bag, trails, zigzag'),
     'replay': ('terrain_som.ros.replay_cli', 'replay a rosbag2 bag (MCAP or sqlite3) with /clock'),
     'bag': ('terrain_som.ros.bag_cli', 'look into a rosbag2 bag: bag info PATH [--json]'),
     'demo': ('terrain_som.apps.demo', 'learn from the simulated yard bag and draw the results'),
@@ -22,7 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'inspect': ('terrain_som.ros.introspect', 'list topics, rates and the latest model/costmap'),
     'params': ('terrain_som.ros.params_doc', 'print the parameter reference of every node'),
     'borealtc': (
-        'terrain_som.eval.borealtc',
+        'terrain_som.ros.borealtc',
         "a real Husky's raw IMU, currents, wheel speeds through the proprioception node",
     ),
 }

@@ -1,7 +1,7 @@
 """A real robot's raw IMU, motor currents and wheel speeds through the proprioception node.
 
 BorealTC (fixture ``proprioception/borealtc``): a Husky on asphalt, flooring and snow,
-three runs each, written into one bag by terrain_som.eval.borealtc (Imu without
+three runs each, written into one bag by terrain_som.ros.borealtc (Imu without
 orientation, Odometry from the wheel speeds, BatteryState 24 V x (curL + curR)) and
 replayed in process.  The expected windows, c1 and c2 are computed here from the CSV
 with numpy, c3 is compared with a plain complementary filter.
@@ -17,6 +17,7 @@ from fixtures import MISSING, fixture
 from scipy.stats import spearmanr
 
 from terrain_som.eval import borealtc
+from terrain_som.ros import borealtc as boreal_bag
 
 L, MAX_GAP, MIN_DISTANCE, TRACK = 10.0, 1.0, 0.02, 0.555
 
@@ -27,8 +28,8 @@ def replayed(tmp_path_factory):
     if root is None:
         pytest.skip(MISSING)
     bag = tmp_path_factory.mktemp('borealtc') / 'bag'
-    runs = borealtc.write_borealtc_bag(root, bag)
-    costs, counters = borealtc.gait_costs(bag)
+    runs = boreal_bag.write_borealtc_bag(root, bag)
+    costs, counters = boreal_bag.gait_costs(bag)
     return runs, costs, counters
 
 
@@ -165,5 +166,5 @@ def test_wheel_odometry_straight_and_turning_in_place():
 
 
 def test_cli_refuses_a_missing_fixture_folder(tmp_path, capsys):
-    assert borealtc.main([str(tmp_path / 'nothing')]) == 2
+    assert boreal_bag.main([str(tmp_path / 'nothing')]) == 2
     assert 'no such folder' in capsys.readouterr().err

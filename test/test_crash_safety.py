@@ -100,7 +100,7 @@ CHILD = textwrap.dedent("""
 
 @pytest.fixture(scope='module')
 def bag(tmp_path_factory):
-    from terrain_som.sim.cli import write_yard_bag
+    from terrain_som.ros.simulate import write_yard_bag
 
     path = tmp_path_factory.mktemp('crash') / 'yard'
     write_yard_bag(path, seed=0, duration_s=60.0)

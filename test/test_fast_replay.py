@@ -25,7 +25,7 @@ RUN_ARGS = (
 
 @pytest.fixture(scope='module')
 def short_yard(tmp_path_factory):
-    from terrain_som.sim.cli import write_yard_bag
+    from terrain_som.ros.simulate import write_yard_bag
 
     bag = tmp_path_factory.mktemp('fast_replay') / 'yard'
     write_yard_bag(bag, seed=1, duration_s=SECONDS)

@@ -75,3 +75,54 @@ def test_no_module_probes_which_som_class_it_holds():
         for m in probe.finditer(p.read_text())
     ]
     assert not found, found
+
+
+def _imports(path: Path):
+    """(module imported, names taken from it) of every import statement in ``path``."""
+    import ast
+
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, ()
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            yield node.module, tuple(a.name for a in node.names)
+
+
+def _is_ros(module: str) -> bool:
+    top = module.split('.')[0]
+    return module.startswith('terrain_som.ros') or top in FORBIDDEN or top.endswith('_msgs')
+
+
+def test_no_reach_ins_across_layers():
+    """Statically, at any depth (lazy imports too):
+
+    - no module imports another module's ``_private`` name (or a ``_private`` module of
+      terrain_som): what others need is public;
+    - ``core``, ``sim`` and ``eval`` import nothing of ``terrain_som.ros`` or of ROS
+      (the topic contract they share is :mod:`terrain_som.contract`);
+    - ``apps`` (and the rest of the package) import nothing of ``test/``.
+    """
+    tests = {p.stem for p in (PACKAGE.parent / 'test').glob('*.py')} | {'test', 'tests'}
+    found = []
+    for path in sorted(PACKAGE.rglob('*.py')):
+        rel = path.relative_to(PACKAGE)
+        for module, names in _imports(path):
+            private = [n for n in names if n.startswith('_') and not n.startswith('__')]
+            if module.startswith('terrain_som') and (
+                private or any(p.startswith('_') for p in module.split('.')[1:])
+            ):
+                found.append(f'{rel}: private {module} {private}')
+            if rel.parts[0] in ('core', 'sim', 'eval') and _is_ros(module):
+                found.append(f'{rel}: {rel.parts[0]} imports {module}')
+            if module.split('.')[0] in tests:
+                found.append(f'{rel}: imports test module {module}')
+    assert not found, '\n'.join(found)
+
+
+def test_the_reach_in_check_sees_a_private_import(tmp_path):
+    bad = tmp_path / 'bad.py'
+    bad.write_text('def f():\n    from terrain_som.sim.world import _hidden\n    import rclpy\n')
+    assert list(_imports(bad)) == [('terrain_som.sim.world', ('_hidden',)), ('rclpy', ())]
+    assert _is_ros('rclpy') and _is_ros('nav_msgs.msg') and _is_ros('terrain_som.ros.bag')
+    assert not _is_ros('terrain_som.contract')

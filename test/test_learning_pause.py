@@ -173,7 +173,7 @@ def test_any_pause_moment_freezes_the_count_until_resume(tmp_path_factory, pause
 @pytest.fixture(scope='module')
 def walk(tmp_path_factory):
     """70 s of the simulated yard (6 gait cycles) as a bag."""
-    from terrain_som.sim.cli import write_yard_bag
+    from terrain_som.ros.simulate import write_yard_bag
 
     bag = tmp_path_factory.mktemp('bags') / 'yard70'
     write_yard_bag(bag, seed=0, duration_s=70.0)

@@ -32,7 +32,7 @@ pytestmark = pytest.mark.ros
 
 @pytest.fixture(scope='session')
 def short_yard(tmp_path_factory):
-    from terrain_som.sim.cli import write_yard_bag
+    from terrain_som.ros.simulate import write_yard_bag
 
     bag = tmp_path_factory.mktemp('bags') / 'yard_short'
     write_yard_bag(bag, seed=0, duration_s=150.0)
@@ -271,7 +271,7 @@ def test_extended_profile_through_the_nodes(short_yard, tmp_path):
 def mats_demo(tmp_path_factory):
     """The demo pipeline (default profile) on the lightness world's bag."""
     from terrain_som.apps.demo import run_demo
-    from terrain_som.sim.cli import write_scenario_bag
+    from terrain_som.ros.simulate import write_scenario_bag
     from terrain_som.sim.mats import generate_mats
 
     bag = tmp_path_factory.mktemp('bags') / 'mats'

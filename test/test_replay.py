@@ -41,7 +41,7 @@ REMAP = {
 @pytest.fixture(scope='session')
 def bags(tmp_path_factory) -> dict[str, Path]:
     """The yard bag in MCAP and sqlite3, renamed topics, and a truncated MCAP copy."""
-    from terrain_som.sim.cli import write_yard_bag
+    from terrain_som.ros.simulate import write_yard_bag
 
     root = tmp_path_factory.mktemp('replay_bags')
     out = {}
@@ -377,7 +377,7 @@ DDS_SECONDS = 40.0  # DDS replays are paced by the nodes' throughput: a shorter 
 @pytest.fixture(scope='session')
 def dds_bags(tmp_path_factory) -> dict:
     """A 40 s yard bag, its renamed copy, and the in-process reference replay of it."""
-    from terrain_som.sim.cli import write_yard_bag
+    from terrain_som.ros.simulate import write_yard_bag
 
     root = tmp_path_factory.mktemp('dds_bags')
     out = {'mcap': root / 'yard', 'renamed': root / 'yard_renamed'}
@@ -436,8 +436,8 @@ def out_of_step_bag(tmp_path_factory) -> dict:
     replayed at full speed, the executor takes one message per subscription and turn,
     so the battery runs up to 0.8 x 60 s ahead of the IMU in stamp time.
     """
+    from terrain_som.ros.simulate import write_yard_bag
     from terrain_som.sim.camera import CameraModel
-    from terrain_som.sim.cli import write_yard_bag
     from terrain_som.sim.robot import RobotModel
 
     root = tmp_path_factory.mktemp('out_of_step')

@@ -52,7 +52,7 @@ DRIVERS = (topics.CAMERA_POINTS, topics.ODOM, topics.IMU, topics.BATTERY)
 @pytest.fixture(scope='module')
 def walk(tmp_path_factory):
     """75 s of the simulated yard (7 gait cycles) as a bag."""
-    from terrain_som.sim.cli import write_yard_bag
+    from terrain_som.ros.simulate import write_yard_bag
 
     bag = tmp_path_factory.mktemp('bags') / 'yard75'
     write_yard_bag(bag, seed=0, duration_s=75.0)

@@ -298,8 +298,8 @@ def test_cloud_colours_follow_materials():
 
 def test_cloud_message_is_valid():
     pytest.importorskip('rclpy')
+    from terrain_som.ros.sim_messages import cloud_message
     from terrain_som.sim.records import CloudRecord
-    from terrain_som.sim.ros_messages import cloud_message
 
     w = yard_world(0)
     cam = CameraModel()
@@ -357,7 +357,7 @@ def _serialized(sim):
     from rclpy.serialization import serialize_message
 
     from terrain_som.ros.bag import canonical_cdr
-    from terrain_som.sim.ros_messages import to_message
+    from terrain_som.ros.sim_messages import to_message
 
     return [
         (t, ns, canonical_cdr(topics.TYPES[t], serialize_message(to_message(r))))
@@ -388,7 +388,7 @@ def test_yard_short_bag_roundtrip(tmp_path):
     from rosbags.highlevel import AnyReader
 
     from terrain_som.ros.bag import bag_info, deserialize
-    from terrain_som.sim.cli import main
+    from terrain_som.ros.simulate import main
 
     out = tmp_path / 'yard'
     assert (

@@ -39,8 +39,8 @@ DATA_DIR = Path('data')
 
 def yard_bag(data_dir: Path, seed: int = 0, duration_s: float | None = None) -> Path:
     """Path of the cached yard bag for ``seed``; generated when missing or outdated."""
+    from terrain_som.ros.simulate import write_yard_bag
     from terrain_som.sim import SIM_VERSION
-    from terrain_som.sim.cli import write_yard_bag
 
     tag = f'yard-v{SIM_VERSION}-seed{seed}' + (f'-{duration_s:g}s' if duration_s else '')
     bag = data_dir / tag

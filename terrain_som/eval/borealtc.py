@@ -1,11 +1,11 @@
-"""BorealTC (a Husky's raw IMU, motor currents, wheel speeds) as a bag, and its gait costs.
+"""BorealTC (a Husky's raw IMU, motor currents, wheel speeds): runs, odometry, the table.
 
 The fixture ``proprioception/borealtc`` (CC0, LaRocque et al., IROS 2024) has, per
 terrain (ASPHALT, FLOORING, SNOW) and run, ``imu_NN.csv`` (100 Hz: time, wx, wy, wz
 [rad/s], ax, ay, az [m/s^2]) and ``pro_NN.csv`` (6.5 Hz: time, curL, curR [A], velL,
-velR [m/s]).  :func:`write_borealtc_bag` lays every run one after another in one bag
-(each run starts at a multiple of the 10 s window, :data:`RUN_SPACING` after the last
-one ends) as the nodes' inputs:
+velR [m/s]).  :func:`terrain_som.ros.borealtc.write_borealtc_bag` lays every run one
+after another in one bag (each run starts at a multiple of the 10 s window,
+:data:`RUN_SPACING` after the last one ends) as the nodes' inputs:
 
 - ``sensor_msgs/Imu`` without orientation (``orientation_covariance[0] = -1``, REP-145,
   the quaternion zero), frame ``base_link``: the raw IMU;
@@ -16,17 +16,15 @@ one ends) as the nodes' inputs:
   curL + curR: the two sides' motor drivers draw from the one 24 V battery in parallel, so
   the battery current is their sum (less the electronics' share, not recorded).
 
-:func:`gait_costs` replays the bag through the proprioception node (in process,
-deterministic); :func:`terrain_table` gives per terrain the windows, mean c1, c2, c3
-and, for contrast, c3 of the accelerometer-only roll (``terrain_som borealtc``).
+:func:`terrain_som.ros.borealtc.gait_costs` replays the bag through the proprioception
+node (in process, deterministic); :func:`terrain_table` gives per terrain the windows,
+mean c1, c2, c3 and, for contrast, c3 of the accelerometer-only roll (``terrain_som
+borealtc``).
 """
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -91,100 +89,6 @@ def odometry_pose(pro: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     return np.cumsum(vx * np.cos(yaw) * dt), np.cumsum(vx * np.sin(yaw) * dt), yaw, vx
 
 
-def _time(ns: int):
-    from builtin_interfaces.msg import Time
-
-    return Time(sec=int(ns // 10**9), nanosec=int(ns % 10**9))
-
-
-def messages(run: Run):
-    """(bag time [ns], topic, message) of one run: Imu, Odometry, BatteryState."""
-    from nav_msgs.msg import Odometry
-    from sensor_msgs.msg import BatteryState, Imu
-
-    from terrain_som.core.geometry import quaternion_from_yaw
-    from terrain_som.ros import topics
-
-    out = []
-    for ns, row in zip(stamp_ns(run.start + run.imu[:, 0]), run.imu):
-        m = Imu()
-        m.header.stamp, m.header.frame_id = _time(ns), 'base_link'
-        m.orientation.w = 0.0  # no orientation (REP-145)
-        m.orientation_covariance[0] = -1.0
-        m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = map(float, row[1:4])
-        a = m.linear_acceleration
-        a.x, a.y, a.z = map(float, row[4:7])
-        out.append((int(ns), topics.IMU, m))
-    x, y, yaw, vx = odometry_pose(run.pro)
-    for i, ns in enumerate(stamp_ns(run.start + run.pro[:, 0])):
-        o = Odometry()
-        o.header.stamp, o.header.frame_id, o.child_frame_id = _time(ns), 'odom', 'base_link'
-        o.pose.pose.position.x, o.pose.pose.position.y = float(x[i]), float(y[i])
-        q = o.pose.pose.orientation
-        q.x, q.y, q.z, q.w = quaternion_from_yaw(float(yaw[i]))
-        o.twist.twist.linear.x = float(vx[i])
-        o.twist.twist.angular.z = float((run.pro[i, 4] - run.pro[i, 3]) / HUSKY_TRACK)
-        b = BatteryState(voltage=NOMINAL_VOLTAGE, current=float(run.pro[i, 1] + run.pro[i, 2]))
-        b.header.stamp = _time(ns)
-        out += [(int(ns), topics.ODOM, o), (int(ns), topics.BATTERY, b)]
-    return out
-
-
-def write_borealtc_bag(root: str | Path, out: str | Path, storage: str = 'mcap') -> list[Run]:
-    """Write every run under ``root`` into the new bag ``out``; return the runs."""
-    from rclpy.serialization import serialize_message
-
-    from terrain_som.ros import topics
-    from terrain_som.ros.bag import BagWriter
-
-    runs = load_runs(root)
-    # canonical=False: 80k messages, byte-identical payloads are not needed to replay them
-    with BagWriter(out, storage, canonical=False) as bag:
-        for name in (topics.IMU, topics.ODOM, topics.BATTERY):
-            bag.add_topic(topics.absolute(name), topics.TYPES[name], qos='sensor')
-        for run in runs:
-            for ns, name, msg in sorted(messages(run), key=lambda m: m[0]):
-                bag.write(topics.absolute(name), serialize_message(msg), ns)
-    return runs
-
-
-def gait_costs(bag: str | Path, parameters: dict | None = None) -> tuple[np.ndarray, dict]:
-    """Replay ``bag`` into a proprioception node; (n, 4) end [s], c1, c2, c3 and counters."""
-    import rclpy
-    from rclpy.parameter import Parameter
-
-    from terrain_som.ros import topics
-    from terrain_som.ros.bus import LocalBus
-    from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
-    from terrain_som.ros.replay import replay_into_graph
-
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    bus = LocalBus()
-    node = None
-    try:
-        overrides = [Parameter(k, value=v) for k, v in (parameters or {}).items()]
-        node = ProprioceptionNode(bus=bus, context=context, parameter_overrides=overrides)
-        costs = []
-        bus.subscribe(topics.GAIT_COSTS, costs.append)
-        replay_into_graph(str(bag), bus, warn=lambda _t: None)
-        rows = [
-            (
-                m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec,
-                m.vector.x,
-                m.vector.y,
-                m.vector.z,
-            )
-            for m in costs
-        ]
-        counters = {**node.counters, **node.diagnostic_values()}
-        return np.array(rows, dtype=np.float64).reshape(-1, 4), counters
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.shutdown(context=context)
-
-
 def accelerometer_roll_c3(run: Run, end: float) -> float:
     """c3 [rad^2] of the roll atan2(ay, az) of the accelerometer alone in [end - L, end)."""
     t = stamp_ns(run.start + run.imu[:, 0]) * 1e-9
@@ -229,30 +133,3 @@ def format_table(rows: list[dict]) -> str:
             f'{r["c3"]:.2e} | {r["c3_accelerometer"]:.2e} | {ratio:.0f}x |'
         )
     return '\n'.join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``terrain_som borealtc [FIXTURE_DIR]``: print the per-terrain table."""
-    p = argparse.ArgumentParser(
-        prog='terrain_som borealtc',
-        description='Replay the BorealTC fixture (raw IMU, currents, wheel speeds) through '
-        'the proprioception node and print per-terrain gait costs.',
-    )
-    p.add_argument(
-        'fixture',
-        nargs='?',
-        default='../shared/fixtures/proprioception/borealtc',
-        help='the BorealTC fixture folder (TERRAIN/imu_NN.csv, pro_NN.csv)',
-    )
-    p.add_argument('--attitude-gain', type=float, default=None, help='attitude_gain')
-    args = p.parse_args(argv)
-    if not Path(args.fixture).is_dir():
-        print(f'terrain_som borealtc: {args.fixture}: no such folder', file=sys.stderr)
-        return 2
-    params = {} if args.attitude_gain is None else {'attitude_gain': args.attitude_gain}
-    with tempfile.TemporaryDirectory() as tmp:
-        bag = Path(tmp) / 'borealtc'
-        runs = write_borealtc_bag(args.fixture, bag)
-        costs, _ = gait_costs(bag, params)
-    print(format_table(terrain_table(runs, costs)))
-    return 0

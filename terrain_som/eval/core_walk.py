@@ -74,7 +74,7 @@ class WalkScore:
 def survey_grid(world, seed: int, resolution: float = 0.1, range_m=(0.5, 1.5)):
     """FeatureGrid over ``world`` with camera-like points in every cell (module doc)."""
     from terrain_som.core.features import FeatureGrid
-    from terrain_som.sim.camera import CameraModel, _point_sd
+    from terrain_som.sim.camera import CameraModel, point_sd
     from terrain_som.sim.world import lab_to_rgb
 
     x0, y0, x1, y1 = world.extent
@@ -100,7 +100,7 @@ def survey_grid(world, seed: int, resolution: float = 0.1, range_m=(0.5, 1.5)):
     xyz = np.stack([x, y, z], 1) + (sd * rng.standard_normal(cell.size))[:, None] * ray
     lab = world.lab_at(x, y)
     lab[:, 0] *= 1.0 + cam.light_sd * rng.standard_normal(iy.size)[cell]
-    lab += rng.standard_normal(lab.shape) * _point_sd(world, xyz)
+    lab += rng.standard_normal(lab.shape) * point_sd(world, xyz)
     grid.integrate_cloud(xyz, lab_to_rgb(lab))
     return grid
 

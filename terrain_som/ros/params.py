@@ -485,7 +485,7 @@ def _descriptor(spec: ParamSpec):
     return desc
 
 
-def _declare(node, spec: ParamSpec, default: Any) -> Any:
+def declare_spec(node, spec: ParamSpec, default: Any) -> Any:
     """Declare one parameter; an integer given for a float one is taken as that float.
 
     Out-of-range or mistyped values raise ParameterValidationError naming the parameter.
@@ -560,7 +560,7 @@ def declare_parameters(
             values[spec.name] = node.get_parameter(spec.name).value  # declared before
             continue
         try:
-            values[spec.name] = _declare(
+            values[spec.name] = declare_spec(
                 node, spec, float(default) if spec.type is float else default
             )
         except ParameterValidationError as exc:

@@ -229,7 +229,7 @@ def render(
     lab = world.lab_at(p_w[:, 0], p_w[:, 1])
     gain = 1.0 + camera.light_sd * rng.standard_normal()
     lab[:, 0] = lab[:, 0] * gain * (0.85 + 0.15 * nrm[:, 2])
-    lab += rng.standard_normal(lab.shape) * _point_sd(world, p_w)
+    lab += rng.standard_normal(lab.shape) * point_sd(world, p_w)
     rgb = lab_to_rgb(lab)
     rgb[~valid] = 0
     xyz_c[~valid] = np.nan
@@ -237,7 +237,7 @@ def render(
     return xyz_c.reshape(h, w, 3), rgb.reshape(h, w, 3)
 
 
-def _point_sd(world: World, p_w: np.ndarray) -> np.ndarray:
+def point_sd(world: World, p_w: np.ndarray) -> np.ndarray:
     from terrain_som.core.terrains import TERRAINS
     from terrain_som.sim.world import MATERIALS, TERRAIN_MODELS
 

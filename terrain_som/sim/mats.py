@@ -16,7 +16,7 @@ import numpy as np
 
 from terrain_som.sim.camera import CameraModel
 from terrain_som.sim.robot import CostModel, RobotModel, Route
-from terrain_som.sim.scenarios import WalkSimulation, _densify
+from terrain_som.sim.scenarios import WalkSimulation, densify
 from terrain_som.sim.world import PatchSpec, World, build_world
 
 MATS_EXTENT = (0.0, 0.0, 6.0, 4.0)  # x0, y0, x1, y1 [m] in odom
@@ -56,7 +56,7 @@ def mats_world(seed: int) -> World:
 
 def mats_route() -> Route:
     """Build the lightness scenario's smoothed serpentine route."""
-    return Route(_densify(MATS_ROUTE, 0.2), smoothing=3)
+    return Route(densify(MATS_ROUTE, 0.2), smoothing=3)
 
 
 class MatsSimulation(WalkSimulation):

@@ -1,6 +1,6 @@
 """ROS-free, message-like records that the simulator streams (one class per topic type).
 
-``terrain_som.sim.ros_messages`` turns each record into its ROS message; everything
+``terrain_som.ros.sim_messages`` turns each record into its ROS message; everything
 here is plain numpy so the simulator runs without ROS.  Stamps are int nanoseconds.
 """
 

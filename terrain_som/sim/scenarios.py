@@ -43,9 +43,9 @@ from pathlib import Path
 
 import numpy as np
 
+from terrain_som import contract as topics
 from terrain_som.core.geometry import rpy_to_quaternion
 from terrain_som.core.terrains import TABLE1, TERRAINS, terrain_index
-from terrain_som.ros import topics
 from terrain_som.sim import SIM_VERSION
 from terrain_som.sim.camera import BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, CameraModel, render
 from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord
@@ -96,7 +96,7 @@ YARD_DEMO_GOAL = (7.7, 2.7)  # [m] odom
 LAYOUT_RES = 0.1  # [m] ground-truth layout cell
 
 
-def _densify(points: np.ndarray, spacing: float) -> np.ndarray:
+def densify(points: np.ndarray, spacing: float) -> np.ndarray:
     out = [points[0]]
     for a, b in zip(points[:-1], points[1:]):
         n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
@@ -111,7 +111,7 @@ def yard_world(seed: int) -> World:
 
 def yard_route() -> Route:
     """Build the yard's smoothed serpentine route."""
-    return Route(_densify(YARD_ROUTE, 0.2), smoothing=3)
+    return Route(densify(YARD_ROUTE, 0.2), smoothing=3)
 
 
 @dataclass(frozen=True)
@@ -459,9 +459,9 @@ def sample_cell_points(
     n = int(np.clip(round(size * size * sin_b / (range_m * alpha) ** 2), 8, 800))
     x = cx + rng.uniform(-0.5, 0.5, n) * size
     y = cy + rng.uniform(-0.5, 0.5, n) * size
-    from terrain_som.sim.world import _bilinear
+    from terrain_som.sim.world import bilinear
 
-    z = _bilinear(patch.height, patch.x0, patch.y0, patch.res, x, y)
+    z = bilinear(patch.height, patch.x0, patch.y0, patch.res, x, y)
     az = rng.uniform(0, 2 * np.pi)
     cos_b = np.sqrt(1 - sin_b**2)
     ray = np.array([cos_b * np.cos(az), cos_b * np.sin(az), -sin_b])

@@ -286,7 +286,7 @@ class World:
 
     def height_at(self, x, y) -> np.ndarray:
         """Bilinearly interpolated height [m] at world points (0 outside the grid)."""
-        return _bilinear(
+        return bilinear(
             self.height, self.x0, self.y0, self.res, np.asarray(x, float), np.asarray(y, float)
         )
 
@@ -317,7 +317,7 @@ class World:
         return self.terrain_at(xs[None, :], ys[:, None]).astype(np.int8)
 
 
-def _bilinear(
+def bilinear(
     grid: np.ndarray, x0: float, y0: float, res: float, x: np.ndarray, y: np.ndarray
 ) -> np.ndarray:
     ny, nx = grid.shape

@@ -206,8 +206,8 @@ def run_walk(
     result = plan(cost, start, goal, resolution=g.resolution)
     res.plan_ms = 1e3 * (time.perf_counter() - tp)
     res.path_ok, res.path_cells = result.ok, len(result.cells)
-    res.grid_mb = grid._stats.nbytes / 1e6
-    res.pairing_mb = pairing._dsa.nbytes / 1e6
+    res.grid_mb = grid.nbytes / 1e6
+    res.pairing_mb = pairing.nbytes / 1e6
     res.rss_mb_end = rss_mb()
     rows, cols = np.nonzero(seen)
     res.seen_cells_total = int(rows.size)

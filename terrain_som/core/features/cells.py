@@ -471,6 +471,11 @@ class FeatureGrid:
         return self._count(p.shape[0], acc, bad, out, far, zero, close)
 
     # -- statistics and features -------------------------------------------------------
+    @property
+    def nbytes(self) -> int:
+        """Memory of the per-cell statistics [bytes]."""
+        return int(self._stats.nbytes)
+
     def snapshot_stats(self, cells=None) -> CellStats:
         """Copy of the sufficient statistics of cells (K, 2) (iy, ix), or of all cells.
 

@@ -24,12 +24,7 @@ from typing import Any
 import numpy as np
 
 from terrain_som.core.atomic import fsync_dir, timestamped_path, write_atomic
-from terrain_som.core.descriptor import (
-    COST_FIELDS,
-    FIELD_UNITS,
-    DescriptorProfile,
-    get_profile,
-)
+from terrain_som.core.descriptor import COST_FIELDS, FIELD_UNITS, DescriptorProfile, get_profile
 from terrain_som.core.grid import GridGeometry, RollingWindow
 from terrain_som.core.learning.ordering import DEFAULT_WAIT_S, InputOrder, Released
 from terrain_som.core.learning.pairing import Pairing, PoseOutcome
@@ -610,6 +605,14 @@ class OnlineLearner:
                 self._counters['cycles_paused'] += 1
                 return Released('paused')
             return self._stored(self.order.submit_cycle(start, end, c1, c2, c3))
+
+    def set_pairing(self, footprint_radius: float | None = None, wait_s: float | None = None):
+        """Change the footprint radius [m] or the pairing wait [s] at run time (thread-safe)."""
+        with self._lock:
+            if footprint_radius is not None:
+                self.pairing.sweep.radius = float(footprint_radius)
+            if wait_s is not None:
+                self.order.wait_s = float(wait_s)
 
     def tick(self, elapsed: float) -> Released:
         """Advance the ordering's arrival clock by ``elapsed`` [s] (bounded waits)."""

@@ -119,6 +119,11 @@ class Pairing:
         self.reset()
 
     @property
+    def nbytes(self) -> int:
+        """Memory of the latest features of every cell [bytes]."""
+        return int(self._dsa.nbytes)
+
+    @property
     def geometry(self) -> GridGeometry:
         """The grid the cells belong to."""
         return self.sweep.geometry

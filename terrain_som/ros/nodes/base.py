@@ -43,8 +43,8 @@ from terrain_som.ros import topics
 from terrain_som.ros.bus import BusPublisher, LocalBus
 from terrain_som.ros.params import (
     ParameterValidationError,
-    _declare,
     declare_parameters,
+    declare_spec,
     load_defaults,
     spec_of,
     unknown_overrides,
@@ -129,7 +129,7 @@ class TerrainSomNode(LifecycleNode):
         self._configure_error: Exception | None = None
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
-        autostart = _declare(
+        autostart = declare_spec(
             self,
             spec_of(self.NODE_NAME, 'autostart'),
             bool(load_defaults(self.NODE_NAME).get('autostart', True)),

@@ -168,13 +168,11 @@ class LearnerNode(TerrainSomNode):
         if 'k' in changed:
             self.learner.k = int(changed['k'])
         if 'footprint_radius' in changed:
-            with self.learner._lock:
-                self.learner.pairing.sweep.radius = float(changed['footprint_radius'])
+            self.learner.set_pairing(footprint_radius=changed['footprint_radius'])
         if 'max_cells_per_cycle' in changed:
             self.learner.pairing.max_cells_per_cycle = int(changed['max_cells_per_cycle'])
         if 'pairing_wait' in changed:
-            with self.learner._lock:
-                self.learner.order.wait_s = float(changed['pairing_wait'])
+            self.learner.set_pairing(wait_s=changed['pairing_wait'])
 
     def effective(self, name: str):
         if name == 'k':

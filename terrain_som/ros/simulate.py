@@ -53,13 +53,13 @@ def write_scenario_bag(
     pure_cycles (per terrain), duration_s, seconds (wall time).
     """
     from terrain_som.ros.bag import BagWriter
-    from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord
-    from terrain_som.sim.ros_messages import (
+    from terrain_som.ros.sim_messages import (
         battery_message,
         cloud_message,
         imu_message,
         odometry_message,
     )
+    from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord
     from terrain_som.sim.scenarios import write_ground_truth
 
     t0 = time.perf_counter()

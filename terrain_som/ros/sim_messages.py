@@ -1,7 +1,6 @@
 """ROS messages of the simulator's records: one builder per message type (needs rclpy).
 
-This is the only simulator module that imports ROS message packages; the rest of
-``terrain_som.sim`` stays numpy-only.
+The ROS side of :mod:`terrain_som.sim`, which stays numpy-only.
 """
 
 from __future__ import annotations
