@@ -290,3 +290,21 @@ def test_evaluate_on_reference_rejects_mismatch():
         evaluate_on_reference(np.ones((3, 3)), np.ones((3, 4)), (0, 0), (2, 2))
     with pytest.raises(ValueError, match='failed'):
         evaluate_on_reference(np.ones((3, 3)), np.full((3, 3), np.inf), (0, 0), (2, 2))
+
+
+def test_replan_policy_replans_a_moving_robot_at_most_once_a_period():
+    from terrain_som.core.planner import ReplanPolicy
+
+    policy = ReplanPolicy(period=1.0)
+    assert policy.due((1, 1), 0.0)  # never planned
+    policy.planned((1, 1), 0.0, ok=True)
+    assert not policy.due((1, 1), 5.0)  # same cell: nothing new to plan from
+    assert not policy.due((1, 2), 0.5)  # a path exists: at most once a second
+    assert policy.due((1, 2), 1.0)
+    policy.planned((1, 2), 2.0, ok=False)
+    assert policy.due((1, 3), 2.1)  # after a failure, at once (it may be passable now)
+    assert not policy.due((1, 2), 2.1)
+    policy.planned(None, 3.0, ok=False)  # the robot left the map
+    assert policy.due((1, 2), 3.0)
+    with pytest.raises(ValueError):
+        ReplanPolicy(period=-1.0)

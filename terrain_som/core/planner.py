@@ -180,6 +180,34 @@ def plan(
     )
 
 
+class ReplanPolicy:
+    """When a robot that moved should be replanned for (the planner node's rule).
+
+    A new costmap or goal always replans (the caller does); a move into another cell
+    replans at once after a failed plan (the robot may have left an unknown cell), else
+    at most once per ``period`` seconds [s] of the caller's clock, so that a robot
+    crossing cells at 50 Hz odometry does not replan 50 times a second.
+    """
+
+    def __init__(self, period: float = 1.0) -> None:
+        if not (math.isfinite(period) and period >= 0):
+            raise ValueError(f'period must be a non-negative number of seconds, got {period}')
+        self.period = float(period)
+        self.cell: tuple[int, int] | None = None  # start cell of the last plan
+        self.at = -math.inf  # time [s] of the last plan
+        self.ok = False  # whether the last plan found a path
+
+    def due(self, cell: tuple[int, int] | None, now: float) -> bool:
+        """Whether the robot, now in ``cell`` at time ``now`` [s], should be replanned for."""
+        if cell == self.cell:
+            return False
+        return not self.ok or now - self.at >= self.period
+
+    def planned(self, cell: tuple[int, int] | None, now: float, ok: bool) -> None:
+        """Note a plan from ``cell`` at ``now`` [s] and whether it found a path."""
+        self.cell, self.at, self.ok = cell, float(now), bool(ok)
+
+
 def path_cost(
     cost: np.ndarray,
     cells: np.ndarray,

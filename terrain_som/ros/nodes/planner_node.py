@@ -2,7 +2,8 @@
 
 Subscribes /terrain_som/costmap (de-scaled with cost_min/cost_max/occupancy_max; 100 is
 impassable, -1 unknown), /odom (start = the
-robot's current position) and /goal_pose; replans when a new costmap or goal arrives and
+robot's current position) and /goal_pose; replans when a new costmap or goal arrives, or
+the robot enters another cell (:class:`terrain_som.core.planner.ReplanPolicy`), and
 publishes /terrain_som/path (one pose per cell centre, oriented along the motion; no
 poses when no path exists).  The search is :func:`terrain_som.core.planner.plan`.
 """
@@ -17,7 +18,7 @@ from nav_msgs.msg import OccupancyGrid, Odometry, Path
 
 from terrain_som.core.costmap import CostScale
 from terrain_som.core.grid import GridGeometry
-from terrain_som.core.planner import plan
+from terrain_som.core.planner import ReplanPolicy, plan
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import (
     ConversionError,
@@ -28,7 +29,7 @@ from terrain_som.ros.conversions import (
 from terrain_som.ros.nodes.base import OK, WARN, TerrainSomNode, run_node
 
 #: While a path exists, a move of the robot to another cell replans at most this often [s].
-REPLAN_PERIOD_S = 1.0
+REPLAN_PERIOD_S = 1.0  # the rule: terrain_som.core.planner.ReplanPolicy
 
 
 class PlannerNode(TerrainSomNode):
@@ -43,8 +44,7 @@ class PlannerNode(TerrainSomNode):
         self.goal: PoseStamped | None = None
         self.raw: np.ndarray | None = None  # the last costmap's OccupancyGrid values
         self.last_result = None
-        self._planned_from: tuple[int, int] | None = None  # start cell of the last plan
-        self._planned_at = -math.inf  # node-clock time [s] of the last plan
+        self.policy = ReplanPolicy(REPLAN_PERIOD_S)  # node-clock seconds
         self.pub = self.publisher(Path, topics.PATH, topics.latched_qos())
         self.subscribe(OccupancyGrid, topics.COSTMAP, self.on_costmap, topics.latched_qos())
         self.subscribe(
@@ -112,19 +112,14 @@ class PlannerNode(TerrainSomNode):
         """Replan from the robot's new cell: at once after a failure, else at most at 1 Hz."""
         if self.grid is None or self.goal is None:
             return
-        cell = self.grid.cell(*self.start_xy)
-        if cell == self._planned_from:
-            return
-        failed = self.last_result is None or not self.last_result.ok
-        if failed or self._now() - self._planned_at >= REPLAN_PERIOD_S:
+        if self.policy.due(self.grid.cell(*self.start_xy), self._now()):
             self.replan()
 
     def replan(self) -> None:
         if self.cost is None or self.goal is None or self.start_xy is None:
             return
         grid = self.grid
-        start = grid.cell(*self.start_xy)
-        self._planned_from, self._planned_at = start, self._now()
+        start, now = grid.cell(*self.start_xy), self._now()
         goal = grid.cell(self.goal.pose.position.x, self.goal.pose.position.y)
         path = Path()
         path.header.frame_id = self.params['map_frame']
@@ -132,6 +127,7 @@ class PlannerNode(TerrainSomNode):
         if start is None or goal is None:
             which = 'start' if start is None else 'goal'
             self.last_result = None
+            self.policy.planned(start, now, ok=False)
             self.warn_throttled(f'plan.{which}_outside', f'no path: {which} is outside the map')
             self.set_status(WARN, f'no path: {which} is outside the map')
             self.pub.publish(path)
@@ -143,6 +139,7 @@ class PlannerNode(TerrainSomNode):
         )
         result = plan(self.cost, start, goal, resolution=grid.resolution, unknown=unknown)
         self.last_result = result
+        self.policy.planned(start, now, ok=result.ok)
         if not result.ok:
             self.warn_throttled(f'plan.{result.status}', f'no path: {result.message}')
             self.set_status(WARN, f'no path: {result.message}')
