@@ -169,7 +169,7 @@ class SelfOrganizingMap:
 
     @property
     def prediction_table(self) -> np.ndarray:
-        """(rows*cols, dim) k-NN table: features as feature_space gives them, costs in units."""
+        """(rows*cols, dim) k-NN table: features in feature_space, costs in their units."""
         return self.prototypes
 
     def feature_space(self, F: np.ndarray) -> np.ndarray:
