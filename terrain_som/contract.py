@@ -44,19 +44,6 @@ NAV2_FILTER_INFO = '/terrain_som/costmap_filter_info'  # nav2_msgs/CostmapFilter
 
 #: Topics the five nodes subscribe to from outside (what a replay delivers).
 INPUT_TOPICS: tuple[str, ...] = (CAMERA_POINTS, ODOM, IMU, BATTERY, GOAL)
-#: Topics the nodes publish (what ``--record`` writes).
-OUTPUT_TOPICS: tuple[str, ...] = (
-    FEATURES,
-    GAIT_COSTS,
-    MODEL,
-    MODEL_INFO,
-    COSTMAP,
-    TERRAIN_TYPES,
-    TERRAIN_TYPES_LEGEND,
-    UMATRIX,
-    UMATRIX_TYPES,
-    PATH,
-)
 #: Outputs published transient-local (latched) so late joiners get the last one.
 LATCHED_TOPICS: tuple[str, ...] = (
     MODEL,
@@ -68,6 +55,8 @@ LATCHED_TOPICS: tuple[str, ...] = (
     UMATRIX_TYPES,
     PATH,
 )
+#: Topics the nodes publish (what ``--record`` writes): the two streams, then the latched.
+OUTPUT_TOPICS: tuple[str, ...] = (FEATURES, GAIT_COSTS, *LATCHED_TOPICS)
 
 #: Message type of every topic of the contract, as ROS type strings.
 TYPES: dict[str, str] = {

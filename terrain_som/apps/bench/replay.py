@@ -107,18 +107,21 @@ def reference_cycles(bag: Path, work: Path) -> dict:
         from rclpy.serialization import deserialize_message
 
         grid = deserialize_message(bytes(last_costmap.rawdata), OccupancyGrid)
-        known = costmap_cells(grid, (math.nan, math.nan))[0]
+        known = costmap_cells(grid)[0]
     return {'cycles': cycles, 'wall_s': wall, 'known_cells': known}
 
 
-def costmap_cells(grid, xy: tuple[float, float]) -> tuple[int, bool]:
+def costmap_cells(grid, xy: tuple[float, float] | None = None) -> tuple[int, bool]:
     """(known cells, whether the cell at map point ``xy`` [m] is known) of an OccupancyGrid."""
     from terrain_som.core.grid import GridGeometry
     from terrain_som.ros.conversions import grid_info, occupancy_grid_to_array
 
     values, info = occupancy_grid_to_array(grid), grid_info(grid)
+    known = int((values >= 0).sum())
+    if xy is None:
+        return known, False
     cell = GridGeometry(info.resolution, (info.origin_x, info.origin_y), values.shape).cell(*xy)
-    return int((values >= 0).sum()), cell is not None and bool(values[cell] >= 0)
+    return known, cell is not None and bool(values[cell] >= 0)
 
 
 class Probe:
