@@ -20,7 +20,7 @@ from fixtures import MISSING, fixture
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu
 
-from terrain_som.core.geometry import rpy_to_quaternion
+from terrain_som.core.poses import rpy_to_quaternion
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import stamp_to_seconds
 

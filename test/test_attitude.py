@@ -13,7 +13,7 @@ from terrain_som.core.attitude import (
     estimates_attitude,
     has_orientation,
 )
-from terrain_som.core.geometry import roll_from_quaternion, rpy_to_quaternion
+from terrain_som.core.poses import roll_from_quaternion, rpy_to_quaternion
 
 G = 9.80665
 
@@ -123,7 +123,7 @@ def test_node_estimates_roll_of_a_raw_imu_in_its_own_frame():
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import BatteryState, Imu
 
-    from terrain_som.core.geometry import quaternion_to_matrix
+    from terrain_som.core.poses import quaternion_to_matrix
     from terrain_som.ros import topics
     from terrain_som.ros.bag import TransformRecord
     from terrain_som.ros.bus import LocalBus

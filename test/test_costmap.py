@@ -100,7 +100,7 @@ def test_occupancy_max_must_leave_100_for_impassable(top):
 
 
 def test_default_scale_brackets_table1_c1():
-    from terrain_som.core.terrains import reference_means
+    from terrain_som.core.table1 import reference_means
 
     c1 = reference_means()[:, 0]
     values = CostScale().to_occupancy(c1)

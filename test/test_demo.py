@@ -18,7 +18,7 @@ PNG = b'\x89PNG\r\n\x1a\n'
 
 
 def test_demo_on_a_short_bag(tmp_path) -> None:
-    from terrain_som.core.terrains import TABLE1, TERRAINS
+    from terrain_som.core.table1 import TABLE1, TERRAINS
     from terrain_som.ros.simulate import write_yard_bag
 
     bag, out = tmp_path / 'yard', tmp_path / 'out'

@@ -20,7 +20,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2
 
 from terrain_som.core.features import FeatureGrid
-from terrain_som.core.geometry import pose_matrix_xyz_rpy
+from terrain_som.core.poses import pose_matrix_xyz_rpy
 from terrain_som.ros.conversions import ConversionError
 from terrain_som.ros.pointcloud import cloud_xyz_rgb
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from terrain_som.core.planner import PAPER_GRID_SHAPE
-from terrain_som.core.terrains import TERRAINS, reference_means, reference_stds
+from terrain_som.core.table1 import TERRAINS, reference_means, reference_stds
 from terrain_som.eval import cli as evaluate
 from terrain_som.eval.datasets import load_dataset
 from terrain_som.eval.gp import GPCostModel, TerrainGPModel, select_lowest_variance

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from skimage.color import rgb2lab
 
 from terrain_som.core import features as ft
-from terrain_som.core import geometry as poses
+from terrain_som.core import poses
 from terrain_som.core.features import CellStats, FeatureGrid
 from terrain_som.core.features.cells import DEFAULT_RESOLUTION
 

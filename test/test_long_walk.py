@@ -46,7 +46,7 @@ def _messages(walk, rng, t0, speed=0.2, odom_hz=10.0, cloud_every=20, points=500
     """(bag time [s], topic, message) of the walk in time order (gait costs included)."""
     from nav_msgs.msg import Odometry
 
-    from terrain_som.core.geometry import quaternion_from_yaw
+    from terrain_som.core.poses import quaternion_from_yaw
     from terrain_som.ros.conversions import seconds_to_stamp
     from terrain_som.ros.pointcloud import xyz_rgb_to_pointcloud2
 

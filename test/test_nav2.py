@@ -209,7 +209,7 @@ def test_planner_path_is_unchanged_by_the_new_scale():
     """
     from terrain_som.core.grid import GridGeometry
     from terrain_som.core.planner import path_cost, plan
-    from terrain_som.core.terrains import TABLE1, TERRAINS
+    from terrain_som.core.table1 import TABLE1, TERRAINS
     from terrain_som.sim.scenarios import YARD_DEMO_GOAL, YARD_DEMO_START, yard_world
 
     world = yard_world(0)

@@ -18,7 +18,7 @@ from rosgraph import RosGraph, feed_bag
 from sensor_msgs.msg import PointCloud2
 
 from terrain_som.core.features import cloud as feature_cloud
-from terrain_som.core.terrains import HARD_TERRAINS, TERRAINS
+from terrain_som.core.table1 import HARD_TERRAINS, TERRAINS
 from terrain_som.ros import topics
 from terrain_som.ros.nodes.feature_node import FeatureNode
 from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
@@ -156,7 +156,7 @@ def test_default_profile_meets_the_yard_targets(yard_demo):
     within 1 % of a batch model's."""
     from scipy.stats import spearmanr
 
-    from terrain_som.core.terrains import TABLE1
+    from terrain_som.core.table1 import TABLE1
 
     result, _ = yard_demo
     true = np.array([TABLE1[t].c1 for t in TERRAINS])

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.core.geometry import (
+from terrain_som.core.poses import (
     PoseBuffer,
     apply_transform,
     pose_matrix,

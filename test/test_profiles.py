@@ -232,7 +232,7 @@ def test_simulate_mats_writes_the_lightness_bag(tmp_path):
     pytest.importorskip('rclpy')
     import json
 
-    from terrain_som.core.terrains import terrain_index
+    from terrain_som.core.table1 import terrain_index
     from terrain_som.ros import topics
     from terrain_som.ros.bag import bag_info
     from terrain_som.ros.simulate import main
@@ -309,8 +309,8 @@ def test_terrain_map_predicts_a_scaled_model_from_its_message_and_scaler():
     """The costmap node's core with descriptor extended: raw prototypes (the model message)
     plus the scaler of model_info give the in-process prediction (model_inputs)."""
     from terrain_som.core.costmap import model_inputs, predict_cost_grid
+    from terrain_som.core.costmap_window import ModelOutcome, TerrainMap
     from terrain_som.core.features import cloud
-    from terrain_som.core.terrain_map import ModelOutcome, TerrainMap
 
     rng = np.random.default_rng(4)
     grid = FeatureGrid(0.1, (1.0, 1.0), origin=(0.0, 0.0))

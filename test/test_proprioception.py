@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from streams import random_interleave
 
-from terrain_som.core.geometry import roll_from_quaternion, rpy_to_quaternion
+from terrain_som.core.poses import roll_from_quaternion, rpy_to_quaternion
 from terrain_som.core.proprioception import GaitCycle, GaitCycleAggregator
 
 L = 10.0

@@ -249,7 +249,7 @@ def features_cloud(x0, y0, n=20):
 
 
 def test_terrain_map_follows_the_robot_by_whole_cells():
-    from terrain_som.core.terrain_map import ModelOutcome, TerrainMap
+    from terrain_som.core.costmap_window import ModelOutcome, TerrainMap
 
     tm = TerrainMap(GRID, recentre_margin=1.0, k=1)
     protos = np.zeros((1, 2, 8))
@@ -274,8 +274,8 @@ def test_terrain_map_follows_the_robot_by_whole_cells():
 
 
 def test_terrain_types_need_the_description_of_the_model_in_use():
-    from terrain_som.core.terrain_map import ModelOutcome, TerrainMap
-    from terrain_som.core.terrain_types import TerrainTypes
+    from terrain_som.core.costmap_window import ModelOutcome, TerrainMap
+    from terrain_som.core.terrain_clustering import TerrainTypes
 
     tm = TerrainMap(GRID, k=1)
     protos = np.zeros((1, 2, 8))

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.core.geometry import roll_from_quaternion, rpy_to_matrix
-from terrain_som.core.terrains import HARD_TERRAINS, TABLE1, TERRAINS, terrain_index
+from terrain_som.core.poses import roll_from_quaternion, rpy_to_matrix
+from terrain_som.core.table1 import HARD_TERRAINS, TABLE1, TERRAINS, terrain_index
 from terrain_som.ros import topics
 from terrain_som.sim import SIM_VERSION
 from terrain_som.sim.camera import CAMERA_EXTRINSIC, CameraModel, camera_pose, march_rays, render

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation, Slerp
 
 from terrain_som.core.features.placement import CloudPlacer, PlaceOutcome
-from terrain_som.core.geometry import (
+from terrain_som.core.poses import (
     body_orientation,
     nlerp,
     pose_matrix,

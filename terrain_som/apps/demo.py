@@ -31,7 +31,7 @@ import numpy as np
 import yaml
 
 from terrain_som.core.grid import GridGeometry
-from terrain_som.core.terrains import TABLE1, TERRAINS
+from terrain_som.core.table1 import TABLE1, TERRAINS
 from terrain_som.ros import topics as contract
 
 DATA_DIR = Path('data')

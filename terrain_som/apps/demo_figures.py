@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from terrain_som.core.terrains import TABLE1, TERRAINS  # noqa: E402
+from terrain_som.core.table1 import TABLE1, TERRAINS  # noqa: E402
 
 #: One colour per terrain (Table 1 order), for layouts and legends.
 TERRAIN_COLOURS = ('#222222', '#6b4f3a', '#c8a165', '#5f9e3a', '#d9d9d9', '#e07b39', '#9fd36b')
@@ -97,10 +97,10 @@ def _draw_paths(ax, geometry, planned, optimum) -> None:
 def umatrix_figure(path: Path, som, seed: int = 0, types=None) -> int:
     """U-matrix of the learned SOM with the k-means + Davies-Bouldin types (Fig. 5).
 
-    ``types`` (:class:`terrain_som.core.terrain_types.TerrainTypes`, the learner's) gives
+    ``types`` (:class:`terrain_som.core.terrain_clustering.TerrainTypes`, the learner's) gives
     the numbers the robot publishes; without it the prototypes are clustered here.
     """
-    from terrain_som.core.terrain_types import TYPE_COLOURS, clustering_space, select_clusters
+    from terrain_som.core.terrain_clustering import TYPE_COLOURS, clustering_space, select_clusters
 
     u = som.umatrix()
     if types is not None:
@@ -136,10 +136,10 @@ def umatrix_figure(path: Path, som, seed: int = 0, types=None) -> int:
 def terrain_types_figure(path: Path, products, tg, geometry, truth) -> None:
     """Draw the predicted-c1 costmap beside the terrain-type map the robot publishes.
 
-    ``products`` is the costmap node's last :class:`terrain_som.core.terrain_map.MapProducts`;
+    ``products`` is the costmap node's last :class:`terrain_som.core.costmap_window.MapProducts`;
     the true patches are outlined on both panels.
     """
-    from terrain_som.core.terrain_types import TYPE_COLOURS
+    from terrain_som.core.terrain_clustering import TYPE_COLOURS
 
     ext = _extent(tg, geometry)
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.2), constrained_layout=True)

@@ -76,7 +76,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrain_som.core.geometry import roll_from_quaternion
+from terrain_som.core.poses import roll_from_quaternion
 
 _LOG = logging.getLogger(__name__)
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from terrain_som.core.geometry import nlerp, pose_matrix
+from terrain_som.core.poses import nlerp, pose_matrix
 
 #: Timed transforms older than this [s] behind the newest sample of their edge are dropped.
 DEFAULT_CACHE_S = 10.0
@@ -60,7 +60,7 @@ class TransformTree:
 
         A static transform replaces the edge; a timed one is added to its samples (one older
         than ``cache_s`` behind the newest is a jump back in time, a bag played again: the
-        edge starts over from it, as :class:`terrain_som.core.geometry.PoseBuffer` does).  A
+        edge starts over from it, as :class:`terrain_som.core.poses.PoseBuffer` does).  A
         child given a new parent is re-parented (its old samples are dropped).  ValueError for
         non-finite values, a zero quaternion or a frame that would be its own ancestor.
         """

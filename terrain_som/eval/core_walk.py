@@ -33,7 +33,7 @@ import numpy as np
 
 from terrain_som.core.descriptor import get_profile
 from terrain_som.core.grid import GridGeometry
-from terrain_som.core.terrains import TABLE1, TERRAINS
+from terrain_som.core.table1 import TABLE1, TERRAINS
 
 #: Body poses given to the learner per gait cycle (every 0.5 s of the 10 s cycle).
 POSES_PER_CYCLE = 21

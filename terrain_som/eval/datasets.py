@@ -6,7 +6,7 @@ labelled trail T_all and test set G, cached) and the paper's 380 x 30 zig-zag gr
 of the cell's true terrain).  Any data set in the documented layout can be evaluated
 instead: ``trails.npz`` or a directory with ``T_all.csv`` and ``G.csv``, columns
 ``s1,s2,s3,a1,a2,c1,c2,c3,label,true_label``; label = index in
-:data:`terrain_som.core.terrains.TERRAINS` or -1; true_label -1 if unknown.
+:data:`terrain_som.core.table1.TERRAINS` or -1; true_label -1 if unknown.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 
 from terrain_som.core.descriptor import DIM, get_profile
 from terrain_som.core.planner import PAPER_GRID_SHAPE
-from terrain_som.core.terrains import TERRAINS
+from terrain_som.core.table1 import TERRAINS
 
 
 @dataclass

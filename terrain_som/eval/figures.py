@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from terrain_som.core.terrains import TABLE1, TERRAINS
+from terrain_som.core.table1 import TABLE1, TERRAINS
 
 #: Columns of the per-terrain blocks of Fig. 2 (labelled test descriptors per row).
 FIG2_WIDTH = 40

@@ -1,7 +1,7 @@
 """Published numbers of Faigl and Prágr, Tables 2-6 and section 4 timings (one place).
 
 Only the evaluation results live here; Table 1 (reference costs) lives in
-:mod:`terrain_som.core.terrains`.  Correctness ratios are in % (scale-invariant, so the
+:mod:`terrain_som.core.table1`.  Correctness ratios are in % (scale-invariant, so the
 paper's c2 * 100 and c3 * 100 do not matter); path costs are in W * cells (c1 is not
 scaled in the paper).  Model keys are those of :mod:`terrain_som.eval.protocol`:
 ``GP_tt`` (M_GP^tt), ``GP`` (M_GP), ``SOM_<n>`` (k = 1) and ``SOM3_<n>`` (k = 3) for
@@ -50,7 +50,7 @@ TABLE4_PATHS: dict[str, list[float]] = {
     'SOM_classification_10': [4494.7, 9.2, 5.7, 0.2],
 }
 #: Table 5, T_{i,l} [%] of the clustered trail descriptors (6 clusters), columns in
-#: terrain_som.core.terrains.TERRAINS order.
+#: terrain_som.core.table1.TERRAINS order.
 TABLE5_TRAIL: list[list[float]] = [
     [1.5, 21.5, 2.2, 0.2, 14.0, 0.2, 0.3],
     [0, 0, 18.7, 0, 0, 1.9, 0],

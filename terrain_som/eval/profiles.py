@@ -9,7 +9,7 @@ fitted on the trail T_all and predicts the test set G with k = 3 (M_SOM3):
   spread (sd over the terrain's test descriptors: the within-terrain consistency);
 - Spearman's rank correlation of the seven terrains' mean predicted c1 with Table 1;
 - the number of terrain types that k-means + Davies-Bouldin finds on the prototypes
-  (:func:`terrain_som.core.terrain_types.identify_types`; the paper found 8);
+  (:func:`terrain_som.core.terrain_clustering.identify_types`; the paper found 8);
 - path Delta [%] of Table 4 on the zig-zag grids (grid g uses trial g mod trials).
 
 Both profiles' data sets describe the same simulated cells and gait cycles
@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from terrain_som.core.descriptor import get_profile
-from terrain_som.core.terrains import TABLE1, TERRAINS
+from terrain_som.core.table1 import TABLE1, TERRAINS
 
 #: Lattice side of the comparison (the paper's 10 x 10, M_SOM3).
 LATTICE = 10
@@ -60,7 +60,7 @@ def profile_score(
 
     from terrain_som.core.planner import evaluate_on_reference
     from terrain_som.core.som.scaled import som_class_for
-    from terrain_som.core.terrain_types import clustering_space, identify_types
+    from terrain_som.core.terrain_clustering import clustering_space, identify_types
     from terrain_som.eval.metrics import reference_model
 
     prof = get_profile(profile)

@@ -38,8 +38,12 @@ from terrain_som.core.planner import (
     evaluate_on_reference,
 )
 from terrain_som.core.som import SelfOrganizingMap, knn_predict
-from terrain_som.core.terrain_types import label_prototypes, select_clusters, terrain_ratio_table
-from terrain_som.core.terrains import TERRAINS, reference_means, reference_stds
+from terrain_som.core.table1 import TERRAINS, reference_means, reference_stds
+from terrain_som.core.terrain_clustering import (
+    label_prototypes,
+    select_clusters,
+    terrain_ratio_table,
+)
 from terrain_som.eval.datasets import Dataset
 from terrain_som.eval.gp import GPCostModel, TerrainGPModel
 from terrain_som.eval.metrics import correctness_ratio, mean_std, reference_model

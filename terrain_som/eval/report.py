@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 from terrain_som.core.descriptor import COST_FIELDS
-from terrain_som.core.terrains import TERRAINS
+from terrain_som.core.table1 import TERRAINS
 from terrain_som.eval.protocol import FigureData
 from terrain_som.eval.results import EvaluationResult, RatioSummary
 

@@ -37,7 +37,7 @@ def messages(run: Run):
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import BatteryState, Imu
 
-    from terrain_som.core.geometry import quaternion_from_yaw
+    from terrain_som.core.poses import quaternion_from_yaw
     from terrain_som.ros import topics
 
     out = []

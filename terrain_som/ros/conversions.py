@@ -46,7 +46,7 @@ from nav_msgs.msg import OccupancyGrid
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, MultiArrayDimension
 
-from terrain_som.core.geometry import quaternion_from_yaw, yaw_from_quaternion
+from terrain_som.core.poses import quaternion_from_yaw, yaw_from_quaternion
 
 _NATIVE_BIG = sys.byteorder == 'big'
 

@@ -2,7 +2,7 @@
 
 Namespace ``cells``: one CUBE_LIST per type number (marker id = type number) with a
 cube at every cell of that type, in the type's colour
-(:data:`terrain_som.core.terrain_types.TYPE_COLOURS`), so RViz draws the type map with
+(:data:`terrain_som.core.terrain_clustering.TYPE_COLOURS`), so RViz draws the type map with
 one distinct colour per number.  Namespaces ``legend`` and ``legend_text``: a swatch and
 the text "type N: 12.3 W (4567 cells)" per type, in a column right of the grid's seen
 cells.  The array starts with a DELETEALL marker, so retired types disappear.  At most
@@ -19,9 +19,9 @@ from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
+from terrain_som.core.costmap_window import LegendEntry
 from terrain_som.core.grid import GridGeometry
-from terrain_som.core.terrain_map import LegendEntry
-from terrain_som.core.terrain_types import TYPE_COLOURS
+from terrain_som.core.terrain_clustering import TYPE_COLOURS
 from terrain_som.ros.conversions import as_stamp
 
 #: Height [m] of the legend lines and size of the swatches.

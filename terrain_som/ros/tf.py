@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.core.geometry import pose_matrix
+from terrain_som.core.poses import pose_matrix
 from terrain_som.core.transforms import TransformTree
 from terrain_som.ros import topics
 

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from terrain_som.core.geometry import rpy_to_matrix
 from terrain_som.core.grid import cell_coordinate
+from terrain_som.core.poses import rpy_to_matrix
 from terrain_som.sim.world import World, lab_to_rgb
 
 CAMERA_FRAME = 'camera_color_optical_frame'
@@ -238,7 +238,7 @@ def render(
 
 
 def point_sd(world: World, p_w: np.ndarray) -> np.ndarray:
-    from terrain_som.core.terrains import TERRAINS
+    from terrain_som.core.table1 import TERRAINS
     from terrain_som.sim.world import MATERIALS, TERRAIN_MODELS
 
     table = np.array([MATERIALS[TERRAIN_MODELS[t][2]].point_sd for t in TERRAINS])

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrain_som.core.geometry import pose_matrix_xyz_rpy
-from terrain_som.core.terrains import TABLE1
+from terrain_som.core.poses import pose_matrix_xyz_rpy
+from terrain_som.core.table1 import TABLE1
 from terrain_som.sim.world import MATERIALS, TERRAIN_MODELS, lab_to_rgb
 
 #: Terrains of the tiles (one per material, so the colours tell them apart).

@@ -1,6 +1,6 @@
 """Hexapod gait and proprioceptive signals: power, odometry and IMU attitude.
 
-The proprioceptive cost model takes Table 1 (``terrain_som.core.terrains.TABLE1``) as the
+The proprioceptive cost model takes Table 1 (``terrain_som.core.table1.TABLE1``) as the
 distribution of the per-gait-cycle costs: for every 10 s cycle the targets are drawn as
 
 - c1 [W]     ~ Normal(mean, sd),
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrain_som.core.terrains import TABLE1, TERRAINS
+from terrain_som.core.table1 import TABLE1, TERRAINS
 
 GAIT_CYCLE_S = 10.0  # [s] length of one gait cycle (the paper's 10 s window)
 GRAVITY = 9.80665  # [m/s^2]
@@ -65,7 +65,7 @@ class CostModel:
     def describe(self) -> dict:
         """JSON-able description for the ground-truth sidecar."""
         return {
-            'source': 'terrain_som.core.terrains.TABLE1 (SI units)',
+            'source': 'terrain_som.core.table1.TABLE1 (SI units)',
             'distributions': {
                 'c1': 'normal(mean, sd)',
                 'c2': 'lognormal(mean, sd)',

@@ -20,7 +20,7 @@ trails
     the world's geometry/appearance models; costs drawn from the per-cycle cost model.
     Files (see :func:`save_trails`): ``trails.npz`` and ``T_all.csv`` / ``G.csv`` with
     columns ``s1,s2,s3,a1,a2,c1,c2,c3,label,true_label`` (label = terrain index in
-    ``terrain_som.core.terrains.TERRAINS`` or -1 when unlabelled; true_label = the simulated
+    ``terrain_som.core.table1.TERRAINS`` or -1 when unlabelled; true_label = the simulated
     terrain, -1 if unknown for external data).  Any external dataset in this layout can
     be loaded with :func:`load_trails`.
 
@@ -44,8 +44,8 @@ from pathlib import Path
 import numpy as np
 
 from terrain_som import contract as topics
-from terrain_som.core.geometry import rpy_to_quaternion
-from terrain_som.core.terrains import TABLE1, TERRAINS, terrain_index
+from terrain_som.core.poses import rpy_to_quaternion
+from terrain_som.core.table1 import TABLE1, TERRAINS, terrain_index
 from terrain_som.sim import SIM_VERSION
 from terrain_som.sim.camera import BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, CameraModel, render
 from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord

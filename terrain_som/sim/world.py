@@ -41,7 +41,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from terrain_som.core.grid import GridGeometry, cell_coordinate_np
-from terrain_som.core.terrains import TERRAINS, terrain_index
+from terrain_som.core.table1 import TERRAINS, terrain_index
 
 #: (base, cover, material) of every terrain.
 TERRAIN_MODELS: dict[str, tuple[str, str | None, str]] = {

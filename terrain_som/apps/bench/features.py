@@ -22,7 +22,7 @@ from numpy.lib.recfunctions import structured_to_unstructured
 
 from terrain_som.apps.bench import median_ms
 from terrain_som.core import features as ft
-from terrain_som.core import geometry as poses
+from terrain_som.core import poses
 
 TARGET_MS = 16.0
 

@@ -21,7 +21,7 @@ from terrain_som.core.planner import (
     evaluate_on_reference,
     plan,
 )
-from terrain_som.core.terrains import TABLE1
+from terrain_som.core.table1 import TABLE1
 
 
 def zigzag_c1() -> np.ndarray:

@@ -46,7 +46,7 @@ def rss_mb() -> float:
 
 def ground_cloud_xyz_rgb() -> tuple[np.ndarray, np.ndarray]:
     """(480, 640, 3) points of the ground 0.3..1.5 m ahead in the default camera frame."""
-    from terrain_som.core.geometry import apply_transform, pose_matrix_xyz_rpy
+    from terrain_som.core.poses import apply_transform, pose_matrix_xyz_rpy
     from terrain_som.ros.params import load_defaults
 
     p = load_defaults('feature_node')

@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from terrain_som.core.som import SelfOrganizingMap, knn_predict
-from terrain_som.core.terrains import reference_means, reference_stds
+from terrain_som.core.table1 import reference_means, reference_stds
 
 PAPER_TRAIN_S = {10: 1.1, 20: 3.9, 30: 8.6}
 PAPER_PREDICT_US = {10: 0.5, 20: 2.0, 30: 4.5}

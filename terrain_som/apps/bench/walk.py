@@ -8,7 +8,7 @@ scenario (:mod:`terrain_som.sim.long_walk`, zig-zag legs of 100 m, 4 m terrain t
   160 x 120 cloud every ``--step`` m;
 - the learner's pairing (:class:`terrain_som.core.learning.pairing.Pairing`) with its own
   rolling window, poses every 0.05 m, one gait cycle every 10 s at 0.2 m/s;
-- the costmap core (:class:`terrain_som.core.terrain_map.TerrainMap`) with a SOM fitted on
+- the costmap core (:class:`terrain_som.core.costmap_window.TerrainMap`) with a SOM fitted on
   the simulator's trails, every ``--costmap-every`` clouds;
 - at the end, a path from the robot to a seen cell 2 m ahead (:func:`plan`).
 
@@ -102,12 +102,12 @@ def run_walk(
     """
     from tqdm import tqdm
 
+    from terrain_som.core.costmap_window import TerrainMap
     from terrain_som.core.features import FeatureGrid
     from terrain_som.core.features.cloud import from_array, to_array
     from terrain_som.core.grid import GridGeometry, RollingWindow
     from terrain_som.core.learning.pairing import Pairing
     from terrain_som.core.planner import plan
-    from terrain_som.core.terrain_map import TerrainMap
     from terrain_som.sim.long_walk import LongWalk
 
     res = WalkResult(length_m=float(length))

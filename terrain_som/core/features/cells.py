@@ -58,8 +58,8 @@ from terrain_som.core.features.colour import (
     unpack_word,
 )
 from terrain_som.core.features.shape import CellStats, as_points
-from terrain_som.core.geometry import quaternion_to_matrix
 from terrain_som.core.grid import GridGeometry, cell_index, cell_offset, shift_grid
+from terrain_som.core.poses import quaternion_to_matrix
 
 #: Default cell size [m]: the paper's test grid has 380 x 30 cells over 38 m x 3 m.
 DEFAULT_RESOLUTION = 0.1

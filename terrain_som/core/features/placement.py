@@ -2,7 +2,7 @@
 
 A cloud stamped in the map frame is placed as it is.  Any other cloud is placed with the
 odometry pose of base_link interpolated at the cloud's stamp
-(:class:`terrain_som.core.geometry.PoseBuffer`) composed with the base_link -> sensor
+(:class:`terrain_som.core.poses.PoseBuffer`) composed with the base_link -> sensor
 extrinsic.  The extrinsic comes from a transform source (TF) when one is given and knows
 the cloud's frame (the whole map <- sensor chain is taken from it when it has one), else
 from the static ``base_T_sensor``; :attr:`Placement.extrinsic` says which.
@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.core.geometry import PoseBuffer
+from terrain_som.core.poses import PoseBuffer
 
 #: Clouds held while odometry catches up with their stamp.
 WAITING_CLOUDS = 2

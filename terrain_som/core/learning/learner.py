@@ -36,7 +36,7 @@ from terrain_som.core.learning.schedule import (
 )
 from terrain_som.core.learning.state import StateDirectory
 from terrain_som.core.learning.trail import TrailError, TrailStore
-from terrain_som.core.terrain_types import TerrainTypes, clustering_space, identify_types
+from terrain_som.core.terrain_clustering import TerrainTypes, clustering_space, identify_types
 
 logger = logging.getLogger(__name__)
 

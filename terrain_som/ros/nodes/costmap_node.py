@@ -3,7 +3,7 @@
 Subscribes /terrain_som/features, /terrain_som/model, /terrain_som/model_info (the terrain
 types of the prototypes) and /odom (the grid follows the robot: rolling_window,
 recentre_margin); re-predicts at publish_rate when one of them changed (the core:
-:class:`terrain_som.core.terrain_map.TerrainMap`) and publishes, transient local:
+:class:`terrain_som.core.costmap_window.TerrainMap`) and publishes, transient local:
 
 - /terrain_som/costmap (nav_msgs/OccupancyGrid): walkable cells
   round(occupancy_max (cost - cost_min) / (cost_max - cost_min)) clipped to
@@ -26,7 +26,7 @@ from std_msgs.msg import Float32MultiArray, String
 from visualization_msgs.msg import MarkerArray
 
 from terrain_som.core.costmap import CostScale
-from terrain_som.core.terrain_map import ModelOutcome, TerrainMap
+from terrain_som.core.costmap_window import ModelOutcome, TerrainMap
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import (
     ConversionError,

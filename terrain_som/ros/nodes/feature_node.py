@@ -49,8 +49,8 @@ from terrain_som.core.features import FeatureGrid
 from terrain_som.core.features.cloud import to_array
 from terrain_som.core.features.placement import CloudPlacer, Placement, PlaceOutcome
 from terrain_som.core.frame_rate import FrameLossCheck, StampThrottle
-from terrain_som.core.geometry import pose_matrix_xyz_rpy
 from terrain_som.core.grid import RollingWindow
+from terrain_som.core.poses import pose_matrix_xyz_rpy
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import ConversionError, stamp_to_seconds
 from terrain_som.ros.nodes.base import OK, WARN, TerrainSomNode, run_node

@@ -19,7 +19,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu
 
 from terrain_som.core.attitude import AttitudeEstimator, estimates_attitude
-from terrain_som.core.geometry import body_orientation
+from terrain_som.core.poses import body_orientation
 from terrain_som.core.proprioception import GaitCycleAggregator, SampleOutcome
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import seconds_to_stamp, stamp_to_seconds

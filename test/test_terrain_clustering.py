@@ -1,4 +1,4 @@
-"""Tests of terrain_som.core.terrain_types: DB-selected k-means, prototype labels, equation (3)."""
+"""Tests of core.terrain_clustering: DB-selected k-means, prototype labels, equation (3)."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from terrain_som.core.som import SelfOrganizingMap
-from terrain_som.core.terrain_types import label_prototypes, select_clusters, terrain_ratio_table
+from terrain_som.core.terrain_clustering import (
+    label_prototypes,
+    select_clusters,
+    terrain_ratio_table,
+)
 
 
 def make_blobs(n_blobs, n_per=40, dim=5, spread=0.2, seed=0):
@@ -118,7 +122,7 @@ CENTERS = np.array([[0, 1, 0, 0, 3], [0, 1, 0, -30, 28], [0, 1, 0, 8, 25], [0, 0
 
 
 def test_first_types_are_numbered_by_increasing_c1():
-    from terrain_som.core.terrain_types import identify_types
+    from terrain_som.core.terrain_clustering import identify_types
 
     P = _protos(CENTERS, 25, 0, c1=[10.6, 10.7, 13.3, 13.2])
     t = identify_types(P, seed=0)
@@ -129,7 +133,7 @@ def test_first_types_are_numbered_by_increasing_c1():
 
 
 def test_numbers_follow_the_clusters_from_one_model_to_the_next():
-    from terrain_som.core.terrain_types import identify_types
+    from terrain_som.core.terrain_clustering import identify_types
 
     c1 = [10.6, 10.7, 13.3, 13.2]
     first = identify_types(_protos(CENTERS, 25, 0, c1), seed=0)
@@ -150,7 +154,7 @@ def test_numbers_follow_the_clusters_from_one_model_to_the_next():
 
 
 def test_a_merged_cluster_keeps_the_number_of_most_of_its_prototypes():
-    from terrain_som.core.terrain_types import match_type_numbers
+    from terrain_som.core.terrain_clustering import match_type_numbers
 
     P = np.zeros((10, 8))
     P[:, 3] = [0, 0, 0, 0, 0, 0, 10, 10, 10, 10]
@@ -165,7 +169,7 @@ def test_a_merged_cluster_keeps_the_number_of_most_of_its_prototypes():
 
 
 def test_cell_types_take_the_nearest_prototype_on_d_sa():
-    from terrain_som.core.terrain_types import cell_types
+    from terrain_som.core.terrain_clustering import cell_types
 
     P = np.zeros((3, 8))
     P[:, 0] = [0.0, 1.0, 2.0]
@@ -182,7 +186,7 @@ def test_cell_types_take_the_nearest_prototype_on_d_sa():
 
 
 def test_types_round_trip_through_the_model_info_entry():
-    from terrain_som.core.terrain_types import TerrainTypes
+    from terrain_som.core.terrain_clustering import TerrainTypes
 
     t = TerrainTypes(np.array([0, 2, 2]), {0: 10.5, 2: 12.25}, 0.4, version=9)
     back = TerrainTypes.from_dict(t.to_dict(), n_prototypes=3)
@@ -232,7 +236,7 @@ def test_every_refit_point_gives_the_types_of_a_synchronous_learner(tmp_path):
     background refits wait for them, so every refit point is refitted and the type
     numbers are those of a learner that refits in the caller's thread."""
     from terrain_som.core.learning import OnlineLearner
-    from terrain_som.core.terrain_types import clustering_space
+    from terrain_som.core.terrain_clustering import clustering_space
     from terrain_som.sim.scenarios import generate_trails
 
     ds = generate_trails(1, n_trail=560, n_test=0, n_test_labelled=0)

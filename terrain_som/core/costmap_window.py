@@ -39,7 +39,7 @@ from terrain_som.core.costmap import CostGrid, CostGridPredictor, CostScale, smo
 from terrain_som.core.descriptor import DescriptorProfile, get_profile
 from terrain_som.core.features.cloud import feature_image, from_array
 from terrain_som.core.grid import GridGeometry, RollingWindow
-from terrain_som.core.terrain_types import TerrainTypes, cell_types
+from terrain_som.core.terrain_clustering import TerrainTypes, cell_types
 
 
 class ModelOutcome(enum.Enum):

@@ -157,7 +157,7 @@ def terrain_ratio_table(
     """Equation (3): T[i, l] = 100 * |prototypes in cluster i with label l| / M.
 
     cluster_labels: (M,) cluster index 0..N-1 of each prototype; proto_labels: (M,)
-    terrain label 0..n_labels-1 (e.g. indices into terrain_som.core.terrains.TERRAINS).
+    terrain label 0..n_labels-1 (e.g. indices into terrain_som.core.table1.TERRAINS).
     Returns an (N, n_labels) array [%] whose entries sum to 100; N = max cluster + 1.
     """
     c = np.asarray(cluster_labels)
