@@ -19,6 +19,7 @@ def table_rows(text: str, first_cell: str) -> list[list[str]]:
     return rows
 
 
+@pytest.mark.timeout(400)
 def test_bench_som_prints_training_and_prediction_rows(capsys) -> None:
     from terrain_som.apps.bench.som import main
 

@@ -188,6 +188,7 @@ def _load_trail(state: Path):
         return trail.load()
 
 
+@pytest.mark.timeout(600)
 def test_sigkill_during_learning_loses_nothing_acknowledged(tmp_path, bag):
     script = tmp_path / 'child.py'
     script.write_text(CHILD)

@@ -34,6 +34,7 @@ def short_yard(tmp_path_factory):
 
 @pytest.mark.ros
 @pytest.mark.slow
+@pytest.mark.timeout(400)
 def test_fast_dds_replay_gives_every_cycle_and_plans_from_the_current_pose(
     short_yard, tmp_path
 ) -> None:

@@ -27,7 +27,8 @@ from terrain_som.ros.pointcloud import pointcloud2_to_array
 from terrain_som.sim.world import MATERIALS, TERRAIN_MODELS
 
 ROOT = Path(__file__).resolve().parent.parent
-pytestmark = pytest.mark.ros
+# the module fixtures replay the yard bag through the five nodes (~4 min each here)
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(900)]
 
 
 @pytest.fixture(scope='session')

@@ -461,6 +461,7 @@ def out_of_step_bag(tmp_path_factory) -> dict:
 
 
 @pytest.mark.ros
+@pytest.mark.timeout(400)
 @pytest.mark.parametrize(
     'speed', [('--max-speed',), ('--rate', '5'), ('--rate', '1')], ids=['max', '5x', '1x']
 )
