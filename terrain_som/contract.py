@@ -101,3 +101,77 @@ TYPES.update({absolute(name): kind for name, kind in list(TYPES.items())})
 MODEL_DIM_LABELS: tuple[str, str, str] = ('rows', 'cols', 'dim')
 #: Format tag of the /terrain_som/model_info JSON.
 MODEL_INFO_FORMAT = 'terrain_som model info v1'
+
+
+def topics_markdown() -> str:
+    """docs/topics.md: every contract topic with its type, publisher, subscribers and QoS.
+
+    Who publishes and subscribes is the nodes' wiring (terrain_som/ros/nodes); the QoS
+    column says what the contract fixes (latched outputs, adaptive driver inputs).
+    """
+    nodes = ('feature_node', 'proprioception_node', 'learner_node', 'costmap_node')
+    roles = {  # topic: (publisher, subscribers)
+        CAMERA_POINTS: ('the camera driver', 'feature_node'),
+        ODOM: ('odometry', ', '.join((*nodes, 'planner_node'))),
+        IMU: ('the IMU driver', 'proprioception_node'),
+        BATTERY: ('the power board', 'proprioception_node'),
+        GOAL: ('RViz "2D Goal Pose", your mission', 'planner_node'),
+        FEATURES: ('feature_node', 'learner_node, costmap_node'),
+        GAIT_COSTS: ('proprioception_node', 'learner_node'),
+        MODEL: ('learner_node', 'costmap_node'),
+        MODEL_INFO: ('learner_node', 'costmap_node'),
+        COSTMAP: ('costmap_node', 'planner_node, Nav2, RViz'),
+        TERRAIN_TYPES: ('costmap_node', 'RViz'),
+        TERRAIN_TYPES_LEGEND: ('costmap_node', 'RViz'),
+        UMATRIX: ('learner_node', 'RViz'),
+        UMATRIX_TYPES: ('learner_node', 'RViz'),
+        PATH: ('planner_node', 'Nav2, RViz'),
+        DIAGNOSTICS: ('every node, about 1 Hz', 'diagnostic tools'),
+        CLOCK: ('terrain_som replay, ros2 bag play', 'every node with use_sim_time'),
+        TF: ('robot_state_publisher, localisation', 'feature_node, proprioception_node'),
+        TF_STATIC: ('robot_state_publisher', 'feature_node, proprioception_node'),
+    }
+    lines = [
+        '# Topics',
+        '',
+        'Generated from `terrain_som/contract.py` by `contract.topics_markdown()`; do not',
+        'edit by hand. Regenerate with',
+        "`python -c 'from terrain_som.contract import topics_markdown as t; "
+        'print(t(), end="")\' > docs/topics.md`.',
+        '',
+        'Names as they resolve in the root namespace; every name without a leading `/` in',
+        'the contract is relative and moves with a namespace (`-r __ns:=/hexapod`). What each',
+        'message carries, field by field: [robot integration](robot.md#the-topic-contract).',
+        '',
+        '| topic | type | publisher | subscribers | QoS |',
+        '|---|---|---|---|---|',
+    ]
+    qos = {
+        CAMERA_POINTS: 'adaptive (`cloud_reliability`), keep last `cloud_queue_depth`',
+        ODOM: 'adaptive (`input_reliability`); keep last 1 where only the newest pose counts',
+        IMU: 'adaptive (`input_reliability`)',
+        BATTERY: 'adaptive (`input_reliability`)',
+        CLOCK: "the publisher's",
+        TF: "tf2's",
+        TF_STATIC: "tf2's (transient local)",
+    }
+    seen = set()
+    for name in TYPES:  # a topic added to TYPES without a role here fails (KeyError)
+        if absolute(name) in seen:
+            continue
+        seen.add(absolute(name))
+        publisher, subscribers = roles[name]
+        latched = 'transient local, reliable, depth 1' if name in LATCHED_TOPICS else None
+        row = (TYPES[name].replace('/msg/', '/'), publisher, subscribers)
+        lines.append(
+            f'| `{absolute(name)}` | '
+            + ' | '.join(row)
+            + f' | {latched or qos.get(name, "reliable")} |'
+        )
+    lines += [
+        '',
+        f'Also announced, by Nav2 and not by terrain_som: `{NAV2_FILTER_INFO}`',
+        '(nav2_msgs/CostmapFilterInfo, [Nav2](nav2.md)).',
+        '',
+    ]
+    return '\n'.join(lines)
