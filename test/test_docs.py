@@ -11,7 +11,7 @@ from terrain_som import contract
 ROOT = Path(__file__).resolve().parents[1]
 REGENERATE = (
     "python -c 'from terrain_som.contract import topics_markdown as t; "
-    "print(t(), end=\"\")' > docs/topics.md"
+    'print(t(), end="")\' > docs/topics.md'
 )
 LINK = re.compile(r'\[[^\]]*\]\(([^)\s]+)\)')
 
