@@ -1,46 +1,24 @@
-"""What every terrain_som node shares: lifecycle, parameters, QoS, counters, health.
+"""What every terrain_som node shares: lifecycle, parameters, I/O wiring and health.
 
-Managed nodes (rclpy.lifecycle): ``configure`` declares and validates the parameters and
-runs the node's :meth:`TerrainSomNode.setup` (core objects, publishers, services; the
-subscriptions and timers it asks for are recorded); ``activate`` creates the
-subscriptions and timers and enables the publishers; ``deactivate`` removes the
-subscriptions and timers again (input stops; latched outputs stay available);
-``cleanup`` and ``shutdown`` run :meth:`TerrainSomNode.teardown` (the learner saves) and
-release everything.  With ``autostart`` (the default) a node configures and activates
-itself when it is created; without, it waits for a lifecycle manager.  The standard
-services are there: ``<node>/get_state``, ``<node>/change_state``, ...
-
-A node never dies on a message: callbacks are wrapped by :meth:`TerrainSomNode.guarded`,
-which counts and logs (throttled) any exception raised while handling one message.
-
-QoS of driver topics (``input_reliability`` / ``cloud_reliability`` ``auto``): like
-rosbag2's recorder, the subscription is made once a publisher is seen, reliable when every
-publisher offers reliable and best effort (keep last) otherwise; a publisher that appears
-later with another QoS makes the node subscribe again (logged).  An incompatible-QoS
-event is logged once per topic with both profiles.
-
-Health on /diagnostics (about 1 Hz): the node's status and counters, the age [s] of each
-input, WARN naming an input silent for more than :data:`SILENT_PERIODS` of its observed
-periods (at least :data:`MIN_SILENCE_S`), STALE when none of the node's inputs has
-arrived for :data:`STALE_S`, ERROR when the node reports one (a failed save).  Ages use
-the node's clock, so with ``use_sim_time`` they are in bag time.
+A managed (lifecycle) node that declares and validates its parameters on configure, makes
+its subscriptions and timers on activate through a transport (:mod:`.transport`: DDS or
+the in-process bus) and reports its health (:mod:`.health`) on /diagnostics at about
+1 Hz.  See docs/design/nodes.md.
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
-import threading
-import time
-from collections import Counter
-from dataclasses import dataclass
 from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from terrain_som.ros import topics
-from terrain_som.ros.bus import BusPublisher, LocalBus
+from terrain_som.ros.bus import LocalBus
+from terrain_som.ros.nodes.health import OK, Health
+from terrain_som.ros.nodes.transport import Periodic, Subscription, transport_for
 from terrain_som.ros.params import (
     ParameterValidationError,
     declare_parameters,
@@ -51,53 +29,8 @@ from terrain_som.ros.params import (
 )
 from terrain_som.ros.shared_input import SHARED_INPUTS
 
-#: Seconds between two log lines of the same kind (warnings about bad input).
-THROTTLE_S = 5.0
-#: An input is silent after this many of its observed periods ...
-SILENT_PERIODS = 5.0
-#: ... and at least this long [s] (node clock).
-MIN_SILENCE_S = 2.0
-#: No input at all for this long [s] (since activation or the last one) is STALE.
-STALE_S = 10.0
-#: Seconds between two checks of the publishers' QoS of adaptive subscriptions.
-QOS_POLL_S = 0.5
-
-OK, WARN, ERROR, STALE = (
-    int.from_bytes(v, 'little')
-    for v in (
-        DiagnosticStatus.OK,
-        DiagnosticStatus.WARN,
-        DiagnosticStatus.ERROR,
-        DiagnosticStatus.STALE,
-    )
-)
-LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
-
 SUCCESS = TransitionCallbackReturn.SUCCESS
 FAILURE = TransitionCallbackReturn.FAILURE
-
-
-@dataclass
-class _Subscription:
-    msg_type: type
-    topic: str
-    callback: Callable
-    qos: Any  # a QoSProfile or a topics.AdaptiveQos
-    name: str
-    handle: Any = None  # the rclpy Subscription (DDS) or True (bus)
-    reliable: bool | None = None  # adaptive: what the current subscription is
-    raw: bool = False  # DDS: the callback gets the serialized CDR bytes
-    shared: bool = False  # DDS: one subscription for the process (shared_input)
-    shared_key: Any = None  # the shared subscription joined (handle: its rclpy one)
-
-
-@dataclass
-class _Periodic:
-    period: float
-    callback: Callable
-    rate_param: str | None
-    handle: Any = None  # rclpy Timer or a LocalBus entry
-    steady: bool = False  # DDS: on the steady clock, whatever use_sim_time says
 
 
 class TerrainSomNode(LifecycleNode):
@@ -109,23 +42,15 @@ class TerrainSomNode(LifecycleNode):
     def __init__(self, bus: LocalBus | None = None, **kwargs: Any) -> None:
         super().__init__(self.NODE_NAME, **kwargs)
         self.bus = bus
+        self.transport = transport_for(self, bus)
+        self.monitor = Health(lambda message: self.get_logger().warning(message))
         self.params: dict[str, Any] = {}
-        self.counters: Counter[str] = Counter()
-        self.timing: dict[str, list[float]] = {}  # callback -> [n, total s, max s]
-        self._last_log: dict[str, float] = {}
-        self._inputs: dict[str, list[float]] = {}  # name -> [last t, mean period] (node clock)
-        self._watched: tuple[str, ...] = ()
-        self._active_since: float | None = None
-        self._status = (OK, 'unconfigured')
-        self._subs: list[_Subscription] = []
-        self._periodics: list[_Periodic] = []
+        self.counters = self.monitor.counters
+        self.timing = self.monitor.timing  # callback -> [n, total s, max s]
+        self._subs: list[Subscription] = []
+        self._periodics: list[Periodic] = []
         self._own_publishers: list[Any] = []
         self._own_services: list[Any] = []
-        self._qos_timer = None
-        # held while subscriptions are made or removed: the QoS timer may run in another
-        # executor thread while a lifecycle transition removes them
-        self._io_lock = threading.RLock()
-        self._incompatible_logged: set[str] = set()
         self._configure_error: Exception | None = None
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
@@ -185,19 +110,8 @@ class TerrainSomNode(LifecycleNode):
         return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        with self._io_lock:
-            for sub in self._subs:
-                self._create_subscription(sub)
-        for per in self._periodics:
-            self._create_periodic(per)
-        if self.bus is None and any(isinstance(s.qos, topics.AdaptiveQos) for s in self._subs):
-            # steady clock: under use_sim_time the graph must be watched before /clock runs
-            from rclpy.clock import Clock, ClockType
-
-            self._qos_timer = self.create_timer(
-                QOS_POLL_S, self._adapt_qos, clock=Clock(clock_type=ClockType.STEADY_TIME)
-            )
-        self._active_since = self._now()
+        self.transport.start(self._subs, self._periodics)
+        self.monitor.active_since = self._now()
         self.set_status(OK, 'active')
         result = super().on_activate(state)  # enables the lifecycle publishers
         self.activated()
@@ -247,23 +161,8 @@ class TerrainSomNode(LifecycleNode):
     close = shutdown  # what destroy_nodes and the tests call before destroy_node
 
     def _stop_io(self) -> None:
-        with self._io_lock:
-            self._stop_io_locked()
-
-    def _stop_io_locked(self) -> None:
-        if self._qos_timer is not None:
-            self.destroy_timer(self._qos_timer)
-            self._qos_timer = None
-        for sub in self._subs:
-            self._destroy_subscription(sub)
-        for per in self._periodics:
-            if per.handle is not None:
-                if self.bus is not None:
-                    self.bus.remove_periodic(per.handle)
-                else:
-                    self.destroy_timer(per.handle)
-                per.handle = None
-        self._active_since = None
+        self.transport.stop(self._subs, self._periodics)
+        self.monitor.active_since = None
 
     def _release(self) -> None:
         try:
@@ -307,22 +206,17 @@ class TerrainSomNode(LifecycleNode):
         """
         for per in self._periodics:
             if per.rate_param == name and per.handle is not None:
-                if isinstance(per.handle, list):  # local bus entry: [period, cb, due]
-                    return 1.0 / per.handle[0]
-                return 1e9 / per.handle.timer_period_ns
+                return self.transport.rate(per)
         return self.params[name]
 
     def _on_parameters(self, changed: dict[str, Any]) -> None:
         for per in self._periodics:
             if per.rate_param in changed:
                 per.period = 1.0 / float(changed[per.rate_param])
-                if isinstance(per.handle, list):  # local bus entry: [period, cb, due]
-                    per.handle[0] = per.period
-                elif per.handle is not None:
-                    per.handle.timer_period_ns = int(round(per.period * 1e9))
+                self.transport.retime(per)
         self.apply_parameters(changed)
 
-    # -- wiring: DDS, or the local bus -------------------------------------------------
+    # -- wiring (the transport makes it on activation) ---------------------------------
     def subscribe(
         self,
         msg_type: type,
@@ -343,7 +237,7 @@ class TerrainSomNode(LifecycleNode):
         """
         name = name or callback.__name__.removeprefix('on_')
         self._subs.append(
-            _Subscription(
+            Subscription(
                 msg_type,
                 topic,
                 self.guarded(name)(callback),
@@ -356,9 +250,9 @@ class TerrainSomNode(LifecycleNode):
 
     def publisher(self, msg_type: type, topic: str, qos):
         """Create a lifecycle publisher (that also feeds the local bus when there is one)."""
-        pub = self.create_lifecycle_publisher(msg_type, topic, qos)
-        if self.bus is not None:
-            pub = BusPublisher(pub, self.bus, self.resolve_topic_name(topic))
+        pub = self.transport.publisher(
+            self.create_lifecycle_publisher(msg_type, topic, qos), topic
+        )
         self._own_publishers.append(pub)
         return pub
 
@@ -384,135 +278,20 @@ class TerrainSomNode(LifecycleNode):
         replay, where a 0.4 s hiccup of one stream was 5.5 s of /clock.
         """
         self._periodics.append(
-            _Periodic(period, self.guarded(callback.__name__)(callback), rate_param, steady=steady)
+            Periodic(period, self.guarded(callback.__name__)(callback), rate_param, steady=steady)
         )
-
-    def _create_periodic(self, per: _Periodic) -> None:
-        if self.bus is not None:
-            per.handle = self.bus.add_periodic(per.period, per.callback)
-        elif per.steady:
-            from rclpy.clock import Clock, ClockType
-
-            clock = Clock(clock_type=ClockType.STEADY_TIME)
-            per.handle = self.create_timer(per.period, per.callback, clock=clock)
-        else:
-            per.handle = self.create_timer(per.period, per.callback)
-
-    def _create_subscription(self, sub: _Subscription) -> None:
-        if self.bus is not None:
-            self.bus.subscribe(self.resolve_topic_name(sub.topic), sub.callback)
-            sub.handle = True
-            return
-        qos = sub.qos
-        if isinstance(qos, topics.AdaptiveQos):
-            offered = self._offered_reliable(sub.topic)
-            if offered is None:
-                return  # no publisher yet: subscribe once one appears (_adapt_qos)
-            sub.reliable = offered
-            qos = qos.reliable if offered else qos.best_effort
-        if sub.shared:
-            sub.shared_key = SHARED_INPUTS.join(
-                self,
-                sub.msg_type,
-                sub.topic,
-                qos,
-                sub.callback,
-                self._event_callbacks(sub.topic, qos, sub.name),
-            )
-            sub.handle = SHARED_INPUTS.subscription(sub.shared_key)
-            return
-        sub.handle = self.create_subscription(
-            sub.msg_type,
-            sub.topic,
-            sub.callback,
-            qos,
-            event_callbacks=self._event_callbacks(sub.topic, qos, sub.name),
-            raw=sub.raw,
-        )
-
-    def _destroy_subscription(self, sub: _Subscription) -> None:
-        if sub.handle is None:
-            return
-        if self.bus is not None:
-            self.bus.unsubscribe(self.resolve_topic_name(sub.topic), sub.callback)
-        elif sub.shared:
-            SHARED_INPUTS.leave(self, sub.shared_key, sub.callback)
-            sub.shared_key = None
-        else:
-            self.destroy_subscription(sub.handle)
-        sub.handle, sub.reliable = None, None
-
-    def _offered_reliable(self, topic: str) -> bool | None:
-        """Tell whether every publisher of ``topic`` offers reliable (None: no publisher)."""
-        from rclpy.qos import ReliabilityPolicy
-
-        infos = self.get_publishers_info_by_topic(self.resolve_topic_name(topic))
-        if not infos:
-            return None
-        return all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
-
-    def _adapt_qos(self) -> None:
-        """Timer: subscribe adaptive topics that got publishers, re-subscribe on a change."""
-        with self._io_lock:
-            if self._qos_timer is not None:  # None: deactivated meanwhile
-                self._adapt_qos_locked()
-
-    def _adapt_qos_locked(self) -> None:
-        for sub in self._subs:
-            if not isinstance(sub.qos, topics.AdaptiveQos):
-                continue
-            offered = self._offered_reliable(sub.topic)
-            if offered is None or offered == sub.reliable:
-                continue
-            if sub.handle is not None:
-                self.get_logger().info(
-                    f'{sub.topic}: publishers now offer '
-                    f'{"reliable" if offered else "best effort"}: subscribing again'
-                )
-                self._destroy_subscription(sub)
-            self._create_subscription(sub)
-            kind = 'reliable' if offered else 'best effort'
-            self.counters[f'{sub.name}.qos_{kind.replace(" ", "_")}'] += 1
 
     def input_lost(self, name: str, count: int) -> None:
         """React to ``count`` samples of input ``name`` that DDS reports lost in transport."""
 
-    def _event_callbacks(self, topic: str, qos, name: str = '') -> Any:
-        from rclpy.event_handler import SubscriptionEventCallbacks
-
-        def lost(event) -> None:
-            # DDS saw a gap in the writer's sequence numbers (best effort): never delivered
-            n = int(event.total_count_change)
-            if n > 0:
-                self.counters[f'{name or topic}.lost'] += n
-                self.input_lost(name or topic, n)
-
-        def incompatible(event) -> None:
-            self.counters[f'qos.incompatible.{topic}'] += 1
-            if topic in self._incompatible_logged:
-                return
-            self._incompatible_logged.add(topic)
-            offered = [
-                f'{i.qos_profile.reliability.name.lower()}/{i.qos_profile.durability.name.lower()}'
-                for i in self.get_publishers_info_by_topic(self.resolve_topic_name(topic))
-            ]
-            self.get_logger().warning(
-                f'{topic}: incompatible QoS: this node requests '
-                f'{qos.reliability.name.lower()}/{qos.durability.name.lower()}, the publishers '
-                f'offer {", ".join(offered) or "?"} (set the reliability parameter to auto)'
-            )
-
-        return SubscriptionEventCallbacks(incompatible_qos=incompatible, message_lost=lost)
-
-    # -- logging, counting, health -----------------------------------------------------
+    # -- logging, counting, health (kept by self.monitor) ------------------------------
     def warn_throttled(self, key: str, message: str) -> None:
         """Count ``key`` and log ``message`` at most once per THROTTLE_S per key."""
-        self.counters[key] += 1
-        now = time.monotonic()
-        if now - self._last_log.get(key, -1e9) >= THROTTLE_S:
-            self._last_log[key] = now
-            n = self.counters[key]
-            self.get_logger().warning(f'{message} [{key}: {n} so far]')
+        self.monitor.warn_throttled(key, message)
+
+    def subscribe_odometry(self, qos) -> None:
+        """Ask for the process's shared odometry subscription, handled by ``self.on_odom``."""
+        self.subscribe(Odometry, topics.ODOM, self.on_odom, qos, shared=True)
 
     def odometry_frames_ok(self, msg) -> bool:
         """Check an Odometry's frames: header odom_frame, child base_frame (empty: as expected).
@@ -536,7 +315,7 @@ class TerrainSomNode(LifecycleNode):
 
     def watch_inputs(self, *names: str) -> None:
         """Name the inputs whose silence /diagnostics reports (names as in ``accept``)."""
-        self._watched = names
+        self.monitor.watched = names
 
     def accept(self, name: str) -> None:
         """Count an input message ``name`` as accepted (``<name>.accepted``) and note its age.
@@ -545,72 +324,19 @@ class TerrainSomNode(LifecycleNode):
         (``<name>.malformed``, ``<name>.invalid``, ...) or ``<name>.error``; /diagnostics
         reports ``<name>.age_s``, the time [s] (node clock) since the last accepted one.
         """
-        self.counters[f'{name}.accepted'] += 1
-        now = self._now()
-        entry = self._inputs.get(name)
-        if entry is None:
-            self._inputs[name] = [now, 0.0]
-            return
-        dt = now - entry[0]
-        if dt >= 0:
-            entry[1] = dt if entry[1] == 0.0 else 0.9 * entry[1] + 0.1 * dt
-        entry[0] = now
+        self.monitor.accept(name, self._now())
 
     def set_status(self, level: int, message: str) -> None:
         """Status reported on /diagnostics (OK, WARN, ERROR as ints or DiagnosticStatus bytes)."""
-        if isinstance(level, bytes):
-            level = int.from_bytes(level, 'little')
-        self._status = (int(level), message)
+        self.monitor.set_status(level, message)
 
     def guarded(self, name: str) -> Callable:
         """Decorate a callback: time it, count it, and never let an exception escape."""
-
-        def wrap(fn: Callable) -> Callable:
-            @functools.wraps(fn)
-            def inner(*args, **kwargs):
-                self.counters[f'{name}.received'] += 1
-                t0 = time.perf_counter()
-                try:
-                    return fn(*args, **kwargs)
-                except Exception as exc:  # noqa: BLE001 - a node never dies on a message
-                    self.warn_throttled(
-                        f'{name}.error', f'{name}: dropped a message: {type(exc).__name__}: {exc}'
-                    )
-                    return None
-                finally:
-                    dt = time.perf_counter() - t0
-                    st = self.timing.setdefault(name, [0, 0.0, 0.0])
-                    st[0] += 1
-                    st[1] += dt
-                    st[2] = max(st[2], dt)
-
-            return inner
-
-        return wrap
+        return self.monitor.guarded(name)
 
     def health(self) -> tuple[int, str]:
         """(level, message) from the node's own status and the silence of its inputs."""
-        level, message = self._status
-        if self.lifecycle_state != 'active' or self._active_since is None or not self._watched:
-            return level, message
-        now = self._now()
-        ages = {}
-        for name in self._watched:
-            entry = self._inputs.get(name)
-            ages[name] = (now - self._active_since) if entry is None else (now - entry[0])
-        if all(age > STALE_S for age in ages.values()):
-            return max(level, STALE), 'no input for ' + ', '.join(
-                f'{n} ({a:.0f} s)' for n, a in ages.items()
-            )
-        silent = []
-        for name, age in ages.items():
-            entry = self._inputs.get(name)
-            period = 0.0 if entry is None else entry[1]
-            if age > max(SILENT_PERIODS * period, MIN_SILENCE_S) and (entry or age > STALE_S):
-                silent.append(f'{name} silent for {age:.1f} s' if entry else f'no {name} yet')
-        if silent:
-            return max(level, WARN), '; '.join(silent) + f' ({message})'
-        return level, message
+        return self.monitor.level(self._now(), self.lifecycle_state == 'active')
 
     def diagnostic_values(self) -> dict[str, Any]:
         """Extra key/values for /diagnostics; nodes override to add their own."""
@@ -619,14 +345,7 @@ class TerrainSomNode(LifecycleNode):
     def _publish_diagnostics(self) -> None:
         level, message = self.health()
         values: dict[str, Any] = {'lifecycle_state': self.lifecycle_state}
-        values.update(sorted(self.counters.items()))
-        for name, (n, total, worst) in sorted(self.timing.items()):
-            values[f'{name}.time_mean_ms'] = f'{1e3 * total / max(n, 1):.3f}'
-            values[f'{name}.time_max_ms'] = f'{1e3 * worst:.3f}'
-        now = self._now()
-        for name, (t, period) in sorted(self._inputs.items()):
-            values[f'{name}.age_s'] = f'{now - t:.3f}'
-            values[f'{name}.period_s'] = f'{period:.4f}'
+        values.update(self.monitor.values(self._now()))
         if self.lifecycle_state in ('inactive', 'active'):
             values.update(self.diagnostic_values())
         status = DiagnosticStatus(

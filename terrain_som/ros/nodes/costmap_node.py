@@ -35,7 +35,8 @@ from terrain_som.ros.conversions import (
     multiarray_to_array,
 )
 from terrain_som.ros.markers import terrain_type_markers
-from terrain_som.ros.nodes.base import OK, WARN, TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.health import OK, WARN
 from terrain_som.ros.params import grid_geometry, recentre_margin
 from terrain_som.ros.pointcloud import pointcloud2_to_array
 
@@ -60,13 +61,7 @@ class CostmapNode(TerrainSomNode):
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe(Float32MultiArray, topics.MODEL, self.on_model, topics.latched_qos())
         self.subscribe(String, topics.MODEL_INFO, self.on_model_info, topics.latched_qos())
-        self.subscribe(
-            Odometry,
-            topics.ODOM,
-            self.on_odom,
-            topics.pose_qos(p['input_reliability']),
-            shared=True,
-        )
+        self.subscribe_odometry(topics.pose_qos(p['input_reliability']))
         self.periodic(1.0 / p['publish_rate'], self.update, rate_param='publish_rate')
         self.watch_inputs('features', 'model', 'odom')
         self.set_status(WARN, 'waiting for features and a model')

@@ -53,7 +53,8 @@ from terrain_som.core.grid import RollingWindow
 from terrain_som.core.poses import pose_matrix_xyz_rpy
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import ConversionError, stamp_to_seconds
-from terrain_som.ros.nodes.base import OK, WARN, TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.health import OK, WARN
 from terrain_som.ros.params import grid_geometry, recentre_margin
 from terrain_som.ros.pointcloud import (
     array_to_pointcloud2,
@@ -190,7 +191,7 @@ class FeatureNode(TerrainSomNode):
         self._last_cloud_arrival: float | None = None  # node clock [s]
         self.pub = self.publisher(PointCloud2, topics.FEATURES, topics.reliable_qos(5))
         qos = topics.cloud_qos(p['cloud_queue_depth'], p['cloud_reliability'])
-        if self.bus is None:  # DDS: serialized bytes, integrated in the worker
+        if self.transport.serialized:  # DDS: serialized bytes, integrated in the worker
             self.worker = NewestFrameWorker(self._integrate_frame, self._superseded)
             self.subscribe(
                 PointCloud2, topics.CAMERA_POINTS, self.on_cloud_bytes, qos, 'cloud', raw=True
@@ -198,13 +199,8 @@ class FeatureNode(TerrainSomNode):
         else:  # the local bus hands message objects: integrated in the callback
             self.worker = None
             self.subscribe(PointCloud2, topics.CAMERA_POINTS, self.on_cloud, qos)
-        self.subscribe(
-            Odometry,
-            topics.ODOM,
-            self.on_odom,
-            topics.pose_qos(p['input_reliability']),  # the newest, as the clouds are
-            shared=True,
-        )
+        # odometry: the newest, as the clouds are
+        self.subscribe_odometry(topics.pose_qos(p['input_reliability']))
         self.periodic(1.0 / p['publish_rate'], self.publish, rate_param='publish_rate')
         self.watch_inputs('cloud', 'odom')
 

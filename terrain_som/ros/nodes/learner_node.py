@@ -39,7 +39,8 @@ from terrain_som.ros.conversions import (
     data_checksum,
     stamp_to_seconds,
 )
-from terrain_som.ros.nodes.base import ERROR, OK, TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.health import ERROR, OK
 from terrain_som.ros.params import grid_geometry, recentre_margin
 from terrain_som.ros.pointcloud import pointcloud2_to_array
 
@@ -139,13 +140,7 @@ class LearnerNode(TerrainSomNode):
         self.umatrix_pub = self.publisher(Image, topics.UMATRIX, topics.latched_qos())
         self.types_pub = self.publisher(Image, topics.UMATRIX_TYPES, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
-        self.subscribe(
-            Odometry,
-            topics.ODOM,
-            self.on_odom,
-            topics.input_qos(p['input_reliability']),
-            shared=True,
-        )
+        self.subscribe_odometry(topics.input_qos(p['input_reliability']))
         self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs, topics.stream_qos())
         self.periodic(0.5, self.publish_model)
         self.periodic(TICK_S, self.tick, steady=True)  # arrival time: wall, not /clock

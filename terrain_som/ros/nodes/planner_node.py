@@ -26,7 +26,8 @@ from terrain_som.ros.conversions import (
     occupancy_grid_to_array,
     yaw_to_quaternion,
 )
-from terrain_som.ros.nodes.base import OK, WARN, TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.health import OK, WARN
 
 #: While a path exists, a move of the robot to another cell replans at most this often [s].
 REPLAN_PERIOD_S = 1.0  # the rule: terrain_som.core.planner.ReplanPolicy
@@ -47,13 +48,7 @@ class PlannerNode(TerrainSomNode):
         self.policy = ReplanPolicy(REPLAN_PERIOD_S)  # node-clock seconds
         self.pub = self.publisher(Path, topics.PATH, topics.latched_qos())
         self.subscribe(OccupancyGrid, topics.COSTMAP, self.on_costmap, topics.latched_qos())
-        self.subscribe(
-            Odometry,
-            topics.ODOM,
-            self.on_odom,
-            topics.pose_qos(self.params['input_reliability']),
-            shared=True,
-        )
+        self.subscribe_odometry(topics.pose_qos(self.params['input_reliability']))
         self.subscribe(PoseStamped, topics.GOAL, self.on_goal, topics.reliable_qos(10))
         self.watch_inputs('costmap', 'odom')
         self.set_status(WARN, 'waiting for a costmap, odometry and a goal')

@@ -23,7 +23,8 @@ from terrain_som.core.poses import body_orientation
 from terrain_som.core.proprioception import GaitCycleAggregator, SampleOutcome
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import seconds_to_stamp, stamp_to_seconds
-from terrain_som.ros.nodes.base import OK, TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.health import OK
 from terrain_som.ros.tf import tf_source
 
 #: Period of the aggregator's arrival clock [s] (silent-stream detection).
@@ -50,7 +51,7 @@ class ProprioceptionNode(TerrainSomNode):
         self.pub = self.publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
         q = topics.input_qos(p['input_reliability'])
         self.subscribe(BatteryState, topics.BATTERY, self.on_battery, q)
-        self.subscribe(Odometry, topics.ODOM, self.on_odom, q, shared=True)
+        self.subscribe_odometry(q)
         self.subscribe(Imu, topics.IMU, self.on_imu, q)
         self.periodic(TICK_S, self.tick, steady=True)  # arrival time: wall, not /clock
         self.watch_inputs('battery', 'odom', 'imu')
