@@ -203,30 +203,39 @@ class LearnerNode(TerrainSomNode):
 
     def on_save(self, request: Trigger.Request, response: Trigger.Response):
         """``~/save``: make the model durable now (the trail always is); say where."""
-        try:
-            where = self.learner.save()
-        except OSError as exc:
-            response.success, response.message = False, f'saving failed: {exc}'
+        if not self._answer(
+            response,
+            self.learner.save,
+            'saving failed',
+            lambda where: (
+                f'saved {self.learner.n_samples} descriptors: trail and model in {where}'
+            ),
+        ):
             self.set_status(ERROR, response.message)
-            return response
-        response.success = True
-        response.message = (
-            f'saved {self.learner.n_samples} descriptors: trail and model in {where}'
-        )
         return response
 
     def on_reset(self, request: Trigger.Request, response: Trigger.Response):
         """``~/reset``: move the state aside (timestamped, nothing deleted), start empty."""
-        try:
-            aside = self.learner.reset()
-        except OSError as exc:
-            response.success, response.message = False, f'reset failed: {exc}'
-            return response
-        self._published_version = -1
-        response.success = True
-        response.message = f'previous state moved to {aside}; learning starts empty'
-        self.get_logger().info(response.message)
+        if self._answer(
+            response,
+            self.learner.reset,
+            'reset failed',
+            lambda aside: f'previous state moved to {aside}; learning starts empty',
+        ):
+            self._published_version = -1
+            self.get_logger().info(response.message)
         return response
+
+    @staticmethod
+    def _answer(response, act, failed: str, done) -> bool:
+        """Answer a Trigger with ``done(act())``, or ``'<failed>: <error>'`` on an OSError."""
+        try:
+            result = act()
+        except OSError as exc:
+            response.success, response.message = False, f'{failed}: {exc}'
+            return False
+        response.success, response.message = True, done(result)
+        return True
 
     def on_features(self, msg: PointCloud2) -> None:
         try:

@@ -29,6 +29,8 @@ from terrain_som.ros.tf import tf_source
 
 #: Period of the aggregator's arrival clock [s] (silent-stream detection).
 TICK_S = 0.5
+#: Parameters given to the aggregator under their own names.
+AGGREGATOR = ('window_length', 'max_gap', 'min_distance', 'max_invalid_fraction', 'stream_timeout')
 
 
 class ProprioceptionNode(TerrainSomNode):
@@ -38,14 +40,7 @@ class ProprioceptionNode(TerrainSomNode):
 
     def setup(self) -> None:
         p = self.params
-        self.agg = GaitCycleAggregator(
-            window_length=p['window_length'],
-            max_gap=p['max_gap'],
-            min_distance=p['min_distance'],
-            max_invalid_fraction=p['max_invalid_fraction'],
-            stream_timeout=p['stream_timeout'],
-            on_drop=self.on_drop,
-        )
+        self.agg = GaitCycleAggregator(**{k: p[k] for k in AGGREGATOR}, on_drop=self.on_drop)
         # one filter per IMU frame; it restarts on a gap the aggregator would drop anyway
         self.attitude = AttitudeEstimator(gain=p['attitude_gain'], max_dt=p['max_gap'])
         self.pub = self.publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
