@@ -22,8 +22,8 @@ from runproc import REPO
 from terrain_som.core.features.cloud import to_array
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import seconds_to_stamp
-from terrain_som.ros.nodes.base import WARN
 from terrain_som.ros.nodes.feature_node import FeatureNode
+from terrain_som.ros.nodes.health import WARN
 from terrain_som.ros.pointcloud import xyz_rgb_to_pointcloud2
 
 pytestmark = pytest.mark.ros

@@ -222,6 +222,7 @@ def test_nodes_wait_unconfigured_without_autostart_and_follow_change_state():
             )
             assert r.success
             assert call(g, GetState, 'proprioception_node/get_state').current_state.label == label
+            assert proprio.lifecycle_state == label  # kept by the node itself
         assert proprio.params['max_gap'] == 1.0
         # active: it subscribes once a driver publishes; deactivate removes the subscription
         pub = g.publisher(Imu, topics.IMU, topics.reliable_qos())
@@ -502,7 +503,7 @@ def test_a_silent_imu_is_reported_on_diagnostics_by_name():
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import BatteryState, Imu
 
-    from terrain_som.ros.nodes.base import OK, WARN
+    from terrain_som.ros.nodes.health import OK, WARN
 
     with RosGraph({ProprioceptionNode: {'use_sim_time': True}}) as g:
         node = g.node(ProprioceptionNode)

@@ -9,6 +9,7 @@ the in-process bus) and reports its health (:mod:`.health`) on /diagnostics at a
 from __future__ import annotations
 
 import contextlib
+import functools
 from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -33,6 +34,26 @@ SUCCESS = TransitionCallbackReturn.SUCCESS
 FAILURE = TransitionCallbackReturn.FAILURE
 
 
+def _transition(during: str, succeeded: str, failed: str) -> Callable:
+    """Decorate a transition callback: keep the label of the lifecycle state it moves to.
+
+    ``during`` while it runs, then ``succeeded`` or ``failed`` by its result, as rcl's
+    state machine does; an exception leads rcl to ``on_error`` (errorprocessing).
+    """
+
+    def wrap(fn: Callable) -> Callable:
+        @functools.wraps(fn)
+        def inner(self, state: LifecycleState) -> TransitionCallbackReturn:
+            self._lifecycle_label = during
+            result = fn(self, state)
+            self._lifecycle_label = succeeded if result == SUCCESS else failed
+            return result
+
+        return inner
+
+    return wrap
+
+
 class TerrainSomNode(LifecycleNode):
     """rclpy lifecycle node with validated parameters, managed I/O, counters and health."""
 
@@ -52,6 +73,7 @@ class TerrainSomNode(LifecycleNode):
         self._own_publishers: list[Any] = []
         self._own_services: list[Any] = []
         self._configure_error: Exception | None = None
+        self._lifecycle_label = 'unconfigured'
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         autostart = declare_spec(
@@ -60,14 +82,13 @@ class TerrainSomNode(LifecycleNode):
             bool(load_defaults(self.NODE_NAME).get('autostart', True)),
         )
         if autostart:
-            try:
+            # A node that cannot start is not left in the graph: without this, its rcl
+            # node (and its context's DDS participant) lives on for as long as the
+            # exception is referenced, and other processes still see its name.
+            with contextlib.ExitStack() as on_error:
+                on_error.callback(self.destroy_node)
                 self.start()
-            except BaseException:
-                # A node that cannot start is not left in the graph: without this, its
-                # rcl node (and its context's DDS participant) lives on for as long as the
-                # exception is referenced, and other processes still see its name.
-                self.destroy_node()
-                raise
+                on_error.pop_all()
 
     # -- lifecycle -----------------------------------------------------------------
     def start(self) -> None:
@@ -83,9 +104,18 @@ class TerrainSomNode(LifecycleNode):
 
     @property
     def lifecycle_state(self) -> str:
-        """'unconfigured', 'inactive', 'active' or 'finalized' (or a transition)."""
-        return self._state_machine.current_state[1]
+        """'unconfigured', 'inactive', 'active' or 'finalized' (or a transition).
 
+        Kept by the transition callbacks (:func:`_transition`): rclpy 7.1 has no public
+        accessor of a lifecycle node's current state.
+        """
+        return self._lifecycle_label
+
+    @_transition('errorprocessing', 'unconfigured', 'finalized')
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return super().on_error(state)
+
+    @_transition('configuring', 'inactive', 'unconfigured')
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
             if not self.params:
@@ -109,6 +139,7 @@ class TerrainSomNode(LifecycleNode):
         self.set_status(OK, 'inactive')
         return super().on_configure(state)
 
+    @_transition('activating', 'active', 'inactive')
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.transport.start(self._subs, self._periodics)
         self.monitor.active_since = self._now()
@@ -117,17 +148,20 @@ class TerrainSomNode(LifecycleNode):
         self.activated()
         return result
 
+    @_transition('deactivating', 'inactive', 'active')
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._stop_io()
         self.deactivated()
         self.set_status(OK, 'inactive')
         return super().on_deactivate(state)
 
+    @_transition('cleaningup', 'unconfigured', 'inactive')
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._release()
         self.set_status(OK, 'unconfigured')
         return super().on_cleanup(state)
 
+    @_transition('shuttingdown', 'finalized', 'finalized')
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         if state.label == 'active':
             self._stop_io()
