@@ -1,14 +1,9 @@
 """One DDS subscription per process for a stream that several nodes take (odometry).
 
-Five of the composed nodes take /odom: five DDS readers, five deserialisations and five
-executor turns per sample (about 0.2 ms each here), for one message.  A shared input is
-one rclpy subscription, made on the first node that asks, whose callback hands each
-message to every node that asked, in the order they asked; nodes with another QoS or
-message type get their own.  Nodes that are deactivated leave; the subscription goes
-when the last one leaves, and moves to another node when its host is cleaned up
-(samples published during the move may be missed; it is logged).  Callbacks run on the
-host's executor: all the nodes of a process must be in one executor.  DDS events (an
-incompatible QoS, samples lost) are counted by the node that made the subscription.
+The first node that asks hosts one rclpy subscription whose callback hands each message
+to every node that asked, in order; nodes with another QoS or type get their own.  The
+subscription moves to another node when its host is cleaned up.  All nodes of a process
+must be in one executor.  See docs/design/nodes.md (shared inputs).
 """
 
 from __future__ import annotations

@@ -1,18 +1,9 @@
 """Where a node gets transforms from: tf2 on a robot, /tf messages, or a replayed bag.
 
-:func:`tf_source` picks, for one node:
-
-1. ``tf2_ros`` when it is importable (any machine with ROS 2): a tf2 Buffer and
-   TransformListener, looked up at the stamp asked for;
-2. otherwise ``tf2_msgs`` when it is importable: subscriptions to /tf and /tf_static
-   (TFMessage) feeding a :class:`terrain_som.core.transforms.TransformTree`;
-3. under a :class:`terrain_som.ros.bus.LocalBus` (``replay --into-graph``, the demo): the
-   bag's /tf and /tf_static as :class:`terrain_som.ros.bag.TransformRecord` lists, into a
-   TransformTree (no tf2_msgs needed);
-4. else None: the node falls back to its static parameters (and says so in its log).
-
-Every source has ``lookup(target, source, stamp) -> (target_T_source 4x4 | None, why)``
-and ``knows(frame) -> bool``.
+:func:`tf_source` picks the bag's records under a local bus, else tf2_ros, else /tf
+subscriptions (tf2_msgs), else None (static parameters).  Every source has
+``lookup(target, source, stamp) -> (target_T_source 4x4 | None, why)`` and
+``knows(frame)``.  See docs/design/nodes.md (transforms).
 """
 
 from __future__ import annotations

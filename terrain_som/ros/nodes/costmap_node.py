@@ -1,17 +1,10 @@
 """costmap_node: the SOM's predicted cost and terrain type of every seen cell, as grids.
 
-Subscribes /terrain_som/features, /terrain_som/model, /terrain_som/model_info (the terrain
-types of the prototypes) and /odom (the grid follows the robot: rolling_window,
-recentre_margin); re-predicts at publish_rate when one of them changed (the core:
-:class:`terrain_som.core.costmap_window.TerrainMap`) and publishes, transient local:
-
-- /terrain_som/costmap (nav_msgs/OccupancyGrid): walkable cells
-  round(occupancy_max (cost - cost_min) / (cost_max - cost_min)) clipped to
-  0..occupancy_max, 100 impassable (novelty_policy lethal, lethal_cost), -1 unknown;
-- /terrain_som/terrain_types (nav_msgs/OccupancyGrid, same geometry): the terrain type
-  number of each seen cell, -1 unseen (once the model's types are known);
-- /terrain_som/terrain_types_legend (visualization_msgs/MarkerArray): the type cells in
-  one colour per number and the legend with each type's mean c1.
+Subscribes /terrain_som/features, /terrain_som/model, /terrain_som/model_info and /odom;
+re-predicts at publish_rate when one changed (:class:`terrain_som.core.costmap_window.TerrainMap`)
+and publishes, transient local, /terrain_som/costmap and /terrain_som/terrain_types
+(nav_msgs/OccupancyGrid, the map frame) and /terrain_som/terrain_types_legend
+(visualization_msgs/MarkerArray).  See docs/design/nodes.md.
 """
 
 from __future__ import annotations

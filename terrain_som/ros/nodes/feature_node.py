@@ -1,35 +1,11 @@
 """feature_node: RGB-D clouds -> per-cell shape and CIELAB features in the map frame.
 
-Subscribes /camera/points (cloud_reliability, keep last cloud_queue_depth, by default 4:
-a cloud waits behind the process's queued IMU and odometry, and at depth 1 a newer one
-replaced it meanwhile, a quarter of the clouds of a 15x replay; the worker below still
-integrates the newest) and /odom (keep last 1: a node that falls behind takes the newest
-pose; with every sample its poses lagged the clouds by up to 100 s of bag time in a 15x
-replay and clouds went unplaced; odom_buffer, 30 s, covers a cloud's lag behind the
-newest pose, docs/fast_replay.md); places each cloud with the core's
-:class:`terrain_som.core.features.placement.CloudPlacer` (the odometry pose interpolated
-at the cloud's stamp and the static base_link -> camera extrinsic, parameters camera_*,
-or as it is when its frame_id equals map_frame); keeps the per-cell statistics in a
-:class:`terrain_som.core.features.FeatureGrid` that follows the robot's odometry
-(:class:`terrain_som.core.grid.RollingWindow`, parameters rolling_window and
-recentre_margin) and publishes /terrain_som/features (one
-point per complete cell, layout :data:`terrain_som.core.descriptor.FEATURE_CLOUD_DTYPE`)
-at publish_rate, stamped with the newest cloud stamp it holds (its data time: the learner
-applies a features message to the poses after that stamp).
-
-Over DDS the clouds come as serialized bytes (a raw subscription: rclpy's
-deserialize_message would copy every point, ~10 ms for 640 x 480, on the executor
-thread that also serves the IMU); the header and fields are read from the CDR bytes
-(:func:`terrain_som.ros.pointcloud.serialized_cloud`), the points stay a view on them.
-A cloud is checked and placed on the executor thread (microseconds) and integrated in a
-worker thread that holds only the newest pending frame (the numba kernels release the
-GIL): a frame replaced before the worker took it is counted as ``cloud.superseded``;
-integrate_rate [Hz] > 0 drops frames by stamp before their points are read
-(``cloud.rate_limited``).  Under the in-process replay's local bus the clouds are
-message objects and are integrated in the callback (deterministic); so are clouds given
-to :meth:`FeatureNode.on_cloud` directly.  /diagnostics WARNs when the publisher's
-transport loses frames (:class:`terrain_som.core.frame_rate.FrameLossCheck`: the stream's
-rate from its DDS sequence numbers or stamps against the frames that arrive).
+Subscribes /camera/points and /odom; places each cloud with the odometry pose at its stamp
+and the base_link -> camera extrinsic (:class:`terrain_som.core.features.placement.CloudPlacer`),
+keeps per-cell statistics in a grid that follows the robot and publishes
+/terrain_som/features (one point per complete cell) at publish_rate.  Over DDS clouds are
+serialized bytes integrated in a worker thread (newest frame only); on the in-process bus
+they are integrated in the callback.  See docs/design/nodes.md.
 """
 
 from __future__ import annotations

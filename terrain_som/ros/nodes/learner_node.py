@@ -1,16 +1,10 @@
 """learner_node: pairs gait-cycle costs with the features of the walked cells and learns the SOM.
 
-Subscribes /terrain_som/features (the latest features of every cell), /odom (the robot's
-footprint position in the map frame) and /terrain_som/gait_costs.  The stamp order of
-the three streams (:mod:`terrain_som.core.learning.ordering`: a gait cost waits for the
-poses of its window, a features message is dated by its header stamp), the pairing, the
-incremental and background learning and the durable state are the core's
-(:class:`terrain_som.core.learning.OnlineLearner`): this node converts messages, ticks the
-ordering's arrival clock (bounded waits, ``pairing_wait``) and,
-whenever the model changes, publishes (all transient local) /terrain_som/model, its JSON
-description /terrain_som/model_info (:func:`model_info_message`), the U-matrix
-/terrain_som/umatrix (32FC1, rows x cols) and the terrain type of every prototype
-/terrain_som/umatrix_types (8UC1, rows x cols, once the first refit has been clustered).
+Subscribes /terrain_som/features, /odom and /terrain_som/gait_costs; ordering, pairing,
+learning and the durable state are the core's (:class:`terrain_som.core.learning.OnlineLearner`).
+Publishes, transient local, /terrain_som/model, /terrain_som/model_info (JSON),
+/terrain_som/umatrix (32FC1) and /terrain_som/umatrix_types (8UC1), rows x cols.  See
+docs/design/nodes.md and docs/design/learner.md.
 """
 
 from __future__ import annotations

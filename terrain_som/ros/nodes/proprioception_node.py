@@ -1,15 +1,9 @@
 """proprioception_node: power, velocity and roll streams -> one cost triple per gait cycle.
 
-Subscribes /battery_state (power = |voltage * current|), /odom (twist.linear.x, the
-forward velocity in base_link, and the travelled distance) and /imu/data (roll from the
-orientation quaternion, or, for a raw IMU without one, from gyro + accelerometer fused by
-:class:`terrain_som.core.attitude.AttitudeEstimator`: parameter ``imu_orientation``); the
-windows are cut by header stamps in the core
-(:class:`terrain_som.core.proprioception.GaitCycleAggregator`), so replay speed and arrival
-order do not change the result; a stream silent for ``stream_timeout`` seconds (of wall
-time, or of bag time in the in-process replay: :meth:`tick`) is given up for the open
-windows.  Publishes /terrain_som/gait_costs (Vector3Stamped:
-x = c1 [W], y = c2 [m/s], z = c3 [rad^2], stamp = end of the window).
+Subscribes /battery_state, /odom and /imu/data; windows are cut by header stamps in the
+core (:class:`terrain_som.core.proprioception.GaitCycleAggregator`), so replay speed does
+not change the result.  Publishes /terrain_som/gait_costs (Vector3Stamped: x = c1 [W],
+y = c2 [m/s], z = c3 [rad^2], stamp = end of the window).  See docs/design/nodes.md.
 """
 
 from __future__ import annotations
