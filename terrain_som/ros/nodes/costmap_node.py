@@ -1,17 +1,10 @@
 """costmap_node: the SOM's predicted cost and terrain type of every seen cell, as grids.
 
-Subscribes /terrain_som/features, /terrain_som/model, /terrain_som/model_info (the terrain
-types of the prototypes) and /odom (the grid follows the robot: rolling_window,
-recentre_margin); re-predicts at publish_rate when one of them changed (the core:
-:class:`terrain_som.core.costmap_window.TerrainMap`) and publishes, transient local:
-
-- /terrain_som/costmap (nav_msgs/OccupancyGrid): walkable cells
-  round(occupancy_max (cost - cost_min) / (cost_max - cost_min)) clipped to
-  0..occupancy_max, 100 impassable (novelty_policy lethal, lethal_cost), -1 unknown;
-- /terrain_som/terrain_types (nav_msgs/OccupancyGrid, same geometry): the terrain type
-  number of each seen cell, -1 unseen (once the model's types are known);
-- /terrain_som/terrain_types_legend (visualization_msgs/MarkerArray): the type cells in
-  one colour per number and the legend with each type's mean c1.
+Subscribes /terrain_som/features, /terrain_som/model, /terrain_som/model_info and /odom;
+re-predicts at publish_rate when one changed (:class:`terrain_som.core.costmap_window.TerrainMap`)
+and publishes, transient local, /terrain_som/costmap and /terrain_som/terrain_types
+(nav_msgs/OccupancyGrid, the map frame) and /terrain_som/terrain_types_legend
+(visualization_msgs/MarkerArray).  See docs/design/nodes.md.
 """
 
 from __future__ import annotations
@@ -35,7 +28,8 @@ from terrain_som.ros.conversions import (
     multiarray_to_array,
 )
 from terrain_som.ros.markers import terrain_type_markers
-from terrain_som.ros.nodes.base import OK, WARN, TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.health import OK, WARN
 from terrain_som.ros.params import grid_geometry, recentre_margin
 from terrain_som.ros.pointcloud import pointcloud2_to_array
 
@@ -60,13 +54,7 @@ class CostmapNode(TerrainSomNode):
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe(Float32MultiArray, topics.MODEL, self.on_model, topics.latched_qos())
         self.subscribe(String, topics.MODEL_INFO, self.on_model_info, topics.latched_qos())
-        self.subscribe(
-            Odometry,
-            topics.ODOM,
-            self.on_odom,
-            topics.pose_qos(p['input_reliability']),
-            shared=True,
-        )
+        self.subscribe_odometry(topics.pose_qos(p['input_reliability']))
         self.periodic(1.0 / p['publish_rate'], self.update, rate_param='publish_rate')
         self.watch_inputs('features', 'model', 'odom')
         self.set_status(WARN, 'waiting for features and a model')

@@ -1,16 +1,10 @@
 """learner_node: pairs gait-cycle costs with the features of the walked cells and learns the SOM.
 
-Subscribes /terrain_som/features (the latest features of every cell), /odom (the robot's
-footprint position in the map frame) and /terrain_som/gait_costs.  The stamp order of
-the three streams (:mod:`terrain_som.core.learning.ordering`: a gait cost waits for the
-poses of its window, a features message is dated by its header stamp), the pairing, the
-incremental and background learning and the durable state are the core's
-(:class:`terrain_som.core.learning.OnlineLearner`): this node converts messages, ticks the
-ordering's arrival clock (bounded waits, ``pairing_wait``) and,
-whenever the model changes, publishes (all transient local) /terrain_som/model, its JSON
-description /terrain_som/model_info (:func:`model_info_message`), the U-matrix
-/terrain_som/umatrix (32FC1, rows x cols) and the terrain type of every prototype
-/terrain_som/umatrix_types (8UC1, rows x cols, once the first refit has been clustered).
+Subscribes /terrain_som/features, /odom and /terrain_som/gait_costs; ordering, pairing,
+learning and the durable state are the core's (:class:`terrain_som.core.learning.OnlineLearner`).
+Publishes, transient local, /terrain_som/model, /terrain_som/model_info (JSON),
+/terrain_som/umatrix (32FC1) and /terrain_som/umatrix_types (8UC1), rows x cols.  See
+docs/design/nodes.md and docs/design/learner.md.
 """
 
 from __future__ import annotations
@@ -39,7 +33,8 @@ from terrain_som.ros.conversions import (
     data_checksum,
     stamp_to_seconds,
 )
-from terrain_som.ros.nodes.base import ERROR, OK, TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.health import ERROR, OK
 from terrain_som.ros.params import grid_geometry, recentre_margin
 from terrain_som.ros.pointcloud import pointcloud2_to_array
 
@@ -139,13 +134,7 @@ class LearnerNode(TerrainSomNode):
         self.umatrix_pub = self.publisher(Image, topics.UMATRIX, topics.latched_qos())
         self.types_pub = self.publisher(Image, topics.UMATRIX_TYPES, topics.latched_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
-        self.subscribe(
-            Odometry,
-            topics.ODOM,
-            self.on_odom,
-            topics.input_qos(p['input_reliability']),
-            shared=True,
-        )
+        self.subscribe_odometry(topics.input_qos(p['input_reliability']))
         self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs, topics.stream_qos())
         self.periodic(0.5, self.publish_model)
         self.periodic(TICK_S, self.tick, steady=True)  # arrival time: wall, not /clock
@@ -208,30 +197,39 @@ class LearnerNode(TerrainSomNode):
 
     def on_save(self, request: Trigger.Request, response: Trigger.Response):
         """``~/save``: make the model durable now (the trail always is); say where."""
-        try:
-            where = self.learner.save()
-        except OSError as exc:
-            response.success, response.message = False, f'saving failed: {exc}'
+        if not self._answer(
+            response,
+            self.learner.save,
+            'saving failed',
+            lambda where: (
+                f'saved {self.learner.n_samples} descriptors: trail and model in {where}'
+            ),
+        ):
             self.set_status(ERROR, response.message)
-            return response
-        response.success = True
-        response.message = (
-            f'saved {self.learner.n_samples} descriptors: trail and model in {where}'
-        )
         return response
 
     def on_reset(self, request: Trigger.Request, response: Trigger.Response):
         """``~/reset``: move the state aside (timestamped, nothing deleted), start empty."""
-        try:
-            aside = self.learner.reset()
-        except OSError as exc:
-            response.success, response.message = False, f'reset failed: {exc}'
-            return response
-        self._published_version = -1
-        response.success = True
-        response.message = f'previous state moved to {aside}; learning starts empty'
-        self.get_logger().info(response.message)
+        if self._answer(
+            response,
+            self.learner.reset,
+            'reset failed',
+            lambda aside: f'previous state moved to {aside}; learning starts empty',
+        ):
+            self._published_version = -1
+            self.get_logger().info(response.message)
         return response
+
+    @staticmethod
+    def _answer(response, act, failed: str, done) -> bool:
+        """Answer a Trigger with ``done(act())``, or ``'<failed>: <error>'`` on an OSError."""
+        try:
+            result = act()
+        except OSError as exc:
+            response.success, response.message = False, f'{failed}: {exc}'
+            return False
+        response.success, response.message = True, done(result)
+        return True
 
     def on_features(self, msg: PointCloud2) -> None:
         try:

@@ -1,15 +1,9 @@
 """proprioception_node: power, velocity and roll streams -> one cost triple per gait cycle.
 
-Subscribes /battery_state (power = |voltage * current|), /odom (twist.linear.x, the
-forward velocity in base_link, and the travelled distance) and /imu/data (roll from the
-orientation quaternion, or, for a raw IMU without one, from gyro + accelerometer fused by
-:class:`terrain_som.core.attitude.AttitudeEstimator`: parameter ``imu_orientation``); the
-windows are cut by header stamps in the core
-(:class:`terrain_som.core.proprioception.GaitCycleAggregator`), so replay speed and arrival
-order do not change the result; a stream silent for ``stream_timeout`` seconds (of wall
-time, or of bag time in the in-process replay: :meth:`tick`) is given up for the open
-windows.  Publishes /terrain_som/gait_costs (Vector3Stamped:
-x = c1 [W], y = c2 [m/s], z = c3 [rad^2], stamp = end of the window).
+Subscribes /battery_state, /odom and /imu/data; windows are cut by header stamps in the
+core (:class:`terrain_som.core.proprioception.GaitCycleAggregator`), so replay speed does
+not change the result.  Publishes /terrain_som/gait_costs (Vector3Stamped: x = c1 [W],
+y = c2 [m/s], z = c3 [rad^2], stamp = end of the window).  See docs/design/nodes.md.
 """
 
 from __future__ import annotations
@@ -23,11 +17,14 @@ from terrain_som.core.poses import body_orientation
 from terrain_som.core.proprioception import GaitCycleAggregator, SampleOutcome
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import seconds_to_stamp, stamp_to_seconds
-from terrain_som.ros.nodes.base import OK, TerrainSomNode, run_node
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.health import OK
 from terrain_som.ros.tf import tf_source
 
 #: Period of the aggregator's arrival clock [s] (silent-stream detection).
 TICK_S = 0.5
+#: Parameters given to the aggregator under their own names.
+AGGREGATOR = ('window_length', 'max_gap', 'min_distance', 'max_invalid_fraction', 'stream_timeout')
 
 
 class ProprioceptionNode(TerrainSomNode):
@@ -37,20 +34,13 @@ class ProprioceptionNode(TerrainSomNode):
 
     def setup(self) -> None:
         p = self.params
-        self.agg = GaitCycleAggregator(
-            window_length=p['window_length'],
-            max_gap=p['max_gap'],
-            min_distance=p['min_distance'],
-            max_invalid_fraction=p['max_invalid_fraction'],
-            stream_timeout=p['stream_timeout'],
-            on_drop=self.on_drop,
-        )
+        self.agg = GaitCycleAggregator(**{k: p[k] for k in AGGREGATOR}, on_drop=self.on_drop)
         # one filter per IMU frame; it restarts on a gap the aggregator would drop anyway
         self.attitude = AttitudeEstimator(gain=p['attitude_gain'], max_dt=p['max_gap'])
         self.pub = self.publisher(Vector3Stamped, topics.GAIT_COSTS, topics.reliable_qos(100))
         q = topics.input_qos(p['input_reliability'])
         self.subscribe(BatteryState, topics.BATTERY, self.on_battery, q)
-        self.subscribe(Odometry, topics.ODOM, self.on_odom, q, shared=True)
+        self.subscribe_odometry(q)
         self.subscribe(Imu, topics.IMU, self.on_imu, q)
         self.periodic(TICK_S, self.tick, steady=True)  # arrival time: wall, not /clock
         self.watch_inputs('battery', 'odom', 'imu')
