@@ -182,7 +182,7 @@ def _decode(msgtype: str, data: bytes):
 
 
 def _info_json(bag: Path, capsys) -> tuple[int, dict]:
-    from terrain_som.ros.bag_cli import main
+    from terrain_som.cli.bag import main
 
     capsys.readouterr()
     rc = main(['info', str(bag), '--json'])
@@ -253,7 +253,7 @@ def test_every_fixture_bag(bag: Path, tmp_path: Path, capsys) -> None:
 
 
 def _info_json_rc(bag: Path) -> int:
-    from terrain_som.ros.bag_cli import main
+    from terrain_som.cli.bag import main
 
     return main(['info', str(bag), '--json'])
 
@@ -378,7 +378,7 @@ def test_truncated_file_compressed_db3_names_the_zstd_file(tmp_path: Path) -> No
 def test_bag_info_text_of_a_real_bag(capsys) -> None:
     """The ros2-bag-info layout with the extra lines, for jazzy's sqlite3 cdr_test."""
     bag = _need('jazzy', 'rosbag2_tests', 'resources', 'sqlite3', 'cdr_test')
-    from terrain_som.ros.bag_cli import main
+    from terrain_som.cli.bag import main
 
     assert main(['info', str(bag)]) == 0
     out = capsys.readouterr().out
@@ -403,7 +403,7 @@ def test_bag_info_lists_service_events_apart(capsys) -> None:
     bag = _need(
         'jazzy', 'rosbag2_tests', 'resources', 'mcap', 'bag_with_topics_and_service_events'
     )
-    from terrain_som.ros.bag_cli import main
+    from terrain_som.cli.bag import main
 
     assert main(['info', str(bag)]) == 0
     out = capsys.readouterr().out
@@ -420,7 +420,7 @@ def test_bag_info_lists_service_events_apart(capsys) -> None:
 
 def test_bag_info_cli_exit_status(tmp_path: Path, capsys) -> None:
     """1 for a bag that cannot be read (reason on stderr), 2 for a usage error."""
-    from terrain_som.ros.bag_cli import main
+    from terrain_som.cli.bag import main
 
     assert main(['info', str(tmp_path / 'none')]) == 1
     assert 'no such bag' in capsys.readouterr().err
@@ -433,4 +433,4 @@ def test_bag_info_cli_exit_status(tmp_path: Path, capsys) -> None:
 def test_bag_verb_is_in_the_dispatcher() -> None:
     from terrain_som import cli
 
-    assert cli.COMMANDS['bag'][0] == 'terrain_som.ros.bag_cli'
+    assert cli.COMMANDS['bag'][0] == 'terrain_som.cli.bag'

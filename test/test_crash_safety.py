@@ -54,7 +54,7 @@ CHILD = textwrap.dedent("""
     from terrain_som.ros.nodes.feature_node import FeatureNode
     from terrain_som.ros.nodes.learner_node import LearnerNode
     from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
-    from terrain_som.ros.replay import replay_into_graph
+    from terrain_som.ros.replay.in_process import replay_into_graph
 
     bag, state = sys.argv[1], sys.argv[2]
     params = [Parameter('state_dir', value=state), Parameter('min_samples', value=10),

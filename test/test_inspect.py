@@ -15,7 +15,7 @@ import pytest
 
 from terrain_som.ros import topics
 from terrain_som.ros.compose import NODE_NAMES
-from terrain_som.ros.introspect import summarise_costmap, summarise_model
+from terrain_som.ros.graph_report import summarise_costmap, summarise_model
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -225,10 +225,10 @@ def test_colcon_build_installs_a_runnable_package(tmp_path):
 
 def test_parameter_reference_is_generated_from_the_declarations():
     """docs/parameters.md is `terrain_som params`: regenerate it when a parameter changes."""
-    from terrain_som.ros import params_doc
+    from terrain_som.ros import params_reference
 
     text = (ROOT / 'docs' / 'parameters.md').read_text()
-    assert text == params_doc.markdown(), 'run: terrain_som params > docs/parameters.md'
+    assert text == params_reference.markdown(), 'run: terrain_som params > docs/parameters.md'
     for node, specs in params.SPECS.items():
         section = text.split(f'## {node}\n', 1)[1].split('\n## ', 1)[0]
         for spec in specs:

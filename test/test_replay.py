@@ -98,7 +98,7 @@ def into_graph(bag: Path, state_dir: Path, remap: dict | None = None) -> dict:
 
     from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.compose import destroy_nodes
-    from terrain_som.ros.replay import replay_into_graph
+    from terrain_som.ros.replay.in_process import replay_into_graph
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -157,7 +157,7 @@ def saved_prototypes(state_dir: Path) -> np.ndarray:
 
 
 def test_parse_remaps() -> None:
-    from terrain_som.ros.replay import parse_remaps
+    from terrain_som.ros.replay.selection import parse_remaps
 
     assert parse_remaps(['/a:=/b', '/c:=/d/e']) == {'/a': '/b', '/c': '/d/e'}
     assert parse_remaps([]) == {}
@@ -178,7 +178,7 @@ def test_message_class_and_bad_types() -> None:
 
 
 def test_scan_topics_tolerates_damage(bags) -> None:
-    from terrain_som.ros.replay import scan_topics
+    from terrain_som.ros.replay.in_process import scan_topics
 
     full, span = scan_topics(str(bags['mcap']))
     assert {k: v[0] for k, v in full.items()} == {
@@ -266,7 +266,7 @@ def test_into_graph_truncated_bag_delivers_then_fails(bags, reference, tmp_path)
 
     from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.compose import destroy_nodes
-    from terrain_som.ros.replay import replay_into_graph
+    from terrain_som.ros.replay.in_process import replay_into_graph
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -814,7 +814,7 @@ def assert_one_warning_each(warnings: list[str], skipped: dict[str, str]) -> Non
 
 
 def test_compile_excludes() -> None:
-    from terrain_som.ros.replay import compile_excludes
+    from terrain_som.ros.replay.selection import compile_excludes
 
     ex = compile_excludes(['/tf', '/camera/.*', 'imu$'])
     assert ex('/tf') and not ex('/tf_static')  # a plain name: exactly it
@@ -829,7 +829,7 @@ def test_into_graph_reads_tf_and_skips_unknown_types(mixed_bag) -> None:
     """In-process replay: TransformRecord lists on '/tf' and '/tf_static', one warning per
     topic whose type cannot be imported, the unread topics listed, --remap, --exclude."""
     from terrain_som.ros.nodes.base import LocalBus
-    from terrain_som.ros.replay import replay_into_graph
+    from terrain_som.ros.replay.in_process import replay_into_graph
 
     bag, topics_ = mixed_bag
     bus = LocalBus()
@@ -872,7 +872,8 @@ def test_dds_publishers_skips_and_qos_overrides(mixed_bag, tmp_path) -> None:
     import rclpy
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, ReliabilityPolicy
 
-    from terrain_som.ros.replay import load_qos_overrides, replay_dds
+    from terrain_som.ros.replay.dds import replay_dds
+    from terrain_som.ros.replay.selection import load_qos_overrides
 
     bag, topics_ = mixed_bag
     path = tmp_path / 'overrides.yaml'
@@ -924,7 +925,7 @@ def test_dds_publishers_skips_and_qos_overrides(mixed_bag, tmp_path) -> None:
 
 
 def test_qos_override_file_errors(tmp_path) -> None:
-    from terrain_som.ros.replay import load_qos_overrides
+    from terrain_som.ros.replay.selection import load_qos_overrides
 
     bad = tmp_path / 'bad.yaml'
     for text, what in [

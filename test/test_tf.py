@@ -233,7 +233,7 @@ def test_replay_into_graph_reads_tf_static_from_a_bag(context, tmp_path):
     from terrain_som.ros.bag.qos import writer_qos
     from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.nodes.feature_node import FeatureNode
-    from terrain_som.ros.replay import replay_into_graph
+    from terrain_som.ros.replay.in_process import replay_into_graph
 
     ts = get_typestore(Stores.ROS2_JAZZY)
     T = ts.types

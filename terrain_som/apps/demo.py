@@ -219,7 +219,7 @@ def run_demo(
     from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.compose import destroy_nodes, node_classes
     from terrain_som.ros.params import default_descriptor
-    from terrain_som.ros.replay import replay_into_graph
+    from terrain_som.ros.replay.in_process import replay_into_graph
 
     descriptor = descriptor or default_descriptor()
     truth = json.loads((bag / 'ground_truth.json').read_text())

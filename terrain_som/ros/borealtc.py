@@ -1,4 +1,4 @@
-"""The BorealTC fixture through the nodes: its bag, its gait costs, ``terrain_som borealtc``.
+"""The BorealTC fixture through the nodes: its bag and its gait costs (``terrain_som borealtc``).
 
 The data and the per-terrain table are :mod:`terrain_som.eval.borealtc` (ROS-free); here
 each run becomes Imu (no orientation, REP-145), Odometry and BatteryState messages in one
@@ -7,9 +7,6 @@ bag, replayed in process through the proprioception node.
 
 from __future__ import annotations
 
-import argparse
-import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -18,11 +15,9 @@ from terrain_som.eval.borealtc import (
     HUSKY_TRACK,
     NOMINAL_VOLTAGE,
     Run,
-    format_table,
     load_runs,
     odometry_pose,
     stamp_ns,
-    terrain_table,
 )
 
 
@@ -91,7 +86,7 @@ def gait_costs(bag: str | Path, parameters: dict | None = None) -> tuple[np.ndar
     from terrain_som.ros import topics
     from terrain_som.ros.bus import LocalBus
     from terrain_som.ros.nodes.proprioception_node import ProprioceptionNode
-    from terrain_som.ros.replay import replay_into_graph
+    from terrain_som.ros.replay.in_process import replay_into_graph
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -118,30 +113,3 @@ def gait_costs(bag: str | Path, parameters: dict | None = None) -> tuple[np.ndar
         if node is not None:
             node.destroy_node()
         rclpy.shutdown(context=context)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``terrain_som borealtc [FIXTURE_DIR]``: print the per-terrain table."""
-    p = argparse.ArgumentParser(
-        prog='terrain_som borealtc',
-        description='Replay the BorealTC fixture (raw IMU, currents, wheel speeds) through '
-        'the proprioception node and print per-terrain gait costs.',
-    )
-    p.add_argument(
-        'fixture',
-        nargs='?',
-        default='../shared/fixtures/proprioception/borealtc',
-        help='the BorealTC fixture folder (TERRAIN/imu_NN.csv, pro_NN.csv)',
-    )
-    p.add_argument('--attitude-gain', type=float, default=None, help='attitude_gain')
-    args = p.parse_args(argv)
-    if not Path(args.fixture).is_dir():
-        print(f'terrain_som borealtc: {args.fixture}: no such folder', file=sys.stderr)
-        return 2
-    params = {} if args.attitude_gain is None else {'attitude_gain': args.attitude_gain}
-    with tempfile.TemporaryDirectory() as tmp:
-        bag = Path(tmp) / 'borealtc'
-        runs = write_borealtc_bag(args.fixture, bag)
-        costs, _ = gait_costs(bag, params)
-    print(format_table(terrain_table(runs, costs)))
-    return 0

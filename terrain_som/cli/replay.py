@@ -8,22 +8,13 @@ writers a 1 ms heartbeat (docs/replay_lossless.md) and runs one or the other.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 
-from terrain_som.ros import topics as contract
-from terrain_som.ros.replay import (
-    CLOCK_HZ,
-    ReplayStalledError,
-    ReplayStats,
-    compile_excludes,
-    load_qos_overrides,
-    parse_remaps,
-    replay_dds,
-    replay_into_graph,
-    warn_stderr,
-)
+from terrain_som.ros.replay.dds import CLOCK_HZ, ReplayStalledError, replay_dds
+from terrain_som.ros.replay.fastdds_xml import fast_acknowledgements
+from terrain_som.ros.replay.in_process import replay_into_nodes
+from terrain_som.ros.replay.selection import compile_excludes, load_qos_overrides, parse_remaps
+from terrain_som.ros.replay.stats import warn_stderr
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     from terrain_som.ros.bag import BagError
 
     if not args.into_graph:
-        _fast_acknowledgements()
+        fast_acknowledgements()
     rclpy.init(args=['terrain_som_replay', *ros_args])
     warned: set[str] = set()
 
@@ -145,7 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         while True:
             if args.into_graph:
-                stats = _run_into_graph(args, remap, warn_once)
+                stats = replay_into_nodes(
+                    args.bag, args.topics, remap, args.exclude, warn_once, args.record
+                )
             else:
                 try:
                     stats = replay_dds(
@@ -206,74 +199,3 @@ def main(argv: list[str] | None = None) -> int:
         if rclpy.ok():
             rclpy.shutdown()
     return status
-
-
-_FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<dds xmlns="http://www.eprosima.com"><profiles>
-  <data_writer profile_name="terrain_som_replay_writer" is_default_profile="true">
-    <times><heartbeatPeriod><sec>0</sec><nanosec>1000000</nanosec></heartbeatPeriod></times>
-  </data_writer>
-</profiles></dds>
-"""
-
-
-def _fast_acknowledgements() -> None:
-    """Give this process's Fast DDS writers a 1 ms heartbeat (acks within ms, not 3 s)."""
-    if (
-        os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp'
-        or 'FASTRTPS_DEFAULT_PROFILES_FILE' in os.environ
-        or 'FASTDDS_DEFAULT_PROFILES_FILE' in os.environ
-    ):
-        return
-    fd, path = tempfile.mkstemp(prefix='terrain_som_replay_', suffix='.xml')
-    with os.fdopen(fd, 'w') as f:
-        f.write(_FASTDDS_PROFILE)
-    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
-
-
-def _run_into_graph(args, remap, warn) -> ReplayStats:
-    from terrain_som.ros.bus import LocalBus
-    from terrain_som.ros.compose import destroy_nodes, node_classes
-
-    bus = LocalBus()
-    nodes = [cls(bus=bus) for cls in node_classes().values()]
-    writer = None
-    try:
-        if args.record:
-            from terrain_som.ros.bag import BagWriter
-
-            writer = BagWriter(args.record).__enter__()
-            clock = {'t': 0.0}
-            for topic in contract.OUTPUT_TOPICS:
-                latched = topic in contract.LATCHED_TOPICS
-                name = contract.absolute(topic)
-                writer.add_topic(
-                    name, contract.TYPES[topic], qos='latched' if latched else 'reliable'
-                )
-                bus.subscribe(
-                    name, lambda msg, name=name: writer.write(name, msg, int(clock['t'] * 1e9))
-                )
-
-            def track(topic, msg, t):
-                clock['t'] = t
-
-        stats = replay_into_graph(
-            args.bag,
-            bus,
-            topics=args.topics,
-            remap=remap,
-            on_message=track if args.record else None,
-            progress=True,
-            exclude=args.exclude,
-            warn=warn,
-        )
-        for node in nodes:
-            # a refit due at the end must run, or the final model would depend on timing
-            wait = getattr(getattr(node, 'learner', None), 'wait_for_refit', None)
-            if wait:
-                wait()
-        return stats
-    finally:
-        if writer is not None:
-            writer.__exit__(None, None, None)
-        destroy_nodes(nodes)

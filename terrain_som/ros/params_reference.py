@@ -1,4 +1,4 @@
-"""``terrain_som params``: the parameter reference, generated from the declarations.
+"""The parameter reference (Markdown), generated from the declarations (``terrain_som params``).
 
 Every parameter of every node with its default (``config/terrain_som.yaml``), its range or
 choices and whether it can change at run time (:data:`terrain_som.ros.params.SPECS`), as
@@ -6,9 +6,6 @@ Markdown.  ``docs/parameters.md`` is this output; a test keeps the two equal.
 """
 
 from __future__ import annotations
-
-import argparse
-import sys
 
 from terrain_som.ros import params
 
@@ -57,11 +54,3 @@ def markdown() -> str:
                 f'{"read-only" if s.read_only else "applied"} | {s.description} |'
             )
     return '\n'.join(out) + '\n'
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Print the parameter reference (Markdown) to stdout."""
-    parser = argparse.ArgumentParser(prog='terrain_som params', description=__doc__.split('\n')[0])
-    parser.parse_args(argv)
-    sys.stdout.write(markdown())
-    return 0

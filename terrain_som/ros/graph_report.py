@@ -1,13 +1,12 @@
-"""``terrain_som inspect``: what ros2cli would show, from rclpy's graph API.
+"""A report of the running graph from rclpy's graph API (``terrain_som inspect``).
 
-Lists every topic with its types, publisher and subscriber counts and the rate measured
-over ``--duration`` seconds, then summarises the latest model and costmap (both latched)
-and the nodes' /diagnostics.
+Every topic with its type, publisher and subscriber counts and its rate [Hz] over a
+listening time [s]; one line each about the latest model and costmap (both latched) and
+the nodes' /diagnostics.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 
@@ -34,19 +33,8 @@ def summarise_model(protos: np.ndarray) -> str:
     return f'{rows} x {cols} lattice, dim {dim}, prototype c1 {c1.min():.2f}..{c1.max():.2f} W'
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Print the graph, topic rates and summaries; exit 0."""
-    parser = argparse.ArgumentParser(
-        prog='terrain_som inspect', description=__doc__.split('\n')[0]
-    )
-    parser.add_argument(
-        '--duration',
-        type=float,
-        default=3.0,
-        help='seconds to listen for rates and latched messages',
-    )
-    args = parser.parse_args(argv)
-
+def report_graph(duration: float) -> None:
+    """Listen ``duration`` [s] (rclpy not initialised yet) and print the report."""
     import rclpy
     from rclpy.qos import qos_profile_sensor_data
 
@@ -56,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=['terrain_som_inspect'])
     node = rclpy.create_node('terrain_som_inspect')
     try:
-        end = time.monotonic() + min(1.0, args.duration)
+        end = time.monotonic() + min(1.0, duration)
         while time.monotonic() < end:  # let discovery happen
             rclpy.spin_once(node, timeout_sec=0.1)
         names = node.get_topic_names_and_types()
@@ -82,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
 
             node.create_subscription(cls, name, cb, qos)
         t0 = time.monotonic()
-        while time.monotonic() - t0 < args.duration:
+        while time.monotonic() - t0 < duration:
             rclpy.spin_once(node, timeout_sec=0.05)
         dt = time.monotonic() - t0
         print(f'{"topic":<32} {"type":<36} {"pubs":>4} {"subs":>4} {"rate Hz":>8}')
@@ -122,4 +110,3 @@ def main(argv: list[str] | None = None) -> int:
         node.destroy_node()
         rclpy.shutdown()
     sys.stdout.flush()
-    return 0

@@ -1,0 +1,179 @@
+"""``--into-graph``: a bag's messages handed to the nodes on a LocalBus, in bag order.
+
+The nodes' periodic work is fired by bag time [s]: same bag, same result, as fast as the
+CPU allows.  docs/design/replay.md.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Callable, Iterable
+
+from terrain_som.ros import topics as contract
+from terrain_som.ros.replay.selection import TopicPlan, TopicSelector, plan_topic
+from terrain_som.ros.replay.stats import ReplayStats, warn_stderr
+
+
+def scan_topics(bag_path: str) -> tuple[dict[str, tuple[str, str]], float]:
+    """Topics with messages ({name: (storage type, recorded QoS text)}) and the span [s].
+
+    Damage-tolerant: on a truncated or corrupted bag it returns what was readable, so
+    that a replay can still play the messages before the damage and then report it;
+    a bag that cannot be opened at all gives ({}, 0.0).
+    """
+    from terrain_som.ros.bag import BagError, bag_info
+
+    try:
+        info = bag_info(bag_path, tolerant=True)
+    except BagError:
+        return {}, 0.0
+    found = {
+        name: (t['storage_type'], t['qos']) for name, t in info['topics'].items() if t['count'] > 0
+    }
+    return found, info['duration_s']
+
+
+def replay_into_graph(
+    bag_path: str,
+    bus,
+    topics: Iterable[str] | None = None,
+    remap: dict[str, str] | None = None,
+    on_message: Callable[[str, object, float], None] | None = None,
+    progress: bool = False,
+    exclude: Iterable[str] | None = None,
+    warn: Callable[[str], None] | None = None,
+) -> ReplayStats:
+    """Deliver a bag's messages to the nodes on ``bus`` in bag order, deterministically.
+
+    Delivers the nodes' input topics and /tf, /tf_static (as lists of
+    :class:`terrain_som.ros.bag.TransformRecord`), or only ``topics`` (bag or remapped
+    names); ``exclude`` as ``--exclude``.  Topics that cannot be read are skipped with one
+    ``warn(text)`` each (default: a line on stderr), see :func:`plan_topic`.
+    ``on_message(topic, msg, t)`` is called after each delivery (t = bag time [s]).
+    Raises bag.BagError after delivering everything before the damage of a broken bag.
+    """
+    from rclpy.serialization import deserialize_message
+
+    from terrain_som.ros.bag import BagError, decode_tf_message, iter_bag
+
+    selector = TopicSelector(topics, exclude, remap)
+    warn = warn or warn_stderr
+    stats = ReplayStats()
+    plans: dict[str, TopicPlan] = {}
+    bar = None
+
+    def say(text: str) -> None:  # a warning on its own line, not inside the bar
+        if bar is not None:
+            bar.clear()
+        warn(text)
+        if bar is not None:
+            bar.refresh()
+
+    def declare(decl) -> None:
+        if decl.name not in plans:
+            plans[decl.name] = plan_topic(decl.name, decl.msgtype, selector, into_graph=True)
+            stats.plan(plans[decl.name], say)
+
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=round(scan_topics(bag_path)[1], 1),
+            unit='s bag',
+            desc='replay',
+            dynamic_ncols=True,
+            file=sys.stderr,
+            mininterval=0.5,
+            bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]',
+        )
+    t0 = time.perf_counter()
+    try:
+        for m in iter_bag(bag_path, on_topic=declare):
+            plan = plans[m.topic]
+            if plan.action == 'deliver':
+                msg = deserialize_message(bytes(m.rawdata), plan.cls)
+            elif plan.action == 'tf':
+                try:
+                    msg = decode_tf_message(m.rawdata, static=plan.out == contract.TF_STATIC)
+                except ValueError as exc:
+                    raise BagError(
+                        f'{bag_path}: message on {m.topic!r} at {m.stamp_ns} ns: {exc}'
+                    ) from None
+            else:
+                continue
+            t = m.stamp_ns * 1e-9
+            bus.tick(t)
+            bus.dispatch(plan.out, msg)
+            stats.count(plan.out, t)
+            if on_message:
+                on_message(plan.out, msg, t)
+            if bar is not None:
+                bar.update(round(stats.bag_time, 1) - bar.n)
+        bus.flush()
+    finally:
+        stats.wall_time = time.perf_counter() - t0
+        if bar is not None:
+            bar.n = round(stats.bag_time, 1)
+            bar.close()
+    return stats
+
+
+def replay_into_nodes(
+    bag_path: str,
+    topics: Iterable[str] | None,
+    remap: dict[str, str],
+    exclude: Iterable[str] | None,
+    warn: Callable[[str], None],
+    record: str | None = None,
+) -> ReplayStats:
+    """Run the five nodes on a LocalBus and replay ``bag_path`` into them (with a bar).
+
+    ``record``: write the /terrain_som/* outputs to this new bag, stamped with the bag
+    time of the message that caused them.  Waits for a refit due at the end.
+    """
+    from terrain_som.ros.bus import LocalBus
+    from terrain_som.ros.compose import destroy_nodes, node_classes
+
+    bus = LocalBus()
+    nodes = [cls(bus=bus) for cls in node_classes().values()]
+    writer = None
+    try:
+        if record:
+            from terrain_som.ros.bag import BagWriter
+
+            writer = BagWriter(record).__enter__()
+            clock = {'t': 0.0}
+            for topic in contract.OUTPUT_TOPICS:
+                latched = topic in contract.LATCHED_TOPICS
+                name = contract.absolute(topic)
+                writer.add_topic(
+                    name, contract.TYPES[topic], qos='latched' if latched else 'reliable'
+                )
+                bus.subscribe(
+                    name, lambda msg, name=name: writer.write(name, msg, int(clock['t'] * 1e9))
+                )
+
+            def track(topic, msg, t):
+                clock['t'] = t
+
+        stats = replay_into_graph(
+            bag_path,
+            bus,
+            topics=topics,
+            remap=remap,
+            on_message=track if record else None,
+            progress=True,
+            exclude=exclude,
+            warn=warn,
+        )
+        for node in nodes:
+            # a refit due at the end must run, or the final model would depend on timing
+            wait = getattr(getattr(node, 'learner', None), 'wait_for_refit', None)
+            if wait:
+                wait()
+        return stats
+    finally:
+        if writer is not None:
+            writer.__exit__(None, None, None)
+        destroy_nodes(nodes)
