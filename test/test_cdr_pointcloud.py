@@ -25,14 +25,19 @@ TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 TYPE = 'sensor_msgs/msg/PointCloud2'
 
 #: ROS strings are C strings: any UTF-8 without NUL.
-ros_text = st.text(alphabet=st.characters(blacklist_characters='\x00'), max_size=40)
+ros_text = st.text(
+    alphabet=st.characters(blacklist_characters='\x00', blacklist_categories=('Cs',)), max_size=40
+)
 
 fields_st = st.lists(
     st.builds(
         lambda name, offset, datatype, count: PointField(
             name=name, offset=offset, datatype=datatype, count=count
         ),
-        st.text(alphabet=st.characters(blacklist_characters='\x00'), max_size=9),
+        st.text(
+            alphabet=st.characters(blacklist_characters='\x00', blacklist_categories=('Cs',)),
+            max_size=9,
+        ),
         st.integers(0, 2**32 - 1),
         st.integers(0, 255),
         st.integers(0, 2**32 - 1),

@@ -232,10 +232,10 @@ def test_simulate_mats_writes_the_lightness_bag(tmp_path):
     pytest.importorskip('rclpy')
     import json
 
+    from terrain_som.cli.simulate import main
     from terrain_som.core.table1 import terrain_index
     from terrain_som.ros import topics
     from terrain_som.ros.bag import bag_info
-    from terrain_som.cli.simulate import main
     from terrain_som.sim.mats import MATS_DEMO_GOAL, MATS_DEMO_START, mats_world
 
     out = tmp_path / 'mats'

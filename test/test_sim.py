@@ -387,8 +387,8 @@ def test_yard_short_bag_roundtrip(tmp_path):
 
     from rosbags.highlevel import AnyReader
 
-    from terrain_som.ros.bag import bag_info, deserialize
     from terrain_som.cli.simulate import main
+    from terrain_som.ros.bag import bag_info, deserialize
 
     out = tmp_path / 'yard'
     assert (

@@ -100,19 +100,19 @@ class _Reader:
     def align(self, size: int) -> None:
         self.pos += (-(self.pos - 4)) % size
 
-    def uint32(self, what: str) -> int:
-        self.align(4)
-        self._need(4, what)
-        (v,) = self.u32.unpack_from(self.mem, self.pos)
-        self.pos += 4
+    def _scalar(self, fmt, what: str) -> int:
+        """One aligned scalar of the struct ``fmt`` (4 bytes: u32 or i32)."""
+        self.align(fmt.size)
+        self._need(fmt.size, what)
+        (v,) = fmt.unpack_from(self.mem, self.pos)
+        self.pos += fmt.size
         return v
 
+    def uint32(self, what: str) -> int:
+        return self._scalar(self.u32, what)
+
     def int32(self, what: str) -> int:
-        self.align(4)
-        self._need(4, what)
-        (v,) = self.i32.unpack_from(self.mem, self.pos)
-        self.pos += 4
-        return v
+        return self._scalar(self.i32, what)
 
     def uint8(self, what: str) -> int:
         self._need(1, what)

@@ -154,16 +154,13 @@ _WINDOW = _f(
     'window_length', 'one gait cycle [s]', 0.0, 3600.0, exclusive_low=True, read_only=True
 )
 
+#: The first parameters of the nodes that map cells (feature_node, learner_node).
+_MAPPING = (_AUTOSTART, _DESCRIPTOR, _INPUT_QOS, _MAP_FRAME, _BASE_FRAME, _ODOM_FRAME, *_GRID)
+
 #: Parameter specs per node name.
 SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'feature_node': (
-        _AUTOSTART,
-        _DESCRIPTOR,
-        _INPUT_QOS,
-        _MAP_FRAME,
-        _BASE_FRAME,
-        _ODOM_FRAME,
-        *_GRID,
+        *_MAPPING,
         _i('min_points', 'points a cell needs before its features are published', 3, 1000000),
         _i('support_radius', "a cell's features use the (2r+1)^2 cells around it", 0, 10),
         _f(
@@ -252,13 +249,7 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         ),
     ),
     'learner_node': (
-        _AUTOSTART,
-        _DESCRIPTOR,
-        _INPUT_QOS,
-        _MAP_FRAME,
-        _BASE_FRAME,
-        _ODOM_FRAME,
-        *_GRID,
+        *_MAPPING,
         _WINDOW,
         _s('state_dir', 'directory of the trail and the model', read_only=True),
         _i('rows', 'SOM lattice rows', 1, 1000, read_only=True),
@@ -527,7 +518,10 @@ def unknown_overrides(node, node_name: str) -> list[str]:
 
     Parameters of the shared ``/**`` section that other nodes use are not reported.
     """
-    given = set(getattr(node, '_parameter_overrides', {}))  # rclpy keeps them here
+    # rclpy has no public accessor for the names given to a node: Node keeps them in
+    # _parameter_overrides only (automatically_declare_parameters_from_overrides would
+    # declare the typos too, before declare_parameters sets the descriptors)
+    given = set(getattr(node, '_parameter_overrides', {}))
     ours = known_names() | set(ROS_PARAMETERS)
     return sorted(n for n in given if n not in ours and not n.startswith('qos_overrides.'))
 

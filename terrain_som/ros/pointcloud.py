@@ -242,29 +242,14 @@ def array_to_pointcloud2(
 
 
 @njit(cache=True, nogil=True)
-def _gather_xyz(xyzv, xyz):  # pragma: no cover - numba
-    """Copy a strided (H, W, 3) float32 view into a C-contiguous (H*W, 3) array."""
+def _gather3(view, out):  # pragma: no cover - numba
+    """Copy a strided (H, W, 3) view (xyz float32 or R, G, B bytes) into (H*W, 3) ``out``."""
     k = 0
-    for i in range(xyzv.shape[0]):
-        for j in range(xyzv.shape[1]):
-            xyz[k, 0] = xyzv[i, j, 0]
-            xyz[k, 1] = xyzv[i, j, 1]
-            xyz[k, 2] = xyzv[i, j, 2]
-            k += 1
-
-
-@njit(cache=True, nogil=True)
-def _gather_xyz_rgb(xyzv, rgbv, xyz, rgb):  # pragma: no cover - numba
-    """One pass over the cloud: strided xyz and R, G, B byte views -> contiguous copies."""
-    k = 0
-    for i in range(xyzv.shape[0]):
-        for j in range(xyzv.shape[1]):
-            xyz[k, 0] = xyzv[i, j, 0]
-            xyz[k, 1] = xyzv[i, j, 1]
-            xyz[k, 2] = xyzv[i, j, 2]
-            rgb[k, 0] = rgbv[i, j, 0]
-            rgb[k, 1] = rgbv[i, j, 1]
-            rgb[k, 2] = rgbv[i, j, 2]
+    for i in range(view.shape[0]):
+        for j in range(view.shape[1]):
+            out[k, 0] = view[i, j, 0]
+            out[k, 1] = view[i, j, 1]
+            out[k, 2] = view[i, j, 2]
             k += 1
 
 
@@ -420,16 +405,15 @@ def cloud_xyz_rgb(
             strides=(row_step, point_step, 4),
         )
         fast = bool(xyzv.flags.aligned)
-    if fast and rgbv is not None:
-        _gather_xyz_rgb(xyzv, rgbv, xyz, rgb)
-        return xyz, rgb
     if fast:
-        _gather_xyz(xyzv, xyz)
+        _gather3(xyzv, xyz)
     else:  # any type, order or alignment
         with np.errstate(over='ignore', invalid='ignore'):  # float64 beyond f4 -> +-inf
             for i, name in enumerate(('x', 'y', 'z')):
                 xyz[:, i].reshape(height, width)[...] = arr[name]
-    if rgbv is not None:
+    if rgbv is not None and fast:
+        _gather3(rgbv, rgb)
+    elif rgbv is not None:
         rgb.reshape(height, width, 3)[...] = rgbv
     return xyz, rgb
 
@@ -450,13 +434,9 @@ def _fill_xyz(xyz, out_xyz):  # pragma: no cover - numba
 @njit(cache=True, nogil=True)
 def _fill_xyz_rgb(xyz, rgb, out_xyz, out_rgb):  # pragma: no cover - numba
     """Copy xyz and R, G, B bytes into strided views of the cloud; return all-finite."""
-    finite = True
+    finite = _fill_xyz(xyz, out_xyz)
     for k in range(xyz.shape[0]):
         for c in range(3):
-            v = xyz[k, c]
-            out_xyz[k, c] = v
-            if not np.isfinite(v):
-                finite = False
             out_rgb[k, c] = rgb[k, c]
     return finite
 

@@ -20,15 +20,20 @@ POSE_VAR = 1e-4  # [m^2], [rad^2]
 TWIST_VAR = 1e-5  # [(m/s)^2], [(rad/s)^2]
 
 
-def _diag3(v: float) -> list[float]:
-    return [v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, v]
-
-
-def _diag6(v: float) -> list[float]:
-    out = [0.0] * 36
-    for i in range(6):
-        out[7 * i] = v
+def _diag(n: int, v: float) -> list[float]:
+    """Row-major n x n covariance with ``v`` on the diagonal."""
+    out = [0.0] * (n * n)
+    for i in range(n):
+        out[(n + 1) * i] = v
     return out
+
+
+def _stamped(cls, rec):
+    """Return a message of ``cls`` with the record's stamp and frame in its header."""
+    msg = cls()
+    msg.header.stamp = ns_to_stamp(rec.stamp_ns)
+    msg.header.frame_id = rec.frame_id
+    return msg
 
 
 def cloud_message(rec: CloudRecord) -> PointCloud2:
@@ -40,40 +45,34 @@ def cloud_message(rec: CloudRecord) -> PointCloud2:
 
 def imu_message(rec: ImuRecord) -> Imu:
     """sensor_msgs/Imu with orientation, angular velocity, linear acceleration."""
-    msg = Imu()
-    msg.header.stamp = ns_to_stamp(rec.stamp_ns)
-    msg.header.frame_id = rec.frame_id
+    msg = _stamped(Imu, rec)
     o, w, a = rec.orientation, rec.angular_velocity, rec.linear_acceleration
     msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = o
     msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = w
     msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = a
-    msg.orientation_covariance = _diag3(ORIENTATION_VAR)
-    msg.angular_velocity_covariance = _diag3(GYRO_VAR)
-    msg.linear_acceleration_covariance = _diag3(ACCEL_VAR)
+    msg.orientation_covariance = _diag(3, ORIENTATION_VAR)
+    msg.angular_velocity_covariance = _diag(3, GYRO_VAR)
+    msg.linear_acceleration_covariance = _diag(3, ACCEL_VAR)
     return msg
 
 
 def odometry_message(rec: OdomRecord) -> Odometry:
     """nav_msgs/Odometry of base_link in odom (twist in base_link)."""
-    msg = Odometry()
-    msg.header.stamp = ns_to_stamp(rec.stamp_ns)
-    msg.header.frame_id = rec.frame_id
+    msg = _stamped(Odometry, rec)
     msg.child_frame_id = rec.child_frame_id
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     p.x, p.y, p.z = rec.position
     q.x, q.y, q.z, q.w = rec.orientation
     msg.twist.twist.linear.x = rec.linear_x
     msg.twist.twist.angular.z = rec.angular_z
-    msg.pose.covariance = _diag6(POSE_VAR)
-    msg.twist.covariance = _diag6(TWIST_VAR)
+    msg.pose.covariance = _diag(6, POSE_VAR)
+    msg.twist.covariance = _diag(6, TWIST_VAR)
     return msg
 
 
 def battery_message(rec: BatteryRecord) -> BatteryState:
     """sensor_msgs/BatteryState; |voltage * current| is the instantaneous power [W]."""
-    msg = BatteryState()
-    msg.header.stamp = ns_to_stamp(rec.stamp_ns)
-    msg.header.frame_id = rec.frame_id
+    msg = _stamped(BatteryState, rec)
     msg.voltage = rec.voltage
     msg.current = rec.current
     msg.percentage = rec.percentage

@@ -43,22 +43,10 @@ def write_scenario_bag(
     pure_cycles (per terrain), duration_s, seconds (wall time).
     """
     from terrain_som.ros.bag import BagWriter
-    from terrain_som.ros.sim_messages import (
-        battery_message,
-        cloud_message,
-        imu_message,
-        odometry_message,
-    )
-    from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord
+    from terrain_som.ros.sim_messages import to_message
     from terrain_som.sim.scenarios import write_ground_truth
 
     t0 = time.perf_counter()
-    build = {
-        CloudRecord: cloud_message,
-        ImuRecord: imu_message,
-        OdomRecord: odometry_message,
-        BatteryRecord: battery_message,
-    }
     bar = None
     if progress:
         from tqdm import tqdm
@@ -71,7 +59,7 @@ def write_scenario_bag(
         for name in (topics.CAMERA_POINTS, topics.IMU, topics.ODOM, topics.BATTERY):
             bag.add_topic(topics.absolute(name), topics.TYPES[name], qos='sensor')
         for topic, ns, rec in sim:
-            bag.write(topic, serialize_message(build[type(rec)](rec)), ns)
+            bag.write(topic, serialize_message(to_message(rec)), ns)
         counts = dict(bag.counts)
     if bar is not None:
         bar.close()
