@@ -1,15 +1,11 @@
 """The topic contract: default topic names and their message types (ROS-free).
 
 Every topic the nodes use is *relative* (``camera/points``, ``odom``, ...), so a namespace
-(``--ros-args -r __ns:=/hexapod``, a launch file's namespace) moves the whole suite;
-``/clock``, ``/diagnostics``, ``/tf`` and ``/tf_static`` stay global, as ROS tools expect.
-Bags record resolved (absolute) names: :func:`absolute` gives the name of a contract
-topic in a namespace, ``/camera/points`` in the root one.  All names are defaults and can
-be remapped with ``--ros-args -r``.
-
-The point layout of terrain_som/features is
-:data:`terrain_som.core.descriptor.FEATURE_CLOUD_DTYPE` (ROS-free, shared with the
-core); the model layout is :data:`MODEL_DIM_LABELS`.  The QoS of each topic is in
+(``-r __ns:=/hexapod``) moves the whole suite; ``/clock``, ``/diagnostics``, ``/tf`` and
+``/tf_static`` stay global.  :func:`absolute` gives the resolved name bags record.  All
+names are defaults (remap with ``--ros-args -r``).  The point layout of
+terrain_som/features is :data:`terrain_som.core.descriptor.FEATURE_CLOUD_DTYPE`, the
+model layout :data:`MODEL_DIM_LABELS`; the QoS of each topic is in
 :mod:`terrain_som.ros.topics` (it needs rclpy), which re-exports these names.
 """
 

@@ -1,16 +1,12 @@
 """``terrain_som simulate yard|mats|trails|zigzag --out PATH [--seed N] [--storage ...]``.
 
-yard
-    Writes a rosbag2 directory PATH (metadata version 9, MCAP with zstd chunk compression
-    by default, sqlite3 on request) with /camera/points, /imu/data, /odom and
-    /battery_state (offered QoS: sensor data, volatile) and the ground-truth sidecar
-    PATH/ground_truth.json.
-mats
-    The same for the lightness scenario (:mod:`terrain_som.sim.mats`: a flat dark mat,
-    13.2 W, of the floor's hue across a light floor, 10.6 W).
+yard, mats
+    Write a rosbag2 directory PATH (MCAP with zstd chunks by default, sqlite3 on request)
+    with /camera/points, /imu/data, /odom and /battery_state and the ground-truth sidecar
+    PATH/ground_truth.json (:mod:`terrain_som.ros.simulate`); mats is the lightness
+    scenario (:mod:`terrain_som.sim.mats`).
 trails / zigzag
-    Write the descriptor datasets into the directory PATH (see
-    ``terrain_som.sim.scenarios``).
+    Write the descriptor datasets into the directory PATH (``terrain_som.sim.scenarios``).
 """
 
 from __future__ import annotations

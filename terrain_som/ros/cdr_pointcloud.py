@@ -1,17 +1,10 @@
 """sensor_msgs/PointCloud2 read straight from its serialized CDR bytes (no ROS, no copy).
 
-A raw DDS subscription hands over the sample as CDR: a 4-byte encapsulation header
-(``00 01 00 00``: plain CDR, little endian; ``00 00``: big endian) then the fields in
-declaration order, each primitive aligned to its own size counted from the byte after
-the header; strings are a uint32 length (with the NUL) and the bytes; sequences a uint32
-count and the elements.  rclpy's ``deserialize_message`` of a 640 x 480 cloud costs about
-10 ms (it copies the 9.8 MB of points); this reader takes microseconds, and the points
-stay in the buffer (``data`` is a numpy view on it).
-
 :func:`read_cloud_header` reads only the stamp and frame (enough to drop a frame by its
-stamp); :func:`read_cloud` reads the rest.  The result quacks like a PointCloud2 for the
-readers of :mod:`terrain_som.ros.pointcloud` (``header.stamp.sec``, ``fields[i].name``...).
-Any truncated or inconsistent buffer raises :class:`CdrError` (a ValueError).
+stamp); :func:`read_cloud` reads the rest, with ``data`` a numpy view on the buffer.  The
+result quacks like a PointCloud2 for :mod:`terrain_som.ros.pointcloud`.  A truncated or
+inconsistent buffer raises :class:`CdrError` (a ValueError).  The CDR layout:
+docs/design/messages.md.
 """
 
 from __future__ import annotations

@@ -1,33 +1,10 @@
 """ROS message <-> numpy conversions: stamps, OccupancyGrid, Float32MultiArray, Image, the rules.
 
-This is the message layer of terrain_som (with :mod:`terrain_som.ros.pointcloud` for
-PointCloud2): it imports ROS message *types* (sensor_msgs, nav_msgs, std_msgs,
-geometry_msgs, builtin_interfaces) but none of rclpy's node machinery, so the core
-modules stay ROS-free and the nodes stay thin.
-
-Zero-copy and speed
--------------------
-rclpy's generated messages store ``uint8[]``/``int8[]``/``float32[]`` sequences as
-``array.array`` ('B', 'b', 'f'), both after construction and after
-``deserialize_message``.  Readers therefore wrap ``msg.data`` with ``np.frombuffer``
-and return *views* (no copy, and writable: writing into the view writes into the
-message; copy the result if you keep it beyond the message or must not alias it).
-Writers copy the bytes once into an ``array.array`` of the right type code and build
-the message with ``check_fields=True``: the generated ``data`` setter then stores that
-array as is, whereas with the default (``ROS_PYTHON_CHECK_FIELDS`` unset) it always runs
-``array.array(code, value)``, a second full copy (0.9 ms for a 9.8 MB cloud).  Assigning
-``bytes`` costs that copy too, and a ``memoryview`` or a list goes element by element
-(0.6 s for 9.8 MB), so never do that.  Our messages therefore check field types on
-later assignments, which is cheap for everything except assigning lists to ``data``.
-
-Measured (``terrain_som bench conversions``, 640x480 point_step-32 cloud after
-deserialize_message, shared 2-core box): pointcloud2_to_array 0.015 ms (view),
-cloud_xyz_rgb 0.9 ms (one numba pass), array_to_pointcloud2 1.2 ms,
-xyz_rgb_to_pointcloud2 2.5 ms, OccupancyGrid 1000x1000 read 0.002 ms / write 0.1 ms;
-rclpy's own deserialize_message of that 9.8 MB cloud takes about 10 ms.
-
-Every malformed message raises :class:`ConversionError` (a ``ValueError``) whose text
-says what is wrong, with the numbers.
+The message layer of terrain_som (with :mod:`terrain_som.ros.pointcloud`): ROS message
+types only, no rclpy node machinery.  Readers return zero-copy views on ``msg.data``;
+writers copy once and build messages with ``check_fields=True``.  Every malformed message
+raises :class:`ConversionError` (a ``ValueError``) naming what is wrong, with the numbers.
+The zero-copy rules and measured speeds: docs/design/messages.md.
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
-"""sensor_msgs/PointCloud2 <-> numpy: layouts of any driver, zero-copy views, fused gathers.
+"""sensor_msgs/PointCloud2 <-> numpy: layouts of any driver, zero-copy views, numba gathers.
 
 A cloud's fields are read by name at their offsets (any point_step, padding, byte order,
 organised or not): :func:`pointcloud2_to_array` is a structured view on the bytes;
-:func:`cloud_xyz_rgb` gathers x, y, z and the colour in one numba pass for the common
-layout (float32 x y z consecutive, little endian) and with numpy for any other.  See
-:mod:`terrain_som.ros.conversions` for the zero-copy rules and the measured speeds.
-Every malformed cloud raises :class:`~terrain_som.ros.conversions.ConversionError`.
+:func:`cloud_xyz_rgb` gathers x, y, z [m] and the colour with numba for the common layout
+(float32 x y z consecutive, little endian) and with numpy for any other.  Every malformed
+cloud raises :class:`~terrain_som.ros.conversions.ConversionError`.
+docs/design/messages.md.
 """
 
 from __future__ import annotations
@@ -379,7 +379,7 @@ def cloud_xyz_rgb(
     :data:`DRIVER_LAYOUTS` is read, organised or not (any point_step, offsets by field
     name).  Both outputs are fresh C-contiguous arrays.  x, y, z of another type are
     cast to float32 (float64 beyond the float32 range gives +-inf).  The common layout
-    (float32 x y z consecutive, little-endian, aligned) takes one numba pass; anything
+    (float32 x y z consecutive, little-endian, aligned) is gathered by numba; anything
     else numpy.  Raises ConversionError without x, y or z, with a colour field that is
     not 4 bytes, or for a big-endian cloud unless ``allow_big_endian`` (no RGB-D driver
     publishes one, and what its packed colour word holds is not defined anywhere).

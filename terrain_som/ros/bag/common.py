@@ -6,6 +6,21 @@ import re
 import sys
 from dataclasses import dataclass
 
+#: What the package :mod:`terrain_som.ros.bag` exports of this module.
+__all__ = [
+    'CDR',
+    'SERVICE_EVENT_SUFFIX',
+    'STORAGES',
+    'TF_TYPE',
+    'ZSTD_MAGIC',
+    'BagDamagedError',
+    'BagError',
+    'BagMessage',
+    'TopicDeclaration',
+    'is_service_event',
+    'ros_type_name',
+]
+
 STORAGES = ('mcap', 'sqlite3')
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 INFINITE_DURATION = (9223372036, 854775807)  # rclpy Duration.Infinite as (sec, nsec)

@@ -110,7 +110,7 @@ def replay_dds(
     warn: Callable[[str], None] | None = None,
     clock_hz: float = CLOCK_HZ,
 ) -> ReplayStats:
-    """Publish a bag over DDS (rclpy must be initialised). See the module docstring.
+    """Publish a bag over DDS (rclpy must be initialised); docs/design/replay.md.
 
     Every readable topic gets a publisher (:func:`publish_qos`, then ``qos_overrides``
     {bag or remapped topic name: normalized profile}); skipped ones one ``warn(text)``.
