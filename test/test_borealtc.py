@@ -16,6 +16,7 @@ import pytest
 from fixtures import MISSING, fixture
 from scipy.stats import spearmanr
 
+from terrain_som.cli import borealtc as boreal_cli
 from terrain_som.eval import borealtc
 from terrain_som.ros import borealtc as boreal_bag
 
@@ -166,5 +167,5 @@ def test_wheel_odometry_straight_and_turning_in_place():
 
 
 def test_cli_refuses_a_missing_fixture_folder(tmp_path, capsys):
-    assert boreal_bag.main([str(tmp_path / 'nothing')]) == 2
+    assert boreal_cli.main([str(tmp_path / 'nothing')]) == 2
     assert 'no such folder' in capsys.readouterr().err
