@@ -138,6 +138,12 @@ def test_console_scripts_cover_every_node_and_the_cli():
         assert f"'{exe} = terrain_som." in text
 
 
+def test_every_command_is_the_cli_module_of_its_name():
+    assert {c: m for c, (m, _) in cli.COMMANDS.items()} == {
+        c: f'terrain_som.cli.{c}' for c in cli.COMMANDS
+    }
+
+
 def test_cli_help_and_unknown_command(capsys):
     assert cli.main(['--help']) == 0
     out = capsys.readouterr().out
