@@ -72,6 +72,11 @@ def _f(name, desc, low=None, high=None, **kw) -> ParamSpec:
     return ParamSpec(name, float, desc, low, high, **kw)
 
 
+def _positive(name, desc, high, **kw) -> ParamSpec:
+    """Return the spec of a float parameter in (0, high]."""
+    return _f(name, desc, 0.0, high, exclusive_low=True, **kw)
+
+
 def _i(name, desc, low=None, high=None, **kw) -> ParamSpec:
     return ParamSpec(name, int, desc, low, high, **kw)
 
@@ -93,23 +98,9 @@ _OCC_MAX = _i(
 )
 _K = _i('k', 'prototypes averaged for a prediction', 1, 100)
 _GRID = (
-    _f('resolution', 'grid cell size [m]', 0.0, 10.0, exclusive_low=True, read_only=True),
-    _f(
-        'grid_size_x',
-        'grid extent along map x [m]',
-        0.0,
-        2000.0,
-        exclusive_low=True,
-        read_only=True,
-    ),
-    _f(
-        'grid_size_y',
-        'grid extent along map y [m]',
-        0.0,
-        2000.0,
-        exclusive_low=True,
-        read_only=True,
-    ),
+    _positive('resolution', 'grid cell size [m]', 10.0, read_only=True),
+    _positive('grid_size_x', 'grid extent along map x [m]', 2000.0, read_only=True),
+    _positive('grid_size_y', 'grid extent along map y [m]', 2000.0, read_only=True),
     _f('grid_origin_x', 'map x of the corner of cell (0, 0) [m]', -1e6, 1e6, read_only=True),
     _f('grid_origin_y', 'map y of the corner of cell (0, 0) [m]', -1e6, 1e6, read_only=True),
     ParamSpec(
@@ -150,9 +141,7 @@ _BASE_FRAME = _s(
     'base_frame', "the robot's body frame (child frame of the odometry)", read_only=True
 )
 _ODOM_FRAME = _s('odom_frame', 'the frame of the odometry poses (header.frame_id)', read_only=True)
-_WINDOW = _f(
-    'window_length', 'one gait cycle [s]', 0.0, 3600.0, exclusive_low=True, read_only=True
-)
+_WINDOW = _positive('window_length', 'one gait cycle [s]', 3600.0, read_only=True)
 
 #: The first parameters of the nodes that map cells (feature_node, learner_node).
 _MAPPING = (_AUTOSTART, _DESCRIPTOR, _INPUT_QOS, _MAP_FRAME, _BASE_FRAME, _ODOM_FRAME, *_GRID)
@@ -163,15 +152,9 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         *_MAPPING,
         _i('min_points', 'points a cell needs before its features are published', 3, 1000000),
         _i('support_radius', "a cell's features use the (2r+1)^2 cells around it", 0, 10),
-        _f(
-            'max_range',
-            'points farther than this from the camera are ignored [m]',
-            0.0,
-            100.0,
-            exclusive_low=True,
-        ),
+        _positive('max_range', 'points farther than this from the camera are ignored [m]', 100.0),
         _f('min_range', 'points closer than this to the camera are invalid [m]', 0.0, 10.0),
-        _f('publish_rate', 'rate of /terrain_som/features [Hz]', 0.0, 100.0, exclusive_low=True),
+        _positive('publish_rate', 'rate of /terrain_som/features [Hz]', 100.0),
         _i(
             'cloud_queue_depth',
             'clouds kept waiting for the callback (1: the newest only; a busy node loses '
@@ -193,13 +176,7 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
             choices=('auto', 'best_effort', 'reliable'),
             read_only=True,
         ),
-        _f(
-            'odom_buffer',
-            'span of the odometry buffer used to place clouds [s]',
-            0.0,
-            60.0,
-            exclusive_low=True,
-        ),
+        _positive('odom_buffer', 'span of the odometry buffer used to place clouds [s]', 60.0),
         _f('camera_x', 'base_link -> camera x [m]', -10.0, 10.0),
         _f('camera_y', 'base_link -> camera y [m]', -10.0, 10.0),
         _f('camera_z', 'base_link -> camera z [m]', -10.0, 10.0),
@@ -213,21 +190,13 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _BASE_FRAME,
         _ODOM_FRAME,
         _WINDOW,
-        _f(
-            'max_gap',
-            'longest gap allowed in any stream inside a window [s]',
-            0.0,
-            3600.0,
-            exclusive_low=True,
-        ),
+        _positive('max_gap', 'longest gap allowed in any stream inside a window [s]', 3600.0),
         _f('min_distance', 'windows travelling less than this are dropped [m]', 0.0, 1000.0),
         _f('max_invalid_fraction', 'share of invalid samples tolerated in a window', 0.0, 1.0),
-        _f(
+        _positive(
             'stream_timeout',
             'arrival-time silence after which a stream is given up for the open windows [s]',
-            0.0,
             3600.0,
-            exclusive_low=True,
         ),
         _s(
             'imu_orientation',
@@ -238,13 +207,11 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
             choices=ORIENTATION_SOURCES,
             read_only=True,
         ),
-        _f(
+        _positive(
             'attitude_gain',
             'gain of the gyro + accelerometer attitude filter (higher follows the '
             'accelerometer, and its vibration, more closely; see docs/raw_imu.md)',
-            0.0,
             100.0,
-            exclusive_low=True,
             read_only=True,
         ),
     ),
@@ -255,8 +222,8 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _i('rows', 'SOM lattice rows', 1, 1000, read_only=True),
         _i('cols', 'SOM lattice columns', 1, 1000, read_only=True),
         _K,
-        _f('gain', 'initial neighbourhood gain G0', 0.0, 1e4, exclusive_low=True, read_only=True),
-        _f('learning_rate', 'learning rate mu', 0.0, 1.0, exclusive_low=True, read_only=True),
+        _positive('gain', 'initial neighbourhood gain G0', 1e4, read_only=True),
+        _positive('learning_rate', 'learning rate mu', 1.0, read_only=True),
         _f('gain_decay', 'gain decreasing rate alpha', 0.0, 1.0, read_only=True),
         _i('epochs', 'epochs of a full refit', 1, 100000, read_only=True),
         _i(
@@ -268,20 +235,12 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         ),
         _i('retrain_every', 'new descriptors between full refits', 1, 10**9, read_only=True),
         _i('seed', 'seed of every random choice of the learner', 0, 2**31 - 1, read_only=True),
-        _f(
-            'footprint_radius',
-            'radius of the footprint swept in a gait cycle [m]',
-            0.0,
-            10.0,
-            exclusive_low=True,
-        ),
+        _positive('footprint_radius', 'radius of the footprint swept in a gait cycle [m]', 10.0),
         _i('max_cells_per_cycle', 'cap on descriptors formed from one gait cycle', 1, 100000),
-        _f(
+        _positive(
             'pairing_wait',
             'longest wait [s] for features or poses before pairing goes on without them',
-            0.0,
             3600.0,
-            exclusive_low=True,
         ),
         ParamSpec(
             'features_by_stamp',
@@ -325,7 +284,7 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         ),
         _OCC_MAX,
         _INPUT_QOS,
-        _f('publish_rate', 'costmap re-prediction rate [Hz]', 0.0, 100.0, exclusive_low=True),
+        _positive('publish_rate', 'costmap re-prediction rate [Hz]', 100.0),
     ),
     'planner_node': (
         _AUTOSTART,
