@@ -138,6 +138,12 @@ def test_console_scripts_cover_every_node_and_the_cli():
         assert f"'{exe} = terrain_som." in text
 
 
+def test_every_command_is_the_cli_module_of_its_name():
+    assert {c: m for c, (m, _) in cli.COMMANDS.items()} == {
+        c: f'terrain_som.cli.{c}' for c in cli.COMMANDS
+    }
+
+
 def test_cli_help_and_unknown_command(capsys):
     assert cli.main(['--help']) == 0
     out = capsys.readouterr().out
@@ -225,10 +231,10 @@ def test_colcon_build_installs_a_runnable_package(tmp_path):
 
 def test_parameter_reference_is_generated_from_the_declarations():
     """docs/parameters.md is `terrain_som params`: regenerate it when a parameter changes."""
-    from terrain_som.ros import params_doc
+    from terrain_som.ros import params_reference
 
     text = (ROOT / 'docs' / 'parameters.md').read_text()
-    assert text == params_doc.markdown(), 'run: terrain_som params > docs/parameters.md'
+    assert text == params_reference.markdown(), 'run: terrain_som params > docs/parameters.md'
     for node, specs in params.SPECS.items():
         section = text.split(f'## {node}\n', 1)[1].split('\n## ', 1)[0]
         for spec in specs:

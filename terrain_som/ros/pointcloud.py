@@ -1,11 +1,11 @@
-"""sensor_msgs/PointCloud2 <-> numpy: layouts of any driver, zero-copy views, fused gathers.
+"""sensor_msgs/PointCloud2 <-> numpy: layouts of any driver, zero-copy views, numba gathers.
 
 A cloud's fields are read by name at their offsets (any point_step, padding, byte order,
 organised or not): :func:`pointcloud2_to_array` is a structured view on the bytes;
-:func:`cloud_xyz_rgb` gathers x, y, z and the colour in one numba pass for the common
-layout (float32 x y z consecutive, little endian) and with numpy for any other.  See
-:mod:`terrain_som.ros.conversions` for the zero-copy rules and the measured speeds.
-Every malformed cloud raises :class:`~terrain_som.ros.conversions.ConversionError`.
+:func:`cloud_xyz_rgb` gathers x, y, z [m] and the colour with numba for the common layout
+(float32 x y z consecutive, little endian) and with numpy for any other.  Every malformed
+cloud raises :class:`~terrain_som.ros.conversions.ConversionError`.
+docs/design/messages.md.
 """
 
 from __future__ import annotations
@@ -242,29 +242,14 @@ def array_to_pointcloud2(
 
 
 @njit(cache=True, nogil=True)
-def _gather_xyz(xyzv, xyz):  # pragma: no cover - numba
-    """Copy a strided (H, W, 3) float32 view into a C-contiguous (H*W, 3) array."""
+def _gather3(view, out):  # pragma: no cover - numba
+    """Copy a strided (H, W, 3) view (xyz float32 or R, G, B bytes) into (H*W, 3) ``out``."""
     k = 0
-    for i in range(xyzv.shape[0]):
-        for j in range(xyzv.shape[1]):
-            xyz[k, 0] = xyzv[i, j, 0]
-            xyz[k, 1] = xyzv[i, j, 1]
-            xyz[k, 2] = xyzv[i, j, 2]
-            k += 1
-
-
-@njit(cache=True, nogil=True)
-def _gather_xyz_rgb(xyzv, rgbv, xyz, rgb):  # pragma: no cover - numba
-    """One pass over the cloud: strided xyz and R, G, B byte views -> contiguous copies."""
-    k = 0
-    for i in range(xyzv.shape[0]):
-        for j in range(xyzv.shape[1]):
-            xyz[k, 0] = xyzv[i, j, 0]
-            xyz[k, 1] = xyzv[i, j, 1]
-            xyz[k, 2] = xyzv[i, j, 2]
-            rgb[k, 0] = rgbv[i, j, 0]
-            rgb[k, 1] = rgbv[i, j, 1]
-            rgb[k, 2] = rgbv[i, j, 2]
+    for i in range(view.shape[0]):
+        for j in range(view.shape[1]):
+            out[k, 0] = view[i, j, 0]
+            out[k, 1] = view[i, j, 1]
+            out[k, 2] = view[i, j, 2]
             k += 1
 
 
@@ -394,7 +379,7 @@ def cloud_xyz_rgb(
     :data:`DRIVER_LAYOUTS` is read, organised or not (any point_step, offsets by field
     name).  Both outputs are fresh C-contiguous arrays.  x, y, z of another type are
     cast to float32 (float64 beyond the float32 range gives +-inf).  The common layout
-    (float32 x y z consecutive, little-endian, aligned) takes one numba pass; anything
+    (float32 x y z consecutive, little-endian, aligned) is gathered by numba; anything
     else numpy.  Raises ConversionError without x, y or z, with a colour field that is
     not 4 bytes, or for a big-endian cloud unless ``allow_big_endian`` (no RGB-D driver
     publishes one, and what its packed colour word holds is not defined anywhere).
@@ -420,16 +405,15 @@ def cloud_xyz_rgb(
             strides=(row_step, point_step, 4),
         )
         fast = bool(xyzv.flags.aligned)
-    if fast and rgbv is not None:
-        _gather_xyz_rgb(xyzv, rgbv, xyz, rgb)
-        return xyz, rgb
     if fast:
-        _gather_xyz(xyzv, xyz)
+        _gather3(xyzv, xyz)
     else:  # any type, order or alignment
         with np.errstate(over='ignore', invalid='ignore'):  # float64 beyond f4 -> +-inf
             for i, name in enumerate(('x', 'y', 'z')):
                 xyz[:, i].reshape(height, width)[...] = arr[name]
-    if rgbv is not None:
+    if rgbv is not None and fast:
+        _gather3(rgbv, rgb)
+    elif rgbv is not None:
         rgb.reshape(height, width, 3)[...] = rgbv
     return xyz, rgb
 
@@ -450,13 +434,9 @@ def _fill_xyz(xyz, out_xyz):  # pragma: no cover - numba
 @njit(cache=True, nogil=True)
 def _fill_xyz_rgb(xyz, rgb, out_xyz, out_rgb):  # pragma: no cover - numba
     """Copy xyz and R, G, B bytes into strided views of the cloud; return all-finite."""
-    finite = True
+    finite = _fill_xyz(xyz, out_xyz)
     for k in range(xyz.shape[0]):
         for c in range(3):
-            v = xyz[k, c]
-            out_xyz[k, c] = v
-            if not np.isfinite(v):
-                finite = False
             out_rgb[k, c] = rgb[k, c]
     return finite
 
