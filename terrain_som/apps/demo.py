@@ -1,37 +1,26 @@
-"""``terrain_som demo`` (``make demo``): the whole mission on the simulated yard, with pictures.
+"""The demo's mission: replay a simulator bag into the composed nodes, score, draw.
 
-Any scenario bag of the simulator with its ``ground_truth.json`` replays with ``--bag``
-(e.g. ``terrain_som simulate mats``: the lightness world).
-
-1. generates the simulator's ``yard`` bag once (cached under ``data/``, keyed by
-   SIM_VERSION and the seed);
-2. replays it into the five composed nodes in this process (``LocalBus``: deterministic,
-   as fast as the CPU allows), with a goal across the yard;
-3. writes to the output directory: ``costmap.png`` (predicted c1 with the planned and the
-   true-optimal path over the true terrain layout), ``terrain_types.png`` (the costmap
-   beside the map of terrain types that /terrain_som/terrain_types publishes),
-   ``umatrix.png`` (the learned SOM's U-matrix with the identified terrain types, the
-   paper's Fig. 5), ``learning.png`` (samples learned and quantization error over bag
-   time) and ``summary.md`` (also printed).
+``run_demo`` replays one bag (the cached yard, :func:`yard_bag`, or any simulator bag
+with its ``ground_truth.json``) into the five nodes on a ``LocalBus`` with a goal across
+the world, scores the costmap and paths against the truth (costs in W, path costs in
+W m, map frame) and writes the pictures; :func:`summary_markdown` writes the summary.
+Command line: :mod:`terrain_som.cli.demo`; outputs and numbers: docs/design/demo.md.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import shutil
-import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from terrain_som.core.grid import GridGeometry
 from terrain_som.core.table1 import TABLE1, TERRAINS
+from terrain_som.eval.paths import PathComparison
 from terrain_som.ros import topics as contract
 
 DATA_DIR = Path('data')
@@ -64,7 +53,7 @@ def yard_bag(data_dir: Path, seed: int = 0, duration_s: float | None = None) -> 
 
 
 @dataclass
-class DemoResult:
+class DemoResult(PathComparison):
     """Everything the demo measured (numbers in SI units)."""
 
     scenario: str = 'yard'  # the bag's simulated world (ground_truth.json)
@@ -93,15 +82,6 @@ class DemoResult:
     #: per refit point, the last terrain-type map's dominant type per terrain:
     #: [(refit point, {terrain: (type number, share of its seen cells, cells)})]
     types_by_refit: list = field(default_factory=list)
-
-    @property
-    def delta_percent(self) -> float:
-        return 100.0 * (self.path_cost_true / self.optimum_cost_true - 1.0)
-
-    @property
-    def online_vs_batch_percent(self) -> float:
-        """Online model's path cost relative to the batch model's, both under the truth [%]."""
-        return 100.0 * (self.path_cost_true / self.batch_path_cost_true - 1.0)
 
 
 class TruthGrid:
@@ -478,64 +458,25 @@ def profiles_markdown(results: dict[str, DemoResult]) -> str:
     return '\n'.join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command line of ``terrain_som demo``."""
-    parser = argparse.ArgumentParser(prog='terrain_som demo', description=__doc__.split('\n')[0])
-    parser.add_argument('--out', default='out/demo', help='output directory (out/demo)')
-    parser.add_argument('--data', default=str(DATA_DIR), help='cache of generated bags')
-    parser.add_argument(
-        '--bag',
-        help='replay this simulator bag (yard or mats, with its ground_truth.json) '
-        'instead of the generated yard',
-    )
-    parser.add_argument('--seed', type=int, default=0)
-    parser.add_argument('--duration', type=float, help='cut the simulated route [s] (tests)')
-    parser.add_argument('--no-progress', action='store_true')
-    parser.add_argument(
-        '--descriptor',
-        default='both',
-        choices=('paper', 'extended', 'both'),
-        help="descriptor profile of the nodes; both (default): the nodes' default "
-        '(config/terrain_som.yaml) in OUT, the other in OUT/<profile>, and a side-by-side '
-        'table in the summary',
-    )
-    parser.add_argument(
-        '--param',
-        action='append',
-        default=[],
-        metavar='NODE:NAME=VALUE',
-        help='override a node parameter (repeatable), e.g. feature_node:support_radius=1',
-    )
-    args = parser.parse_args(argv)
-    params: dict[str, dict[str, Any]] = {}
-    for item in args.param:
-        node, sep, rest = item.partition(':')
-        name, eq, value = rest.partition('=')
-        if not (sep and eq and node and name):
-            parser.error(f'--param wants NODE:NAME=VALUE, got {item!r}')
-        params.setdefault(node, {})[name] = yaml.safe_load(value)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    bag = Path(args.bag) if args.bag else yard_bag(Path(args.data), args.seed, args.duration)
-    from terrain_som.ros.params import default_descriptor
+def run_profiles(
+    out: Path,
+    bag: Path,
+    profiles: tuple[str, ...],
+    seed: int = 0,
+    progress: bool = True,
+    params: dict[str, dict[str, Any]] | None = None,
+) -> str:
+    """Run the demo once per profile (the first in ``out``, others in ``out/<profile>``).
 
-    first = default_descriptor()
-    if args.descriptor == 'both':
-        profiles = (first, *(p for p in ('paper', 'extended') if p != first))
-    else:
-        profiles = (args.descriptor,)
+    Returns the summary (the first profile's, then the side-by-side table when there are
+    several), without the total wall time line.
+    """
     results = {}
     for i, profile in enumerate(profiles):
         where = out if i == 0 else out / profile
         where.mkdir(parents=True, exist_ok=True)
         results[profile] = run_demo(
-            where,
-            bag,
-            seed=args.seed,
-            progress=not args.no_progress,
-            descriptor=profile,
-            params=params,
+            where, bag, seed=seed, progress=progress, descriptor=profile, params=params
         )
         if i > 0:
             (where / 'summary.md').write_text(summary_markdown(results[profile]))
@@ -544,12 +485,4 @@ def main(argv: list[str] | None = None) -> int:
         text += '\n' + profiles_markdown(results)
         other = profiles[1]
         text += f"\nThe `{other}` run's own summary and pictures: {out / other}.\n\n"
-    text += f'Total wall time of the demo: {time.perf_counter() - t0:.0f} s.\n'
-    (out / 'summary.md').write_text(text)
-    print(text)
-    print(
-        f'pictures: {out / "costmap.png"}, {out / "terrain_types.png"}, '
-        f'{out / "umatrix.png"}, {out / "learning.png"}'
-    )
-    sys.stdout.flush()
-    return 0
+    return text

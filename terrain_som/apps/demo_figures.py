@@ -26,22 +26,27 @@ def _extent(tg, geometry):
     return (x0 + c0 * res, x0 + c1 * res, y0 + r0 * res, y0 + r1 * res)
 
 
+def _draw_classes(ax, classes: np.ndarray, colours, ext) -> None:
+    """Draw an integer class image (-1: none, blank), class k in ``colours[k]``."""
+    image = classes.astype(float)
+    image[image < 0] = np.nan
+    ax.imshow(
+        image,
+        origin='lower',
+        extent=ext,
+        cmap=ListedColormap(colours),
+        vmin=-0.5,
+        vmax=len(colours) - 0.5,
+        interpolation='nearest',
+    )
+
+
 def costmap_figure(path: Path, grid, tg, geometry, planned, optimum, truth) -> None:
     """Predicted c1 over the true layout, the planned path and the true-optimal path."""
     ext = _extent(tg, geometry)
     fig, axes = plt.subplots(1, 2, figsize=(13, 5.2), constrained_layout=True)
     ax = axes[0]
-    labels = tg.crop(tg.labels).astype(float)
-    labels[labels < 0] = np.nan
-    ax.imshow(
-        labels,
-        origin='lower',
-        extent=ext,
-        cmap=ListedColormap(TERRAIN_COLOURS),
-        vmin=-0.5,
-        vmax=len(TERRAINS) - 0.5,
-        interpolation='nearest',
-    )
+    _draw_classes(ax, tg.crop(tg.labels), TERRAIN_COLOURS, ext)
     ax.set_title('true terrain layout')
     ax.legend(
         handles=[
@@ -149,19 +154,9 @@ def terrain_types_figure(path: Path, products, tg, geometry, truth) -> None:
     axes[0].set_title('/terrain_som/costmap: predicted c1 (blank: not seen)')
     ax = axes[1]
     if products.types is not None:
-        types = tg.crop(products.types).astype(float)
-        types[types < 0] = np.nan
         top = max(e.number for e in products.legend) + 1
         colours = [TYPE_COLOURS[k % len(TYPE_COLOURS)] for k in range(top)]
-        ax.imshow(
-            types,
-            origin='lower',
-            extent=ext,
-            cmap=ListedColormap(colours),
-            vmin=-0.5,
-            vmax=top - 0.5,
-            interpolation='nearest',
-        )
+        _draw_classes(ax, tg.crop(products.types), colours, ext)
         ax.legend(
             handles=[
                 Patch(

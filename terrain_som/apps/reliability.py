@@ -16,6 +16,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from terrain_som.apps.bench.soak import add_cloud_reliability, run
+
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -70,11 +72,10 @@ def main(argv: list[str] | None = None) -> int:
         default=10.0,
         help='duration of the sustained-load run (default 10)',
     )
-    parser.add_argument(
-        '--cloud-reliability',
-        choices=('best_effort', 'reliable'),
-        default='reliable',
-        help="QoS of the soak's cloud stream (default "
+    add_cloud_reliability(
+        parser,
+        'reliable',
+        "QoS of the soak's cloud stream (default "
         'reliable: best-effort 4.9 MB frames are mostly lost by DDS itself)',
     )
     args = parser.parse_args(argv)
@@ -101,7 +102,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     figures = json.loads(figures_path.read_text()) if figures_path.exists() else {}
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')  # no cross-talk
-    from terrain_som.apps.bench.soak import run
 
     soak = run(60.0 * args.soak_minutes, cloud_reliability=args.cloud_reliability)
     (out / 'soak.json').write_text(json.dumps(soak, indent=1))

@@ -34,13 +34,14 @@ import numpy as np
 from terrain_som.core.descriptor import get_profile
 from terrain_som.core.grid import GridGeometry
 from terrain_som.core.table1 import TABLE1, TERRAINS
+from terrain_som.eval.paths import PathComparison
 
 #: Body poses given to the learner per gait cycle (every 0.5 s of the 10 s cycle).
 POSES_PER_CYCLE = 21
 
 
 @dataclass
-class WalkScore:
+class WalkScore(PathComparison):
     """What one profile learned on one scenario (costs in W, path costs in W m).
 
     per_terrain: terrain -> (mean predicted c1, sd over its cells, cells);
@@ -59,16 +60,6 @@ class WalkScore:
     path_share: dict = field(default_factory=dict)
     batch_path_cost_true: float = math.nan
     n_types: int = 0
-
-    @property
-    def delta_percent(self) -> float:
-        """Planned path's true cost above the true optimum [%]."""
-        return 100.0 * (self.path_cost_true / self.optimum_cost_true - 1.0)
-
-    @property
-    def online_vs_batch_percent(self) -> float:
-        """Online model's path cost relative to the batch model's (true costs) [%]."""
-        return 100.0 * (self.path_cost_true / self.batch_path_cost_true - 1.0)
 
 
 def survey_grid(world, seed: int, resolution: float = 0.1, range_m=(0.5, 1.5)):

@@ -7,7 +7,9 @@ Timings are medians of several runs; they are figures, never test thresholds.
 from __future__ import annotations
 
 import importlib
+import json
 import time
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -42,6 +44,14 @@ def median_ms(fn: Callable[[], object], runs: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return 1e3 * float(np.median(times))
+
+
+def report(text: str, figures: object, json_path: str | None) -> int:
+    """Print a benchmark's table ``text``; with ``json_path``, write ``figures`` there as JSON."""
+    print(text)
+    if json_path:
+        Path(json_path).write_text(json.dumps(figures, indent=1))
+    return 0
 
 
 def run(name: str, argv: list[str] | None = None) -> int:

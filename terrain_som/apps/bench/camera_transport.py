@@ -25,6 +25,7 @@ import sys
 import threading
 import time
 
+from terrain_som.apps.bench import report
 from terrain_som.apps.bench.soak import ground_cloud_xyz_rgb
 
 RATE = 30.0  # [Hz] clouds
@@ -247,11 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     results = [measure(args.seconds, remedy) for remedy in args.remedy or REMEDIES]
     for r in results:
         r['node'] = args.node
-    print(table(results))
-    if args.json:
-        with open(args.json, 'w') as f:
-            json.dump(results, f, indent=1)
-    return 0
+    return report(table(results), results, args.json)
 
 
 if __name__ == '__main__':

@@ -11,11 +11,12 @@ and the events executor.  A figure, not a threshold.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
 import time
+
+from terrain_som.apps.bench import report
 
 TOPIC = 'terrain_som_bench/odom'
 NODES = 5
@@ -139,17 +140,16 @@ def main(argv: list[str] | None = None) -> int:
         for subs in (1, NODES)
     ]
     rows.append(measure('events', NODES, args.messages, shared=True))
-    print('| executor | node callbacks per message | callbacks | CPU per node callback |')
-    print('|---|---:|---:|---:|')
-    for r in rows:
-        print(
+    lines = [
+        '| executor | node callbacks per message | callbacks | CPU per node callback |',
+        '|---|---:|---:|---:|',
+        *(
             f'| {r["executor"]} | {r["subscriptions"]} | {r["callbacks"]}/{r["expected"]} '
             f'| {r["cpu_us_per_callback"]:.0f} us |'
-        )
-    if args.json:
-        with open(args.json, 'w') as f:
-            json.dump(rows, f, indent=1)
-    return 0
+            for r in rows
+        ),
+    ]
+    return report('\n'.join(lines), rows, args.json)
 
 
 if __name__ == '__main__':

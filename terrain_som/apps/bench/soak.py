@@ -29,6 +29,8 @@ import time
 
 import numpy as np
 
+from terrain_som.apps.bench import report
+
 RATES = {'cloud': 30.0, 'imu': 200.0, 'odom': 50.0, 'battery': 10.0}  # [Hz]
 WIDTH, HEIGHT = 640, 480
 SPEED = 0.02  # [m/s] forward walking speed of the simulated robot
@@ -448,6 +450,13 @@ def table(r: dict) -> str:
     return '\n'.join(out)
 
 
+def add_cloud_reliability(parser: argparse.ArgumentParser, default: str, help: str) -> None:
+    """Add ``--cloud-reliability`` (the QoS of the soak's cloud stream) to ``parser``."""
+    parser.add_argument(
+        '--cloud-reliability', choices=('best_effort', 'reliable'), default=default, help=help
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """``terrain_som bench soak [--minutes M | --seconds S] [--json FILE]``."""
     parser = argparse.ArgumentParser(
@@ -462,11 +471,10 @@ def main(argv: list[str] | None = None) -> int:
         default=1,
         help='executor threads, as terrain_som run --threads (default 1)',
     )
-    parser.add_argument(
-        '--cloud-reliability',
-        choices=('best_effort', 'reliable'),
-        default='best_effort',
-        help='QoS of the cloud stream (default: best_effort, as camera drivers publish)',
+    add_cloud_reliability(
+        parser,
+        'best_effort',
+        'QoS of the cloud stream (default: best_effort, as camera drivers publish)',
     )
     parser.add_argument(
         '--fastdds-profile',
@@ -524,11 +532,7 @@ def main(argv: list[str] | None = None) -> int:
         executor_kind=args.executor,
     )
     result['fastdds_profile'] = profile or 'none (Fast DDS defaults)'
-    print(table(result))
-    if args.json:
-        with open(args.json, 'w') as f:
-            json.dump(result, f, indent=1)
-    return 0
+    return report(table(result), result, args.json)
 
 
 if __name__ == '__main__':

@@ -28,6 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
+from terrain_som.apps.bench import report
+
 #: Side of a tile of the sparse-map alternative [cells] (6.4 m at 0.1 m).
 TILE_CELLS = 64
 #: Bytes per cell of the feature statistics (16 float64).
@@ -281,12 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--json', help='also write the figures to this JSON file')
     args = parser.parse_args(argv)
     r = run_walk(args.length, args.step, seed=args.seed, points=args.points)
-    print(markdown(r))
-    if args.json:
-        import json
-
-        Path(args.json).write_text(json.dumps(asdict(r), indent=1))
-    return 0
+    return report(markdown(r), asdict(r), args.json)
 
 
 if __name__ == '__main__':  # pragma: no cover
