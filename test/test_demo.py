@@ -27,9 +27,7 @@ def test_demo_on_a_short_bag(tmp_path) -> None:
     res = subprocess.run(
         [
             sys.executable,
-            '-m',
-            'terrain_som',
-            'demo',
+            str(REPO / 'terrain_som' / 'cli' / 'demo.py'),  # terrain_som demo
             '--bag',
             str(bag),
             '--out',

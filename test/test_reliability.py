@@ -558,7 +558,7 @@ def test_fuzzed_messages_on_every_topic_are_counted_and_survived(graph, fuzzed):
 
 
 def record_figure(name: str, value) -> None:
-    """Add a figure to $TERRAIN_SOM_FIGURES (JSON) if set (by terrain_som.apps.reliability)."""
+    """Add a figure to $TERRAIN_SOM_FIGURES (JSON) if set (for terrain_som.apps.reliability)."""
     import json
     import os
 

@@ -1,10 +1,10 @@
-"""Figures of the README's reliability section: fuzzing, kills, sustained load, memory.
+"""Figures of the reliability page: fuzzing, kills, sustained load, memory, as one table.
 
-``python -m terrain_som.apps.reliability [--out DIR] [--soak-minutes M]`` runs the fuzzing and
-crash-safety tests (test/test_reliability.py, test/test_crash_safety.py; they write their
-counts to DIR/figures.json) and the soak benchmark (``terrain_som bench soak``) for M
-minutes (default 10), then prints one Markdown table and writes it to DIR/reliability.md.
-Run it from a source checkout (the tests live in test/).
+``python -m terrain_som.apps.reliability [--out DIR] [--figures FILE] [--soak-minutes M]``
+runs the soak benchmark (``terrain_som bench soak``) for M minutes (default 10) and
+formats it with the fuzz and kill counts that the tests write to $TERRAIN_SOM_FIGURES
+(``TERRAIN_SOM_FIGURES=FILE pytest test/test_reliability.py test/test_crash_safety.py``);
+prints one Markdown table and writes it to DIR/reliability.md.
 """
 
 from __future__ import annotations
@@ -12,13 +12,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
 from terrain_som.apps.bench.soak import add_cloud_reliability, run
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 def markdown(figures: dict, soak: dict) -> str:
@@ -61,11 +58,16 @@ def markdown(figures: dict, soak: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the tests and the soak; print the Markdown table. Exit code 1 if a test failed."""
+    """Run the soak; print the Markdown table with the recorded fuzz and kill figures."""
     parser = argparse.ArgumentParser(
         prog='python -m terrain_som.apps.reliability', description=__doc__.split('\n')[0]
     )
     parser.add_argument('--out', default='out/reliability', help='output directory')
+    parser.add_argument(
+        '--figures',
+        help='JSON of the fuzz and kill counts the tests wrote to $TERRAIN_SOM_FIGURES '
+        '(default: OUT/figures.json; missing figures show as ?)',
+    )
     parser.add_argument(
         '--soak-minutes',
         type=float,
@@ -81,34 +83,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    figures_path = out / 'figures.json'
-    figures_path.unlink(missing_ok=True)
-    env = dict(os.environ, TERRAIN_SOM_FIGURES=str(figures_path.resolve()))
-    tests = subprocess.run(
-        [
-            sys.executable,
-            '-m',
-            'pytest',
-            '-q',
-            '-p',
-            'no:cacheprovider',
-            'test/test_reliability.py::test_fuzzed_messages_on_every_topic_are_counted_and_survived',
-            'test/test_reliability.py::'
-            'test_after_fuzzing_every_reason_was_exercised_and_no_node_stopped',
-            'test/test_crash_safety.py',
-        ],
-        cwd=REPO,
-        env=env,
-    )
+    figures_path = Path(args.figures) if args.figures else out / 'figures.json'
     figures = json.loads(figures_path.read_text()) if figures_path.exists() else {}
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')  # no cross-talk
-
     soak = run(60.0 * args.soak_minutes, cloud_reliability=args.cloud_reliability)
     (out / 'soak.json').write_text(json.dumps(soak, indent=1))
     table = markdown(figures, soak)
     (out / 'reliability.md').write_text(table + '\n')
     print(table)
-    return 0 if tests.returncode == 0 else 1
+    return 0
 
 
 if __name__ == '__main__':

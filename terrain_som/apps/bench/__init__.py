@@ -23,7 +23,8 @@ BENCHMARKS: dict[str, str] = {
     'planner': 'equation (4) planning on 1000x1000 and 380x30 grids (target < 1 s)',
     'soak': 'sustained load: 640x480 clouds at 30 Hz + IMU 200 Hz, odometry 50 Hz, battery '
     '10 Hz into the composed nodes (default 10 min)',
-    'reliability': 'the README reliability figures: fuzzing, 20 SIGKILLs, soak (default 10 min)',
+    'reliability': 'the reliability table: a soak (default 10 min) with the fuzz and kill '
+    'counts the tests recorded',
     'walk': 'the rolling grid on a 500 m walk: memory and time per cloud, costmap and path',
     'camera_transport': '640x480 clouds at 30 Hz from a driver process with and without the '
     'Fast DDS large-data remedies: frames received and integrated (default 60 s each)',

@@ -1,18 +1,8 @@
 """What a camera driver's Fast DDS transport lets through: 640 x 480 clouds at 30 Hz.
 
-``terrain_som bench camera_transport [--seconds S] [--remedy NAME ...]`` runs a feature
-node in this process (with the package's large-data profile, as ``terrain_som run``) and,
-for each remedy, a driver in a child process that publishes 640 x 480 RGB-D clouds
-(point_step 16, 4.9 MB) best effort at 30 Hz and odometry at 50 Hz, with that Fast DDS
-set-up of the *driver*:
-
-- ``none``: Fast DDS defaults (no profile variable: what most camera launches do);
-- ``profile``: ``FASTRTPS_DEFAULT_PROFILES_FILE=config/fastdds_large_data.xml``;
-- ``large_data``: ``FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA`` (Fast DDS >= 2.12).
-
-Reports frames published, received and integrated by the feature node, what it dropped
-and why, the frame-loss WARN it raised (the rates it names, seconds after the first
-cloud) and the rates over the run.  Figures, not pass/fail thresholds.
+``terrain_som bench camera_transport [--seconds S] [--remedy NAME ...]``: a feature node
+here, a driver per remedy (none, profile, large_data) in a child process; frames
+published, received, integrated and dropped. Specification: docs/design/benchmarks.md.
 """
 
 from __future__ import annotations

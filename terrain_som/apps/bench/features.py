@@ -1,15 +1,8 @@
-"""Benchmark of terrain_som.core.features.cells: integrating camera clouds into the feature grid.
+"""Benchmark of integrating camera clouds into the feature grid (core.features.cells).
 
-Target: a 640 x 480 organized cloud with point_step 32 integrated at >= 60 frames/s on
-one core (<= 16 ms per frame), conversion from the message bytes included.  Each timed
-frame starts from the raw ``bytes`` of a PointCloud2 ``data`` field (x, y, z float32 at
-offsets 0, 4, 8, packed float32 rgb at 16, padding to 32 bytes), unpacks it with
-``np.frombuffer`` + a structured dtype (no copy) and integrates it with the pose of the
-camera in the map frame.  The synthetic scene is a tilted RGB-D camera 0.3 m above
-textured ground (depth noise 2 mm, invalid pixels NaN, as a real depth camera).
-Rows: organized 640 x 480 and 320 x 240, an unorganized 307200-point cloud (same
-points, shuffled, no NaN), the generic path (unpack_rgb + rgb_to_ab + transform_points
-+ integrate) for comparison, and the per-publish feature extraction of the grid.
+Target: a 640 x 480 cloud (point_step 32, from the message bytes) in <= 16 ms on one
+core; also 320 x 240, unorganized and generic-path rows and the grid's feature
+extraction. Specification: docs/design/benchmarks.md.
 """
 
 from __future__ import annotations

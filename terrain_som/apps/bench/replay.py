@@ -1,24 +1,8 @@
 """A fast DDS replay of the demo yard into ``terrain_som run`` under ``use_sim_time``.
 
-``terrain_som bench replay [--rate 15] [--duration S] [--clock-hz HZ]`` (issue 22):
-
-1. the in-process reference: ``terrain_som replay BAG --into-graph --record OUT`` in a
-   child process; its gait cycles (``/terrain_som/gait_costs`` in OUT) are the figure the
-   DDS replay must reach;
-2. ``terrain_som run --ros-args -p use_sim_time:=true`` in a child process, the demo's goal
-   sent once the planner subscribes, then ``terrain_som replay BAG --rate R`` in another
-   (as ``ros2 bag play -r R --clock`` would be);
-3. once the outputs settle (every reference cycle arrived, or nothing new came for
-   :data:`SETTLE_S`), the last path is taken, then /clock is nudged past the bag's end so
-   that the nodes' sim-time timers publish /diagnostics once more with their final
-   counters (with the bag over, /clock stands still and so would the timers); a path
-   planned then (the costmap's timer fires too) is reported apart.
-
-Reports gait cycles published by proprioception_node (the probe's count of
-/terrain_som/gait_costs and the node's counter) against the reference, the gait costs the
-learner received, how far the last path's first pose is from the robot's last odometry
-pose [m] (the bag's last /odom), the replay's wall time and the CPU [cores] of each
-process.  Figures, not thresholds.
+``terrain_som bench replay [--rate 15] [--duration S] [--clock-hz HZ]``: gait cycles
+against the in-process replay, the last path's start against the robot's last pose [m],
+wall time and CPU per process. Specification: docs/design/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -1,18 +1,9 @@
 """Sustained load: 640 x 480 clouds at 30 Hz, IMU 200 Hz, odometry 50 Hz, battery 10 Hz.
 
-``terrain_som bench soak [--minutes M]`` (default 10 min; ``--seconds S`` for a short run;
-``--imu-hz``, ``--odom-hz``, ``--cloud-hz``, ``--battery-hz`` set the rates)
-runs the five composed nodes in this process (one executor thread, as ``terrain_som run``)
-and a publisher in a child process that sends the streams with wall-clock stamps: a
-640 x 480 RGB-D cloud of the ground in front of the robot in the camera optical frame
-(placed by the feature node with odometry and the camera extrinsic) and a robot walking
-at 0.02 m/s.  Reports feature-node throughput and the share of frames dropped (the cloud
-subscription keeps only the newest frames: stale ones are dropped by DDS, not queued),
-latency from a cloud's stamp to its integration into the feature grid, resident memory
-over time, costmap publication rate and lost gait costs (published by proprioception_node
-but not received by learner_node), the samples each node took of each stream, the
-gait windows against those the stamps span, the longest gap between two costmaps, and
-the CPU [cores] of each process.  Figures, not pass/fail thresholds.
+``terrain_som bench soak [--minutes M | --seconds S]``: the five composed nodes here, a
+publisher in a child process (wall-clock stamps); throughput, drops, latency [ms],
+resident memory [MB], costmap rate and lost gait costs. Figures, not thresholds.
+Specification: docs/design/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -1,16 +1,8 @@
 """Benchmark of the SOM engine against the paper's C++ timings and MiniSom.
 
-Workload as in the paper (section 4): 2177 8-D descriptors, 300 epochs, lattices
-10x10 / 20x20 / 30x30, plus cost prediction (k = 3) for 1,000,000 features.  The
-descriptors are synthetic: 7 Gaussian blobs with the Table 1 cost means/stds and
-invented shape/appearance feature centres (no simulator dependency).  MiniSom's online
-``train`` runs a few epochs only and is scaled linearly to 300 epochs (said in the
-table).  Times are medians of ``--repeat`` runs on one process (numba kernels warmed
-up first; training is single-threaded, prediction uses numba's thread pool).  On a
-shared box wall times vary with the load, so the training table also gives the process
-CPU time of our fit and the ratio against MiniSom measured in the same run.  The last
-table times a 1000 x 1000 costmap through :func:`terrain_som.core.costmap.predict_cost_grid`
-(30 x 30 SOM, k = 3), whose time is almost all ``knn_predict``.
+The paper's workload (2177 8-D synthetic descriptors, 300 epochs, 10x10 / 20x20 / 30x30)
+and k = 3 prediction of 1,000,000 features and of a 1000 x 1000 costmap; medians of
+``--repeat`` runs. Specification: docs/design/benchmarks.md.
 """
 
 from __future__ import annotations

@@ -1,21 +1,9 @@
 """Benchmark of the rolling grid on a long walk: memory and time per cloud after L metres.
 
-Drives the cores the nodes use, in one process, along the simulator's ``long_walk``
-scenario (:mod:`terrain_som.sim.long_walk`, zig-zag legs of 100 m, 4 m terrain tiles):
-
-- the feature grid (:class:`terrain_som.core.features.FeatureGrid`, 40 m x 40 m at 0.1 m)
-  following the robot (:class:`terrain_som.core.grid.RollingWindow`, margin 10 m), one
-  160 x 120 cloud every ``--step`` m;
-- the learner's pairing (:class:`terrain_som.core.learning.pairing.Pairing`) with its own
-  rolling window, poses every 0.05 m, one gait cycle every 10 s at 0.2 m/s;
-- the costmap core (:class:`terrain_som.core.costmap_window.TerrainMap`) with a SOM fitted on
-  the simulator's trails, every ``--costmap-every`` clouds;
-- at the end, a path from the robot to a seen cell 2 m ahead (:func:`plan`).
-
-It reports the time per cloud (integration plus following the robot) over the first and
-the last 100 clouds, the largest one (a re-centring), the memory of the grids and the
-process's resident size, and, for the alternative design (a sparse map of 6.4 m tiles that
-keeps every tile seen), the cells and tiles the walk saw and what keeping them would take.
+Drives the feature grid, the learner's pairing and the costmap core along the simulator's
+``long_walk`` in one process; time per cloud (first and last 100), grid memory, resident
+size [MB], and what a sparse map of every seen tile would take.
+Specification: docs/design/benchmarks.md.
 """
 
 from __future__ import annotations
