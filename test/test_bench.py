@@ -77,3 +77,18 @@ def test_bench_name_help_shows_the_benchmarks_options(capsys) -> None:
         main(['bench', '--help'])
     out = capsys.readouterr().out
     assert 'planner: equation (4)' in out and 'bench NAME --help' in out
+
+
+def test_bench_command_passes_options_after_the_name_to_the_benchmark(capsys) -> None:
+    import runpy
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / 'terrain_som' / 'cli' / 'bench.py'
+    main = runpy.run_path(str(script))['main']  # terrain_som bench
+    with pytest.raises(SystemExit) as done:
+        main(['som', '--help'])
+    assert done.value.code == 0
+    assert '--repeat' in capsys.readouterr().out
+    with pytest.raises(SystemExit) as done:
+        main(['nonesuch'])
+    assert done.value.code == 2
