@@ -44,6 +44,7 @@ test: $(STAMP) lint
 test-fast: $(STAMP) lint
 	$(PY) -m pytest -m "not ros and not slow" $(PYTEST_ARGS)
 
+# The nodes' default descriptor profile (both side by side: terrain_som demo --compare).
 demo: $(STAMP)
 	$(VENV)/bin/terrain_som demo --out out/demo
 
