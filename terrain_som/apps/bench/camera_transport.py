@@ -1,18 +1,8 @@
 """What a camera driver's Fast DDS transport lets through: 640 x 480 clouds at 30 Hz.
 
-``terrain_som bench camera_transport [--seconds S] [--remedy NAME ...]`` runs a feature
-node in this process (with the package's large-data profile, as ``terrain_som run``) and,
-for each remedy, a driver in a child process that publishes 640 x 480 RGB-D clouds
-(point_step 16, 4.9 MB) best effort at 30 Hz and odometry at 50 Hz, with that Fast DDS
-set-up of the *driver*:
-
-- ``none``: Fast DDS defaults (no profile variable: what most camera launches do);
-- ``profile``: ``FASTRTPS_DEFAULT_PROFILES_FILE=config/fastdds_large_data.xml``;
-- ``large_data``: ``FASTDDS_BUILTIN_TRANSPORTS=LARGE_DATA`` (Fast DDS >= 2.12).
-
-Reports frames published, received and integrated by the feature node, what it dropped
-and why, the frame-loss WARN it raised (the rates it names, seconds after the first
-cloud) and the rates over the run.  Figures, not pass/fail thresholds.
+``terrain_som bench camera_transport [--seconds S] [--remedy NAME ...]``: a feature node
+here, a driver per remedy (none, profile, large_data) in a child process; frames
+published, received, integrated and dropped. Specification: docs/design/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -25,6 +15,7 @@ import sys
 import threading
 import time
 
+from terrain_som.apps.bench import report
 from terrain_som.apps.bench.soak import ground_cloud_xyz_rgb
 
 RATE = 30.0  # [Hz] clouds
@@ -247,11 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     results = [measure(args.seconds, remedy) for remedy in args.remedy or REMEDIES]
     for r in results:
         r['node'] = args.node
-    print(table(results))
-    if args.json:
-        with open(args.json, 'w') as f:
-            json.dump(results, f, indent=1)
-    return 0
+    return report(table(results), results, args.json)
 
 
 if __name__ == '__main__':
