@@ -833,3 +833,19 @@ def _deliver_one(order, event):
     if kind == 'features':
         return order.submit_features(payload, stamp)
     return order.submit_cycle(*payload)
+
+
+def test_som_settings_are_validated_once_and_named_as_the_node_parameters():
+    from terrain_som.core.learning.settings import SomSettings
+    from terrain_som.ros.params import load_defaults
+
+    with pytest.raises(ValueError, match='rows must be a positive integer'):
+        SomSettings(rows=0)
+    with pytest.raises(ValueError, match=r'learning_rate must be in \(0, 1\]'):
+        SomSettings(learning_rate=1.5)
+    with pytest.raises(ValueError, match='seed must be a non-negative integer'):
+        SomSettings(seed=-1)
+    s = SomSettings.build(epochs=20.0)
+    assert s.epochs == 20 and type(s.epochs) is int and s.rows == 10
+    assert SomSettings.from_mapping({**s.as_dict(), 'k': 3}) == s
+    assert SomSettings.from_mapping(load_defaults('learner_node')) == SomSettings()

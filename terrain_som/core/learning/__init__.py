@@ -5,6 +5,8 @@
 - :mod:`.trail`: the append-only, CRC-checked trail of descriptors;
 - :mod:`.schedule`: refit points and ``reconstruct(trail)``, the model the learner reaches;
 - :mod:`.state`: the state directory (trail, model, learner.json) and when to trust it;
+- :mod:`.settings`: :class:`SomSettings`, the SOM's and the schedule's hyper-parameters;
+- :mod:`.refit`, :mod:`.type_keeper`: the refit worker and the terrain-type keeper;
 - :mod:`.learner`: :class:`OnlineLearner`, all of it together, thread-safe.
 """
 
@@ -12,6 +14,7 @@ from terrain_som.core.learning.learner import OnlineLearner
 from terrain_som.core.learning.ordering import CycleOutcome, InputOrder, PairedCycle
 from terrain_som.core.learning.pairing import Pairing, PoseOutcome
 from terrain_som.core.learning.schedule import last_refit_point, reconstruct, refit_seed
+from terrain_som.core.learning.settings import SomSettings
 from terrain_som.core.learning.trail import TrailError, TrailStore
 
 __all__ = [
@@ -21,6 +24,7 @@ __all__ = [
     'PairedCycle',
     'Pairing',
     'PoseOutcome',
+    'SomSettings',
     'TrailError',
     'TrailStore',
     'last_refit_point',

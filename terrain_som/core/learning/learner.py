@@ -1,18 +1,16 @@
-"""Online learning of the traversal-cost SOM: pairing, durable trail, incremental + refit.
+"""OnlineLearner: pairing, durable trail and the SOM kept learned (incremental + refits).
 
 ROS-free core of the learner node: feature grids, poses and gait-cycle costs become
-descriptors d = (d_sa, c1, c2, c3) (pairing, put into one stamp order by ordering), are
-stored durably (trail) and learned by a SOM: ``partial_fit`` of every new descriptor and
-a full refit with the paper's schedule at every refit point, in a background thread;
-terrain types are clustered on every refitted model and kept with it.  The whole
-specification (refits, types, start-up and state): docs/design/learner.md.
+descriptors (pairing, in one stamp order by ordering), stored in the trail and learned
+with ``partial_fit``; full refits (:mod:`.refit`) and terrain types (:mod:`.type_keeper`)
+run in a background thread.  Costs c1 [W], c2 [m/s], c3 [rad^2]; poses in the map frame.
+docs/design/learner.md.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
-import json
 import logging
 import os
 import threading
@@ -23,25 +21,25 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.core.atomic import fsync_dir, timestamped_path, write_atomic
+from terrain_som.core.atomic import fsync_dir, timestamped_path
 from terrain_som.core.descriptor import COST_FIELDS, FIELD_UNITS, DescriptorProfile, get_profile
 from terrain_som.core.grid import GridGeometry, RollingWindow
 from terrain_som.core.learning.ordering import DEFAULT_WAIT_S, InputOrder, Released
 from terrain_som.core.learning.pairing import Pairing, PoseOutcome
+from terrain_som.core.learning.refit import RefitResult, RefitWorker
 from terrain_som.core.learning.schedule import (
     default_som_class,
     last_refit_point,
     partial_fit_each,
     refit_seed,
 )
+from terrain_som.core.learning.settings import SomSettings
 from terrain_som.core.learning.state import StateDirectory
 from terrain_som.core.learning.trail import TrailError, TrailStore
-from terrain_som.core.terrain_clustering import TerrainTypes, clustering_space, identify_types
+from terrain_som.core.learning.type_keeper import TypeKeeper
+from terrain_som.core.terrain_clustering import TerrainTypes, clustering_space
 
 logger = logging.getLogger(__name__)
-
-#: File of the terrain types of the saved model, in the state directory.
-TYPES_FILE = 'terrain_types.json'
 
 #: The feature grid of the default parameters: 40 m x 40 m at 0.1 m around the origin.
 DEFAULT_GEOMETRY = GridGeometry(0.1, (-20.0, -20.0), (400, 400))
@@ -50,31 +48,21 @@ DEFAULT_GEOMETRY = GridGeometry(0.1, (-20.0, -20.0), (400, 400))
 class OnlineLearner:
     """Pairs features with gait-cycle costs, stores the trail durably, keeps the SOM learned.
 
-    Thread-safe: the observe_*/add_* methods may be called from one callback thread while
-    the background refit runs; the model is replaced atomically (copy-on-write), so the
-    object returned by :attr:`model` is never modified afterwards.  Parameters as in the
-    paper (10 x 10 lattice, g0 = 10, mu = 0.99, alpha = 0.05, 300 epochs, k = 3 for
-    prediction); ``geometry`` must be the feature grid's.  ``on_event(name, info)`` is
+    Thread-safe: the observe_*/add_*/submit_* methods may be called from one callback
+    thread while a refit runs; the model is replaced atomically (copy-on-write), so the
+    object returned by :attr:`model` is never modified afterwards.  ``settings`` (with
+    ``changes``, SomSettings fields, replaced) are the SOM's; ``k`` prototypes per
+    prediction; ``geometry`` must be the feature grid's.  ``on_event(name, info)`` is
     called for 'stored', 'refit_started', 'refit_done', 'refit_failed', 'rebuilt',
     'model_corrupt', 'trail_recovered' (from the thread where it happens; keep it cheap).
-
-    Pause (:meth:`set_learning`): once ``set_learning(False)`` has returned nothing is
-    stored (trail, model, sample count) until ``set_learning(True)``; see the method.
     """
 
     def __init__(
         self,
         state_dir: str | os.PathLike,
-        rows: int = 10,
-        cols: int = 10,
+        settings: SomSettings | None = None,
+        *,
         k: int = 3,
-        gain: float = 10.0,
-        learning_rate: float = 0.99,
-        gain_decay: float = 0.05,
-        epochs: int = 300,
-        min_samples: int = 50,
-        retrain_every: int = 100,
-        seed: int = 0,
         footprint_radius: float = 0.15,
         max_cells_per_cycle: int = 20,
         background: bool = True,
@@ -88,27 +76,15 @@ class OnlineLearner:
         som_class: Any = None,
         recentre_margin: float | None = None,
         profile: str | DescriptorProfile | None = None,
+        **changes: Any,
     ) -> None:
         #: The descriptor profile learned (default ``paper``).
         self.profile = get_profile(profile)
-        for name, value in (
-            ('rows', rows),
-            ('cols', cols),
-            ('k', k),
-            ('epochs', epochs),
-            ('min_samples', min_samples),
-            ('retrain_every', retrain_every),
-        ):
-            if int(value) != value or value < 1:
-                raise ValueError(f'{name} must be a positive integer, got {value}')
-        self.rows, self.cols, self.k = int(rows), int(cols), int(k)
-        self.gain, self.learning_rate, self.gain_decay = (
-            float(gain),
-            float(learning_rate),
-            float(gain_decay),
-        )
-        self.epochs, self.min_samples = int(epochs), int(min_samples)
-        self.retrain_every, self.seed = int(retrain_every), int(seed)
+        #: The SOM's and the schedule's hyper-parameters.
+        self.settings = SomSettings.build(settings, **changes)
+        if isinstance(k, bool) or int(k) != k or k < 1:
+            raise ValueError(f'k must be a positive integer, got {k!r}')
+        self.k = int(k)
         self.background = bool(background)
         #: Refit every point and adopt each refit as the trail reaches the next point
         #: (waiting for it if need be), so that models and type numbers do not depend on
@@ -117,11 +93,12 @@ class OnlineLearner:
         self.every_refit_point = bool(every_refit_point)
         self.on_event = on_event
         self._som_class = som_class or default_som_class(self.profile)
+        seed = self.settings.seed
         self.pairing = Pairing(
             geometry,
             footprint_radius,
             max_cells_per_cycle,
-            self.seed,
+            seed,
             allow_post_contact,
             history_s,
             self.profile,
@@ -130,18 +107,17 @@ class OnlineLearner:
         self.window = None if recentre_margin is None else RollingWindow(geometry, recentre_margin)
         self.features_by_stamp = bool(features_by_stamp)
         self.order = self._new_order(pairing_wait)
-        self.state = StateDirectory(state_dir, self._som_class, self._hyper)
+        extra = {} if self.profile.name == 'paper' else {'descriptor': self.profile.name}
+        hyper = {**extra, **self.settings.as_dict()}
+        self.state = StateDirectory(state_dir, self._som_class, hyper)
         self.state_dir = self.state.path
 
         self._lock = threading.RLock()
-        self._idle = threading.Condition(self._lock)
-        self._thread: threading.Thread | None = None
-        self._refit_target = 0  # refit point being fitted in the background (0: none)
-        self._refit_protos: np.ndarray | None = None  # the lattice the types were found on
-        self._finished: tuple | None = None  # a refit done, not adopted yet (every_refit_point)
+        self._refits = RefitWorker(self._lock, self.background, self.every_refit_point, self._emit)
         self._closed = False
         self._version = 0
-        self._types: TerrainTypes | None = None  # types of the current model's lattice
+        #: Terrain types of the current model's lattice.
+        self.type_keeper = TypeKeeper(self.state_dir, seed, self.settings.n_nodes)
         self._counters: dict[str, float] = dict.fromkeys(
             'samples_stored cycles cycles_without_cells refits_started refits_done refits_failed '
             'rebuilds saves save_failures resets cycles_paused cycles_discarded_at_pause '
@@ -174,32 +150,8 @@ class OnlineLearner:
         """The footprint sweep of the pairing (its grid and radius)."""
         return self.pairing.sweep
 
-    @property
-    def _hyper(self) -> dict[str, Any]:
-        extra = {} if self.profile.name == 'paper' else {'descriptor': self.profile.name}
-        return dict(
-            **extra,
-            rows=self.rows,
-            cols=self.cols,
-            gain=self.gain,
-            learning_rate=self.learning_rate,
-            gain_decay=self.gain_decay,
-            epochs=self.epochs,
-            min_samples=self.min_samples,
-            retrain_every=self.retrain_every,
-            seed=self.seed,
-        )
-
     def _new_som(self, seed: int) -> Any:
-        return self._som_class(
-            rows=self.rows,
-            cols=self.cols,
-            dim=self.profile.dim,
-            gain=self.gain,
-            learning_rate=self.learning_rate,
-            gain_decay=self.gain_decay,
-            seed=seed,
-        )
+        return self.settings.new_som(self._som_class, self.profile.dim, seed)
 
     def _emit(self, name: str, info: dict) -> None:
         if self.on_event is not None:
@@ -213,7 +165,7 @@ class OnlineLearner:
         with self._lock:
             saved = self.state.load(len(self._trail), self._emit)
             if saved is None:
-                self._model, self._n_applied, self._base = self._new_som(self.seed), 0, 0
+                self._model, self._n_applied, self._base = self._new_som(self.settings.seed), 0, 0
                 rebuilt = len(self._trail) > 0 or self.state.model_path.exists()
                 if rebuilt:
                     self._counters['rebuilds'] += 1
@@ -243,47 +195,20 @@ class OnlineLearner:
 
     # -- terrain types ---------------------------------------------------------------
     def _identify(
-        self,
-        prototypes: np.ndarray,
-        previous: TerrainTypes | None,
-        prev_protos: np.ndarray | None,
+        self, prototypes: np.ndarray, previous: TerrainTypes | None, prev: np.ndarray | None
     ) -> TerrainTypes | None:
-        """Cluster prototypes (descriptor units) into terrain types (no lock); None if it fails."""
-        try:
-            return identify_types(prototypes, previous, prev_protos, seed=self.seed)
-        except Exception:  # noqa: BLE001 - types are optional, learning goes on
-            logger.exception('terrain-type clustering failed; keeping the previous types')
+        """Cluster prototypes into terrain types (no lock); None if it fails (counted)."""
+        types = self.type_keeper.identify(prototypes, previous, prev)
+        if types is None:
             with self._lock:
                 self._counters['type_failures'] += 1
-            return None
-
-    @property
-    def _types_path(self):
-        return self.state.path / TYPES_FILE
-
-    def _save_types(self) -> None:
-        """Write the types with the refit point they belong to (lock held)."""
-        if self._types is None:
-            return
-        doc = {'refit_point': self._base, 'terrain_types': self._types.to_dict()}
-        write_atomic(self._types_path, json.dumps(doc).encode())
-
-    def _load_types(self) -> None:
-        """Reload the saved types if they belong to the loaded model (lock held)."""
-        try:
-            doc = json.loads(self._types_path.read_text())
-            if int(doc['refit_point']) != self._base or self._base <= 0:
-                return
-            types = TerrainTypes.from_dict(doc['terrain_types'], self.rows * self.cols)
-        except (OSError, ValueError, KeyError, TypeError):
-            return  # missing or damaged: cluster again
-        self._types = dataclasses.replace(types, version=self._version)
+        return types
 
     def _maybe_identify(self) -> None:
         """Cluster a refitted model that has no types yet (a loaded one). Lock held."""
-        if self._types is None:
-            self._load_types()
-        if self._closed or self._thread is not None or self._types is not None:
+        if self.type_keeper.types is None:
+            self.type_keeper.load(self._base, self._version)
+        if self._closed or self._refits.thread is not None or self.type_keeper.types is not None:
             return
         if self._base <= 0 or not self._model.is_fitted:
             return
@@ -293,19 +218,12 @@ class OnlineLearner:
             types = self._identify(protos, None, None)
             with self._lock:
                 if types is not None and self._base == base:
-                    self._types = dataclasses.replace(types, version=self._version)
-                    self._refit_protos = protos
-                    self._save_types()
-                self._thread = None
+                    self.type_keeper.adopt(types, protos, self._version)
+                    self.type_keeper.save(self._base)
+                self._refits.release()
                 self._maybe_refit()
-                self._idle.notify_all()
 
-        if self.background:
-            self._thread = threading.Thread(target=run, name='som-types', daemon=True)
-            self._thread.start()
-        else:
-            self._thread = threading.current_thread()
-            run()
+        self._refits.run('som-types', run)
 
     # -- persistence -----------------------------------------------------------------
     def _save(self) -> None:
@@ -355,14 +273,14 @@ class OnlineLearner:
             aside = timestamped_path(self.state_dir, 'reset')
             aside.mkdir(parents=True)
             st = self.state
-            for path in (st.trail_path, st.model_path, st.meta_path, self._types_path):
+            for path in (st.trail_path, st.model_path, st.meta_path, self.type_keeper.path):
                 if path.exists():
                     os.replace(path, aside / path.name)
             fsync_dir(aside)
             fsync_dir(self.state_dir)
             self._trail = TrailStore(self.state.trail_path, self.profile.dim)
-            self._model, self._n_applied, self._base = self._new_som(self.seed), 0, 0
-            self._types = self._refit_protos = None
+            self._model, self._n_applied, self._base = self._new_som(self.settings.seed), 0, 0
+            self.type_keeper.clear()
             self._version += 1
             self._counters['samples_stored'] = 0
             self._counters['resets'] += 1
@@ -375,69 +293,50 @@ class OnlineLearner:
     # -- refit policy ----------------------------------------------------------------
     def _maybe_refit(self) -> None:
         """Start (or, if not background, run) the refit due at the current count. Lock held."""
-        if self._closed or self._thread is not None or self._finished is not None:
+        if self._closed or self._refits.busy:
             return
-        t = last_refit_point(self._n_applied, self.min_samples, self.retrain_every)
+        s = self.settings
+        t = last_refit_point(self._n_applied, s.min_samples, s.retrain_every)
         if t <= self._base:
             return
-        self._refit_target = t
         self._counters['refits_started'] += 1
         self._emit('refit_started', {'target': t})
-        logger.info('refit started on the first %d descriptors (%d epochs)', t, self.epochs)
-        if self.background:
-            self._thread = threading.Thread(
-                target=self._refit, args=(t,), name=f'som-refit-{t}', daemon=True
-            )
-            self._thread.start()
-        else:
-            self._refit(t)
+        logger.info('refit started on the first %d descriptors (%d epochs)', t, s.epochs)
+        self._refits.refit(t, self._fit, self._adopt, self._refit_failed)
 
-    def _refit(self, t: int) -> None:
+    def _fit(self, t: int) -> RefitResult:
+        """Fit a fresh SOM on the first t descriptors and find its types (no lock)."""
         began = time.perf_counter()
-        try:
-            _, X = self._trail.load(0, t)
-            som = self._new_som(refit_seed(self.seed, t))
-            som.fit(X, epochs=self.epochs)
-            fresh = np.array(clustering_space(som))
-            with self._lock:  # match with the lattice the previous types came from
-                previous, prev_protos = self._types, self._refit_protos
-                if previous is not None and prev_protos is None:
-                    prev_protos = clustering_space(self._model)
-            types = self._identify(fresh, previous, prev_protos)
-        except Exception as exc:  # noqa: BLE001 - reported, the live model stays
-            with self._lock:
-                self._counters['refits_failed'] += 1
-                self._refit_target = 0
-                self._thread = None
-                self._idle.notify_all()
-            logger.exception('refit on %d descriptors failed; keeping the current model', t)
-            self._emit('refit_failed', {'target': t, 'error': str(exc)})
-            return
-        with self._lock:
-            if self.every_refit_point:  # adopted when the trail reaches the next point
-                self._finished = (som, t, fresh, types, began)
-                self._thread = None
-                self._idle.notify_all()
-            else:
-                self._adopt(som, t, fresh, types, began)
+        _, X = self._trail.load(0, t)
+        som = self._new_som(refit_seed(self.settings.seed, t))
+        som.fit(X, epochs=self.settings.epochs)
+        fresh = np.array(clustering_space(som))
+        with self._lock:  # match with the lattice the previous types came from
+            previous, prev_protos = self.type_keeper.reference(self._model)
+        types = self._identify(fresh, previous, prev_protos)
+        return RefitResult(som, t, fresh, types, began)
 
-    def _adopt(self, som: Any, t: int, fresh: np.ndarray, types: Any, began: float) -> None:
+    def _refit_failed(self) -> None:
+        self._counters['refits_failed'] += 1
+
+    def _adopt(self, r: RefitResult) -> None:
         """Make a refitted SOM the model: descriptors after t applied, types, save. Lock held."""
+        som, t = r.som, r.t
         pending = self._n_applied - t
         if pending:
             partial_fit_each(som, self._trail.load(t, self._n_applied)[1])
-        self._model, self._base, self._refit_protos = som, t, fresh
+        self._model, self._base = som, t
         self._version += 1
         # types of the old lattice mean nothing on the new one
-        self._types = None if types is None else dataclasses.replace(types, version=self._version)
-        self._save_types()
-        duration = time.perf_counter() - began
+        self.type_keeper.adopt(r.types, r.lattice, self._version)
+        self.type_keeper.save(self._base)
+        duration = time.perf_counter() - r.began
         self._counters['refits_done'] += 1
         self._counters['last_refit_duration'] = duration
         self._counters['last_refit_time'] = time.time()
         self._save()
         qe = self._qe_locked(None)
-        self._refit_target, self._thread, self._finished = 0, None, None
+        self._refits.done()
         logger.info(
             'refit on %d descriptors done in %.2f s (+%d applied incrementally); '
             '%d samples, quantization error %.4g',
@@ -446,7 +345,6 @@ class OnlineLearner:
         info = {'target': t, 'pending': pending, 'duration': duration}
         self._emit('refit_done', {**info, 'quantization_error': qe, 'version': self._version})
         self._maybe_refit()
-        self._idle.notify_all()
 
     # -- pause -----------------------------------------------------------------------
     @property
@@ -644,17 +542,9 @@ class OnlineLearner:
             if not self._learning:
                 self._counters['descriptors_paused'] += len(X)
                 return len(self._trail)
-            while (  # every_refit_point: the refit is adopted as the next point is reached
-                self.every_refit_point
-                and self._refit_target
-                and len(self._trail) + len(X) >= self._refit_target + self.retrain_every
-            ):
-                if self._finished is not None:
-                    self._adopt(*self._finished)
-                elif self._thread is not None and self._thread.is_alive():
-                    self._idle.wait(1.0)  # releases the lock for the refit to finish
-                else:
-                    break
+            # every_refit_point: the refit is adopted as the next point is reached
+            after = lambda: len(self._trail) + len(X)  # noqa: E731
+            self._refits.hold_for(after, self.settings.retrain_every, self._adopt)
             n_total = self._trail.append(stamps, X)  # validates shapes and finiteness
             if len(X) == 0:
                 return n_total
@@ -695,7 +585,7 @@ class OnlineLearner:
     @property
     def terrain_types(self) -> TerrainTypes | None:
         """Terrain types of the current model's prototypes (None before the first refit)."""
-        return self._types
+        return self.type_keeper.types
 
     def model_info(self) -> dict[str, Any]:
         """JSON-able description of the current model (the core of /terrain_som/model_info).
@@ -706,14 +596,14 @@ class OnlineLearner:
         scale: what a consumer of the model needs to predict).
         """
         with self._lock:
-            c, types = self._counters, self._types
+            c, types = self._counters, self.type_keeper.types
             scaler = self._model.scaler_
             refit_time = c['last_refit_time']
             return {
                 'version': int(self._version),
                 'samples': int(self._n_applied),
                 'refit_point': int(self._base),
-                'lattice': {'rows': self.rows, 'cols': self.cols},
+                'lattice': {'rows': self.settings.rows, 'cols': self.settings.cols},
                 'fields': list(self.profile.fields),
                 'units': {f: FIELD_UNITS[f] for f in self.profile.fields},
                 'predicted': list(COST_FIELDS),
@@ -737,7 +627,7 @@ class OnlineLearner:
     @property
     def refit_running(self) -> bool:
         """True while a background refit is in progress."""
-        return self._thread is not None
+        return self._refits.thread is not None
 
     def snapshot(self) -> tuple[int, Any]:
         """(version, model) taken together under the lock."""
@@ -768,17 +658,7 @@ class OnlineLearner:
 
     def wait_for_refit(self, timeout: float | None = None) -> bool:
         """Block until no refit is running or due; return False on timeout."""
-        deadline = None if timeout is None else time.monotonic() + timeout
-        with self._idle:
-            while self._thread is not None or self._finished is not None:
-                if self._finished is not None:
-                    self._adopt(*self._finished)
-                    continue
-                remaining = None if deadline is None else deadline - time.monotonic()
-                if remaining is not None and remaining <= 0:
-                    return False
-                self._idle.wait(remaining)
-            return True
+        return self._refits.wait(timeout, self._adopt)
 
     def close(self, timeout: float | None = None) -> None:
         """Pair what still waits, let a running refit finish (no new one starts), save, close."""

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from terrain_som.core.descriptor import DescriptorProfile, get_profile
+from terrain_som.core.learning.settings import SomSettings
 
 
 def refit_seed(seed: int, t: int) -> int:
@@ -60,40 +61,25 @@ def partial_fit_each(som: Any, X: np.ndarray) -> None:
 
 def reconstruct(
     X: np.ndarray,
-    rows: int = 10,
-    cols: int = 10,
-    gain: float = 10.0,
-    learning_rate: float = 0.99,
-    gain_decay: float = 0.05,
-    epochs: int = 300,
-    min_samples: int = 50,
-    retrain_every: int = 100,
-    seed: int = 0,
+    settings: SomSettings | None = None,
     som_class: Any = None,
     profile: str | DescriptorProfile | None = None,
+    **changes: Any,
 ) -> Any:
     """Return the model M(T) the learner converges to for trail descriptors X (n, dim).
 
     Fit at the last refit point, then ``partial_fit`` of the rest, one descriptor at a
-    time; pure ``partial_fit`` below ``min_samples``.  ``profile`` (default ``paper``)
-    gives the descriptor layout and the engine.
+    time; pure ``partial_fit`` below ``min_samples``.  ``settings`` with ``changes``
+    (SomSettings fields) as the learner's; ``profile`` (default ``paper``) gives the
+    descriptor layout and the engine.
     """
+    s = SomSettings.build(settings, **changes)
     prof = get_profile(profile)
     som_class = som_class or default_som_class(prof)
     X = np.asarray(X, dtype=np.float64).reshape(-1, prof.dim)
-    t = last_refit_point(len(X), min_samples, retrain_every)
-    hyper = dict(
-        rows=rows,
-        cols=cols,
-        dim=prof.dim,
-        gain=gain,
-        learning_rate=learning_rate,
-        gain_decay=gain_decay,
-    )
+    t = last_refit_point(len(X), s.min_samples, s.retrain_every)
+    som = s.new_som(som_class, prof.dim, refit_seed(s.seed, t) if t else s.seed)
     if t:
-        som = som_class(seed=refit_seed(seed, t), **hyper)
-        som.fit(X[:t], epochs=epochs)
-    else:
-        som = som_class(seed=seed, **hyper)
+        som.fit(X[:t], epochs=s.epochs)
     partial_fit_each(som, X[t:])
     return som

@@ -31,6 +31,7 @@ from std_srvs.srv import SetBool, Trigger
 from terrain_som.core.features.cloud import from_array
 from terrain_som.core.learning import CycleOutcome, OnlineLearner, PoseOutcome
 from terrain_som.core.learning.pairing import MAX_POSITION_M
+from terrain_som.core.learning.settings import SomSettings
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import (
     ConversionError,
@@ -114,16 +115,8 @@ class LearnerNode(TerrainSomNode):
         )
         self.learner = OnlineLearner(
             state_dir,
-            rows=p['rows'],
-            cols=p['cols'],
+            SomSettings.from_mapping(p),
             k=p['k'],
-            gain=p['gain'],
-            learning_rate=p['learning_rate'],
-            gain_decay=p['gain_decay'],
-            epochs=p['epochs'],
-            min_samples=p['min_samples'],
-            retrain_every=p['retrain_every'],
-            seed=p['seed'],
             footprint_radius=p['footprint_radius'],
             max_cells_per_cycle=p['max_cells_per_cycle'],
             geometry=self.geometry,
