@@ -66,21 +66,7 @@ def exact_all(wt, x, dist):
     """dist[j] = exact_sq(wt, j, x) for every column j (same order, vectorised over j)."""
     dim, mp = wt.shape
     if dim == 8:
-        w0, w1, w2, w3 = wt[0], wt[1], wt[2], wt[3]
-        w4, w5, w6, w7 = wt[4], wt[5], wt[6], wt[7]
-        x0, x1, x2, x3, x4, x5, x6, x7 = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
-        for j in range(mp):
-            u0 = w0[j] - x0
-            u1 = w1[j] - x1
-            u2 = w2[j] - x2
-            u3 = w3[j] - x3
-            u4 = w4[j] - x4
-            u5 = w5[j] - x5
-            u6 = w6[j] - x6
-            u7 = w7[j] - x7
-            dist[j] = (u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3) + (
-                u4 * u4 + u5 * u5 + u6 * u6 + u7 * u7
-            )
+        distances8(wt, x, dist, 0, mp)
     else:
         xi = x[0]
         for j in range(mp):
@@ -120,35 +106,15 @@ def block_minima(ddi, bmi, lanes):
 
 
 @njit(cache=True, nogil=True)
-def approx_and_blockmin(w32, x32, dd, ddi, bmi):
-    """float32 squared distances dd of x32 to all columns of w32 (dim, padded M), block minima.
+def approx_all(w32, x32, dd):
+    """float32 squared distances dd of x32 to all columns of w32 (dim, padded M).
 
-    Column ``j = lane * nb + blk`` belongs to block ``blk``; padding columns hold +inf.
-    ``ddi`` and ``bmi`` are int32 views of dd and of the block minima: the values are
-    non-negative floats, whose bit patterns order like the floats, and the integer
-    minimum vectorises (the float one does not without fastmath).  Variable names are
-    not reused with other types (numba would unify them to float64).
+    Padding columns hold +inf.  Variable names are not reused with other types (numba
+    would unify them to float64).
     """
     dim, mp = w32.shape
     if dim == 8:
-        w0, w1, w2, w3 = w32[0], w32[1], w32[2], w32[3]
-        w4, w5, w6, w7 = w32[4], w32[5], w32[6], w32[7]
-        x0, x1, x2, x3 = x32[0], x32[1], x32[2], x32[3]
-        x4, x5, x6, x7 = x32[4], x32[5], x32[6], x32[7]
-        for j in range(mp):
-            u0 = w0[j] - x0
-            u1 = w1[j] - x1
-            u2 = w2[j] - x2
-            u3 = w3[j] - x3
-            u4 = w4[j] - x4
-            u5 = w5[j] - x5
-            u6 = w6[j] - x6
-            u7 = w7[j] - x7
-            dd[j] = (
-                (u0 * u0 + u1 * u1)
-                + (u2 * u2 + u3 * u3)
-                + ((u4 * u4 + u5 * u5) + (u6 * u6 + u7 * u7))
-            )
+        approx8(w32, x32, dd, 0, mp)
     elif dim == 5:
         w0, w1, w2, w3, w4 = w32[0], w32[1], w32[2], w32[3], w32[4]
         x0, x1, x2, x3, x4 = x32[0], x32[1], x32[2], x32[3], x32[4]
@@ -169,7 +135,6 @@ def approx_and_blockmin(w32, x32, dd, ddi, bmi):
             for j in range(mp):
                 u = w32[i, j] - xi
                 dd[j] += u * u
-    block_minima(ddi, bmi, LANES)
 
 
 @njit(cache=True, nogil=True)
@@ -192,42 +157,8 @@ def winner(wt, w32, m, x, x32, dd, ddi, bmin, bmi, sqrt_b, dist):
         return win
     for d in range(dim):
         x32[d] = x[d]
-    approx_and_blockmin(w32, x32, dd, ddi, bmi)
-    nb = bmi.shape[0]
-    # Integer min / select reductions over the block minima vectorise.
-    lo = bmi[0]
-    for blk in range(1, nb):
-        iv = bmi[blk]
-        lo = iv if iv < lo else lo
-    blo = 0
-    while bmi[blo] != lo:  # a block holding the minimum (early exit: see argmin_nonneg)
-        blo += 1
-    win = m
-    for lane in range(LANES):
-        j = lane * nb + blo
-        if j < m and ddi[j] == lo:
-            win = j
-            break
-    best = exact_sq(wt, win, x)
-    # float32 threshold rounded up (relative float32 rounding <= 2^-24; bound >= 1e-37).
-    t32 = np.float32(candidate_bound(best, sqrt_b, dim) * (1.0 + 4.0 * U32))
-    hits = 0
-    for blk in range(nb):
-        hits += 1 if bmin[blk] <= t32 else 0
-    if hits == 1:
-        b0, b1 = blo, blo + 1  # only the block of the float32 minimum
-    else:
-        b0, b1 = 0, nb
-    for blk in range(b0, b1):
-        if bmin[blk] <= t32:
-            for lane in range(LANES):
-                j = lane * nb + blk
-                if j < m and dd[j] <= t32 and j != win:
-                    v = exact_sq(wt, j, x)
-                    if v < best or (v == best and j < win):
-                        best = v
-                        win = j
-    return win
+    approx_all(w32, x32, dd)
+    return select(wt, m, x, dd, ddi, bmin, bmi, sqrt_b)
 
 
 @njit(cache=True, nogil=True, inline='always')
@@ -288,12 +219,16 @@ def approx8x2(w32, x, xb, dd, ddb):
 
 
 @njit(cache=True, nogil=True, inline='always')
-def select8(wt, m, x, dd, ddi, bmin, bmi, sqrt_b):
-    """Exact float64 winner from the float32 distances dd of x (candidate logic of winner)."""
+def select(wt, m, x, dd, ddi, bmin, bmi, sqrt_b):
+    """Exact float64 winner (lowest index on ties) from the float32 distances dd of x.
+
+    Column ``j = lane * nb + blk`` belongs to block ``blk``; ``ddi`` and ``bmi`` are int32
+    views of dd and of the block minima ``bmin``.  Integer min / select reductions over
+    the nb block minima vectorise; the exact float64 re-check visits only the blocks that
+    can hold a candidate (``candidate_bound``).
+    """
     block_minima(ddi, bmi, LANES)
     nb = bmi.shape[0]
-    # From here on as in winner: integer min / select reductions over the nb block
-    # minima vectorise, the exact re-check visits only blocks that can hold a candidate.
     lo = bmi[0]
     for blk in range(1, nb):
         iv = bmi[blk]
@@ -308,7 +243,8 @@ def select8(wt, m, x, dd, ddi, bmin, bmi, sqrt_b):
             win = j
             break
     best = exact_sq(wt, win, x)
-    t32 = np.float32(candidate_bound(best, sqrt_b, 8) * (1.0 + 4.0 * U32))
+    # float32 threshold rounded up (relative float32 rounding <= 2^-24; bound >= 1e-37).
+    t32 = np.float32(candidate_bound(best, sqrt_b, wt.shape[0]) * (1.0 + 4.0 * U32))
     hits = 0
     for blk in range(nb):
         hits += 1 if bmin[blk] <= t32 else 0
@@ -333,12 +269,11 @@ def winner8(wt, w32, m, x, dd, ddi, bmin, bmi, sqrt_b):
     """Winner for dim == 8 and ``sqrt_b >= 0``: flat float32 scan, same exact result.
 
     The float32 distances dd are computed inline (about twice as fast as the generic
-    :func:`approx_and_blockmin` loop), then the block minima and the candidate logic
-    of :func:`winner` follow unchanged, so the result is the same float64 argmin with
-    ties to the lowest index.
+    :func:`approx_all` loop), then :func:`select` as in :func:`winner`, so the result is
+    the same float64 argmin with ties to the lowest index.
     """
     approx8(w32, x, dd, 0, wt.shape[1])
-    return select8(wt, m, x, dd, ddi, bmin, bmi, sqrt_b)
+    return select(wt, m, x, dd, ddi, bmin, bmi, sqrt_b)
 
 
 @njit(cache=True, nogil=True, inline='always')

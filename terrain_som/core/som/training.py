@@ -24,7 +24,7 @@ from terrain_som.core.som.search import (
     distances8,
     distances8x2,
     exact_sq,
-    select8,
+    select,
     winner,
     winner8,
     winner8_f64,
@@ -85,10 +85,10 @@ def _epoch_winner_only(wt, w32, m, X, order, mu, sc, sqrt_b):
         x = X[order[s]]
         xb = X[order[s + 1]]
         approx8x2(w32, x, xb, dd, ddb)
-        win = select8(wt, m, x, dd, ddi, bmin, bmi, sqrt_b)
+        win = select(wt, m, x, dd, ddi, bmin, bmi, sqrt_b)
         move_winner(wt, w32, True, x, win, mu)
         approx8(w32, xb, ddb, win, win + 1)
-        win = select8(wt, m, xb, ddb, ddbi, bmin, bmi, sqrt_b)
+        win = select(wt, m, xb, ddb, ddbi, bmin, bmi, sqrt_b)
         move_winner(wt, w32, True, xb, win, mu)
     if n % 2:
         x = X[order[n - 1]]
