@@ -836,7 +836,7 @@ def _deliver_one(order, event):
 
 
 def test_som_settings_are_validated_once_and_named_as_the_node_parameters():
-    from terrain_som.core.learning.settings import SomSettings
+    from terrain_som.core.som.settings import SomSettings
     from terrain_som.ros.params import load_defaults
 
     with pytest.raises(ValueError, match='rows must be a positive integer'):

@@ -17,6 +17,7 @@ from terrain_som.core.som import (
     persistence,
     reference,
 )
+from terrain_som.core.som.settings import SomSettings
 
 
 def blobs(n=400, seed=1, dim=8):
@@ -69,7 +70,7 @@ def test_fit_matches_reference_implementation():
     X = blobs(60, dim=3)
     som = SelfOrganizingMap(3, 4, 3, gain=4.0, learning_rate=0.7, gain_decay=0.1, seed=5)
     som.fit(X, epochs=15)
-    ref = reference.fit(X, 3, 4, 15, 4.0, 0.7, 0.1, 5)
+    ref = reference.fit(X, SomSettings(3, 4, 4.0, 0.7, 0.1, epochs=15, seed=5))
     np.testing.assert_allclose(som.prototypes, ref, rtol=0, atol=1e-10)
     assert som.gain_ == pytest.approx(4.0 * 0.9**15)
     assert (som.n_epochs_, som.n_samples_seen_, som.epoch_size_) == (15, 900, 60)
@@ -416,7 +417,7 @@ def test_fit_is_bit_identical_to_plain_loops(lattice, data, epochs):
     n, data_seed, data_dim = data
     X = blobs(n, seed=data_seed, dim=data_dim)
     som = SelfOrganizingMap(rows, cols, dim, seed=seed).fit(X, epochs)
-    ref = reference.plain_fit(X, rows, cols, epochs, seed)
+    ref = reference.plain_fit(X, SomSettings(rows, cols, epochs=epochs, seed=seed))
     assert som.prototypes.tobytes() == ref.tobytes()
 
 
@@ -443,7 +444,7 @@ def test_fit_matches_reference_when_float32_cannot_separate(offset, spread):
     X = offset + spread * rng.normal(size=(50, 3))
     som = SelfOrganizingMap(3, 3, 3, gain=2.0, learning_rate=0.6, gain_decay=0.2, seed=2)
     som.fit(X, epochs=12)
-    ref = reference.fit(X, 3, 3, 12, 2.0, 0.6, 0.2, 2)
+    ref = reference.fit(X, SomSettings(3, 3, 2.0, 0.6, 0.2, epochs=12, seed=2))
     np.testing.assert_allclose(som.prototypes, ref, rtol=1e-13, atol=0)
 
 
@@ -458,7 +459,7 @@ def test_dim8_fit_matches_reference_near_ties(rows, cols, offset, spread):
     som = SelfOrganizingMap(rows, cols, 8, gain=2.0, learning_rate=0.6, gain_decay=0.2, seed=4)
     som.fit(X, epochs=12)
     assert som.gain_ * math.sqrt(math.log(1e5)) < 1.0
-    ref = reference.fit(X, rows, cols, 12, 2.0, 0.6, 0.2, 4)
+    ref = reference.fit(X, SomSettings(rows, cols, 2.0, 0.6, 0.2, epochs=12, seed=4))
     np.testing.assert_allclose(som.prototypes, ref, rtol=1e-13, atol=0)
 
 

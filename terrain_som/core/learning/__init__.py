@@ -14,8 +14,8 @@ from terrain_som.core.learning.learner import OnlineLearner
 from terrain_som.core.learning.ordering import CycleOutcome, InputOrder, PairedCycle
 from terrain_som.core.learning.pairing import Pairing, PoseOutcome
 from terrain_som.core.learning.schedule import last_refit_point, reconstruct, refit_seed
-from terrain_som.core.learning.settings import SomSettings
 from terrain_som.core.learning.trail import TrailError, TrailStore
+from terrain_som.core.som.settings import SomSettings
 
 __all__ = [
     'CycleOutcome',

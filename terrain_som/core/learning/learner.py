@@ -33,10 +33,10 @@ from terrain_som.core.learning.schedule import (
     partial_fit_each,
     refit_seed,
 )
-from terrain_som.core.learning.settings import SomSettings
 from terrain_som.core.learning.state import StateDirectory
 from terrain_som.core.learning.trail import TrailError, TrailStore
 from terrain_som.core.learning.type_keeper import TypeKeeper
+from terrain_som.core.som.settings import SomSettings
 from terrain_som.core.terrain_clustering import TerrainTypes, clustering_space
 
 logger = logging.getLogger(__name__)

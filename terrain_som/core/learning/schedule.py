@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from terrain_som.core.descriptor import DescriptorProfile, get_profile
-from terrain_som.core.learning.settings import SomSettings
+from terrain_som.core.som.settings import SomSettings
 
 
 def refit_seed(seed: int, t: int) -> int:

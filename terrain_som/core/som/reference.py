@@ -22,33 +22,31 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from terrain_som.core.som.settings import SomSettings
 from terrain_som.core.som.training import SKIP_FACTOR, neighbourhood_table
 
 
-def fit(
-    X: np.ndarray,
-    rows: int,
-    cols: int,
-    epochs: int,
-    gain: float = 10.0,
-    learning_rate: float = 0.99,
-    gain_decay: float = 0.05,
-    seed: int = 0,
-) -> np.ndarray:
+def _start(X: np.ndarray, s: SomSettings) -> tuple[np.random.Generator, np.ndarray]:
+    """Return the seeded generator and the initial prototypes, drawn as fit draws them."""
+    rng = np.random.default_rng(s.seed)
+    n, m = X.shape[0], s.n_nodes
+    return rng, X[rng.choice(n, size=m, replace=n < m)].copy()
+
+
+def fit(X: np.ndarray, settings: SomSettings) -> np.ndarray:
     """(rows * cols, dim) prototypes of the paper's online rule, with fit's draw order."""
-    rng = np.random.default_rng(seed)
-    n = X.shape[0]
-    W = X[rng.choice(n, size=rows * cols, replace=n < rows * cols)].copy()
+    rng, W = _start(X, settings)
+    rows, cols, n = settings.rows, settings.cols, X.shape[0]
+    learning_rate, G = settings.learning_rate, settings.gain
     r, c = np.divmod(np.arange(rows * cols), cols)
-    G = gain
-    for _ in range(epochs):
+    for _ in range(settings.epochs):
         for i in rng.permutation(n):
             x = X[i]
             s = int(np.argmin(((W - x) ** 2).sum(axis=1)))
             f = np.exp(-((r - r[s]) ** 2 + (c - c[s]) ** 2) / G**2)
             f[f < SKIP_FACTOR] = 0.0
             W += learning_rate * f[:, None] * (x - W)
-        G *= 1 - gain_decay
+        G *= 1 - settings.gain_decay
     return W
 
 
@@ -89,27 +87,17 @@ def _plain_kohonen(W, X, orders, tables, cols):
     return W
 
 
-def plain_fit(
-    X: np.ndarray,
-    rows: int,
-    cols: int,
-    epochs: int,
-    seed: int = 0,
-    gain: float = 10.0,
-    learning_rate: float = 0.99,
-    gain_decay: float = 0.05,
-) -> np.ndarray:
+def plain_fit(X: np.ndarray, s: SomSettings) -> np.ndarray:
     """:func:`fit` with the estimator's factor tables and sum order: its exact bits."""
-    rng = np.random.default_rng(seed)
-    n = X.shape[0]
-    W = X[rng.choice(n, size=rows * cols, replace=n < rows * cols)].copy()
+    rng, W = _start(X, s)
+    rows, cols, n, epochs, gain = s.rows, s.cols, X.shape[0], s.epochs, s.gain
     orders = np.array([rng.permutation(n) for _ in range(epochs)], dtype=np.int64)
     size = max(rows, cols)
     tables = np.zeros((epochs, size, size))
     for e in range(epochs):  # G decays by repeated multiplication, as fit documents
-        t = neighbourhood_table(gain, learning_rate, rows, cols)
+        t = neighbourhood_table(gain, s.learning_rate, rows, cols)
         tables[e, : min(size, t.shape[0]), : min(size, t.shape[1])] = t[:size, :size]
-        gain *= 1 - gain_decay
+        gain *= 1 - s.gain_decay
     return _plain_kohonen(
         W, np.ascontiguousarray(X, dtype=np.float64), orders.reshape(epochs, n), tables, cols
     )
