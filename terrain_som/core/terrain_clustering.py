@@ -1,33 +1,8 @@
-"""Unsupervised terrain-type identification (paper section 3).
+"""Unsupervised terrain-type identification (paper section 3) and the robot's terrain types.
 
-Clusters SOM prototypes (or raw descriptors) with k-means (k-means++ initialisation,
-at most 100 iterations) for every cluster count in 2..30 and keeps the count with the
-smallest Davies-Bouldin index, as Faigl and Prágr do following Vesanto and Alhoniemi.
-Prototypes are then annotated with the label of their closest descriptor of a
-human-labelled trail, and equation (3) gives the percentage table ``T[i, l]`` of
-prototypes of cluster ``i`` carrying label ``l`` (all entries sum to 100).
-
-Distances are Euclidean over all given dimensions, without normalisation (as in the
-paper).  The U-matrix lives in :meth:`terrain_som.core.som.SelfOrganizingMap.umatrix`.
-
-On the robot (:class:`TerrainTypes`, :func:`identify_types`, :func:`cell_types`): the
-types of the current prototypes are the DB-selected k-means clusters, numbered so that a
-number keeps meaning the same terrain from one model to the next.  The first clustering
-numbers its clusters 0..K-1 by increasing mean c1; each later one is matched to the
-previous types by prototype overlap (every new prototype votes for the type of its
-nearest previous prototype and vice versa, over all descriptor dimensions; the Hungarian
-assignment maximises the votes and keeps a pair when it holds at least half of the new
-cluster or of the old type); an unmatched cluster takes the lowest free number.  A grid
-cell's type is that of its nearest prototype on the profile's features (d_sa for the paper's).
-
-Prototypes are clustered in descriptor units (:func:`clustering_space`), unnormalised as
-the paper does, for every profile: a scaled profile's prototypes are unscaled first.  In
-its standardised space the SOM spreads its prototypes evenly (measured on the yard's
-extended model: the DB index falls with every added cluster up to 27-30, so each terrain
-is split over several types); in descriptor units, where a*, b* and L* (tens of units)
-dominate, the same prototypes give 4 types with 98-100 % of each terrain's cells in one
-of them, the black fabric apart from the grey floor (the paper's profile: 3 types, the
-fabric in the floor's).
+k-means over 2..30 clusters, the count of smallest Davies-Bouldin index; the ratio table
+of eq. (3); on the robot, :func:`identify_types` numbers types consistently from one
+model to the next.  Euclidean, in descriptor units.  docs/design/som.md (terrain types).
 """
 
 from __future__ import annotations

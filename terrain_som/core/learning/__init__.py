@@ -5,9 +5,8 @@
 - :mod:`.trail`: the append-only, CRC-checked trail of descriptors;
 - :mod:`.schedule`: refit points and ``reconstruct(trail)``, the model the learner reaches;
 - :mod:`.state`: the state directory (trail, model, learner.json) and when to trust it;
-- :mod:`.settings`: :class:`SomSettings`, the SOM's and the schedule's hyper-parameters;
-- :mod:`.refit`, :mod:`.type_keeper`: the refit worker and the terrain-type keeper;
-- :mod:`.learner`: :class:`OnlineLearner`, all of it together, thread-safe.
+- :mod:`.learner`: :class:`OnlineLearner`, all of it together, thread-safe, with its
+  refit worker (:mod:`.refit`) and terrain-type keeper (:mod:`.type_keeper`).
 """
 
 from terrain_som.core.learning.learner import OnlineLearner

@@ -1,58 +1,8 @@
 """One stamp order for the learner's three input streams, whatever order they arrive in.
 
-The learner node receives poses (/odom), feature grids (/terrain_som/features) and gait
-costs (/terrain_som/gait_costs) on three subscriptions; over DDS, at a full-speed replay
-or under load, they arrive out of step: a gait cost for [end - L, end) can come before
-the last poses of its window, and a feature grid before or after the poses it should
-precede.  :class:`InputOrder` puts them back into the order of their stamps before they
-reach the :class:`terrain_som.core.learning.pairing.Pairing`: the swept cells always,
-and with ``features_by_stamp`` the features of each cell too, so that the descriptors
-(and the trail) do not depend on the delivery order.  What we chose:
-
-Poses and features (two modes, ``features_by_stamp``)
-    By default (False) a features message applies to the poses from its arrival on, and
-    poses go to the pairing as they arrive: what the learner does without the ordering.
-    With ``features_by_stamp`` a features message is dated by its header stamp: the
-    feature node stamps it with the newest cloud it integrated (its data time), so it
-    holds the clouds taken up to that stamp and it applies to the poses stamped *after*
-    it (a cell entering the footprint at t gets the features of the clouds before t).
-    Poses are then held until the features stream has passed them (a features message
-    stamped at or after the pose has arrived, so every earlier one has: one publisher, in
-    order) and released in stamp order, each after the features stamped before it.
-    Which clouds a features message holds still depends on the feature node (it drops
-    the clouds it cannot integrate in time and publishes at ``publish_rate`` of wall
-    time): the learner is independent of the delivery order, not of what the feature
-    node made of the clouds.  Why the default is arrival order: on the simulated yard the
-    stamp order changed 2 to 3 of 2,523 descriptors, and the demo's path came out
-    2.17 / 2.17 / 1.08 % above the optimum for learner seeds 0 / 1 / 2, against
-    1.42 / 0.39 / 1.08 % in arrival order (the same gait costs, the same bag).
-
-Gait costs (both modes)
-    A cycle [start, end) is paired once a pose at or after ``end`` has arrived (the path
-    is interpolated at ``end``), so a cost arriving before the last poses of its window
-    waits for them: the swept cells do not depend on the delivery order.  With
-    ``features_by_stamp`` it is paired from the history only (:meth:`Pairing.form_cycle`),
-    so one arriving long after gives the same descriptors (within ``history_s``, 60 s);
-    by default the post-contact fallback takes the features there are when it is paired.
-
-Bounded waits (the one place where arrival time decides)
-    :meth:`tick` advances an arrival clock (the node calls it periodically: wall time
-    over DDS, bag time in the in-process replay, which stays deterministic).  When no
-    features message has arrived for ``wait_s`` seconds of it, held poses are released
-    without waiting for features (``poses_released_unordered``); when no pose has
-    arrived for ``wait_s`` and a cycle still waits, it is paired with the poses there
-    are (``cycles_short_of_poses``).  Held poses never span more than ``history_s`` of
-    stamps (older ones are released) and at most 16 features messages are held, so
-    memory stays bounded.  A features message
-    without a stamp (0), or stamped more than ``history_s`` away from the newest pose (a
-    publisher on another clock, the old time line after a restart), applies from the
-    next pose on, as it arrives (``features_unordered``).
-
-Rolling grid
-    With a rolling pairing grid (the learner's ``recentre_margin``) the grid follows the
-    poses as they are *released* (``on_pose`` is called before each reaches the
-    pairing), so it moves in stamp order too; a held features message keeps the grid
-    it was indexed on and is re-indexed onto the pairing's grid when it is applied.
+Poses, feature grids and gait costs (stamps [s], positions [m] in the map frame) are
+released to the pairing in stamp order; a gait cost waits (bounded) for the poses of its
+window.  docs/design/learner.md (input order).
 """
 
 from __future__ import annotations

@@ -1,45 +1,8 @@
 """Pairing of gait-cycle costs with the features of the cells the robot walked on.
 
-The robot's footprint is a disc of radius ``footprint_radius`` [m] (default 0.15 m)
-centred on base_link's (x, y) in the map frame.  A grid cell is *swept* in a gait cycle
-[start, end) when its centre lies within the radius of the path the disc centre travelled
-in that window; the path is the polyline through the poses of the window, linearly
-interpolated in time at the window borders, and the distance is computed exactly to each
-segment (:class:`terrain_som.core.grid.FootprintSweep`), so no cell is skipped whatever
-the pose rate (50 Hz or sparse).
-
-For every swept cell the training descriptor is the cell's d_sa *as it was known before
-the footprint first touched it* (snapshot taken by :meth:`Pairing.observe_pose` at the
-moment the cell enters the footprint: once the robot stands on a cell, the legs occlude
-it and its features degrade), concatenated with the cycle's (c1, c2, c3).  A cell that
-stays covered across a cycle boundary keeps its entry snapshot; a cell that leaves and
-re-enters the footprint gets a new snapshot at re-entry.  Where no complete snapshot
-exists (the cell had no complete features at contact), the latest complete features are
-used instead (``allow_post_contact``, counted in ``counters['post_contact_cells']``);
-cells without any complete features are skipped.  Cells already used in an earlier cycle
-are used again when swept again (the robot walked on them again; that is new evidence).
-At most ``max_cells_per_cycle`` descriptors are formed per cycle, chosen by a seeded even
-subsample of the cells in order of first contact (stride n/m with a random offset drawn
-from a generator seeded by (seed, cycle start stamp)), so a cycle with a large swept area
-does not dominate the trail.
-
-Arrival order: :meth:`Pairing.observe_pose` and :meth:`Pairing.observe_features` take
-effect in the order they are called, and :meth:`Pairing.form_descriptors` pairs with
-what has been observed so far.  The learner node feeds them through
-:class:`terrain_som.core.learning.ordering.InputOrder`, which calls them in stamp order
-and pairs a cycle with :meth:`Pairing.form_cycle` once a pose at or after its end has
-been swept: the window is then complete (interpolated at ``end``) and the post-contact
-fallback takes the features stamped before that pose, whenever the cycle is formed.
-
-Training descriptors and the costmap's prediction inputs thus share one feature
-definition (the feature grid's per-cell d_sa) and one spatial scale (one grid cell).
-
-Poses: one not newer than the last is ignored (:attr:`PoseOutcome.NOT_NEWER`); a
-non-finite one, or one farther than :data:`MAX_POSITION_M` from the origin, is refused
-(:attr:`PoseOutcome.INVALID`); a stamp more than :data:`TIME_JUMP_S` older than the last
-one received is a jump back in time (a bag restarted): the pairing state is reset and
-the pose accepted (:attr:`PoseOutcome.TIME_RESET`).  Not thread-safe: the learner holds
-its lock around every call.
+The footprint (a disc of ``footprint_radius`` [m] on base_link's (x, y), map frame) is
+swept along the poses of a gait cycle [start, end) [s]; every swept cell with features
+gives one descriptor (d_sa, c1 [W], c2 [m/s], c3 [rad^2]).  docs/design/learner.md (pairing).
 """
 
 from __future__ import annotations

@@ -1,18 +1,8 @@
-"""The learning schedule and the reconstruction rule: model = reconstruct(trail).
+"""The learning schedule: refit points and model = reconstruct(trail).
 
-Every new descriptor updates the live SOM with ``partial_fit``, one descriptor at a time
-in trail order (so the result does not depend on how descriptors were batched).  Refit
-points are the trail lengths t_j = min_samples + j * retrain_every (j = 0, 1, ...): when
-the trail reaches one, a fresh SOM seeded with ``refit_seed(seed, t)`` is fitted with the
-paper's schedule (``epochs`` epochs) on the first t descriptors; the descriptors that
-arrived meanwhile are then applied with ``partial_fit``.  Once no refit is pending, the
-learner's model is exactly
-
-    M(T) = partial_fit(fit(SOM(refit_seed(seed, t)), T[:t]), T[t:])   with t the largest
-           refit point <= |T|,   or   partial_fit(SOM(seed), T)   if |T| < min_samples,
-
-which :func:`reconstruct` computes.  It is deterministic given the seed, so after a kill
-(also during a background refit) and a restart the learner reaches the same model.
+Every descriptor is applied with ``partial_fit``; at every refit point t_j = min_samples +
+j * retrain_every a fresh SOM seeded with ``refit_seed(seed, t)`` is fitted on the first
+t descriptors.  docs/design/learner.md (schedule).
 """
 
 from __future__ import annotations

@@ -6,8 +6,7 @@ records the model holds, which refit point it is based on, the SHA-256 of the mo
 and the hyper-parameters; written atomically after the model).  A saved model is used
 only when learner.json describes exactly that file and the same hyper-parameters, and it
 does not claim more records than the trail holds; otherwise the learner rebuilds it from
-the trail.  A model file that does not load is moved aside (``model.npz.corrupt-<time>``),
-never deleted.
+the trail.  A model file that does not load is moved aside, never deleted.
 """
 
 from __future__ import annotations

@@ -1,33 +1,8 @@
-"""Durable, append-only store of the training trail (stamped 8-D descriptors).
+"""Durable, append-only store of the training trail (stamped descriptors).
 
-The trail T = (d(1), ..., d(n)) of the paper is everything the learner knows; the SOM
-can always be rebuilt from it.  It is therefore written so that nothing acknowledged
-is ever lost:
-
-File layout (little endian)::
-
-    header (32 bytes): magic b"TSOMTRAL", format version u16, header size u16,
-                       record size u32, descriptor dim u32, 8 reserved bytes,
-                       CRC32 of the preceding 28 bytes u32
-    record (84 bytes): stamp f64 [s], d = (s1, s2, s3, a1, a2, c1, c2, c3) 8 x f64,
-                       sequence number u64 (= the record's index), CRC32 u32 of the
-                       preceding 80 bytes
-
-* The file is created atomically (header written to a temporary file, fsync'ed,
-  renamed, directory fsync'ed), so a header is never torn by a crash.
-* ``append`` writes whole records at the end of the valid part, then ``os.fsync``; a
-  record is *acknowledged* only once ``append`` has returned.
-* Opening a file whose tail is torn (partial last record after a crash) or that holds a
-  record with a bad CRC / sequence number keeps every valid record before the damage,
-  copies the damaged bytes to ``<file>.corrupt-<timestamp>`` for forensics, truncates
-  the file to the valid part and reports it in :attr:`TrailStore.recovered` and on the
-  ``terrain_som.core.learning.trail`` logger (never silently).  Records after the first damaged one
-  are dropped from the trail (they stay in the copy): a trail is a sequence and a gap
-  would make the sequence numbers lie.
-* A wrong magic, version, record size or header CRC raises :class:`TrailError` naming
-  the file; such a file is never modified.
-* One writer at a time: the file is ``flock``-ed while open (the lock dies with the
-  process, also on SIGKILL).
+Records are CRC-checked and fsync'ed before they are acknowledged; a torn or damaged tail
+is repaired at open, keeping every acknowledged record.  Stamps [s], descriptors in the
+profile's units.  docs/design/learner.md (trail).
 """
 
 from __future__ import annotations

@@ -4,8 +4,7 @@
   metrics, U-matrix), the scikit-learn-style API the rest of terrain_som uses;
 - :mod:`.knn`: :func:`knn_predict`, the k-nearest-prototype IDW prediction (M_SOM_k);
 - :mod:`.persistence`: the .npz model file;
-- :mod:`.reference`: the paper's update rule in plain numpy, short and readable (the
-  tests' oracle for the fast kernels);
+- :mod:`.settings`: :class:`SomSettings`; :mod:`.reference`: the plain rule (tests' oracle);
 - :mod:`.training`, :mod:`.search`, :mod:`.update`: the numba training kernels (epoch
   loop, exact winner search, Kohonen updates).
 """

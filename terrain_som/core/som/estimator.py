@@ -1,50 +1,8 @@
 """Online Kohonen Self-Organizing Map for traversal-cost learning (paper section 4).
 
-The map holds ``rows * cols`` prototypes of the full 8-D descriptor
-``d = (s1, s2, s3, a1, a2, c1 [W], c2 [m/s], c3 [rad^2])`` on a rectangular lattice.
-Training is the standard online Kohonen rule exactly as Faigl and Prágr run it:
-
-* one epoch is one pass over all descriptors in a fresh random order;
-* the winner ``s`` is the prototype nearest to the sample in all ``dim`` dimensions
-  (squared Euclidean distance; ties go to the lowest prototype index);
-* every prototype moves by ``w_i += mu * f(G, l_i) * (x - w_i)`` with
-  ``f(G, l) = exp(-l^2 / G^2)``, ``l`` the Euclidean distance between the lattice
-  positions (row, col) of ``i`` and ``s`` (so the 4 direct neighbours have ``l = 1``,
-  the diagonal ones ``l = sqrt(2)``), ``mu = learning_rate``;
-* factors ``f < 1e-5`` (:data:`SKIP_FACTOR`) are skipped, so only the lattice window of
-  radius ``floor(G * sqrt(ln 1e5))`` around the winner is touched;
-* after each epoch ``G <- (1 - gain_decay) * G``; the descriptors are not normalised.
-
-Initialisation (:meth:`SelfOrganizingMap.fit`): the prototypes start as ``rows * cols``
-descriptors drawn at random from ``X`` without replacement (with replacement when
-``len(X) < rows * cols``).  All randomness comes from ``numpy.random.default_rng(seed)``;
-``fit`` draws, in this order, the initial indices (``rng.choice``) and then one
-``rng.permutation(len(X))`` per epoch, so a run is reproducible from ``seed``.
-
-Incremental schedule (:meth:`SelfOrganizingMap.partial_fit`) - the paper leaves on-line
-learning as future work, so this is our documented choice:
-
-* samples are used in the order given (no shuffling) with the current ``G`` and ``mu``;
-* ``G`` keeps decaying by ``(1 - gain_decay)`` every ``epoch_size_`` samples (the size of
-  the data set of the last ``fit``; ``rows * cols`` for a map that was never fitted), so
-  ``partial_fit`` continues the schedule and never restarts it; feeding the same sample
-  sequence therefore reproduces ``fit`` exactly while ``G > gain_floor``;
-* once the schedule has decayed to ``G <= gain_floor`` (the *converged* regime, e.g.
-  after the paper's 300 epochs, where ``G ~ 2e-6``), updates use ``G = gain_floor`` and
-  ``mu = converged_learning_rate`` instead: new experience still pulls the winner
-  (by 10 % with the default) and, weakly, its lattice neighbours, instead of
-  overwriting the winner with 99 % of each new sample.  ``gain_floor = 0`` disables
-  the converged regime (pure paper rule forever).
-* an unfitted model initialises every prototype to the first sample plus seeded
-  Gaussian jitter of standard deviation ``1e-3 * |x_d| + 1e-6`` per dimension, then
-  trains on that sample and the rest; it is fitted (can predict) after one sample.
-
-Prediction (:func:`knn_predict`): the ``k`` prototypes nearest in the input dimensions
-only, inverse-distance weighted with ``w_j = 1 / (d_j + eps)``, ``eps = 1e-12``; when
-the nearest distance ``d_0 <= eps`` the nearest prototype is returned exactly.
-
-NaN/inf rows passed to ``fit``/``partial_fit`` raise ``ValueError`` (nothing is
-learned from that call); NaN/inf rows passed to ``predict`` give NaN outputs.
+``rows * cols`` prototypes of the descriptor (d_sa, c1 [W], c2 [m/s], c3 [rad^2]) on a
+rectangular lattice; ``fit`` is the paper's online rule, ``partial_fit`` our incremental
+schedule, ``predict`` the k-nearest-prototype IDW (:mod:`.knn`).  docs/design/som.md.
 """
 
 from __future__ import annotations

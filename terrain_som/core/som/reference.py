@@ -1,20 +1,8 @@
 """The paper's SOM in plain code: the readable statement of the rule, and the tests' oracle.
 
-Faigl and Prágr train a Kohonen map online.  For every epoch, for every descriptor x in
-a fresh random order:
-
-1. the winner s is the prototype nearest to x (squared Euclidean distance over all
-   dimensions, ties to the lowest index);
-2. every prototype moves: ``w_i += mu * f(G, l_i) * (x - w_i)`` with
-   ``f(G, l) = exp(-l^2 / G^2)`` and ``l_i`` the Euclidean lattice distance between
-   nodes i and s; factors below 1e-5 are skipped;
-3. after the epoch, ``G <- (1 - alpha) G``.
-
-:func:`fit` is that, in numpy, short enough to read at a glance (as MiniSom reads).
-:func:`plain_fit` is the same rule as explicit loops that add in the estimator's
-documented order, so the fast kernels of :mod:`terrain_som.core.som.training` can be
-checked against it bit for bit.  :func:`knn_predict` is the brute-force IDW prediction.
-None of these is used outside the tests and the benchmarks: they are slow on purpose.
+:func:`fit` is the rule in numpy, :func:`plain_fit` the same rule as loops in the
+estimator's sum order (bit-identical to the fast kernels), :func:`knn_predict` the
+brute-force IDW.  Slow on purpose: tests and benchmarks only.  docs/design/som.md.
 """
 
 from __future__ import annotations

@@ -1,39 +1,8 @@
 """A SOM over standardised descriptors: the scaling of a scaled descriptor profile.
 
-The paper's SOM works on raw descriptors, so a*, b* (tens of CIELAB units) outweigh the
-shape features (0..1) in every distance.  :class:`ScaledSelfOrganizingMap` keeps the
-engine of :class:`terrain_som.core.som.estimator.SelfOrganizingMap` and puts a
-:class:`FeatureScaler` in front of it: every dimension (features and costs) is mapped to
-``(x - centre) / scale`` before training, winner search and prediction.
-
-Where the statistics come from
-    ``fit(X)`` learns them from X itself: the mean and the population standard deviation
-    of every dimension of the descriptors seen so far (the learner's refit fits on the
-    trail prefix T[:t], so they are the statistics of everything the robot has seen at
-    refit point t).  ``partial_fit`` then keeps them fixed, so that the prototypes stay
-    in one space between refits.  Before the first ``fit`` the nominal centre and
-    spread of :data:`terrain_som.core.descriptor.NOMINAL_SCALE` are used.  They are
-    therefore a pure function of the trail and the refit schedule, and
-    ``reconstruct(trail)`` (:mod:`terrain_som.core.learning.schedule`) yields the same
-    scaler as the online learner.  They are saved in the model file.
-
-Cost calibration
-    After the paper's training schedule, ``fit`` sets the cost dimensions of every
-    prototype to the mean costs of the training descriptors whose nearest prototype *in
-    the feature dimensions* it is (:func:`calibrate_costs`).  The SOM fits the costs as
-    well as the features, so without this a prototype's cost is pulled by its lattice
-    neighbours and by the cost noise of the gait cycles; prediction looks prototypes up by
-    features only, and on the simulated yard the calibration halves the largest
-    per-terrain error of the predicted c1 and the spread within a terrain (README).  It
-    is a function of the fitted data, so ``reconstruct(trail)`` still holds.
-
-Prototypes
-    :attr:`prototypes` are in the scaled space (what the engine trains);
-    :attr:`raw_prototypes` are in descriptor units; :attr:`prediction_table` has the
-    scaled features and the costs in their units, the table that
-    :func:`terrain_som.core.som.knn.knn_predict` needs for queries scaled by
-    :meth:`FeatureScaler.transform_features` (inverse-distance weighting is an affine
-    average, so predicting raw costs from this table equals un-scaling scaled ones).
+:class:`ScaledSelfOrganizingMap` is the engine of :class:`SelfOrganizingMap` behind a
+:class:`FeatureScaler` learned by ``fit``; prototypes are also given in descriptor units
+(``raw_prototypes``).  docs/design/som.md (scaled profiles).
 """
 
 from __future__ import annotations

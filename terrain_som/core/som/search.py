@@ -1,20 +1,8 @@
 """Winner search of SOM training: the exact float64 argmin, found fast (numba kernels).
 
-Exactness: every winner decision is taken on the float64 squared distance computed in
-one fixed order (:func:`exact_sq`), so results are bit-identical to a plain float64
-scan.  For speed, a float32 copy of the prototypes is scanned first (half the memory
-traffic, twice the SIMD width); that only selects *candidates*: with B >= |x|^2, |w_j|^2
-(float64 values), the float32 value d~_j satisfies
-
-    sqrt(d_j) >= sqrt(d~_j / (1 + g)) - E,   E = 8 u sqrt(B),  g = (2 dim + 2) u,
-
-u = 2^-24 (rounding of x, w and x - w to float32, then dim squares and sums), so every
-prototype whose float64 distance can be <= a known float64 distance D has
-d~_j <= candidate_bound(D).  When B is too large for float32 (> 1e30) the kernels fall
-back to the plain float64 scan.
-
-Prototypes are stored transposed and padded, ``wt`` (dim, padded M) float64, so that a
-scan over the prototypes is a contiguous loop per dimension; padding columns hold +inf.
+A float32 scan selects candidates, the float64 squared distance in one fixed order
+(:func:`exact_sq`) decides, so winners are bit-identical to a plain float64 scan.
+Prototypes are stored transposed and padded (``wt`` (dim, padded M)).  docs/design/som.md.
 """
 
 from __future__ import annotations
