@@ -21,7 +21,6 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.core.atomic import fsync_dir, timestamped_path
 from terrain_som.core.descriptor import COST_FIELDS, FIELD_UNITS, DescriptorProfile, get_profile
 from terrain_som.core.grid import GridGeometry, RollingWindow
 from terrain_som.core.learning.ordering import DEFAULT_WAIT_S, InputOrder, Released
@@ -43,18 +42,21 @@ logger = logging.getLogger(__name__)
 
 #: The feature grid of the default parameters: 40 m x 40 m at 0.1 m around the origin.
 DEFAULT_GEOMETRY = GridGeometry(0.1, (-20.0, -20.0), (400, 400))
+#: The learner's counters (:attr:`OnlineLearner.counters`), then its times (NaN: never).
+COUNTS = (
+    'samples_stored cycles cycles_without_cells refits_started refits_done refits_failed '
+    'rebuilds saves save_failures resets cycles_paused cycles_discarded_at_pause '
+    'descriptors_paused type_failures'
+).split()
+TIMES = ('last_save_time', 'last_refit_duration', 'last_refit_time')
 
 
 class OnlineLearner:
     """Pairs features with gait-cycle costs, stores the trail durably, keeps the SOM learned.
 
-    Thread-safe: the observe_*/add_*/submit_* methods may be called from one callback
-    thread while a refit runs; the model is replaced atomically (copy-on-write), so the
-    object returned by :attr:`model` is never modified afterwards.  ``settings`` (with
-    ``changes``, SomSettings fields, replaced) are the SOM's; ``k`` prototypes per
-    prediction; ``geometry`` must be the feature grid's.  ``on_event(name, info)`` is
-    called for 'stored', 'refit_started', 'refit_done', 'refit_failed', 'rebuilt',
-    'model_corrupt', 'trail_recovered' (from the thread where it happens; keep it cheap).
+    Thread-safe (one callback thread while a refit runs); :attr:`model` is replaced, never
+    modified.  ``settings`` (``changes``: SomSettings fields replaced), ``k`` prototypes per
+    prediction, ``geometry`` the feature grid's; ``on_event(name, info)``: see learner.md.
     """
 
     def __init__(
@@ -86,10 +88,7 @@ class OnlineLearner:
             raise ValueError(f'k must be a positive integer, got {k!r}')
         self.k = int(k)
         self.background = bool(background)
-        #: Refit every point and adopt each refit as the trail reaches the next point
-        #: (waiting for it if need be), so that models and type numbers do not depend on
-        #: timing (the in-process replay); otherwise a refit is adopted when done and a
-        #: point passed meanwhile is skipped.
+        #: Refit every point, adopted as the trail reaches the next (docs/design/learner.md).
         self.every_refit_point = bool(every_refit_point)
         self.on_event = on_event
         self._som_class = som_class or default_som_class(self.profile)
@@ -118,14 +117,7 @@ class OnlineLearner:
         self._version = 0
         #: Terrain types of the current model's lattice.
         self.type_keeper = TypeKeeper(self.state_dir, seed, self.settings.n_nodes)
-        self._counters: dict[str, float] = dict.fromkeys(
-            'samples_stored cycles cycles_without_cells refits_started refits_done refits_failed '
-            'rebuilds saves save_failures resets cycles_paused cycles_discarded_at_pause '
-            'descriptors_paused type_failures'.split(),
-            0,
-        )
-        for key in ('last_save_time', 'last_refit_duration', 'last_refit_time'):
-            self._counters[key] = float('nan')
+        self._counters = {**dict.fromkeys(COUNTS, 0), **dict.fromkeys(TIMES, float('nan'))}
         self.save_error: str | None = None  # the last save's error, None after a success
         self._learning = True  # False: paused, nothing is stored (set_learning)
         self._trail = TrailStore(self.state.trail_path, self.profile.dim)
@@ -186,9 +178,7 @@ class OnlineLearner:
                 self._emit('rebuilt', {'n_samples': self._n_applied})
             logger.info(
                 'learner started in %s: %d descriptors, model based on refit point %d',
-                self.state_dir,
-                self._n_applied,
-                self._base,
+                *(self.state_dir, self._n_applied, self._base),
             )
             self._maybe_refit()
             self._maybe_identify()
@@ -227,11 +217,9 @@ class OnlineLearner:
 
     # -- persistence -----------------------------------------------------------------
     def _save(self) -> None:
-        """Save the model and learner.json (lock held); an unfitted model has nothing to save.
+        """Save the model and learner.json (lock held); a failure is noted in :attr:`save_error`.
 
-        A failed save (disk full, permissions) is logged and noted in :attr:`save_error`;
-        learning goes on in memory and the trail, which is written first, keeps every
-        descriptor, so the next successful save (or a rebuild) loses nothing.
+        Learning goes on: the trail, written first, keeps every descriptor.
         """
         if not self._model.is_fitted:
             return
@@ -249,10 +237,7 @@ class OnlineLearner:
         self._counters['saves'] += 1
 
     def save(self) -> Path:
-        """Save the model now (the trail is durable already); return the state directory.
-
-        Raises OSError if the model cannot be written.
-        """
+        """Save the model now (the trail is durable); return the directory, or raise OSError."""
         with self._lock:
             self._save()
             if self.save_error is not None:
@@ -260,24 +245,13 @@ class OnlineLearner:
             return self.state_dir
 
     def reset(self) -> Path:
-        """Move the trail, the model, its types and learner.json aside, start empty; say where.
-
-        Nothing is deleted: the files go to ``<state_dir>/reset-<UTC time>/``.  A running
-        refit is waited for first (its result is discarded).
-        """
+        """Move the state aside to ``<state_dir>/reset-<UTC time>/``, start empty; return it."""
         with self._lock:
             self._closed = True  # no new refit starts meanwhile
         self.wait_for_refit()
         with self._lock:
             self._trail.close()
-            aside = timestamped_path(self.state_dir, 'reset')
-            aside.mkdir(parents=True)
-            st = self.state
-            for path in (st.trail_path, st.model_path, st.meta_path, self.type_keeper.path):
-                if path.exists():
-                    os.replace(path, aside / path.name)
-            fsync_dir(aside)
-            fsync_dir(self.state_dir)
+            aside = self.state.move_aside(self.type_keeper.path)
             self._trail = TrailStore(self.state.trail_path, self.profile.dim)
             self._model, self._n_applied, self._base = self._new_som(self.settings.seed), 0, 0
             self.type_keeper.clear()
@@ -359,10 +333,7 @@ class OnlineLearner:
     def set_learning(self, learning: bool) -> int:
         """Pause (False) or resume (True) storing; return the cycles the pause discarded.
 
-        Once it has returned False, nothing is stored until True (it takes the lock: a
-        store in progress finishes first).  Cycles waiting for poses are discarded at the
-        pause (``cycles_discarded_at_pause``), those received while paused on receipt
-        (``cycles_paused``); poses and features keep flowing.  docs/learning_pause.md.
+        Once it has returned False nothing is stored until True; waiting cycles are discarded.
         """
         learning = bool(learning)
         with self._lock:
@@ -370,12 +341,11 @@ class OnlineLearner:
             if self._learning and not learning:
                 discarded = self.order.discard_cycles()
                 self._counters['cycles_discarded_at_pause'] += discarded
+            dropped = f'; {discarded} gait cycles waiting for poses discarded' if discarded else ''
             if learning != self._learning:
                 logger.info(
                     'learning %s; %d descriptors in the trail%s',
-                    'resumed' if learning else 'paused',
-                    self._n_applied,
-                    f'; {discarded} gait cycles waiting for poses discarded' if discarded else '',
+                    *('resumed' if learning else 'paused', self._n_applied, dropped),
                 )
             self._learning = learning
             return discarded
@@ -398,19 +368,12 @@ class OnlineLearner:
             self.pairing.move_to(self.window.geometry)
 
     def observe_features(self, feature_set: Any) -> None:
-        """Take the latest feature grid (indices (K, 2) (row, col), d_sa (K, 5), complete (K,)).
-
-        Complete cells replace the stored d_sa of the cell; cells missing from the set or
-        incomplete keep their last complete d_sa.
-        """
+        """Take the latest feature grid (complete cells replace a cell's d_sa); see Pairing."""
         with self._lock:
             self.pairing.observe_features(feature_set)
 
     def observe_pose(self, stamp: float, x: float, y: float) -> PoseOutcome:
-        """Take a base_link pose (stamp [s], x, y [m] in the map frame); see Pairing.
-
-        A rolling pairing grid first follows the pose (the cells near the robot stay).
-        """
+        """Take a base_link pose (stamp [s], x, y [m], map frame); a rolling grid follows it."""
         with self._lock:
             self._follow(x, y)
             return self.pairing.observe_pose(stamp, x, y)
@@ -425,12 +388,9 @@ class OnlineLearner:
     def add_gait_cycle(
         self, start: float, end: float, c1: float, c2: float, c3: float
     ) -> np.ndarray:
-        """Pair the cycle's costs with the swept cells, store and learn; return d (n, 8).
+        """Pair the cycle's costs with the swept cells now (arrival order), store, learn; return d.
 
-        c1 [W], c2 [m/s], c3 [rad^2] over the window [start, end) [s], paired now with
-        what has been observed (arrival order; :meth:`submit_gait_cycle` is the form
-        that waits for the poses of the window).  The descriptors are acknowledged
-        (fsync'ed in the trail) when this returns; their stamp is ``end``.
+        c1 [W], c2 [m/s], c3 [rad^2] over [start, end) [s]; acknowledged (fsync'ed) on return.
         """
         with self._lock:
             if not self._learning:
@@ -447,19 +407,14 @@ class OnlineLearner:
                 self._counters['cycles_without_cells'] += 1
                 logger.warning(
                     'gait cycle [%.3f, %.3f) s swept no cell with features: nothing learned',
-                    start,
-                    end,
+                    *(start, end),
                 )
                 return
         self.add_descriptors(np.full(len(X), float(end)), X)
 
     # -- public API: data in, in stamp order ------------------------------------------
     def _stored(self, released: Released) -> Released:
-        """Store the released cycles; one that is not stored says why (``not_stored``).
-
-        Paused (:meth:`set_learning`) stores nothing; a storage error
-        (TrailError, OSError: nothing acknowledged) loses that cycle only.
-        """
+        """Store the released cycles; one not stored says why (``not_stored``: paused, error)."""
         for i, cycle in enumerate(released):
             why = None
             if not self._learning:
@@ -475,11 +430,7 @@ class OnlineLearner:
         return released
 
     def submit_pose(self, stamp: float, x: float, y: float) -> Released:
-        """Take a base_link pose (stamp [s], x, y [m], map frame) into the stamp order.
-
-        Returns the gait cycles it let pair and store (PairedCycle list) with
-        ``.outcome`` the PoseOutcome.
-        """
+        """Take a base_link pose (stamp [s], x, y [m], map frame); return the cycles stored."""
         with self._lock:
             return self._stored(self.order.submit_pose(stamp, x, y))
 
@@ -491,12 +442,9 @@ class OnlineLearner:
     def submit_gait_cycle(
         self, start: float, end: float, c1: float, c2: float, c3: float
     ) -> Released:
-        """Take a gait cycle's costs; it is paired and stored once its poses are there.
+        """Take a gait cycle's costs (c1 [W], c2 [m/s], c3 [rad^2] over [start, end) [s]).
 
-        c1 [W], c2 [m/s], c3 [rad^2] over [start, end) [s]; returns the cycles paired and
-        stored now (this one, once a pose at or after ``end`` has been released).  Paused
-        (:meth:`set_learning`), the cycle is discarded at once (``cycles_paused``) and
-        the outcome is ``'paused'``.
+        Paired and stored once its poses are there; paused, discarded (outcome ``'paused'``).
         """
         with self._lock:
             if not self._learning:
@@ -525,12 +473,10 @@ class OnlineLearner:
             return self._stored(self.order.flush())
 
     def add_descriptors(self, stamps: Iterable[float] | np.ndarray, X: np.ndarray) -> int:
-        """Store descriptors X (n, 8) with stamps (n,) [s] and learn them; return the count.
+        """Store descriptors X (n, dim) with stamps (n,) [s] and learn them; return the count.
 
-        Order: trail append + fsync (acknowledged), ``partial_fit`` one at a time on a copy
-        of the model, swap, refit policy, atomic model save.  Paused
-        (:meth:`set_learning`) nothing is stored (``descriptors_paused`` counts them) and
-        the count returned is the trail's, unchanged: this is where every path stores.
+        Trail append + fsync, ``partial_fit`` on a copy, swap, refit policy, save; paused:
+        nothing is stored (``descriptors_paused``).
         """
         stamps = np.asarray(stamps, dtype=np.float64).reshape(-1)
         X = np.asarray(X, dtype=np.float64)
@@ -558,9 +504,7 @@ class OnlineLearner:
             qe = self._qe_locked(X)
             logger.info(
                 'stored %d descriptors (%d in the trail); quantization error on them %.4g',
-                len(X),
-                n_total,
-                qe,
+                *(len(X), n_total, qe),
             )
             info = {'n': len(X), 'n_samples': n_total, 'version': self._version}
             self._emit('stored', {**info, 'quantization_error': qe})
@@ -588,17 +532,16 @@ class OnlineLearner:
         return self.type_keeper.types
 
     def model_info(self) -> dict[str, Any]:
-        """JSON-able description of the current model (the core of /terrain_som/model_info).
+        """Describe the current model as JSON-able data (the core of /terrain_som/model_info).
 
-        version, samples learned, refit point, lattice, descriptor fields and units, the
-        last refit (wall time [s since the epoch], duration [s]), the terrain types, the
-        descriptor profile and, for a scaled one, the scaler of every dimension (centre,
-        scale: what a consumer of the model needs to predict).
+        Version, samples, refit point, lattice, fields and units, last refit, types, scaler.
         """
+
+        def rounded(v: float, digits: int) -> float | None:
+            return None if v != v else round(v, digits)
+
         with self._lock:
-            c, types = self._counters, self.type_keeper.types
-            scaler = self._model.scaler_
-            refit_time = c['last_refit_time']
+            c, types, scaler = self._counters, self.type_keeper.types, self._model.scaler_
             return {
                 'version': int(self._version),
                 'samples': int(self._n_applied),
@@ -609,10 +552,8 @@ class OnlineLearner:
                 'predicted': list(COST_FIELDS),
                 'refit': {
                     'count': int(c['refits_done']),
-                    'finished_unix_s': None if refit_time != refit_time else round(refit_time, 3),
-                    'duration_s': None
-                    if c['last_refit_duration'] != c['last_refit_duration']
-                    else round(c['last_refit_duration'], 4),
+                    'finished_unix_s': rounded(c['last_refit_time'], 3),
+                    'duration_s': rounded(c['last_refit_duration'], 4),
                 },
                 'terrain_types': None if types is None else types.to_dict(),
                 'descriptor': self.profile.name,

@@ -20,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from terrain_som.core.atomic import set_aside, write_atomic
+from terrain_som.core.atomic import fsync_dir, set_aside, timestamped_path, write_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -113,6 +113,17 @@ class StateDirectory:
             )
             return None
         return som, n_applied, base
+
+    def move_aside(self, *extra: Path) -> Path:
+        """Move the trail, model, learner.json and ``extra`` files to a new reset-<time>/."""
+        aside = timestamped_path(self.path, 'reset')
+        aside.mkdir(parents=True)
+        for path in (self.trail_path, self.model_path, self.meta_path, *extra):
+            if path.exists():
+                os.replace(path, aside / path.name)
+        fsync_dir(aside)
+        fsync_dir(self.path)
+        return aside
 
     def save(self, som: Any, n_applied: int, base: int) -> float:
         """Save the model (engine's atomic save), then learner.json (atomic); return the time."""
