@@ -139,7 +139,7 @@ def _walk(learner, shape, t0, t1, x0, x1, y, rate=50.0, occlude=True):
         x = x0 + (x1 - x0) * (t - t0) / (t1 - t0)
         learner.observe_pose(t, x, y)
         if occlude:
-            under = [tuple(c) for c in learner.sweep.disc(x, y).tolist()]
+            under = [tuple(c) for c in learner.pairing.sweep.disc(x, y).tolist()]
             learner.observe_features(_grid_features(shape, lambda r, c: [999.0] * 5, under))
 
 

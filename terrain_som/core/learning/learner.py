@@ -137,11 +137,6 @@ class OnlineLearner:
         """The pairing grid now (it moves with the robot when rolling)."""
         return self.pairing.geometry
 
-    @property
-    def sweep(self):
-        """The footprint sweep of the pairing (its grid and radius)."""
-        return self.pairing.sweep
-
     def _new_som(self, seed: int) -> Any:
         return self.settings.new_som(self._som_class, self.profile.dim, seed)
 
@@ -323,12 +318,8 @@ class OnlineLearner:
     # -- pause -----------------------------------------------------------------------
     @property
     def learning(self) -> bool:
-        """False while paused (:meth:`set_learning`); assigning it calls set_learning."""
+        """False while paused (:meth:`set_learning`)."""
         return self._learning
-
-    @learning.setter
-    def learning(self, value: bool) -> None:
-        self.set_learning(value)
 
     def set_learning(self, learning: bool) -> int:
         """Pause (False) or resume (True) storing; return the cycles the pause discarded.
@@ -351,12 +342,6 @@ class OnlineLearner:
             return discarded
 
     # -- public API: data in ---------------------------------------------------------
-    def reset_pairing(self) -> None:
-        """Forget features, snapshots, poses and waiting inputs (the trail and model stay)."""
-        with self._lock:
-            self.order = self._new_order(self.order.wait_s)
-            self.pairing.reset()
-
     def _new_order(self, wait_s: float) -> InputOrder:
         return InputOrder(
             self.pairing, wait_s, on_pose=self._follow, features_by_stamp=self.features_by_stamp
@@ -378,13 +363,6 @@ class OnlineLearner:
             self._follow(x, y)
             return self.pairing.observe_pose(stamp, x, y)
 
-    def form_descriptors(
-        self, start: float, end: float, c1: float, c2: float, c3: float
-    ) -> np.ndarray:
-        """Training descriptors (n, 8) of the gait cycle [start, end) [s] (nothing stored)."""
-        with self._lock:
-            return self.pairing.form_descriptors(start, end, c1, c2, c3)
-
     def add_gait_cycle(
         self, start: float, end: float, c1: float, c2: float, c3: float
     ) -> np.ndarray:
@@ -396,7 +374,7 @@ class OnlineLearner:
             if not self._learning:
                 self._counters['cycles_paused'] += 1
                 return np.empty((0, self.profile.dim))
-            X = self.form_descriptors(start, end, c1, c2, c3)
+            X = self.pairing.form_descriptors(start, end, c1, c2, c3)
             self._store_cycle(start, end, X)
             return X
 
