@@ -22,14 +22,18 @@ class SomSettings:
     refit runs at every t = min_samples + j * retrain_every descriptors.
     """
 
-    rows: int = 10
-    cols: int = 10
+    rows: int = 10  # lattice rows
+    cols: int = 10  # lattice columns
+    #: Initial neighbourhood gain G0 [lattice units], > 0.
     gain: float = 10.0
+    #: Learning rate mu in (0, 1].
     learning_rate: float = 0.99
+    #: Gain decay alpha in [0, 1): G <- (1 - alpha) G after each epoch.
     gain_decay: float = 0.05
-    epochs: int = 300
-    min_samples: int = 50
-    retrain_every: int = 100
+    epochs: int = 300  # epochs of a full refit
+    min_samples: int = 50  # descriptors before the first refit
+    retrain_every: int = 100  # new descriptors between refits
+    #: Seed of every random choice of the learner (>= 0).
     seed: int = 0
 
     def __post_init__(self) -> None:
