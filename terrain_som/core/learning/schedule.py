@@ -1,18 +1,8 @@
-"""The learning schedule and the reconstruction rule: model = reconstruct(trail).
+"""The learning schedule: refit points and model = reconstruct(trail).
 
-Every new descriptor updates the live SOM with ``partial_fit``, one descriptor at a time
-in trail order (so the result does not depend on how descriptors were batched).  Refit
-points are the trail lengths t_j = min_samples + j * retrain_every (j = 0, 1, ...): when
-the trail reaches one, a fresh SOM seeded with ``refit_seed(seed, t)`` is fitted with the
-paper's schedule (``epochs`` epochs) on the first t descriptors; the descriptors that
-arrived meanwhile are then applied with ``partial_fit``.  Once no refit is pending, the
-learner's model is exactly
-
-    M(T) = partial_fit(fit(SOM(refit_seed(seed, t)), T[:t]), T[t:])   with t the largest
-           refit point <= |T|,   or   partial_fit(SOM(seed), T)   if |T| < min_samples,
-
-which :func:`reconstruct` computes.  It is deterministic given the seed, so after a kill
-(also during a background refit) and a restart the learner reaches the same model.
+Every descriptor is applied with ``partial_fit``; at every refit point t_j = min_samples +
+j * retrain_every a fresh SOM seeded with ``refit_seed(seed, t)`` is fitted on the first
+t descriptors.  docs/design/learner.md (schedule).
 """
 
 from __future__ import annotations
@@ -22,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from terrain_som.core.descriptor import DescriptorProfile, get_profile
+from terrain_som.core.som.settings import SomSettings
 
 
 def refit_seed(seed: int, t: int) -> int:
@@ -60,40 +51,25 @@ def partial_fit_each(som: Any, X: np.ndarray) -> None:
 
 def reconstruct(
     X: np.ndarray,
-    rows: int = 10,
-    cols: int = 10,
-    gain: float = 10.0,
-    learning_rate: float = 0.99,
-    gain_decay: float = 0.05,
-    epochs: int = 300,
-    min_samples: int = 50,
-    retrain_every: int = 100,
-    seed: int = 0,
+    settings: SomSettings | None = None,
     som_class: Any = None,
     profile: str | DescriptorProfile | None = None,
+    **changes: Any,
 ) -> Any:
     """Return the model M(T) the learner converges to for trail descriptors X (n, dim).
 
     Fit at the last refit point, then ``partial_fit`` of the rest, one descriptor at a
-    time; pure ``partial_fit`` below ``min_samples``.  ``profile`` (default ``paper``)
-    gives the descriptor layout and the engine.
+    time; pure ``partial_fit`` below ``min_samples``.  ``settings`` with ``changes``
+    (SomSettings fields) as the learner's; ``profile`` (default ``paper``) gives the
+    descriptor layout and the engine.
     """
+    s = SomSettings.build(settings, **changes)
     prof = get_profile(profile)
     som_class = som_class or default_som_class(prof)
     X = np.asarray(X, dtype=np.float64).reshape(-1, prof.dim)
-    t = last_refit_point(len(X), min_samples, retrain_every)
-    hyper = dict(
-        rows=rows,
-        cols=cols,
-        dim=prof.dim,
-        gain=gain,
-        learning_rate=learning_rate,
-        gain_decay=gain_decay,
-    )
+    t = last_refit_point(len(X), s.min_samples, s.retrain_every)
+    som = s.new_som(som_class, prof.dim, refit_seed(s.seed, t) if t else s.seed)
     if t:
-        som = som_class(seed=refit_seed(seed, t), **hyper)
-        som.fit(X[:t], epochs=epochs)
-    else:
-        som = som_class(seed=seed, **hyper)
+        som.fit(X[:t], epochs=s.epochs)
     partial_fit_each(som, X[t:])
     return som

@@ -1,20 +1,8 @@
 """The paper's SOM in plain code: the readable statement of the rule, and the tests' oracle.
 
-Faigl and Prágr train a Kohonen map online.  For every epoch, for every descriptor x in
-a fresh random order:
-
-1. the winner s is the prototype nearest to x (squared Euclidean distance over all
-   dimensions, ties to the lowest index);
-2. every prototype moves: ``w_i += mu * f(G, l_i) * (x - w_i)`` with
-   ``f(G, l) = exp(-l^2 / G^2)`` and ``l_i`` the Euclidean lattice distance between
-   nodes i and s; factors below 1e-5 are skipped;
-3. after the epoch, ``G <- (1 - alpha) G``.
-
-:func:`fit` is that, in numpy, short enough to read at a glance (as MiniSom reads).
-:func:`plain_fit` is the same rule as explicit loops that add in the estimator's
-documented order, so the fast kernels of :mod:`terrain_som.core.som.training` can be
-checked against it bit for bit.  :func:`knn_predict` is the brute-force IDW prediction.
-None of these is used outside the tests and the benchmarks: they are slow on purpose.
+:func:`fit` is the rule in numpy, :func:`plain_fit` the same rule as loops in the
+estimator's sum order (bit-identical to the fast kernels), :func:`knn_predict` the
+brute-force IDW.  Slow on purpose: tests and benchmarks only.  docs/design/som.md.
 """
 
 from __future__ import annotations
@@ -22,33 +10,31 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from terrain_som.core.som.settings import SomSettings
 from terrain_som.core.som.training import SKIP_FACTOR, neighbourhood_table
 
 
-def fit(
-    X: np.ndarray,
-    rows: int,
-    cols: int,
-    epochs: int,
-    gain: float = 10.0,
-    learning_rate: float = 0.99,
-    gain_decay: float = 0.05,
-    seed: int = 0,
-) -> np.ndarray:
+def _start(X: np.ndarray, s: SomSettings) -> tuple[np.random.Generator, np.ndarray]:
+    """Return the seeded generator and the initial prototypes, drawn as fit draws them."""
+    rng = np.random.default_rng(s.seed)
+    n, m = X.shape[0], s.n_nodes
+    return rng, X[rng.choice(n, size=m, replace=n < m)].copy()
+
+
+def fit(X: np.ndarray, settings: SomSettings) -> np.ndarray:
     """(rows * cols, dim) prototypes of the paper's online rule, with fit's draw order."""
-    rng = np.random.default_rng(seed)
-    n = X.shape[0]
-    W = X[rng.choice(n, size=rows * cols, replace=n < rows * cols)].copy()
+    rng, W = _start(X, settings)
+    rows, cols, n = settings.rows, settings.cols, X.shape[0]
+    learning_rate, G = settings.learning_rate, settings.gain
     r, c = np.divmod(np.arange(rows * cols), cols)
-    G = gain
-    for _ in range(epochs):
+    for _ in range(settings.epochs):
         for i in rng.permutation(n):
             x = X[i]
             s = int(np.argmin(((W - x) ** 2).sum(axis=1)))
             f = np.exp(-((r - r[s]) ** 2 + (c - c[s]) ** 2) / G**2)
             f[f < SKIP_FACTOR] = 0.0
             W += learning_rate * f[:, None] * (x - W)
-        G *= 1 - gain_decay
+        G *= 1 - settings.gain_decay
     return W
 
 
@@ -89,27 +75,17 @@ def _plain_kohonen(W, X, orders, tables, cols):
     return W
 
 
-def plain_fit(
-    X: np.ndarray,
-    rows: int,
-    cols: int,
-    epochs: int,
-    seed: int = 0,
-    gain: float = 10.0,
-    learning_rate: float = 0.99,
-    gain_decay: float = 0.05,
-) -> np.ndarray:
+def plain_fit(X: np.ndarray, s: SomSettings) -> np.ndarray:
     """:func:`fit` with the estimator's factor tables and sum order: its exact bits."""
-    rng = np.random.default_rng(seed)
-    n = X.shape[0]
-    W = X[rng.choice(n, size=rows * cols, replace=n < rows * cols)].copy()
+    rng, W = _start(X, s)
+    rows, cols, n, epochs, gain = s.rows, s.cols, X.shape[0], s.epochs, s.gain
     orders = np.array([rng.permutation(n) for _ in range(epochs)], dtype=np.int64)
     size = max(rows, cols)
     tables = np.zeros((epochs, size, size))
     for e in range(epochs):  # G decays by repeated multiplication, as fit documents
-        t = neighbourhood_table(gain, learning_rate, rows, cols)
+        t = neighbourhood_table(gain, s.learning_rate, rows, cols)
         tables[e, : min(size, t.shape[0]), : min(size, t.shape[1])] = t[:size, :size]
-        gain *= 1 - gain_decay
+        gain *= 1 - s.gain_decay
     return _plain_kohonen(
         W, np.ascontiguousarray(X, dtype=np.float64), orders.reshape(epochs, n), tables, cols
     )
