@@ -272,7 +272,7 @@ def mats_demo(tmp_path_factory):
     """The demo pipeline (default profile) on the lightness world's bag."""
     from terrain_som.apps.demo import run_demo
     from terrain_som.ros.simulate import write_scenario_bag
-    from terrain_som.sim.mats import generate_mats
+    from terrain_som.sim.scenarios import generate_mats
 
     bag = tmp_path_factory.mktemp('bags') / 'mats'
     write_scenario_bag(bag, generate_mats(0))

@@ -203,7 +203,7 @@ def test_extended_online_learner_is_reconstruct_of_its_trail(tmp_path):
 @pytest.fixture(scope='module')
 def mats_scores():
     from terrain_som.eval.core_walk import score_walk
-    from terrain_som.sim.mats import generate_mats
+    from terrain_som.sim.scenarios import generate_mats
 
     sim = generate_mats(0)
     kw = dict(epochs=100, retrain_every=1000)
@@ -236,7 +236,7 @@ def test_simulate_mats_writes_the_lightness_bag(tmp_path):
     from terrain_som.ros import topics
     from terrain_som.ros.bag import bag_info
     from terrain_som.ros.simulate import main
-    from terrain_som.sim.mats import MATS_DEMO_GOAL, MATS_DEMO_START, mats_world
+    from terrain_som.sim.scenarios import MATS_DEMO_GOAL, MATS_DEMO_START, mats_world
 
     out = tmp_path / 'mats'
     assert main(['mats', '--out', str(out), '--duration', '20', '--no-progress']) == 0

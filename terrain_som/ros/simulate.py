@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
                 out, args.seed, args.storage, args.duration, progress=not args.no_progress
             )
         else:
-            from terrain_som.sim.mats import generate_mats
+            from terrain_som.sim.scenarios import generate_mats
 
             sim = generate_mats(args.seed, args.duration)
             s = write_scenario_bag(out, sim, args.storage, progress=not args.no_progress)

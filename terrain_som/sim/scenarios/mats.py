@@ -16,7 +16,7 @@ import numpy as np
 
 from terrain_som.sim.camera import CameraModel
 from terrain_som.sim.robot import CostModel, RobotModel, Route
-from terrain_som.sim.scenarios import WalkSimulation, densify
+from terrain_som.sim.scenarios.walk import WalkSimulation, serpentine, smoothed_route
 from terrain_som.sim.world import PatchSpec, World, build_world
 
 MATS_EXTENT = (0.0, 0.0, 6.0, 4.0)  # x0, y0, x1, y1 [m] in odom
@@ -24,26 +24,19 @@ MATS_EXTENT = (0.0, 0.0, 6.0, 4.0)  # x0, y0, x1, y1 [m] in odom
 MATS_PATCHES: tuple[PatchSpec, ...] = (
     PatchSpec('black_fabric_floor', 1.0, 1.6, 5.0, 2.4, ('floor', None, 'dark_mat')),
 )
-#: Serpentine route waypoints [m]: seven passes across the world, the fourth along the
+#: Serpentine route [m]: seven passes (x_from, x_to, y) across the world, the fourth along the
 #: mat's axis; the others keep 0.3 m from its edges, farther than the footprint (0.15 m)
 #: sweeps, so no cycle on the floor pairs its cost with mat cells.
-MATS_ROUTE = np.array(
-    [
-        (0.3, 0.4),
-        (5.7, 0.4),
-        (5.7, 0.85),
-        (0.3, 0.85),
-        (0.3, 1.3),
-        (5.7, 1.3),
-        (5.7, 2.0),
-        (0.3, 2.0),
-        (0.3, 2.7),
-        (5.7, 2.7),
-        (5.7, 3.15),
-        (0.3, 3.15),
-        (0.3, 3.6),
-        (5.7, 3.6),
-    ]
+MATS_ROUTE = serpentine(
+    (
+        (0.3, 5.7, 0.4),
+        (5.7, 0.3, 0.85),
+        (0.3, 5.7, 1.3),
+        (5.7, 0.3, 2.0),
+        (0.3, 5.7, 2.7),
+        (5.7, 0.3, 3.15),
+        (0.3, 5.7, 3.6),
+    )
 )
 MATS_DEMO_START = (0.3, 2.0)  # [m] odom
 MATS_DEMO_GOAL = (5.7, 2.0)  # [m] odom
@@ -56,7 +49,7 @@ def mats_world(seed: int) -> World:
 
 def mats_route() -> Route:
     """Build the lightness scenario's smoothed serpentine route."""
-    return Route(densify(MATS_ROUTE, 0.2), smoothing=3)
+    return smoothed_route(MATS_ROUTE)
 
 
 class MatsSimulation(WalkSimulation):
