@@ -1,19 +1,29 @@
 """Tests of terrain_som.eval: the quick protocol end to end, M_GP^tt, paths, CSV data."""
 
 import csv
+import importlib.util
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from terrain_som.core.planner import PAPER_GRID_SHAPE
 from terrain_som.core.table1 import TERRAINS, reference_means, reference_stds
-from terrain_som.eval import cli as evaluate
 from terrain_som.eval.datasets import load_dataset
 from terrain_som.eval.gp import GPCostModel, TerrainGPModel, select_lowest_variance
 from terrain_som.eval.metrics import table_is_consistent
 from terrain_som.eval.protocol import reference_path_evaluation
+
+# On this branch terrain_som/cli.py still shadows the terrain_som/cli/ directory; load
+# the subcommand by its file until the cli package lands (then: from terrain_som.cli
+# import evaluate).
+_spec = importlib.util.spec_from_file_location(
+    'terrain_som_cli_evaluate', Path(__file__).parents[1] / 'terrain_som/cli/evaluate.py'
+)
+evaluate = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(evaluate)
 
 COLUMNS = ('s1', 's2', 's3', 'a1', 'a2', 'c1', 'c2', 'c3', 'label', 'true_label')
 

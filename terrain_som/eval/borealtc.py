@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from terrain_som.eval.markdown import markdown_table
+
 TERRAINS: tuple[str, str, str] = ('ASPHALT', 'FLOORING', 'SNOW')
 #: Husky A200 track (left-right wheel separation) [m].
 HUSKY_TRACK = 0.555
@@ -121,15 +123,27 @@ def terrain_table(runs: list[Run], costs: np.ndarray) -> list[dict]:
 
 def format_table(rows: list[dict]) -> str:
     """Format the per-terrain rows of :func:`terrain_table` as a Markdown table."""
-    lines = [
-        '| terrain | windows | mean c1 [W] | mean c2 [m/s] | mean c3 [rad^2] | '
-        'c3 accelerometer only [rad^2] | ratio |',
-        '|---|---:|---:|---:|---:|---:|---:|',
-    ]
+    header = (
+        'terrain',
+        'windows',
+        'mean c1 [W]',
+        'mean c2 [m/s]',
+        'mean c3 [rad^2]',
+        'c3 accelerometer only [rad^2]',
+        'ratio',
+    )
+    cells = []
     for r in rows:
         ratio = r['c3_accelerometer'] / r['c3'] if r['c3'] > 0 else math.nan
-        lines.append(
-            f'| {r["terrain"]} | {r["windows"]} | {r["c1"]:.1f} | {r["c2"]:.3f} | '
-            f'{r["c3"]:.2e} | {r["c3_accelerometer"]:.2e} | {ratio:.0f}x |'
+        cells.append(
+            (
+                r['terrain'],
+                str(r['windows']),
+                f'{r["c1"]:.1f}',
+                f'{r["c2"]:.3f}',
+                f'{r["c3"]:.2e}',
+                f'{r["c3_accelerometer"]:.2e}',
+                f'{ratio:.0f}x',
+            )
         )
-    return '\n'.join(lines)
+    return '\n'.join(markdown_table(header, cells, ['---'] + ['---:'] * 6))

@@ -11,20 +11,14 @@ from pathlib import Path
 import numpy as np
 
 from terrain_som.core.table1 import TABLE1, TERRAINS
+from terrain_som.eval.paper import TABLE4_PATHS
 
 #: Columns of the per-terrain blocks of Fig. 2 (labelled test descriptors per row).
 FIG2_WIDTH = 40
 #: Models drawn in Fig. 2, in panel order (keys of the evaluation's predictions).
 FIG2_MODELS = ('M_ref', 'GP_tt', 'GP', 'SOM_10', 'SOM3_10')
-#: Models whose grid-1 path is drawn in Fig. 4.
-FIG4_MODELS = (
-    'M_ref',
-    'GP_tt',
-    'GP',
-    'SOM3_10',
-    'clustering_classification',
-    'SOM_classification_10',
-)
+#: Models whose grid-1 path is drawn in Fig. 4: M_ref and the models of Table 4.
+FIG4_MODELS = ('M_ref', *TABLE4_PATHS)
 
 
 def _pyplot():

@@ -20,6 +20,15 @@ def _rows(
     return {k: [a, b, c] for k, a, b, c in zip(keys, c1, c2, c3)}
 
 
+def _matrix(text: str) -> list[list[float]]:
+    """Rows of a table typed as printed: one line a row, numbers apart (ints stay ints)."""
+    return [
+        [float(v) if '.' in v else int(v) for v in ln.split()]
+        for ln in text.split('\n')
+        if ln.strip()
+    ]
+
+
 #: Table 2, R against M_ref on the labelled test descriptors [%], model -> (c1, c2, c3).
 TABLE2_R_REF: dict[str, list[float]] = _rows(
     ('GP_tt', 'GP') + _SOM_KEYS,
@@ -51,25 +60,29 @@ TABLE4_PATHS: dict[str, list[float]] = {
 }
 #: Table 5, T_{i,l} [%] of the clustered trail descriptors (6 clusters), columns in
 #: terrain_som.core.table1.TERRAINS order.
-TABLE5_TRAIL: list[list[float]] = [
-    [1.5, 21.5, 2.2, 0.2, 14.0, 0.2, 0.3],
-    [0, 0, 18.7, 0, 0, 1.9, 0],
-    [0, 0, 0, 6.5, 0, 0, 12.2],
-    [16.4, 0, 0, 0, 0, 0.2, 0.5],
-    [0, 0, 0, 0, 0, 3.5, 0],
-    [0, 0, 0, 0, 0, 0.2, 0],
-]
+TABLE5_TRAIL: list[list[float]] = _matrix(
+    """
+    1.5  21.5   2.2  0.2  14.0  0.2   0.3
+    0     0    18.7  0     0    1.9   0
+    0     0     0    6.5   0    0    12.2
+    16.4  0     0    0     0    0.2   0.5
+    0     0     0    0     0    3.5   0
+    0     0     0    0     0    0.2   0
+    """
+)
 #: Table 6, T_{i,l} [%] of the clustered 10 x 10 prototypes (8 clusters).
-TABLE6_PROTOTYPES: list[list[float]] = [
-    [17, 15, 2, 0, 6, 0, 2],
-    [0, 0, 0, 6, 0, 0, 12],
-    [0, 0, 13, 0, 0, 5, 0],
-    [0, 0, 0, 3, 0, 0, 6],
-    [0, 0, 0, 0, 0, 6, 0],
-    [0, 0, 0, 2, 0, 1, 0],
-    [0, 0, 0, 0, 0, 2, 0],
-    [0, 0, 0, 0, 0, 2, 0],
-]
+TABLE6_PROTOTYPES: list[list[float]] = _matrix(
+    """
+    17  15   2  0  6  0   2
+     0   0   0  6  0  0  12
+     0   0  13  0  0  5   0
+     0   0   0  3  0  0   6
+     0   0   0  0  0  6   0
+     0   0   0  2  0  1   0
+     0   0   0  0  0  2   0
+     0   0   0  0  0  2   0
+    """
+)
 #: Section 4 timings on an Intel i7-8550U (C++ SOM, GPy GP).
 TIMINGS: dict[str, object] = {
     'som_learn_s': {'10': 1.1, '20': 3.9, '30': 8.6},

@@ -12,32 +12,34 @@ import numpy as np
 
 
 @dataclass(frozen=True)
-class CloudRecord:
-    """Organized RGB-D cloud: xyz (H, W, 3) float32 [m] in ``frame_id``, rgb (H, W, 3) uint8."""
+class Stamped:
+    """The header every record starts with: stamp [ns] and the frame of its data."""
 
     stamp_ns: int
     frame_id: str
+
+
+@dataclass(frozen=True)
+class CloudRecord(Stamped):
+    """Organized RGB-D cloud: xyz (H, W, 3) float32 [m] in ``frame_id``, rgb (H, W, 3) uint8."""
+
     xyz: np.ndarray
     rgb: np.ndarray
 
 
 @dataclass(frozen=True)
-class ImuRecord:
+class ImuRecord(Stamped):
     """Body attitude quaternion (x, y, z, w) w.r.t. odom, gyro [rad/s], accel [m/s^2]."""
 
-    stamp_ns: int
-    frame_id: str
     orientation: tuple[float, float, float, float]
     angular_velocity: tuple[float, float, float]
     linear_acceleration: tuple[float, float, float]
 
 
 @dataclass(frozen=True)
-class OdomRecord:
+class OdomRecord(Stamped):
     """base_link pose in odom (position [m], quaternion) and body twist (vx [m/s], wz [rad/s])."""
 
-    stamp_ns: int
-    frame_id: str
     child_frame_id: str
     position: tuple[float, float, float]
     orientation: tuple[float, float, float, float]
@@ -46,11 +48,9 @@ class OdomRecord:
 
 
 @dataclass(frozen=True)
-class BatteryRecord:
+class BatteryRecord(Stamped):
     """Battery voltage [V], current [A] (negative = discharging) and charge percentage [0-1]."""
 
-    stamp_ns: int
-    frame_id: str
     voltage: float
     current: float
     percentage: float

@@ -1,17 +1,10 @@
 """``terrain_som evaluate``: reproduce Faigl and Prágr's evaluation (Tables 2-6, Figs 2, 4, 5).
 
-Data: the simulator's descriptor-level data sets (cached under ``OUT/data``) or any data
-set in the documented layout (``--trails PATH``, see :mod:`terrain_som.eval.datasets`);
-``--zigzag FILE`` takes a ``zigzag.npz``, else the grids are drawn from the given trail.
-Models and metrics: :mod:`terrain_som.eval.protocol`.  Outputs under ``--out``:
-``report.md`` (tables beside the paper's values, then the descriptor profiles side by
-side, :mod:`terrain_som.eval.profiles`), ``report.json`` (every number),
-``fig2_predicted_c2.png``, ``fig4_paths.png``, ``fig5_umatrix.png``.  Exit status: 0 when
-the sanity checks pass, 1 when one fails, 2 on bad input.
-
-Runtime on the 2-core development machine (measured, including data generation):
-``--quick`` 49 s, the full protocol (20 trials, GP subsets 1000 / all, 20 grids) 170 s;
-the report's ``runtime`` line gives the value of each run.
+Data: the simulator's data sets (cached under ``OUT/data``) or ``--trails PATH`` in the
+layout of :mod:`terrain_som.eval.datasets`; ``--zigzag FILE`` takes a ``zigzag.npz``.
+Writes ``report.md``, ``report.json`` and three figures under ``--out``.  Exit status:
+0 when the sanity checks pass, 1 when one fails, 2 on bad input.
+See docs/design/evaluation.md.
 """
 
 from __future__ import annotations
