@@ -236,7 +236,7 @@ def test_simulate_mats_writes_the_lightness_bag(tmp_path):
     from terrain_som.ros import topics
     from terrain_som.ros.bag import bag_info
     from terrain_som.ros.simulate import main
-    from terrain_som.sim.scenarios import MATS_DEMO_GOAL, MATS_DEMO_START, mats_world
+    from terrain_som.sim.scenarios import MATS
 
     out = tmp_path / 'mats'
     assert main(['mats', '--out', str(out), '--duration', '20', '--no-progress']) == 0
@@ -244,9 +244,9 @@ def test_simulate_mats_writes_the_lightness_bag(tmp_path):
     assert info['topics'][topics.absolute(topics.CAMERA_POINTS)]['count'] == 20 * 0.2
     truth = json.loads((out / 'ground_truth.json').read_text())
     assert truth['scenario'] == 'mats'
-    assert truth['demo']['start'] == list(MATS_DEMO_START)
-    assert truth['demo']['goal'] == list(MATS_DEMO_GOAL)
-    world = mats_world(0)
+    assert truth['demo']['start'] == list(MATS.demo_start)
+    assert truth['demo']['goal'] == list(MATS.demo_goal)
+    world = MATS.world(0)
     # the mat: flat, the floor's a*, b*, far darker; on the start-goal line
     mat = world.terrain == terrain_index('black_fabric_floor')
     assert world.terrain_at(3.0, 2.0) == terrain_index('black_fabric_floor')

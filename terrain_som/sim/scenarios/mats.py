@@ -12,23 +12,17 @@ where the cheapest path under the true costs goes round the mat.
 
 from __future__ import annotations
 
-import numpy as np
+from terrain_som.sim.scenarios.walk import Layout, LayoutSimulation
+from terrain_som.sim.world import PatchSpec
 
-from terrain_som.sim.camera import CameraModel
-from terrain_som.sim.robot import CostModel, RobotModel, Route
-from terrain_som.sim.scenarios.walk import WalkSimulation, serpentine, smoothed_route
-from terrain_som.sim.world import PatchSpec, World, build_world
-
-MATS_EXTENT = (0.0, 0.0, 6.0, 4.0)  # x0, y0, x1, y1 [m] in odom
-#: The dark mat: 4 m along the start-goal line, 0.8 m across it.
-MATS_PATCHES: tuple[PatchSpec, ...] = (
-    PatchSpec('black_fabric_floor', 1.0, 1.6, 5.0, 2.4, ('floor', None, 'dark_mat')),
-)
-#: Serpentine route [m]: seven passes (x_from, x_to, y) across the world, the fourth along the
-#: mat's axis; the others keep 0.3 m from its edges, farther than the footprint (0.15 m)
-#: sweeps, so no cycle on the floor pairs its cost with mat cells.
-MATS_ROUTE = serpentine(
-    (
+#: The dark mat lies 4 m along the start-goal line, 0.8 m across it.  The route: seven
+#: passes (x_from, x_to, y), the fourth along the mat's axis; the others keep 0.3 m from
+#: its edges, farther than the footprint (0.15 m) sweeps, so no cycle on the floor pairs
+#: its cost with mat cells.
+MATS = Layout(
+    extent=(0.0, 0.0, 6.0, 4.0),
+    patches=(PatchSpec('black_fabric_floor', 1.0, 1.6, 5.0, 2.4, ('floor', None, 'dark_mat')),),
+    passes=(
         (0.3, 5.7, 0.4),
         (5.7, 0.3, 0.85),
         (0.3, 5.7, 1.3),
@@ -36,43 +30,18 @@ MATS_ROUTE = serpentine(
         (0.3, 5.7, 2.7),
         (5.7, 0.3, 3.15),
         (0.3, 5.7, 3.6),
-    )
+    ),
+    demo_start=(0.3, 2.0),
+    demo_goal=(5.7, 2.0),
 )
-MATS_DEMO_START = (0.3, 2.0)  # [m] odom
-MATS_DEMO_GOAL = (5.7, 2.0)  # [m] odom
 
 
-def mats_world(seed: int) -> World:
-    """Build the lightness scenario's world for ``seed``."""
-    return build_world(list(MATS_PATCHES), MATS_EXTENT, np.random.default_rng([seed, 0]))
-
-
-def mats_route() -> Route:
-    """Build the lightness scenario's smoothed serpentine route."""
-    return smoothed_route(MATS_ROUTE)
-
-
-class MatsSimulation(WalkSimulation):
+class MatsSimulation(LayoutSimulation):
     """The lightness scenario: the mats world, its serpentine route, the RGB-D camera."""
 
     scenario = 'mats'
-    demo_pair = (MATS_DEMO_START, MATS_DEMO_GOAL)
+    layout = MATS
 
 
-def generate_mats(
-    seed: int = 0,
-    duration_s: float | None = None,
-    camera: CameraModel | None = None,
-    robot: RobotModel | None = None,
-    cost_model: CostModel | None = None,
-) -> MatsSimulation:
-    """Create the ``mats`` scenario for ``seed``; ``duration_s`` [s] cuts the route short."""
-    return MatsSimulation(
-        seed,
-        mats_world(seed),
-        mats_route(),
-        duration_s,
-        camera or CameraModel(),
-        robot,
-        cost_model,
-    )
+#: Create the ``mats`` scenario for ``seed``; ``duration_s`` [s] cuts the route short.
+generate_mats = MatsSimulation

@@ -22,7 +22,7 @@ from terrain_som.sim import SIM_VERSION
 from terrain_som.sim.camera import BASE_FRAME, CAMERA_FRAME, ODOM_FRAME, CameraModel, render
 from terrain_som.sim.records import BatteryRecord, CloudRecord, ImuRecord, OdomRecord
 from terrain_som.sim.robot import GAIT_CYCLE_S, CostModel, RobotModel, Route, cycle_signals
-from terrain_som.sim.world import World
+from terrain_som.sim.world import PatchSpec, World, build_world
 
 #: Stamp of the bag start [ns]; a multiple of the 10 s gait window.
 STAMP_ORIGIN_NS = 1_700_000_000 * 1_000_000_000
@@ -50,9 +50,31 @@ def serpentine(passes: tuple[tuple[float, float, float], ...]) -> np.ndarray:
     return np.array([p for x0, x1, y in passes for p in ((x0, y), (x1, y))])
 
 
-def smoothed_route(waypoints: np.ndarray) -> Route:
-    """Return the scenarios' route through ``waypoints``: densified to 0.2 m, smoothed."""
-    return Route(densify(waypoints, 0.2), smoothing=3)
+@dataclass(frozen=True)
+class Layout:
+    """A walk scenario's floor plan in odom [m]: extent, patches, route passes, demo pair.
+
+    ``extent`` is (x0, y0, x1, y1); ``passes`` are the serpentine's (x_from, x_to, y).
+    """
+
+    extent: tuple[float, float, float, float]
+    patches: tuple[PatchSpec, ...]
+    passes: tuple[tuple[float, float, float], ...]
+    demo_start: tuple[float, float]
+    demo_goal: tuple[float, float]
+
+    @property
+    def waypoints(self) -> np.ndarray:
+        """The route's waypoints (2 N, 2) [m]."""
+        return serpentine(self.passes)
+
+    def world(self, seed: int) -> World:
+        """Build the world (geometry and appearance) for ``seed``."""
+        return build_world(list(self.patches), self.extent, np.random.default_rng([seed, 0]))
+
+    def route(self) -> Route:
+        """Build the smoothed serpentine route (waypoints densified to 0.2 m)."""
+        return Route(densify(self.waypoints, 0.2), smoothing=3)
 
 
 @dataclass(frozen=True)
@@ -298,3 +320,28 @@ def write_ground_truth(path: str | Path, truth: dict) -> Path:
         path = path / 'ground_truth.json'
     path.write_text(json.dumps(truth, indent=1))
     return path
+
+
+class LayoutSimulation(WalkSimulation):
+    """The walk over a scenario's :attr:`layout` with the RGB-D camera (default model)."""
+
+    layout: Layout
+
+    def __init__(
+        self,
+        seed: int = 0,
+        duration_s: float | None = None,
+        camera: CameraModel | None = None,
+        robot: RobotModel | None = None,
+        cost_model: CostModel | None = None,
+    ) -> None:
+        super().__init__(
+            seed,
+            self.layout.world(seed),
+            self.layout.route(),
+            duration_s,
+            camera or CameraModel(),
+            robot,
+            cost_model,
+        )
+        self.demo_pair = (self.layout.demo_start, self.layout.demo_goal)
