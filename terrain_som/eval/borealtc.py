@@ -1,25 +1,9 @@
 """BorealTC (a Husky's raw IMU, motor currents, wheel speeds): runs, odometry, the table.
 
-The fixture ``proprioception/borealtc`` (CC0, LaRocque et al., IROS 2024) has, per
-terrain (ASPHALT, FLOORING, SNOW) and run, ``imu_NN.csv`` (100 Hz: time, wx, wy, wz
-[rad/s], ax, ay, az [m/s^2]) and ``pro_NN.csv`` (6.5 Hz: time, curL, curR [A], velL,
-velR [m/s]).  :func:`terrain_som.ros.borealtc.write_borealtc_bag` lays every run one
-after another in one bag (each run starts at a multiple of the 10 s window,
-:data:`RUN_SPACING` after the last one ends) as the nodes' inputs:
-
-- ``sensor_msgs/Imu`` without orientation (``orientation_covariance[0] = -1``, REP-145,
-  the quaternion zero), frame ``base_link``: the raw IMU;
-- ``nav_msgs/Odometry``: vx = (velL + velR) / 2, yaw rate (velR - velL) / track with the
-  Husky A200's track :data:`HUSKY_TRACK` 0.555 m (Clearpath's ``wheel_separation``); the
-  pose is integrated from them (x, y, yaw by the step to each sample);
-- ``sensor_msgs/BatteryState``: 24 V nominal (no voltage is recorded) and current
-  curL + curR: the two sides' motor drivers draw from the one 24 V battery in parallel, so
-  the battery current is their sum (less the electronics' share, not recorded).
-
-:func:`terrain_som.ros.borealtc.gait_costs` replays the bag through the proprioception
-node (in process, deterministic); :func:`terrain_table` gives per terrain the windows,
-mean c1, c2, c3 and, for contrast, c3 of the accelerometer-only roll (``terrain_som
-borealtc``).
+Reads the fixture ``proprioception/borealtc`` (per terrain and run ``imu_NN.csv`` and
+``pro_NN.csv``); :func:`terrain_table` gives per terrain the windows and mean c1 [W],
+c2 [m/s], c3 [rad^2] of the gait costs that ``terrain_som.ros.borealtc`` measures.
+See docs/design/evaluation.md.
 """
 
 from __future__ import annotations

@@ -1,25 +1,10 @@
 """A simulated mission through the ROS-free cores: survey, learn, predict, plan, score.
 
-What each descriptor profile can learn on a simulated world, without DDS or nodes:
-
-1. *Survey*: every cell of the world gets camera-like points (the descriptor-level
-   simulator's model of :func:`terrain_som.sim.scenarios.sample_cell_points`: the point
-   density of the camera seen from a random range of 0.5..1.5 m, depth noise along the
-   viewing ray, the material's colour noise, a lighting gain per cell), integrated into a
-   :class:`terrain_som.core.features.FeatureGrid` (so d_sa and L* are the grid's own).
-   Cheaper than ray-marching camera frames (about 1 s for the yard instead of minutes).
-2. *Learn*: the scenario's gait cycles (:attr:`WalkSimulation.cycles`: the route's arc
-   lengths and the cycle's true (c1, c2, c3) drawn from Table 1) drive an
-   :class:`terrain_som.core.learning.OnlineLearner` of the profile: body poses along
-   the route every 0.5 s of the cycle, ``add_gait_cycle`` at its end (the pairing,
-   trail, incremental updates and refits of the robot).
-3. *Predict*: the costmap core (:func:`terrain_som.core.costmap.predict_cost_grid`, k = 3)
-   on the grid's features with the learned model, and with a *batch* model (one fit of
-   the paper's schedule on the final trail) for comparison.
-4. *Plan and score*: eq. (4) paths (:func:`terrain_som.core.planner.plan`) on the
-   predicted c1 and on the true c1 between the scenario's start and goal; per-terrain
-   mean and spread of the predicted c1, the Spearman rank correlation of the terrains'
-   predicted c1 with Table 1, the terrain types of the model.
+What each descriptor profile can learn on a simulated world without DDS or nodes:
+camera-like points per cell into a feature grid, the scenario's gait cycles into an
+online learner, predicted cost grids (online and batch model), eq. (4) paths on the
+predicted and the true c1.  Costs in SI units, positions in m (odom).
+See docs/design/evaluation.md.
 """
 
 from __future__ import annotations

@@ -1,12 +1,8 @@
 """Data sets of the evaluation: labelled trails T_all, test sets G, zig-zag grids.
 
-By default the simulator's descriptor-level data sets (``terrain_som simulate trails``:
-labelled trail T_all and test set G, cached) and the paper's 380 x 30 zig-zag grids
-(:func:`terrain_som.sim.scenarios.generate_zigzag`, descriptors drawn per cell from T_all
-of the cell's true terrain).  Any data set in the documented layout can be evaluated
-instead: ``trails.npz`` or a directory with ``T_all.csv`` and ``G.csv``, columns
-``s1,s2,s3,a1,a2,c1,c2,c3,label,true_label``; label = index in
-:data:`terrain_som.core.table1.TERRAINS` or -1; true_label -1 if unknown.
+The simulator's data sets (cached) by default, or any data set in the documented layout
+(``trails.npz`` or ``T_all.csv`` + ``G.csv``, :data:`terrain_som.sim.scenarios.DATASET_COLUMNS`).
+See docs/design/evaluation.md.
 """
 
 from __future__ import annotations

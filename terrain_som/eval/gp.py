@@ -1,41 +1,9 @@
 """Gaussian-process cost models of the paper's evaluation: M_GP and M_GP^tt (section 2).
 
-Faigl and Prágr use GPy; we use scikit-learn's ``GaussianProcessRegressor``.  Choices
-(documented because results may differ from GPy's):
-
-* one GP per cost (c1 [W], c2 [m/s], c3 [rad^2]) over the five exteroceptive features
-  d_sa = (s1, s2, s3, a1, a2);
-* inputs are z-scored with the training set's mean / standard deviation (GPy on raw
-  features would need very different length scales per feature); targets are
-  normalised (``normalize_y=True``);
-* kernel ``ConstantKernel * RBF(ARD, one length scale per feature) + WhiteKernel``
-  (``kernel="matern"`` uses a Matern nu = 2.5 instead of the RBF); hyper-parameters are
-  fitted by maximising the log marginal likelihood with L-BFGS-B from one start
-  (``n_restarts_optimizer = 0``, scikit-learn's default optimizer);
-* the predictive standard deviation includes the fitted white noise, like GPy's
-  ``predict`` (``include_likelihood=True``): it is the spread of an observed cost, which
-  is what the 2-sigma test of eq. (2) compares with;
-* ``max_iter`` caps the L-BFGS-B iterations of the hyper-parameter fit (the quick mode
-  uses fewer; a capped fit is counted in ``convergence_warnings_``);
-* ``subset`` caps the number of training descriptors (a seeded random subset) because
-  exact GP training is O(n^3); the evaluation documents the sizes it uses.
-
-M_GP^tt (:class:`TerrainGPModel`) is one :class:`GPCostModel` per labelled terrain; per
-descriptor and cost it returns the prediction of the terrain GP with the lowest
-variance (:func:`select_lowest_variance`).  All terrain GPs share one input scaling
-(the z-score of the whole trail), so their length scales live in the same space.  The
-paper says "the lowest variance of the predicted mean value"; three readings are offered:
-
-* ``select="relative"`` (default): latent-mean variance divided by the GP's prior signal
-  variance, i.e. how much of the prior uncertainty the terrain's training data removed
-  near the descriptor; this makes the rule pick the terrain whose data is closest;
-* ``select="latent"``: absolute latent-mean variance (noise excluded);
-* ``select="predictive"``: absolute noise-included predictive variance.
-
-Measured on the simulator's trails, both absolute readings degenerate: far from its data
-every GP falls back to its prior variance, so the terrain with the smallest cost spread
-(flat floor covered by turf for c1) wins almost everywhere.  Either way the returned std
-is the chosen GP's noise-included predictive std.
+scikit-learn's ``GaussianProcessRegressor`` (the paper: GPy), one GP per cost over the
+z-scored d_sa; the predictive std includes the fitted noise.  M_GP^tt keeps one model
+per terrain and answers with the terrain GP of lowest variance (:data:`SELECT_RULES`).
+Costs in SI units.  See docs/design/evaluation.md.
 """
 
 from __future__ import annotations

@@ -1,16 +1,7 @@
 """Evaluation metrics of the paper: correctness ratio (eq. 2) and summary statistics.
 
-The correctness ratio of Faigl and Prágr counts a prediction as correct when it lies
-within two reference standard deviations of the reference mean,
-
-    R = |{d in G : |predict(d) - mu(d)| <= 2 sigma(d)}| / |G| * 100 %,            (2)
-
-where (mu, sigma) come from the labelled reference M_ref (per-terrain mean and standard
-deviation), from the compound GP M_GP^tt (predictive mean and standard deviation) or,
-for simulated data, from the true per-terrain cost model (Table 1).  R is invariant to
-scaling a cost by a constant, so it is the same for c2 [m/s] and for the paper's
-c2 * 100.  The path-cost difference Delta of Table 4 lives in
-:func:`terrain_som.core.planner.evaluate_on_reference`.
+R [%] counts predictions within two reference standard deviations of the reference mean;
+it is invariant to scaling a cost.  See docs/design/evaluation.md.
 """
 
 from __future__ import annotations

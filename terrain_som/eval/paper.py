@@ -1,12 +1,8 @@
 """Published numbers of Faigl and Prágr, Tables 2-6 and section 4 timings (one place).
 
-Only the evaluation results live here; Table 1 (reference costs) lives in
-:mod:`terrain_som.core.table1`.  Correctness ratios are in % (scale-invariant, so the
-paper's c2 * 100 and c3 * 100 do not matter); path costs are in W * cells (c1 is not
-scaled in the paper).  Model keys are those of :mod:`terrain_som.eval.protocol`:
-``GP_tt`` (M_GP^tt), ``GP`` (M_GP), ``SOM_<n>`` (k = 1) and ``SOM3_<n>`` (k = 3) for
-an n x n lattice, ``clustering_classification`` and ``SOM_classification_10``.
-The paper's Table 2/3 headers print the 30 x 30 SOM as "30 x 20"; it is the 30 x 30 map.
+Correctness ratios in %, path costs in W * cells; model keys as in
+:mod:`terrain_som.eval.protocol`.  Table 1 lives in :mod:`terrain_som.core.table1`.
+See docs/design/evaluation.md.
 """
 
 from __future__ import annotations

@@ -1,22 +1,9 @@
 """The descriptor profiles side by side: what the SOM predicts per terrain with each.
 
-For every profile (``paper`` and ``extended``, :data:`terrain_som.core.descriptor.PROFILES`)
-and every trial (the protocol's trials and seeds, 10 x 10 lattice, the protocol's
-epochs), a SOM of the profile (:func:`terrain_som.core.som.scaled.som_class_for`) is
-fitted on the trail T_all and predicts the test set G with k = 3 (M_SOM3):
-
-- per terrain (G's true terrain), the mean predicted c1 [W] against Table 1 and its
-  spread (sd over the terrain's test descriptors: the within-terrain consistency);
-- Spearman's rank correlation of the seven terrains' mean predicted c1 with Table 1;
-- the number of terrain types that k-means + Davies-Bouldin finds on the prototypes
-  (:func:`terrain_som.core.terrain_clustering.identify_types`; the paper found 8);
-- path Delta [%] of Table 4 on the zig-zag grids (grid g uses trial g mod trials).
-
-Both profiles' data sets describe the same simulated cells and gait cycles
-(:func:`terrain_som.sim.scenarios.generate_trails` with ``profile``; the random draws
-do not depend on it) and the zig-zag grids draw the same cells, so the only difference
-is the descriptor.  External data sets (``--trails``) carry d_sa only: then only the
-paper profile is reported.
+Per profile (``paper``, ``extended``) and trial, a 10 x 10 SOM fitted on T_all predicts
+G with k = 3: per-terrain mean predicted c1 [W] against Table 1, Spearman's rank
+correlation, terrain types, path Delta [%].  Both profiles describe the same simulated
+cells.  See docs/design/evaluation.md.
 """
 
 from __future__ import annotations

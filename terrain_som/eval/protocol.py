@@ -1,24 +1,9 @@
 """The evaluation protocol of Faigl and Prágr (Tables 2-6, Figs. 2, 4, 5), one function per model.
 
-Models (section 2 and 4), learned from T_all:
-
-* ``M_ref``: per-terrain mean / std of each cost of the labelled trail;
-* ``GP_tt`` (M_GP^tt): one GP per terrain and cost; lowest predictive variance wins;
-* ``GP`` (M_GP): one GP per cost over a seeded subset of the unlabelled T_all;
-* ``SOM_<n>`` / ``SOM3_<n>``: n x n SOM, paper schedule (G0 = 10, mu = 0.99,
-  alpha = 0.05, 300 epochs, raw descriptors), k = 1 / k = 3 IDW prediction, one SOM per
-  trial (seed = trial index + 1000 * seed);
-* ``clustering_classification``: k-means + Davies-Bouldin (2..30) on the 8-D trail
-  descriptors; a feature is classified to the nearest cluster mean in d_sa and gets
-  that cluster's mean cost;
-* ``SOM_classification_10``: the same clustering of the 10 x 10 prototypes; a feature
-  gets the mean cost of the cluster of its nearest prototype (in d_sa).
-
-Metrics: correctness ratios (eq. 2) against M_ref on the labelled test descriptors
-(Table 2 top), against M_GP^tt on the labelled ones (Table 2 bottom) and on all of them
-(Table 3), and against the true Table 1 cost model where ``true_label`` is known;
-terrain-type ratios T_{i,l} (eq. 3, Tables 5 and 6); path costs on the zig-zag grids
-with c1 (eq. 4, Table 4; grid g uses the SOM of trial g mod trials); timings.
+Models learned from T_all: ``M_ref``, ``GP_tt``, ``GP``, ``SOM_<n>`` / ``SOM3_<n>``,
+``clustering_classification``, ``SOM_classification_10``; metrics: correctness ratios
+(eq. 2), terrain-type ratios (eq. 3), zig-zag path costs (eq. 4), timings.  Costs in SI
+units.  See docs/design/evaluation.md.
 """
 
 from __future__ import annotations

@@ -1,9 +1,7 @@
 """Typed results of the evaluation protocol; ``report.json`` is :meth:`EvaluationResult.to_json`.
 
-Costs are in SI units (c1 [W], c2 [m/s], c3 [rad^2]); correctness ratios R in % (eq. 2);
-path costs in W * cells (eq. 4, unit cell size); times in s unless a name says ms or us.
-Model keys: ``M_ref``, ``GP_tt`` (M_GP^tt), ``GP`` (M_GP), ``SOM_<n>`` / ``SOM3_<n>``
-(n x n lattice, k = 1 / 3), ``clustering_classification``, ``SOM_classification_<n>``.
+Costs in SI units (c1 [W], c2 [m/s], c3 [rad^2]); R in %; path costs in W * cells; times
+in s unless a name says ms or us.  See docs/design/evaluation.md.
 """
 
 from __future__ import annotations

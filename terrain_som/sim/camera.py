@@ -1,17 +1,10 @@
 """RGB-D camera on the hexapod body: ray-cast organized clouds of the height field.
 
-Mount (base_link -> camera_color_optical_frame), exported as :data:`CAMERA_EXTRINSIC`
-and identical to the feature node's default parameters (config/terrain_som.yaml):
-xyz = (0.12, 0.0, 0.25) m, fixed-axis roll, pitch, yaw = (-130 deg, 0, -90 deg), i.e.
-R = Rz(yaw) Ry(pitch) Rx(roll) as in URDF / ``static_transform_publisher``.  The optical
-frame follows REP-103 (z forward along the optical axis, x right, y down); the optical
-axis points forward and 40 deg below the horizontal.  base_link is on the ground under
-the body centre, so the camera is 0.25 m above the ground.
-
-Defaults: 160 x 120 pixels, 70 deg horizontal field of view (pinhole, square pixels),
-0.2 Hz, range 0.15-2.0 m, depth noise sd = 0.0005 + 0.0015 z^2 m (z = depth along the
-optical axis), per-material no-return probability plus no return at grazing incidence
-(cos < 0.08).  Pixels without a return are NaN in x, y, z (and black).
+Mount base_link -> camera_color_optical_frame (:data:`CAMERA_EXTRINSIC`, the feature
+node's default): 0.25 m above the ground, optical axis 40 deg below the horizontal,
+REP-103 optical frame.  Defaults: 160 x 120 pixels, 70 deg field of view, 0.2 Hz,
+range 0.15-2.0 m; pixels without a return are NaN (and black).  Positions in m.
+See docs/design/sim.md.
 """
 
 from __future__ import annotations

@@ -1,17 +1,9 @@
 """Scenario ``long_walk``: a walk of any length over procedural terrain, far from the origin.
 
-The yard's world is a fine height field (1 cm cells) of a few metres; a walk of hundreds
-of metres needs something cheaper.  Here the ground is flat with small roughness, split
-into square tiles of ``tile`` [m] (default 4 m) whose terrain is drawn from
-:data:`LONG_WALK_TERRAINS` by a hash of the tile index (so it is known everywhere without
-storing anything); a tile's colour is its material's CIELAB mean plus point noise
-(:data:`terrain_som.sim.world.MATERIALS`) and its cost the Table 1 row.
-
-:class:`LongWalk` gives the route (a zig-zag of straight legs from the origin), poses every
-``step`` [m], the RGB-D points the camera of the feature node's default extrinsic would
-see (a ground sector 0.4..2.6 m ahead, in the camera optical frame, sRGB) with the
-map <- camera transform, and per gait cycle the true (c1, c2, c3) of the terrain under
-the robot.  Used by ``terrain_som bench walk`` and the long-walk tests.
+Flat ground split into square tiles (default 4 m) whose terrain is drawn from
+:data:`LONG_WALK_TERRAINS` by a hash of the tile index.  :class:`LongWalk` gives the route,
+poses, the camera's points (optical frame, m; sRGB) and per gait cycle the true
+(c1, c2, c3).  Used by ``terrain_som bench walk``.  See docs/design/sim.md.
 """
 
 from __future__ import annotations

@@ -1,23 +1,9 @@
 """Hexapod gait and proprioceptive signals: power, odometry and IMU attitude.
 
-The proprioceptive cost model takes Table 1 (``terrain_som.core.table1.TABLE1``) as the
-distribution of the per-gait-cycle costs: for every 10 s cycle the targets are drawn as
-
-- c1 [W]     ~ Normal(mean, sd),
-- c2 [m/s]   ~ LogNormal matched to mean and sd (positive),
-- c3 [rad^2] ~ LogNormal matched to mean and sd (positive),
-
-and then instantaneous signals are generated inside the cycle (tripod-gait oscillation
-at ``gait_frequency`` plus white noise, plus the terrain-induced roll/pitch from the
-height field under the feet) and rescaled so that the *sample* mean power at the battery
-rate equals c1, the sample mean forward velocity at the odometry rate equals c2 and the
-sample (population) variance of the roll at the IMU rate equals c3.  The aggregation
-of the streams, not the simulator, thus reproduces the per-cycle costs.
-
-Cycle k covers stamps [t0 + 10 k, t0 + 10 (k+1)) s; samples of a stream of rate f lie at
-t0 + 10 k + (i + 0.5) / f, i.e. never on a window boundary.  Frames: base_link in odom;
-base_link's origin is on the ground under the body centre (its z is the mean foot
-height), x forward, y left, z up; roll/pitch/yaw are ZYX (R = Rz Ry Rx).
+Per 10 s gait cycle the cost targets (c1 [W], c2 [m/s], c3 [rad^2]) are drawn from
+Table 1, and the instantaneous signals are rescaled so that aggregating the streams
+reproduces them.  Frames: base_link in odom (origin on the ground under the body
+centre, x forward, z up); roll/pitch/yaw are ZYX.  See docs/design/sim.md.
 """
 
 from __future__ import annotations

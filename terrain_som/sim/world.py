@@ -1,36 +1,9 @@
-"""Terrain geometry and appearance models, and the world (yard) built from them.
+"""Terrain geometry and appearance models, and the world built from them.
 
-Every terrain of Table 1 is a *base* surface (floor, wooden blocks, slope) with an
-optional *cover* (black fabric, artificial turf) and a *material* giving its colour:
-
-==================== ======= ====== ============
-terrain              base    cover  material
-==================== ======= ====== ============
-flat_floor           floor   -      floor_grey
-black_fabric_floor   floor   fabric black_fabric
-turf_floor           floor   turf   turf
-wooden_blocks        blocks  -      wood
-black_fabric_blocks  blocks  fabric black_fabric
-turf_blocks          blocks  turf   turf
-wooden_slope         slope   -      wood
-==================== ======= ====== ============
-
-Geometry (height field h(x, y) [m] on a fine grid, default 0.01 m):
-
-- floor: 0 plus white millimetre noise (sd 1 mm);
-- blocks: a grid of square wooden blocks (0.12 m) of random heights 0.02 + 0.03 k m
-  (k = 0..3), edges bevelled by 1 cm; a cover drapes them (Gaussian smoothing 2.5 cm
-  for fabric, 1.5 cm for turf);
-- slope: inclined smooth planes at 8 deg, rising along +x to a ridge half-way along the
-  patch and falling again (so a robot walking along x climbs and descends it);
-- fabric cover: +2 mm thickness plus soft wrinkles (a sum of random plane waves of
-  0.1-0.4 m wavelength, about 3 mm amplitude);
-- turf cover: +25 mm pile plus grass-like scatter (uniform +-6 mm per fine cell).
-
-Appearance: a CIELAB colour per material (D65), spatially correlated texture (per fine
-cell), a per-block tint for wood, per-point noise and a per-frame lighting gain on L*;
-converted to sRGB uint8 by :func:`lab_to_rgb` (the inverse of the CIELAB conversion
-that ``terrain_som.core.features.cells.rgb_to_ab`` uses).
+Every terrain of Table 1 is a base surface (floor, blocks, slope) with an optional cover
+(fabric, turf) and a material (CIELAB colour, texture).  Height fields h(x, y) [m] on a
+fine grid (default 0.01 m) in the world (== odom) frame; colours to sRGB uint8 by
+:func:`lab_to_rgb`.  See docs/design/sim.md.
 """
 
 from __future__ import annotations
