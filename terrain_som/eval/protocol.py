@@ -32,7 +32,7 @@ from terrain_som.core.terrain_clustering import (
 from terrain_som.eval.datasets import Dataset
 from terrain_som.eval.gp import GPCostModel, TerrainGPModel
 from terrain_som.eval.metrics import correctness_ratio, mean_std, reference_model
-from terrain_som.eval.paper import PAPER
+from terrain_som.eval.paper import DATASET, PAPER
 from terrain_som.eval.results import (
     ClusterTable,
     DatasetInfo,
@@ -65,9 +65,10 @@ class EvalConfig:
     cluster_n_init: int = 10
     minisom_epochs: int = 5
     seed: int = 0
-    n_trail: int = 2177
-    n_test: int = 4355
-    n_test_labelled: int = 1153
+    # simulated data set sizes: the paper's (section 4)
+    n_trail: int = DATASET['T_all']
+    n_test: int = DATASET['G']
+    n_test_labelled: int = DATASET['G_labelled']
     progress: bool = True
     figures: bool = True
     notes: list[str] = field(default_factory=list)
