@@ -3,17 +3,19 @@
 import csv
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from terrain_som.cli import evaluate
 from terrain_som.core.planner import PAPER_GRID_SHAPE
 from terrain_som.core.table1 import TERRAINS, reference_means, reference_stds
-from terrain_som.eval import cli as evaluate
 from terrain_som.eval.datasets import load_dataset
 from terrain_som.eval.gp import GPCostModel, TerrainGPModel, select_lowest_variance
 from terrain_som.eval.metrics import table_is_consistent
 from terrain_som.eval.protocol import reference_path_evaluation
+
 
 COLUMNS = ('s1', 's2', 's3', 'a1', 'a2', 'c1', 'c2', 'c3', 'label', 'true_label')
 

@@ -4,7 +4,7 @@ yard, mats
     Write a rosbag2 directory PATH (MCAP with zstd chunks by default, sqlite3 on request)
     with /camera/points, /imu/data, /odom and /battery_state and the ground-truth sidecar
     PATH/ground_truth.json (:mod:`terrain_som.ros.simulate`); mats is the lightness
-    scenario (:mod:`terrain_som.sim.mats`).
+    scenario (:mod:`terrain_som.sim.scenarios.mats`).
 trails / zigzag
     Write the descriptor datasets into the directory PATH (``terrain_som.sim.scenarios``).
 """
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
                 out, args.seed, args.storage, args.duration, progress=not args.no_progress
             )
         else:
-            from terrain_som.sim.mats import generate_mats
+            from terrain_som.sim.scenarios import generate_mats
 
             sim = generate_mats(args.seed, args.duration)
             s = write_scenario_bag(out, sim, args.storage, progress=not args.no_progress)
