@@ -3,7 +3,6 @@
 import csv
 import json
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +14,6 @@ from terrain_som.eval.datasets import load_dataset
 from terrain_som.eval.gp import GPCostModel, TerrainGPModel, select_lowest_variance
 from terrain_som.eval.metrics import table_is_consistent
 from terrain_som.eval.protocol import reference_path_evaluation
-
 
 COLUMNS = ('s1', 's2', 's3', 'a1', 'a2', 'c1', 'c2', 'c3', 'label', 'true_label')
 
