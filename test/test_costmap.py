@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from terrain_som.core.costmap import CostScale, predict_cost_grid
+from terrain_som.core.costmap import CostScale, PredictionSettings, predict_cost_grid
 
 
 def reference_knn(prototypes, F, k=3, inputs=slice(0, 5), return_distance=False):
@@ -409,7 +409,7 @@ def test_median_smoothing_removes_speckle_and_keeps_patch_edges():
     novel[0, 11] = True  # novel: keeps its cost, does not vote
     g = _grid_of(c1, novel)
     g.cost[0, 11] = 15.0
-    out = smooth_cost_grid(g, 1, weights=(1.0, 0.0, 0.0))
+    out = smooth_cost_grid(g, PredictionSettings(weights=(1.0, 0.0, 0.0), smoothing_radius=1))
     c = out.costs[..., 0]
     assert c[2, 2] == 10.6 and c[7, 9] == 13.2  # speckles gone
     assert np.all(c[:, :6][np.isfinite(c[:, :6])] == 10.6) and np.all(
@@ -417,11 +417,11 @@ def test_median_smoothing_removes_speckle_and_keeps_patch_edges():
     )
     assert np.isnan(c[5, 0]) and out.cost[0, 11] == 15.0
     np.testing.assert_array_equal(out.cost[~novel], out.costs[..., 0][~novel])  # cost = w . c
-    assert smooth_cost_grid(g, 0) is g
-    lethal = smooth_cost_grid(g, 1, lethal_cost=13.0)
+    assert smooth_cost_grid(g, PredictionSettings()) is g
+    lethal = smooth_cost_grid(g, PredictionSettings(lethal_cost=13.0, smoothing_radius=1))
     assert np.all(np.isinf(lethal.cost[:, 6:][~novel[:, 6:]]))  # re-applied after smoothing
     with pytest.raises(ValueError, match='radius'):
-        smooth_cost_grid(g, -1)
+        PredictionSettings(smoothing_radius=-1)
 
 
 @settings(max_examples=40, deadline=None)
@@ -433,7 +433,8 @@ def test_median_smoothing_stays_within_each_neighbourhood(seed, radius, holes):
     rng = np.random.default_rng(seed)
     c1 = rng.normal(11.0, 1.5, (15, 17))
     c1[rng.random(c1.shape) < holes] = np.nan
-    out = smooth_cost_grid(_grid_of(c1), radius).costs[..., 0]
+    out = smooth_cost_grid(_grid_of(c1), PredictionSettings(smoothing_radius=radius))
+    out = out.costs[..., 0]
     assert np.array_equal(np.isnan(out), np.isnan(c1))
     pad = np.pad(c1, radius, constant_values=np.nan)
     win = np.lib.stride_tricks.sliding_window_view(pad, (2 * radius + 1,) * 2)

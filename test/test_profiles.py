@@ -340,16 +340,19 @@ def test_terrain_map_predicts_a_scaled_model_from_its_message_and_scaler():
     np.testing.assert_allclose(got.costs[known], want.costs[known], rtol=1e-5, atol=1e-5)
     assert np.unique(got.costs[known][:, 0]).size > 10  # per-cell predictions, not one value
     # spatial consistency in the map: the median of the in-process prediction
-    from terrain_som.core.costmap import smooth_cost_grid
+    from terrain_som.core.costmap import PredictionSettings, smooth_cost_grid
 
-    assert tmap.configure(smoothing_radius=1) and tmap.dirty
+    assert tmap.configure(PredictionSettings(smoothing_radius=1)) and tmap.dirty
     smooth = tmap.update().grid
     np.testing.assert_allclose(
-        smooth.costs[known], smooth_cost_grid(want, 1).costs[known], rtol=1e-5, atol=1e-5
+        smooth.costs[known],
+        smooth_cost_grid(want, PredictionSettings(smoothing_radius=1)).costs[known],
+        rtol=1e-5,
+        atol=1e-5,
     )
     assert not np.allclose(smooth.costs[known], got.costs[known])
     with pytest.raises(ValueError, match='smoothing_radius'):
-        tmap.configure(smoothing_radius=-1)
+        tmap.configure(PredictionSettings(smoothing_radius=-1))
 
 
 @pytest.mark.parametrize('name', ['paper', 'extended'])

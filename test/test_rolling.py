@@ -249,9 +249,10 @@ def features_cloud(x0, y0, n=20):
 
 
 def test_terrain_map_follows_the_robot_by_whole_cells():
+    from terrain_som.core.costmap import PredictionSettings
     from terrain_som.core.costmap_window import ModelOutcome, TerrainMap
 
-    tm = TerrainMap(GRID, recentre_margin=1.0, k=1)
+    tm = TerrainMap(GRID, recentre_margin=1.0, settings=PredictionSettings(k=1))
     protos = np.zeros((1, 2, 8))
     protos[..., 5] = [12.0, 13.0]
     protos[0, 1, :5] = 100.0
@@ -274,10 +275,11 @@ def test_terrain_map_follows_the_robot_by_whole_cells():
 
 
 def test_terrain_types_need_the_description_of_the_model_in_use():
+    from terrain_som.core.costmap import PredictionSettings
     from terrain_som.core.costmap_window import ModelOutcome, TerrainMap
     from terrain_som.core.terrain_clustering import TerrainTypes
 
-    tm = TerrainMap(GRID, k=1)
+    tm = TerrainMap(GRID, settings=PredictionSettings(k=1))
     protos = np.zeros((1, 2, 8))
     protos[0, 1, 0] = 1.0  # two prototypes: s1 = 0 and s1 = 1
     protos[..., 5] = 12.0

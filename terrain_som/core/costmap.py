@@ -150,55 +150,85 @@ def _default_predictor() -> Predictor:
 
 
 @dataclass(frozen=True)
-class _Settings:
-    """Validated prediction parameters shared by predict_cost_grid and CostGridPredictor."""
+class PredictionSettings:
+    """The costmap's prediction settings, validated once (ValueError on a bad value).
 
-    k: int
-    weights: np.ndarray
-    threshold: float  # inf = novelty off
-    novel_cost: float  # NaN ('unknown'), cost_max ('max') or +inf ('lethal')
-    lethal: float  # planning costs >= this are impassable (+inf = off)
-    scale: CostScale
-    knn: Predictor
+    ``k`` nearest prototypes (inverse-distance weighted); ``weights`` (w1, w2, w3) of the
+    planning cost; ``novelty_threshold`` (None = off, else finite >= 0, d_sa units) and
+    ``novelty_policy`` ('unknown' | 'max' | 'lethal') for never-experienced terrain;
+    ``scale`` the OccupancyGrid scale; ``lethal_cost`` (None = off) makes planning costs at
+    or above it impassable; ``smoothing_radius`` [cells] of :func:`smooth_cost_grid`.
+    """
 
+    k: int = 3
+    weights: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    novelty_threshold: float | None = None
+    novelty_policy: str = 'unknown'
+    scale: CostScale = CostScale()
+    lethal_cost: float | None = None
+    smoothing_radius: int = 0
 
-def _settings(
-    k: int,
-    weights: tuple[float, float, float],
-    novelty_threshold: float | None,
-    novelty_policy: str,
-    scale: CostScale | None,
-    predictor: Predictor | None,
-    lethal_cost: float | None = None,
-) -> _Settings:
-    if isinstance(k, bool) or int(k) != k or int(k) < 1:
-        raise ValueError(f'k must be a positive integer, got {k!r}')
-    w = np.asarray(weights, dtype=np.float64)
-    if w.shape != (N_COSTS,) or not np.all(np.isfinite(w)):
-        raise ValueError(f'weights must be three finite numbers (w1, w2, w3), got {weights!r}')
-    threshold = math.inf
-    if novelty_threshold is not None:
-        threshold = float(novelty_threshold)
-        if not (math.isfinite(threshold) and threshold >= 0.0):
+    def __post_init__(self) -> None:
+        """Check every setting and store it in its canonical type."""
+        k, r = self.k, self.smoothing_radius
+        if isinstance(k, bool) or int(k) != k or int(k) < 1:
+            raise ValueError(f'k must be a positive integer, got {k!r}')
+        w = np.asarray(self.weights, dtype=np.float64)
+        if w.shape != (N_COSTS,) or not np.all(np.isfinite(w)):
             raise ValueError(
-                f'novelty_threshold must be None or finite >= 0, got {novelty_threshold!r}'
+                f'weights must be three finite numbers (w1, w2, w3), got {self.weights!r}'
             )
-    if novelty_policy not in NOVELTY_POLICIES:
-        raise ValueError(
-            f'novelty_policy must be one of {NOVELTY_POLICIES}, got {novelty_policy!r}'
-        )
-    lethal = math.inf
-    if lethal_cost is not None:
-        lethal = float(lethal_cost)
-        if not math.isfinite(lethal):
-            raise ValueError(f'lethal_cost must be None or finite, got {lethal_cost!r}')
-    scale = scale or CostScale()
-    novel_cost = {'unknown': math.nan, 'max': float(scale.cost_max), 'lethal': math.inf}[
-        novelty_policy
-    ]
-    return _Settings(
-        int(k), w, threshold, novel_cost, lethal, scale, predictor or _default_predictor()
-    )
+        threshold = self.novelty_threshold
+        if threshold is not None:
+            threshold = float(threshold)
+            if not (math.isfinite(threshold) and threshold >= 0.0):
+                raise ValueError(
+                    'novelty_threshold must be None or finite >= 0, '
+                    f'got {self.novelty_threshold!r}'
+                )
+        if self.novelty_policy not in NOVELTY_POLICIES:
+            raise ValueError(
+                f'novelty_policy must be one of {NOVELTY_POLICIES}, got {self.novelty_policy!r}'
+            )
+        lethal = self.lethal_cost
+        if lethal is not None:
+            lethal = float(lethal)
+            if not math.isfinite(lethal):
+                raise ValueError(f'lethal_cost must be None or finite, got {self.lethal_cost!r}')
+        if isinstance(r, bool) or int(r) != r:
+            raise ValueError(f'smoothing_radius must be an integer, got {r!r}')
+        if r < 0:
+            raise ValueError(f'smoothing_radius must be >= 0, got {r!r}')
+        if self.scale is None:
+            object.__setattr__(self, 'scale', CostScale())
+        for name, value in (
+            ('k', int(k)),
+            ('weights', tuple(float(v) for v in w)),
+            ('novelty_threshold', threshold),
+            ('lethal_cost', lethal),
+            ('smoothing_radius', int(r)),
+        ):
+            object.__setattr__(self, name, value)
+
+    def kernel_args(self) -> tuple[np.ndarray, float, float, float]:
+        """(weights (3,), threshold (inf = off), cost of a novel cell, lethal (inf = off))."""
+        novel_cost = {
+            'unknown': math.nan,
+            'max': float(self.scale.cost_max),
+            'lethal': math.inf,
+        }[self.novelty_policy]
+        threshold = math.inf if self.novelty_threshold is None else self.novelty_threshold
+        lethal = math.inf if self.lethal_cost is None else self.lethal_cost
+        return np.asarray(self.weights, dtype=np.float64), threshold, novel_cost, lethal
+
+
+def _settings_of(settings: PredictionSettings | None, fields: dict) -> PredictionSettings:
+    """Return ``settings`` or, without it, PredictionSettings(**fields) (not both)."""
+    if settings is None:
+        return PredictionSettings(**fields)
+    if fields:
+        raise TypeError(f'give settings or its fields, not both ({", ".join(fields)})')
+    return settings
 
 
 def _check_inputs(
@@ -224,21 +254,28 @@ def _check_inputs(
 
 
 def _predict_rows(
-    cfg: _Settings, protos: np.ndarray, flat: np.ndarray, idx: np.ndarray
+    settings: PredictionSettings,
+    knn: Predictor,
+    protos: np.ndarray,
+    flat: np.ndarray,
+    idx: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """k-NN (predictions (n, 3), nearest distances (n,)) of rows ``idx`` of ``flat``."""
     if idx.size == 0:
         return np.empty((0, N_COSTS)), np.empty(0)
     rows = flat if idx.size == flat.shape[0] else _gather(flat, idx)
     inputs = slice(0, flat.shape[1])
-    pred, dist = cfg.knn(protos, rows, k=cfg.k, inputs=inputs, return_distance=True)
+    pred, dist = knn(protos, rows, k=settings.k, inputs=inputs, return_distance=True)
     return (
         np.asarray(pred, dtype=np.float64).reshape(idx.size, N_COSTS),
         np.asarray(dist, dtype=np.float64).reshape(idx.size),
     )
 
 
-def _new_flat_grid(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+FlatGrid = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _new_flat_grid(n: int) -> FlatGrid:
     return (
         np.full((n, N_COSTS), np.nan),
         np.full(n, np.nan),
@@ -247,45 +284,45 @@ def _new_flat_grid(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
     )
 
 
+def _cost_grid(flat_grid: FlatGrid, ny: int, nx: int, scale: CostScale) -> CostGrid:
+    """Return the CostGrid of flat (costs, cost, novelty, novel) arrays of a (ny, nx) grid."""
+    costs, cost, novelty, novel = flat_grid
+    return CostGrid(
+        costs.reshape(ny, nx, N_COSTS),
+        cost.reshape(ny, nx),
+        novelty.reshape(ny, nx),
+        novel.reshape(ny, nx),
+        scale,
+    )
+
+
 def predict_cost_grid(
     feature_image: np.ndarray,
     prototypes: np.ndarray,
-    k: int = 3,
-    weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
-    novelty_threshold: float | None = None,
-    novelty_policy: str = 'unknown',
-    scale: CostScale | None = None,
+    settings: PredictionSettings | None = None,
     predictor: Predictor | None = None,
-    lethal_cost: float | None = None,
+    **fields,
 ) -> CostGrid:
     """Predict (c1, c2, c3) and the planning cost of every cell of a feature image.
 
     ``feature_image`` is (ny, nx, 5) d_sa per cell with NaN (in any feature) for cells
     without features; ``prototypes`` is (M, 8) SOM prototypes (d_sa, c1, c2, c3); any
     other profile's features work the same way (n features, prototypes (M, n + 3)); for a
-    scaled profile pass the scaled image and the model's ``prediction_table``; ``k``
-    nearest prototypes are averaged with inverse-distance weights; ``weights`` are
-    (w1, w2, w3) of the planning cost; ``novelty_threshold`` (None = off, else >= 0, d_sa
-    units) and ``novelty_policy`` ('unknown' | 'max' | 'lethal') handle never-experienced
-    terrain; ``lethal_cost`` (None = off) makes planning costs at or above it impassable;
-    ``scale`` defaults to CostScale().  ``predictor`` replaces
-    :func:`terrain_som.core.som.knn_predict` (same signature) and is only given valid rows.
+    scaled profile pass the scaled image and the model's ``prediction_table``.
+    ``settings`` (or its ``fields`` as keywords; no smoothing here) default to
+    PredictionSettings().  ``predictor`` replaces :func:`terrain_som.core.som.knn_predict`
+    (same signature) and is only given valid rows.
     """
-    cfg = _settings(k, weights, novelty_threshold, novelty_policy, scale, predictor, lethal_cost)
-    image, protos = _check_inputs(feature_image, prototypes, cfg.k)
+    settings = _settings_of(settings, fields)
+    image, protos = _check_inputs(feature_image, prototypes, settings.k)
     ny, nx, _ = image.shape
     flat = image.reshape(-1, image.shape[2])
     valid = _valid_rows(flat)
-    pred, dist = _predict_rows(cfg, protos, flat, valid)
-    costs, cost, novelty, novel = _new_flat_grid(ny * nx)
-    _apply(pred, dist, valid, costs, cost, novelty, novel, *_kernel_args(cfg))
-    return CostGrid(
-        costs.reshape(ny, nx, N_COSTS),
-        cost.reshape(ny, nx),
-        novelty.reshape(ny, nx),
-        novel.reshape(ny, nx),
-        cfg.scale,
-    )
+    knn = predictor or _default_predictor()
+    pred, dist = _predict_rows(settings, knn, protos, flat, valid)
+    grid = _new_flat_grid(ny * nx)
+    _apply(pred, dist, valid, *grid, *settings.kernel_args())
+    return _cost_grid(grid, ny, nx, settings.scale)
 
 
 def model_inputs(feature_image: np.ndarray, model) -> tuple[np.ndarray, np.ndarray]:
@@ -302,8 +339,8 @@ def model_inputs(feature_image: np.ndarray, model) -> tuple[np.ndarray, np.ndarr
 class CostGridPredictor:
     """Incremental :func:`predict_cost_grid`: re-predicts only cells whose features changed.
 
-    Same parameters as :func:`predict_cost_grid`, fixed at construction (make a new
-    predictor when a parameter changes).  :meth:`predict` gives exactly the result of
+    Same arguments as :func:`predict_cost_grid`, fixed at construction (make a new
+    predictor when a setting changes).  :meth:`predict` gives exactly the result of
     :func:`predict_cost_grid` on its arguments; when the prototypes and the grid shape are
     those of the previous call, only cells whose descriptor differs (bitwise, NaN equal
     to NaN) are sent to the k-NN, which makes re-publishing between SOM updates cheap.
@@ -311,28 +348,23 @@ class CostGridPredictor:
 
     def __init__(
         self,
-        k: int = 3,
-        weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
-        novelty_threshold: float | None = None,
-        novelty_policy: str = 'unknown',
-        scale: CostScale | None = None,
+        settings: PredictionSettings | None = None,
         predictor: Predictor | None = None,
-        lethal_cost: float | None = None,
+        **fields,
     ) -> None:
-        """Validate and store the parameters (see :func:`predict_cost_grid`)."""
-        self._cfg = _settings(
-            k, weights, novelty_threshold, novelty_policy, scale, predictor, lethal_cost
-        )
+        """Store the settings (see :func:`predict_cost_grid`)."""
+        self.settings = _settings_of(settings, fields)
+        self._knn = predictor or _default_predictor()
         self._image: np.ndarray | None = None
         self._protos: np.ndarray | None = None
-        self._flat_grid: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._flat_grid: FlatGrid | None = None
         #: Number of cells sent to the k-NN by the last :meth:`predict` call.
         self.last_predicted = 0
 
     def predict(self, feature_image: np.ndarray, prototypes: np.ndarray) -> CostGrid:
         """Cost grid of ``feature_image`` (ny, nx, 5) under ``prototypes`` (M, 8)."""
-        cfg = self._cfg
-        image, protos = _check_inputs(feature_image, prototypes, cfg.k)
+        settings = self.settings
+        image, protos = _check_inputs(feature_image, prototypes, settings.k)
         ny, nx, _ = image.shape
         flat = image.reshape(-1, image.shape[2])
         reuse = (
@@ -350,20 +382,13 @@ class CostGridPredictor:
         else:
             grid = _new_flat_grid(ny * nx)
             todo = _valid_rows(flat)
-        pred, dist = _predict_rows(cfg, protos, flat, todo)
-        _apply(pred, dist, todo, *grid, *_kernel_args(cfg))
+        pred, dist = _predict_rows(settings, self._knn, protos, flat, todo)
+        _apply(pred, dist, todo, *grid, *settings.kernel_args())
         self._image = image.copy()
         self._protos = protos.copy()
         self._flat_grid = grid
         self.last_predicted = int(todo.size)
-        costs, cost, novelty, novel = (a.copy() for a in grid)
-        return CostGrid(
-            costs.reshape(ny, nx, N_COSTS),
-            cost.reshape(ny, nx),
-            novelty.reshape(ny, nx),
-            novel.reshape(ny, nx),
-            cfg.scale,
-        )
+        return _cost_grid(tuple(a.copy() for a in grid), ny, nx, settings.scale)
 
 
 @njit(cache=True)
@@ -391,10 +416,6 @@ def _gather(flat: np.ndarray, idx: np.ndarray) -> np.ndarray:
         for j in range(flat.shape[1]):
             out[r, j] = flat[idx[r], j]
     return out
-
-
-def _kernel_args(cfg: _Settings) -> tuple:
-    return cfg.weights, cfg.threshold, cfg.novel_cost, cfg.lethal
 
 
 @njit(cache=True)
@@ -454,31 +475,23 @@ def _valid_mask(flat, idx):
     return out
 
 
-def smooth_cost_grid(
-    grid: CostGrid,
-    radius: int,
-    weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
-    lethal_cost: float | None = None,
-) -> CostGrid:
+def smooth_cost_grid(grid: CostGrid, settings: PredictionSettings) -> CostGrid:
     """Median of each predicted cost over the known cells of a (2r+1)^2 window.
 
-    Spatial consistency: a cell's (c1, c2, c3) become the medians over the predicted,
-    non-novel cells within ``radius`` cells (itself included); unknown and novel cells are
-    left as they are and do not vote.  The planning cost is recomputed with ``weights``
-    (costs at or above ``lethal_cost`` impassable), as :func:`predict_cost_grid` does.
-    ``radius`` 0 returns ``grid`` itself.  A median keeps a patch's edge where a mean
-    would blur it (README: measured on the yard).
+    Spatial consistency: with r = ``settings.smoothing_radius``, a cell's (c1, c2, c3)
+    become the medians over the predicted, non-novel cells within r cells (itself
+    included); unknown and novel cells are left as they are and do not vote.  The planning
+    cost is recomputed with the settings' weights and lethal cost, as
+    :func:`predict_cost_grid` does.  r = 0 returns ``grid`` itself.  A median keeps a
+    patch's edge where a mean would blur it.
     """
-    if isinstance(radius, bool) or int(radius) != radius or radius < 0:
-        raise ValueError(f'radius must be a non-negative integer, got {radius!r}')
-    if radius == 0:
+    if settings.smoothing_radius == 0:
         return grid
-    w = np.asarray(weights, dtype=np.float64)
-    if w.shape != (N_COSTS,) or not np.all(np.isfinite(w)):
-        raise ValueError(f'weights must be three finite numbers (w1, w2, w3), got {weights!r}')
-    lethal = math.inf if lethal_cost is None else float(lethal_cost)
+    w, _, _, lethal = settings.kernel_args()
     voting = np.isfinite(grid.costs[..., 0]) & ~grid.novel
-    costs, cost = _median_costs(grid.costs, grid.cost, voting, int(radius), w, lethal)
+    costs, cost = _median_costs(
+        grid.costs, grid.cost, voting, settings.smoothing_radius, w, lethal
+    )
     return CostGrid(costs, cost, grid.novelty, grid.novel, grid.scale)
 
 

@@ -30,12 +30,18 @@ ROS-free; the node converts messages.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from terrain_som.core.costmap import CostGrid, CostGridPredictor, CostScale, smooth_cost_grid
+from terrain_som.core.costmap import (
+    CostGrid,
+    CostGridPredictor,
+    CostScale,
+    PredictionSettings,
+    smooth_cost_grid,
+)
 from terrain_som.core.descriptor import DescriptorProfile, get_profile
 from terrain_som.core.features.cloud import feature_image, from_array
 from terrain_som.core.grid import GridGeometry, RollingWindow
@@ -87,24 +93,15 @@ class TerrainMap:
         self,
         geometry: GridGeometry,
         recentre_margin: float | None = None,
-        k: int = 3,
-        weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
-        novelty_threshold: float | None = None,
-        novelty_policy: str = 'unknown',
-        scale: CostScale | None = None,
-        lethal_cost: float | None = None,
+        settings: PredictionSettings | None = None,
         profile: str | DescriptorProfile | None = None,
-        smoothing_radius: int = 0,
     ) -> None:
         #: The descriptor profile of the features and the model (default ``paper``).
         self.profile = get_profile(profile)
         margin = 0.0 if recentre_margin is None else recentre_margin
         self.window = RollingWindow(geometry, margin, recentre_margin is not None)
-        self._settings: dict[str, Any] | None = None
-        self._smoothing = 0
-        self.configure(
-            k, weights, novelty_threshold, novelty_policy, scale, lethal_cost, smoothing_radius
-        )
+        self.settings: PredictionSettings | None = None
+        self.configure(settings or PredictionSettings())
         self._features: np.ndarray | None = None  # latest features cloud (structured)
         self._prototypes: np.ndarray | None = None  # (M, profile.dim), descriptor units
         self._checksum: int | None = None
@@ -114,45 +111,19 @@ class TerrainMap:
         self._info_types: tuple[int, TerrainTypes] | None = None  # (checksum, types)
         self.dirty = False
 
-    def configure(
-        self,
-        k: int = 3,
-        weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
-        novelty_threshold: float | None = None,
-        novelty_policy: str = 'unknown',
-        scale: CostScale | None = None,
-        lethal_cost: float | None = None,
-        smoothing_radius: int = 0,
-    ) -> bool:
-        """Set the prediction parameters (run-time changes); True if they changed.
-
-        ValueError on a bad value (see :func:`terrain_som.core.costmap.predict_cost_grid`;
-        ``smoothing_radius`` [cells]: :func:`terrain_som.core.costmap.smooth_cost_grid`).
-        """
-        if isinstance(smoothing_radius, bool) or int(smoothing_radius) != smoothing_radius:
-            raise ValueError(f'smoothing_radius must be an integer, got {smoothing_radius!r}')
-        if smoothing_radius < 0:
-            raise ValueError(f'smoothing_radius must be >= 0, got {smoothing_radius!r}')
-        settings = dict(
-            k=int(k),
-            weights=tuple(float(w) for w in weights),
-            novelty_threshold=novelty_threshold,
-            novelty_policy=novelty_policy,
-            scale=scale or CostScale(),
-            lethal_cost=lethal_cost,
-        )
-        if settings == self._settings and smoothing_radius == self._smoothing:
+    def configure(self, settings: PredictionSettings) -> bool:
+        """Take the prediction settings (run-time changes); True if they changed."""
+        if settings == self.settings:
             return False
-        self._predictor = CostGridPredictor(**settings)  # validates
-        self._settings, self._pred_k = settings, settings['k']
-        self._smoothing = int(smoothing_radius)
+        self.settings = settings
+        self._predictor = CostGridPredictor(settings)
         self.dirty = True
         return True
 
     @property
     def scale(self) -> CostScale:
         """The OccupancyGrid scale in use."""
-        return self._settings['scale']
+        return self.settings.scale
 
     @property
     def geometry(self) -> GridGeometry:
@@ -287,14 +258,10 @@ class TerrainMap:
             image = (image.astype(np.float64) - centre[:nf]) / scale[:nf]
             table = table.copy()
             table[:, :nf] = (table[:, :nf] - centre[:nf]) / scale[:nf]
-        k = min(self._settings['k'], len(table))
-        if k != self._pred_k:  # fewer prototypes than k (or back to k)
-            self._pred_k = k
-            self._predictor = CostGridPredictor(**{**self._settings, 'k': k})
-        grid = self._predictor.predict(image, table)
-        grid = smooth_cost_grid(
-            grid, self._smoothing, self._settings['weights'], self._settings['lethal_cost']
-        )
+        k = min(self.settings.k, len(table))
+        if k != self._predictor.settings.k:  # fewer prototypes than k (or back to k)
+            self._predictor = CostGridPredictor(replace(self.settings, k=k))
+        grid = smooth_cost_grid(self._predictor.predict(image, table), self.settings)
         types, legend = None, ()
         if self._types is not None:
             types = cell_types(image, table, self._types.labels)

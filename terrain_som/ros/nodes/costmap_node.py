@@ -25,7 +25,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Float32MultiArray, String
 from visualization_msgs.msg import MarkerArray
 
-from terrain_som.core.costmap import CostScale
+from terrain_som.core.costmap import CostScale, PredictionSettings
 from terrain_som.core.costmap_window import ModelOutcome, TerrainMap
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import (
@@ -48,7 +48,7 @@ class CostmapNode(TerrainSomNode):
     def setup(self) -> None:
         p = self.params
         self.map = TerrainMap(
-            grid_geometry(p), recentre_margin(p), profile=p['descriptor'], **self._settings()
+            grid_geometry(p), recentre_margin(p), self._settings(), p['descriptor']
         )
         self.last_grid = None
         self.last_products = None
@@ -71,10 +71,10 @@ class CostmapNode(TerrainSomNode):
         self.watch_inputs('features', 'model', 'odom')
         self.set_status(WARN, 'waiting for features and a model')
 
-    def _settings(self) -> dict:
-        """Prediction parameters now (they may change at run time)."""
+    def _settings(self) -> PredictionSettings:
+        """Prediction settings of the parameters now (they may change at run time)."""
         p = self.params
-        return dict(
+        return PredictionSettings(
             k=p['k'],
             weights=(p['weight_c1'], p['weight_c2'], p['weight_c3']),
             novelty_threshold=p['novelty_threshold'] or None,
@@ -142,7 +142,7 @@ class CostmapNode(TerrainSomNode):
         self.accept('odom')
 
     def update(self) -> None:
-        self.map.configure(**self._settings())
+        self.map.configure(self._settings())
         if not self.map.dirty:
             return
         products = self.map.update()
