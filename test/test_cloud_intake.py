@@ -40,8 +40,8 @@ def plane(t: float, colour=(0, 200, 0), frame='odom'):
 
 def cells(node) -> np.ndarray:
     """The grid's cell features as a structured array; the grid is emptied."""
-    arr = to_array(node.grid.descriptors(radius=0))
-    node.grid.reset()
+    arr = to_array(node.map.grid.descriptors(radius=0))
+    node.map.grid.reset()
     return arr
 
 
@@ -86,7 +86,7 @@ def test_a_busy_worker_keeps_the_newest_frame_and_counts_the_replaced_ones():
         gate.set()
         assert node.wait_integrated(20.0)
         assert node.counters['cloud.integrated'] == 2
-        assert node._data_stamp.sec == 24  # the newest pending frame was integrated
+        assert node.map.data_stamp.sec == 24  # the newest pending frame was integrated
 
 
 def test_malformed_bytes_are_refused_before_the_worker_and_counted():

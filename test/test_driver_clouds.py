@@ -224,13 +224,13 @@ def test_feature_node_gives_the_same_features_for_every_driver_layout_over_dds(k
             if layout == 'big_endian':
                 g.wait_for(lambda n=node: n.counters['cloud.malformed'] == 1, 20, 'the refusal')
                 assert node.counters['cloud.integrated'] == 0
-                assert node.grid.counters['frames'] == 0
+                assert node.map.grid.counters['frames'] == 0
                 continue
             g.wait_for(lambda o=out: len(o) > 0, 20, f'features of the {layout} cloud')
             got[layout] = pointcloud2_to_array(out[0]).reshape(-1).copy()
             stamp = out[0].header.stamp
             assert (stamp.sec, stamp.nanosec) == (10, 100_000_000)  # the cloud's stamp
-            c = node.grid.counters
+            c = node.map.grid.counters
             assert c['accepted'] == 640 * 480 - n_bad, layout
             assert c['zero'] == (n_bad if layout == 'realsense_ordered' else 0), layout
     ref = got['depth_image_proc']

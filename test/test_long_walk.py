@@ -142,9 +142,9 @@ def test_five_nodes_work_60_m_from_the_odom_origin(tmp_path):
 
         # features 60 m out
         fnode = nodes['feature_node']
-        fs = fnode.grid.descriptors()
+        fs = fnode.map.grid.descriptors()
         assert fs.centres[:, 0].min() > 30.0 and fs.centres[:, 0].max() > 62.0
-        assert fnode.grid.counters['moves'] >= 3
+        assert fnode.map.grid.counters['moves'] >= 3
         # the learner paired cycles out there
         stamps, X = learner.trail()
         assert len(X) > 300 and stamps.max() > t0 + 290.0

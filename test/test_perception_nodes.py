@@ -85,10 +85,10 @@ def test_feature_node_survives_bad_clouds_and_publishes_valid_features():
         assert c['odom.invalid'] == 1
         assert c.get('cloud.error', 0) == 0  # nothing escaped as an exception
         # the 2-million-point cloud over 60 m: the part outside the 40 m grid is refused
-        gc = node.grid.counters
+        gc = node.map.grid.counters
         assert gc['outside'] > 0 and gc['accepted'] > 0
         assert gc['outside'] == pytest.approx(2e6 * (1 - (40 / 60) ** 2), rel=0.01)
-        node.grid.reset()
+        node.map.grid.reset()
         time.sleep(0.5)  # let any publication of the old grid arrive first
         out.clear()
         pub.publish(plane_cloud(colour=(0, 200, 0)))
@@ -143,7 +143,7 @@ def test_feature_node_places_camera_clouds_with_odometry():
             m.pose.pose.position.x = 2.0 + 0.1 * k
             m.pose.pose.orientation.w = 1.0
             odom.publish(m)  # one at a time: the node keeps the newest pose (depth 1)
-            g.wait_for(lambda n=k + 1: len(node.placer.poses) == n, 20, 'odometry buffered')
+            g.wait_for(lambda n=k + 1: len(node.map.placer.poses) == n, 20, 'odometry buffered')
         cloud = plane_cloud(frame='base_link', t=100.0)  # plane at x in 1..1.4 of base_link
         pub.publish(cloud)
         g.wait_for(lambda: len(out) > 0, 20, 'features')
@@ -171,13 +171,13 @@ def test_clouds_ahead_of_odometry_wait_and_only_the_newest_are_kept():
         for t in stamps:
             node.on_cloud(plane_cloud(frame='base_link', t=t))
         assert WAITING_CLOUDS == 2
-        assert node.placer.held_stamps == pytest.approx([100.3, 100.4])
+        assert node.map.placer.held_stamps == pytest.approx([100.3, 100.4])
         assert node.counters['cloud.stale'] == 2 and node.counters['cloud.integrated'] == 0
         odom(100.35)  # the older held cloud becomes placeable: integrated
         assert node.counters['cloud.integrated'] == 1
-        assert node.placer.held_stamps == pytest.approx([100.4])
+        assert node.map.placer.held_stamps == pytest.approx([100.4])
         odom(100.5)
-        assert node.counters['cloud.integrated'] == 2 and not node.placer.held
+        assert node.counters['cloud.integrated'] == 2 and not node.map.placer.held
 
 
 def test_run_time_publish_rate_change_retimes_the_timer():

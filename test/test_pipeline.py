@@ -83,8 +83,8 @@ def test_perception_nodes_turn_simulator_streams_into_true_costs_and_features(sh
             30,
             'clouds integrated',
         )
-        g.wait_for(lambda: not fnode._dirty, 30, 'the last cloud published')
-        n_cells = int(np.sum(fnode.grid.descriptors().complete))
+        g.wait_for(lambda: not fnode.map.dirty, 30, 'the last cloud published')
+        n_cells = int(np.sum(fnode.map.grid.descriptors().complete))
         g.wait_for(
             lambda: feats and feats[-1].width * feats[-1].height == n_cells,
             30,

@@ -483,12 +483,12 @@ def test_camera_parameters_change_where_clouds_land():
 
     with RosGraph({FeatureNode: {}}) as g:
         node = g.node(FeatureNode)
-        node.placer.add_odometry(10.0, (1.0, 2.0, 0.0), (0.0, 0.0, 0.0, 1.0))
-        before = node.placer.place(10.0, 'camera_optical_frame', None)
+        node.map.placer.add_odometry(10.0, (1.0, 2.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+        before = node.map.placer.place(10.0, 'camera_optical_frame', None)
         from rclpy.parameter import Parameter
 
         node.set_parameters([Parameter('camera_z', value=0.75)])
-        after = node.placer.place(10.0, 'camera_optical_frame', None)
+        after = node.map.placer.place(10.0, 'camera_optical_frame', None)
     assert before.outcome is after.outcome is PlaceOutcome.PLACED
     assert after.transform[2, 3] - before.transform[2, 3] == pytest.approx(0.5)
 

@@ -507,15 +507,15 @@ def test_feature_node_places_clouds_through_tf2_ros(fake_tf2_ros, context):
     by_params, _ = run_on_bus(context, CAMERA)
     node = make(FeatureNode, context, {**FEATURE_PARAMS, **CAMERA})
     try:
-        assert isinstance(node.tf, Tf2Source) and node.placer.transforms is node.tf
+        assert isinstance(node.tf, Tf2Source) and node.map.placer.transforms is node.tf
         assert FakeListener.made == [(node.tf.buffer, node, False)]
         node.tf.buffer.set('base_link', 'camera_optical', *extrinsic_tf(moved))
         for m in odometry_messages():
             node.on_odom(m)
 
         def cells():
-            arr = to_array(node.grid.descriptors(radius=0))
-            node.grid.reset()
+            arr = to_array(node.map.grid.descriptors(radius=0))
+            node.map.grid.reset()
             return np.sort(arr, order=['x', 'y'])
 
         node.on_cloud(ground_cloud())
@@ -533,7 +533,7 @@ def test_feature_node_places_clouds_through_tf2_ros(fake_tf2_ros, context):
         node.tf.buffer.fail_with = 'Lookup would require extrapolation into the past'
         node.on_cloud(ground_cloud())
         assert node.counters['cloud.unplaced'] == 1 and node.counters['cloud.integrated'] == 2
-        assert len(node.grid.descriptors(radius=0)) == 0
+        assert len(node.map.grid.descriptors(radius=0)) == 0
     finally:
         destroy(node)
 
@@ -545,10 +545,10 @@ def test_feature_node_without_any_tf_uses_the_parameters(monkeypatch, context):
     monkeypatch.setitem(sys.modules, 'tf2_msgs', None)
     node = make(FeatureNode, context, {**FEATURE_PARAMS, **CAMERA})
     try:
-        assert node.tf is None and node.placer.transforms is None
+        assert node.tf is None and node.map.placer.transforms is None
         for m in odometry_messages():
             node.on_odom(m)
-        placement = node.placer.place(CLOUD_T, 'camera_optical', None)
+        placement = node.map.placer.place(CLOUD_T, 'camera_optical', None)
         assert placement.extrinsic == 'parameters'
     finally:
         destroy(node)
@@ -825,8 +825,8 @@ for m in h.odometry_messages():
 
 def place():
     node.on_cloud(h.ground_cloud())
-    arr = to_array(node.grid.descriptors(radius=0))
-    node.grid.reset()
+    arr = to_array(node.map.grid.descriptors(radius=0))
+    node.map.grid.reset()
     return {{k: np.unique(np.round(arr[k].astype(float), 4)).tolist() for k in 'xyz'}}
 
 out['static'] = place()

@@ -1,39 +1,11 @@
-"""The feature grid: per-cell point statistics of RGB-D clouds, and their d_sa features.
+"""The feature grid: per-cell sufficient statistics of RGB-D points, and their features.
 
-Each grid cell keeps *sufficient statistics* of the points that fell into it (point
-count, sums of x, y, z and of their outer products, count and sums of CIELAB a*, b*),
-so that cells seen in many frames, and the union of several cells, are combined exactly
-(up to floating-point rounding) instead of averaging per-frame features.  The features
-are those of :mod:`terrain_som.core.features.shape` (s1, s2, s3) and
-:mod:`terrain_som.core.features.colour` (a1, a2); a cloud without colour updates the
-shape statistics only, and a cell whose points never had colour has a1 = a2 = NaN.
-
-Cells are those of :class:`terrain_som.core.grid.GridGeometry` (one rounding rule for
-the whole project); arrays are row-major (row = iy, col = ix), the order of
-nav_msgs/OccupancyGrid data.
-
-Numerical stability
-    Sums are stored relative to a per-cell reference point (the cell centre in x, y and
-    the first z seen in the cell), so millimetre-scale eigenvalues survive in float64
-    even tens of metres from the origin.
-
-Bounded memory
-    The grid has a fixed extent (default 40 m x 40 m = 400 x 400 cells at 0.1 m, about
-    20 MB, centred on the map origin unless an origin is given; use
-    ``FeatureGrid.centred_on`` to centre it where the robot starts).  Points outside it
-    are refused and counted in ``counters['outside']``.  :meth:`FeatureGrid.move_to`
-    moves it by whole cells (the rolling window of
-    :class:`terrain_som.core.grid.RollingWindow`), keeping the statistics of the cells
-    still inside.  The extent is capped at ``MAX_CELLS`` cells.
-
-Validity
-    A point is invalid with a NaN/inf coordinate or at exactly (0, 0, 0) (what ordered
-    RealSense clouds put for "no depth"); :meth:`FeatureGrid.integrate_cloud` also
-    leaves out points closer than ``min_range`` or farther than ``max_range`` from the
-    sensor.  Each is counted.  A cell is *valid* when it has at least ``min_points``
-    points and finite shape features; it is *complete* when additionally at least
-    ``min_points`` of its points had colour (so a1, a2 are defined).  Only complete
-    cells give a full d_sa.
+Each cell of a :class:`terrain_som.core.grid.GridGeometry` (map frame, metres; arrays
+row-major, row = iy, col = ix) keeps point count, sums of x, y, z and their outer
+products (relative to the cell centre and the first z seen) and CIELAB sums, so cells
+seen in many frames, and unions of cells, combine exactly.  Features are those of
+:mod:`~terrain_som.core.features.shape` and :mod:`~terrain_som.core.features.colour`.
+Validity rules, bounded memory and the rolling window: docs/design/features.md.
 """
 
 from __future__ import annotations
@@ -54,6 +26,7 @@ from terrain_som.core.features.colour import (
     CBRT_LUT,
     LINEAR_LUT,
     M_LAB,
+    colour_layout,
     lab_lab,
     unpack_word,
 )
@@ -155,6 +128,15 @@ def _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, has_ab, lum, has_l)
         row[_SL] += lum
 
 
+@njit(cache=True, inline='always')
+def _read_point(xyz, i):
+    """Point ``i`` of ``xyz`` as float64 (x, y, z) and whether all three are finite."""
+    x = np.float64(xyz[i, 0])
+    y = np.float64(xyz[i, 1])
+    z = np.float64(xyz[i, 2])
+    return x, y, z, np.isfinite(x) and np.isfinite(y) and np.isfinite(z)
+
+
 @njit(cache=True, nogil=True)
 def _integrate_map_points(xyz, ab, has_ab, lum, has_l, stats, x0, y0, res, nx, ny):
     """Accumulate map-frame points; returns (accepted, invalid, outside)."""
@@ -162,24 +144,17 @@ def _integrate_map_points(xyz, ab, has_ab, lum, has_l, stats, x0, y0, res, nx, n
     bad = 0
     out = 0
     for i in range(xyz.shape[0]):
-        x = np.float64(xyz[i, 0])
-        y = np.float64(xyz[i, 1])
-        z = np.float64(xyz[i, 2])
-        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)):
+        x, y, z, ok = _read_point(xyz, i)
+        if not ok:
             bad += 1
             continue
         c, ix, iy = cell_index(x, y, x0, y0, res, nx, ny)
         if c < 0:
             out += 1
             continue
-        a = 0.0
-        b = 0.0
-        li = 0.0
-        if has_ab:
-            a = np.float64(ab[i, 0])
-            b = np.float64(ab[i, 1])
-        if has_l:
-            li = np.float64(lum[i])
+        a = np.float64(ab[i, 0]) if has_ab else 0.0
+        b = np.float64(ab[i, 1]) if has_ab else 0.0
+        li = np.float64(lum[i]) if has_l else 0.0
         _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, has_ab, li, has_l)
         acc += 1
     return acc, bad, out
@@ -203,10 +178,8 @@ def _integrate_cloud(
     out = 0
     far = 0
     for i in range(xyz.shape[0]):
-        px = np.float64(xyz[i, 0])
-        py = np.float64(xyz[i, 1])
-        pz = np.float64(xyz[i, 2])
-        if not (np.isfinite(px) and np.isfinite(py) and np.isfinite(pz)):
+        px, py, pz, ok = _read_point(xyz, i)
+        if not ok:
             bad += 1
             continue
         r2 = px * px + py * py + pz * pz
@@ -229,14 +202,24 @@ def _integrate_cloud(
         b = 0.0
         li = 0.0
         if mode == 1:
-            u = packed[i]
-            r8, g8, b8 = unpack_word(u)
+            r8, g8, b8 = unpack_word(packed[i])
             li, a, b = lab_lab(lut[r8], lut[g8], lut[b8], cbrt_lut, m_lab)
         elif mode == 2:
             li, a, b = lab_lab(lut[rgb8[i, 0]], lut[rgb8[i, 1]], lut[rgb8[i, 2]], cbrt_lut, m_lab)
         _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, mode != 0, li, mode != 0)
         acc += 1
     return acc, bad, zero, close, out, far
+
+
+def _cell_stats(ref, n, sums, S2, nab, sab, nl, sl) -> CellStats:
+    """CellStats of sums (K, 3) and second moments (K, 3, 3) taken about ``ref`` (K, 3)."""
+    with np.errstate(invalid='ignore', divide='ignore'):
+        d = sums / n[:, None]
+    d[n == 0] = 0.0
+    scatter = S2 - n[:, None, None] * d[:, :, None] * d[:, None, :]
+    mean = ref + d
+    mean[n == 0] = np.nan
+    return CellStats(n, mean, scatter, nab, sab, nl, sl)
 
 
 # --------------------------------------------------------------------------------------
@@ -430,24 +413,7 @@ class FeatureGrid:
             t = np.asarray(translation, dtype=np.float64).reshape(3)
             if not np.all(np.isfinite(t)):
                 raise ValueError(f'translation must be finite, got {translation}')
-        u = np.zeros(1, dtype=np.uint32)
-        rgb8 = np.zeros((1, 3), dtype=np.uint8)
-        mode = 0
-        if rgb is not None:
-            c = np.asarray(rgb)
-            if c.dtype == np.uint8 and c.shape[-1:] == (3,):
-                rgb8, mode = c.reshape(-1, 3), 2
-                n_col = rgb8.shape[0]
-            elif c.dtype in (np.float32, np.uint32, np.int32):
-                u, mode = c.view(np.uint32).reshape(-1), 1
-                n_col = u.shape[0]
-            else:
-                raise ValueError(
-                    f'colour must be packed float32 rgb / uint32 rgba or '
-                    f'(N, 3) uint8, got {c.dtype} {c.shape}'
-                )
-            if n_col != p.shape[0]:
-                raise ValueError(f'colour has {n_col} values for {p.shape[0]} points')
+        mode, u, rgb8 = colour_layout(rgb, p.shape[0])
         x0, y0 = self._geo.origin
         acc, bad, zero, close, out, far = _integrate_cloud(
             p,
@@ -487,20 +453,12 @@ class FeatureGrid:
             c = self._geo.check_cells(cells)
             flat = c[:, 0] * self._nx + c[:, 1]
         s = self._stats[flat]
-        n = s[:, _N]
         ref = np.column_stack([self._geo.centres(self._geo.unflat(flat)), s[:, _ZREF]])
-        sums = s[:, [_SX, _SY, _SZ]]
-        S2 = s[:, _SECOND].reshape(-1, 3, 3)
-        with np.errstate(invalid='ignore', divide='ignore'):
-            d = sums / n[:, None]
-        d[n == 0] = 0.0
-        scatter = S2 - n[:, None, None] * d[:, :, None] * d[:, None, :]
-        mean = ref + d
-        mean[n == 0] = np.nan
-        return CellStats(
-            n.copy(),
-            mean,
-            scatter,
+        return _cell_stats(
+            ref,
+            s[:, _N].copy(),
+            s[:, [_SX, _SY, _SZ]],
+            s[:, _SECOND].reshape(-1, 3, 3),
             s[:, _NAB].copy(),
             s[:, [_SA, _SB]].copy(),
             s[:, _NL].copy(),
@@ -561,13 +519,7 @@ class FeatureGrid:
                 nl[ok] += s[:, _NL]
                 sl[ok] += s[:, _SL]
         ref = np.column_stack([self._geo.centres(c) if k else np.zeros((0, 2)), zc])
-        with np.errstate(invalid='ignore', divide='ignore'):
-            d = sums / n[:, None]
-        d[n == 0] = 0.0
-        scatter = S2 - n[:, None, None] * d[:, :, None] * d[:, None, :]
-        mean = ref + d
-        mean[n == 0] = np.nan
-        return CellStats(n, mean, scatter, nab, sab, nl, sl)
+        return _cell_stats(ref, n, sums, S2, nab, sab, nl, sl)
 
     def descriptors(self, cells=None, radius: int = 0) -> FeatureSet:
         """Features of the given cells (K, 2) (iy, ix), or of all valid cells if None.
@@ -585,15 +537,7 @@ class FeatureGrid:
         if cells is None:
             keep = np.all(np.isfinite(d[:, SHAPE_SLICE]), axis=1)
             c, d = c[keep], d[keep]
-            st = CellStats(
-                st.count[keep],
-                st.mean[keep],
-                st.scatter[keep],
-                st.count_ab[keep],
-                st.sum_ab[keep],
-                st.count_l[keep],
-                st.sum_l[keep],
-            )
+            st = st.take(keep)
         centres = np.empty((len(c), 3))
         centres[:, :2] = self._geo.centres(c) if len(c) else np.zeros((0, 2))
         centres[:, 2] = st.mean[:, 2]

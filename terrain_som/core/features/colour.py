@@ -203,3 +203,31 @@ def rgb8_to_ab(rgb, lut, cbrt_lut, m_lab, out):
         a, b = lab_ab(lut[rgb[i, 0]], lut[rgb[i, 1]], lut[rgb[i, 2]], cbrt_lut, m_lab)
         out[i, 0] = a
         out[i, 1] = b
+
+
+def colour_layout(rgb: np.ndarray | None, n: int) -> tuple[int, np.ndarray, np.ndarray]:
+    """(mode, packed (n,) uint32, rgb8 (n, 3) uint8) of a cloud's colour for n points.
+
+    mode 0: no colour (``rgb`` None), 1: packed float32 ``rgb`` / uint32 ``rgba``
+    (0x??RRGGBB), 2: (..., 3) uint8 R, G, B; the unused array is a 1-row placeholder.
+    ValueError on another dtype or a count other than ``n``.
+    """
+    u = np.zeros(1, dtype=np.uint32)
+    rgb8 = np.zeros((1, 3), dtype=np.uint8)
+    if rgb is None:
+        return 0, u, rgb8
+    c = np.asarray(rgb)
+    if c.dtype == np.uint8 and c.shape[-1:] == (3,):
+        rgb8, mode = c.reshape(-1, 3), 2
+        n_col = rgb8.shape[0]
+    elif c.dtype in (np.float32, np.uint32, np.int32):
+        u, mode = c.view(np.uint32).reshape(-1), 1
+        n_col = u.shape[0]
+    else:
+        raise ValueError(
+            f'colour must be packed float32 rgb / uint32 rgba or (N, 3) uint8, '
+            f'got {c.dtype} {c.shape}'
+        )
+    if n_col != n:
+        raise ValueError(f'colour has {n_col} values for {n} points')
+    return mode, u, rgb8

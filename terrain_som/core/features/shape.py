@@ -20,7 +20,7 @@ combine exactly (parallel-variance formula) instead of averaging per-frame featu
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -151,6 +151,15 @@ class CellStats:
             self.sum_ab.sum(axis=0)[None],
             None if self.count_l is None else np.array([float(self.count_l.sum())]),
             None if self.sum_l is None else np.array([float(self.sum_l.sum())]),
+        )
+
+    def take(self, which: np.ndarray) -> CellStats:
+        """Statistics of the sets selected by ``which`` (a mask or indices of the K sets)."""
+        return CellStats(
+            *(
+                None if v is None else v[which]
+                for v in (getattr(self, f.name) for f in fields(self))
+            )
         )
 
     def covariance(self) -> np.ndarray:

@@ -34,7 +34,6 @@ rate from its DDS sequence numbers or stamps against the frames that arrive).
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections import deque
@@ -45,11 +44,10 @@ from typing import Any
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import PointCloud2
 
-from terrain_som.core.features import FeatureGrid
 from terrain_som.core.features.cloud import to_array
+from terrain_som.core.features.feature_map import FeatureMap
 from terrain_som.core.features.placement import CloudPlacer, Placement, PlaceOutcome
 from terrain_som.core.frame_rate import FrameLossCheck, StampThrottle
-from terrain_som.core.grid import RollingWindow
 from terrain_som.core.poses import pose_matrix_xyz_rpy
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import ConversionError, stamp_to_seconds
@@ -158,17 +156,15 @@ class FeatureNode(TerrainSomNode):
     def setup(self) -> None:
         p = self.params
         self.map_frame = p['map_frame']
-        self.grid = FeatureGrid.from_geometry(grid_geometry(p), p['min_points'])
         self.tf = tf_source(self)
-        margin = recentre_margin(p)
-        self.window = RollingWindow(self.grid.geometry, margin or 0.0, margin is not None)
-        self.placer = CloudPlacer(
+        placer = CloudPlacer(
             self.map_frame,
             self._extrinsic(),
             p['odom_buffer'],
             base_frame=p['base_frame'],
             transforms=self.tf,
         )
+        self.map = FeatureMap(grid_geometry(p), p['min_points'], placer, recentre_margin(p))
         self._extrinsic_used = None
         self.get_logger().info(
             f'camera extrinsic: from TF ({self.tf.kind}) where it knows the cloud frame, else '
@@ -177,10 +173,6 @@ class FeatureNode(TerrainSomNode):
             else 'camera extrinsic: the camera_* parameters (no TF here: neither tf2_ros nor '
             'tf2_msgs can be imported)'
         )
-        self._dirty = False
-        self._data_stamp = None  # header stamp of the newest cloud integrated
-        # the grid is integrated in the worker and moved / read here
-        self._grid_lock = threading.Lock()
         self.throttle = StampThrottle(p['integrate_rate'])
         self.loss = FrameLossCheck()
         self._cloud_frames = 0  # raw frames received over DDS
@@ -229,20 +221,19 @@ class FeatureNode(TerrainSomNode):
 
     def apply_parameters(self, changed: dict) -> None:
         if 'min_points' in changed:
-            with self._grid_lock:
-                self.grid.min_points = int(changed['min_points'])
+            self.map.min_points = int(changed['min_points'])
         if 'integrate_rate' in changed:
             self.throttle.rate = float(changed['integrate_rate'])
         if 'odom_buffer' in changed:
-            self.placer.poses.span = float(changed['odom_buffer'])
+            self.map.placer.poses.span = float(changed['odom_buffer'])
         if any(name.startswith('camera_') for name in changed):
-            self.placer.base_T_sensor = self._extrinsic()
+            self.map.placer.base_T_sensor = self._extrinsic()
 
     def effective(self, name: str):
         if name == 'min_points':
-            return self.grid.min_points
+            return self.map.min_points
         if name == 'odom_buffer':
-            return self.placer.poses.span
+            return self.map.placer.poses.span
         if name == 'integrate_rate':
             return self.throttle.rate
         if name in CAMERA_PARAMETERS:
@@ -253,17 +244,13 @@ class FeatureNode(TerrainSomNode):
         if not self.odometry_frames_ok(msg):
             return
         pp, q = msg.pose.pose.position, msg.pose.pose.orientation
-        accepted, ready = self.placer.add_odometry(
+        accepted, ready = self.map.observe_odometry(
             stamp_to_seconds(msg.header.stamp), (pp.x, pp.y, pp.z), (q.x, q.y, q.z, q.w)
         )
         if not accepted:
             self.warn_throttled('odom.invalid', 'odometry with NaN/inf pose or zero quaternion')
             return
         self.accept('odom')
-        if self.window.update(pp.x, pp.y) is not None:
-            with self._grid_lock:
-                self.grid.move_to(self.window.geometry)
-                self._dirty = True
         for frame, placement in ready:
             self._hand_over(frame, placement)
 
@@ -318,7 +305,7 @@ class FeatureNode(TerrainSomNode):
             self.warn_throttled('cloud.empty', 'cloud with no valid point in range')
             return
         frame = _Frame(msg, background and self.worker is not None)
-        placement = self.placer.place(t, header.frame_id, frame)
+        placement = self.map.place(t, header.frame_id, frame)
         if placement.stale is not None:
             self.warn_throttled('cloud.stale', 'cloud dropped: newer ones wait for odometry')
         if placement.outcome is not PlaceOutcome.WAITING:
@@ -370,10 +357,6 @@ class FeatureNode(TerrainSomNode):
         transforms into the map frame and accumulates shape and CIELAB statistics.  Any
         driver layout of :func:`~terrain_som.ros.pointcloud.cloud_xyz_rgb` is read.
         """
-        with self._grid_lock:
-            self._integrate_locked(msg, placement)
-
-    def _integrate_locked(self, msg: Any, placement: Placement) -> None:
         try:
             xyz, rgb = cloud_xyz_rgb(msg)
         except ConversionError as exc:  # check_cloud refused these already
@@ -385,31 +368,27 @@ class FeatureNode(TerrainSomNode):
                 f'clouds of {msg.header.frame_id!r} placed with the extrinsic from '
                 f'{placement.extrinsic}'
             )
-        in_map = msg.header.frame_id == self.map_frame
-        accepted = self.grid.integrate_cloud(
+        accepted = self.map.integrate(
             xyz,
             rgb,
-            transform=placement.transform,
-            max_range=math.inf if in_map else self.params['max_range'],
-            min_range=0.0 if in_map else self.params['min_range'],
+            placement,
+            msg.header.frame_id == self.map_frame,
+            self.params['max_range'],
+            self.params['min_range'],
+            stamp_to_seconds(msg.header.stamp),
+            msg.header.stamp,
         )
         if accepted == 0:
             self.warn_throttled('cloud.empty', 'cloud with no valid point in range')
             return
         self.counters['cloud.integrated'] += 1
         self.accept('cloud')
-        self._dirty = True
-        t = stamp_to_seconds(msg.header.stamp)
-        if self._data_stamp is None or t > stamp_to_seconds(self._data_stamp):
-            self._data_stamp = msg.header.stamp
 
     def publish(self) -> None:
-        with self._grid_lock:
-            if not self._dirty:
-                return
-            self._dirty = False
-            descriptors = self.grid.descriptors(radius=self.params['support_radius'])
-            stamp = self._data_stamp
+        taken = self.map.take_features(self.params['support_radius'])
+        if taken is None:
+            return
+        descriptors, stamp = taken
         arr = to_array(descriptors, self.params['descriptor'])
         self.pub.publish(array_to_pointcloud2(arr, frame_id=self.map_frame, stamp=stamp))
         self.counters['features.published'] += 1
@@ -454,7 +433,7 @@ class FeatureNode(TerrainSomNode):
         return level, message
 
     def diagnostic_values(self) -> dict:
-        values = {f'grid.{k}': v for k, v in getattr(self.grid, 'counters', {}).items()}
+        values = {f'grid.{k}': v for k, v in getattr(self.map.grid, 'counters', {}).items()}
         r = self.loss.rates()
         if r is not None:
             values['cloud.received_hz'] = f'{r.received:.2f}'
