@@ -1,22 +1,10 @@
 """Body attitude from a raw IMU (gyro + accelerometer), for c3 when an Imu has no orientation.
 
-Most IMUs on small robots publish rates and specific force only (RealSense D435i/D455,
-``imu/data_raw`` of MEMS drivers): ``orientation_covariance[0] = -1`` (REP-145) and the
-orientation zero or identity.  Roll from the accelerometer alone is useless on a moving
-vehicle (vibration: 100-1000x the roll variance of a filter), so the roll is fused here
-from gyro and accelerometer by the x-io Fusion AHRS (``imufusion``, C, about 4 us per
-sample): a complementary filter that integrates the gyro and pulls the estimate towards
-gravity with the proportional ``gain`` (Fusion's default 0.5; higher follows the
-accelerometer more, and so its vibration).  Conventions: NWU world (z up), quaternions
-(x, y, z, w) as in geometry_msgs; gyro [rad/s] and accelerometer [m/s^2] as in
-sensor_msgs/Imu, converted here to Fusion's deg/s and g.
-
-One filter per IMU frame (``header.frame_id``).  A filter restarts when its stamps go
-backwards or leave a gap longer than ``max_dt`` seconds (a bag restarted, a driver
-stalled): it is then initialised from that sample's accelerometer (roll and pitch of
-gravity, yaw 0) and runs Fusion's start-up (3 s in which the gain ramps from 10 down to
-``gain``), so the first seconds after a restart follow the accelerometer more closely
-(see docs/raw_imu.md for the bias this gives c3).
+The roll is fused from gyro [rad/s] and accelerometer [m/s^2] by the x-io Fusion AHRS
+(``imufusion``, a complementary filter with proportional ``gain``), one filter per IMU
+frame; NWU world (z up), quaternions (x, y, z, w).  A filter restarts when its stamps go
+backwards or leave a gap longer than ``max_dt`` seconds.  Details: docs/raw_imu.md and
+docs/design/proprioception.md.
 """
 
 from __future__ import annotations

@@ -1,34 +1,11 @@
 """Traversal-cost grid predicted from terrain features with the learned SOM, and its scaling.
 
-Every grid cell that has an exteroceptive descriptor d_sa = (s1, s2, s3, a1, a2) gets the
-SOM's k-nearest-prototype prediction of the costs (c1 [W], c2 [m/s], c3 [rad^2]), as
-M_SOM_k of Faigl and Prágr (k = 3 is the paper's best).  The planning cost is c1 by
-default or the weighted sum w1 * c1 + w2 * c2 + w3 * c3 (the paper suggests combining
-costs; note that c2 is a velocity, so a cost that favours fast terrain needs w2 < 0).
-
-Novelty: a cell whose descriptor is farther than ``novelty_threshold`` (Euclidean, in the
-SOM's d_sa input space, same units as the features) from every prototype is terrain the
-robot has never experienced; its prediction is an extrapolation.  With
-``novelty_policy='unknown'`` such cells get an unknown planning cost (NaN, published -1),
-with ``'max'`` they get ``cost_max`` (pessimistic but walkable: the planner avoids them
-where it can), with ``'lethal'`` they are impassable (+inf, published 100).  The predicted
-(c1, c2, c3) are kept in :attr:`CostGrid.costs` either way.  ``lethal_cost`` (None = off)
-makes every cell whose planning cost is at least that value impassable too.
-
-The planning cost is published as nav_msgs/OccupancyGrid values by :class:`CostScale`,
-in the range Nav2 reads as graded costs: walkable cells get
-value = round(occupancy_max * (cost - cost_min) / (cost_max - cost_min)) clipped to
-0..occupancy_max (default 99: Nav2's StaticLayer reads at most 251 and its KeepoutFilter
-251, below INSCRIBED 253); 100 is reserved for impassable cells (+inf: LETHAL 254 in
-Nav2); -1 is unknown.  ``cost_min`` / ``cost_max`` / ``occupancy_max`` are shared with
-the planner, which de-scales with :meth:`CostScale.from_occupancy` (100 -> impassable).
-Grids are (row, col) = (y index, x index), the row-major order of OccupancyGrid.data
-(``values.ravel()``).
-
-:class:`CostGridPredictor` gives the same result incrementally: with unchanged prototypes
-only cells whose features changed since the previous call are re-predicted.
-
-ROS-free (numpy and numba); the k-NN engine is :func:`terrain_som.core.som.knn_predict`.
+Every cell with a descriptor d_sa gets the SOM's k-nearest-prototype prediction of
+(c1 [W], c2 [m/s], c3 [rad^2]) (M_SOM_k of Faigl and Prágr); the planning cost is the
+weighted sum w . c; novel cells (far from every prototype) follow ``novelty_policy``.
+:class:`PredictionSettings` holds the settings, :class:`CostScale` maps costs to
+nav_msgs/OccupancyGrid values (walkable 0..occupancy_max, 100 impassable, -1 unknown).
+Grids are (row, col) = (y, x), map frame.  Specification: docs/design/costmap.md.
 """
 
 from __future__ import annotations

@@ -1,30 +1,9 @@
 """The costmap node's core: the predicted cost grid and the terrain-type grid of the window.
 
-:class:`TerrainMap` keeps the latest cell features (map-frame cell centres and d_sa), the
-latest SOM prototypes and the terrain types of those prototypes, and a grid that follows
-the robot (:class:`terrain_som.core.grid.RollingWindow`, or a fixed grid).  Each
-:meth:`TerrainMap.update` gives :class:`MapProducts` on the current grid:
-
-- the cost grid (:class:`terrain_som.core.costmap.CostGrid`; with ``smoothing_radius``
-  r > 0 each cost is the median over the predicted cells within r cells,
-  :func:`terrain_som.core.costmap.smooth_cost_grid`) and its OccupancyGrid values
-  (:class:`terrain_som.core.costmap.CostScale`: walkable 0..occupancy_max, 100 impassable,
-  -1 unknown);
-- the terrain type of every seen cell (its nearest prototype's type on d_sa, -1 unseen)
-  and the legend (type number, mean c1 [W] of its prototypes, cells of that type).
-
-Terrain types come with the model description (``model_info``); they are used only when
-its ``checksum`` equals the checksum of the prototypes in use, so a description never
-labels another model's prototypes.
-
-Descriptor profiles: the map is built for one profile (:mod:`terrain_som.core.descriptor`);
-its model has ``profile.dim`` values per prototype, in descriptor units.  A scaled profile
-(``extended``) also needs the model's scaler, which comes in the description (``scaler``:
-centre and scale of every dimension, the learner's
-:class:`terrain_som.core.som.scaled.FeatureScaler`), again matched by checksum: the map
-predicts once both are there, with the features and the prototypes' features scaled and
-the costs in W (what :func:`terrain_som.core.costmap.model_inputs` does in process).
-ROS-free; the node converts messages.
+:class:`TerrainMap` keeps the latest cell features, SOM prototypes (descriptor units),
+their terrain types and scaler (both matched to the prototypes by checksum), on a grid
+that follows the robot (map frame, metres); :meth:`TerrainMap.update` gives
+:class:`MapProducts`.  ROS-free; the node converts messages (docs/design/costmap.md).
 """
 
 from __future__ import annotations

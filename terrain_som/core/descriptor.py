@@ -1,25 +1,11 @@
 """The descriptor layout: field names, dimensions and slices, in one place.
 
-A training descriptor of the paper is d = (d_sa, c1, c2, c3) with the exteroceptive part
-d_sa = (s1, s2, s3, a1, a2):
-
-- s1, s2, s3: linearity, planarity, scattering of the cell's point covariance
-  (dimensionless, in [0, 1]);
-- a1, a2: mean CIELAB a*, b* of the cell's points (CIELAB units);
-- c1 [W] mean power, c2 [m/s] mean forward velocity, c3 [rad^2] roll variance over one
-  gait cycle.
-
-Every module that names descriptor fields, counts them or slices a descriptor uses the
-names below; the /terrain_som/features point layout (:data:`FEATURE_CLOUD_DTYPE`) is
-built from them too.
-
-Descriptor profiles (:data:`PROFILES`): ``paper`` is d = (d_sa, c1, c2, c3) exactly as
-above, unnormalised (the paper's protocol).  ``extended`` adds three features the
-feature grid computes from the same points (:data:`EXTRA_FEATURE_FIELDS`: mean CIELAB
-lightness l1, roughness r1, inclination n1), d = (s1, s2, s3, a1, a2, l1, r1, n1, c1, c2,
-c3), and its SOM works on every dimension scaled to zero mean and unit variance by
-statistics learned from the trail, with prototype costs calibrated on the trail
-(:class:`terrain_som.core.som.scaled.ScaledSelfOrganizingMap`).
+The paper's training descriptor is d = (d_sa, c1, c2, c3), d_sa = (s1, s2, s3, a1, a2):
+shape features (dimensionless, [0, 1]) and mean CIELAB a*, b*; c1 [W] mean power,
+c2 [m/s] mean forward velocity, c3 [rad^2] roll variance per gait cycle.  Profiles
+(:data:`PROFILES`): ``paper`` (d as above, unnormalised) and ``extended`` (+ lightness
+l1, roughness r1, inclination n1; its SOM works on scaled dimensions).  The nodes'
+profile is the ``descriptor`` parameter (config/terrain_som.yaml).
 """
 
 from __future__ import annotations
@@ -150,7 +136,8 @@ class DescriptorProfile:
         return c, s
 
 
-#: The descriptor profiles by name; ``paper`` is the default of every node.
+#: The descriptor profiles by name (:func:`get_profile` of None is ``paper``; the nodes
+#: use the ``descriptor`` parameter, config/terrain_som.yaml).
 PROFILES: dict[str, DescriptorProfile] = {
     'paper': DescriptorProfile('paper', FEATURE_FIELDS, False),
     'extended': DescriptorProfile('extended', ALL_FEATURE_FIELDS, True),

@@ -1,25 +1,11 @@
 """Frame rates of a sensor stream: frames lost in transport, and a cap on integration.
 
-:class:`StampThrottle` keeps frames at most ``rate`` Hz apart by their stamps (the
-feature node's integrate_rate: frames dropped before their points are read).
-
-Frames lost between a publisher and us: the stream's own rate against what arrives.
-
-A camera driver on Fast DDS defaults loses most multi-megabyte frames in transport and
-says nothing (measured: 30 of 1,800 clouds in 60 s reached the feature node).
-:class:`FrameLossCheck` sees it from the frames that do arrive:
-
-- the rate the publisher produces, from the DDS publication sequence numbers (each
-  writer numbers its samples 1, 2, 3 ...: (last - first) samples over the stamps' span),
-  or without them (in-process replay) from the short end of the stamp gaps (the 10th
-  percentile: with moderate loss many consecutive frames still arrive; it needs stamps
-  that jitter by less than about 10 % of the period, and misses heavy loss);
-- the rate received: frames that arrived over the same span of *stamps*.
-
-Both are counted in the data's own time (the header stamps), not on an arrival clock,
-so a burst of late deliveries, a paused replay or use_sim_time (a bag at any rate)
-change neither.  A stamp going backwards or a sequence number that does not increase
-(a replay restarting, a new writer) starts the estimate afresh.
+:class:`StampThrottle` keeps frames at most ``rate`` Hz apart by their stamps [s].
+:class:`FrameLossCheck` compares the rate the publisher produces (from DDS sequence
+numbers, or the short end of the stamp gaps) with the rate received, both over the
+span of the frames' stamps (not an arrival clock); a stamp going backwards or a
+sequence number that does not increase starts afresh.  Details:
+docs/design/features.md.
 """
 
 from __future__ import annotations

@@ -1,28 +1,12 @@
 """The one grid geometry of terrain_som: world (map frame) <-> cell, centres, queries, sweeps.
 
-Every grid of the project (the feature grid, the costmap, the learner's pairing grid, the
-planner's grid, the simulator's rasters) is a :class:`GridGeometry`: square cells of
-``resolution`` [m], ``origin`` (x0, y0) [m] = the corner of cell (0, 0) in the map frame,
-``shape`` (ny, nx).  Cells are indexed (row, col) = (iy, ix), row-major, the order of
-nav_msgs/OccupancyGrid data (flat index = ix + iy * nx).
-
-One rounding rule, used everywhere (numpy methods and the numba kernels alike)::
-
-    ix = floor((x - x0) / resolution),   iy = floor((y - y0) / resolution)
-
-computed by :func:`cell_coordinate` (one correctly rounded division, so a point exactly
-on a cell boundary belongs to the cell above it, whichever code path asks).  A cell
-centre is ``x0 + (ix + 0.5) * resolution``.
-
-:class:`FootprintSweep` is the exact swept-disc query of the learner: the cells whose
-centres a disc of radius r covers while its centre moves along a polyline.
-
-:class:`RollingWindow` makes a grid of fixed shape follow the robot, as costmap_2d's
-rolling window does: when the robot comes within ``margin`` [m] of an edge, the window
-re-centres on the robot's cell, moving its origin by whole cells along the lattice of
-the initial origin (``x0 + k * resolution``), so every grid that follows the same poses
-has the same cells, and a consumer sees the origin change by whole cells only.
-:func:`shift_grid` moves the contents of a per-cell array with the window.
+Every grid of the project is a :class:`GridGeometry`: square cells of ``resolution`` [m],
+``origin`` (x0, y0) [m] the corner of cell (0, 0), ``shape`` (ny, nx), indexed
+(row, col) = (iy, ix) row-major as nav_msgs/OccupancyGrid; one rounding rule
+ix = floor((x - x0) / resolution) (:func:`cell_coordinate`) everywhere.
+:class:`FootprintSweep` is the learner's swept-disc query; :class:`RollingWindow` makes a
+grid follow the robot by whole cells of the initial lattice (:func:`shift_grid` moves
+per-cell arrays with it).  Details: docs/design/costmap.md.
 """
 
 from __future__ import annotations

@@ -1,31 +1,11 @@
 """Optimal 8-connected grid path planning with the move cost of eq. (4) of the paper.
 
-Faigl and Prágr plan on a grid map whose cells carry a traversal cost c (the mean power
-c1 [W] in the paper).  Moving between two 8-connected neighbour cells v1, v2 costs
-
-    c(v1, v2) = (c(v1) + c(v2)) / 2 * ||v1 - v2||,                                  (4)
-
-with ||v1 - v2|| = 1 for a side move and sqrt(2) for a diagonal move, times the cell
-``resolution`` (so path costs are in W * cells for resolution 1, W * m for a resolution in
-m).  The optimum is found with Dijkstra's algorithm; the engine is scikit-image's
-``graph.MCP_Geometric``, which uses exactly this move cost (measured: ~0.4 s for a
-1000 x 1000 grid corner to corner).
-
-Cell values:
-
-- finite and >= 0: traversal cost;
-- NaN: unknown, handled by the ``unknown`` parameter ('impassable', or a cost to assume);
-- +inf, -inf or negative: impassable (an obstacle).
-
-Diagonal moves are allowed between any two passable diagonal neighbours, even if both
-side cells are impassable (the graph of eq. (4); no corner-cutting rule in the paper).
-
-Grids are indexed (row, col) = (y index, x index), as in nav_msgs/OccupancyGrid whose
-``origin`` is the corner of cell (0, 0) in the map frame (an unrotated origin is assumed);
-map points <-> cells are :class:`terrain_som.core.grid.GridGeometry`'s.
-
-This module is ROS-free; the planner node turns a non-'ok' :class:`PlanResult` into an
-empty nav_msgs/Path and a warning.
+Moving between neighbour cells v1, v2 costs (c(v1) + c(v2)) / 2 * ||v1 - v2|| times the
+cell ``resolution`` [m]; Dijkstra via scikit-image's ``graph.MCP_Geometric``.  Cells:
+finite >= 0 a cost, NaN unknown (the ``unknown`` parameter), +-inf or negative
+impassable.  Grids are (row, col) = (y, x), map frame (the cells of
+:class:`~terrain_som.core.grid.GridGeometry`).  :class:`ReplanPolicy` is the node's
+replanning rule.  Specification: docs/design/planner.md.
 """
 
 from __future__ import annotations

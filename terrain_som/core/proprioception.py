@@ -1,69 +1,11 @@
 """Proprioceptive traversal costs (c1, c2, c3) per gait cycle from stamped sensor streams.
 
-Three streams are cut into consecutive windows of ``window_length`` seconds (default
-10 s, one gait cycle of the hexapod) by their *header stamps*, never by arrival time,
-so a replay at any speed, in bursts, or with the streams interleaved in any order gives
-identical results.  Per complete window:
-
-- c1 [W]     sample mean of |voltage * current| (BatteryState)
-- c2 [m/s]   sample mean of twist.linear.x (Odometry, body frame forward velocity)
-- c3 [rad^2] population variance (ddof = 0) of the body roll (Imu orientation)
-
-c1 and c2 are plain sample means, not time-weighted; streams are assumed to be sampled
-at a roughly constant rate.
-
-Windows
-    Window k covers stamps [k * L, (k + 1) * L) (L = window_length), i.e. windows are
-    aligned to multiples of L in stamp time, so boundaries do not depend on which
-    stream's first message arrives first.  The first window considered is the one that
-    holds the earliest first stamp of the three streams, fixed once every stream has
-    delivered a sample.  A window is *complete* when every stream has delivered a
-    sample stamped at or after its end; only then is it published or dropped, so its
-    result is the same whatever the order in which the streams arrive (a replay at full
-    speed over DDS delivers a slow stream's samples long after the others': the
-    executor takes one message per subscription and turn, so the 10 Hz battery runs
-    ahead of the 50 Hz IMU in stamp time; the windows wait for the IMU).
-
-Silent streams
-    Waiting is bounded by *arrival* time, never by how far another stream's stamps are
-    ahead (that lead is what out-of-step delivery produces).  :meth:`tick` advances the
-    arrival clock (the node calls it periodically: wall time over DDS, bag time in the
-    in-process replay, so that one stays deterministic); a stream that has delivered
-    nothing for more than ``stream_timeout`` seconds of it is *silent*, and the windows
-    that every other stream has passed are closed without it (``silent_closures``): one
-    it leaves a gap in is dropped with the reason ``silent`` (``dropped_silent``, the
-    message names the stream and its last stamp).  A stream that never started is
-    silent ``stream_timeout`` after the first sample of any stream.  Memory stays
-    bounded by ``max_buffered`` samples: beyond it the oldest window is closed with
-    what it holds (``overflow_closures``).
-
-Drops (each with a counter, ``last_drop_reason`` and a log line)
-    - ``dropped_invalid``: in some stream more than ``max_invalid_fraction`` of the
-      samples are invalid (NaN/inf values, zero-norm quaternion, NaN current or
-      voltage).  Below the tolerance, invalid samples are simply left out.  A
-      BatteryState whose current is unknown (NaN, as the message defines it) gives
-      "power samples unknown": no power is ever made up.
-    - ``dropped_gap``: some stream has a gap longer than ``max_gap`` seconds between
-      consecutive valid samples, or between a window edge and its first/last valid
-      sample (so a stream that starts or ends inside a window drops it; samples
-      sparser than ``max_gap``, e.g. a 0.5 Hz battery, drop every window: power is
-      never interpolated).
-    - ``dropped_silent``: the gap above is left by a silent stream (see above).
-    - ``dropped_still``: the straight-line distance between the first and last valid
-      odometry positions of the window is below ``min_distance`` (the robot stood
-      still).  Net displacement rather than path length, because odometry jitter of a
-      standing robot adds up along a path.  The paper's hexapod walks at only
-      0.016-0.023 m/s, i.e. about 0.2 m per 10 s cycle, hence the default 0.02 m.
-
-    The checks run in that order; the first failing one names the drop.
-
-Late samples and time jumps
-    A sample stamped before the start of the oldest open window belongs to a window
-    already closed: it is dropped and counted in ``late_samples``.  A sample stamped
-    more than ``time_jump`` seconds before the newest stamp of its own stream means the
-    time jumped backwards (a bag restarted): all buffers and windows are reset
-    (``time_resets``) and aggregation starts again from that sample.  Until another
-    stream also jumps back, its samples from the old time line are ignored as late.
+Battery, odometry and IMU samples are cut into windows of ``window_length`` seconds
+aligned to multiples of it by their *header stamps* (never arrival time, so any replay
+speed or interleaving gives the same result).  Per complete window: c1 [W] mean
+|voltage * current|, c2 [m/s] mean twist.linear.x, c3 [rad^2] population variance of
+the body roll.  Silent streams, drops, late samples and time jumps:
+docs/design/proprioception.md.
 """
 
 from __future__ import annotations

@@ -1,15 +1,8 @@
 """The seven terrain types of the paper and their reference traversal costs (Table 1).
 
-This module is the single place in the code base that holds Table 1 of Faigl and
-Prágr ("On Unsupervised Learning of Traversal Cost and Terrain Types Identification
-using Self-Organizing Maps").  The paper prints c2 and c3 multiplied by 100; here they
-are stored in SI units (c2 in m/s, c3 in rad^2), i.e. divided by 100.
-
-Cost indicators, computed over one 10 s gait cycle:
-
-- c1: mean instantaneous power [W]
-- c2: mean forward velocity [m/s]
-- c3: variance of the body roll angle [rad^2]
+The single place that holds Table 1 of Faigl and Prágr, in SI units (the paper prints
+c2 and c3 times 100): c1 [W] mean power, c2 [m/s] mean forward velocity, c3 [rad^2]
+roll variance, over one 10 s gait cycle.
 """
 
 from __future__ import annotations

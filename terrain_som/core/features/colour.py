@@ -1,16 +1,9 @@
 """Colour: packed PCL/ROS colours and sRGB -> CIELAB a*, b* (features a1, a2) and L* (l1).
 
-Packed colours
-    ROS and PCL pack a point's colour into 32 bits 0xAARRGGBB, stored in a float32
-    ``rgb`` field (alpha 0, or 255 on some drivers: the float is then a NaN bit pattern)
-    or a uint32 ``rgba`` field.  The bits are the colour: they are reinterpreted, never
-    converted or tested with isfinite.  In a little-endian cloud the bytes are B, G, R, A.
-
-CIELAB
-    True CIELAB units (D65 white, sRGB companding; not OpenCV's offset and scaled 8-bit
-    Lab): a*, b* roughly in [-128, 127].  The numba kernel :func:`lab_ab` (used by the
-    feature grid's fused integration) and :func:`rgb_to_ab` give the same values to
-    about 1e-13.
+Packed colours (0xAARRGGBB in a float32 ``rgb`` or uint32 ``rgba`` field) are bits,
+reinterpreted, never converted or tested with isfinite.  CIELAB is true CIELAB (D65,
+sRGB companding; a*, b* roughly in [-128, 127]); the numba kernel :func:`lab_ab` and
+:func:`rgb_to_ab` agree to about 1e-13.  Details: docs/design/features.md.
 """
 
 from __future__ import annotations

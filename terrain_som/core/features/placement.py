@@ -1,17 +1,9 @@
 """Placing clouds in the map frame: the sensor pose at the cloud's stamp, or a short wait.
 
-A cloud stamped in the map frame is placed as it is.  Any other cloud is placed with the
-odometry pose of base_link interpolated at the cloud's stamp
-(:class:`terrain_som.core.poses.PoseBuffer`) composed with the base_link -> sensor
-extrinsic.  The extrinsic comes from a transform source (TF) when one is given and knows
-the cloud's frame (the whole map <- sensor chain is taken from it when it has one), else
-from the static ``base_T_sensor``; :attr:`Placement.extrinsic` says which.
-
-A cloud newer than the newest odometry is held until odometry reaches its
-stamp, as tf2's message filter would; only the newest ``waiting`` clouds are held (an
-older one is dropped as stale to make room).  Keeping the oldest and the newest instead
-was measured in two 10-minute soaks: the same throughput (8.2 vs 8.3 clouds/s) and a
-worse 95th-percentile latency (222 vs 88 ms).
+A map-frame cloud is placed as it is; any other with the base_link odometry pose
+interpolated at its stamp composed with the base_link -> sensor extrinsic (from TF when
+it knows the frame, else the static ``base_T_sensor``).  A cloud newer than the newest
+odometry waits for it (the newest ``waiting`` ones).  Details: docs/design/features.md.
 """
 
 from __future__ import annotations

@@ -1,21 +1,10 @@
 """Shape features (s1, s2, s3) of a point set, and exactly combinable cell statistics.
 
-From the eigenvalues l1 >= l2 >= l3 >= 0 of the population covariance of a cell's points
-(x, y, z in metres, map frame).  The paper cites Kragh et al. 2015 for "three shape
-features"; we could not obtain the exact formulas used by the authors, so we use the
-standard normalised eigenvalue features of that family (Demantke/Weinmann):
-
-- s1 linearity  = (l1 - l2) / l1
-- s2 planarity  = (l2 - l3) / l1
-- s3 scattering = l3 / l1
-
-They are dimensionless, lie in [0, 1], sum to 1, and are invariant to rotation (a tilted
-plane gives the same features as a flat one) and to the scale of the cell.  A degenerate
-cell (l1 == 0: all points identical) gives NaN.
-
-:class:`CellStats` holds the sufficient statistics of K point sets (count, mean, scatter
-matrix, colour count and sums), so that cells seen in many frames, and unions of cells,
-combine exactly (parallel-variance formula) instead of averaging per-frame features.
+From the eigenvalues l1 >= l2 >= l3 >= 0 of the covariance of a cell's points (map
+frame, metres): linearity (l1 - l2) / l1, planarity (l2 - l3) / l1, scattering l3 / l1
+(Demantke/Weinmann; dimensionless, in [0, 1], NaN for l1 == 0).  :class:`CellStats` holds
+sufficient statistics of K point sets that combine exactly (parallel variance).
+Details: docs/design/features.md.
 """
 
 from __future__ import annotations
