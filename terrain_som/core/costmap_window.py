@@ -64,8 +64,8 @@ class TerrainMap:
     """Features + model -> cost grid and terrain-type grid on a grid that follows the robot.
 
     ``geometry`` is the initial grid; ``recentre_margin`` [m] (None: fixed grid) is the
-    distance to an edge at which it re-centres on the robot.  The prediction parameters
-    are those of :class:`terrain_som.core.costmap.CostGridPredictor`.
+    distance to an edge at which it re-centres on the robot; ``settings`` the
+    :class:`~terrain_som.core.costmap.PredictionSettings` (default: their defaults).
     """
 
     def __init__(

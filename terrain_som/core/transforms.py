@@ -148,16 +148,20 @@ class TransformTree:
                 f'no transform between {target!r} and {source!r} '
                 f'({missing!r} is not connected; frames: {", ".join(known) or "none"})'
             )
-        root_T_source = np.eye(4)
-        for child in up_s[: up_s.index(common)]:
-            T, why = self._edge_at(child, stamp)
-            if T is None:
-                return None, why
-            root_T_source = T @ root_T_source
-        root_T_target = np.eye(4)
-        for child in up_t[: up_t.index(common)]:
-            T, why = self._edge_at(child, stamp)
-            if T is None:
-                return None, why
-            root_T_target = T @ root_T_target
+        root_T_source, why = self._up_to(up_s[: up_s.index(common)], stamp)
+        if root_T_source is None:
+            return None, why
+        root_T_target, why = self._up_to(up_t[: up_t.index(common)], stamp)
+        if root_T_target is None:
+            return None, why
         return np.linalg.inv(root_T_target) @ root_T_source, ''
+
+    def _up_to(self, children: list[str], stamp: float) -> tuple[np.ndarray | None, str]:
+        """Transform from the first of ``children`` up through the last one's parent."""
+        root_T_frame = np.eye(4)
+        for child in children:
+            T, why = self._edge_at(child, stamp)
+            if T is None:
+                return None, why
+            root_T_frame = T @ root_T_frame
+        return root_T_frame, ''
