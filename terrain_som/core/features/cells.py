@@ -50,6 +50,9 @@ MAX_CELLS = 10_000_000
 )
 _NSTAT = 16  # 128 bytes per cell
 _SECOND = [_SXX, _SXY, _SXZ, _SXY, _SYY, _SYZ, _SXZ, _SYZ, _SZZ]
+#: The point counters of an integration, in the order the kernels count them.
+COUNTERS = ('accepted', 'invalid', 'zero', 'too_close', 'outside', 'beyond_range')
+_ACCEPTED, _INVALID, _ZERO, _TOO_CLOSE, _OUTSIDE, _BEYOND_RANGE = range(len(COUNTERS))
 
 
 @dataclass(frozen=True)
@@ -139,25 +142,23 @@ def _read_point(xyz, i):
 
 @njit(cache=True, nogil=True)
 def _integrate_map_points(xyz, ab, has_ab, lum, has_l, stats, x0, y0, res, nx, ny):
-    """Accumulate map-frame points; returns (accepted, invalid, outside)."""
-    acc = 0
-    bad = 0
-    out = 0
+    """Accumulate map-frame points; returns the counts (COUNTERS order)."""
+    counts = np.zeros(len(COUNTERS), dtype=np.int64)
     for i in range(xyz.shape[0]):
         x, y, z, ok = _read_point(xyz, i)
         if not ok:
-            bad += 1
+            counts[_INVALID] += 1
             continue
         c, ix, iy = cell_index(x, y, x0, y0, res, nx, ny)
         if c < 0:
-            out += 1
+            counts[_OUTSIDE] += 1
             continue
         a = np.float64(ab[i, 0]) if has_ab else 0.0
         b = np.float64(ab[i, 1]) if has_ab else 0.0
         li = np.float64(lum[i]) if has_l else 0.0
         _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, has_ab, li, has_l)
-        acc += 1
-    return acc, bad, out
+        counts[_ACCEPTED] += 1
+    return counts
 
 
 @njit(cache=True, nogil=True)
@@ -169,34 +170,29 @@ def _integrate_cloud(
     mode 0: no colour, 1: packed uint32 0x??RRGGBB, 2: (N, 3) uint8 RGB; sensor-frame
     points with a NaN/inf coordinate or exactly (0, 0, 0) are invalid, then those whose
     squared range [m^2] is below ``min2`` or above ``range2`` are left out.  Returns
-    (accepted, invalid, zero, too close, outside, beyond range).
+    the counts (COUNTERS order).
     """
-    acc = 0
-    bad = 0
-    zero = 0
-    close = 0
-    out = 0
-    far = 0
+    counts = np.zeros(len(COUNTERS), dtype=np.int64)
     for i in range(xyz.shape[0]):
         px, py, pz, ok = _read_point(xyz, i)
         if not ok:
-            bad += 1
+            counts[_INVALID] += 1
             continue
         r2 = px * px + py * py + pz * pz
         if r2 < min2 or r2 > range2 or r2 == 0.0:
             if r2 == 0.0:  # exactly (0, 0, 0): RealSense's invalid point when ordered
-                zero += 1
+                counts[_ZERO] += 1
             elif r2 < min2:
-                close += 1
+                counts[_TOO_CLOSE] += 1
             else:
-                far += 1
+                counts[_BEYOND_RANGE] += 1
             continue
         x = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
         y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
         z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
         c, ix, iy = cell_index(x, y, x0, y0, res, nx, ny)
         if c < 0:
-            out += 1
+            counts[_OUTSIDE] += 1
             continue
         a = 0.0
         b = 0.0
@@ -207,8 +203,8 @@ def _integrate_cloud(
         elif mode == 2:
             li, a, b = lab_lab(lut[rgb8[i, 0]], lut[rgb8[i, 1]], lut[rgb8[i, 2]], cbrt_lut, m_lab)
         _add_point(stats, c, ix, iy, x, y, z, x0, y0, res, a, b, mode != 0, li, mode != 0)
-        acc += 1
-    return acc, bad, zero, close, out, far
+        counts[_ACCEPTED] += 1
+    return counts
 
 
 def _cell_stats(ref, n, sums, S2, nab, sab, nl, sl) -> CellStats:
@@ -305,30 +301,15 @@ class FeatureGrid:
     def reset(self) -> None:
         """Forget all points and zero the counters."""
         self._stats[:] = 0.0
-        self.counters = {
-            'frames': 0,
-            'points': 0,
-            'accepted': 0,
-            'invalid': 0,
-            'zero': 0,
-            'too_close': 0,
-            'outside': 0,
-            'beyond_range': 0,
-        }
+        self.counters = dict.fromkeys(('frames', 'points') + COUNTERS, 0)
 
-    def _count(
-        self, n: int, acc: int, bad: int, out: int, far: int = 0, zero: int = 0, close: int = 0
-    ) -> int:
+    def _count(self, n: int, counts: np.ndarray) -> int:
         c = self.counters
         c['frames'] += 1
         c['points'] += n
-        c['accepted'] += int(acc)
-        c['invalid'] += int(bad)
-        c['zero'] += int(zero)
-        c['too_close'] += int(close)
-        c['outside'] += int(out)
-        c['beyond_range'] += int(far)
-        return int(acc)
+        for name, k in zip(COUNTERS, counts, strict=True):
+            c[name] += int(k)
+        return int(counts[_ACCEPTED])
 
     # -- integration ------------------------------------------------------------------
     def integrate(
@@ -358,7 +339,7 @@ class FeatureGrid:
             if lum.shape[0] != p.shape[0]:
                 raise ValueError(f'lightness has {lum.shape[0]} values for {p.shape[0]} points')
         x0, y0 = self._geo.origin
-        acc, bad, out = _integrate_map_points(
+        counts = _integrate_map_points(
             p,
             abv,
             ab is not None,
@@ -371,7 +352,7 @@ class FeatureGrid:
             self._nx,
             self._ny,
         )
-        return self._count(p.shape[0], acc, bad, out)
+        return self._count(p.shape[0], counts)
 
     def integrate_cloud(
         self,
@@ -415,7 +396,7 @@ class FeatureGrid:
                 raise ValueError(f'translation must be finite, got {translation}')
         mode, u, rgb8 = colour_layout(rgb, p.shape[0])
         x0, y0 = self._geo.origin
-        acc, bad, zero, close, out, far = _integrate_cloud(
+        counts = _integrate_cloud(
             p,
             mode,
             u,
@@ -434,7 +415,7 @@ class FeatureGrid:
             min_range * min_range,
             max_range * max_range,
         )
-        return self._count(p.shape[0], acc, bad, out, far, zero, close)
+        return self._count(p.shape[0], counts)
 
     # -- statistics and features -------------------------------------------------------
     @property
