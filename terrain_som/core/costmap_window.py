@@ -1,41 +1,26 @@
 """The costmap node's core: the predicted cost grid and the terrain-type grid of the window.
 
-:class:`TerrainMap` keeps the latest cell features (map-frame cell centres and d_sa), the
-latest SOM prototypes and the terrain types of those prototypes, and a grid that follows
-the robot (:class:`terrain_som.core.grid.RollingWindow`, or a fixed grid).  Each
-:meth:`TerrainMap.update` gives :class:`MapProducts` on the current grid:
-
-- the cost grid (:class:`terrain_som.core.costmap.CostGrid`; with ``smoothing_radius``
-  r > 0 each cost is the median over the predicted cells within r cells,
-  :func:`terrain_som.core.costmap.smooth_cost_grid`) and its OccupancyGrid values
-  (:class:`terrain_som.core.costmap.CostScale`: walkable 0..occupancy_max, 100 impassable,
-  -1 unknown);
-- the terrain type of every seen cell (its nearest prototype's type on d_sa, -1 unseen)
-  and the legend (type number, mean c1 [W] of its prototypes, cells of that type).
-
-Terrain types come with the model description (``model_info``); they are used only when
-its ``checksum`` equals the checksum of the prototypes in use, so a description never
-labels another model's prototypes.
-
-Descriptor profiles: the map is built for one profile (:mod:`terrain_som.core.descriptor`);
-its model has ``profile.dim`` values per prototype, in descriptor units.  A scaled profile
-(``extended``) also needs the model's scaler, which comes in the description (``scaler``:
-centre and scale of every dimension, the learner's
-:class:`terrain_som.core.som.scaled.FeatureScaler`), again matched by checksum: the map
-predicts once both are there, with the features and the prototypes' features scaled and
-the costs in W (what :func:`terrain_som.core.costmap.model_inputs` does in process).
-ROS-free; the node converts messages.
+:class:`TerrainMap` keeps the latest cell features, SOM prototypes (descriptor units),
+their terrain types and scaler (both matched to the prototypes by checksum), on a grid
+that follows the robot (map frame, metres); :meth:`TerrainMap.update` gives
+:class:`MapProducts`.  ROS-free; the node converts messages (docs/design/costmap.md).
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from terrain_som.core.costmap import CostGrid, CostGridPredictor, CostScale, smooth_cost_grid
+from terrain_som.core.costmap import (
+    CostGrid,
+    CostGridPredictor,
+    CostScale,
+    PredictionSettings,
+    smooth_cost_grid,
+)
 from terrain_som.core.descriptor import DescriptorProfile, get_profile
 from terrain_som.core.features.cloud import feature_image, from_array
 from terrain_som.core.grid import GridGeometry, RollingWindow
@@ -79,32 +64,23 @@ class TerrainMap:
     """Features + model -> cost grid and terrain-type grid on a grid that follows the robot.
 
     ``geometry`` is the initial grid; ``recentre_margin`` [m] (None: fixed grid) is the
-    distance to an edge at which it re-centres on the robot.  The prediction parameters
-    are those of :class:`terrain_som.core.costmap.CostGridPredictor`.
+    distance to an edge at which it re-centres on the robot; ``settings`` the
+    :class:`~terrain_som.core.costmap.PredictionSettings` (default: their defaults).
     """
 
     def __init__(
         self,
         geometry: GridGeometry,
         recentre_margin: float | None = None,
-        k: int = 3,
-        weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
-        novelty_threshold: float | None = None,
-        novelty_policy: str = 'unknown',
-        scale: CostScale | None = None,
-        lethal_cost: float | None = None,
+        settings: PredictionSettings | None = None,
         profile: str | DescriptorProfile | None = None,
-        smoothing_radius: int = 0,
     ) -> None:
         #: The descriptor profile of the features and the model (default ``paper``).
         self.profile = get_profile(profile)
         margin = 0.0 if recentre_margin is None else recentre_margin
         self.window = RollingWindow(geometry, margin, recentre_margin is not None)
-        self._settings: dict[str, Any] | None = None
-        self._smoothing = 0
-        self.configure(
-            k, weights, novelty_threshold, novelty_policy, scale, lethal_cost, smoothing_radius
-        )
+        self.settings: PredictionSettings | None = None
+        self.configure(settings or PredictionSettings())
         self._features: np.ndarray | None = None  # latest features cloud (structured)
         self._prototypes: np.ndarray | None = None  # (M, profile.dim), descriptor units
         self._checksum: int | None = None
@@ -114,45 +90,19 @@ class TerrainMap:
         self._info_types: tuple[int, TerrainTypes] | None = None  # (checksum, types)
         self.dirty = False
 
-    def configure(
-        self,
-        k: int = 3,
-        weights: tuple[float, float, float] = (1.0, 0.0, 0.0),
-        novelty_threshold: float | None = None,
-        novelty_policy: str = 'unknown',
-        scale: CostScale | None = None,
-        lethal_cost: float | None = None,
-        smoothing_radius: int = 0,
-    ) -> bool:
-        """Set the prediction parameters (run-time changes); True if they changed.
-
-        ValueError on a bad value (see :func:`terrain_som.core.costmap.predict_cost_grid`;
-        ``smoothing_radius`` [cells]: :func:`terrain_som.core.costmap.smooth_cost_grid`).
-        """
-        if isinstance(smoothing_radius, bool) or int(smoothing_radius) != smoothing_radius:
-            raise ValueError(f'smoothing_radius must be an integer, got {smoothing_radius!r}')
-        if smoothing_radius < 0:
-            raise ValueError(f'smoothing_radius must be >= 0, got {smoothing_radius!r}')
-        settings = dict(
-            k=int(k),
-            weights=tuple(float(w) for w in weights),
-            novelty_threshold=novelty_threshold,
-            novelty_policy=novelty_policy,
-            scale=scale or CostScale(),
-            lethal_cost=lethal_cost,
-        )
-        if settings == self._settings and smoothing_radius == self._smoothing:
+    def configure(self, settings: PredictionSettings) -> bool:
+        """Take the prediction settings (run-time changes); True if they changed."""
+        if settings == self.settings:
             return False
-        self._predictor = CostGridPredictor(**settings)  # validates
-        self._settings, self._pred_k = settings, settings['k']
-        self._smoothing = int(smoothing_radius)
+        self.settings = settings
+        self._predictor = CostGridPredictor(settings)
         self.dirty = True
         return True
 
     @property
     def scale(self) -> CostScale:
         """The OccupancyGrid scale in use."""
-        return self._settings['scale']
+        return self.settings.scale
 
     @property
     def geometry(self) -> GridGeometry:
@@ -287,14 +237,10 @@ class TerrainMap:
             image = (image.astype(np.float64) - centre[:nf]) / scale[:nf]
             table = table.copy()
             table[:, :nf] = (table[:, :nf] - centre[:nf]) / scale[:nf]
-        k = min(self._settings['k'], len(table))
-        if k != self._pred_k:  # fewer prototypes than k (or back to k)
-            self._pred_k = k
-            self._predictor = CostGridPredictor(**{**self._settings, 'k': k})
-        grid = self._predictor.predict(image, table)
-        grid = smooth_cost_grid(
-            grid, self._smoothing, self._settings['weights'], self._settings['lethal_cost']
-        )
+        k = min(self.settings.k, len(table))
+        if k != self._predictor.settings.k:  # fewer prototypes than k (or back to k)
+            self._predictor = CostGridPredictor(replace(self.settings, k=k))
+        grid = smooth_cost_grid(self._predictor.predict(image, table), self.settings)
         types, legend = None, ()
         if self._types is not None:
             types = cell_types(image, table, self._types.labels)
