@@ -58,7 +58,7 @@ def test_few_flat_modules_and_none_too_long():
     long = {
         str(p.relative_to(PACKAGE)): n
         for p in PACKAGE.rglob('*.py')
-        if (n := len(p.read_text().splitlines())) > 800
+        if (n := len(p.read_text().splitlines())) > 600
     }
     assert long == {}
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from terrain_som.core.descriptor import DIM, N_COSTS, N_FEATURES
+from terrain_som.core.descriptor import DIM, N_COSTS, as_feature_image
 
 #: Allowed values of ``novelty_policy``.
 NOVELTY_POLICIES: tuple[str, ...] = ('unknown', 'max', 'lethal')
@@ -211,11 +211,7 @@ def _settings_of(settings: PredictionSettings | None, fields: dict) -> Predictio
 def _check_inputs(
     feature_image: np.ndarray, prototypes: np.ndarray, k: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    image = np.asarray(feature_image, dtype=np.float64)
-    if image.ndim != 3 or image.shape[2] < 1:
-        raise ValueError(
-            f'feature_image must be (ny, nx, n_features) ({N_FEATURES}: d_sa), got {image.shape}'
-        )
+    image = as_feature_image(feature_image)
     nf = image.shape[2]
     protos = np.asarray(prototypes, dtype=np.float64)
     if protos.ndim != 2 or protos.shape[1] != nf + N_COSTS or protos.shape[0] == 0:

@@ -176,3 +176,13 @@ def feature_cloud_dtype(profile: str | DescriptorProfile | None = None) -> np.dt
         + [(name, '<f4') for name in FEATURE_FIELDS + tuple(extra)]
         + [('count', '<u4')]
     )
+
+
+def as_feature_image(feature_image: np.ndarray) -> np.ndarray:
+    """Return ``feature_image`` as float64 (ny, nx, n) features per cell, or raise naming it."""
+    image = np.asarray(feature_image, dtype=np.float64)
+    if image.ndim != 3 or image.shape[2] < 1:
+        raise ValueError(
+            f'feature_image must be (ny, nx, n_features) ({N_FEATURES}: d_sa), got {image.shape}'
+        )
+    return image

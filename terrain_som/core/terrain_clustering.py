@@ -15,7 +15,7 @@ import numpy as np
 from sklearn.cluster import KMeans
 from sklearn.metrics import davies_bouldin_score
 
-from terrain_som.core.descriptor import N_COSTS, N_FEATURES
+from terrain_som.core.descriptor import N_COSTS, as_feature_image
 
 #: Display colour (R, G, B in 0..1) of type number i: TYPE_COLOURS[i % 20] (matplotlib's
 #: tab20 reordered so that the first ten are the most distinct); the demo's picture and
@@ -309,11 +309,7 @@ def cell_types(
     """
     from terrain_som.core.som import knn_predict
 
-    image = np.asarray(feature_image, dtype=np.float64)
-    if image.ndim != 3 or image.shape[2] < 1:
-        raise ValueError(
-            f'feature_image must be (ny, nx, n) ({N_FEATURES}: d_sa), got {image.shape}'
-        )
+    image = as_feature_image(feature_image)
     nf = image.shape[2]
     P = np.asarray(prototypes, dtype=np.float64)
     lab = np.asarray(labels, dtype=np.float64).reshape(-1)

@@ -46,7 +46,7 @@ DEFAULT_GEOMETRY = GridGeometry(0.1, (-20.0, -20.0), (400, 400))
 COUNTS = (
     'samples_stored cycles cycles_without_cells refits_started refits_done refits_failed '
     'rebuilds saves save_failures resets cycles_paused cycles_discarded_at_pause '
-    'descriptors_paused type_failures'
+    'descriptors_paused'
 ).split()
 TIMES = ('last_save_time', 'last_refit_duration', 'last_refit_time')
 
@@ -93,15 +93,8 @@ class OnlineLearner:
         self.on_event = on_event
         self._som_class = som_class or default_som_class(self.profile)
         seed = self.settings.seed
-        self.pairing = Pairing(
-            geometry,
-            footprint_radius,
-            max_cells_per_cycle,
-            seed,
-            allow_post_contact,
-            history_s,
-            self.profile,
-        )
+        sweep = (footprint_radius, max_cells_per_cycle, seed, allow_post_contact, history_s)
+        self.pairing = Pairing(geometry, *sweep, self.profile)
         #: Rolling pairing grid (None: the fixed ``geometry``).
         self.window = None if recentre_margin is None else RollingWindow(geometry, recentre_margin)
         self.features_by_stamp = bool(features_by_stamp)
@@ -130,7 +123,8 @@ class OnlineLearner:
     @property
     def counters(self) -> dict[str, float]:
         """Learning, ordering and pairing counters (a copy)."""
-        return {**self._counters, **self.order.counters, **self.pairing.counters}
+        types = {'type_failures': self.type_keeper.failures}
+        return {**self._counters, **types, **self.order.counters, **self.pairing.counters}
 
     @property
     def geometry(self) -> GridGeometry:
@@ -179,16 +173,6 @@ class OnlineLearner:
             self._maybe_identify()
 
     # -- terrain types ---------------------------------------------------------------
-    def _identify(
-        self, prototypes: np.ndarray, previous: TerrainTypes | None, prev: np.ndarray | None
-    ) -> TerrainTypes | None:
-        """Cluster prototypes into terrain types (no lock); None if it fails (counted)."""
-        types = self.type_keeper.identify(prototypes, previous, prev)
-        if types is None:
-            with self._lock:
-                self._counters['type_failures'] += 1
-        return types
-
     def _maybe_identify(self) -> None:
         """Cluster a refitted model that has no types yet (a loaded one). Lock held."""
         if self.type_keeper.types is None:
@@ -200,7 +184,7 @@ class OnlineLearner:
         protos, base = clustering_space(self._model), self._base
 
         def run() -> None:
-            types = self._identify(protos, None, None)
+            types = self.type_keeper.identify(protos, None, None)
             with self._lock:
                 if types is not None and self._base == base:
                     self.type_keeper.adopt(types, protos, self._version)
@@ -282,7 +266,7 @@ class OnlineLearner:
         fresh = np.array(clustering_space(som))
         with self._lock:  # match with the lattice the previous types came from
             previous, prev_protos = self.type_keeper.reference(self._model)
-        types = self._identify(fresh, previous, prev_protos)
+        types = self.type_keeper.identify(fresh, previous, prev_protos)
         return RefitResult(som, t, fresh, types, began)
 
     def _refit_failed(self) -> None:
@@ -430,13 +414,29 @@ class OnlineLearner:
                 return Released('paused')
             return self._stored(self.order.submit_cycle(start, end, c1, c2, c3))
 
-    def set_pairing(self, footprint_radius: float | None = None, wait_s: float | None = None):
-        """Change the footprint radius [m] or the pairing wait [s] at run time (thread-safe)."""
+    def set_pairing(
+        self,
+        footprint_radius: float | None = None,
+        wait_s: float | None = None,
+        max_cells_per_cycle: int | None = None,
+    ) -> None:
+        """Change the footprint radius [m], pairing wait [s] or cell cap at run time."""
         with self._lock:
             if footprint_radius is not None:
                 self.pairing.sweep.radius = float(footprint_radius)
             if wait_s is not None:
                 self.order.wait_s = float(wait_s)
+            if max_cells_per_cycle is not None:
+                self.pairing.max_cells_per_cycle = int(max_cells_per_cycle)
+
+    def pairing_settings(self) -> dict[str, float | int]:
+        """Return the pairing settings: footprint_radius [m], wait_s [s], max_cells_per_cycle."""
+        with self._lock:
+            return {
+                'footprint_radius': self.pairing.sweep.radius,
+                'wait_s': self.order.wait_s,
+                'max_cells_per_cycle': self.pairing.max_cells_per_cycle,
+            }
 
     def tick(self, elapsed: float) -> Released:
         """Advance the ordering's arrival clock by ``elapsed`` [s] (bounded waits)."""

@@ -35,6 +35,8 @@ class TypeKeeper:
         self.types: TerrainTypes | None = None
         #: The prototypes (descriptor units) the types were found on (None: not known).
         self.lattice: np.ndarray | None = None
+        #: Clusterings that failed (one refit thread at a time calls :meth:`identify`).
+        self.failures = 0
 
     def identify(
         self,
@@ -42,11 +44,12 @@ class TypeKeeper:
         previous: TerrainTypes | None,
         prev_protos: np.ndarray | None,
     ) -> TerrainTypes | None:
-        """Cluster prototypes into types numbered as ``previous``; None if it fails (logged)."""
+        """Cluster prototypes into types numbered as ``previous``; None if it fails (counted)."""
         try:
             return identify_types(prototypes, previous, prev_protos, seed=self.seed)
         except Exception:  # noqa: BLE001 - types are optional, learning goes on
             logger.exception('terrain-type clustering failed; keeping the previous types')
+            self.failures += 1
             return None
 
     def reference(self, model: Any) -> tuple[TerrainTypes | None, np.ndarray | None]:

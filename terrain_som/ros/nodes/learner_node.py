@@ -46,6 +46,14 @@ CORE_LOGGERS = ('terrain_som.core.learning',)
 TICK_S = 0.5
 
 
+#: Node parameter -> OnlineLearner.set_pairing keyword (changeable at run time).
+PAIRING = {
+    'footprint_radius': 'footprint_radius',
+    'max_cells_per_cycle': 'max_cells_per_cycle',
+    'pairing_wait': 'wait_s',
+}
+
+
 class _RosLogHandler(logging.Handler):
     """Forward the core's Python logging records to the node's ROS logger."""
 
@@ -149,22 +157,15 @@ class LearnerNode(TerrainSomNode):
     def apply_parameters(self, changed: dict) -> None:
         if 'k' in changed:
             self.learner.k = int(changed['k'])
-        if 'footprint_radius' in changed:
-            self.learner.set_pairing(footprint_radius=changed['footprint_radius'])
-        if 'max_cells_per_cycle' in changed:
-            self.learner.pairing.max_cells_per_cycle = int(changed['max_cells_per_cycle'])
-        if 'pairing_wait' in changed:
-            self.learner.set_pairing(wait_s=changed['pairing_wait'])
+        pairing = {PAIRING[n]: v for n, v in changed.items() if n in PAIRING}
+        if pairing:
+            self.learner.set_pairing(**pairing)
 
     def effective(self, name: str):
         if name == 'k':
             return self.learner.k
-        if name == 'footprint_radius':
-            return self.learner.pairing.sweep.radius
-        if name == 'max_cells_per_cycle':
-            return self.learner.pairing.max_cells_per_cycle
-        if name == 'pairing_wait':
-            return self.learner.order.wait_s
+        if name in PAIRING:
+            return self.learner.pairing_settings()[PAIRING[name]]
         return super().effective(name)
 
     # -- services ----------------------------------------------------------------------
