@@ -444,7 +444,7 @@ def _quiet(g):
             and idle(cost, 'update')
             and idle(learn, 'publish_model')
             and idle(learn, 'gait_costs')
-            and not feat._dirty
+            and not feat.map.dirty
             and not (cost.map.dirty and cost.map.ready)
             and (
                 learn.learner.version == learn._published_version
@@ -514,7 +514,7 @@ def _publish_batch(g, topic, msgs):
         assert c[f'{name}.error'] == 0, (cls.__name__, name, 'raised')
         filed = sum(c[f'{name}.{o}'] for o in outcomes)
         if cls is FeatureNode and name == 'cloud':  # held until odometry reaches them
-            filed += g.node(FeatureNode).placer.held
+            filed += g.node(FeatureNode).map.placer.held
         assert filed == c[f'{name}.received'], (cls.__name__, name, dict(c))
 
 
