@@ -271,7 +271,7 @@ def run(
                 rss_mb(),
                 fn.counters['cloud.accepted'],
                 cn.counters['costmap.published'],
-                fn.placer.held,
+                fn.map.placer.held,
             )
         )
         if imu_on_time is None and now >= seconds + 1.0:
