@@ -5,6 +5,7 @@ The ROS side of :mod:`terrain_som.sim`, which stays numpy-only.
 
 from __future__ import annotations
 
+import numpy as np
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2
 
@@ -26,6 +27,11 @@ def _diag(n: int, v: float) -> list[float]:
     for i in range(n):
         out[(n + 1) * i] = v
     return out
+
+
+def _f32(v: float) -> float:
+    """``v`` rounded to float32, as a float32 field holds it after a CDR round trip."""
+    return float(np.float32(v))
 
 
 def _stamped(cls, rec):
@@ -73,12 +79,13 @@ def odometry_message(rec: OdomRecord) -> Odometry:
 def battery_message(rec: BatteryRecord) -> BatteryState:
     """sensor_msgs/BatteryState; |voltage * current| is the instantaneous power [W]."""
     msg = _stamped(BatteryState, rec)
-    msg.voltage = rec.voltage
-    msg.current = rec.current
-    msg.percentage = rec.percentage
-    msg.capacity = rec.capacity_ah
-    msg.design_capacity = rec.capacity_ah
-    msg.charge = rec.capacity_ah * rec.percentage
+    # float32 fields: rounded here so that the message equals the one its CDR decodes to
+    msg.voltage = _f32(rec.voltage)
+    msg.current = _f32(rec.current)
+    msg.percentage = _f32(rec.percentage)
+    msg.capacity = _f32(rec.capacity_ah)
+    msg.design_capacity = _f32(rec.capacity_ah)
+    msg.charge = _f32(rec.capacity_ah * rec.percentage)
     msg.temperature = float('nan')
     msg.power_supply_status = BatteryState.POWER_SUPPLY_STATUS_DISCHARGING
     msg.power_supply_health = BatteryState.POWER_SUPPLY_HEALTH_GOOD

@@ -35,12 +35,13 @@ def write_yard_bag(
 
 
 def write_scenario_bag(
-    out: str | Path, sim, storage: str = 'mcap', progress: bool = False
+    out: str | Path, sim, storage: str = 'mcap', progress: bool = False, tap=None
 ) -> dict:
     """Write the walk ``sim`` (yard, mats, ...) into the bag ``out``; return a summary dict.
 
     Summary keys: path, size_bytes, messages (per topic), cycles (per terrain),
-    pure_cycles (per terrain), duration_s, seconds (wall time).
+    pure_cycles (per terrain), duration_s, seconds (wall time).  ``tap(topic, ns, record)``
+    sees each record before it is written.
     """
     from terrain_som.ros.bag import BagWriter
     from terrain_som.ros.sim_messages import to_message
@@ -59,6 +60,8 @@ def write_scenario_bag(
         for name in (topics.CAMERA_POINTS, topics.IMU, topics.ODOM, topics.BATTERY):
             bag.add_topic(topics.absolute(name), topics.TYPES[name], qos='sensor')
         for topic, ns, rec in sim:
+            if tap is not None:
+                tap(topic, ns, rec)
             bag.write(topic, serialize_message(to_message(rec)), ns)
         counts = dict(bag.counts)
     if bar is not None:
@@ -76,3 +79,85 @@ def write_scenario_bag(
         'duration_s': sim.duration_s,
         'seconds': time.perf_counter() - t0,
     }
+
+
+class YardStream:
+    """The yard bag written by a child process, its records streamed to this one meanwhile.
+
+    The child runs :func:`write_yard_bag` into ``out`` (on the other core) and sends every
+    record it writes, in bag order, so that the in-process replay of a bag not yet on
+    disk need not wait for it: :meth:`records` yields (topic, ns, record) as the bag has
+    them, :meth:`finish` waits for the bag and returns the summary.  docs/design/demo.md.
+    """
+
+    BATCH = 2000  # records per message of the pipe
+
+    def __init__(self, out: str | Path, seed: int = 0, duration_s: float | None = None) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context('spawn')  # no fork of a process with threads
+        self.queue = ctx.Queue(maxsize=64)
+        self.process = ctx.Process(
+            target=_stream_child, args=(self.queue, str(out), seed, duration_s), daemon=True
+        )
+        self.process.start()
+        self.truth = self._get('truth')
+        self.duration_s = float(self.truth['duration_s'])
+        self.summary: dict | None = None
+
+    def _get(self, want: str):
+        kind, value = self.queue.get()
+        if kind == 'error':
+            self.process.join()
+            raise RuntimeError(f'the simulator process failed:\n{value}')
+        if kind != want:
+            raise RuntimeError(f'simulator process: expected {want!r}, got {kind!r}')
+        return value
+
+    def records(self):
+        """Yield (topic, stamp ns, record) in bag order until the last one is written."""
+        while True:
+            kind, value = self.queue.get()
+            if kind == 'records':
+                yield from value
+            elif kind == 'done':
+                self.summary = value
+                return
+            else:
+                self.process.join()
+                raise RuntimeError(f'the simulator process failed:\n{value}')
+
+    def finish(self) -> dict:
+        """Drain what is left, wait for the child; return the bag's summary."""
+        if self.summary is None:
+            for _ in self.records():
+                pass
+        self.process.join()
+        if self.process.exitcode != 0:
+            raise RuntimeError(f'the simulator process exited with {self.process.exitcode}')
+        return self.summary
+
+
+def _stream_child(queue, out: str, seed: int, duration_s: float | None) -> None:
+    """Child of :class:`YardStream`: write the bag, send the truth, the records, the summary."""
+    import traceback
+
+    try:
+        from terrain_som.sim.scenarios import generate_yard
+
+        sim = generate_yard(seed, duration_s)
+        queue.put(('truth', sim.ground_truth()))
+        batch: list = []
+
+        def tap(topic: str, ns: int, rec) -> None:
+            batch.append((topic, ns, rec))
+            if len(batch) >= YardStream.BATCH:
+                queue.put(('records', batch.copy()))
+                batch.clear()
+
+        summary = write_scenario_bag(out, sim, tap=tap)
+        queue.put(('records', batch))
+        queue.put(('done', summary))
+    except BaseException:  # noqa: BLE001 - the parent reports it
+        queue.put(('error', traceback.format_exc()))
+        raise

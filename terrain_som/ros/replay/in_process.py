@@ -119,6 +119,58 @@ def replay_into_graph(
     return stats
 
 
+def replay_records_into_graph(
+    records: Iterable[tuple[str, int, object]],
+    bus,
+    duration_s: float,
+    on_message: Callable[[str, object, float], None] | None = None,
+    progress: bool = False,
+) -> ReplayStats:
+    """Deliver simulator records (topic, stamp ns, record) as :func:`replay_into_graph` would.
+
+    The records of a bag being written (:class:`terrain_som.ros.simulate.YardStream`), in
+    bag order: each becomes its ROS message (the one the bag's CDR decodes to) and is
+    handed to the nodes with the same ticks, counts and ``on_message`` calls as a replay
+    of the finished bag; ``duration_s`` [s] is the bar's total.
+    """
+    from terrain_som.ros.sim_messages import to_message
+
+    stats = ReplayStats()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=round(duration_s, 1),
+            unit='s bag',
+            desc='simulate + replay',
+            dynamic_ncols=True,
+            file=sys.stderr,
+            mininterval=0.5,
+            bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]',
+        )
+    tick, dispatch, count = bus.tick, bus.dispatch, stats.count
+    t0 = time.perf_counter()
+    try:
+        for topic, ns, rec in records:
+            msg = to_message(rec)
+            t = ns * 1e-9
+            tick(t)
+            dispatch(topic, msg)
+            count(topic, t)
+            if on_message:
+                on_message(topic, msg, t)
+            if bar is not None:
+                bar.update(round(stats.bag_time, 1) - bar.n)
+        bus.flush()
+    finally:
+        stats.wall_time = time.perf_counter() - t0
+        if bar is not None:
+            bar.n = round(stats.bag_time, 1)
+            bar.close()
+    return stats
+
+
 def replay_into_nodes(
     bag_path: str,
     topics: Iterable[str] | None,
