@@ -105,11 +105,26 @@ class YardStream:
         self.duration_s = float(self.truth['duration_s'])
         self.summary: dict | None = None
 
+    def _next(self) -> tuple[str, object]:
+        """Return the child's next (kind, value); raise if it failed or died."""
+        import queue
+
+        while True:
+            try:
+                kind, value = self.queue.get(timeout=1.0)
+            except queue.Empty:
+                if not self.process.is_alive():
+                    raise RuntimeError(
+                        f'the simulator process died (exit code {self.process.exitcode})'
+                    ) from None
+                continue
+            if kind == 'error':
+                self.process.join()
+                raise RuntimeError(f'the simulator process failed:\n{value}')
+            return kind, value
+
     def _get(self, want: str):
-        kind, value = self.queue.get()
-        if kind == 'error':
-            self.process.join()
-            raise RuntimeError(f'the simulator process failed:\n{value}')
+        kind, value = self._next()
         if kind != want:
             raise RuntimeError(f'simulator process: expected {want!r}, got {kind!r}')
         return value
@@ -117,15 +132,11 @@ class YardStream:
     def records(self):
         """Yield (topic, stamp ns, record) in bag order until the last one is written."""
         while True:
-            kind, value = self.queue.get()
-            if kind == 'records':
-                yield from value
-            elif kind == 'done':
+            kind, value = self._next()
+            if kind == 'done':
                 self.summary = value
                 return
-            else:
-                self.process.join()
-                raise RuntimeError(f'the simulator process failed:\n{value}')
+            yield from value
 
     def finish(self) -> dict:
         """Drain what is left, wait for the child; return the bag's summary."""
