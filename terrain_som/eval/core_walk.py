@@ -1,25 +1,10 @@
 """A simulated mission through the ROS-free cores: survey, learn, predict, plan, score.
 
-What each descriptor profile can learn on a simulated world, without DDS or nodes:
-
-1. *Survey*: every cell of the world gets camera-like points (the descriptor-level
-   simulator's model of :func:`terrain_som.sim.scenarios.sample_cell_points`: the point
-   density of the camera seen from a random range of 0.5..1.5 m, depth noise along the
-   viewing ray, the material's colour noise, a lighting gain per cell), integrated into a
-   :class:`terrain_som.core.features.FeatureGrid` (so d_sa and L* are the grid's own).
-   Cheaper than ray-marching camera frames (about 1 s for the yard instead of minutes).
-2. *Learn*: the scenario's gait cycles (:attr:`WalkSimulation.cycles`: the route's arc
-   lengths and the cycle's true (c1, c2, c3) drawn from Table 1) drive an
-   :class:`terrain_som.core.learning.OnlineLearner` of the profile: body poses along
-   the route every 0.5 s of the cycle, ``add_gait_cycle`` at its end (the pairing,
-   trail, incremental updates and refits of the robot).
-3. *Predict*: the costmap core (:func:`terrain_som.core.costmap.predict_cost_grid`, k = 3)
-   on the grid's features with the learned model, and with a *batch* model (one fit of
-   the paper's schedule on the final trail) for comparison.
-4. *Plan and score*: eq. (4) paths (:func:`terrain_som.core.planner.plan`) on the
-   predicted c1 and on the true c1 between the scenario's start and goal; per-terrain
-   mean and spread of the predicted c1, the Spearman rank correlation of the terrains'
-   predicted c1 with Table 1, the terrain types of the model.
+What each descriptor profile can learn on a simulated world without DDS or nodes:
+camera-like points per cell into a feature grid, the scenario's gait cycles into an
+online learner, predicted cost grids (online and batch model), eq. (4) paths on the
+predicted and the true c1.  Costs in SI units, positions in m (odom).
+See docs/design/evaluation.md.
 """
 
 from __future__ import annotations
@@ -34,13 +19,14 @@ import numpy as np
 from terrain_som.core.descriptor import get_profile
 from terrain_som.core.grid import GridGeometry
 from terrain_som.core.table1 import TABLE1, TERRAINS
+from terrain_som.eval.paths import PathComparison
 
 #: Body poses given to the learner per gait cycle (every 0.5 s of the 10 s cycle).
 POSES_PER_CYCLE = 21
 
 
 @dataclass
-class WalkScore:
+class WalkScore(PathComparison):
     """What one profile learned on one scenario (costs in W, path costs in W m).
 
     per_terrain: terrain -> (mean predicted c1, sd over its cells, cells);
@@ -59,16 +45,6 @@ class WalkScore:
     path_share: dict = field(default_factory=dict)
     batch_path_cost_true: float = math.nan
     n_types: int = 0
-
-    @property
-    def delta_percent(self) -> float:
-        """Planned path's true cost above the true optimum [%]."""
-        return 100.0 * (self.path_cost_true / self.optimum_cost_true - 1.0)
-
-    @property
-    def online_vs_batch_percent(self) -> float:
-        """Online model's path cost relative to the batch model's (true costs) [%]."""
-        return 100.0 * (self.path_cost_true / self.batch_path_cost_true - 1.0)
 
 
 def survey_grid(world, seed: int, resolution: float = 0.1, range_m=(0.5, 1.5)):

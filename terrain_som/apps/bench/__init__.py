@@ -7,7 +7,9 @@ Timings are medians of several runs; they are figures, never test thresholds.
 from __future__ import annotations
 
 import importlib
+import json
 import time
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -21,7 +23,8 @@ BENCHMARKS: dict[str, str] = {
     'planner': 'equation (4) planning on 1000x1000 and 380x30 grids (target < 1 s)',
     'soak': 'sustained load: 640x480 clouds at 30 Hz + IMU 200 Hz, odometry 50 Hz, battery '
     '10 Hz into the composed nodes (default 10 min)',
-    'reliability': 'the README reliability figures: fuzzing, 20 SIGKILLs, soak (default 10 min)',
+    'reliability': 'the reliability table: a soak (default 10 min) with the fuzz and kill '
+    'counts the tests recorded',
     'walk': 'the rolling grid on a 500 m walk: memory and time per cloud, costmap and path',
     'camera_transport': '640x480 clouds at 30 Hz from a driver process with and without the '
     'Fast DDS large-data remedies: frames received and integrated (default 60 s each)',
@@ -42,6 +45,14 @@ def median_ms(fn: Callable[[], object], runs: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return 1e3 * float(np.median(times))
+
+
+def report(text: str, figures: object, json_path: str | None) -> int:
+    """Print a benchmark's table ``text``; with ``json_path``, write ``figures`` there as JSON."""
+    print(text)
+    if json_path:
+        Path(json_path).write_text(json.dumps(figures, indent=1))
+    return 0
 
 
 def run(name: str, argv: list[str] | None = None) -> int:

@@ -1,18 +1,9 @@
 """Sustained load: 640 x 480 clouds at 30 Hz, IMU 200 Hz, odometry 50 Hz, battery 10 Hz.
 
-``terrain_som bench soak [--minutes M]`` (default 10 min; ``--seconds S`` for a short run;
-``--imu-hz``, ``--odom-hz``, ``--cloud-hz``, ``--battery-hz`` set the rates)
-runs the five composed nodes in this process (one executor thread, as ``terrain_som run``)
-and a publisher in a child process that sends the streams with wall-clock stamps: a
-640 x 480 RGB-D cloud of the ground in front of the robot in the camera optical frame
-(placed by the feature node with odometry and the camera extrinsic) and a robot walking
-at 0.02 m/s.  Reports feature-node throughput and the share of frames dropped (the cloud
-subscription keeps only the newest frames: stale ones are dropped by DDS, not queued),
-latency from a cloud's stamp to its integration into the feature grid, resident memory
-over time, costmap publication rate and lost gait costs (published by proprioception_node
-but not received by learner_node), the samples each node took of each stream, the
-gait windows against those the stamps span, the longest gap between two costmaps, and
-the CPU [cores] of each process.  Figures, not pass/fail thresholds.
+``terrain_som bench soak [--minutes M | --seconds S]``: the five composed nodes here, a
+publisher in a child process (wall-clock stamps); throughput, drops, latency [ms],
+resident memory [MB], costmap rate and lost gait costs. Figures, not thresholds.
+Specification: docs/design/benchmarks.md.
 """
 
 from __future__ import annotations
@@ -28,6 +19,8 @@ import threading
 import time
 
 import numpy as np
+
+from terrain_som.apps.bench import report
 
 RATES = {'cloud': 30.0, 'imu': 200.0, 'odom': 50.0, 'battery': 10.0}  # [Hz]
 WIDTH, HEIGHT = 640, 480
@@ -448,6 +441,13 @@ def table(r: dict) -> str:
     return '\n'.join(out)
 
 
+def add_cloud_reliability(parser: argparse.ArgumentParser, default: str, help: str) -> None:
+    """Add ``--cloud-reliability`` (the QoS of the soak's cloud stream) to ``parser``."""
+    parser.add_argument(
+        '--cloud-reliability', choices=('best_effort', 'reliable'), default=default, help=help
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """``terrain_som bench soak [--minutes M | --seconds S] [--json FILE]``."""
     parser = argparse.ArgumentParser(
@@ -462,11 +462,10 @@ def main(argv: list[str] | None = None) -> int:
         default=1,
         help='executor threads, as terrain_som run --threads (default 1)',
     )
-    parser.add_argument(
-        '--cloud-reliability',
-        choices=('best_effort', 'reliable'),
-        default='best_effort',
-        help='QoS of the cloud stream (default: best_effort, as camera drivers publish)',
+    add_cloud_reliability(
+        parser,
+        'best_effort',
+        'QoS of the cloud stream (default: best_effort, as camera drivers publish)',
     )
     parser.add_argument(
         '--fastdds-profile',
@@ -524,11 +523,7 @@ def main(argv: list[str] | None = None) -> int:
         executor_kind=args.executor,
     )
     result['fastdds_profile'] = profile or 'none (Fast DDS defaults)'
-    print(table(result))
-    if args.json:
-        with open(args.json, 'w') as f:
-            json.dump(result, f, indent=1)
-    return 0
+    return report(table(result), result, args.json)
 
 
 if __name__ == '__main__':

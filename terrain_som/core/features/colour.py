@@ -1,16 +1,9 @@
 """Colour: packed PCL/ROS colours and sRGB -> CIELAB a*, b* (features a1, a2) and L* (l1).
 
-Packed colours
-    ROS and PCL pack a point's colour into 32 bits 0xAARRGGBB, stored in a float32
-    ``rgb`` field (alpha 0, or 255 on some drivers: the float is then a NaN bit pattern)
-    or a uint32 ``rgba`` field.  The bits are the colour: they are reinterpreted, never
-    converted or tested with isfinite.  In a little-endian cloud the bytes are B, G, R, A.
-
-CIELAB
-    True CIELAB units (D65 white, sRGB companding; not OpenCV's offset and scaled 8-bit
-    Lab): a*, b* roughly in [-128, 127].  The numba kernel :func:`lab_ab` (used by the
-    feature grid's fused integration) and :func:`rgb_to_ab` give the same values to
-    about 1e-13.
+Packed colours (0xAARRGGBB in a float32 ``rgb`` or uint32 ``rgba`` field) are bits,
+reinterpreted, never converted or tested with isfinite.  CIELAB is true CIELAB (D65,
+sRGB companding; a*, b* roughly in [-128, 127]); the numba kernel :func:`lab_ab` and
+:func:`rgb_to_ab` agree to about 1e-13.  Details: docs/design/features.md.
 """
 
 from __future__ import annotations
@@ -203,3 +196,31 @@ def rgb8_to_ab(rgb, lut, cbrt_lut, m_lab, out):
         a, b = lab_ab(lut[rgb[i, 0]], lut[rgb[i, 1]], lut[rgb[i, 2]], cbrt_lut, m_lab)
         out[i, 0] = a
         out[i, 1] = b
+
+
+def colour_layout(rgb: np.ndarray | None, n: int) -> tuple[int, np.ndarray, np.ndarray]:
+    """(mode, packed (n,) uint32, rgb8 (n, 3) uint8) of a cloud's colour for n points.
+
+    mode 0: no colour (``rgb`` None), 1: packed float32 ``rgb`` / uint32 ``rgba``
+    (0x??RRGGBB), 2: (..., 3) uint8 R, G, B; the unused array is a 1-row placeholder.
+    ValueError on another dtype or a count other than ``n``.
+    """
+    u = np.zeros(1, dtype=np.uint32)
+    rgb8 = np.zeros((1, 3), dtype=np.uint8)
+    if rgb is None:
+        return 0, u, rgb8
+    c = np.asarray(rgb)
+    if c.dtype == np.uint8 and c.shape[-1:] == (3,):
+        rgb8, mode = c.reshape(-1, 3), 2
+        n_col = rgb8.shape[0]
+    elif c.dtype in (np.float32, np.uint32, np.int32):
+        u, mode = c.view(np.uint32).reshape(-1), 1
+        n_col = u.shape[0]
+    else:
+        raise ValueError(
+            f'colour must be packed float32 rgb / uint32 rgba or (N, 3) uint8, '
+            f'got {c.dtype} {c.shape}'
+        )
+    if n_col != n:
+        raise ValueError(f'colour has {n_col} values for {n} points')
+    return mode, u, rgb8

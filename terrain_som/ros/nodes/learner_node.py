@@ -25,6 +25,7 @@ from std_srvs.srv import SetBool, Trigger
 from terrain_som.core.features.cloud import from_array
 from terrain_som.core.learning import CycleOutcome, OnlineLearner, PoseOutcome
 from terrain_som.core.learning.pairing import MAX_POSITION_M
+from terrain_som.core.som.settings import SomSettings
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import (
     ConversionError,
@@ -43,6 +44,14 @@ from terrain_som.ros.pointcloud import pointcloud2_to_array
 CORE_LOGGERS = ('terrain_som.core.learning',)
 #: Period of the ordering's arrival clock [s] (bounded waits of the pairing).
 TICK_S = 0.5
+
+
+#: Node parameter -> OnlineLearner.set_pairing keyword (changeable at run time).
+PAIRING = {
+    'footprint_radius': 'footprint_radius',
+    'max_cells_per_cycle': 'max_cells_per_cycle',
+    'pairing_wait': 'wait_s',
+}
 
 
 class _RosLogHandler(logging.Handler):
@@ -109,16 +118,8 @@ class LearnerNode(TerrainSomNode):
         )
         self.learner = OnlineLearner(
             state_dir,
-            rows=p['rows'],
-            cols=p['cols'],
+            SomSettings.from_mapping(p),
             k=p['k'],
-            gain=p['gain'],
-            learning_rate=p['learning_rate'],
-            gain_decay=p['gain_decay'],
-            epochs=p['epochs'],
-            min_samples=p['min_samples'],
-            retrain_every=p['retrain_every'],
-            seed=p['seed'],
             footprint_radius=p['footprint_radius'],
             max_cells_per_cycle=p['max_cells_per_cycle'],
             geometry=self.geometry,
@@ -156,22 +157,15 @@ class LearnerNode(TerrainSomNode):
     def apply_parameters(self, changed: dict) -> None:
         if 'k' in changed:
             self.learner.k = int(changed['k'])
-        if 'footprint_radius' in changed:
-            self.learner.set_pairing(footprint_radius=changed['footprint_radius'])
-        if 'max_cells_per_cycle' in changed:
-            self.learner.pairing.max_cells_per_cycle = int(changed['max_cells_per_cycle'])
-        if 'pairing_wait' in changed:
-            self.learner.set_pairing(wait_s=changed['pairing_wait'])
+        pairing = {PAIRING[n]: v for n, v in changed.items() if n in PAIRING}
+        if pairing:
+            self.learner.set_pairing(**pairing)
 
     def effective(self, name: str):
         if name == 'k':
             return self.learner.k
-        if name == 'footprint_radius':
-            return self.learner.pairing.sweep.radius
-        if name == 'max_cells_per_cycle':
-            return self.learner.pairing.max_cells_per_cycle
-        if name == 'pairing_wait':
-            return self.learner.order.wait_s
+        if name in PAIRING:
+            return self.learner.pairing_settings()[PAIRING[name]]
         return super().effective(name)
 
     # -- services ----------------------------------------------------------------------
