@@ -50,3 +50,22 @@ def test_streamed_records_equal_the_bag_they_are_written_to(tmp_path) -> None:
         assert same(to_message(rec), deserialize_message(bytes(m.rawdata), classes[topic]))
         n += 1
     assert n == len(records) > 1000
+
+
+def test_directly_packed_cdr_equals_the_canonical_round_trip() -> None:
+    from rclpy.serialization import serialize_message
+
+    from terrain_som.ros import topics
+    from terrain_som.ros.bag import canonical_cdr
+    from terrain_som.ros.sim_messages import CDR_ENCODERS, to_message
+    from terrain_som.sim.scenarios import generate_yard
+
+    types = {topics.absolute(t): ty for t, ty in topics.TYPES.items()}
+    checked = 0
+    for topic, _, rec in generate_yard(0, 10.0):
+        encode = CDR_ENCODERS.get(type(rec))
+        if encode is not None:
+            old = canonical_cdr(types[topic], serialize_message(to_message(rec)))
+            assert encode(rec) == old, topic
+            checked += 1
+    assert checked > 1000

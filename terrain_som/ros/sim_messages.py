@@ -5,6 +5,8 @@ The ROS side of :mod:`terrain_som.sim`, which stays numpy-only.
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2
@@ -100,6 +102,62 @@ _BUILDERS = {
     OdomRecord: odometry_message,
     BatteryRecord: battery_message,
 }
+
+
+_ENCAPSULATION = b'\x00\x01\x00\x00'  # CDR, little endian
+_IMU_COVARIANCES = (
+    struct.pack('<9d', *_diag(3, ORIENTATION_VAR)),
+    struct.pack('<9d', *_diag(3, GYRO_VAR)),
+    struct.pack('<9d', *_diag(3, ACCEL_VAR)),
+)
+_POSE_COVARIANCE = struct.pack('<36d', *_diag(6, POSE_VAR))
+_TWIST_COVARIANCE = struct.pack('<36d', *_diag(6, TWIST_VAR))
+
+
+def _cdr_string(out: bytearray, text: str) -> None:
+    """Append a CDR string (uint32 length with the NUL, the bytes, NUL) at 4-alignment."""
+    out += bytes(-(len(out) - 4) % 4)
+    data = text.encode()
+    out += struct.pack('<I', len(data) + 1) + data + b'\x00'
+
+
+def _cdr_header(rec) -> bytearray:
+    """Return the encapsulation and the std_msgs/Header of a record, as CDR."""
+    sec, nanosec = divmod(int(rec.stamp_ns), 1_000_000_000)
+    out = bytearray(_ENCAPSULATION + struct.pack('<iI', sec, nanosec))
+    _cdr_string(out, rec.frame_id)
+    return out
+
+
+def _pad8(out: bytearray) -> None:
+    out += bytes(-(len(out) - 4) % 8)
+
+
+def imu_cdr(rec: ImuRecord) -> bytes:
+    """Pack the canonical CDR (zero padding) of :func:`imu_message` (rec) directly."""
+    out = _cdr_header(rec)
+    _pad8(out)
+    cov_o, cov_w, cov_a = _IMU_COVARIANCES
+    out += struct.pack('<4d', *rec.orientation) + cov_o
+    out += struct.pack('<3d', *rec.angular_velocity) + cov_w
+    out += struct.pack('<3d', *rec.linear_acceleration) + cov_a
+    return bytes(out)
+
+
+def odometry_cdr(rec: OdomRecord) -> bytes:
+    """Pack the canonical CDR (zero padding) of :func:`odometry_message` (rec) directly."""
+    out = _cdr_header(rec)
+    _cdr_string(out, rec.child_frame_id)
+    _pad8(out)
+    out += struct.pack('<3d', *rec.position) + struct.pack('<4d', *rec.orientation)
+    out += _POSE_COVARIANCE
+    out += struct.pack('<6d', rec.linear_x, 0.0, 0.0, 0.0, 0.0, rec.angular_z)
+    out += _TWIST_COVARIANCE
+    return bytes(out)
+
+
+#: Records whose canonical CDR is packed without building the ROS message (the bulk).
+CDR_ENCODERS = {ImuRecord: imu_cdr, OdomRecord: odometry_cdr}
 
 
 def to_message(rec):

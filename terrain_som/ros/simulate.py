@@ -43,8 +43,8 @@ def write_scenario_bag(
     pure_cycles (per terrain), duration_s, seconds (wall time).  ``tap(topic, ns, record)``
     sees each record before it is written.
     """
-    from terrain_som.ros.bag import BagWriter
-    from terrain_som.ros.sim_messages import to_message
+    from terrain_som.ros.bag import BagWriter, canonical_cdr
+    from terrain_som.ros.sim_messages import CDR_ENCODERS, to_message
     from terrain_som.sim.scenarios import write_ground_truth
 
     t0 = time.perf_counter()
@@ -56,13 +56,21 @@ def write_scenario_bag(
         sim.on_cycle = lambda _k: bar.update(1)
     from rclpy.serialization import serialize_message
 
-    with BagWriter(out, storage) as bag:
+    msgtypes = {}
+    # payloads canonical here: IMU and odometry packed directly, the rest round-tripped
+    with BagWriter(out, storage, canonical=False) as bag:
         for name in (topics.CAMERA_POINTS, topics.IMU, topics.ODOM, topics.BATTERY):
+            msgtypes[topics.absolute(name)] = topics.TYPES[name]
             bag.add_topic(topics.absolute(name), topics.TYPES[name], qos='sensor')
         for topic, ns, rec in sim:
             if tap is not None:
                 tap(topic, ns, rec)
-            bag.write(topic, serialize_message(to_message(rec)), ns)
+            encode = CDR_ENCODERS.get(type(rec))
+            if encode is not None:
+                data = encode(rec)
+            else:
+                data = canonical_cdr(msgtypes[topic], serialize_message(to_message(rec)))
+            bag.write(topic, data, ns)
         counts = dict(bag.counts)
     if bar is not None:
         bar.close()
