@@ -31,6 +31,16 @@ def _diag(n: int, v: float) -> list[float]:
     return out
 
 
+#: The covariances as arrays: a message takes a copy (an array skips the per-element check)
+_COV = {
+    'orientation': np.array(_diag(3, ORIENTATION_VAR)),
+    'gyro': np.array(_diag(3, GYRO_VAR)),
+    'accel': np.array(_diag(3, ACCEL_VAR)),
+    'pose': np.array(_diag(6, POSE_VAR)),
+    'twist': np.array(_diag(6, TWIST_VAR)),
+}
+
+
 def _f32(v: float) -> float:
     """``v`` rounded to float32, as a float32 field holds it after a CDR round trip."""
     return float(np.float32(v))
@@ -58,9 +68,9 @@ def imu_message(rec: ImuRecord) -> Imu:
     msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = o
     msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = w
     msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = a
-    msg.orientation_covariance = _diag(3, ORIENTATION_VAR)
-    msg.angular_velocity_covariance = _diag(3, GYRO_VAR)
-    msg.linear_acceleration_covariance = _diag(3, ACCEL_VAR)
+    msg.orientation_covariance = _COV['orientation'].copy()
+    msg.angular_velocity_covariance = _COV['gyro'].copy()
+    msg.linear_acceleration_covariance = _COV['accel'].copy()
     return msg
 
 
@@ -73,8 +83,8 @@ def odometry_message(rec: OdomRecord) -> Odometry:
     q.x, q.y, q.z, q.w = rec.orientation
     msg.twist.twist.linear.x = rec.linear_x
     msg.twist.twist.angular.z = rec.angular_z
-    msg.pose.covariance = _diag(6, POSE_VAR)
-    msg.twist.covariance = _diag(6, TWIST_VAR)
+    msg.pose.covariance = _COV['pose'].copy()
+    msg.twist.covariance = _COV['twist'].copy()
     return msg
 
 
@@ -105,13 +115,7 @@ _BUILDERS = {
 
 
 _ENCAPSULATION = b'\x00\x01\x00\x00'  # CDR, little endian
-_IMU_COVARIANCES = (
-    struct.pack('<9d', *_diag(3, ORIENTATION_VAR)),
-    struct.pack('<9d', *_diag(3, GYRO_VAR)),
-    struct.pack('<9d', *_diag(3, ACCEL_VAR)),
-)
-_POSE_COVARIANCE = struct.pack('<36d', *_diag(6, POSE_VAR))
-_TWIST_COVARIANCE = struct.pack('<36d', *_diag(6, TWIST_VAR))
+_COV_CDR = {k: v.astype('<f8').tobytes() for k, v in _COV.items()}  # little endian
 
 
 def _cdr_string(out: bytearray, text: str) -> None:
@@ -137,10 +141,9 @@ def imu_cdr(rec: ImuRecord) -> bytes:
     """Pack the canonical CDR (zero padding) of :func:`imu_message` (rec) directly."""
     out = _cdr_header(rec)
     _pad8(out)
-    cov_o, cov_w, cov_a = _IMU_COVARIANCES
-    out += struct.pack('<4d', *rec.orientation) + cov_o
-    out += struct.pack('<3d', *rec.angular_velocity) + cov_w
-    out += struct.pack('<3d', *rec.linear_acceleration) + cov_a
+    out += struct.pack('<4d', *rec.orientation) + _COV_CDR['orientation']
+    out += struct.pack('<3d', *rec.angular_velocity) + _COV_CDR['gyro']
+    out += struct.pack('<3d', *rec.linear_acceleration) + _COV_CDR['accel']
     return bytes(out)
 
 
@@ -150,9 +153,9 @@ def odometry_cdr(rec: OdomRecord) -> bytes:
     _cdr_string(out, rec.child_frame_id)
     _pad8(out)
     out += struct.pack('<3d', *rec.position) + struct.pack('<4d', *rec.orientation)
-    out += _POSE_COVARIANCE
+    out += _COV_CDR['pose']
     out += struct.pack('<6d', rec.linear_x, 0.0, 0.0, 0.0, 0.0, rec.angular_z)
-    out += _TWIST_COVARIANCE
+    out += _COV_CDR['twist']
     return bytes(out)
 
 
