@@ -6,6 +6,7 @@ CPU allows.  docs/design/replay.md.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from typing import Callable, Iterable
@@ -32,6 +33,21 @@ def scan_topics(bag_path: str) -> tuple[dict[str, tuple[str, str]], float]:
         name: (t['storage_type'], t['qos']) for name, t in info['topics'].items() if t['count'] > 0
     }
     return found, info['duration_s']
+
+
+def _bag_bar(total_s: float, desc: str):
+    """Return a progress bar on stderr that counts seconds of bag time."""
+    from tqdm import tqdm
+
+    return tqdm(
+        total=round(total_s, 1),
+        unit='s bag',
+        desc=desc,
+        dynamic_ncols=True,
+        file=sys.stderr,
+        mininterval=0.5,
+        bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]',
+    )
 
 
 def replay_into_graph(
@@ -76,17 +92,7 @@ def replay_into_graph(
             stats.plan(plans[decl.name], say)
 
     if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=round(scan_topics(bag_path)[1], 1),
-            unit='s bag',
-            desc='replay',
-            dynamic_ncols=True,
-            file=sys.stderr,
-            mininterval=0.5,
-            bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]',
-        )
+        bar = _bag_bar(scan_topics(bag_path)[1], 'replay')
     t0 = time.perf_counter()
     try:
         for m in iter_bag(bag_path, on_topic=declare):
@@ -138,18 +144,9 @@ def replay_records_into_graph(
     stats = ReplayStats()
     bar = None
     if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=round(duration_s, 1),
-            unit='s bag',
-            desc='simulate + replay',
-            dynamic_ncols=True,
-            file=sys.stderr,
-            mininterval=0.5,
-            bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]',
-        )
+        bar = _bag_bar(duration_s, 'simulate + replay')
     tick, dispatch, count = bus.tick, bus.dispatch, stats.count
+    shown = -math.inf
     t0 = time.perf_counter()
     try:
         for topic, ns, rec in records:
@@ -160,7 +157,8 @@ def replay_records_into_graph(
             count(topic, t)
             if on_message:
                 on_message(topic, msg, t)
-            if bar is not None:
+            if bar is not None and t >= shown + 1.0:  # the bar moves by bag seconds
+                shown = t
                 bar.update(round(stats.bag_time, 1) - bar.n)
         bus.flush()
     finally:
