@@ -93,8 +93,8 @@ def replay_into_graph(
 
     if progress:
         bar = _bag_bar(scan_topics(bag_path)[1], 'replay')
-    t0 = time.perf_counter()
-    try:
+
+    def messages():
         for m in iter_bag(bag_path, on_topic=declare):
             plan = plans[m.topic]
             if plan.action == 'deliver':
@@ -108,13 +108,26 @@ def replay_into_graph(
                     ) from None
             else:
                 continue
-            t = m.stamp_ns * 1e-9
-            bus.tick(t)
-            bus.dispatch(plan.out, msg)
-            stats.count(plan.out, t)
+            yield plan.out, msg, m.stamp_ns * 1e-9
+
+    _deliver(messages(), bus, stats, on_message, bar)
+    return stats
+
+
+def _deliver(messages, bus, stats: ReplayStats, on_message, bar) -> None:
+    """Hand (topic, message, bag time [s]) to the nodes in order, firing their periodics."""
+    tick, dispatch, count = bus.tick, bus.dispatch, stats.count
+    shown = -math.inf
+    t0 = time.perf_counter()
+    try:
+        for topic, msg, t in messages:
+            tick(t)
+            dispatch(topic, msg)
+            count(topic, t)
             if on_message:
-                on_message(plan.out, msg, t)
-            if bar is not None:
+                on_message(topic, msg, t)
+            if bar is not None and t >= shown + 1.0:  # the bar moves by bag seconds
+                shown = t
                 bar.update(round(stats.bag_time, 1) - bar.n)
         bus.flush()
     finally:
@@ -122,7 +135,6 @@ def replay_into_graph(
         if bar is not None:
             bar.n = round(stats.bag_time, 1)
             bar.close()
-    return stats
 
 
 def replay_records_into_graph(
@@ -145,27 +157,8 @@ def replay_records_into_graph(
     bar = None
     if progress:
         bar = _bag_bar(duration_s, 'simulate + replay')
-    tick, dispatch, count = bus.tick, bus.dispatch, stats.count
-    shown = -math.inf
-    t0 = time.perf_counter()
-    try:
-        for topic, ns, rec in records:
-            msg = to_message(rec)
-            t = ns * 1e-9
-            tick(t)
-            dispatch(topic, msg)
-            count(topic, t)
-            if on_message:
-                on_message(topic, msg, t)
-            if bar is not None and t >= shown + 1.0:  # the bar moves by bag seconds
-                shown = t
-                bar.update(round(stats.bag_time, 1) - bar.n)
-        bus.flush()
-    finally:
-        stats.wall_time = time.perf_counter() - t0
-        if bar is not None:
-            bar.n = round(stats.bag_time, 1)
-            bar.close()
+    messages = ((topic, to_message(rec), ns * 1e-9) for topic, ns, rec in records)
+    _deliver(messages, bus, stats, on_message, bar)
     return stats
 
 
