@@ -15,7 +15,7 @@ from typing import Any
 
 import yaml
 
-from terrain_som.apps.demo import DATA_DIR, run_profiles, yard_bag
+from terrain_som.apps.demo import DATA_DIR, run_profiles, yard_source
 
 PROFILES = ('paper', 'extended')
 
@@ -63,13 +63,22 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    bag = Path(args.bag) if args.bag else yard_bag(Path(args.data), args.seed, args.duration)
+    if args.bag:
+        bag, writing = Path(args.bag), None
+    else:  # generated on first use, the nodes fed while it is written
+        bag, writing = yard_source(Path(args.data), args.seed, args.duration)
     from terrain_som.ros.params import default_descriptor
 
     first = args.descriptor or default_descriptor()
     profiles = (first, *(p for p in PROFILES if p != first)) if args.compare else (first,)
     text = run_profiles(
-        out, bag, profiles, seed=args.seed, progress=not args.no_progress, params=params
+        out,
+        bag,
+        profiles,
+        seed=args.seed,
+        progress=not args.no_progress,
+        params=params,
+        writing=writing,
     )
     text += f'Total wall time of the demo: {time.perf_counter() - t0:.0f} s.\n'
     (out / 'summary.md').write_text(text)

@@ -5,6 +5,9 @@ The ROS side of :mod:`terrain_som.sim`, which stays numpy-only.
 
 from __future__ import annotations
 
+import struct
+
+import numpy as np
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import BatteryState, Imu, PointCloud2
 
@@ -26,6 +29,21 @@ def _diag(n: int, v: float) -> list[float]:
     for i in range(n):
         out[(n + 1) * i] = v
     return out
+
+
+#: The covariances as arrays: a message takes a copy (an array skips the per-element check)
+_COV = {
+    'orientation': np.array(_diag(3, ORIENTATION_VAR)),
+    'gyro': np.array(_diag(3, GYRO_VAR)),
+    'accel': np.array(_diag(3, ACCEL_VAR)),
+    'pose': np.array(_diag(6, POSE_VAR)),
+    'twist': np.array(_diag(6, TWIST_VAR)),
+}
+
+
+def _f32(v: float) -> float:
+    """``v`` rounded to float32, as a float32 field holds it after a CDR round trip."""
+    return float(np.float32(v))
 
 
 def _stamped(cls, rec):
@@ -50,9 +68,9 @@ def imu_message(rec: ImuRecord) -> Imu:
     msg.orientation.x, msg.orientation.y, msg.orientation.z, msg.orientation.w = o
     msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = w
     msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = a
-    msg.orientation_covariance = _diag(3, ORIENTATION_VAR)
-    msg.angular_velocity_covariance = _diag(3, GYRO_VAR)
-    msg.linear_acceleration_covariance = _diag(3, ACCEL_VAR)
+    msg.orientation_covariance = _COV['orientation'].copy()
+    msg.angular_velocity_covariance = _COV['gyro'].copy()
+    msg.linear_acceleration_covariance = _COV['accel'].copy()
     return msg
 
 
@@ -65,20 +83,21 @@ def odometry_message(rec: OdomRecord) -> Odometry:
     q.x, q.y, q.z, q.w = rec.orientation
     msg.twist.twist.linear.x = rec.linear_x
     msg.twist.twist.angular.z = rec.angular_z
-    msg.pose.covariance = _diag(6, POSE_VAR)
-    msg.twist.covariance = _diag(6, TWIST_VAR)
+    msg.pose.covariance = _COV['pose'].copy()
+    msg.twist.covariance = _COV['twist'].copy()
     return msg
 
 
 def battery_message(rec: BatteryRecord) -> BatteryState:
     """sensor_msgs/BatteryState; |voltage * current| is the instantaneous power [W]."""
     msg = _stamped(BatteryState, rec)
-    msg.voltage = rec.voltage
-    msg.current = rec.current
-    msg.percentage = rec.percentage
-    msg.capacity = rec.capacity_ah
-    msg.design_capacity = rec.capacity_ah
-    msg.charge = rec.capacity_ah * rec.percentage
+    # float32 fields: rounded here so that the message equals the one its CDR decodes to
+    msg.voltage = _f32(rec.voltage)
+    msg.current = _f32(rec.current)
+    msg.percentage = _f32(rec.percentage)
+    msg.capacity = _f32(rec.capacity_ah)
+    msg.design_capacity = _f32(rec.capacity_ah)
+    msg.charge = _f32(rec.capacity_ah * rec.percentage)
     msg.temperature = float('nan')
     msg.power_supply_status = BatteryState.POWER_SUPPLY_STATUS_DISCHARGING
     msg.power_supply_health = BatteryState.POWER_SUPPLY_HEALTH_GOOD
@@ -93,6 +112,55 @@ _BUILDERS = {
     OdomRecord: odometry_message,
     BatteryRecord: battery_message,
 }
+
+
+_ENCAPSULATION = b'\x00\x01\x00\x00'  # CDR, little endian
+_COV_CDR = {k: v.astype('<f8').tobytes() for k, v in _COV.items()}  # little endian
+
+
+def _cdr_string(out: bytearray, text: str) -> None:
+    """Append a CDR string (uint32 length with the NUL, the bytes, NUL) at 4-alignment."""
+    out += bytes(-(len(out) - 4) % 4)
+    data = text.encode()
+    out += struct.pack('<I', len(data) + 1) + data + b'\x00'
+
+
+def _cdr_header(rec) -> bytearray:
+    """Return the encapsulation and the std_msgs/Header of a record, as CDR."""
+    sec, nanosec = divmod(int(rec.stamp_ns), 1_000_000_000)
+    out = bytearray(_ENCAPSULATION + struct.pack('<iI', sec, nanosec))
+    _cdr_string(out, rec.frame_id)
+    return out
+
+
+def _pad8(out: bytearray) -> None:
+    out += bytes(-(len(out) - 4) % 8)
+
+
+def imu_cdr(rec: ImuRecord) -> bytes:
+    """Pack the canonical CDR (zero padding) of :func:`imu_message` (rec) directly."""
+    out = _cdr_header(rec)
+    _pad8(out)
+    out += struct.pack('<4d', *rec.orientation) + _COV_CDR['orientation']
+    out += struct.pack('<3d', *rec.angular_velocity) + _COV_CDR['gyro']
+    out += struct.pack('<3d', *rec.linear_acceleration) + _COV_CDR['accel']
+    return bytes(out)
+
+
+def odometry_cdr(rec: OdomRecord) -> bytes:
+    """Pack the canonical CDR (zero padding) of :func:`odometry_message` (rec) directly."""
+    out = _cdr_header(rec)
+    _cdr_string(out, rec.child_frame_id)
+    _pad8(out)
+    out += struct.pack('<3d', *rec.position) + struct.pack('<4d', *rec.orientation)
+    out += _COV_CDR['pose']
+    out += struct.pack('<6d', rec.linear_x, 0.0, 0.0, 0.0, 0.0, rec.angular_z)
+    out += _COV_CDR['twist']
+    return bytes(out)
+
+
+#: Records whose canonical CDR is packed without building the ROS message (the bulk).
+CDR_ENCODERS = {ImuRecord: imu_cdr, OdomRecord: odometry_cdr}
 
 
 def to_message(rec):

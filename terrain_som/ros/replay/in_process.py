@@ -6,6 +6,7 @@ CPU allows.  docs/design/replay.md.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from typing import Callable, Iterable
@@ -32,6 +33,21 @@ def scan_topics(bag_path: str) -> tuple[dict[str, tuple[str, str]], float]:
         name: (t['storage_type'], t['qos']) for name, t in info['topics'].items() if t['count'] > 0
     }
     return found, info['duration_s']
+
+
+def _bag_bar(total_s: float, desc: str):
+    """Return a progress bar on stderr that counts seconds of bag time."""
+    from tqdm import tqdm
+
+    return tqdm(
+        total=round(total_s, 1),
+        unit='s bag',
+        desc=desc,
+        dynamic_ncols=True,
+        file=sys.stderr,
+        mininterval=0.5,
+        bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]',
+    )
 
 
 def replay_into_graph(
@@ -76,19 +92,9 @@ def replay_into_graph(
             stats.plan(plans[decl.name], say)
 
     if progress:
-        from tqdm import tqdm
+        bar = _bag_bar(scan_topics(bag_path)[1], 'replay')
 
-        bar = tqdm(
-            total=round(scan_topics(bag_path)[1], 1),
-            unit='s bag',
-            desc='replay',
-            dynamic_ncols=True,
-            file=sys.stderr,
-            mininterval=0.5,
-            bar_format='{l_bar}{bar}| {n:.0f}/{total:.0f} s of bag time [{elapsed}]',
-        )
-    t0 = time.perf_counter()
-    try:
+    def messages():
         for m in iter_bag(bag_path, on_topic=declare):
             plan = plans[m.topic]
             if plan.action == 'deliver':
@@ -102,13 +108,26 @@ def replay_into_graph(
                     ) from None
             else:
                 continue
-            t = m.stamp_ns * 1e-9
-            bus.tick(t)
-            bus.dispatch(plan.out, msg)
-            stats.count(plan.out, t)
+            yield plan.out, msg, m.stamp_ns * 1e-9
+
+    _deliver(messages(), bus, stats, on_message, bar)
+    return stats
+
+
+def _deliver(messages, bus, stats: ReplayStats, on_message, bar) -> None:
+    """Hand (topic, message, bag time [s]) to the nodes in order, firing their periodics."""
+    tick, dispatch, count = bus.tick, bus.dispatch, stats.count
+    shown = -math.inf
+    t0 = time.perf_counter()
+    try:
+        for topic, msg, t in messages:
+            tick(t)
+            dispatch(topic, msg)
+            count(topic, t)
             if on_message:
-                on_message(plan.out, msg, t)
-            if bar is not None:
+                on_message(topic, msg, t)
+            if bar is not None and t >= shown + 1.0:  # the bar moves by bag seconds
+                shown = t
                 bar.update(round(stats.bag_time, 1) - bar.n)
         bus.flush()
     finally:
@@ -116,6 +135,30 @@ def replay_into_graph(
         if bar is not None:
             bar.n = round(stats.bag_time, 1)
             bar.close()
+
+
+def replay_records_into_graph(
+    records: Iterable[tuple[str, int, object]],
+    bus,
+    duration_s: float,
+    on_message: Callable[[str, object, float], None] | None = None,
+    progress: bool = False,
+) -> ReplayStats:
+    """Deliver simulator records (topic, stamp ns, record) as :func:`replay_into_graph` would.
+
+    The records of a bag being written (:class:`terrain_som.ros.simulate.YardStream`), in
+    bag order: each becomes its ROS message (the one the bag's CDR decodes to) and is
+    handed to the nodes with the same ticks, counts and ``on_message`` calls as a replay
+    of the finished bag; ``duration_s`` [s] is the bar's total.
+    """
+    from terrain_som.ros.sim_messages import to_message
+
+    stats = ReplayStats()
+    bar = None
+    if progress:
+        bar = _bag_bar(duration_s, 'simulate + replay')
+    messages = ((topic, to_message(rec), ns * 1e-9) for topic, ns, rec in records)
+    _deliver(messages, bus, stats, on_message, bar)
     return stats
 
 
