@@ -176,13 +176,13 @@ def _batch_path_cost(nodes: dict, start, goal, true_cost: np.ndarray) -> float:
     from terrain_som.core.planner import path_cost, plan
 
     ln, cn, pn = nodes['learner_node'], nodes['costmap_node'], nodes['planner_node']
-    prof, p = ln.learner.profile, ln.params
+    prof = ln.learner.profile
     _, T = ln.learner.trail()
-    hyper = {k: p[k] for k in ('rows', 'cols', 'gain', 'learning_rate', 'gain_decay')}
-    batch = default_som_class(prof)(seed=0, dim=prof.dim, **hyper).fit(T, epochs=p['epochs'])
+    s = ln.learner.settings
+    batch = s.new_som(default_som_class(prof), prof.dim, 0).fit(T, epochs=s.epochs)
     protos = batch.raw_prototypes
     tmap = cn.map
-    tmap.observe_model(protos.reshape(p['rows'], p['cols'], prof.dim), checksum=-1)
+    tmap.observe_model(protos.reshape(s.rows, s.cols, prof.dim), checksum=-1)
     scaler = batch.scaler_
     if scaler is not None:
         tmap.observe_model_info({'checksum': -1, 'scaler': scaler.to_dict()})

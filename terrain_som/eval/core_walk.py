@@ -158,7 +158,7 @@ def score_walk(
             out = WalkScore(prof.name, learner.n_samples, learner.base)
         finally:
             learner.close()
-    epochs = int(learner_kw.get('epochs', 300))
+    epochs = learner.settings.epochs
     batch = default_som_class(prof)(seed=seed, dim=prof.dim).fit(X, epochs=epochs)
     c1 = predicted_c1(model, grid, prof.name)
     seen = []
