@@ -89,3 +89,41 @@ def test_wrong_dimension_and_bad_names_are_refused(tmp_path):
         trail_file_name('/bad name')
     with pytest.raises(ValueError, match='distinct'):
         FleetTrail(tmp_path / 'x', ['/a', '/a'], DIM)
+
+
+def test_fleet_model_after_a_refit_is_the_schedule_on_the_trail_whatever_the_order(tmp_path):
+    """Two arrival orders (with resends and gaps) of the same samples: the same model."""
+    from terrain_som.core.learning.fleet_learner import FleetLearner
+    from terrain_som.core.learning.schedule import reconstruct
+    from terrain_som.core.som.settings import SomSettings
+
+    settings = SomSettings(rows=4, cols=4, epochs=15, min_samples=20, retrain_every=20)
+    n = 20  # per robot: 60 samples, refits at 20, 40 and 60: the last on the whole trail
+    orders = {
+        'robot by robot': [(r, s, 10) for r in range(3) for s in range(0, n, 5)],
+        'interleaved, resent, gaps': [
+            (r, s, L) for s, L in ((0, 7), (5, 4), (12, 8), (9, 4)) for r in (2, 0, 1)
+        ],
+    }
+    models = {}
+    for name, order in orders.items():
+        with FleetLearner(tmp_path / name, ROBOTS, settings, 'paper', background=False) as f:
+            for robot, start, length in order:
+                stamps, X = robot_trail(robot, n)
+                offer = f.offer(
+                    ROBOTS[robot], start, stamps[start : start + length], X[start : start + length]
+                )
+                if offer.missing_from is not None:  # what samples_since would send
+                    m = offer.missing_from
+                    f.offer(ROBOTS[robot], m, stamps[m : start + length], X[m : start + length])
+            assert f.trail.counts() == {r: n for r in ROBOTS} and f.n_samples == 3 * n
+            assert f.wait_for_refit() and f.model_info()['refit_point'] == 60
+            models[name] = f.model.raw_prototypes
+            expected = reconstruct(f.trail.load()[1], settings, profile='paper')
+        np.testing.assert_array_equal(models[name], expected.raw_prototypes)
+    a, b = models.values()
+    np.testing.assert_array_equal(a, b)
+    # a restart rebuilds the model from the durable trail: the same model again
+    with FleetLearner(tmp_path / name, ROBOTS, settings, 'paper', background=False) as f:
+        assert f.n_samples == 3 * n
+        np.testing.assert_array_equal(f.model.raw_prototypes, b)
