@@ -105,6 +105,23 @@
     smoothing_radius: 1      # a cell's costs: median over the predicted cells within this
                              # many cells (spatial consistency; 0 = off; README)
     publish_rate: 1.0        # costmap re-prediction rate when features change [Hz]
+    model_topic: terrain_som/model  # the model predicted with (model_info: <this>_info):
+                             # this robot's learner, or the fleet's: /fleet/terrain_som/model
+
+/**/fleet_node:
+  ros__parameters:
+    robots: ['/hexapod1', '/hexapod2']  # namespaces of the robots the fleet learns from
+                             # (terrain_som fleet --robots ...); others are ignored
+    state_dir: ~/.ros/terrain_som_fleet  # the fleet's trail: one file per robot
+    rows: 10                 # SOM lattice rows (as the learner's: the costmap reads either)
+    cols: 10                 # SOM lattice columns
+    gain: 10.0               # initial neighbourhood gain G0
+    learning_rate: 0.99      # mu
+    gain_decay: 0.05         # alpha
+    epochs: 300              # epochs of a full refit
+    min_samples: 50          # samples (of all robots) before the first full refit
+    retrain_every: 100       # new samples between full refits
+    seed: 0                  # seed of every random choice of the fleet learner
 
 /**/planner_node:
   ros__parameters:

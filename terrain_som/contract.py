@@ -29,6 +29,11 @@ TERRAIN_TYPES_LEGEND = 'terrain_som/terrain_types_legend'  # visualization_msgs/
 UMATRIX = 'terrain_som/umatrix'  # sensor_msgs/Image 32FC1 (rows x cols)
 UMATRIX_TYPES = 'terrain_som/umatrix_types'  # sensor_msgs/Image 8UC1: type per prototype
 PATH = 'terrain_som/path'  # nav_msgs/Path
+#: The fleet (issue 24): each learner's stored samples, and the request to send them again.
+SAMPLES = 'terrain_som/samples'  # sensor_msgs/PointCloud2, ros/samples.py: d + seq + stamp
+SAMPLES_SINCE = 'terrain_som/samples_since'  # std_msgs/UInt64: resend samples from this seq
+#: Namespace of the fleet learner: its model is /fleet/terrain_som/model (and model_info).
+FLEET_NAMESPACE = '/fleet'
 DIAGNOSTICS = '/diagnostics'  # diagnostic_msgs/DiagnosticArray
 CLOCK = '/clock'  # rosgraph_msgs/Clock (replay)
 TF = '/tf'  # tf2_msgs/TFMessage (replayed, never required)
@@ -71,6 +76,8 @@ TYPES: dict[str, str] = {
     UMATRIX: 'sensor_msgs/msg/Image',
     UMATRIX_TYPES: 'sensor_msgs/msg/Image',
     PATH: 'nav_msgs/msg/Path',
+    SAMPLES: 'sensor_msgs/msg/PointCloud2',
+    SAMPLES_SINCE: 'std_msgs/msg/UInt64',
     DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
     CLOCK: 'rosgraph_msgs/msg/Clock',
     TF: 'tf2_msgs/msg/TFMessage',
@@ -122,6 +129,8 @@ def topics_markdown() -> str:
         UMATRIX: ('learner_node', 'RViz'),
         UMATRIX_TYPES: ('learner_node', 'RViz'),
         PATH: ('planner_node', 'Nav2, RViz'),
+        SAMPLES: ('learner_node (each stored sample; again on samples_since)', 'fleet_node'),
+        SAMPLES_SINCE: ('fleet_node (the first seq it lacks)', 'learner_node'),
         DIAGNOSTICS: ('every node, about 1 Hz', 'diagnostic tools'),
         CLOCK: ('terrain_som replay, ros2 bag play', 'every node with use_sim_time'),
         TF: ('robot_state_publisher, localisation', 'feature_node, proprioception_node'),
@@ -150,6 +159,8 @@ def topics_markdown() -> str:
         CLOCK: "the publisher's",
         TF: "tf2's",
         TF_STATIC: "tf2's (transient local)",
+        SAMPLES: 'reliable, keep last 100',
+        SAMPLES_SINCE: 'reliable, keep last 10',
     }
     seen = set()
     for name in TYPES:  # a topic added to TYPES without a role here fails (KeyError)
@@ -168,6 +179,13 @@ def topics_markdown() -> str:
         '',
         f'Also announced, by Nav2 and not by terrain_som: `{NAV2_FILTER_INFO}`',
         '(nav2_msgs/CostmapFilterInfo, [Nav2](nav2.md)).',
+        '',
+        'The fleet learner (`terrain_som fleet`, [design](design/fleet.md)) runs in',
+        f'`{FLEET_NAMESPACE}`: it takes `<robot>/{SAMPLES}` of each robot, asks',
+        f'`<robot>/{SAMPLES_SINCE}`, and publishes `{absolute(MODEL, FLEET_NAMESPACE)}`,',
+        f'`{absolute(MODEL_INFO, FLEET_NAMESPACE)}`, `{absolute(UMATRIX, FLEET_NAMESPACE)}` and',
+        f'`{absolute(UMATRIX_TYPES, FLEET_NAMESPACE)}` as the learner does its own; a',
+        'costmap node reads them with its `model_topic` parameter.',
         '',
     ]
     return '\n'.join(lines)

@@ -146,6 +146,25 @@ _WINDOW = _positive('window_length', 'one gait cycle [s]', 3600.0, read_only=Tru
 #: The first parameters of the nodes that map cells (feature_node, learner_node).
 _MAPPING = (_AUTOSTART, _DESCRIPTOR, _INPUT_QOS, _MAP_FRAME, _BASE_FRAME, _ODOM_FRAME, *_GRID)
 
+#: The SOM's and the refit schedule's (core.som.settings.SomSettings, by name).
+_SOM = (
+    _i('rows', 'SOM lattice rows', 1, 1000, read_only=True),
+    _i('cols', 'SOM lattice columns', 1, 1000, read_only=True),
+    _positive('gain', 'initial neighbourhood gain G0', 1e4, read_only=True),
+    _positive('learning_rate', 'learning rate mu', 1.0, read_only=True),
+    _f('gain_decay', 'gain decreasing rate alpha', 0.0, 1.0, read_only=True),
+    _i('epochs', 'epochs of a full refit', 1, 100000, read_only=True),
+    _i(
+        'min_samples',
+        'descriptors needed before the first full refit',
+        1,
+        10**9,
+        read_only=True,
+    ),
+    _i('retrain_every', 'new descriptors between full refits', 1, 10**9, read_only=True),
+    _i('seed', 'seed of every random choice of the learner', 0, 2**31 - 1, read_only=True),
+)
+
 #: Parameter specs per node name.
 SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'feature_node': (
@@ -219,22 +238,8 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         *_MAPPING,
         _WINDOW,
         _s('state_dir', 'directory of the trail and the model', read_only=True),
-        _i('rows', 'SOM lattice rows', 1, 1000, read_only=True),
-        _i('cols', 'SOM lattice columns', 1, 1000, read_only=True),
+        *_SOM,
         _K,
-        _positive('gain', 'initial neighbourhood gain G0', 1e4, read_only=True),
-        _positive('learning_rate', 'learning rate mu', 1.0, read_only=True),
-        _f('gain_decay', 'gain decreasing rate alpha', 0.0, 1.0, read_only=True),
-        _i('epochs', 'epochs of a full refit', 1, 100000, read_only=True),
-        _i(
-            'min_samples',
-            'descriptors needed before the first full refit',
-            1,
-            10**9,
-            read_only=True,
-        ),
-        _i('retrain_every', 'new descriptors between full refits', 1, 10**9, read_only=True),
-        _i('seed', 'seed of every random choice of the learner', 0, 2**31 - 1, read_only=True),
         _positive('footprint_radius', 'radius of the footprint swept in a gait cycle [m]', 10.0),
         _i('max_cells_per_cycle', 'cap on descriptors formed from one gait cycle', 1, 100000),
         _positive(
@@ -285,6 +290,25 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
         _OCC_MAX,
         _INPUT_QOS,
         _positive('publish_rate', 'costmap re-prediction rate [Hz]', 100.0),
+        _s(
+            'model_topic',
+            'the model to predict with, its model_info beside it (<model_topic>_info): this '
+            "robot's learner (terrain_som/model) or the fleet's (/fleet/terrain_som/model)",
+            read_only=True,
+        ),
+    ),
+    'fleet_node': (
+        _AUTOSTART,
+        _DESCRIPTOR,
+        _MAP_FRAME,
+        ParamSpec(
+            'robots',
+            list,
+            'namespaces of the robots whose samples the fleet learns (/hexapod1 ...)',
+            read_only=True,
+        ),
+        _s('state_dir', "directory of the fleet's trail (one file per robot)", read_only=True),
+        *_SOM,
     ),
     'planner_node': (
         _AUTOSTART,
@@ -382,6 +406,9 @@ def validate(node_name: str, values: dict[str, Any]) -> list[str]:
             f'parameters cost_min = {lo!r} and cost_max = {hi!r}: '
             'cost_min must be smaller than cost_max'
         )
+    errors += _robots_errors(values.get('robots'))
+    if values.get('model_topic', 'x').strip('/') == '':
+        errors.append("parameter 'model_topic' must name a topic")
     margin = values.get('recentre_margin')
     if margin is not None and values.get('rolling_window') and not errors:
         sizes = (values.get('grid_size_x'), values.get('grid_size_y'), values.get('resolution'))
@@ -392,6 +419,26 @@ def validate(node_name: str, values: dict[str, Any]) -> list[str]:
                     f'parameter recentre_margin = {margin!r} must be smaller than half the '
                     f'grid extent minus one cell ({half:g} m)'
                 )
+    return errors
+
+
+def _robots_errors(robots: Any) -> list[str]:
+    """Messages for a ``robots`` list that is empty, repeats or holds a non-namespace."""
+    from terrain_som.core.learning.fleet import trail_file_name
+
+    if robots is None:
+        return []
+    if not robots or not all(isinstance(r, str) for r in robots):
+        return [f"parameter 'robots' must be a non-empty list of namespaces, got {robots!r}"]
+    names = ['/' + r.strip('/') for r in robots]
+    if len(set(names)) != len(names):
+        return [f"parameter 'robots' names a robot twice: {list(robots)}"]
+    errors = []
+    for r in robots:
+        try:
+            trail_file_name(r)
+        except ValueError as exc:
+            errors.append(f"parameter 'robots': {exc}")
     return errors
 
 

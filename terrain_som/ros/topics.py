@@ -16,6 +16,7 @@ from terrain_som.contract import (  # noqa: F401 - the contract, re-exported
     COSTMAP,
     DIAGNOSTICS,
     FEATURES,
+    FLEET_NAMESPACE,
     GAIT_COSTS,
     GOAL,
     IMU,
@@ -29,6 +30,8 @@ from terrain_som.contract import (  # noqa: F401 - the contract, re-exported
     ODOM,
     OUTPUT_TOPICS,
     PATH,
+    SAMPLES,
+    SAMPLES_SINCE,
     TERRAIN_TYPES,
     TERRAIN_TYPES_LEGEND,
     TF,
@@ -139,3 +142,16 @@ def reliable_qos(depth: int = 10):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+
+
+#: History of the samples topic: a reader that lags keeps up to this many batches queued.
+SAMPLES_DEPTH = 100
+
+
+def samples_qos():
+    """QoS of terrain_som/samples: reliable, volatile, keep last :data:`SAMPLES_DEPTH`.
+
+    Volatile: a peer that joins late or lost some asks ``samples_since`` (the learner's
+    trail is the history), so no writer keeps a transient-local copy of every sample.
+    """
+    return reliable_qos(SAMPLES_DEPTH)

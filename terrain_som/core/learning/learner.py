@@ -553,9 +553,9 @@ class OnlineLearner:
         with self._lock:
             return self._version, self._model
 
-    def trail(self) -> tuple[np.ndarray, np.ndarray]:
-        """Return copies of the whole trail: stamps (n,) [s], descriptors (n, 8)."""
-        return self._trail.load()
+    def trail(self, start: int = 0, stop: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Return copies of trail records [start, stop): stamps (m,) [s], descriptors (m, dim)."""
+        return self._trail.load(start, stop)
 
     def _qe_locked(self, X: np.ndarray | None) -> float:
         if X is None:

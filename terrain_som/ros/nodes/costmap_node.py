@@ -1,6 +1,7 @@
 """costmap_node: the SOM's predicted cost and terrain type of every seen cell, as grids.
 
-Subscribes /terrain_som/features, /terrain_som/model, /terrain_som/model_info and /odom;
+Subscribes /terrain_som/features, /terrain_som/model and /terrain_som/model_info (or the
+fleet's: parameter model_topic) and /odom;
 re-predicts at publish_rate when one changed (:class:`terrain_som.core.costmap_window.TerrainMap`)
 and publishes, transient local, /terrain_som/costmap and /terrain_som/terrain_types
 (nav_msgs/OccupancyGrid, the map frame) and /terrain_som/terrain_types_legend
@@ -52,8 +53,9 @@ class CostmapNode(TerrainSomNode):
             MarkerArray, topics.TERRAIN_TYPES_LEGEND, topics.latched_qos()
         )
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
-        self.subscribe(Float32MultiArray, topics.MODEL, self.on_model, topics.latched_qos())
-        self.subscribe(String, topics.MODEL_INFO, self.on_model_info, topics.latched_qos())
+        model = p['model_topic']  # this robot's learner's or the fleet's (/fleet/...)
+        self.subscribe(Float32MultiArray, model, self.on_model, topics.latched_qos())
+        self.subscribe(String, model + '_info', self.on_model_info, topics.latched_qos())
         self.subscribe_odometry(topics.pose_qos(p['input_reliability']))
         self.periodic(1.0 / p['publish_rate'], self.update, rate_param='publish_rate')
         self.watch_inputs('features', 'model', 'odom')

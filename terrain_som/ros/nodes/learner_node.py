@@ -3,8 +3,9 @@
 Subscribes /terrain_som/features, /odom and /terrain_som/gait_costs; ordering, pairing,
 learning and the durable state are the core's (:class:`terrain_som.core.learning.OnlineLearner`).
 Publishes, transient local, /terrain_som/model, /terrain_som/model_info (JSON),
-/terrain_som/umatrix (32FC1) and /terrain_som/umatrix_types (8UC1), rows x cols.  See
-docs/design/nodes.md and docs/design/learner.md.
+/terrain_som/umatrix (32FC1) and /terrain_som/umatrix_types (8UC1), rows x cols; every
+stored sample on /terrain_som/samples, again from a seq on /terrain_som/samples_since
+(the fleet, docs/design/fleet.md).  See docs/design/nodes.md and docs/design/learner.md.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from geometry_msgs.msg import Vector3Stamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image, PointCloud2
-from std_msgs.msg import Float32MultiArray, String
+from std_msgs.msg import Float32MultiArray, String, UInt64
 from std_srvs.srv import SetBool, Trigger
 
 from terrain_som.core.features.cloud import from_array
@@ -38,6 +39,7 @@ from terrain_som.ros.nodes.base import TerrainSomNode, run_node
 from terrain_som.ros.nodes.health import ERROR, OK
 from terrain_som.ros.params import grid_geometry, recentre_margin
 from terrain_som.ros.pointcloud import pointcloud2_to_array
+from terrain_som.ros.samples import BATCH, MAX_BATCHES, encode_samples
 
 #: Python loggers of the core whose records go to the node's ROS log (the trail reports
 #: damage it repaired at start-up, the learner its refits).
@@ -134,6 +136,9 @@ class LearnerNode(TerrainSomNode):
         self.info_pub = self.publisher(String, topics.MODEL_INFO, topics.latched_qos())
         self.umatrix_pub = self.publisher(Image, topics.UMATRIX, topics.latched_qos())
         self.types_pub = self.publisher(Image, topics.UMATRIX_TYPES, topics.latched_qos())
+        self.samples_pub = self.publisher(PointCloud2, topics.SAMPLES, topics.samples_qos())
+        self._shared = self.learner.n_samples  # samples published (earlier: samples_since)
+        self.subscribe(UInt64, topics.SAMPLES_SINCE, self.on_samples_since, topics.reliable_qos())
         self.subscribe(PointCloud2, topics.FEATURES, self.on_features, topics.reliable_qos(5))
         self.subscribe_odometry(topics.input_qos(p['input_reliability']))
         self.subscribe(Vector3Stamped, topics.GAIT_COSTS, self.on_gait_costs, topics.stream_qos())
@@ -211,6 +216,7 @@ class LearnerNode(TerrainSomNode):
             lambda aside: f'previous state moved to {aside}; learning starts empty',
         ):
             self._published_version = -1
+            self._shared = 0  # the trail starts again at seq 0
             self.get_logger().info(response.message)
         return response
 
@@ -301,7 +307,38 @@ class LearnerNode(TerrainSomNode):
                 f'{self.learner.n_samples} in the trail'
             )
         if cycles and publish:
+            self.share_samples()
             self.publish_model()
+
+    # -- the fleet's samples -------------------------------------------------------------
+    def share_samples(self) -> None:
+        """Publish the samples stored since the last call on terrain_som/samples."""
+        n = self.learner.n_samples
+        if n > self._shared:
+            first, self._shared = self._shared, n
+            self._send_samples(first, n, 'samples.published')
+
+    def on_samples_since(self, msg: UInt64) -> None:
+        """``samples_since``: publish the stored samples from seq ``msg.data`` again.
+
+        In batches of at most BATCH samples, MAX_BATCHES of them per request (the asker
+        asks again from where it then is); a seq at or past the end gets the last sample,
+        so that the asker learns it is up to date.
+        """
+        self.accept('samples_since')
+        n = self.learner.n_samples
+        if n == 0:
+            return
+        start = min(int(msg.data), n - 1)
+        self._send_samples(start, min(n, start + BATCH * MAX_BATCHES), 'samples.resent')
+
+    def _send_samples(self, start: int, stop: int, counter: str) -> None:
+        stamp = self.get_clock().now().to_msg()
+        profile = self.learner.profile
+        for first in range(start, stop, BATCH):
+            stamps, X = self.learner.trail(first, min(stop, first + BATCH))
+            self.samples_pub.publish(encode_samples(profile, first, stamps, X, stamp))
+            self.counters[counter] += len(stamps)
 
     def publish_model(self) -> None:
         som = self.learner.model

@@ -1,0 +1,190 @@
+"""fleet_node: one model learned from the samples of several namespaced robots (issue 24).
+
+Subscribes <robot>/terrain_som/samples of every robot of ``robots``, keeps them once in a
+durable fleet trail (:class:`terrain_som.core.learning.fleet_learner.FleetLearner`), asks
+<robot>/terrain_som/samples_since for what it lacks (at start, on a gap, until answered)
+and publishes, transient local, in its namespace (/fleet by default) terrain_som/model,
+model_info, umatrix and umatrix_types as the learner node does.  Another descriptor
+profile is refused by name; robots not in ``robots`` are logged once.  docs/design/fleet.md.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import time
+
+import numpy as np
+from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import Float32MultiArray, String, UInt64
+
+from terrain_som.core.learning.fleet_learner import FleetLearner
+from terrain_som.core.som.settings import SomSettings
+from terrain_som.ros import topics
+from terrain_som.ros.conversions import ConversionError, array_to_image
+from terrain_som.ros.nodes.base import TerrainSomNode, run_node
+from terrain_som.ros.nodes.health import OK, WARN
+from terrain_som.ros.nodes.learner_node import model_info_message, model_message
+from terrain_som.ros.samples import decode_samples
+
+#: Seconds (steady clock) after which an unanswered samples_since is asked again, and
+#: between two looks at the graph for robots not in ``robots``.
+ASK_S = 2.0
+
+
+def robot_of(topic: str) -> str:
+    """Return the namespace of a samples topic: '/hexapod1/terrain_som/samples' -> '/hexapod1'."""
+    ns = topic[: -len(topics.SAMPLES)].rstrip('/')
+    return ns or '/'
+
+
+class FleetNode(TerrainSomNode):
+    """The fleet learner: every robot's stored samples, each once, one shared model."""
+
+    NODE_NAME = 'fleet_node'
+
+    def __init__(self, bus=None, **kwargs) -> None:
+        kwargs.setdefault('namespace', topics.FLEET_NAMESPACE)
+        super().__init__(bus, **kwargs)
+
+    def setup(self) -> None:
+        p = self.params
+        self.robots = tuple('/' + r.strip('/') for r in p['robots'])
+        state_dir = os.path.expanduser(p['state_dir'])
+        self.fleet = FleetLearner(
+            state_dir,
+            self.robots,
+            SomSettings.from_mapping(p),
+            p['descriptor'],
+            background=self.bus is None,  # in-process: refits inline, the same each run
+        )
+        self.get_logger().info(
+            f'fleet of {", ".join(self.robots)} in {state_dir}: '
+            f'{self.fleet.trail.counts()} samples held'
+        )
+        self._published_version = -1
+        self._asked: dict[str, float] = {}  # robot -> steady time of the unanswered ask
+        self.unknown_robots: set[str] = set()  # on the graph, not in robots (logged once)
+        self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
+        self.info_pub = self.publisher(String, topics.MODEL_INFO, topics.latched_qos())
+        self.umatrix_pub = self.publisher(Image, topics.UMATRIX, topics.latched_qos())
+        self.types_pub = self.publisher(Image, topics.UMATRIX_TYPES, topics.latched_qos())
+        self.ask_pubs = {
+            r: self.publisher(
+                UInt64, topics.absolute(topics.SAMPLES_SINCE, r), topics.reliable_qos()
+            )
+            for r in self.robots
+        }
+        for r in self.robots:
+            self.subscribe(
+                PointCloud2,
+                topics.absolute(topics.SAMPLES, r),
+                functools.partial(self.on_samples, r),
+                topics.samples_qos(),
+                name='samples',
+            )
+        self.periodic(0.5, self.publish_model)
+        self.periodic(ASK_S, self.follow_up, steady=True)
+        self.set_status(WARN, 'waiting for samples')
+
+    def activated(self) -> None:
+        for r in self.robots:
+            self.ask(r, self.fleet.trail.next_seq(r))
+        self.publish_model()
+
+    def teardown(self) -> None:
+        self.fleet.close()
+
+    # -- samples in --------------------------------------------------------------------
+    def on_samples(self, robot: str, msg: PointCloud2) -> None:
+        """Take a batch of ``robot``'s samples: new ones stored and learned, a gap asked for."""
+        try:
+            batch = decode_samples(msg)
+        except (ConversionError, ValueError) as exc:
+            self.warn_throttled('samples.malformed', f'{robot}: samples dropped: {exc}')
+            return
+        mine = self.fleet.profile.name
+        if batch.profile != mine:
+            self.warn_throttled(
+                f'samples.other_profile.{robot.strip("/")}',
+                f'{robot}: samples of descriptor profile {batch.profile!r} refused: the fleet '
+                f'learns {mine!r} (parameter descriptor)',
+            )
+            self.counters['samples.other_profile'] += 1
+            return
+        self.accept('samples')
+        offer = self.fleet.offer(robot, batch.first_seq, batch.stamps, batch.X)
+        self.counters['samples.stored'] += offer.accepted
+        self.counters['samples.duplicates'] += offer.duplicates
+        if offer.missing_from is not None:
+            self.counters['samples.gaps'] += 1
+            self.ask(robot, offer.missing_from)
+        else:
+            self._asked.pop(robot, None)  # answered: the fleet holds this robot's sequence
+        if offer.accepted:
+            self.publish_model()
+
+    def ask(self, robot: str, seq: int) -> None:
+        """Publish samples_since(seq) to ``robot`` (again every ASK_S s until answered)."""
+        self._asked[robot] = time.monotonic()  # before: a local bus answers at once
+        self.counters['samples_since.asked'] += 1
+        self.ask_pubs[robot].publish(UInt64(data=int(seq)))
+
+    def follow_up(self) -> None:
+        """Ask again where no answer came; log robots on the graph not in ``robots``."""
+        now = time.monotonic()
+        for robot, when in list(self._asked.items()):
+            if now - when >= ASK_S * 0.9:
+                self.ask(robot, self.fleet.trail.next_seq(robot))
+        self.scan_robots()
+
+    def scan_robots(self) -> list[str]:
+        """Log, once each, the robots whose samples topic is on the graph but not in robots."""
+        new = []
+        for name, _ in self.get_topic_names_and_types():
+            if not name.endswith('/' + topics.SAMPLES):
+                continue
+            robot = robot_of(name)
+            if robot in self.robots or robot in self.unknown_robots:
+                continue
+            self.unknown_robots.add(robot)
+            new.append(robot)
+            self.get_logger().info(
+                f'{robot}: publishes {name} but is not in robots ({", ".join(self.robots)}): '
+                'ignored'
+            )
+        self.counters['robots.unknown'] = len(self.unknown_robots)
+        return new
+
+    # -- model out ---------------------------------------------------------------------
+    def publish_model(self) -> None:
+        fleet = self.fleet
+        som = fleet.model
+        if not som.is_fitted or fleet.version == self._published_version:
+            return
+        self._published_version = fleet.version
+        msg = model_message(som)
+        now = self.get_clock().now()
+        info = fleet.model_info()
+        self.pub.publish(msg)
+        self.info_pub.publish(model_info_message(info, msg, now.nanoseconds * 1e-9))
+        frame, stamp = self.params['map_frame'], now.to_msg()
+        self.umatrix_pub.publish(array_to_image(som.umatrix(), '32FC1', frame, stamp))
+        types = info['terrain_types']
+        if types is not None:
+            labels = np.asarray(types['prototype_types']).reshape(som.rows, som.cols)
+            self.types_pub.publish(array_to_image(labels, '8UC1', frame, stamp))
+        self.counters['model.published'] += 1
+        self.set_status(OK, f'{fleet.n_samples} samples of {len(self.robots)} robots learned')
+
+    def diagnostic_values(self) -> dict:
+        return {
+            'fleet.samples': self.fleet.n_samples,
+            **{f'fleet.samples{r}': n for r, n in self.fleet.trail.counts().items()},
+            **{f'fleet.{k}': v for k, v in self.fleet.counters.items()},
+        }
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run fleet_node alone."""
+    return run_node(FleetNode, args)
