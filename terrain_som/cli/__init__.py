@@ -14,6 +14,7 @@ import sys
 #: Subcommand -> (module with ``main(argv) -> int``, one-line help).
 COMMANDS: dict[str, tuple[str, str]] = {
     'run': ('terrain_som.cli.run', 'run all five nodes in one process'),
+    'fleet': ('terrain_som.cli.fleet', 'learn one model from several robots: --robots /ns ...'),
     'simulate': ('terrain_som.cli.simulate', 'generate simulated data: yard bag, trails, zigzag'),
     'replay': ('terrain_som.cli.replay', 'replay a rosbag2 bag (MCAP or sqlite3) with /clock'),
     'bag': ('terrain_som.cli.bag', 'look into a rosbag2 bag: bag info PATH [--json]'),
