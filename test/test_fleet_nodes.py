@@ -230,3 +230,23 @@ def test_costmap_takes_the_fleet_model_with_model_topic(graph, tmp_path):
         theirs[topics.absolute(topics.MODEL, '/hexapod1')][-1]
     )
     assert isinstance(theirs[fleet_model][-1], Float32MultiArray)
+
+
+def test_fleet_command_refuses_bad_robots_by_name(tmp_path):
+    import subprocess
+    import sys
+
+    from terrain_som.ros.params import validate
+
+    assert validate('fleet_node', {'robots': ['/hexapod1', 'hexapod2']}) == []
+    assert 'twice' in validate('fleet_node', {'robots': ['/hexapod1', 'hexapod1/']})[0]
+    assert 'non-empty' in validate('fleet_node', {'robots': []})[0]
+    assert 'not a ROS namespace' in validate('fleet_node', {'robots': ['/hexa-pod']})[0]
+    r = subprocess.run(
+        [sys.executable, '-m', 'terrain_som', 'fleet', '--robots', '/hexapod1', '/hexapod1']
+        + ['--state-dir', str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "names a robot twice: ['/hexapod1', '/hexapod1']" in r.stderr
