@@ -250,3 +250,12 @@ def test_fleet_command_refuses_bad_robots_by_name(tmp_path):
         timeout=60,
     )
     assert r.returncode == 2 and "names a robot twice: ['/hexapod1', '/hexapod1']" in r.stderr
+
+
+def test_a_second_fleet_on_the_same_trail_does_not_start(graph, tmp_path):
+    from terrain_som.ros.nodes.base import NodeStartError
+
+    bus, context, nodes = graph
+    nodes.append(fleet(bus, context, ['/hexapod1'], tmp_path / 'fleet'))
+    with pytest.raises(NodeStartError, match='locked by another process'):
+        fleet(bus, context, ['/hexapod1'], tmp_path / 'fleet')

@@ -11,6 +11,7 @@ profile is refused by name; robots not in ``robots`` are logged once.  docs/desi
 from __future__ import annotations
 
 import functools
+import logging
 import os
 import time
 
@@ -24,9 +25,11 @@ from terrain_som.ros import topics
 from terrain_som.ros.conversions import ConversionError, array_to_image
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
 from terrain_som.ros.nodes.health import OK, WARN
-from terrain_som.ros.nodes.learner_node import model_info_message, model_message
+from terrain_som.ros.nodes.learner_node import RosLogHandler, model_info_message, model_message
 from terrain_som.ros.samples import decode_samples
 
+#: The fleet core's Python logger: its records (refits) go to this node's ROS log only.
+CORE_LOGGER = 'terrain_som.core.learning.fleet_learner'
 #: Seconds (steady clock) after which an unanswered samples_since is asked again, and
 #: between two looks at the graph for robots not in ``robots``.
 ASK_S = 2.0
@@ -51,6 +54,11 @@ class FleetNode(TerrainSomNode):
         p = self.params
         self.robots = tuple('/' + r.strip('/') for r in p['robots'])
         state_dir = os.path.expanduser(p['state_dir'])
+        self._log_handler = RosLogHandler(self.get_logger())
+        core = logging.getLogger(CORE_LOGGER)
+        core.addHandler(self._log_handler)
+        core.setLevel(logging.INFO)
+        core.propagate = False  # not also under a learner node's name in the same process
         self.fleet = FleetLearner(
             state_dir,
             self.robots,
@@ -93,7 +101,12 @@ class FleetNode(TerrainSomNode):
         self.publish_model()
 
     def teardown(self) -> None:
-        self.fleet.close()
+        fleet = getattr(self, 'fleet', None)  # None: setup failed before it was made
+        if fleet is not None:
+            fleet.close()
+        core = logging.getLogger(CORE_LOGGER)
+        core.removeHandler(self._log_handler)
+        core.propagate = not core.handlers
 
     # -- samples in --------------------------------------------------------------------
     def on_samples(self, robot: str, msg: PointCloud2) -> None:

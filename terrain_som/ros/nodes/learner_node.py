@@ -56,7 +56,7 @@ PAIRING = {
 }
 
 
-class _RosLogHandler(logging.Handler):
+class RosLogHandler(logging.Handler):
     """Forward the core's Python logging records to the node's ROS logger."""
 
     def __init__(self, ros_logger) -> None:
@@ -109,7 +109,7 @@ class LearnerNode(TerrainSomNode):
     def setup(self) -> None:
         p = self.params
         self.geometry = grid_geometry(p)
-        self._log_handler = _RosLogHandler(self.get_logger())
+        self._log_handler = RosLogHandler(self.get_logger())
         for name in CORE_LOGGERS:
             logging.getLogger(name).addHandler(self._log_handler)
             logging.getLogger(name).setLevel(logging.INFO)
