@@ -21,15 +21,15 @@ REPO = Path(__file__).resolve().parent.parent
 _RUNNING: list[subprocess.Popen] = []
 
 
-def start_run(*args: str, state_dir: Path | None = None) -> subprocess.Popen:
-    """Start ``terrain_som run *args`` (the learner's state in ``state_dir`` if given)."""
+def start_run(*args: str, state_dir: Path | None = None, command: str = 'run') -> subprocess.Popen:
+    """Start ``terrain_som <command> *args`` (run: the learner's state in ``state_dir``)."""
     ros = ['--ros-args', '-p', f'learner_node:state_dir:={state_dir}'] if state_dir else []
     if ros and '--ros-args' in args:
         ros = ros[1:]  # add the parameter to the caller's --ros-args
     # files, not pipes: a pipe nobody reads fills (64 KiB) and blocks the nodes' logging
     logs = (tempfile.TemporaryFile('w+'), tempfile.TemporaryFile('w+'))
     proc = subprocess.Popen(
-        [sys.executable, '-m', 'terrain_som', 'run', *args, *ros],
+        [sys.executable, '-m', 'terrain_som', command, *args, *ros],
         cwd=REPO,
         env=dict(os.environ),
         stdout=logs[0],
