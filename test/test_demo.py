@@ -17,31 +17,30 @@ REPO = Path(__file__).resolve().parents[1]
 PNG = b'\x89PNG\r\n\x1a\n'
 
 
-def test_demo_on_a_short_bag(tmp_path) -> None:
-    from terrain_som.core.table1 import TABLE1, TERRAINS
-    from terrain_som.ros.simulate import write_yard_bag
-
-    bag, out = tmp_path / 'yard', tmp_path / 'out'
-    write_yard_bag(bag, seed=0, duration_s=60.0)
-    t0 = time.perf_counter()
-    res = subprocess.run(
-        [
-            sys.executable,
-            '-m',
-            'terrain_som',
-            'demo',
-            '--bag',
-            str(bag),
-            '--out',
-            str(out),
-            '--no-progress',
-        ],
+def demo(*args: str) -> subprocess.CompletedProcess:
+    """Run ``terrain_som demo ARGS --no-progress`` in a subprocess."""
+    return subprocess.run(
+        [sys.executable, '-m', 'terrain_som', 'demo', *args, '--no-progress'],
         cwd=REPO,
         env=dict(os.environ),
         capture_output=True,
         text=True,
         timeout=180,
     )
+
+
+def without_wall_times(summary: str) -> str:
+    return re.sub(r'replayed in .*|Total wall time.*', '', summary)
+
+
+def test_demo_on_a_short_bag(tmp_path) -> None:
+    """The streamed run (simulator process with the proprioception node) writes the bag;
+    its replay into the five nodes in one process gives the same summary and state."""
+    from terrain_som.core.table1 import TABLE1, TERRAINS
+
+    cache, out = tmp_path / 'data', tmp_path / 'out'
+    t0 = time.perf_counter()
+    res = demo('--data', str(cache), '--duration', '60', '--out', str(out))
     print(f'\n[demo] 60 s bag: {time.perf_counter() - t0:.1f} s (process included)')
     assert res.returncode == 0, res.stderr[-3000:]
     for name in ('costmap.png', 'umatrix.png', 'learning.png'):
@@ -69,3 +68,12 @@ def test_demo_on_a_short_bag(tmp_path) -> None:
     optimum = float(re.search(r'\| true optimum \| ([\d.]+) \|', text)[1])
     assert optimum > 0
     assert not (out / 'state').exists() or (out / 'state' / 'trail.bin').is_file()
+    assert re.search(r'replayed in [\d.]+ s \([\d.]+x real time; [\d.]+ s waiting', text)
+    (bag,) = cache.iterdir()
+    again = demo('--bag', str(bag), '--out', str(tmp_path / 'again'))
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert without_wall_times((tmp_path / 'again' / 'summary.md').read_text()) == (
+        without_wall_times(text)
+    )
+    for name in ('state/trail.bin', 'state/model.npz', 'prediction.npz'):
+        assert (tmp_path / 'again' / name).read_bytes() == (out / name).read_bytes(), name

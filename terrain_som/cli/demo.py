@@ -15,7 +15,7 @@ from typing import Any
 
 import yaml
 
-from terrain_som.apps.demo import DATA_DIR, run_profiles, yard_source
+from terrain_som.apps.demo import DATA_DIR, REMOTE_NODE, run_profiles, yard_source
 
 PROFILES = ('paper', 'extended')
 
@@ -65,8 +65,9 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     if args.bag:
         bag, writing = Path(args.bag), None
-    else:  # generated on first use, the nodes fed while it is written
-        bag, writing = yard_source(Path(args.data), args.seed, args.duration)
+    else:  # streamed from the simulator (the bag written on first use)
+        remote = params.get(REMOTE_NODE)
+        bag, writing = yard_source(Path(args.data), args.seed, args.duration, remote)
     from terrain_som.ros.params import default_descriptor
 
     first = args.descriptor or default_descriptor()

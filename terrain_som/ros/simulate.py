@@ -9,6 +9,7 @@ from __future__ import annotations
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from terrain_som.ros import topics
@@ -90,36 +91,55 @@ def write_scenario_bag(
 
 
 class YardStream:
-    """The yard bag written by a child process, its records streamed to this one meanwhile.
+    """The yard's records made by a child process and streamed to this one, in bag order.
 
-    The child runs :func:`write_yard_bag` into ``out`` (on the other core) and sends every
-    record it writes, in bag order, so that the in-process replay of a bag not yet on
-    disk need not wait for it: :meth:`records` yields (topic, ns, record) as the bag has
-    them, :meth:`finish` waits for the bag and returns the summary.  docs/design/demo.md.
+    The child simulates the yard (on the other core), writes the bag ``out`` when one is
+    given, and sends every record, so that the in-process replay need not wait for a
+    bag: :meth:`records` yields (topic, ns, record), :meth:`finish` waits for the child
+    and returns the bag's summary (None without ``out``).  ``remote``: a node the child
+    runs over the records itself (:mod:`terrain_som.ros.replay.split`); its
+    :attr:`registration` is known after construction, and the records of its own
+    topics come as None once :meth:`start` said which topics this process takes whole.
+    docs/design/demo.md.
     """
 
     BATCH = 2000  # records per message of the pipe
 
-    def __init__(self, out: str | Path, seed: int = 0, duration_s: float | None = None) -> None:
+    def __init__(
+        self,
+        out: str | Path | None,
+        seed: int = 0,
+        duration_s: float | None = None,
+        remote: str | None = None,
+        remote_params: dict | None = None,
+    ) -> None:
         import multiprocessing
 
         ctx = multiprocessing.get_context('spawn')  # no fork of a process with threads
         self.queue = ctx.Queue(maxsize=64)
+        self.replies = ctx.Queue()
+        args = (self.queue, self.replies, None if out is None else str(out), seed, duration_s)
         self.process = ctx.Process(
-            target=_stream_child, args=(self.queue, str(out), seed, duration_s), daemon=True
+            target=_stream_child, args=(*args, remote, dict(remote_params or {})), daemon=True
         )
         self.process.start()
+        self.waited_s = 0.0  # [s] this process waited for the child's next message
         self.truth = self._get('truth')
         self.duration_s = float(self.truth['duration_s'])
+        self.remote = remote
+        self.registration = self._get('node') if remote else None
         self.summary: dict | None = None
+        self._done = False
 
     def _next(self) -> tuple[str, object]:
         """Return the child's next (kind, value); raise if it failed or died."""
         import queue
 
+        t0 = time.perf_counter()
         while True:
             try:
                 kind, value = self.queue.get(timeout=1.0)
+                self.waited_s += time.perf_counter() - t0
             except queue.Empty:
                 if not self.process.is_alive():
                     raise RuntimeError(
@@ -137,18 +157,31 @@ class YardStream:
             raise RuntimeError(f'simulator process: expected {want!r}, got {kind!r}')
         return value
 
-    def records(self):
-        """Yield (topic, stamp ns, record) in bag order until the last one is written."""
+    def start(self, whole: Iterable[str] = ()) -> None:
+        """Let the child stream; ``whole``: topics of the remote node this process takes too."""
+        self.replies.put(tuple(whole))
+
+    def records(self, on_events: Callable[[list], None] | None = None):
+        """Yield (topic, stamp ns, record or None) in bag order until the last one.
+
+        ``on_events(events)`` gets the remote node's outputs of each batch before its
+        records are yielded (:class:`terrain_som.ros.replay.split.StandIn.add`).
+        """
+        if self.remote is None:
+            self.start()
         while True:
             kind, value = self._next()
             if kind == 'done':
-                self.summary = value
+                self.summary, self._done = value, True
                 return
-            yield from value
+            batch, events = value
+            if events and on_events is not None:
+                on_events(events)
+            yield from batch
 
-    def finish(self) -> dict:
+    def finish(self) -> dict | None:
         """Drain what is left, wait for the child; return the bag's summary."""
-        if self.summary is None:
+        if not self._done:
             for _ in self.records():
                 pass
         self.process.join()
@@ -157,26 +190,75 @@ class YardStream:
         return self.summary
 
 
-def _stream_child(queue, out: str, seed: int, duration_s: float | None) -> None:
-    """Child of :class:`YardStream`: write the bag, send the truth, the records, the summary."""
+def _stream_child(
+    queue, replies, out: str | None, seed: int, duration_s: float | None, remote, params
+) -> None:
+    """Child of :class:`YardStream`: truth, the remote node's registration, records, summary."""
     import traceback
 
+    node = context = None
     try:
+        from terrain_som.ros.sim_messages import to_message
         from terrain_som.sim.scenarios import generate_yard
 
         sim = generate_yard(seed, duration_s)
         queue.put(('truth', sim.ground_truth()))
+        if remote:
+            node, context, bus = _remote_node(remote, params)
+            registration = bus.registration()
+            queue.put(('node', registration))
+            inputs = set(registration.inputs)
+        whole = set(replies.get())
         batch: list = []
+        position = 0
 
         def tap(topic: str, ns: int, rec) -> None:
+            nonlocal position
+            if node is not None:
+                mine = topic in inputs
+                bus.feed(position, topic, to_message(rec) if mine else None, ns * 1e-9)
+                if mine and topic not in whole:
+                    rec = None  # nobody else takes it: the position is enough
             batch.append((topic, ns, rec))
+            position += 1
             if len(batch) >= YardStream.BATCH:
-                queue.put(('records', batch.copy()))
+                queue.put(('records', (batch.copy(), bus.take() if node else [])))
                 batch.clear()
 
-        summary = write_scenario_bag(out, sim, tap=tap)
-        queue.put(('records', batch))
+        if out is None:
+            summary = None
+            for topic, ns, rec in sim:
+                tap(topic, ns, rec)
+        else:
+            summary = write_scenario_bag(out, sim, tap=tap)
+        if node is not None:
+            bus.finish(position)
+        queue.put(('records', (batch, bus.take() if node else [])))
         queue.put(('done', summary))
     except BaseException:  # noqa: BLE001 - the parent reports it
         queue.put(('error', traceback.format_exc()))
         raise
+    finally:
+        if node is not None:
+            import rclpy
+
+            from terrain_som.ros.compose import destroy_nodes
+
+            destroy_nodes([node])
+            rclpy.shutdown(context=context)
+
+
+def _remote_node(name: str, params: dict):
+    """Return (node ``name`` on a LoggingBus, its rclpy context, the bus), active."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from terrain_som.ros.compose import node_classes
+    from terrain_som.ros.replay.split import LoggingBus
+
+    context = rclpy.Context()
+    rclpy.init(context=context, args=['terrain_som_demo_child'])
+    bus = LoggingBus()
+    overrides = [Parameter(k, value=v) for k, v in params.items()]
+    node = node_classes()[name](bus=bus, context=context, parameter_overrides=overrides)
+    return node, context, bus

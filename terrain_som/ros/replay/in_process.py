@@ -143,13 +143,16 @@ def replay_records_into_graph(
     duration_s: float,
     on_message: Callable[[str, object, float], None] | None = None,
     progress: bool = False,
+    stand_in=None,
 ) -> ReplayStats:
     """Deliver simulator records (topic, stamp ns, record) as :func:`replay_into_graph` would.
 
     The records of a bag being written (:class:`terrain_som.ros.simulate.YardStream`), in
     bag order: each becomes its ROS message (the one the bag's CDR decodes to) and is
     handed to the nodes with the same ticks, counts and ``on_message`` calls as a replay
-    of the finished bag; ``duration_s`` [s] is the bar's total.
+    of the finished bag; ``duration_s`` [s] is the bar's total.  ``stand_in``: the
+    :class:`terrain_som.ros.replay.split.StandIn` of a node run by the child, told each
+    record's position; a record None (that node's own topic) is delivered as None.
     """
     from terrain_som.ros.sim_messages import to_message
 
@@ -157,8 +160,19 @@ def replay_records_into_graph(
     bar = None
     if progress:
         bar = _bag_bar(duration_s, 'simulate + replay')
-    messages = ((topic, to_message(rec), ns * 1e-9) for topic, ns, rec in records)
-    _deliver(messages, bus, stats, on_message, bar)
+
+    def messages():
+        position = -1
+        for position, (topic, ns, rec) in enumerate(records):
+            if stand_in is not None:
+                stand_in.position = position
+            yield topic, None if rec is None else to_message(rec), ns * 1e-9
+        if stand_in is not None:
+            stand_in.position = position + 1  # the final flush
+
+    _deliver(messages(), bus, stats, on_message, bar)
+    if stand_in is not None:
+        stand_in.check_done()
     return stats
 
 
