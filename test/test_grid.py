@@ -110,3 +110,22 @@ def test_sweep_covers_the_discs_of_its_poses():
     for px, py in xy:
         assert {tuple(c) for c in g.cells_in_disc(px, py, 0.1)} <= got
     assert seg.min() == 0 and seg.max() == len(xy) - 2
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.1, 0.05, 0.2, 0.3]),
+    st.floats(-50, 50),
+    st.floats(-50, 50),
+)
+def test_scalar_cell_equals_the_vectorised_one(x, y, res, x0, y0):
+    """``cell`` (scalar, per odometry message) is ``cell_of`` on one point, NaN/inf/huge too."""
+    geom = GridGeometry(res, (x0, y0), (40, 60))
+    near = [(x0 + (x % 7.0 if math.isfinite(x) else x), y0 + (y % 5.0 if math.isfinite(y) else y))]
+    for px, py in [(x, y), *near]:
+        row, col, inside = geom.cell_of(np.array([px]), np.array([py]))
+        want = (int(row[0]), int(col[0])) if inside[0] else None
+        assert geom.cell(px, py) == want
+        assert geom.cell(np.float64(px), np.float64(py)) == want

@@ -1,5 +1,10 @@
 """The transport of a node (terrain_som.ros.nodes.transport): which one, and the bus's."""
 
+import itertools
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from terrain_som.ros.bus import BusPublisher, LocalBus
 from terrain_som.ros.nodes.transport import (
     BusTransport,
@@ -82,3 +87,69 @@ def test_dds_transport_makes_timers_on_the_requested_clock():
     (p1, _, c1), (p2, _, c2) = node.timers
     assert (p1, c1) == (0.5, None) and p2 == 0.1 and c2 is not None  # the steady clock
     assert t.qos_timer is None  # no adaptive subscription: no QoS polling
+
+
+def _naive_ticks(periods, times):
+    """The bus's firing rule checked entry by entry at every tick (no shortcut)."""
+    entries = [[p, k, None] for k, p in enumerate(periods)]
+    fired = []
+    for i, now in enumerate(times):
+        for e in entries:
+            period, k, due = e
+            if due is None or now >= due or now < due - 2 * period:
+                e[2] = now + period
+                if due is not None:
+                    fired.append((i, k))
+    return fired
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.sampled_from([0.05, 0.1, 0.5, 1.0, 2.0, 5.0]), min_size=1, max_size=5),
+    st.lists(
+        st.one_of(st.floats(0.0, 0.3), st.floats(-30.0, -0.01), st.floats(5.0, 50.0)),
+        min_size=1,
+        max_size=300,
+    ),
+)
+def test_bus_tick_fires_as_the_entry_by_entry_rule(periods, steps) -> None:
+    """Ticks between due times are skipped, yet every firing, jumps back included, is kept."""
+    times = list(itertools.accumulate(steps, initial=1.7e9))
+    bus, fired, position = LocalBus(), [], [0]
+    for k, period in enumerate(periods):
+        bus.add_periodic(period, lambda k=k: fired.append((position[0], k)))
+    for i, now in enumerate(times):
+        position[0] = i
+        bus.tick(now)
+    assert fired == _naive_ticks(periods, times)
+    assert bus.now == times[-1]
+
+
+def test_bus_tick_sees_a_periodic_added_or_retimed_between_ticks() -> None:
+    bus, fired = LocalBus(), []
+    bus.add_periodic(10.0, lambda: fired.append('slow'))
+    for t in (0.0, 1.0, 2.0):
+        bus.tick(t)
+    fast = bus.add_periodic(1.0, lambda: fired.append('fast'))
+    for t in (3.0, 4.0, 5.0):
+        bus.tick(t)
+    assert fired == ['fast', 'fast']
+    bus.set_period(fast, 0.25)  # the next firing (due at 6.0) comes first
+    for t in (5.5, 6.0, 6.25, 6.5):
+        bus.tick(t)
+    assert fired == ['fast', 'fast', 'fast', 'fast', 'fast']
+
+
+def test_has_readers_counts_dds_readers_and_bus_callbacks() -> None:
+    """A costly output (the legend's markers) is built only for a reader (DDS or the bus)."""
+    bus = LocalBus()
+    transport = BusTransport(FakeNode(), bus)
+    dds = FakePublisher()
+    dds.get_subscription_count = lambda: 0
+    pub = transport.publisher(dds, 'terrain_som/legend')
+    assert not transport.has_readers(pub)
+    bus.subscribe('/ns/terrain_som/legend', lambda m: None)
+    assert transport.has_readers(pub)
+    other = transport.publisher(FakePublisher(), 'terrain_som/other')
+    other.publisher.get_subscription_count = lambda: 2  # a DDS reader, nobody on the bus
+    assert transport.has_readers(other)

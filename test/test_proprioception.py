@@ -464,3 +464,16 @@ def test_gaitcycle_is_plain_data():
     c = GaitCycle(0.0, 10.0, 11.0, 0.02, 0.01, 1, 2, 3, 0.2)
     assert c == GaitCycle(0.0, 10.0, 11.0, 0.02, 0.01, 1, 2, 3, 0.2)
     assert c.costs.tolist() == [11.0, 0.02, 0.01]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=4, max_size=4))
+def test_roll_of_one_sample_equals_the_vectorised_roll(q) -> None:
+    """The scalar path (one IMU message, Python floats) gives the array path's roll [rad]."""
+    one = roll_from_quaternion(*(float(v) for v in q))
+    many = roll_from_quaternion(*(np.array([v]) for v in q))[0]
+    assert isinstance(one, float)
+    if math.isnan(many):
+        assert math.isnan(one)
+    else:
+        np.testing.assert_array_max_ulp(np.float64(one), many, maxulp=2)

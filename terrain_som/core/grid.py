@@ -137,9 +137,16 @@ class GridGeometry:
         return row, col, inside
 
     def cell(self, x: float, y: float) -> tuple[int, int] | None:
-        """(row, col) of the cell holding map point (x, y) [m], or None outside / not finite."""
-        row, col, inside = self.cell_of(np.float64(x), np.float64(y))
-        return (int(row), int(col)) if bool(inside) else None
+        """(row, col) of the cell holding map point (x, y) [m], or None outside / not finite.
+
+        The scalar form of :meth:`cell_of` (the same IEEE arithmetic, per odometry message).
+        """
+        fx = (float(x) - float(self.origin[0])) / self.resolution
+        fy = (float(y) - float(self.origin[1])) / self.resolution
+        if not (math.isfinite(fx) and math.isfinite(fy)):
+            return None
+        row, col = math.floor(fy), math.floor(fx)
+        return (row, col) if 0 <= row < self.ny and 0 <= col < self.nx else None
 
     def centres(self, cells: np.ndarray) -> np.ndarray:
         """(K, 2) [m] map x, y of the centres of (K, 2) (row, col) cells (any integers)."""

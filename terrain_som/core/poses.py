@@ -41,6 +41,11 @@ def roll_from_quaternion(x, y, z, w) -> np.ndarray | float:
     roll = atan2(2 (w x + y z), w^2 - x^2 - y^2 + z^2), in (-pi, pi].  This form is
     invariant to the quaternion's scale, so non-unit quaternions need no normalisation.
     """
+    if all(type(v) is float for v in (x, y, z, w)):  # one IMU sample: no numpy overhead
+        n2 = x * x + y * y + z * z + w * w
+        if not (math.isfinite(n2) and n2 > 1e-24):
+            return math.nan
+        return math.atan2(2.0 * (w * x + y * z), w * w - x * x - y * y + z * z)
     x, y, z, w = (np.asarray(v, dtype=np.float64) for v in (x, y, z, w))
     n2 = x * x + y * y + z * z + w * w
     with np.errstate(invalid='ignore'):
@@ -228,8 +233,9 @@ class PoseBuffer:
         """Add a pose; returns False (and stores nothing) for a non-finite one."""
         p = np.asarray(position, dtype=float)
         q = np.asarray(orientation, dtype=float)
-        n = math.hypot(*q) if np.all(np.isfinite(q)) else 0.0  # hypot: no overflow
-        if not (np.isfinite(stamp) and np.all(np.isfinite(p)) and n > 1e-9):
+        finite = math.isfinite  # per odometry message: cheaper than np.isfinite on 3 or 4
+        n = math.hypot(*q) if all(map(finite, q)) else 0.0  # hypot: no overflow
+        if not (finite(stamp) and all(map(finite, p)) and n > 1e-9):
             return False
         if self._stamps and stamp < self._stamps[-1] - self.span:
             self.clear()

@@ -10,6 +10,7 @@ bag, at any speed.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -29,6 +30,9 @@ class LocalBus:
     def __init__(self) -> None:
         self.callbacks: dict[str, list[Callable]] = {}
         self.periodic: list[list] = []  # [period s, callback, next due bag time]
+        self.now: float | None = None  # bag time [s] of the last tick
+        # bag times [s] between which no periodic is due (tick's shortcut)
+        self._quiet_floor, self._quiet_until = math.inf, -math.inf
 
     def subscribe(self, topic: str, callback: Callable) -> None:
         self.callbacks.setdefault(_resolved(topic), []).append(callback)
@@ -45,20 +49,39 @@ class LocalBus:
     def add_periodic(self, period: float, callback: Callable) -> list:
         entry = [period, callback, None]
         self.periodic.append(entry)
+        self._quiet_until = -math.inf
         return entry
 
     def remove_periodic(self, entry: list) -> None:
         """Remove an entry made by :meth:`add_periodic`."""
         self.periodic = [e for e in self.periodic if e is not entry]
 
+    def set_period(self, entry: list, period: float) -> None:
+        """Give an entry of :meth:`add_periodic` a new period [s] (from its next firing)."""
+        entry[0] = period
+        self._quiet_until = -math.inf
+
     def tick(self, now: float) -> None:
-        """Fire every periodic callback that is due at bag time ``now`` [s]."""
+        """Fire every periodic callback that is due at bag time ``now`` [s].
+
+        A callback fires when its time is due or the bag time jumped back (by more than
+        two periods); between two such times a tick only compares two numbers.
+        """
+        self.now = now
+        if self._quiet_floor <= now < self._quiet_until:
+            return
         for entry in self.periodic:
             period, cb, due = entry
             if due is None or now >= due or now < due - 2 * period:
                 entry[2] = now + period
                 if due is not None:
                     cb()
+        entries = self.periodic  # (a callback may have added or removed one)
+        if any(e[2] is None for e in entries):
+            self._quiet_until = -math.inf
+        else:
+            self._quiet_until = min((e[2] for e in entries), default=math.inf)
+            self._quiet_floor = max((e[2] - 2 * e[0] for e in entries), default=-math.inf)
 
     def flush(self) -> None:
         """Fire every periodic callback once (end of a replay)."""

@@ -142,7 +142,7 @@ class TerrainSomNode(LifecycleNode):
     @_transition('activating', 'active', 'inactive')
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.transport.start(self._subs, self._periodics)
-        self.monitor.active_since = self._now()
+        self.monitor.active_since = self.transport.now()
         self.set_status(OK, 'active')
         result = super().on_activate(state)  # enables the lifecycle publishers
         self.activated()
@@ -356,9 +356,10 @@ class TerrainSomNode(LifecycleNode):
 
         Every received message ends as exactly one of ``<name>.accepted``, a reason counter
         (``<name>.malformed``, ``<name>.invalid``, ...) or ``<name>.error``; /diagnostics
-        reports ``<name>.age_s``, the time [s] (node clock) since the last accepted one.
+        reports ``<name>.age_s``, the time [s] since the last accepted one (node clock; bag
+        time under a local bus, as its periodics).
         """
-        self.monitor.accept(name, self._now())
+        self.monitor.accept(name, self.transport.now())
 
     def set_status(self, level: int, message: str) -> None:
         """Status reported on /diagnostics (OK, WARN, ERROR as ints or DiagnosticStatus bytes)."""
@@ -370,7 +371,7 @@ class TerrainSomNode(LifecycleNode):
 
     def health(self) -> tuple[int, str]:
         """(level, message) from the node's own status and the silence of its inputs."""
-        return self.monitor.level(self._now(), self.lifecycle_state == 'active')
+        return self.monitor.level(self.transport.now(), self.lifecycle_state == 'active')
 
     def diagnostic_values(self) -> dict[str, Any]:
         """Extra key/values for /diagnostics; nodes override to add their own."""
@@ -379,7 +380,7 @@ class TerrainSomNode(LifecycleNode):
     def _publish_diagnostics(self) -> None:
         level, message = self.health()
         values: dict[str, Any] = {'lifecycle_state': self.lifecycle_state}
-        values.update(self.monitor.values(self._now()))
+        values.update(self.monitor.values(self.transport.now()))
         if self.lifecycle_state in ('inactive', 'active'):
             values.update(self.diagnostic_values())
         status = DiagnosticStatus(

@@ -147,9 +147,10 @@ class CostmapNode(TerrainSomNode):
             self.types_pub.publish(
                 array_to_occupancy_grid(products.types, geo.resolution, geo.origin, frame, stamp)
             )
-            self.legend_pub.publish(
-                terrain_type_markers(products.types, geo, products.legend, frame, stamp)
-            )
+            if self.transport.has_readers(self.legend_pub):  # thousands of Points: lazily
+                self.legend_pub.publish(
+                    terrain_type_markers(products.types, geo, products.legend, frame, stamp)
+                )
             self.counters['terrain_types.published'] += 1
         known = int(np.isfinite(products.grid.cost).sum())
         self.set_status(OK, f'{known} cells with a predicted cost')

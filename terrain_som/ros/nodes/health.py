@@ -38,6 +38,7 @@ class Health:
         self.active_since: float | None = None
         self.status: tuple[int, str] = (OK, 'unconfigured')
         self.last_log: dict[str, float] = {}  # key -> time.monotonic() of its last line
+        self._accepted: dict[str, str] = {}  # input name -> its "<name>.accepted" key
 
     def warn_throttled(self, key: str, message: str) -> None:
         """Count ``key`` and log ``message`` at most once per THROTTLE_S per key."""
@@ -55,7 +56,10 @@ class Health:
 
     def accept(self, name: str, now: float) -> None:
         """Count input ``name`` as accepted at ``now`` [s] and update its mean period."""
-        self.counters[f'{name}.accepted'] += 1
+        key = self._accepted.get(name)
+        if key is None:
+            key = self._accepted[name] = f'{name}.accepted'
+        self.counters[key] += 1
         entry = self.inputs.get(name)
         if entry is None:
             self.inputs[name] = [now, 0.0]
@@ -67,12 +71,13 @@ class Health:
 
     def guarded(self, name: str) -> Callable:
         """Decorate a callback: time it, count it, and never let an exception escape."""
+        received, counters, clock = f'{name}.received', self.counters, time.perf_counter
 
         def wrap(fn: Callable) -> Callable:
             @functools.wraps(fn)
             def inner(*args, **kwargs):
-                self.counters[f'{name}.received'] += 1
-                t0 = time.perf_counter()
+                counters[received] += 1
+                t0 = clock()
                 try:
                     return fn(*args, **kwargs)
                 except Exception as exc:  # noqa: BLE001 - a node never dies on a message
@@ -81,11 +86,14 @@ class Health:
                     )
                     return None
                 finally:
-                    dt = time.perf_counter() - t0
-                    st = self.timing.setdefault(name, [0, 0.0, 0.0])
+                    dt = clock() - t0
+                    st = self.timing.get(name)
+                    if st is None:
+                        st = self.timing[name] = [0, 0.0, 0.0]
                     st[0] += 1
                     st[1] += dt
-                    st[2] = max(st[2], dt)
+                    if dt > st[2]:
+                        st[2] = dt
 
             return inner
 

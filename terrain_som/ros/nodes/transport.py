@@ -77,10 +77,19 @@ class BusTransport:
         """Rate [Hz] of a running periodic."""
         return 1.0 / per.handle[0]  # bus entry: [period, cb, due]
 
+    def has_readers(self, pub) -> bool:
+        """Tell whether a DDS reader or a callback on the bus takes ``pub``'s messages."""
+        return pub.get_subscription_count() > 0 or bool(self.bus.callbacks.get(pub.topic))
+
+    def now(self) -> float:
+        """Return the replay's bag time [s] (its periodics' clock); the node's before."""
+        now = self.bus.now
+        return self.node.get_clock().now().nanoseconds * 1e-9 if now is None else now
+
     def retime(self, per: Periodic) -> None:
         """Give a running periodic its new ``per.period``."""
         if per.handle is not None:
-            per.handle[0] = per.period
+            self.bus.set_period(per.handle, per.period)
 
 
 class DdsTransport:
@@ -127,6 +136,14 @@ class DdsTransport:
                 if per.handle is not None:
                     self.node.destroy_timer(per.handle)
                     per.handle = None
+
+    def has_readers(self, pub) -> bool:
+        """Tell whether a DDS reader takes ``pub``'s messages."""
+        return pub.get_subscription_count() > 0
+
+    def now(self) -> float:
+        """Return the node's clock [s] (/clock under use_sim_time)."""
+        return self.node.get_clock().now().nanoseconds * 1e-9
 
     def rate(self, per: Periodic) -> float:
         return 1e9 / per.handle.timer_period_ns
