@@ -27,6 +27,9 @@ $(STAMP): setup.py requirements-ros.txt package.xml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV_FLAGS) $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet $(ROS_REQS) -e '.[pip,test]'
+	@# numba compiles at first use (~90 s): once here, not in the first make demo
+	@$(VENV)/bin/terrain_som compile > $(VENV)/compile.log 2>&1 || (cat $(VENV)/compile.log; exit 1)
+	@tail -1 $(VENV)/compile.log
 	@touch $(STAMP)
 
 lint: $(STAMP)

@@ -89,9 +89,19 @@ class StreamedYard:
 
         self.bag, self.tmp = bag, tmp
         self.stream = YardStream(tmp, seed, duration_s, REMOTE_NODE, remote_params)
-        self.truth = self.stream.truth
-        self.duration_s = self.stream.duration_s
-        self.remote, self.registration = REMOTE_NODE, self.stream.registration
+        self.remote = REMOTE_NODE
+
+    @property
+    def truth(self) -> dict:
+        return self.stream.truth  # (the child starts while this process imports the nodes)
+
+    @property
+    def duration_s(self) -> float:
+        return self.stream.duration_s
+
+    @property
+    def registration(self):
+        return self.stream.registration
 
     def records(self, whole, on_events):
         """Start the child (``whole``: topics this process takes whole); yield its records."""
@@ -275,6 +285,7 @@ def run_demo(
     from terrain_som.ros.replay.split import StandIn
 
     descriptor = descriptor or default_descriptor()
+    classes = node_classes()  # imports the nodes (while a simulator process starts)
     if writing is not None:
         truth = writing.truth
     else:
@@ -296,7 +307,7 @@ def run_demo(
     result = DemoResult(scenario=str(truth.get('scenario', 'yard')))
     try:
         stand_in = None
-        for name, cls in node_classes().items():
+        for name, cls in classes.items():
             if writing is not None and name == writing.remote:
                 stand_in = StandIn(bus, writing.registration)  # the child runs it
                 continue

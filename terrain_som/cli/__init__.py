@@ -22,6 +22,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     'bench': ('terrain_som.cli.bench', 'benchmarks that print tables to compare with the paper'),
     'inspect': ('terrain_som.cli.inspect', 'list topics, rates and the latest model/costmap'),
     'params': ('terrain_som.cli.params', 'print the parameter reference of every node'),
+    'compile': (
+        'terrain_som.cli.compile',
+        'compile the numba kernels into their cache (make venv)',
+    ),
     'borealtc': (
         'terrain_som.cli.borealtc',
         "a real Husky's raw IMU, currents, wheel speeds through the proprioception node",

@@ -124,12 +124,32 @@ class YardStream:
         )
         self.process.start()
         self.waited_s = 0.0  # [s] this process waited for the child's next message
-        self.truth = self._get('truth')
-        self.duration_s = float(self.truth['duration_s'])
         self.remote = remote
-        self.registration = self._get('node') if remote else None
+        self._hello: tuple | None = None  # (truth, registration), once the child sent them
         self.summary: dict | None = None
         self._done = False
+
+    def _handshake(self) -> tuple:
+        """Wait for the child's ground truth and its node's registration (once)."""
+        if self._hello is None:
+            truth = self._get('truth')
+            self._hello = (truth, self._get('node') if self.remote else None)
+        return self._hello
+
+    @property
+    def truth(self) -> dict:
+        """The walk's ground truth (as ``ground_truth.json``); waits for the child."""
+        return self._handshake()[0]
+
+    @property
+    def duration_s(self) -> float:
+        """The walk's duration [s]."""
+        return float(self.truth['duration_s'])
+
+    @property
+    def registration(self):
+        """The remote node's :class:`~terrain_som.ros.replay.split.Registration` (or None)."""
+        return self._handshake()[1]
 
     def _next(self) -> tuple[str, object]:
         """Return the child's next (kind, value); raise if it failed or died."""
@@ -167,6 +187,7 @@ class YardStream:
         ``on_events(events)`` gets the remote node's outputs of each batch before its
         records are yielded (:class:`terrain_som.ros.replay.split.StandIn.add`).
         """
+        self._handshake()
         if self.remote is None:
             self.start()
         while True:
