@@ -1,10 +1,13 @@
-"""``terrain_som simulate yard|mats|trails|zigzag --out PATH [--seed N] [--storage ...]``.
+"""``terrain_som simulate yard|mats|fleet|trails|zigzag --out PATH [--seed N] [--storage ...]``.
 
 yard, mats
     Write a rosbag2 directory PATH (MCAP with zstd chunks by default, sqlite3 on request)
     with /camera/points, /imu/data, /odom and /battery_state and the ground-truth sidecar
     PATH/ground_truth.json (:mod:`terrain_som.ros.simulate`); mats is the lightness
     scenario (:mod:`terrain_som.sim.scenarios.mats`).
+fleet
+    Write one such bag per robot, PATH/<robot>, topics in the robot's namespace
+    (``/hexapod1/odom``, ...): robots walking different parts of the one yard.
 trails / zigzag
     Write the descriptor datasets into the directory PATH (``terrain_som.sim.scenarios``).
 """
@@ -39,6 +42,7 @@ OPTIONS = (
         },
     ),
     (('--no-progress',), {'action': 'store_true', 'help': 'no progress bar'}),
+    (('--robots',), {'type': int, 'default': 3, 'help': 'fleet: how many robots (1-3)'}),
 )
 
 
@@ -47,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog='terrain_som simulate', description="Generate the simulator's datasets."
     )
-    p.add_argument('scenario', choices=('yard', 'mats', 'trails', 'zigzag'))
+    p.add_argument('scenario', choices=('yard', 'mats', 'fleet', 'trails', 'zigzag'))
     for flags, options in OPTIONS:
         p.add_argument(*flags, **options)
     args = p.parse_args(argv)
@@ -78,6 +82,18 @@ def main(argv: list[str] | None = None) -> int:
         )
         for name, n in sorted(s['cycles'].items()):
             print(f'  {name:20s} {n:4d} (pure {s["pure_cycles"].get(name, 0)})')
+    elif args.scenario == 'fleet':
+        if out.exists():
+            print(f'error: {out} exists; the bags are written to a new path', file=sys.stderr)
+            return 2
+        from terrain_som.ros.simulate import write_fleet_bags
+
+        summaries = write_fleet_bags(
+            out, args.seed, args.robots, args.duration, args.storage, not args.no_progress
+        )
+        for robot, s in summaries.items():
+            walked = ', '.join(f'{t} {n}' for t, n in sorted(s['cycles'].items()))
+            print(f'{robot}: {out / robot}, {s["duration_s"]:.0f} s, gait cycles: {walked}')
     elif args.scenario == 'trails':
         from terrain_som.sim.scenarios import generate_trails, save_trails
 

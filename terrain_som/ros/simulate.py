@@ -36,13 +36,19 @@ def write_yard_bag(
 
 
 def write_scenario_bag(
-    out: str | Path, sim, storage: str = 'mcap', progress: bool = False, tap=None
+    out: str | Path,
+    sim,
+    storage: str = 'mcap',
+    progress: bool = False,
+    tap=None,
+    namespace: str = '/',
 ) -> dict:
     """Write the walk ``sim`` (yard, mats, ...) into the bag ``out``; return a summary dict.
 
     Summary keys: path, size_bytes, messages (per topic), cycles (per terrain),
     pure_cycles (per terrain), duration_s, seconds (wall time).  ``tap(topic, ns, record)``
-    sees each record before it is written.
+    sees each record before it is written.  ``namespace``: the topics' (``/hexapod1`` gives
+    ``/hexapod1/odom``, as a namespaced robot publishes them).
     """
     from terrain_som.ros.bag import BagWriter, canonical_cdr
     from terrain_som.ros.sim_messages import CDR_ENCODERS, to_message
@@ -57,12 +63,13 @@ def write_scenario_bag(
         sim.on_cycle = lambda _k: bar.update(1)
     from rclpy.serialization import serialize_message
 
-    msgtypes = {}
+    msgtypes, names = {}, {}
     # payloads canonical here: IMU and odometry packed directly, the rest round-tripped
     with BagWriter(out, storage, canonical=False) as bag:
         for name in (topics.CAMERA_POINTS, topics.IMU, topics.ODOM, topics.BATTERY):
             msgtypes[topics.absolute(name)] = topics.TYPES[name]
-            bag.add_topic(topics.absolute(name), topics.TYPES[name], qos='sensor')
+            names[topics.absolute(name)] = topics.absolute(name, namespace)
+            bag.add_topic(names[topics.absolute(name)], topics.TYPES[name], qos='sensor')
         for topic, ns, rec in sim:
             if tap is not None:
                 tap(topic, ns, rec)
@@ -71,11 +78,13 @@ def write_scenario_bag(
                 data = encode(rec)
             else:
                 data = canonical_cdr(msgtypes[topic], serialize_message(to_message(rec)))
-            bag.write(topic, data, ns)
+            bag.write(names[topic], data, ns)
         counts = dict(bag.counts)
     if bar is not None:
         bar.close()
-    write_ground_truth(out, sim.ground_truth())
+    truth = sim.ground_truth()
+    truth['topics'] = {k: names.get(v, v) for k, v in truth['topics'].items()}
+    write_ground_truth(out, truth)
     size = sum(f.stat().st_size for f in Path(out).rglob('*') if f.is_file())
     return {
         'path': str(out),
@@ -87,6 +96,31 @@ def write_scenario_bag(
         ),
         'duration_s': sim.duration_s,
         'seconds': time.perf_counter() - t0,
+    }
+
+
+def write_fleet_bags(
+    out: str | Path,
+    seed: int = 0,
+    robots: int = 3,
+    duration_s: float | None = None,
+    storage: str = 'mcap',
+    progress: bool = False,
+) -> dict[str, dict]:
+    """Write one bag per fleet robot, ``out/<robot>``, topics in its namespace.
+
+    The robots walk different parts of the one yard (:mod:`terrain_som.sim.scenarios.fleet`);
+    returns {robot: the bag's summary (:func:`write_scenario_bag`)}.
+    """
+    from terrain_som.sim.scenarios.fleet import generate_fleet
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    return {
+        sim.robot_name: write_scenario_bag(
+            out / sim.robot_name, sim, storage, progress, namespace='/' + sim.robot_name
+        )
+        for sim in generate_fleet(seed, robots, duration_s)
     }
 
 
