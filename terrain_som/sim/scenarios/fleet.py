@@ -52,7 +52,7 @@ class FleetRobotSimulation(WalkSimulation):
         self.demo_pair = (YARD.demo_start, YARD.demo_goal)
 
     def ground_truth(self) -> dict:
-        """The yard's sidecar plus the robot's name, the world's seed and what it walked."""
+        """Return the yard's sidecar plus the robot's name, world seed and what it walked."""
         out = super().ground_truth()
         out['fleet'] = {
             'robot': self.robot_name,
@@ -65,7 +65,7 @@ class FleetRobotSimulation(WalkSimulation):
 def generate_fleet(
     seed: int = 0, robots: int = len(FLEET_ROBOTS), duration_s: float | None = None
 ) -> list[FleetRobotSimulation]:
-    """The first ``robots`` robots of the fleet on the yard of ``seed``."""
+    """Return the first ``robots`` robots of the fleet on the yard of ``seed``."""
     if not 1 <= robots <= len(FLEET_ROBOTS):
         raise ValueError(f'robots must be 1..{len(FLEET_ROBOTS)}, got {robots}')
     return [FleetRobotSimulation(r, seed, duration_s) for r in FLEET_ROBOTS[:robots]]
