@@ -161,7 +161,7 @@ class YardStream:
         self.remote = remote
         self._hello: tuple | None = None  # (truth, registration), once the child sent them
         self.summary: dict | None = None
-        self._done = False
+        self._started = self._done = False
 
     def _handshake(self) -> tuple:
         """Wait for the child's ground truth and its node's registration (once)."""
@@ -211,9 +211,14 @@ class YardStream:
             raise RuntimeError(f'simulator process: expected {want!r}, got {kind!r}')
         return value
 
-    def start(self, whole: Iterable[str] = ()) -> None:
-        """Let the child stream; ``whole``: topics of the remote node this process takes too."""
-        self.replies.put(tuple(whole))
+    def start(self, whole: Iterable[str] | None = None) -> None:
+        """Let the child stream; ``whole``: the remote node's topics this process takes too.
+
+        None (or no remote node): every record comes whole.
+        """
+        if not self._started:
+            self._started = True
+            self.replies.put(None if whole is None else tuple(whole))
 
     def records(self, on_events: Callable[[list], None] | None = None):
         """Yield (topic, stamp ns, record or None) in bag order until the last one.
@@ -222,8 +227,7 @@ class YardStream:
         records are yielded (:class:`terrain_som.ros.replay.split.StandIn.add`).
         """
         self._handshake()
-        if self.remote is None:
-            self.start()
+        self.start()  # (no-op once started)
         while True:
             kind, value = self._next()
             if kind == 'done':
@@ -263,7 +267,7 @@ def _stream_child(
             registration = bus.registration()
             queue.put(('node', registration))
             inputs = set(registration.inputs)
-        whole = set(replies.get())
+        whole = replies.get()  # None: every record whole
         batch: list = []
         position = 0
 
@@ -272,7 +276,7 @@ def _stream_child(
             if node is not None:
                 mine = topic in inputs
                 bus.feed(position, topic, to_message(rec) if mine else None, ns * 1e-9)
-                if mine and topic not in whole:
+                if mine and whole is not None and topic not in whole:
                     rec = None  # nobody else takes it: the position is enough
             batch.append((topic, ns, rec))
             position += 1
