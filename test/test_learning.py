@@ -849,3 +849,40 @@ def test_som_settings_are_validated_once_and_named_as_the_node_parameters():
     assert s.epochs == 20 and type(s.epochs) is int and s.rows == 10
     assert SomSettings.from_mapping({**s.as_dict(), 'k': 3}) == s
     assert SomSettings.from_mapping(load_defaults('learner_node')) == SomSettings()
+
+
+def test_learners_in_one_process_each_log_their_own(tmp_path):
+    """Two learners' records reach only their own node's log (several suites, one process)."""
+    import logging
+
+    from terrain_som.core.learning.learner import log_owner
+    from terrain_som.ros.nodes.learner_node import RosLogHandler
+
+    class Lines:
+        def __init__(self):
+            self.lines = []
+
+        def info(self, m):
+            self.lines.append(m)
+
+        warning = error = info
+
+    core = logging.getLogger('terrain_som.core.learning')
+    level, core.level = core.level, logging.INFO
+    a, b = Lines(), Lines()
+    ha = RosLogHandler(a, log_owner(tmp_path / 'a'))
+    hb = RosLogHandler(b, log_owner(tmp_path / 'b'))
+    for h in (ha, hb):
+        core.addHandler(h)
+    try:
+        with OnlineLearner(tmp_path / 'a', **FAST), OnlineLearner(tmp_path / 'b', **FAST):
+            logging.getLogger('terrain_som.core.learning.trail').info('no owner: both')
+    finally:
+        for h in (ha, hb):
+            core.removeHandler(h)
+        core.level = level
+    assert any(str(tmp_path / 'a') in m for m in a.lines)
+    assert not any(str(tmp_path / 'b') in m for m in a.lines)
+    assert any(str(tmp_path / 'b') in m for m in b.lines)
+    assert not any(str(tmp_path / 'a') in m for m in b.lines)
+    assert 'no owner: both' in a.lines and 'no owner: both' in b.lines

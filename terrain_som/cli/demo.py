@@ -46,6 +46,13 @@ def main(argv: list[str] | None = None) -> int:
         'side-by-side table to the summary',
     )
     parser.add_argument(
+        '--fleet',
+        type=int,
+        metavar='N',
+        help='N robots (1-3) walking different parts of the yard, each in its namespace, '
+        "and one fleet learner; per robot its own and the fleet model's costmap",
+    )
+    parser.add_argument(
         '--param',
         action='append',
         default=[],
@@ -63,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    if args.fleet is not None:
+        return _fleet(args, out, t0)
     if args.bag:
         bag, writing = Path(args.bag), None
     else:  # streamed from the simulator (the bag written on first use)
@@ -89,6 +98,26 @@ def main(argv: list[str] | None = None) -> int:
         f'{out / "umatrix.png"}, {out / "learning.png"}'
     )
     sys.stdout.flush()
+    return 0
+
+
+def _fleet(args, out: Path, t0: float) -> int:
+    """``demo --fleet N``: the fleet's bags into N namespaced suites and the fleet node."""
+    from terrain_som.apps.fleet_demo import fleet_bags, fleet_markdown, run_fleet_demo
+
+    if not 1 <= args.fleet <= 3:
+        print(f'error: --fleet takes 1 to 3 robots, got {args.fleet}', file=sys.stderr)
+        return 2
+    bags = fleet_bags(Path(args.data), args.fleet, args.seed, args.duration)
+    res = run_fleet_demo(
+        out, bags, seed=args.seed, progress=not args.no_progress, descriptor=args.descriptor
+    )
+    text = (
+        fleet_markdown(res) + f'\nTotal wall time of the demo: {time.perf_counter() - t0:.0f} s.\n'
+    )
+    (out / 'summary.md').write_text(text)
+    print(text)
+    print(f'picture: {out / "fleet_costmaps.png"}')
     return 0
 
 

@@ -40,6 +40,12 @@ from terrain_som.core.terrain_clustering import TerrainTypes, clustering_space
 
 logger = logging.getLogger(__name__)
 
+
+def log_owner(state_dir: str | os.PathLike) -> str:
+    """Return the ``owner`` of a learner's log records: its state directory, absolute."""
+    return str(Path(os.path.expanduser(state_dir)).resolve())
+
+
 #: The feature grid of the default parameters: 40 m x 40 m at 0.1 m around the origin.
 DEFAULT_GEOMETRY = GridGeometry(0.1, (-20.0, -20.0), (400, 400))
 #: The learner's counters (:attr:`OnlineLearner.counters`), then its times (NaN: never).
@@ -83,6 +89,9 @@ class OnlineLearner:
         #: The descriptor profile learned (default ``paper``).
         self.profile = get_profile(profile)
         #: The SOM's and the schedule's hyper-parameters.
+        #: This learner's log: records carry ``owner`` = its state directory, so that the
+        #: node of each of several learners in one process forwards only its own.
+        self.log = logging.LoggerAdapter(logger, {'owner': log_owner(state_dir)})
         self.settings = SomSettings.build(settings, **changes)
         if isinstance(k, bool) or int(k) != k or k < 1:
             raise ValueError(f'k must be a positive integer, got {k!r}')
@@ -139,7 +148,7 @@ class OnlineLearner:
             try:
                 self.on_event(name, info)
             except Exception:  # noqa: BLE001 - a faulty observer must not stop learning
-                logger.exception('on_event callback failed for %s', name)
+                self.log.exception('on_event callback failed for %s', name)
 
     # -- start-up --------------------------------------------------------------------
     def _start_up(self) -> None:
@@ -159,13 +168,13 @@ class OnlineLearner:
                 model = copy.deepcopy(self._model)
                 partial_fit_each(model, X)
                 self._model, self._n_applied = model, len(self._trail)
-                logger.info('applied %d trail descriptors missing from the model', missing)
+                self.log.info('applied %d trail descriptors missing from the model', missing)
             self._version = 1
             if saved is None or missing:
                 self._save()
             if rebuilt:
                 self._emit('rebuilt', {'n_samples': self._n_applied})
-            logger.info(
+            self.log.info(
                 'learner started in %s: %d descriptors, model based on refit point %d',
                 *(self.state_dir, self._n_applied, self._base),
             )
@@ -209,7 +218,7 @@ class OnlineLearner:
         except OSError as exc:
             self._counters['save_failures'] += 1
             if self.save_error is None:
-                logger.error('saving the model in %s failed: %s', self.state_dir, exc)
+                self.log.error('saving the model in %s failed: %s', self.state_dir, exc)
             self.save_error = f'{type(exc).__name__}: {exc}'
             return
         self.save_error = None
@@ -240,7 +249,7 @@ class OnlineLearner:
             self.order = self._new_order(self.order.wait_s)
             self.pairing.reset()
             self._closed = False
-            logger.info('learner state moved to %s; learning starts empty', aside)
+            self.log.info('learner state moved to %s; learning starts empty', aside)
             return aside
 
     # -- refit policy ----------------------------------------------------------------
@@ -254,7 +263,7 @@ class OnlineLearner:
             return
         self._counters['refits_started'] += 1
         self._emit('refit_started', {'target': t})
-        logger.info('refit started on the first %d descriptors (%d epochs)', t, s.epochs)
+        self.log.info('refit started on the first %d descriptors (%d epochs)', t, s.epochs)
         self._refits.refit(t, self._fit, self._adopt, self._refit_failed)
 
     def _fit(self, t: int) -> RefitResult:
@@ -290,7 +299,7 @@ class OnlineLearner:
         self._save()
         qe = self._qe_locked(None)
         self._refits.done()
-        logger.info(
+        self.log.info(
             'refit on %d descriptors done in %.2f s (+%d applied incrementally); '
             '%d samples, quantization error %.4g',
             *(t, duration, pending, self._n_applied, qe),
@@ -318,7 +327,7 @@ class OnlineLearner:
                 self._counters['cycles_discarded_at_pause'] += discarded
             dropped = f'; {discarded} gait cycles waiting for poses discarded' if discarded else ''
             if learning != self._learning:
-                logger.info(
+                self.log.info(
                     'learning %s; %d descriptors in the trail%s',
                     *('resumed' if learning else 'paused', self._n_applied, dropped),
                 )
@@ -367,7 +376,7 @@ class OnlineLearner:
             self._counters['cycles'] += 1
             if len(X) == 0:
                 self._counters['cycles_without_cells'] += 1
-                logger.warning(
+                self.log.warning(
                     'gait cycle [%.3f, %.3f) s swept no cell with features: nothing learned',
                     *(start, end),
                 )
@@ -480,7 +489,7 @@ class OnlineLearner:
             self._maybe_refit()
             self._save()
             qe = self._qe_locked(X)
-            logger.info(
+            self.log.info(
                 'stored %d descriptors (%d in the trail); quantization error on them %.4g',
                 *(len(X), n_total, qe),
             )

@@ -25,6 +25,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from terrain_som.core.features.cloud import from_array
 from terrain_som.core.learning import CycleOutcome, OnlineLearner, PoseOutcome
+from terrain_som.core.learning.learner import log_owner
 from terrain_som.core.learning.pairing import MAX_POSITION_M
 from terrain_som.core.som.settings import SomSettings
 from terrain_som.ros import topics
@@ -57,13 +58,21 @@ PAIRING = {
 
 
 class RosLogHandler(logging.Handler):
-    """Forward the core's Python logging records to the node's ROS logger."""
+    """Forward the core's Python logging records to the node's ROS logger.
 
-    def __init__(self, ros_logger) -> None:
+    ``owner``: forward only records of that learner (and those of no learner), so that
+    several learner nodes in one process each log their own.
+    """
+
+    def __init__(self, ros_logger, owner: str | None = None) -> None:
         super().__init__()
         self.ros_logger = ros_logger
+        self.owner = owner
 
     def emit(self, record: logging.LogRecord) -> None:
+        owner = getattr(record, 'owner', None)
+        if owner is not None and self.owner is not None and owner != self.owner:
+            return  # another learner's
         msg = self.format(record)
         if record.levelno >= logging.ERROR:
             self.ros_logger.error(msg)
@@ -106,10 +115,16 @@ class LearnerNode(TerrainSomNode):
 
     NODE_NAME = 'learner_node'
 
+    def __init__(self, bus=None, refit_inline: bool = False, **kwargs) -> None:
+        # refit_inline: refits in the callback that makes them due, not on a thread; for
+        # several learners in one process, whose refit threads would fight for the GIL
+        self.refit_inline = bool(refit_inline)
+        super().__init__(bus, **kwargs)
+
     def setup(self) -> None:
         p = self.params
         self.geometry = grid_geometry(p)
-        self._log_handler = RosLogHandler(self.get_logger())
+        self._log_handler = RosLogHandler(self.get_logger(), log_owner(p['state_dir']))
         for name in CORE_LOGGERS:
             logging.getLogger(name).addHandler(self._log_handler)
             logging.getLogger(name).setLevel(logging.INFO)
@@ -130,6 +145,7 @@ class LearnerNode(TerrainSomNode):
             profile=p['descriptor'],
             recentre_margin=recentre_margin(p),
             every_refit_point=self.bus is not None,  # in-process replay: same refits each run
+            background=not self.refit_inline,
         )
         self._published_version = -1
         self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())

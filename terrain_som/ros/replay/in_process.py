@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from pathlib import Path
 from typing import Callable, Iterable
 
 from terrain_som.ros import topics as contract
@@ -173,6 +174,47 @@ def replay_records_into_graph(
     _deliver(messages(), bus, stats, on_message, bar)
     if stand_in is not None:
         stand_in.check_done()
+    return stats
+
+
+def replay_bags_into_graph(
+    bags: Iterable[str | Path],
+    bus,
+    on_message: Callable[[str, object, float], None] | None = None,
+    progress: bool = False,
+) -> ReplayStats:
+    """Deliver several bags merged by stamp (robots recorded side by side) to ``bus``.
+
+    Every message goes under the name its bag recorded (``/hexapod1/odom``: namespaced
+    robots), with the ticks and counts of :func:`replay_into_graph`; equal stamps keep the
+    order of ``bags``.  Raises bag.BagError on a bag that cannot be read.
+    """
+    import heapq
+
+    from rclpy.serialization import deserialize_message
+
+    from terrain_som.ros.bag import iter_bag, message_class
+
+    bags = [str(b) for b in bags]
+    classes: dict[str, type] = {}
+
+    def declare(decl) -> None:
+        classes.setdefault(decl.name, message_class(decl.msgtype))
+
+    def one(i: int, path: str):
+        for m in iter_bag(path, on_topic=declare):
+            yield m.stamp_ns, i, m
+
+    stats = ReplayStats()
+    bar = None
+    if progress:
+        bar = _bag_bar(max(scan_topics(b)[1] for b in bags), f'replay of {len(bags)} bags')
+    merged = heapq.merge(*(one(i, b) for i, b in enumerate(bags)), key=lambda e: e[:2])
+    messages = (
+        (m.topic, deserialize_message(bytes(m.rawdata), classes[m.topic]), ns * 1e-9)
+        for ns, _, m in merged
+    )
+    _deliver(messages, bus, stats, on_message, bar)
     return stats
 
 
