@@ -55,6 +55,14 @@ class FleetResult:
     samples: dict[str, int] = field(default_factory=dict)  # robot (and 'fleet'): learned
     bag_time: float = 0.0
     wall_time: float = 0.0
+    #: serialized bytes (CDR payloads, no RTPS headers): each robot's samples, the fleet's
+    #: model and model_info, the samples_since requests
+    traffic: dict = field(default_factory=dict)
+    durations: dict = field(default_factory=dict)  # robot: its walk [s]
+
+    def rate(self, key: str, seconds: float | None = None) -> float:
+        """Mean bytes per second of ``key`` over a robot's walk (or ``seconds``)."""
+        return self.traffic.get(key, 0) / (seconds or self.durations.get(key) or self.bag_time)
 
 
 def fleet_bags(data_dir: Path, robots: int, seed: int = 0, duration_s: float | None = None):
@@ -176,6 +184,8 @@ def run_fleet_demo(
         model = contract.absolute(contract.MODEL, contract.FLEET_NAMESPACE)
         bus.subscribe(model, lambda m: last.__setitem__('model', m))
         bus.subscribe(model + '_info', lambda m: last.__setitem__('info', m))
+        _count_traffic(bus, robots, model, result.traffic)
+        result.durations = {r: float(truths[r]['duration_s']) for r in robots}
         stats = replay_bags_into_graph([bags[r] for r in robots], bus, progress=progress)
         result.bag_time, result.wall_time = stats.bag_time, stats.wall_time
         fleet.publish_model()
@@ -200,6 +210,23 @@ def run_fleet_demo(
         destroy_nodes(nodes)
         rclpy.shutdown(context=context)
     return result
+
+
+def _count_traffic(bus, robots: list[str], model: str, traffic: dict) -> None:
+    """Add the serialized size [B] of what crosses between robots and fleet to ``traffic``."""
+    from rclpy.serialization import serialize_message
+
+    def counter(key: str):
+        def count(msg) -> None:
+            traffic[key] = traffic.get(key, 0) + len(serialize_message(msg))
+
+        return count
+
+    for r in robots:
+        bus.subscribe(contract.absolute(contract.SAMPLES, '/' + r), counter(r))
+        bus.subscribe(contract.absolute(contract.SAMPLES_SINCE, '/' + r), counter('since'))
+    bus.subscribe(model, counter('model'))
+    bus.subscribe(model + '_info', counter('model_info'))
 
 
 def fleet_figure(path: Path, suites: dict, truths: dict, robots: list[str]) -> None:
@@ -265,7 +292,20 @@ def fleet_markdown(res: FleetResult) -> str:
             lines.append(
                 f'| {r} | {TABLE1[t].name}{mark} | {TABLE1[t].c1:.1f} | {cells[0]} | {cells[1]} |'
             )
+    model = res.rate('model', res.bag_time) + res.rate('model_info', res.bag_time)
     lines += [
+        '',
+        'Traffic between the robots and the fleet (serialized CDR payloads; RTPS and UDP '
+        'headers add some 60-90 B a message):',
+        '',
+        '| robot | samples sent [B/s] | fleet model received [B/s] |',
+        '|---|---:|---:|',
+    ]
+    for r in res.robots:
+        lines.append(f'| {r} | {res.rate(r):.0f} | {model:.0f} |')
+    lines += [
+        '',
+        f'samples_since requests: {res.traffic.get("since", 0)} B in all.',
         '',
         '| robot | path Delta, own model [%] | path Delta, fleet model [%] |',
         '|---|---:|---:|',
