@@ -855,7 +855,7 @@ def test_learners_in_one_process_each_log_their_own(tmp_path):
     """Two learners' records reach only their own node's log (several suites, one process)."""
     import logging
 
-    from terrain_som.core.learning.learner import log_owner
+    from terrain_som.core.learning.state import log_owner
     from terrain_som.ros.nodes.learner_node import RosLogHandler
 
     class Lines:

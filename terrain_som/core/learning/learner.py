@@ -32,19 +32,13 @@ from terrain_som.core.learning.schedule import (
     partial_fit_each,
     refit_seed,
 )
-from terrain_som.core.learning.state import StateDirectory
+from terrain_som.core.learning.state import StateDirectory, log_owner
 from terrain_som.core.learning.trail import TrailError, TrailStore
 from terrain_som.core.learning.type_keeper import TypeKeeper
 from terrain_som.core.som.settings import SomSettings
 from terrain_som.core.terrain_clustering import TerrainTypes, clustering_space
 
 logger = logging.getLogger(__name__)
-
-
-def log_owner(state_dir: str | os.PathLike) -> str:
-    """Return the ``owner`` of a learner's log records: its state directory, absolute."""
-    return str(Path(os.path.expanduser(state_dir)).resolve())
-
 
 #: The feature grid of the default parameters: 40 m x 40 m at 0.1 m around the origin.
 DEFAULT_GEOMETRY = GridGeometry(0.1, (-20.0, -20.0), (400, 400))
@@ -88,10 +82,9 @@ class OnlineLearner:
     ) -> None:
         #: The descriptor profile learned (default ``paper``).
         self.profile = get_profile(profile)
-        #: The SOM's and the schedule's hyper-parameters.
-        #: This learner's log: records carry ``owner`` = its state directory, so that the
-        #: node of each of several learners in one process forwards only its own.
+        #: Records with ``owner``: each node of several learners in one process logs its own
         self.log = logging.LoggerAdapter(logger, {'owner': log_owner(state_dir)})
+        #: The SOM's and the schedule's hyper-parameters.
         self.settings = SomSettings.build(settings, **changes)
         if isinstance(k, bool) or int(k) != k or k < 1:
             raise ValueError(f'k must be a positive integer, got {k!r}')

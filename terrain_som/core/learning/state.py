@@ -24,6 +24,12 @@ from terrain_som.core.atomic import fsync_dir, set_aside, timestamped_path, writ
 
 logger = logging.getLogger(__name__)
 
+
+def log_owner(state_dir: str | os.PathLike) -> str:
+    """Return the ``owner`` of a learner's log records: its state directory, absolute."""
+    return str(Path(os.path.expanduser(state_dir)).resolve())
+
+
 TRAIL_FILE = 'trail.bin'
 MODEL_FILE = 'model.npz'
 META_FILE = 'learner.json'

@@ -25,8 +25,8 @@ from std_srvs.srv import SetBool, Trigger
 
 from terrain_som.core.features.cloud import from_array
 from terrain_som.core.learning import CycleOutcome, OnlineLearner, PoseOutcome
-from terrain_som.core.learning.learner import log_owner
 from terrain_som.core.learning.pairing import MAX_POSITION_M
+from terrain_som.core.learning.state import log_owner
 from terrain_som.core.som.settings import SomSettings
 from terrain_som.ros import topics
 from terrain_som.ros.conversions import (
