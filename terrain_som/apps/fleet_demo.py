@@ -295,8 +295,8 @@ def fleet_markdown(res: FleetResult) -> str:
     model = res.rate('model', res.bag_time) + res.rate('model_info', res.bag_time)
     lines += [
         '',
-        'Traffic between the robots and the fleet (serialized CDR payloads; RTPS and UDP '
-        'headers add some 60-90 B a message):',
+        'Traffic between the robots and the fleet (serialized CDR payloads; RTPS, UDP and IP '
+        'headers add about 80 B a message):',
         '',
         '| robot | samples sent [B/s] | fleet model received [B/s] |',
         '|---|---:|---:|',
@@ -305,7 +305,7 @@ def fleet_markdown(res: FleetResult) -> str:
         lines.append(f'| {r} | {res.rate(r):.0f} | {model:.0f} |')
     lines += [
         '',
-        f'samples_since requests: {res.traffic.get("since", 0)} B in all.',
+        f'samples_since requests after the start: {res.traffic.get("since", 0)} B in all.',
         '',
         '| robot | path Delta, own model [%] | path Delta, fleet model [%] |',
         '|---|---:|---:|',
