@@ -868,7 +868,8 @@ def test_learners_in_one_process_each_log_their_own(tmp_path):
         warning = error = info
 
     core = logging.getLogger('terrain_som.core.learning')
-    level, core.level = core.level, logging.INFO
+    level = core.level
+    core.setLevel(logging.INFO)  # (setLevel: it clears the loggers' level caches)
     a, b = Lines(), Lines()
     ha = RosLogHandler(a, log_owner(tmp_path / 'a'))
     hb = RosLogHandler(b, log_owner(tmp_path / 'b'))
@@ -880,7 +881,7 @@ def test_learners_in_one_process_each_log_their_own(tmp_path):
     finally:
         for h in (ha, hb):
             core.removeHandler(h)
-        core.level = level
+        core.setLevel(level)
     assert any(str(tmp_path / 'a') in m for m in a.lines)
     assert not any(str(tmp_path / 'b') in m for m in a.lines)
     assert any(str(tmp_path / 'b') in m for m in b.lines)

@@ -34,6 +34,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def split_ros_args(argv: list[str] | None) -> tuple[list[str], list[str]]:
+    """Return (the command's own arguments, ``--ros-args`` and all after it) of ``argv``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_args = argv[argv.index('--ros-args') :] if '--ros-args' in argv else []
+    return argv[: len(argv) - len(ros_args)], ros_args
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse ``argv`` (default: sys.argv[1:]) and run the chosen subcommand."""
     argv = list(sys.argv[1:] if argv is None else argv)

@@ -12,12 +12,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from terrain_som.cli import split_ros_args
 
-def main(argv: list[str] | None = None) -> int:
-    """Run fleet_node until Ctrl-C / SIGTERM; exit code 0 on a clean stop, 2 if it cannot start."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args = argv[argv.index('--ros-args') :] if '--ros-args' in argv else []
-    own = argv[: len(argv) - len(ros_args)]
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the options of ``terrain_som fleet`` (``--ros-args`` are split off before)."""
     parser = argparse.ArgumentParser(prog='terrain_som fleet', description=__doc__.split('\n')[0])
     parser.add_argument(
         '--robots',
@@ -29,16 +28,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         '--descriptor', help="descriptor profile (default: the yaml's); robots must agree"
     )
-    args = parser.parse_args(own)
+    return parser
 
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+
+def main(argv: list[str] | None = None) -> int:
+    """Run fleet_node until Ctrl-C / SIGTERM; exit code 0 on a clean stop, 2 if it cannot start."""
+    own, ros_args = split_ros_args(argv)
+    args = build_parser().parse_args(own)
+
     from rclpy.parameter import Parameter
 
-    from terrain_som.ros.compose import executor_for, spin, use_fastdds_profile
-    from terrain_som.ros.nodes.base import NodeStartError
+    from terrain_som.ros.compose import use_fastdds_profile
+    from terrain_som.ros.nodes.base import run_node
     from terrain_som.ros.nodes.fleet_node import FleetNode
-    from terrain_som.ros.params import ParameterValidationError
 
     use_fastdds_profile()
     over = [Parameter('robots', value=list(args.robots))]
@@ -46,27 +48,15 @@ def main(argv: list[str] | None = None) -> int:
         over.append(Parameter('state_dir', value=args.state_dir))
     if args.descriptor:
         over.append(Parameter('descriptor', value=args.descriptor))
-    rclpy.init(args=['terrain_som', *ros_args])
-    node = None
-    try:
-        try:
-            node = FleetNode(parameter_overrides=over)
-        except (ParameterValidationError, NodeStartError) as exc:
-            rclpy.logging.get_logger('terrain_som').error(str(exc))
-            return 2
-        executor = executor_for(1)
-        executor.add_node(node)
+
+    def started(node) -> None:
         node.get_logger().info(
             f'fleet of {", ".join(node.robots)}: {node.get_fully_qualified_name()} '
             f'({node.lifecycle_state})'
         )
-        spin(executor, rclpy.get_default_context())
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+
+    return run_node(FleetNode, ['terrain_som', *ros_args], over, started)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

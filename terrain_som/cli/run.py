@@ -12,8 +12,8 @@ joins its background refit and saves its state.
 from __future__ import annotations
 
 import argparse
-import sys
 
+from terrain_som.cli import split_ros_args
 from terrain_som.ros.compose import (
     EXECUTORS,
     NODE_NAMES,
@@ -27,9 +27,7 @@ from terrain_som.ros.compose import (
 
 def main(argv: list[str] | None = None) -> int:
     """Run the composed graph until Ctrl-C / SIGTERM; exit code 0 on a clean stop."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args = argv[argv.index('--ros-args') :] if '--ros-args' in argv else []
-    own = argv[: len(argv) - len(ros_args)]
+    own, ros_args = split_ros_args(argv)
     parser = argparse.ArgumentParser(prog='terrain_som run', description=__doc__.split('\n')[0])
     parser.add_argument(
         '--nodes',

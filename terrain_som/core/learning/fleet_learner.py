@@ -21,18 +21,17 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.core.descriptor import COST_FIELDS, FIELD_UNITS, get_profile
+from terrain_som.core.descriptor import get_profile
 from terrain_som.core.learning.fleet import FleetTrail, Offer
-from terrain_som.core.learning.refit import RefitResult, RefitWorker
+from terrain_som.core.learning.model_info import describe_model
+from terrain_som.core.learning.refit import RefitResult, RefitWorker, fit_at_refit_point
 from terrain_som.core.learning.schedule import (
     default_som_class,
-    last_refit_point,
     partial_fit_each,
-    refit_seed,
+    refit_due,
 )
 from terrain_som.core.learning.type_keeper import TypeKeeper
 from terrain_som.core.som.settings import SomSettings
-from terrain_som.core.terrain_clustering import clustering_space
 
 logger = logging.getLogger(__name__)
 
@@ -41,6 +40,8 @@ class FleetLearner:
     """One model learned from every robot's samples (thread-safe; the model is replaced).
 
     ``background``: refits in a thread (False: inline, deterministic, as on a local bus).
+    ``model`` is the current SOM (never mutated once handed out), ``version`` counts its
+    changes, ``n_samples`` the samples in the fleet's trail (all in the model).
     """
 
     def __init__(
@@ -67,9 +68,9 @@ class FleetLearner:
         self._refit_time = float('nan')
         with self._lock:
             _, X, _ = self.trail.load()
-            self._model = self._new_som(self.settings.seed)
-            partial_fit_each(self._model, X)  # at once; the refit below makes it the schedule's
-            self._n, self._base, self._version = len(X), 0, 1
+            self.model = self._new_som(self.settings.seed)
+            partial_fit_each(self.model, X)  # at once; the refit below makes it the schedule's
+            self.n_samples, self._base, self.version = len(X), 0, 1
             logger.info('fleet learner started in %s: %d samples', self.directory, len(X))
             self._maybe_refit()
 
@@ -88,10 +89,10 @@ class FleetLearner:
             if offer.accepted:
                 new = np.asarray(X, dtype=np.float64).reshape(-1, self.profile.dim)
                 new = new[len(new) - offer.accepted :]
-                model = copy.deepcopy(self._model)
+                model = copy.deepcopy(self.model)
                 partial_fit_each(model, new)
-                self._model, self._n = model, self._n + offer.accepted
-                self._version += 1
+                self.model, self.n_samples = model, self.n_samples + offer.accepted
+                self.version += 1
                 self.counters['accepted'] += offer.accepted
                 if self._refits.busy:
                     self._arrived.append(new)
@@ -101,11 +102,8 @@ class FleetLearner:
     # -- the schedule ----------------------------------------------------------------
     def _maybe_refit(self) -> None:
         """Start the refit due at the fleet's sample count (lock held)."""
-        if self._closed or self._refits.busy:
-            return
-        s = self.settings
-        t = last_refit_point(self._n, s.min_samples, s.retrain_every)
-        if t <= self._base:
+        t = refit_due(self.n_samples, self.settings, self._base)
+        if self._closed or self._refits.busy or not t:
             return
         _, X, _ = self.trail.load()  # the snapshot: what arrives later is applied on adopt
         self._arrived = []
@@ -114,15 +112,14 @@ class FleetLearner:
 
     def _fit(self, t: int, X: np.ndarray) -> RefitResult:
         """Fit a fresh SOM on the first t samples of X, find its types, apply the rest."""
-        began = time.perf_counter()
-        som = self._new_som(refit_seed(self.settings.seed, t))
-        som.fit(X[:t], epochs=self.settings.epochs)
-        fresh = np.array(clustering_space(som))
-        with self._lock:
-            previous, prev_protos = self.type_keeper.reference(self._model)
-        types = self.type_keeper.identify(fresh, previous, prev_protos)
-        partial_fit_each(som, X[t:])
-        return RefitResult(som, t, fresh, types, began)
+
+        def reference() -> tuple:
+            with self._lock:
+                return self.type_keeper.reference(self.model)
+
+        r = fit_at_refit_point(self._new_som, self.settings, X[:t], t, self.type_keeper, reference)
+        partial_fit_each(r.som, X[t:])
+        return r
 
     def _failed(self) -> None:
         self._arrived = []
@@ -133,57 +130,30 @@ class FleetLearner:
         for new in self._arrived:
             partial_fit_each(som, new)
         self._arrived = []
-        self._model, self._base = som, r.t
-        self._version += 1
-        self.type_keeper.adopt(r.types, r.lattice, self._version)
+        self.model, self._base = som, r.t
+        self.version += 1
+        self.type_keeper.adopt(r.types, r.lattice, self.version)
         self.counters['refits_done'] += 1
         self._refit_time = time.time()
         self._refits.done()
         logger.info(
             'fleet refit on %d samples done in %.2f s; %d samples',
-            *(r.t, time.perf_counter() - r.began, self._n),
+            *(r.t, time.perf_counter() - r.began, self.n_samples),
         )
         self._maybe_refit()
 
     # -- model out -------------------------------------------------------------------
-    @property
-    def model(self) -> Any:
-        """The current SOM (never mutated after it is handed out)."""
-        return self._model
-
-    @property
-    def version(self) -> int:
-        """Incremented on every model change."""
-        return self._version
-
-    @property
-    def n_samples(self) -> int:
-        """Samples in the fleet's trail (all in the model)."""
-        return self._n
-
     def model_info(self) -> dict[str, Any]:
         """Describe the model as OnlineLearner.model_info does, plus the samples per robot."""
         with self._lock:
-            types, scaler = self.type_keeper.types, self._model.scaler_
-            return {
-                'version': int(self._version),
-                'samples': int(self._n),
-                'refit_point': int(self._base),
-                'lattice': {'rows': self.settings.rows, 'cols': self.settings.cols},
-                'fields': list(self.profile.fields),
-                'units': {f: FIELD_UNITS[f] for f in self.profile.fields},
-                'predicted': list(COST_FIELDS),
-                'refit': {
-                    'count': int(self.counters['refits_done']),
-                    'finished_unix_s': None
-                    if self._refit_time != self._refit_time
-                    else round(self._refit_time, 3),
-                },
-                'terrain_types': None if types is None else types.to_dict(),
-                'descriptor': self.profile.name,
-                'scaler': None if scaler is None else scaler.to_dict(),
-                'fleet': self.trail.counts(),
-            }
+            done = (self.counters['refits_done'], self.type_keeper.types, self._refit_time)
+            info = describe_model(self.model, self.settings, self.profile, *done, self._counts())
+            info['refit'].pop('duration_s')  # (the fleet's refits are not timed)
+            info['fleet'] = self.trail.counts()
+            return info
+
+    def _counts(self) -> dict[str, int]:
+        return {'version': self.version, 'samples': self.n_samples, 'refit_point': self._base}
 
     def wait_for_refit(self, timeout: float | None = None) -> bool:
         """Block until no refit runs; False on timeout."""
@@ -192,12 +162,11 @@ class FleetLearner:
     def close(self, timeout: float | None = None) -> None:
         """Let a running refit finish (no new one starts), close the trail."""
         with self._lock:
-            if self._closed:
-                return
-            self._closed = True
-        self.wait_for_refit(timeout)
-        with self._lock:
-            self.trail.close()
+            closing, self._closed = not self._closed, True
+        if closing:  # (once)
+            self.wait_for_refit(timeout)
+            with self._lock:
+                self.trail.close()
 
     def __enter__(self) -> FleetLearner:
         return self

@@ -21,16 +21,16 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.core.descriptor import COST_FIELDS, FIELD_UNITS, DescriptorProfile, get_profile
+from terrain_som.core.descriptor import DescriptorProfile, get_profile
 from terrain_som.core.grid import GridGeometry, RollingWindow
+from terrain_som.core.learning.model_info import describe_model
 from terrain_som.core.learning.ordering import DEFAULT_WAIT_S, InputOrder, Released
 from terrain_som.core.learning.pairing import Pairing, PoseOutcome
-from terrain_som.core.learning.refit import RefitResult, RefitWorker
+from terrain_som.core.learning.refit import RefitResult, RefitWorker, fit_at_refit_point
 from terrain_som.core.learning.schedule import (
     default_som_class,
-    last_refit_point,
     partial_fit_each,
-    refit_seed,
+    refit_due,
 )
 from terrain_som.core.learning.state import StateDirectory, log_owner
 from terrain_som.core.learning.trail import TrailError, TrailStore
@@ -248,28 +248,23 @@ class OnlineLearner:
     # -- refit policy ----------------------------------------------------------------
     def _maybe_refit(self) -> None:
         """Start (or, if not background, run) the refit due at the current count. Lock held."""
-        if self._closed or self._refits.busy:
-            return
-        s = self.settings
-        t = last_refit_point(self._n_applied, s.min_samples, s.retrain_every)
-        if t <= self._base:
+        t = refit_due(self._n_applied, self.settings, self._base)
+        if self._closed or self._refits.busy or not t:
             return
         self._counters['refits_started'] += 1
         self._emit('refit_started', {'target': t})
-        self.log.info('refit started on the first %d descriptors (%d epochs)', t, s.epochs)
+        epochs = self.settings.epochs
+        self.log.info('refit started on the first %d descriptors (%d epochs)', t, epochs)
         self._refits.refit(t, self._fit, self._adopt, self._refit_failed)
 
     def _fit(self, t: int) -> RefitResult:
         """Fit a fresh SOM on the first t descriptors and find its types (no lock)."""
-        began = time.perf_counter()
         _, X = self._trail.load(0, t)
-        som = self._new_som(refit_seed(self.settings.seed, t))
-        som.fit(X, epochs=self.settings.epochs)
-        fresh = np.array(clustering_space(som))
+        return fit_at_refit_point(self._new_som, self.settings, X, t, self.type_keeper, self._ref)
+
+    def _ref(self) -> tuple:
         with self._lock:  # match with the lattice the previous types came from
-            previous, prev_protos = self.type_keeper.reference(self._model)
-        types = self.type_keeper.identify(fresh, previous, prev_protos)
-        return RefitResult(som, t, fresh, types, began)
+            return self.type_keeper.reference(self._model)
 
     def _refit_failed(self) -> None:
         self._counters['refits_failed'] += 1
@@ -514,31 +509,25 @@ class OnlineLearner:
     def model_info(self) -> dict[str, Any]:
         """Describe the current model as JSON-able data (the core of /terrain_som/model_info).
 
-        Version, samples, refit point, lattice, fields and units, last refit, types, scaler.
+        :func:`~terrain_som.core.learning.model_info.describe_model`.
         """
-
-        def rounded(v: float, digits: int) -> float | None:
-            return None if v != v else round(v, digits)
-
         with self._lock:
-            c, types, scaler = self._counters, self.type_keeper.types, self._model.scaler_
-            return {
-                'version': int(self._version),
-                'samples': int(self._n_applied),
-                'refit_point': int(self._base),
-                'lattice': {'rows': self.settings.rows, 'cols': self.settings.cols},
-                'fields': list(self.profile.fields),
-                'units': {f: FIELD_UNITS[f] for f in self.profile.fields},
-                'predicted': list(COST_FIELDS),
-                'refit': {
-                    'count': int(c['refits_done']),
-                    'finished_unix_s': rounded(c['last_refit_time'], 3),
-                    'duration_s': rounded(c['last_refit_duration'], 4),
-                },
-                'terrain_types': None if types is None else types.to_dict(),
-                'descriptor': self.profile.name,
-                'scaler': None if scaler is None else scaler.to_dict(),
+            c, types = self._counters, self.type_keeper.types
+            counts = {
+                'version': self._version,
+                'samples': self._n_applied,
+                'refit_point': self._base,
             }
+            return describe_model(
+                self._model,
+                self.settings,
+                self.profile,
+                c['refits_done'],
+                types,
+                c['last_refit_time'],
+                counts,
+                c['last_refit_duration'],
+            )
 
     @property
     def base(self) -> int:

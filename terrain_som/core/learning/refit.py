@@ -135,3 +135,27 @@ class RefitWorker:
                     return False
                 self.idle.wait(remaining)
             return True
+
+
+def fit_at_refit_point(
+    new_som: Callable[[int], Any],
+    settings: Any,
+    X: np.ndarray,
+    t: int,
+    keeper: Any,
+    reference: Callable[[], tuple],
+) -> RefitResult:
+    """Fit a fresh SOM (the seed of refit point t) on X, and find its terrain types.
+
+    ``new_som(seed)`` makes the SOM; ``keeper`` (a TypeKeeper) numbers the types after
+    ``reference()``, its (types, lattice) of the model now (read under the learner's lock).
+    """
+    from terrain_som.core.learning.schedule import refit_seed
+    from terrain_som.core.terrain_clustering import clustering_space
+
+    began = time.perf_counter()
+    som = new_som(refit_seed(settings.seed, t))
+    som.fit(X, epochs=settings.epochs)
+    fresh = np.array(clustering_space(som))
+    previous, prev_protos = reference()
+    return RefitResult(som, t, fresh, keeper.identify(fresh, previous, prev_protos), began)

@@ -27,6 +27,12 @@ def last_refit_point(n: int, min_samples: int, retrain_every: int) -> int:
     return min_samples + ((n - min_samples) // retrain_every) * retrain_every
 
 
+def refit_due(n: int, settings: Any, base: int) -> int:
+    """Return the refit point due at ``n`` samples when the model's is ``base`` (0: none)."""
+    t = last_refit_point(n, settings.min_samples, settings.retrain_every)
+    return t if t > base else 0
+
+
 def default_som_class(profile: str | DescriptorProfile | None = None) -> type:
     """Return the SOM engine of ``profile`` used unless another is given (imported on use).
 

@@ -403,8 +403,18 @@ class NodeStartError(RuntimeError):
     """
 
 
-def run_node(node_cls: type[TerrainSomNode], args: list[str] | None = None) -> int:
-    """Entry point of a node executable: init, spin until Ctrl-C/SIGTERM, clean shutdown."""
+def run_node(
+    node_cls: type[TerrainSomNode],
+    args: list[str] | None = None,
+    parameter_overrides: list | None = None,
+    started: Callable[[TerrainSomNode], None] | None = None,
+) -> int:
+    """Entry point of a node executable: init, spin until Ctrl-C/SIGTERM, clean shutdown.
+
+    ``parameter_overrides`` (rclpy Parameters) come before the command line's;
+    ``started(node)`` runs once the node is up (e.g. a line saying what it serves).
+    Returns 2 when the node cannot start (bad parameters), after logging why.
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
@@ -414,12 +424,14 @@ def run_node(node_cls: type[TerrainSomNode], args: list[str] | None = None) -> i
     node = None
     try:
         try:
-            node = node_cls()
+            node = node_cls(parameter_overrides=list(parameter_overrides or ()))
         except (ParameterValidationError, NodeStartError) as exc:
             rclpy.logging.get_logger(node_cls.NODE_NAME).error(str(exc))
             return 2
         executor = executor_for(1)
         executor.add_node(node)
+        if started is not None:
+            started(node)
         spin(executor, rclpy.get_default_context())
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -15,17 +15,16 @@ import logging
 import os
 import time
 
-import numpy as np
-from sensor_msgs.msg import Image, PointCloud2
-from std_msgs.msg import Float32MultiArray, String, UInt64
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import UInt64
 
 from terrain_som.core.learning.fleet_learner import FleetLearner
 from terrain_som.core.som.settings import SomSettings
 from terrain_som.ros import topics
-from terrain_som.ros.conversions import ConversionError, array_to_image
+from terrain_som.ros.conversions import ConversionError
 from terrain_som.ros.nodes.base import TerrainSomNode, run_node
 from terrain_som.ros.nodes.health import OK, WARN
-from terrain_som.ros.nodes.learner_node import RosLogHandler, model_info_message, model_message
+from terrain_som.ros.nodes.learner_node import ModelOutputs, RosLogHandler
 from terrain_som.ros.samples import decode_samples
 
 #: The fleet core's Python logger: its records (refits) go to this node's ROS log only.
@@ -73,10 +72,7 @@ class FleetNode(TerrainSomNode):
         self._published_version = -1
         self._asked: dict[str, float] = {}  # robot -> steady time of the unanswered ask
         self.unknown_robots: set[str] = set()  # on the graph, not in robots (logged once)
-        self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
-        self.info_pub = self.publisher(String, topics.MODEL_INFO, topics.latched_qos())
-        self.umatrix_pub = self.publisher(Image, topics.UMATRIX, topics.latched_qos())
-        self.types_pub = self.publisher(Image, topics.UMATRIX_TYPES, topics.latched_qos())
+        self.outputs = ModelOutputs(self)
         self.ask_pubs = {
             r: self.publisher(
                 UInt64, topics.absolute(topics.SAMPLES_SINCE, r), topics.reliable_qos()
@@ -176,18 +172,7 @@ class FleetNode(TerrainSomNode):
         if not som.is_fitted or fleet.version == self._published_version:
             return
         self._published_version = fleet.version
-        msg = model_message(som)
-        now = self.get_clock().now()
-        info = fleet.model_info()
-        self.pub.publish(msg)
-        self.info_pub.publish(model_info_message(info, msg, now.nanoseconds * 1e-9))
-        frame, stamp = self.params['map_frame'], now.to_msg()
-        self.umatrix_pub.publish(array_to_image(som.umatrix(), '32FC1', frame, stamp))
-        types = info['terrain_types']
-        if types is not None:
-            labels = np.asarray(types['prototype_types']).reshape(som.rows, som.cols)
-            self.types_pub.publish(array_to_image(labels, '8UC1', frame, stamp))
-        self.counters['model.published'] += 1
+        self.outputs.publish(som, fleet.model_info())
         self.set_status(OK, f'{fleet.n_samples} samples of {len(self.robots)} robots learned')
 
     def diagnostic_values(self) -> dict:

@@ -110,6 +110,35 @@ def model_info_message(info: dict, model: Float32MultiArray, stamp: float) -> St
     return String(data=json.dumps(doc, sort_keys=True))
 
 
+class ModelOutputs:
+    """A model's four latched outputs (a learner's or the fleet's, in the node's namespace).
+
+    terrain_som/model, model_info, umatrix and umatrix_types, in the layouts a costmap node
+    reads (:func:`model_message`, :func:`model_info_message`).
+    """
+
+    def __init__(self, node) -> None:
+        self.node = node
+        self.model = node.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
+        self.info = node.publisher(String, topics.MODEL_INFO, topics.latched_qos())
+        self.umatrix = node.publisher(Image, topics.UMATRIX, topics.latched_qos())
+        self.types = node.publisher(Image, topics.UMATRIX_TYPES, topics.latched_qos())
+
+    def publish(self, som, info: dict) -> None:
+        """Publish a fitted SOM and its model_info (``info``), stamped now, in map_frame."""
+        msg = model_message(som)
+        now = self.node.get_clock().now()
+        self.model.publish(msg)
+        self.info.publish(model_info_message(info, msg, now.nanoseconds * 1e-9))
+        frame, stamp = self.node.params['map_frame'], now.to_msg()
+        self.umatrix.publish(array_to_image(som.umatrix(), '32FC1', frame, stamp))
+        types = info['terrain_types']
+        if types is not None:
+            labels = np.asarray(types['prototype_types']).reshape(som.rows, som.cols)
+            self.types.publish(array_to_image(labels, '8UC1', frame, stamp))
+        self.node.counters['model.published'] += 1
+
+
 class LearnerNode(TerrainSomNode):
     """Online SOM learner with a durable trail and model under state_dir."""
 
@@ -148,10 +177,7 @@ class LearnerNode(TerrainSomNode):
             background=not self.refit_inline,
         )
         self._published_version = -1
-        self.pub = self.publisher(Float32MultiArray, topics.MODEL, topics.latched_qos())
-        self.info_pub = self.publisher(String, topics.MODEL_INFO, topics.latched_qos())
-        self.umatrix_pub = self.publisher(Image, topics.UMATRIX, topics.latched_qos())
-        self.types_pub = self.publisher(Image, topics.UMATRIX_TYPES, topics.latched_qos())
+        self.outputs = ModelOutputs(self)
         self.samples_pub = self.publisher(PointCloud2, topics.SAMPLES, topics.samples_qos())
         self._shared = self.learner.n_samples  # samples published (earlier: samples_since)
         self.subscribe(UInt64, topics.SAMPLES_SINCE, self.on_samples_since, topics.reliable_qos())
@@ -363,18 +389,7 @@ class LearnerNode(TerrainSomNode):
         if self.learner.version == self._published_version:
             return
         self._published_version = self.learner.version
-        msg = model_message(som)
-        now = self.get_clock().now()
-        info = self.learner.model_info()
-        self.pub.publish(msg)
-        self.info_pub.publish(model_info_message(info, msg, now.nanoseconds * 1e-9))
-        frame, stamp = self.params['map_frame'], now.to_msg()
-        self.umatrix_pub.publish(array_to_image(som.umatrix(), '32FC1', frame, stamp))
-        types = info['terrain_types']
-        if types is not None:
-            labels = np.asarray(types['prototype_types']).reshape(som.rows, som.cols)
-            self.types_pub.publish(array_to_image(labels, '8UC1', frame, stamp))
-        self.counters['model.published'] += 1
+        self.outputs.publish(som, self.learner.model_info())
         self._report_status()
 
     def _report_status(self) -> None:
