@@ -14,11 +14,11 @@ import contextlib
 import json
 import signal
 import threading
-import time
 
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
+from rosgraph import RosGraph
 from runproc import run_output, start_run, stop_run
 from std_msgs.msg import Float32MultiArray, String
 
@@ -29,13 +29,7 @@ pytestmark = pytest.mark.ros
 ROBOTS = ('/hexapod1', '/hexapod2')
 
 
-def wait_for(predicate, timeout: float, what: str) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return
-        time.sleep(0.02)
-    raise AssertionError(f'timed out after {timeout} s waiting for {what}')
+wait_for = RosGraph.wait_for  # (predicate, timeout [s], what)
 
 
 def store(node, rng, n: int) -> None:
