@@ -113,6 +113,8 @@
     robots: ['/hexapod1', '/hexapod2']  # namespaces of the robots the fleet learns from
                              # (terrain_som fleet --robots ...); others are ignored
     state_dir: ~/.ros/terrain_som_fleet  # the fleet's trail: one file per robot
+    model_period: 10.0       # least time between two fleet model publications [s] (0: each
+                             # change): with N robots a model per N gait cycles otherwise
     rows: 10                 # SOM lattice rows (as the learner's: the costmap reads either)
     cols: 10                 # SOM lattice columns
     gain: 10.0               # initial neighbourhood gain G0

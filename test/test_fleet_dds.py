@@ -32,10 +32,15 @@ ROBOTS = ('/hexapod1', '/hexapod2')
 wait_for = RosGraph.wait_for  # (predicate, timeout [s], what)
 
 
+#: The length of a gait cycle [s]: each store() is one, 10 s of bag time after the last.
+CYCLE_S = 10.0
+
+
 def store(node, rng, n: int) -> None:
     """The learner stores n samples (as a paired gait cycle would) and shares them."""
     ln = node.learner
-    stamps = np.full(n, 100.0 + 10.0 * ln.n_samples)
+    before = ln.trail()[0]
+    stamps = np.full(n, before[-1] + CYCLE_S if len(before) else 100.0)
     ln.add_descriptors(stamps, rng.uniform(0.0, 1.0, (n, ln.profile.dim)))
     node.share_samples()
 
@@ -193,9 +198,13 @@ def test_fleet_process_sigkilled_and_a_robot_cut_off_loses_nothing(tmp_path):
             proc.wait(timeout=30)
             for ln in learners:
                 store(ln, rng, 20)  # nobody listens
-            # robot 2 cut off: it sends nothing and answers nothing; robot 1 walks on
+            # robot 2 cut off for 60 s of bag time (six gait cycles): it sends nothing and
+            # answers nothing; robot 1 walks on
             learners[1].trigger_deactivate()
-            store(learners[1], rng, 20)
+            cut_from = learners[1].learner.trail()[0][-1]
+            for _ in range(6):
+                store(learners[1], rng, 20)
+            assert learners[1].learner.trail()[0][-1] - cut_from == 60.0
             infos.clear()
             proc = start_run(*cmd, command='fleet')
             store(learners[0], rng, 20)  # the dead reader may still match: samples_since

@@ -11,6 +11,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from fleet_walk import Walk, fleet, joined, learner
@@ -259,3 +261,28 @@ def test_a_second_fleet_on_the_same_trail_does_not_start(graph, tmp_path):
     nodes.append(fleet(bus, context, ['/hexapod1'], tmp_path / 'fleet'))
     with pytest.raises(NodeStartError, match='locked by another process'):
         fleet(bus, context, ['/hexapod1'], tmp_path / 'fleet')
+
+
+@pytest.mark.parametrize('period', [0.0, 30.0])
+def test_fleet_model_published_at_most_once_a_model_period(graph, tmp_path, period):
+    bus, context, nodes = graph
+    nodes.append(learner(bus, context, '/hexapod1', tmp_path / 'a'))
+    nodes.append(fn := fleet(bus, context, ['/hexapod1'], tmp_path / 'fleet', model_period=period))
+    when: list[float] = []
+    infos: list[dict] = []
+    model = topics.absolute(topics.MODEL, topics.FLEET_NAMESPACE)
+    bus.subscribe(model, lambda m: when.append(bus.now))
+    bus.subscribe(model + '_info', lambda m: infos.append(json.loads(m.data)))
+    walk = Walk(bus, '/hexapod1', fn.params['descriptor'], seed=3)
+    walk.cycles(12)  # 120 s of bag time, a batch of samples every 10 s
+    batches_taken = fn.counters['samples.accepted']
+    if period == 0.0:  # every change: each batch after the first fit
+        assert len(when) >= batches_taken - 3 >= 8
+    else:
+        assert 2 <= len(when) <= 120 / period + 1
+        assert np.all(np.diff(when) >= period - 1e-6)  # [s] of bag time
+    # the newest model waits at most a period, then goes out (the 0.5 s periodic)
+    if period:
+        assert infos[-1]['version'] < fn.fleet.version
+    bus.tick(bus.now + period + 1.0)
+    assert infos[-1]['version'] == fn.fleet.version

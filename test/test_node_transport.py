@@ -153,3 +153,44 @@ def test_has_readers_counts_dds_readers_and_bus_callbacks() -> None:
     other = transport.publisher(FakePublisher(), 'terrain_som/other')
     other.publisher.get_subscription_count = lambda: 2  # a DDS reader, nobody on the bus
     assert transport.has_readers(other)
+
+
+def test_an_external_topic_comes_over_dds_and_waits_in_the_inbox_for_drain() -> None:
+    """A bus's external topic (the fleet's model): a DDS subscription, not a bus callback."""
+
+    class DdsNode(FakeNode):
+        def __init__(self):
+            super().__init__()
+            self.subscriptions, self.destroyed = [], []
+
+        def create_subscription(self, msg_type, topic, callback, qos):
+            self.subscriptions.append((msg_type, topic, callback, qos))
+            return len(self.subscriptions)
+
+        def destroy_subscription(self, handle):
+            self.destroyed.append(handle)
+
+    bus = LocalBus(external=['/fleet/model'])
+    node = DdsNode()
+    transport = BusTransport(node, bus)
+    got = []
+    subs = [
+        Subscription(str, '/fleet/model', lambda m: got.append(('fleet', m)), 'qos', 'model'),
+        Subscription(str, 'odom', lambda m: got.append(('odom', m)), 'qos', 'odom'),
+    ]
+    transport.start(subs, [])
+    assert [s[1] for s in node.subscriptions] == ['/fleet/model']  # only the external one
+    assert bus.is_external('/fleet/model') and not bus.is_external('/ns/odom')
+    bus.dispatch('/fleet/model', 'from the bus')  # a node of this process: not taken
+    assert got == []
+    dds_callback = node.subscriptions[0][2]
+    dds_callback('m1')  # DDS, from the executor's thread
+    dds_callback('m2')
+    bus.dispatch('/ns/odom', 'o1')
+    assert got == [('odom', 'o1')] and len(bus.inbox) == 2  # waits for the replay
+    assert bus.drain() == 2 and bus.drain() == 0
+    assert got == [('odom', 'o1'), ('fleet', 'm1'), ('fleet', 'm2')]
+    transport.stop(subs, [])
+    assert node.destroyed == [1] and subs[0].handle is None and subs[1].handle is None
+    bus.dispatch('/ns/odom', 'o2')
+    assert len(got) == 3

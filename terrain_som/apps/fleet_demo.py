@@ -59,6 +59,10 @@ class FleetResult:
     #: model and model_info, the samples_since requests
     traffic: dict = field(default_factory=dict)
     durations: dict = field(default_factory=dict)  # robot: its walk [s]
+    #: 1: the suites and the fleet on one LocalBus; N + 1: a process each, over DDS
+    processes: int = 1
+    #: robot: (samples_since requests it answered, samples it sent again)
+    resent: dict = field(default_factory=dict)
 
     def rate(self, key: str, seconds: float | None = None) -> float:
         """Mean bytes per second of ``key`` over a robot's walk (or ``seconds``)."""
@@ -66,15 +70,17 @@ class FleetResult:
 
 
 def fleet_bags(data_dir: Path, robots: int, seed: int = 0, duration_s: float | None = None):
-    """Return the fleet's bag per robot (``data_dir/fleet-v<SIM>-seed<seed>/<robot>``).
+    """Return the fleet's bag per robot (``data_dir/fleet-v<SIM>-<routes>-seed<seed>/<robot>``).
 
     Generated when missing (into a ``.partial`` directory first, then moved into place).
     """
     from terrain_som.ros.simulate import write_fleet_bags
     from terrain_som.sim import SIM_VERSION
-    from terrain_som.sim.scenarios.fleet import FLEET_ROBOTS
+    from terrain_som.sim.scenarios.fleet import FLEET_ROBOTS, FLEET_ROUTES_TAG
 
-    tag = f'fleet-v{SIM_VERSION}-seed{seed}' + (f'-{duration_s:g}s' if duration_s else '')
+    tag = f'fleet-v{SIM_VERSION}-{FLEET_ROUTES_TAG}-seed{seed}' + (
+        f'-{duration_s:g}s' if duration_s else ''
+    )
     where = data_dir / tag
     names = FLEET_ROBOTS[:robots]
     if not all((where / r / 'ground_truth.json').is_file() for r in names):
@@ -85,6 +91,12 @@ def fleet_bags(data_dir: Path, robots: int, seed: int = 0, duration_s: float | N
         shutil.rmtree(where, ignore_errors=True)
         tmp.rename(where)
     return {r: where / r for r in names}
+
+
+def resent_counts(learner_node) -> tuple[int, int]:
+    """(samples_since requests a learner node answered, samples it sent again)."""
+    c = learner_node.counters
+    return int(c['samples_since.accepted']), int(c['samples.resent'])
 
 
 def walked_terrains(truth: dict) -> set:
@@ -117,6 +129,47 @@ def score(products, truth: dict, planner_params: dict) -> RobotScore:
     return out
 
 
+def robot_suite(
+    robot: str,
+    bus,
+    context,
+    state_dir: Path,
+    seed: int,
+    descriptor: str,
+    model_topic: str | None = None,
+) -> dict[str, Any]:
+    """Make ``robot``'s five nodes in its namespace on ``bus`` ({node name: node}).
+
+    The demo's rates (features 0.5 Hz, costmap 0.2 Hz), its learner refitting inline (the
+    refit threads of several learners would fight the replay for the GIL), the costmap on
+    ``model_topic`` (default: its own learner's).
+    """
+    from rclpy.parameter import Parameter
+
+    from terrain_som.ros.compose import node_classes
+
+    costmap = {'publish_rate': 0.2, **({'model_topic': model_topic} if model_topic else {})}
+    over = {
+        'learner_node': {'state_dir': str(state_dir), 'seed': seed},
+        'feature_node': {'publish_rate': 0.5},
+        'costmap_node': costmap,
+    }
+    suite = {}
+    for name, cls in node_classes().items():
+        values = {'descriptor': descriptor, **over.get(name, {})}
+        if name in ('proprioception_node', 'planner_node'):
+            values.pop('descriptor')
+        extra = {'refit_inline': True} if name == 'learner_node' else {}
+        suite[name] = cls(
+            bus=bus,
+            context=context,
+            namespace='/' + robot,
+            parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
+            **extra,
+        )
+    return suite
+
+
 def run_fleet_demo(
     out: Path,
     bags: dict[str, Path],
@@ -129,7 +182,7 @@ def run_fleet_demo(
     from rclpy.parameter import Parameter
 
     from terrain_som.ros.bus import LocalBus
-    from terrain_som.ros.compose import destroy_nodes, node_classes
+    from terrain_som.ros.compose import destroy_nodes
     from terrain_som.ros.nodes.fleet_node import FleetNode
     from terrain_som.ros.params import default_descriptor
     from terrain_som.ros.replay.in_process import replay_bags_into_graph
@@ -145,29 +198,11 @@ def run_fleet_demo(
     suites: dict[str, dict[str, Any]] = {}
     nodes: list = []
     result = FleetResult(robots)
+    grids: dict[str, tuple] = {}
     try:
         for r in robots:
-            over = {
-                'learner_node': {'state_dir': str(out / r / 'state'), 'seed': seed},
-                'feature_node': {'publish_rate': 0.5},
-                'costmap_node': {'publish_rate': 0.2},
-            }
-            suites[r] = {}
-            for name, cls in node_classes().items():
-                values = {'descriptor': descriptor, **over.get(name, {})}
-                if name in ('proprioception_node', 'planner_node'):
-                    values.pop('descriptor')
-                params = [Parameter(k, value=v) for k, v in values.items()]
-                extra = {'refit_inline': True} if name == 'learner_node' else {}
-                node = cls(
-                    bus=bus,
-                    context=context,
-                    namespace='/' + r,
-                    parameter_overrides=params,
-                    **extra,  # refit threads of three learners would fight for the GIL
-                )
-                suites[r][name] = node
-                nodes.append(node)
+            suites[r] = robot_suite(r, bus, context, out / r / 'state', seed, descriptor)
+            nodes += suites[r].values()
         fleet_params = {
             'robots': ['/' + r for r in robots],
             'state_dir': str(out / 'fleet_state'),
@@ -188,13 +223,14 @@ def run_fleet_demo(
         result.durations = {r: float(truths[r]['duration_s']) for r in robots}
         stats = replay_bags_into_graph([bags[r] for r in robots], bus, progress=progress)
         result.bag_time, result.wall_time = stats.bag_time, stats.wall_time
-        fleet.publish_model()
+        fleet.publish_model(force=True)
         result.samples['fleet'] = fleet.fleet.n_samples
         for r in robots:
             suite = suites[r]
             suite['learner_node'].learner.wait_for_refit()
             suite['learner_node'].publish_model()  # the final model, refits included
             result.samples[r] = suite['learner_node'].learner.n_samples
+            result.resent[r] = resent_counts(suite['learner_node'])
             cn, pp = suite['costmap_node'], suite['planner_node'].params
             cn.update()
             result.scores[r] = {'own': score(cn.last_products, truths[r], pp)}
@@ -204,8 +240,12 @@ def run_fleet_demo(
             cn.update()
             result.scores[r]['fleet'] = score(cn.last_products, truths[r], pp)
             result.walked[r] = walked_terrains(truths[r])
-            suite['grids'] = (own_grid, cn.last_products)
-        fleet_figure(out / 'fleet_costmaps.png', suites, truths, robots)
+            grids[r] = (
+                own_grid.geometry,
+                own_grid.grid.costs[..., 0],
+                cn.last_products.grid.costs[..., 0],
+            )
+        fleet_figure(out / 'fleet_costmaps.png', grids, truths, robots)
     finally:
         destroy_nodes(nodes)
         rclpy.shutdown(context=context)
@@ -224,13 +264,15 @@ def _count_traffic(bus, robots: list[str], model: str, traffic: dict) -> None:
 
     for r in robots:
         bus.subscribe(contract.absolute(contract.SAMPLES, '/' + r), counter(r))
-        bus.subscribe(contract.absolute(contract.SAMPLES_SINCE, '/' + r), counter('since'))
     bus.subscribe(model, counter('model'))
     bus.subscribe(model + '_info', counter('model_info'))
 
 
-def fleet_figure(path: Path, suites: dict, truths: dict, robots: list[str]) -> None:
-    """PNG: per robot (rows) the predicted c1 [W] of its own model and of the fleet's."""
+def fleet_figure(path: Path, grids: dict, truths: dict, robots: list[str]) -> None:
+    """PNG: per robot (rows) the predicted c1 [W] of its own model and of the fleet's.
+
+    ``grids``: robot -> (GridGeometry, own model's c1 (ny, nx) [W], the fleet's).
+    """
     import matplotlib
 
     matplotlib.use('Agg')
@@ -238,11 +280,11 @@ def fleet_figure(path: Path, suites: dict, truths: dict, robots: list[str]) -> N
 
     fig, axes = plt.subplots(len(robots), 2, figsize=(10, 3.6 * len(robots)), squeeze=False)
     for row, r in enumerate(robots):
-        for col, (label, products) in enumerate(zip(MODELS, suites[r]['grids'])):
-            geo = products.geometry
-            tg = TruthGrid(truths[r], geo)
+        geo = grids[r][0]
+        tg = TruthGrid(truths[r], geo)
+        for col, (label, full) in enumerate(zip(MODELS, grids[r][1:])):
             x0, y0 = geo.origin
-            c1 = tg.crop(products.grid.costs[..., 0])
+            c1 = tg.crop(full)
             extent = (
                 x0 + tg.cols[0] * geo.resolution,
                 x0 + (tg.cols[-1] + 1) * geo.resolution,
@@ -271,7 +313,12 @@ def fleet_markdown(res: FleetResult) -> str:
         + ', '.join(f'{r} {res.samples[r]}' for r in res.robots)
         + f'; the fleet {res.samples["fleet"]}',
         f'- bag time {res.bag_time:.0f} s of {len(res.robots)} robots replayed in '
-        f'{res.wall_time:.1f} s',
+        f'{res.wall_time:.1f} s, '
+        + (
+            'the suites and the fleet on one LocalBus'
+            if res.processes == 1
+            else f'in {res.processes} processes (a suite each, the fleet), linked over DDS'
+        ),
         '',
         'Predicted c1 over interior cells [W] (|error| against Table 1); * = terrain the '
         'robot never walked:',
@@ -292,20 +339,25 @@ def fleet_markdown(res: FleetResult) -> str:
             lines.append(
                 f'| {r} | {TABLE1[t].name}{mark} | {TABLE1[t].c1:.1f} | {cells[0]} | {cells[1]} |'
             )
-    model = res.rate('model', res.bag_time) + res.rate('model_info', res.bag_time)
+    # the fleet's model_period runs on its clock: bag time on the bus, wall time over DDS
+    model_s = res.bag_time if res.processes == 1 else res.wall_time
+    model = res.rate('model', model_s) + res.rate('model_info', model_s)
     lines += [
         '',
         'Traffic between the robots and the fleet (serialized CDR payloads; RTPS, UDP and IP '
-        'headers add about 80 B a message):',
+        "headers add about 80 B a message); samples per second of the robot's walk, the "
+        'fleet model per second of '
+        + ('bag time' if res.processes == 1 else "wall time (the fleet's clock)")
+        + ':',
         '',
-        '| robot | samples sent [B/s] | fleet model received [B/s] |',
-        '|---|---:|---:|',
+        '| robot | samples sent [B/s] | fleet model received [B/s] | samples_since answered '
+        '| samples sent again |',
+        '|---|---:|---:|---:|---:|',
     ]
     for r in res.robots:
-        lines.append(f'| {r} | {res.rate(r):.0f} | {model:.0f} |')
+        asked, again = res.resent.get(r, (0, 0))
+        lines.append(f'| {r} | {res.rate(r):.0f} | {model:.0f} | {asked} | {again} |')
     lines += [
-        '',
-        f'samples_since requests after the start: {res.traffic.get("since", 0)} B in all.',
         '',
         '| robot | path Delta, own model [%] | path Delta, fleet model [%] |',
         '|---|---:|---:|',

@@ -53,6 +53,12 @@ def main(argv: list[str] | None = None) -> int:
         "and one fleet learner; per robot its own and the fleet model's costmap",
     )
     parser.add_argument(
+        '--over-dds',
+        action='store_true',
+        help='with --fleet: each robot in its own process and the fleet learner in '
+        'another, linked over DDS only (the ROS_DOMAIN_ID of this shell)',
+    )
+    parser.add_argument(
         '--param',
         action='append',
         default=[],
@@ -70,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    if args.over_dds and args.fleet is None:
+        parser.error('--over-dds needs --fleet N')
     if args.fleet is not None:
         return _fleet(args, out, t0)
     if args.bag:
@@ -109,9 +117,11 @@ def _fleet(args, out: Path, t0: float) -> int:
         print(f'error: --fleet takes 1 to 3 robots, got {args.fleet}', file=sys.stderr)
         return 2
     bags = fleet_bags(Path(args.data), args.fleet, args.seed, args.duration)
-    res = run_fleet_demo(
-        out, bags, seed=args.seed, progress=not args.no_progress, descriptor=args.descriptor
-    )
+    if args.over_dds:
+        from terrain_som.apps.fleet_dds import run_fleet_over_dds as run
+    else:
+        run = run_fleet_demo
+    res = run(out, bags, seed=args.seed, progress=not args.no_progress, descriptor=args.descriptor)
     text = (
         fleet_markdown(res) + f'\nTotal wall time of the demo: {time.perf_counter() - t0:.0f} s.\n'
     )

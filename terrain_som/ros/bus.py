@@ -6,12 +6,18 @@ DDS for inspection); their DDS subscriptions and timers are not created: the rep
 driver delivers bag messages with :meth:`LocalBus.dispatch` and fires the periodic
 callbacks by bag time with :meth:`LocalBus.tick`.  Result: the same output for the same
 bag, at any speed.
+
+Topics given as ``external`` come from another process (a fleet learner on another
+computer): a node's subscription to one is a DDS subscription whose messages wait in the
+bus's inbox until the replay hands them over between two bag messages (:meth:`drain`).
+That part is not deterministic: it depends on when the other process answers.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterable
 from typing import Any
 
 
@@ -27,8 +33,12 @@ class LocalBus:
     bag records.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, external: Iterable[str] = ()) -> None:
         self.callbacks: dict[str, list[Callable]] = {}
+        #: resolved topics taken over DDS, not from the nodes on the bus
+        self.external = frozenset(_resolved(t) for t in external)
+        #: (callback, message) received over DDS on an external topic, not yet handed over
+        self.inbox: deque = deque()
         self.periodic: list[list] = []  # [period s, callback, next due bag time]
         self.now: float | None = None  # bag time [s] of the last tick
         # bag times [s] between which no periodic is due (tick's shortcut)
@@ -45,6 +55,24 @@ class LocalBus:
     def dispatch(self, topic: str, msg: Any) -> None:
         for cb in self.callbacks.get(_resolved(topic), ()):
             cb(msg)
+
+    def is_external(self, topic: str) -> bool:
+        """Tell whether ``topic`` comes over DDS from another process (see ``external``)."""
+        return _resolved(topic) in self.external
+
+    def post(self, callback: Callable, msg: Any) -> None:
+        """Queue ``msg`` for ``callback`` (any thread: a DDS callback of an external topic)."""
+        self.inbox.append((callback, msg))
+
+    def drain(self) -> int:
+        """Hand the queued external messages to their callbacks, in arrival order; count them."""
+        n = 0
+        inbox = self.inbox
+        while inbox:
+            callback, msg = inbox.popleft()
+            callback(msg)
+            n += 1
+        return n
 
     def add_periodic(self, period: float, callback: Callable) -> list:
         entry = [period, callback, None]

@@ -308,6 +308,7 @@ SPECS: dict[str, tuple[ParamSpec, ...]] = {
             read_only=True,
         ),
         _s('state_dir', "directory of the fleet's trail (one file per robot)", read_only=True),
+        _f('model_period', 'least time between two fleet models [s] (0: each change)', 0, 3600),
         *_SOM,
     ),
     'planner_node': (

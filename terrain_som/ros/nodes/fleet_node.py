@@ -70,6 +70,7 @@ class FleetNode(TerrainSomNode):
             f'{self.fleet.trail.counts()} samples held'
         )
         self._published_version = -1
+        self._published_at = -float('inf')  # transport time [s] of the last publication
         self._asked: dict[str, float] = {}  # robot -> steady time of the unanswered ask
         self.unknown_robots: set[str] = set()  # on the graph, not in robots (logged once)
         self.outputs = ModelOutputs(self)
@@ -94,7 +95,7 @@ class FleetNode(TerrainSomNode):
     def activated(self) -> None:
         for r in self.robots:
             self.ask(r, self.fleet.trail.next_seq(r))
-        self.publish_model()
+        self.publish_model(force=True)
 
     def teardown(self) -> None:
         fleet = getattr(self, 'fleet', None)  # None: setup failed before it was made
@@ -166,12 +167,19 @@ class FleetNode(TerrainSomNode):
         return new
 
     # -- model out ---------------------------------------------------------------------
-    def publish_model(self) -> None:
+    def publish_model(self, force: bool = False) -> None:
+        """Publish a model newer than the last one, at most once a ``model_period``.
+
+        The periodic call (every 0.5 s) publishes the one that waited; ``force``: now.
+        """
         fleet = self.fleet
         som = fleet.model
         if not som.is_fitted or fleet.version == self._published_version:
             return
-        self._published_version = fleet.version
+        now = self.transport.now()  # bag time under a local bus: the same each replay
+        if not force and now < self._published_at + self.params['model_period']:
+            return
+        self._published_version, self._published_at = fleet.version, now
         self.outputs.publish(som, fleet.model_info())
         self.set_status(OK, f'{fleet.n_samples} samples of {len(self.robots)} robots learned')
 

@@ -25,7 +25,7 @@ class Subscription:
     callback: Callable
     qos: Any  # a QoSProfile or a topics.AdaptiveQos
     name: str
-    handle: Any = None  # the rclpy Subscription (DDS) or True (bus)
+    handle: Any = None  # the rclpy Subscription (DDS, a bus's external topic) or True (bus)
     reliable: bool | None = None  # adaptive: what the current subscription is
     raw: bool = False  # DDS: the callback gets the serialized CDR bytes
     shared: bool = False  # DDS: one subscription for the process (shared_input)
@@ -58,13 +58,28 @@ class BusTransport:
 
     def start(self, subs: list[Subscription], periodics: list[Periodic]) -> None:
         for sub in subs:
-            self.bus.subscribe(self.node.resolve_topic_name(sub.topic), sub.callback)
-            sub.handle = True
+            topic = self.node.resolve_topic_name(sub.topic)
+            if self.bus.is_external(topic):
+                sub.handle = self.bridge(sub)
+            else:
+                self.bus.subscribe(topic, sub.callback)
+                sub.handle = True
         for per in periodics:
             per.handle = self.bus.add_periodic(per.period, per.callback)
 
+    def bridge(self, sub: Subscription) -> Any:
+        """Subscribe an external topic over DDS; its messages wait in the bus's inbox."""
+        qos = sub.qos.reliable if adaptive.is_adaptive(sub.qos) else sub.qos
+        post, callback = self.bus.post, sub.callback
+        return self.node.create_subscription(
+            sub.msg_type, sub.topic, lambda msg: post(callback, msg), qos
+        )
+
     def stop(self, subs: list[Subscription], periodics: list[Periodic]) -> None:
         for sub in subs:
+            if sub.handle is not None and sub.handle is not True:  # an external topic's
+                self.node.destroy_subscription(sub.handle)
+                sub.handle = None
             if sub.handle is not None:
                 self.bus.unsubscribe(self.node.resolve_topic_name(sub.topic), sub.callback)
                 sub.handle, sub.reliable = None, None

@@ -116,12 +116,18 @@ def replay_into_graph(
 
 
 def _deliver(messages, bus, stats: ReplayStats, on_message, bar) -> None:
-    """Hand (topic, message, bag time [s]) to the nodes in order, firing their periodics."""
+    """Hand (topic, message, bag time [s]) to the nodes in order, firing their periodics.
+
+    Messages of the bus's external topics that arrived meanwhile go first (``bus.drain``).
+    """
     tick, dispatch, count = bus.tick, bus.dispatch, stats.count
+    inbox, drain = bus.inbox, bus.drain
     shown = -math.inf
     t0 = time.perf_counter()
     try:
         for topic, msg, t in messages:
+            if inbox:
+                drain()
             tick(t)
             dispatch(topic, msg)
             count(topic, t)
@@ -130,6 +136,7 @@ def _deliver(messages, bus, stats: ReplayStats, on_message, bar) -> None:
             if bar is not None and t >= shown + 1.0:  # the bar moves by bag seconds
                 shown = t
                 bar.update(round(stats.bag_time, 1) - bar.n)
+        drain()
         bus.flush()
     finally:
         stats.wall_time = time.perf_counter() - t0
