@@ -106,7 +106,12 @@ def test_a_listening_fleet_changes_nothing_of_the_learner(graph, tmp_path):
     assert nodes[-1].fleet.n_samples == b.learner.n_samples
 
 
-def test_fleet_keeps_every_sample_once_through_resends_gaps_and_restarts(graph, tmp_path):
+def test_fleet_keeps_every_sample_once_through_resends_gaps_and_restarts(
+    graph, tmp_path, monkeypatch
+):
+    import terrain_som.ros.nodes.fleet_node as fleet_node
+
+    monkeypatch.setattr(fleet_node, 'POLL_S', 1e9)  # the gap path here, not the poll's
     bus, context, nodes = graph
     robots = ('/hexapod1', '/hexapod2')
     learners = [learner(bus, context, r, tmp_path / r.strip('/')) for r in robots]
@@ -286,3 +291,26 @@ def test_fleet_model_published_at_most_once_a_model_period(graph, tmp_path, peri
         assert infos[-1]['version'] < fn.fleet.version
     bus.tick(bus.now + period + 1.0)
     assert infos[-1]['version'] == fn.fleet.version
+
+
+def test_a_lost_last_batch_is_found_by_the_poll(graph, tmp_path):
+    """The link drops as the robot stores its last cycle: no later batch shows the gap."""
+    from terrain_som.ros.nodes.fleet_node import POLL_S
+
+    bus, context, nodes = graph
+    nodes.append(ln := learner(bus, context, '/hexapod1', tmp_path / 'a'))
+    nodes.append(f := fleet(bus, context, ['/hexapod1'], tmp_path / 'fleet'))
+    walk = Walk(bus, '/hexapod1', ln.params['descriptor'], seed=5)
+    walk.cycles(3)
+    topic = samples_topic('/hexapod1')
+    callbacks = bus.callbacks[topic]
+    bus.callbacks[topic] = []  # the link down for the last cycle, then the robot stops
+    walk.cycles(1)
+    bus.callbacks[topic] = callbacks
+    n = ln.learner.n_samples
+    assert f.fleet.trail.counts()['/hexapod1'] < n
+    assert f.counters['samples_since.polled'] == 0  # it was talking until the cut
+    bus.tick(bus.now + POLL_S + 2.0)  # quiet for a poll period: asked from where it is
+    assert f.counters['samples_since.polled'] == 1
+    assert f.fleet.trail.counts()['/hexapod1'] == n
+    np.testing.assert_array_equal(held(f, '/hexapod1')[1], ln.learner.trail()[1])

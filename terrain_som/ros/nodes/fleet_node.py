@@ -32,6 +32,10 @@ CORE_LOGGER = 'terrain_som.core.learning.fleet_learner'
 #: Seconds (steady clock) after which an unanswered samples_since is asked again, and
 #: between two looks at the graph for robots not in ``robots``.
 ASK_S = 2.0
+#: Seconds (node clock: bag time under a local bus) between two asks of a robot that
+#: seems up to date: a lost last batch (the link dropped as the robot stopped) shows no
+#: gap, since no later batch comes; the poll finds it.
+POLL_S = 30.0
 
 
 def robot_of(topic: str) -> str:
@@ -72,6 +76,7 @@ class FleetNode(TerrainSomNode):
         self._published_version = -1
         self._published_at = -float('inf')  # transport time [s] of the last publication
         self._asked: dict[str, float] = {}  # robot -> steady time of the unanswered ask
+        self._polled: dict[str, float] = {}  # robot -> node time [s] of the last ask
         self.unknown_robots: set[str] = set()  # on the graph, not in robots (logged once)
         self.outputs = ModelOutputs(self)
         self.ask_pubs = {
@@ -131,20 +136,26 @@ class FleetNode(TerrainSomNode):
             self.ask(robot, offer.missing_from)
         else:
             self._asked.pop(robot, None)  # answered: the fleet holds this robot's sequence
+            self._polled[robot] = self.transport.now()  # it is talking: no poll needed
         if offer.accepted:
             self.publish_model()
 
     def ask(self, robot: str, seq: int) -> None:
         """Publish samples_since(seq) to ``robot`` (again every ASK_S s until answered)."""
         self._asked[robot] = time.monotonic()  # before: a local bus answers at once
+        self._polled[robot] = self.transport.now()
         self.counters['samples_since.asked'] += 1
         self.ask_pubs[robot].publish(UInt64(data=int(seq)))
 
     def follow_up(self) -> None:
-        """Ask again where no answer came; log robots on the graph not in ``robots``."""
-        now = time.monotonic()
-        for robot, when in list(self._asked.items()):
-            if now - when >= ASK_S * 0.9:
+        """Ask again where no answer came, poll the others; log robots not in ``robots``."""
+        now, node_now = time.monotonic(), self.transport.now()
+        for robot in self.robots:
+            when = self._asked.get(robot)
+            if when is not None and now - when >= ASK_S * 0.9:
+                self.ask(robot, self.fleet.trail.next_seq(robot))
+            elif when is None and node_now - self._polled.get(robot, node_now) >= POLL_S:
+                self.counters['samples_since.polled'] += 1
                 self.ask(robot, self.fleet.trail.next_seq(robot))
         self.scan_robots()
 
