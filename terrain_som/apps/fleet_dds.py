@@ -162,7 +162,12 @@ def run_robot(
         learner.learner.wait_for_refit()
         learner.publish_model()  # the final model, refits included
         _say(robot=robot, done=learner.learner.n_samples, bag_time=stats.bag_time)
-        expect = json.loads(sys.stdin.readline())['expect']
+        told: queue.Queue = queue.Queue()  # the orchestrator's line, read aside
+        threading.Thread(target=lambda: told.put(sys.stdin.readline()), daemon=True).start()
+        while told.empty():  # the walk is over; the fleet may still ask (samples_since)
+            bus.drain()
+            time.sleep(0.05)
+        expect = json.loads(told.get())['expect']
         settings = SomSettings.from_mapping(load_defaults('fleet_node'))  # its schedule
         deadline = time.monotonic() + CATCH_UP_TIMEOUT_S
         while not watch.final(expect, settings):  # samples_since answered meanwhile

@@ -364,6 +364,7 @@ def fleet_markdown(res: FleetResult) -> str:
     ]
     for r in res.robots:
         own, fleet = res.scores[r]['own'], res.scores[r]['fleet']
-        lines.append(f'| {r} | {own.delta_percent:.2f} | {fleet.delta_percent:.2f} |')
+        own_d, fleet_d = (round(s.delta_percent, 2) + 0.0 for s in (own, fleet))  # no -0.00
+        lines.append(f'| {r} | {own_d:.2f} | {fleet_d:.2f} |')
     lines.append('')
     return '\n'.join(lines)
