@@ -64,7 +64,7 @@ def graph(tmp_path, extra=lambda context: []):
     """
     import rclpy
 
-    from terrain_som.ros.compose import executor_for
+    from terrain_som.ros.compose import executor_for, spin
     from terrain_som.ros.nodes.learner_node import LearnerNode
 
     context = rclpy.Context()
@@ -83,12 +83,7 @@ def graph(tmp_path, extra=lambda context: []):
         executor = executor_for(1, context=context)
         for n in nodes:
             executor.add_node(n)
-
-        def spin() -> None:
-            while not stop.is_set():
-                executor.spin_once(0.05)
-
-        spinner = threading.Thread(target=spin, daemon=True)
+        spinner = threading.Thread(target=spin, args=(executor, context, stop), daemon=True)
         spinner.start()
         yield learners, nodes[len(learners) : -1], probe
     finally:

@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.core.grid import GridGeometry
 from terrain_som.core.table1 import TABLE1, TERRAINS
 from terrain_som.eval.paths import PathComparison
+from terrain_som.eval.truth import TruthGrid
 from terrain_som.ros import topics as contract
 
 DATA_DIR = Path('data')
@@ -162,43 +162,6 @@ class DemoResult(PathComparison):
     types_by_refit: list = field(default_factory=list)
 
 
-class TruthGrid:
-    """The yard's true terrain per cell and true c1 [W], resampled to the costmap grid."""
-
-    def __init__(self, truth: dict, geometry: GridGeometry) -> None:
-        lay = truth['layout']
-        labels = np.asarray(lay['labels'], dtype=np.int16)
-        layout = GridGeometry(lay['resolution'], lay['origin'], labels.shape)
-        ny, nx = geometry.shape
-        xs, ys = geometry.axis_centres()
-        r, _, rin = layout.cell_of(np.full(ny, layout.origin[0]), ys)
-        _, c, cin = layout.cell_of(xs, np.full(nx, layout.origin[1]))
-        self.labels = np.full((ny, nx), -1, dtype=np.int16)
-        self.labels[np.ix_(rin, cin)] = labels[np.ix_(r[rin], c[cin])]
-        c1 = np.array([TABLE1[t].c1 for t in TERRAINS])
-        self.c1 = np.where(self.labels >= 0, c1[np.clip(self.labels, 0, None)], np.nan)
-        self.rows = np.flatnonzero(rin)
-        self.cols = np.flatnonzero(cin)
-
-    def interior(self, i: int) -> np.ndarray:
-        """(ny, nx) bool: cells of terrain ``i`` with no other terrain in their 3 x 3 cells.
-
-        Cells outside the yard (label -1) do not count as another terrain.
-        """
-        lab = np.pad(self.labels, 1, constant_values=-1)
-        ny, nx = self.labels.shape
-        out = self.labels == i
-        for dy in (0, 1, 2):
-            for dx in (0, 1, 2):
-                n = lab[dy : dy + ny, dx : dx + nx]
-                out &= (n == i) | (n < 0)
-        return out
-
-    def crop(self, a: np.ndarray) -> np.ndarray:
-        """Cut a full-grid array down to the cells that cover the yard."""
-        return a[self.rows[0] : self.rows[-1] + 1, self.cols[0] : self.cols[-1] + 1]
-
-
 def _batch_path_cost(nodes: dict, start, goal, true_cost: np.ndarray) -> float:
     """Return the true eq. (4) cost [W m] of the path planned with a batch model of the trail.
 
@@ -254,6 +217,19 @@ def _save_prediction(path: Path, tmap, grid, tg: TruthGrid, start, goal) -> None
     )
 
 
+def demo_overrides(state_dir: Path, seed: int, descriptor: str) -> dict[str, dict[str, Any]]:
+    """Return the demo's node parameters {node name: {parameter: value}}.
+
+    The learner's state and seed, the descriptor profile of the nodes that have one, the
+    feature (0.5 Hz) and costmap (0.2 Hz) output rates.
+    """
+    return {
+        'learner_node': {'state_dir': str(state_dir), 'seed': seed, 'descriptor': descriptor},
+        'feature_node': {'publish_rate': 0.5, 'descriptor': descriptor},
+        'costmap_node': {'publish_rate': 0.2, 'descriptor': descriptor},
+    }
+
+
 def run_demo(
     out: Path,
     bag: Path,
@@ -293,11 +269,7 @@ def run_demo(
     state = out / 'state'
     if state.exists():
         shutil.rmtree(state)
-    overrides = {
-        'learner_node': {'state_dir': str(state), 'seed': seed, 'descriptor': descriptor},
-        'feature_node': {'publish_rate': 0.5, 'descriptor': descriptor},
-        'costmap_node': {'publish_rate': 0.2, 'descriptor': descriptor},
-    }
+    overrides = demo_overrides(state, seed, descriptor)
     for node, values in (params or {}).items():
         overrides.setdefault(node, {}).update(values)
     context = rclpy.Context()
@@ -434,9 +406,9 @@ def dominant_types(types: np.ndarray, labels: np.ndarray) -> dict:
     return out
 
 
-def _percent(v: float) -> str:
+def percent(v: float) -> str:
     """Format a percentage with 2 decimals; a rounding residue shows as 0.00, not -0.00."""
-    return f'{v if abs(v) >= 5e-3 else 0.0:.2f}'
+    return f'{0.0 if abs(v) < 5e-3 else v:.2f}'  # (NaN: no path, stays nan)
 
 
 def summary_markdown(r: DemoResult) -> str:
@@ -471,7 +443,7 @@ def summary_markdown(r: DemoResult) -> str:
         '|---|---:|',
         f'| planned on the predicted costmap | {r.path_cost_true:.2f} |',
         f'| true optimum | {r.optimum_cost_true:.2f} |',
-        f'| Delta | {_percent(r.delta_percent)} % |',
+        f'| Delta | {percent(r.delta_percent)} % |',
         f'| planned with a batch model of the same trail | {r.batch_path_cost_true:.2f} |',
         f'| online vs batch | {r.online_vs_batch_percent:+.2f} % |',
         '',
@@ -546,7 +518,7 @@ def profiles_markdown(results: dict[str, DemoResult]) -> str:
     deltas = [results[n].delta_percent for n in names]
     row(
         'path Delta vs the true optimum [%]',
-        [_percent(d) for d in deltas],
+        [percent(d) for d in deltas],
     )
     row('hard cells on the planned path', [str(results[n].hard_cells_on_path) for n in names])
     row(

@@ -117,7 +117,7 @@ def run_robot(
 
     from terrain_som.core.som.settings import SomSettings
     from terrain_som.ros.bus import LocalBus
-    from terrain_som.ros.compose import destroy_nodes, executor_for
+    from terrain_som.ros.compose import destroy_nodes, executor_for, spin
     from terrain_som.ros.params import default_descriptor, load_defaults
     from terrain_som.ros.replay.in_process import replay_bags_into_graph
 
@@ -130,6 +130,7 @@ def run_robot(
     rclpy.init(context=context, args=[f'terrain_som_fleet_{robot}'])
     bus = LocalBus(external=external_topics(robot))
     nodes: dict[str, Any] = {}
+    probe = None
     fleet_model = contract.absolute(contract.MODEL, contract.FLEET_NAMESPACE)
     stop = threading.Event()
     spinner = None
@@ -150,12 +151,7 @@ def run_robot(
         executor = executor_for(1, context=context)
         for n in [*nodes.values(), probe]:
             executor.add_node(n)
-
-        def spin() -> None:
-            while not stop.is_set():
-                executor.spin_once(0.05)
-
-        spinner = threading.Thread(target=spin, daemon=True)
+        spinner = threading.Thread(target=spin, args=(executor, context, stop), daemon=True)
         spinner.start()
         stats = replay_bags_into_graph([bag], bus)
         learner = nodes['learner_node']
@@ -215,7 +211,7 @@ def run_robot(
         stop.set()
         if spinner is not None:
             spinner.join(timeout=10.0)
-        destroy_nodes(list(nodes.values()))
+        destroy_nodes(list(nodes.values()) + ([probe] if probe is not None else []))
         rclpy.shutdown(context=context)
 
 

@@ -19,8 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from terrain_som.apps.demo import TruthGrid
+from terrain_som.apps.demo import demo_overrides, percent
 from terrain_som.core.table1 import TABLE1, TERRAINS
+from terrain_som.eval.paths import PathComparison
+from terrain_som.eval.truth import TruthGrid
 from terrain_som.ros import topics as contract
 
 #: The two models a robot's costmap is predicted from.
@@ -28,17 +30,12 @@ MODELS = ('own', 'fleet')
 
 
 @dataclass
-class RobotScore:
+class RobotScore(PathComparison):
     """One robot's costmap under one model: per-terrain c1 [W] and the path's cost [W m]."""
 
     interior_c1: dict = field(default_factory=dict)  # terrain: (mean predicted c1, cells)
     path_cost_true: float = math.nan  # eq. (4) under the true c1 of the planned path
     optimum_cost_true: float = math.nan
-
-    @property
-    def delta_percent(self) -> float:
-        """Planned path's true cost above the true optimum [%]."""
-        return 100.0 * (self.path_cost_true / self.optimum_cost_true - 1.0)
 
     def error(self, terrain: str) -> float:
         """|predicted - Table 1| c1 [W] over the terrain's interior cells (NaN: unseen)."""
@@ -148,23 +145,18 @@ def robot_suite(
 
     from terrain_som.ros.compose import node_classes
 
-    costmap = {'publish_rate': 0.2, **({'model_topic': model_topic} if model_topic else {})}
-    over = {
-        'learner_node': {'state_dir': str(state_dir), 'seed': seed},
-        'feature_node': {'publish_rate': 0.5},
-        'costmap_node': costmap,
-    }
+    over = demo_overrides(state_dir, seed, descriptor)
+    if model_topic:
+        over['costmap_node']['model_topic'] = model_topic
     suite = {}
     for name, cls in node_classes().items():
-        values = {'descriptor': descriptor, **over.get(name, {})}
-        if name in ('proprioception_node', 'planner_node'):
-            values.pop('descriptor')
+        params = [Parameter(k, value=v) for k, v in over.get(name, {}).items()]
         extra = {'refit_inline': True} if name == 'learner_node' else {}
         suite[name] = cls(
             bus=bus,
             context=context,
             namespace='/' + robot,
-            parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
+            parameter_overrides=params,
             **extra,
         )
     return suite
@@ -364,7 +356,6 @@ def fleet_markdown(res: FleetResult) -> str:
     ]
     for r in res.robots:
         own, fleet = res.scores[r]['own'], res.scores[r]['fleet']
-        own_d, fleet_d = (round(s.delta_percent, 2) + 0.0 for s in (own, fleet))  # no -0.00
-        lines.append(f'| {r} | {own_d:.2f} | {fleet_d:.2f} |')
+        lines.append(f'| {r} | {percent(own.delta_percent)} | {percent(fleet.delta_percent)} |')
     lines.append('')
     return '\n'.join(lines)
