@@ -34,6 +34,16 @@ def test_summaries() -> None:
     assert summarise_model(protos) == '2 x 3 lattice, dim 8, prototype c1 9.50..14.50 W'
 
 
+def graph_rows(text: str) -> dict[str, list[str]]:
+    """Return the topic rows of ``terrain_som inspect``: topic -> [type, pubs, subs, ...]."""
+    rows = {}
+    for line in text.splitlines():
+        parts = line.split()
+        if len(parts) == 5 and parts[0].startswith('/'):
+            rows[parts[0]] = parts[1:]
+    return rows
+
+
 @pytest.mark.ros
 def test_inspect_lists_the_running_graph(tmp_path) -> None:
     env = dict(os.environ)
@@ -64,9 +74,10 @@ def test_inspect_lists_the_running_graph(tmp_path) -> None:
     for t in topics.INPUT_TOPICS:
         drivers.create_publisher(message_class(topics.TYPES[t]), t, topics.reliable_qos())
     try:
-        # imports, node start and discovery take a few seconds on a loaded machine: ask
-        # again (at most 4 times) until every node's topics are in the graph
-        for _ in range(4):
+        # imports, node start and discovery take a few seconds on a loaded machine, and the
+        # nodes subscribe an input only once they see its publisher: ask again (at most 8
+        # times) until every node's topics and the odometry readers are in the graph
+        for _ in range(8):
             time.sleep(3.0)
             assert run.poll() is None, run.stderr.read()[-2000:]
             t0 = time.perf_counter()
@@ -79,9 +90,10 @@ def test_inspect_lists_the_running_graph(tmp_path) -> None:
                 timeout=60,
             )
             print(f'\n[inspect] --duration 2 took {time.perf_counter() - t0:.1f} s')
-            if all(
-                topics.absolute(t) in res.stdout
-                for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS)
+            rows = graph_rows(res.stdout)
+            odom = rows.get(topics.absolute(topics.ODOM), ['', '', '0'])
+            if odom[2] != '0' and all(
+                topics.absolute(t) in rows for t in (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS)
             ):
                 break
     finally:
@@ -90,11 +102,7 @@ def test_inspect_lists_the_running_graph(tmp_path) -> None:
         drivers.destroy_node()
         rclpy.shutdown(context=context)
     assert res.returncode == 0, res.stderr[-2000:]
-    rows = {}
-    for line in res.stdout.splitlines():
-        parts = line.split()
-        if len(parts) == 5 and parts[0].startswith('/'):
-            rows[parts[0]] = parts[1:]
+    rows = graph_rows(res.stdout)
     for t in map(topics.absolute, (*topics.INPUT_TOPICS, *topics.OUTPUT_TOPICS)):
         assert t in rows, (t, res.stdout)
         assert rows[t][0] == topics.TYPES[t]
